@@ -79,3 +79,19 @@ wall *ARGS:
 # the running system live in Rerun (a viewer where there is a display, else the web viewer)
 view *ARGS:
     {{py}} -m tools.view --config {{config}} {{ARGS}}
+
+# a test CA and one certificate + key per identity (router, sim, controller, planner, recorder, servo_bridge, tools, stranger) into certs/ (--dir, --router-host NAME)
+certs *ARGS:
+    {{py}} -m tools.certs {{ARGS}}
+
+# the motion demo in secure mode (TLS, one certificate per service, the router's access control); run `just certs` first
+motion-secure *ARGS:
+    {{py}} -m tools.demo --config shared/config/secure.toml {{ARGS}}
+
+# the thesis's chapter 6 experiment over the bus: each control law and gain preset, with and without a 50 g payload the model lacks; writes docs/control/report.md and figures (--quick: two short cases)
+compare-controllers *ARGS:
+    {{py}} -m tools.compare_controllers --config {{config}} {{ARGS}}
+
+# the arm in the loop: planner -> controller (position output) -> servo bridge -> a virtual AX-12A chain on a pty, in real time, recorded and converted for Rerun; the real arm: set servo_bridge.port in shared/config/hardware.toml
+demo-hardware *ARGS:
+    {{py}} -m tools.demo --config shared/config/hardware.toml {{ARGS}}

@@ -78,11 +78,13 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
     wall_s = 0.0
     try:
         launcher.start()
+        with Bus(cfg.bus, "bench-probe", announce=False) as probe:
+            # a session of its own, closed before the run: the bench must not be a third receiver of
+            # every joint state, taking CPU from the loop it measures (the recorder has them all)
+            first = probe.wait_for(probe.latest(topics.JOINT_STATES), "joint states")
         with Bus(cfg.bus, "bench") as bus:
-            states = bus.latest(topics.JOINT_STATES)
             status = bus.latest(topics.CONTROLLER_STATUS)
-            bus.wait_for(states, "joint states")
-            traj = sweep(model, duration_s, stamp_ns=states.value.header.stamp.ns + 1)
+            traj = sweep(model, duration_s, stamp_ns=first.header.stamp.ns + 1)
             pub = bus.publisher(topics.TRAJECTORY)
             t0 = time.monotonic()
             heard, seen, next_send = False, 0, 0.0

@@ -18,7 +18,6 @@ Rows:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import signal
@@ -63,13 +62,9 @@ def _payloads(n: int) -> list[bytes]:
 
 
 def _bench_publisher(bus):
-    """sim/joint_states with block congestion control and batching: the sim's own publisher is
-    express and drops when congested (shared/topics.py), which would measure the bus's latency path
-    and its drops, not how much the recorder can take without losing anything."""
+    """sim/joint_states exactly as the sim publishes it (block on congestion, never drop)."""
     from shared import topics
-    from shared.bus import Publisher
-    topic = dataclasses.replace(topics.JOINT_STATES, realtime=False)
-    return Publisher(bus.session, bus.key(topic.key), topic)
+    return bus.publisher(topics.JOINT_STATES)
 
 
 def _wait_matched(pub, timeout_s: float = 20.0) -> None:

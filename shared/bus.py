@@ -4,6 +4,10 @@ Default topology (see README): one small router process listens on tcp/127.0.0.1
 service is a Zenoh peer that connects to it, learns the other peers from it by gossip and then
 talks to them directly, so the router is only on the path for discovery. Services may start in any
 order: each waits, bounded by `bus.wait_timeout_s`, for the topics it needs.
+
+Secure mode (`bus.tls.enabled`, README: Secure mode): the services are clients of the router over
+TLS with mutual authentication, each presenting its own certificate, and the router applies the
+access control of shared/security.py to every message, since every message passes it.
 """
 
 from __future__ import annotations
@@ -19,14 +23,17 @@ from typing import Any, Callable, Generic, TypeVar
 
 import zenoh
 
-from shared.config import BusConfig
+from shared import security
+from shared.config import BusConfig, ConfigError
 from shared.topics import Topic
 
 log = logging.getLogger("mason.bus")
 T = TypeVar("T")
 
 
-def zenoh_config(cfg: BusConfig, *, router: bool = False) -> zenoh.Config:
+def zenoh_config(cfg: BusConfig, *, router: bool = False, identity: str = "") -> zenoh.Config:
+    """The session's Zenoh configuration. In secure mode (`bus.tls.enabled`) it presents the
+    certificate of `identity` (default: the router's, or the tools' for a client); see shared/security.py."""
     zc = zenoh.Config()
     zc.insert_json5("mode", json.dumps("router" if router else cfg.mode))
     if router:
@@ -36,7 +43,23 @@ def zenoh_config(cfg: BusConfig, *, router: bool = False) -> zenoh.Config:
         if cfg.mode == "peer":
             zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    if cfg.tls.enabled:
+        identity = identity or ("router" if router else security.TOOLS)
+        for key, value in security.zenoh_settings(tls_files(cfg, identity), router=router, prefix=cfg.prefix,
+                                                  access_control=cfg.tls.acl,
+                                                  connect_timeout_ms=int(cfg.wait_timeout_s * 1000)).items():
+            zc.insert_json5(key, json.dumps(value))
     return zc
+
+
+def tls_files(cfg: BusConfig, identity: str) -> security.TlsFiles:
+    """The CA, certificate and key of `identity`; ConfigError naming the file that is missing."""
+    cert, key = security.cert_paths(cfg.tls.certs_path, identity)
+    for what, p in (("CA certificate (bus.tls.ca)", cfg.tls.ca_path), (f"certificate of identity {identity!r}", cert),
+                    (f"private key of identity {identity!r}", key)):
+        if not p.is_file():
+            raise ConfigError(f"bus.tls: the {what} {p} does not exist; generate test certificates with `just certs`")
+    return security.TlsFiles(cfg.tls.ca_path, cert, key)
 
 
 @dataclass
@@ -85,7 +108,10 @@ class Publisher:
             key,
             congestion_control=zenoh.CongestionControl.BLOCK,  # never drop a command or a record
             priority=zenoh.Priority.REAL_TIME if topic.realtime else zenoh.Priority.DATA,
-            express=topic.realtime,                             # no batching on the control path
+            # Not express: an express put writes the socket on the caller's thread, which measured
+            # 2x the CPU per round trip of a queued put on 2 cores and no lower latency (bench/bus.py
+            # runs both); the transmit task sends a queued sample at once when the link is idle.
+            express=False,
             reliability=zenoh.Reliability.RELIABLE,
         )
         # Every sample carries (this publisher's id, its sequence number) as zenoh source info, so the
@@ -107,10 +133,12 @@ class Publisher:
 class Bus:
     """One service's Zenoh session: typed pub/sub on the topic table, liveliness, drop counters."""
 
-    def __init__(self, cfg: BusConfig, service: str, *, announce: bool = True):
+    def __init__(self, cfg: BusConfig, service: str, *, announce: bool = True, identity: str | None = None):
         self.cfg = cfg
         self.service = service
-        self.session = zenoh.open(zenoh_config(cfg))
+        # secure mode: the certificate this session presents (a service's own, else the tools')
+        self.identity = identity or security.identity_for(service)
+        self.session = zenoh.open(zenoh_config(cfg, identity=self.identity))
         self.dropped: Counter[str] = Counter()   # "topic: reason" -> count of rejected messages
         self._subs: list[Any] = []
         self._token: Any = None
@@ -235,7 +263,10 @@ class Bus:
 
 
 def run_router(cfg: BusConfig, stop: threading.Event) -> None:
-    """The discovery router of the default topology; runs until `stop` is set."""
+    """The discovery router of the default topology (in secure mode also the carrier of every message
+    and the place the access control is applied); runs until `stop` is set."""
     with zenoh.open(zenoh_config(cfg, router=True)):
-        log.info("router listening on %s", ", ".join(cfg.router_listen))
+        secure = (" (TLS, mutual authentication, access control " + ("on" if cfg.tls.acl else "OFF") + ")"
+                  if cfg.tls.enabled else "")
+        log.info("router listening on %s%s", ", ".join(cfg.router_listen), secure)
         stop.wait()

@@ -27,10 +27,49 @@ class RunConfig:
     name: str = "run"                 # recording file stem
     seed: int = 0                     # every random choice in a run derives from it
     time_mode: str = "lockstep"       # lockstep: sim waits for each command; realtime: wall-clock paced
+    # realtime: SCHED_FIFO priority (1-99) of the services on the loop (sim, controller, servo
+    # bridge), so other processes on the machine cannot delay a tick; 0 keeps normal scheduling
+    realtime_priority: int = 50
 
     def check(self) -> None:
         if self.time_mode not in ("lockstep", "realtime"):
             raise ConfigError(f"run.time_mode must be 'lockstep' or 'realtime', not {self.time_mode!r}")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ConfigError(f"run.realtime_priority must be 0 (off) or a SCHED_FIFO priority 1-99, "
+                              f"not {self.realtime_priority}")
+
+
+@dataclass
+class TlsConfig:
+    """`[bus.tls]`: the secure mode (README: Secure mode; shared/security.py). Off by default, so the
+    local loopback setup needs no certificates."""
+    enabled: bool = False        # TLS links with mutual authentication, services as clients of the router
+    ca: str = "certs/ca.pem"     # the CA every certificate is checked against; relative to the root
+    # directory of <identity>.pem / <identity>.key (tools/certs.py writes them); relative to the root.
+    # A host needs only the files of the identities it runs, and never the CA's key.
+    certs: str = "certs"
+    acl: bool = True             # the router lets each identity put only on its own topics
+
+    @staticmethod
+    def _path(p: str) -> Path:
+        return Path(p) if Path(p).is_absolute() else ROOT / p
+
+    @property
+    def ca_path(self) -> Path:
+        return self._path(self.ca)
+
+    @property
+    def certs_path(self) -> Path:
+        return self._path(self.certs)
+
+    def check(self) -> None:
+        if not self.enabled:
+            return
+        if not self.ca_path.is_file():
+            raise ConfigError(f"bus.tls.ca {self.ca_path} does not exist; generate test certificates with `just certs`")
+        if not self.certs_path.is_dir():
+            raise ConfigError(f"bus.tls.certs {self.certs_path} is not a directory; generate test certificates "
+                              f"with `just certs`")
 
 
 @dataclass
@@ -45,12 +84,25 @@ class BusConfig:
     # services every session waits for before it publishes anything (the recorder: nothing
     # goes unrecorded); after wait_timeout_s it goes on without them and says so
     await_services: list[str] = field(default_factory=list)
+    tls: TlsConfig = field(default_factory=TlsConfig)          # secure mode; off: plain TCP on loopback
 
     def check(self) -> None:
         if self.mode not in ("peer", "client"):
             raise ConfigError(f"bus.mode must be 'peer' or 'client', not {self.mode!r}")
         if not self.prefix or "*" in self.prefix or self.prefix.endswith("/"):
             raise ConfigError(f"bus.prefix {self.prefix!r} must be a plain key chunk such as 'mason'")
+        endpoints = [("bus.connect", e) for e in self.connect] + [("bus.router_listen", e) for e in self.router_listen]
+        if self.tls.enabled:
+            if self.mode != "client":
+                raise ConfigError(f"bus.tls.enabled needs bus.mode = 'client', not {self.mode!r}: peers link to "
+                                  f"each other directly, past the router's access control")
+            for name, e in endpoints:
+                if not e.startswith("tls/"):
+                    raise ConfigError(f"{name} endpoint {e!r} must be tls/HOST:PORT when bus.tls.enabled")
+        else:
+            for name, e in endpoints:
+                if e.startswith("tls/"):
+                    raise ConfigError(f"{name} endpoint {e!r} is TLS but bus.tls.enabled is false")
 
 
 @dataclass
@@ -87,22 +139,39 @@ class SimConfig:
     # publishes sim/bricks and sim/arm_contacts; empty: no bricks. Relative to the project root.
     wall: str = ""
     bricks_period_s: float = 0.02        # simulated time between sim/bricks messages (ground truth)
+    # kg: a payload held at robot.tool_frame that only the sim knows (a brick of unknown weight, for
+    # just compare-controllers); inertia of a 40 x 20 x 15 mm brick of that mass. 0: none
+    payload_kg: float = 0.0
+    payload_com_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # its centre of mass in that frame
 
     def check(self) -> None:
         if not 1e-4 <= self.physics_dt_s <= 0.01:
             raise ConfigError(f"sim.physics_dt_s {self.physics_dt_s} must be within [1e-4, 0.01] s")
+        if not self.payload_kg >= 0:
+            raise ConfigError(f"sim.payload_kg must be >= 0, not {self.payload_kg}")
+        if len(self.payload_com_m) != 3:
+            raise ConfigError(f"sim.payload_com_m must be [x, y, z] in m, not {self.payload_com_m}")
         if self.wall and not (Path(self.wall) if Path(self.wall).is_absolute() else ROOT / self.wall).is_file():
             raise ConfigError(f"sim.wall {self.wall} does not exist")
         if not 0 < self.bricks_period_s <= 1.0:
             raise ConfigError(f"sim.bricks_period_s {self.bricks_period_s} must be within (0, 1] s")
 
 
+# the laws services/controller/laws.py registers by name (tests check the two agree)
+BUILTIN_LAWS = ("ctc", "pd", "pd_gravity", "adaptive")
+
+
 @dataclass
 class ControllerConfig:
-    law: str = "ctc"                     # ctc | pd | pd_gravity
+    # ctc | pd | pd_gravity | adaptive (services/controller/laws.py), or a user's class:
+    # "package.module:Class" or "path/to/file.py:Class" (relative to the project root; docs/control.md)
+    law: str = "ctc"
     gains: str = "kp2"                   # preset name from shared.gains, or "custom"
     kp: list[float] = field(default_factory=list)   # 1/s^2, per joint, when gains = "custom"
     kd: list[float] = field(default_factory=list)   # 1/s, per joint, when gains = "custom"
+    # effort: send the law's torques (MODE_EFFORT: the sim, MX-64s in current mode); position: send
+    # the reference position and velocity (MODE_POSITION: AX-12A servos, which close their own loop)
+    output: str = "effort"
     state_every: int = 10                # publish controller/state every N control steps
     settle_tolerance_rad: float = 0.02   # a trajectory succeeds when every error is below this ...
     settle_timeout_s: float = 1.0        # ... within this long after its last point
@@ -112,10 +181,42 @@ class ControllerConfig:
     # realtime: states that stop arriving for this long (wall clock) abort the trajectory, since the
     # arm has been holding and what arrives next may be old; the planner re-plans from the arm
     abort_after_silence_s: float = 0.25
+    # law = "adaptive": Slotine-Li, estimating a payload held at robot.tool_frame (docs/control.md).
+    # 1/s per joint, s = q~' + Lambda q~; empty: Kp/Kd of the gains, so its PD part equals pd's
+    adaptive_lambda: list[float] = field(default_factory=list)
+    # kg^2/(N m): how fast the payload mass estimate follows the errors (1.0: a 50 g brick is learnt
+    # to within 10 % in about 2.5 s with the kp2 gains; docs/control.md)
+    adaptive_gamma_mass: float = 1.0
+    # kg^2 m^2/(N m): the same for its first moment m c; 0 keeps the centre of mass at adaptive_com_m
+    adaptive_gamma_com: float = 0.0
+    adaptive_mass_max_kg: float = 0.2    # the mass estimate is kept within [0, this] (projection)
+    # m, the payload's nominal centre of mass in robot.tool_frame (0: between the finger pads)
+    adaptive_com_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    adaptive_com_bound_m: float = 0.05   # with adaptive_gamma_com > 0: c is kept within this of adaptive_com_m, per axis
+    # free numbers for a user's law (law = "module:Class"), handed to it untouched
+    params: dict[str, float] = field(default_factory=dict)
 
     def check(self) -> None:
-        if self.law not in ("ctc", "pd", "pd_gravity"):
-            raise ConfigError(f"controller.law must be ctc, pd or pd_gravity, not {self.law!r}")
+        if self.output not in ("effort", "position"):
+            raise ConfigError(f"controller.output must be 'effort' or 'position', not {self.output!r}")
+        if self.law not in BUILTIN_LAWS and ":" not in self.law:
+            raise ConfigError(f"controller.law must be one of {', '.join(BUILTIN_LAWS)} or a user's class as "
+                              f"'package.module:Class' or 'path/to/file.py:Class', not {self.law!r}")
+        target = self.law.rpartition(":")[0]
+        if ":" in self.law and target.endswith(".py"):
+            path = Path(target) if Path(target).is_absolute() else ROOT / target
+            if not path.is_file():
+                raise ConfigError(f"controller.law {self.law!r}: file {path} does not exist")
+        for name in ("adaptive_gamma_mass", "adaptive_gamma_com", "adaptive_com_bound_m"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"controller.{name} must be >= 0, not {getattr(self, name)}")
+        if not self.adaptive_mass_max_kg > 0:
+            raise ConfigError(f"controller.adaptive_mass_max_kg must be > 0, not {self.adaptive_mass_max_kg}")
+        bad = [x for x in self.adaptive_lambda if not x > 0]
+        if bad:
+            raise ConfigError(f"controller.adaptive_lambda must be > 0 for every joint, not {bad}")
+        if len(self.adaptive_com_m) != 3:
+            raise ConfigError(f"controller.adaptive_com_m must be [x, y, z] in m, not {self.adaptive_com_m}")
         if self.state_every < 1:
             raise ConfigError("controller.state_every must be >= 1")
 
@@ -175,6 +276,14 @@ class ServoBridgeConfig:
     reply_timeout_s: float = 0.02        # a servo that has not answered by then has missed its turn
     max_missed_replies: int = 3          # that many misses in a row from one servo stop the arm
     reconnect_period_s: float = 0.5      # how often a vanished port is looked for again
+    # position: MODE_POSITION commands become goal positions (AX-12A). current: the servos run in
+    # operating mode 0 and MODE_EFFORT commands become goal currents, so computed torque reaches the
+    # motors (MX-64(2.0) servo maps only; the thesis's future work 3)
+    operating_mode: str = "position"
+    # current mode: stale commands (or a safe stop) hold the arm where it was with this PD in current
+    # at each servo horn, N m/rad and N m s/rad; a goal current of 0 would drop the arm (docs/hardware.md)
+    hold_stiffness_nm_per_rad: float = 8.0
+    hold_damping_nm_s_per_rad: float = 0.25
 
     @property
     def servo_map_path(self) -> Path:
@@ -189,6 +298,11 @@ class ServoBridgeConfig:
                 raise ConfigError(f"servo_bridge.{n} must be > 0, not {getattr(self, n)}")
         if self.max_missed_replies < 1:
             raise ConfigError(f"servo_bridge.max_missed_replies must be >= 1, not {self.max_missed_replies}")
+        if self.operating_mode not in ("position", "current"):
+            raise ConfigError(f"servo_bridge.operating_mode must be 'position' or 'current', not {self.operating_mode!r}")
+        for n in ("hold_stiffness_nm_per_rad", "hold_damping_nm_s_per_rad"):
+            if not getattr(self, n) >= 0:
+                raise ConfigError(f"servo_bridge.{n} must be >= 0, not {getattr(self, n)}")
 
 
 @dataclass
@@ -198,7 +312,9 @@ class LaunchConfig:
     ready_timeout_s: float = 60.0
 
     def check(self) -> None:
-        known = {"router", "recorder", "sim", "controller", "planner"}
+        # servo_bridge: the arm instead of the sim; virtual_servos: tools/virtual_servos.py serving the
+        # servo chain on a pty at servo_bridge.port (left out by the launcher when that port is a /dev device)
+        known = {"router", "recorder", "sim", "controller", "planner", "servo_bridge", "virtual_servos"}
         bad = [s for s in self.services if s not in known]
         if bad:
             raise ConfigError(f"launch.services names unknown services {bad}; known: {sorted(known)}")

@@ -95,6 +95,7 @@ def schema_text(msgtype: str) -> str:
 Encoder = Callable[[bytearray, Any], None]
 Decoder = Callable[[memoryview, int], tuple[Any, int]]
 _REGISTRY: dict[str, type] = {}
+_ZEROS = tuple(b"\x00" * n for n in range(8))   # padding by length
 
 
 def _pad(buf: bytearray, size: int) -> None:
@@ -162,22 +163,74 @@ def _dec_string(buf: memoryview, off: int) -> tuple[str, int]:
 def _numeric_sequence(typ: str) -> tuple[Encoder, Decoder]:
     dtype = np.dtype(_NUMPY_ARRAYS[typ])
     size = dtype.itemsize
+    u32 = struct.Struct("<I")
+    pack_len, unpack_len = u32.pack, u32.unpack_from
+    empty = np.zeros(0, dtype)
 
     def enc(buf: bytearray, v: Any) -> None:
         arr = np.ascontiguousarray(v, dtype=dtype)
-        _pad(buf, 4)
-        buf += struct.pack("<I", arr.size)
-        if arr.size:
-            _pad(buf, size)
+        buf += _ZEROS[-(len(buf) - 4) % 4]
+        n = arr.size
+        buf += pack_len(n)
+        if n:
+            if size > 4:
+                buf += _ZEROS[-(len(buf) - 4) % size]
             buf += arr.tobytes()
 
     def dec(buf: memoryview, off: int) -> tuple[Any, int]:
-        n, off = _read_len(buf, off, size)
-        if n:
-            off = _aligned(off, size)
-            _need(buf, off, n * size)
-        arr = np.frombuffer(buf, dtype=dtype, count=n, offset=off).copy()
-        return arr, off + n * size
+        off += -(off - 4) % 4
+        (n,) = unpack_len(buf, off)   # struct.error when truncated: DecodeError in Message.decode
+        off += 4
+        if not n:
+            return empty.copy(), off
+        off += -(off - 4) % size
+        end = off + n * size
+        if n > MAX_SEQUENCE_LEN or end > len(buf):
+            raise DecodeError(f"sequence length {n} at offset {off - 4} exceeds the payload")
+        return np.frombuffer(buf, dtype, n, off).copy(), end
+
+    return enc, dec
+
+
+def _string_sequence() -> tuple[Encoder, Decoder]:
+    """string[]: joint names ride on every state and command, so the encoded block of the last few
+    name lists is kept and reused; a block that matches byte for byte decodes to the same names."""
+    enc_cache: dict[tuple[str, ...], bytes] = {}
+    dec_cache: list[tuple[bytes, tuple[str, ...]]] = []
+
+    def block(v: tuple[str, ...]) -> bytes:
+        out = bytearray(CDR_LE_HEADER)     # alignment counts from here, as in the message
+        out += struct.pack("<I", len(v))
+        for item in v:
+            _enc_string(out, item)
+        return bytes(out[4:])
+
+    def enc(buf: bytearray, v: Any) -> None:
+        key = tuple(v)
+        data = enc_cache.get(key)
+        if data is None:
+            if len(enc_cache) >= 16:
+                enc_cache.clear()
+            data = enc_cache[key] = block(key)
+        buf += _ZEROS[-(len(buf) - 4) % 4]   # the block starts 4-aligned, so its padding is its own
+        buf += data
+
+    def dec(buf: memoryview, off: int) -> tuple[Any, int]:
+        off += -(off - 4) % 4
+        for data, names in dec_cache:
+            end = off + len(data)
+            if buf[off:end] == data:
+                return list(names), end
+        start = off
+        n, off = _read_len(buf, off, 4)
+        out = []
+        for _ in range(n):
+            item, off = _dec_string(buf, off)
+            out.append(item)
+        if len(dec_cache) >= 4:
+            dec_cache.pop(0)
+        dec_cache.append((bytes(buf[start:off]), tuple(out)))
+        return out, off
 
     return enc, dec
 
@@ -200,13 +253,31 @@ def _sequence(item_enc: Encoder, item_dec: Decoder, min_size: int) -> tuple[Enco
     return enc, dec
 
 
+def _bool_sequence() -> tuple[Encoder, Decoder]:
+    """bool[] as one struct call (the controller's saturation flags, every state it publishes)."""
+
+    def enc(buf: bytearray, v: Any) -> None:
+        buf += _ZEROS[-(len(buf) - 4) % 4]
+        buf += struct.pack(f"<I{len(v)}?", len(v), *v)
+
+    def dec(buf: memoryview, off: int) -> tuple[Any, int]:
+        n, off = _read_len(buf, off, 1)
+        return list(struct.unpack_from(f"<{n}?", buf, off)), off + n
+
+    return enc, dec
+
+
 def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
     if f.type == "string":
+        if f.is_sequence:
+            return _string_sequence()
         base: tuple[Encoder, Decoder] = (_enc_string, _dec_string)
         min_size = 4
     elif f.type in _PRIMITIVES:
         if f.is_sequence and f.type in _NUMPY_ARRAYS:
             return _numeric_sequence(f.type)
+        if f.is_sequence and f.type == "bool":
+            return _bool_sequence()
         base = _primitive(f.type)
         min_size = struct.calcsize(_PRIMITIVES[f.type])
     else:
@@ -216,7 +287,6 @@ def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
     return _sequence(*base, min_size) if f.is_sequence else base
 
 
-_ZEROS = tuple(b"\x00" * n for n in range(8))
 
 
 def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
@@ -322,7 +392,9 @@ class Message:
             msg, off = cls._dec_body(buf, 4)
         except DecodeError as exc:
             raise DecodeError(f"{cls.__msgtype__}: {exc}") from None
-        except (struct.error, ValueError, TypeError, IndexError) as exc:
+        except struct.error as exc:   # a fixed-size read past the end
+            raise DecodeError(f"{cls.__msgtype__}: truncated ({exc})") from None
+        except (ValueError, TypeError, IndexError) as exc:
             raise DecodeError(f"{cls.__msgtype__}: {exc}") from None
         if len(buf) - off > 3:  # CDR may pad the end to 4 bytes, never more
             raise DecodeError(f"{cls.__msgtype__}: {len(buf) - off} trailing bytes after the message")

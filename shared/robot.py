@@ -48,6 +48,7 @@ class RobotModel:
         if self.model.nv != len(self.joint_names):
             raise ValueError(f"{self.urdf_path}: only 1-DOF joints are supported")
         self.nv = self.model.nv
+        self._lower = np.tril_indices(self.nv, -1)   # strictly lower triangle, filled from the upper
         self.lower = self.model.lowerPositionLimit.copy()     # rad or m
         self.upper = self.model.upperPositionLimit.copy()
         self.velocity_max = self.model.velocityLimit.copy()   # rad/s or m/s
@@ -96,8 +97,9 @@ class RobotModel:
 
     # --- dynamics: tau = M(q) qdd + C(q, qd) qd + g(q) ---
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        M = pin.crba(self.model, self.data, q)
-        return np.triu(M) + np.triu(M, 1).T
+        M = pin.crba(self.model, self.data, q)   # a fresh array holding the upper triangle
+        M[self._lower] = M.T[self._lower]
+        return M
 
     def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """C(q, qd) with Mdot - 2 C skew-symmetric."""

@@ -14,6 +14,7 @@ friction, and the contact model is set up for holding things (see `add_wall`).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -30,9 +31,9 @@ LIMIT_TIMECONST_S = 0.005
 
 def build_spec(urdf_path: str | Path, *, table: bool = True, timestep_s: float = 0.001,
                mimic: bool = True, armature: dict[str, float] | None = None,
-               wall: "WallSpec | None" = None) -> mujoco.MjSpec:
+               wall: "WallSpec | None" = None, payload: "Payload | None" = None) -> mujoco.MjSpec:
     """The scene as an editable spec; `mimic=False` leaves mimic joints free (used by tests);
-    `wall` adds the bricks and the feeder of a wall specification."""
+    `wall` adds the bricks and the feeder of a wall specification; `payload` a mass held by the arm."""
     spec = mujoco.MjSpec.from_file(str(urdf_path))
     spec.compiler.fusestatic = False     # keep fixed links (tool frame) as bodies
     spec.option.timestep = timestep_s
@@ -70,7 +71,32 @@ def build_spec(urdf_path: str | Path, *, table: bool = True, timestep_s: float =
             act.gainprm[0] = 1.0
     if wall is not None:
         add_wall(spec, wall)
+    if payload is not None and payload.mass_kg > 0:
+        add_payload(spec, payload)
     return spec
+
+
+@dataclass(frozen=True)
+class Payload:
+    """A rigid mass fixed to one of the arm's bodies (a brick in the gripper), with no geometry, so it
+    changes the dynamics and nothing else."""
+    body: str                                 # the body (URDF link) it is fixed to
+    mass_kg: float
+    com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # its centre of mass in that body's frame
+    size_m: tuple[float, float, float] = (0.04, 0.02, 0.015)   # a solid box of this size gives its inertia
+
+
+PAYLOAD_BODY = "payload"
+
+
+def add_payload(spec: mujoco.MjSpec, payload: Payload) -> None:
+    parent = spec.body(payload.body)
+    if parent is None:
+        raise ValueError(f"payload body {payload.body!r} is not in the scene")
+    x, y, z = payload.size_m
+    m = payload.mass_kg
+    parent.add_body(name=PAYLOAD_BODY, pos=list(payload.com_m), mass=m, explicitinertial=True,
+                    inertia=[m / 12 * (y * y + z * z), m / 12 * (x * x + z * z), m / 12 * (x * x + y * y)])
 
 
 # --- bricks and the feeder ------------------------------------------------------------------------

@@ -7,7 +7,9 @@ when `stop` is set (SIGINT or SIGTERM) or when its work is done. `--help` lists 
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
+import os
 import signal
 import sys
 import threading
@@ -60,9 +62,32 @@ def install_stop_handlers() -> threading.Event:
     return stop
 
 
+def settle_heap() -> None:
+    """Move every object alive now (modules, models, the shell) out of the garbage collector's
+    sight. A full collection of a service's heap takes about 30 ms, a stall in the middle of a
+    control loop; after this, collections only look at what the loop itself allocates."""
+    gc.collect()
+    gc.freeze()
+
+
+def realtime_scheduling(priority: int, log: logging.Logger) -> bool:
+    """SCHED_FIFO at `priority` for this process and every thread it starts later (Zenoh's among
+    them, hence before the session opens). Without the privilege the service runs on, and says so."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, AttributeError, OSError) as exc:
+        log.warning("real-time scheduling (SCHED_FIFO %d) refused: %s; ticks may be late under load "
+                    "(grant CAP_SYS_NICE or set run.realtime_priority = 0)", priority, exc)
+        return False
+    log.info("real-time scheduling: SCHED_FIFO priority %d", priority)
+    return True
+
+
 def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], run: RunFn,
          argv: Sequence[str] | None = None,
-         extra: Callable[[argparse.ArgumentParser], None] | None = None, *, announce: bool = True) -> int:
+         extra: Callable[[argparse.ArgumentParser], None] | None = None, *, announce: bool = True,
+         on_loop: bool = False) -> int:
+    """`on_loop`: the service is on the control loop's path, scheduled real-time in realtime mode."""
     args = parse_args(name, doc, reads, writes, argv, extra)
     log = setup_logging(name, args.verbose)
     try:
@@ -72,9 +97,12 @@ def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], r
         return EXIT_CONFIG
     cfg.args = args  # type: ignore[attr-defined]  # service-specific flags ride along
     stop = install_stop_handlers()
+    if on_loop and cfg.run.time_mode == "realtime" and cfg.run.realtime_priority:
+        realtime_scheduling(cfg.run.realtime_priority, log)
     try:
         with Bus(cfg.bus, name, announce=announce) as bus:
             log.info("started (prefix %s, time mode %s)", cfg.bus.prefix, cfg.run.time_mode)
+            settle_heap()
             run(cfg, bus, stop)
     except (TimeoutError, InterruptedError) as exc:
         if stop.is_set():

@@ -18,7 +18,7 @@ class Topic:
     publisher: str      # the service that publishes it ("any" where several do)
     rate_hz: float      # nominal rate; 0 = on event
     doc: str
-    realtime: bool = False  # on the control loop's path: sent at once, at real-time priority
+    realtime: bool = False  # on the control loop's path: sent at real-time priority, ahead of bulk data
 
     @property
     def msgtype(self) -> str:

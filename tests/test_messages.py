@@ -337,3 +337,22 @@ def test_field_mismatch_raises_type_error_at_bind_time() -> None:
     # a failed bind leaves the registry untouched
     assert messages.message_type("geometry_msgs/Vector3") is messages.Vector3
     assert messages.message_type("diagnostic_msgs/DiagnosticStatus") is messages.DiagnosticStatus
+
+
+def test_cached_name_blocks_follow_every_change_of_names(mcap_codecs: dict[str, tuple[Any, Any]]) -> None:
+    """string[] encodes and decodes through a cache of recent name blocks: alternating, changing and
+    mutated name lists must still round-trip exactly, and a decoded list is the caller's own."""
+    encode_ref, decode_ref = mcap_codecs["sensor_msgs/JointState"]
+    rng = np.random.default_rng(5)
+    lists = [["yaw", "shoulder"], ["yaw", "shoulder", "elbow"], ["yaw", "shoulderX"], [], ["ü", ""]]
+    lists += [[f"j{rng.integers(1000)}" for _ in range(rng.integers(1, 8))] for _ in range(40)]
+    for k in range(300):
+        names = lists[int(rng.integers(len(lists)))]
+        js = messages.JointState(messages.Header(messages.Time(k, 0), "f" * (k % 5)), list(names), np.arange(len(names), dtype=float))
+        data = js.encode()
+        assert data == encode_ref(plain(js)), f"step {k}: {names}"
+        assert messages.JointState.decode(data).name == names, f"step {k}: {names}"
+        assert list(decode_ref(data).name) == names
+    decoded = messages.JointState.decode(data)
+    decoded.name.append("intruder")
+    assert messages.JointState.decode(data).name == names

@@ -7,13 +7,16 @@ Writes planner/trajectory (one rest-to-rest segment per waypoint), planner/statu
 
 One goal runs at a time; a goal that arrives while another runs is rejected, never mixed in.
 An engaged e-stop aborts the goal (and new goals are rejected while it is latched). When the
-controller or the sim (or servo bridge) leaves the bus the goal pauses: once they are back, within
+controller or the sim (or servo bridge) leaves the bus a motion goal pauses (ACTIVE, "paused at
+segment i: <peer> left the bus; waiting up to N s for it to return"): once they are back, within
 `planner.peer_wait_s`, the interrupted segment is re-planned from where the arm is and the goal
-goes on; otherwise it is aborted with the reason.
+goes on; otherwise it is aborted with the reason. A motion goal holds no state but the arm's
+position, which the planner measures again, so resuming it is safe.
 
 Wall goals (planner/wall_goal: build the wall a specification describes) run on the same worker,
 one goal of either kind at a time; services/planner/wall_shell.py is their shell and
-services/planner/bricklaying.py their core. They write planner/wall_status.
+services/planner/bricklaying.py their core. They write planner/wall_status. A lost peer aborts a
+wall goal at once (wall_shell.py says why it does not pause); the planner then takes new goals.
 """
 
 from __future__ import annotations
@@ -89,7 +92,8 @@ class PlannerShell:
     def wait_for_peers(self, goal: MotionGoal, i: int, n: int) -> bool:
         """Pause the goal until the controller and an arm are back and the arm is heard again."""
         reason = self.peer_lost
-        self.status(goal, MotionStatus.ACTIVE, f"paused at segment {i}: {reason}; waiting for it to return", i, n)
+        self.status(goal, MotionStatus.ACTIVE, f"paused at segment {i}: {reason}; waiting up to "
+                    f"{self.cfg.planner.peer_wait_s:.0f} s for it to return", i, n)
         deadline = time.monotonic() + self.cfg.planner.peer_wait_s
         while not self.peers_back():
             if self.stop.is_set() or self.abort_reason or time.monotonic() > deadline:

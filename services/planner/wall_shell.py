@@ -14,7 +14,12 @@ Writes planner/trajectory (every motion of every brick), planner/wall_status: RE
 Cancel: the running trajectory is replaced by a stop from the measured state (as fast as the
 limits allow, services.planner.bricklaying.brake_trajectory); the arm ends at rest where it stopped
 and the gripper keeps its state, so a brick in hand is not dropped. An e-stop aborts the goal (the
-sim and the controller already hold). A lost controller or sim aborts it: a wall goal does not resume.
+sim and the controller already hold). A lost controller or sim (or servo bridge) aborts it at once,
+ABORTED with the brick, the phase and the peer named ("brick 2 of 9 (descend): controller left the
+bus; ...") and every brick's outcome. Unlike a motion goal it does not pause for the peer's return:
+its plan depends on a world the planner cannot measure (which bricks lie where, whether one is in
+the gripper), and a restarted sim starts from a fresh scene, so resuming mid-brick could place a
+brick on nothing or drop one. Once the peer is back the planner accepts a new wall goal.
 """
 
 from __future__ import annotations
@@ -221,7 +226,9 @@ class WallShell:
                                     f"the arm is at rest", move.brick, n, move.phase,
                                     outcomes(plan, builder.records, planning))
                     else:
-                        self.status(goal, WallStatus.ABORTED, f"brick {move.brick + 1} ({move.phase}): {why}",
+                        if why == getattr(shell, "peer_lost", ""):
+                            why += "; a wall goal does not wait for a lost peer (the scene may have changed)"
+                        self.status(goal, WallStatus.ABORTED, f"brick {move.brick + 1} of {n} ({move.phase}): {why}",
                                     move.brick, n, move.phase, outcomes(plan, builder.records, planning))
                     return
                 if st is None or js is None:

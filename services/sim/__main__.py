@@ -28,6 +28,7 @@ from services.sim.core import CommandError, Simulator
 from shared import service, topics
 from shared.bus import Bus, Latest
 from shared.config import Config
+from shared.scene import Payload
 from shared.wall import load_spec
 from shared.timing import LoopStats
 from shared.messages import (Clock, DiagnosticArray, DiagnosticStatus, EStop, Header, JointCommand, KeyValue,
@@ -45,7 +46,8 @@ def make_sim(cfg: Config) -> Simulator:
     return Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=s.table,
                      servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
                      servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
-                     armature=cfg.robot.armature, wall=wall)
+                     armature=cfg.robot.armature, wall=wall,
+                     payload=Payload(cfg.robot.tool_frame, s.payload_kg, tuple(s.payload_com_m)) if s.payload_kg > 0 else None)
 
 
 class SimShell:
@@ -56,8 +58,13 @@ class SimShell:
         self.pub_clock = bus.publisher(topics.CLOCK)
         self.pub_diag = bus.publisher(topics.DIAGNOSTICS)
         self.commands: Latest[JointCommand] = Latest()
-        # checked on arrival: a malformed command never reaches the slot the physics loop reads
-        bus.subscribe(topics.COMMAND, lambda cmd: (self.sim.check(cmd), self.commands.put(cmd)))
+        # commands that arrived and passed the checks, lockstep or not (diagnostics: commands_received)
+        self.commands_received = 0
+        self.lockstep = cfg.run.time_mode == "lockstep"
+        self._step_lock = threading.Lock()    # lockstep: one step at a time, whichever thread runs it
+        self._last_step_mono = time.monotonic()
+        # checked on arrival: a malformed command never reaches the physics
+        bus.subscribe(topics.COMMAND, self.on_command)
         self.estop: EStop | None = None        # the engaging message while latched
         self.controller_alive = False
         bus.subscribe(topics.ESTOP, self.on_estop)
@@ -74,6 +81,23 @@ class SimShell:
         self.bricks_every = max(1, round(cfg.sim.bricks_period_s / cfg.sim.physics_dt_s))
         self.contacts_every = max(1, round(1.0 / cfg.sim.physics_dt_s))
         self._contacts_sent = (-1, -1)
+
+    def on_command(self, cmd: JointCommand) -> None:
+        self.sim.check(cmd)
+        self.commands_received += 1
+        if not self.lockstep:
+            self.commands.put(cmd)
+            return
+        # Lockstep steps on the bus thread that delivered the answer, as the controller computes on
+        # the one that delivered the state: no hand-over to another thread on the loop's path.
+        with self._step_lock:
+            if cmd.header.stamp.ns != self.sim.time_ns or self.stop.is_set():
+                return   # a repeat of an answer already used, or one for a state not yet sent
+            if not self.apply(cmd):
+                self.sim.hold()
+            self.sim.step()
+            self.publish_state()
+            self._last_step_mono = time.monotonic()
 
     def on_estop(self, msg: EStop) -> None:
         if msg.engaged and self.estop is None:
@@ -125,7 +149,11 @@ class SimShell:
         if now - self._last_diag < 1.0:
             return
         self._last_diag = now
+        # commands_received: every command that reached the sim and passed its checks (the ones that
+        # failed them are in "dropped controller/command: ..."), so a test can tell a command the bus
+        # never delivered (secure mode: a publisher without the right) from one the sim refused
         values = {"sim_time_s": f"{self.sim.time_ns * 1e-9:.3f}", "steps": str(self.sim.step_count),
+                  "commands_received": str(self.commands_received),
                   "commands_rejected": str(self.rejected), "hold_steps": str(self.holds),
                   "commands_too_old": str(self.old_commands),
                   "messages_dropped": str(sum(self.bus.dropped.values())), "time_mode": mode}
@@ -147,30 +175,25 @@ class SimShell:
         self.pub_diag.put(DiagnosticArray(Header(Time.from_ns(self.sim.time_ns)), [DiagnosticStatus(
             level, "sim", state, "mujoco", [KeyValue(k, v) for k, v in values.items()])]))
 
+    def report(self, mode: str) -> None:
+        while not self.stop.wait(0.2):
+            self.diagnostics(mode)
+
     def run_lockstep(self) -> None:
+        """Steps happen in on_command; this thread repeats the state the sim waits on while no answer
+        comes (so late joiners see it) and publishes diagnostics."""
         log.info("lockstep: waiting for the controller's first command")
-        waiting_since = time.monotonic()
-        warned = False
-        while not self.stop.is_set():
-            seen = self.commands.count
+        with self._step_lock:
             self.publish_state()
-            stamp = self.sim.time_ns
-            while not self.stop.is_set():
-                cmd, seen = self.commands.wait_newer(seen, REPUBLISH_S)
-                if cmd is not None and cmd.header.stamp.ns == stamp:
-                    break
-                if time.monotonic() - waiting_since > self.cfg.sim.lockstep_warn_s and not warned:
-                    log.info("no command for t = %.3f s yet; simulated time stands still", stamp * 1e-9)
-                    warned = True
-                seen = self.commands.count
-                self.pub_state.put(self.sim.state())
-                self.diagnostics("lockstep")
-            else:
-                return
-            if not self.apply(cmd):
-                self.sim.hold()
-            self.sim.step()
-            waiting_since, warned = time.monotonic(), False
+        warned_at = -1
+        while not self.stop.wait(REPUBLISH_S):
+            with self._step_lock:
+                waiting_s = time.monotonic() - self._last_step_mono
+                if waiting_s >= REPUBLISH_S:
+                    self.pub_state.put(self.sim.state())
+                    if waiting_s > self.cfg.sim.lockstep_warn_s and warned_at != self.sim.time_ns:
+                        log.info("no command for t = %.3f s yet; simulated time stands still", self.sim.time_ns * 1e-9)
+                        warned_at = self.sim.time_ns
             self.diagnostics("lockstep")
 
     def run_realtime(self) -> None:
@@ -180,7 +203,7 @@ class SimShell:
         next_tick = time.perf_counter()
         applied_count = 0
         last_cmd_mono = -1e9
-        stale = True
+        stale, followed = True, False
         stats = self.loop_stats = LoopStats(dt)
         while not self.stop.is_set():
             cmd, count = self.commands.value, self.commands.count
@@ -205,10 +228,14 @@ class SimShell:
             elif stale:
                 log.info("commands fresh: following the controller")
                 stale = False
+                if not followed:
+                    # tick timing counts from the first command on: start-up (models loading, peers
+                    # discovering each other) is not the loop's steady state
+                    followed = True
+                    stats = self.loop_stats = LoopStats(dt)
             self.sim.step()
             self.publish_state()
             stats.sent(self.sim.time_ns, time.perf_counter())
-            self.diagnostics("realtime")
             next_tick += dt
             delay = next_tick - time.perf_counter()
             if delay > 0:
@@ -219,11 +246,16 @@ class SimShell:
 
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     shell = SimShell(cfg, bus, stop)
+    service.settle_heap()   # the physics model and the shell too
     log.info("ready: %d joints %s, dt %.1f ms", len(shell.sim.joint_names), shell.sim.joint_names, cfg.sim.physics_dt_s * 1e3)
     if cfg.run.time_mode == "lockstep":
         shell.run_lockstep()
     else:
+        # diagnostics from a thread of their own: building and sending them must not delay a tick
+        reporter = threading.Thread(target=shell.report, args=("realtime",), name="sim-diagnostics", daemon=True)
+        reporter.start()
         shell.run_realtime()
+        reporter.join()
     log.info("stopping at t = %.3f s after %d steps", shell.sim.time_ns * 1e-9, shell.sim.step_count)
     if shell.loop_stats is not None:
         shell._last_diag = 0.0
@@ -231,7 +263,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service.main("sim", __doc__ or "", READS, WRITES, run, argv)
+    return service.main("sim", __doc__ or "", READS, WRITES, run, argv, on_loop=True)
 
 
 if __name__ == "__main__":

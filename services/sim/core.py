@@ -16,8 +16,10 @@ import numpy as np
 from services.sim.bricks import BrickWorld
 from shared.messages import Header, JointCommand, JointState, Time
 from shared.robot import urdf_joints
-from shared.scene import build_model
+from shared.scene import Payload, build_model
 from shared.wall import WallSpec
+
+_clip = np._core.umath.clip   # the ufunc under np.clip, without its Python-level argument handling
 
 
 def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.ndarray,
@@ -31,10 +33,13 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
     way (the servo's torque limit). At a joint limit, torque that pushes further is not given, as the
     servo's angle limit refuses it.
     """
+    # the clip ufunc and one cheap test for the rare case at a limit: this runs every physics step
     back_emf = effort_max / velocity_max * v
-    out = np.clip(np.clip(tau + back_emf, -effort_max, effort_max) - back_emf, -effort_max, effort_max)
-    out[(q >= upper) & (out > 0)] = 0.0
-    out[(q <= lower) & (out < 0)] = 0.0
+    out = _clip(tau + back_emf, -effort_max, effort_max)
+    out -= back_emf
+    _clip(out, -effort_max, effort_max, out=out)
+    if (q >= upper).any() or (q <= lower).any():
+        out[((q >= upper) & (out > 0)) | ((q <= lower) & (out < 0))] = 0.0
     return out
 
 
@@ -46,8 +51,11 @@ class Simulator:
     def __init__(self, urdf_path: str | Path, *, physics_dt_s: float = 0.001, table: bool = True,
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002,
                  servo_damping: float = 0.1, initial_position: dict[str, float] | None = None,
-                 armature: dict[str, float] | None = None, wall: WallSpec | None = None):
-        self.model = build_model(urdf_path, table=table, timestep_s=physics_dt_s, armature=armature, wall=wall)
+                 armature: dict[str, float] | None = None, wall: WallSpec | None = None,
+                 payload: Payload | None = None):
+        # `payload`: a mass the arm holds that only the sim knows (shared.scene.Payload)
+        self.model = build_model(urdf_path, table=table, timestep_s=physics_dt_s, armature=armature, wall=wall,
+                                 payload=payload)
         self.data = mujoco.MjData(self.model)
         actuated = [j for j in urdf_joints(Path(urdf_path)) if j.mimic_of is None]
         self.joint_names = [j.name for j in actuated]
@@ -117,8 +125,8 @@ class Simulator:
         for field, arr in arrays.items():
             if len(arr) != n:
                 raise CommandError(f"command {field} has {len(arr)} values for {n} joints")
-            bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
-            if bad:
+            if not np.isfinite(arr).all():
+                bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
                 raise CommandError(f"command {field} is not finite for {bad}")
 
     def apply(self, cmd: JointCommand) -> None:

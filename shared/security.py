@@ -1,0 +1,136 @@
+"""Secure mode of the bus: who is who (certificate identities), who may publish what (the access
+control table), and the Zenoh settings that enforce both. Pure: no sessions, no files opened, no
+clocks; shared/bus.py applies what this module returns, tools/certs.py issues the certificates.
+
+Topology (README: Secure mode). Every service is a Zenoh *client* of the router: clients open no
+listener and make no direct links, so every message crosses the router, and the router is the one
+node that applies the access control. Peers would instead learn each other from the router and
+exchange data directly, past its filters (eclipse-zenoh/zenoh#2137: "traffic between publisher and
+subscriber has to go through the router's ACL filters"; with peers "each peer enforces its own
+ACL"). Links are TLS only (`transport/link/protocols = ["tls"]`) with mutual authentication: the
+router accepts a client only with a certificate signed by the configured CA, and the client checks
+the router's certificate against the CA and the host name it dialled.
+
+Identity = the certificate's common name. The access control matches a client's transport on
+`cert_common_names`; a message is allowed only by an explicit rule (`default_permission = "deny"`):
+
+- every CA-signed certificate may subscribe and watch and query liveliness;
+- every identity of the table may declare liveliness tokens under `<prefix>/alive/`, but never the
+  token of a service it is not (a certificate with another name declares none);
+- it may put only on the keys of PUBLISH[identity] (checked as the put enters the router);
+- the router forwards (egress) every put, token and reply under the prefix to whoever subscribed.
+
+Anything outside `<prefix>/**` is refused for everyone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from shared import topics as t
+from shared.topics import Topic
+
+# The services that run under their own certificate. Any other session (the goal, estop, view,
+# demo, wall and play tools, tests) runs as TOOLS unless told otherwise.
+SERVICES: tuple[str, ...] = ("router", "sim", "controller", "planner", "recorder", "servo_bridge")
+TOOLS = "tools"
+# signed by the CA, so it may connect and listen, but it has no publish permission at all: what
+# any other holder of a CA-signed certificate without a role in this table gets
+STRANGER = "stranger"
+IDENTITIES: tuple[str, ...] = SERVICES + (TOOLS, STRANGER)
+
+# Who may put on which topic. The sim and the servo bridge speak the same topics (the controller
+# cannot tell them apart); the operator's tools send goals, cancels and the e-stop, and nothing on
+# the control path (commands, joint states, trajectories), so a laptop with the tools certificate
+# cannot move the arm except through the planner's checks.
+PUBLISH: dict[str, tuple[Topic, ...]] = {
+    "router": (),
+    "sim": (t.JOINT_STATES, t.CLOCK, t.BRICKS, t.ARM_CONTACTS, t.DIAGNOSTICS),
+    "servo_bridge": (t.JOINT_STATES, t.DIAGNOSTICS),
+    "controller": (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
+    "planner": (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS, t.DIAGNOSTICS),
+    "recorder": (t.DIAGNOSTICS,),
+    TOOLS: (t.GOAL, t.WALL_GOAL, t.WALL_CANCEL, t.ESTOP),
+    STRANGER: (),
+}
+
+# ACL message kinds (zenoh 1.x access_control "messages")
+_READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+_FORWARD = ["put", "delete", "reply", "liveliness_token"]
+
+
+def identity_for(service: str) -> str:
+    """The certificate a session named `service` presents: its own for a service, else the tools'."""
+    return service if service in SERVICES else TOOLS
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """The PEM files one identity needs: the CA to check the other side, its certificate and key."""
+    ca: Path
+    cert: Path
+    key: Path
+
+
+def cert_paths(directory: Path, identity: str) -> tuple[Path, Path]:
+    """Where tools/certs.py writes an identity's certificate and private key."""
+    return directory / f"{identity}.pem", directory / f"{identity}.key"
+
+
+def acl(prefix: str, publish: dict[str, tuple[Topic, ...]] | None = None) -> dict[str, Any]:
+    """The router's `access_control` section for a bus prefix (see the module docstring)."""
+    publish = PUBLISH if publish is None else publish
+    everything = f"{prefix}/**"
+    rules: list[dict[str, Any]] = [
+        {"id": "read", "permission": "allow", "flows": ["ingress", "egress"], "messages": _READ,
+         "key_exprs": [everything]},
+        {"id": "forward", "permission": "allow", "flows": ["egress"], "messages": _FORWARD,
+         "key_exprs": [everything]},
+        # granted per identity below, so a CA-signed certificate with a name outside the table can
+        # declare no token at all (there is no "every name but these" subject to deny it with)
+        {"id": "tokens", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"{prefix}/alive/*"]},
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "any-ca-signed"}]   # no property: every (mTLS) transport
+    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "forward"], "subjects": ["any-ca-signed"]}]
+    for identity, allowed in publish.items():
+        subjects.append({"id": f"cn-{identity}", "cert_common_names": [identity]})
+        own: list[str] = ["tokens"]
+        if allowed:
+            rules.append({"id": f"put-{identity}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["put"], "key_exprs": [f"{prefix}/{topic.key}" for topic in allowed]})
+            own.append(f"put-{identity}")
+        # explicit deny beats explicit allow: no identity may pose as a service it is not (the sim
+        # holds when the controller's token goes; a forged token would hide that)
+        others = [f"{prefix}/alive/{s}" for s in SERVICES if s != identity]
+        rules.append({"id": f"no-forged-tokens-{identity}", "permission": "deny", "flows": ["ingress"],
+                      "messages": ["liveliness_token"], "key_exprs": others})
+        own.append(f"no-forged-tokens-{identity}")
+        policies.append({"id": f"role-{identity}", "rules": own, "subjects": [f"cn-{identity}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def zenoh_settings(files: TlsFiles, *, router: bool, prefix: str, access_control: bool,
+                   connect_timeout_ms: int) -> dict[str, Any]:
+    """Config paths -> values that turn a session into a secure one (applied after the plain ones)."""
+    tls: dict[str, Any] = {"root_ca_certificate": str(files.ca), "enable_mtls": True,
+                           "verify_name_on_connect": True}
+    if router:
+        tls |= {"listen_certificate": str(files.cert), "listen_private_key": str(files.key)}
+    else:
+        tls |= {"connect_certificate": str(files.cert), "connect_private_key": str(files.key)}
+    out: dict[str, Any] = {"transport/link/protocols": ["tls"]}
+    out |= {f"transport/link/tls/{k}": v for k, v in tls.items()}
+    if router:
+        if access_control:
+            out["access_control"] = acl(prefix)
+    else:
+        # a client does not retry by default: it fails at once when the router is not up yet;
+        # services start in any order, so it keeps trying as long as a peer would be waited for
+        out["connect/timeout_ms"] = connect_timeout_ms
+        # and soon after it is up (the default first retry is after 1 s, then 2 s, 4 s)
+        out["connect/retry"] = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+    return out

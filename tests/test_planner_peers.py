@@ -1,0 +1,170 @@
+"""What the planner does when a peer it needs leaves the bus, for both kinds of goal, on a fake bus
+(the planner shell takes its bus through its constructor): a motion goal pauses, says which peer it
+waits for and for how long, and resumes from the measured position when the peer is back; a wall
+goal is aborted at once with the brick, the phase and the peer named, and the planner takes the
+next goal."""
+
+from __future__ import annotations
+
+import threading
+import tomllib
+from collections import defaultdict
+from typing import Any, Callable
+
+import numpy as np
+import pytest
+import tomli_w
+
+from services.planner.__main__ import PlannerShell
+from shared import config as config_mod
+from shared import topics
+from shared.bus import Bus, Latest
+from shared.messages import (BrickOutcome, Header, JointState, JointTrajectory, JointTrajectoryPoint, MotionGoal,
+                             MotionStatus, Time, TrajectoryStatus, WallGoal, WallStatus)
+from shared.wall import load_spec
+from tests.conftest import wait_until
+
+WAIT_S = 30.0
+
+
+class FakePublisher:
+    def __init__(self, bus: "FakeBus", topic: topics.Topic):
+        self.bus, self.topic = bus, topic
+
+    def put(self, msg: Any) -> None:
+        with self.bus.lock:
+            self.bus.sent[self.topic.key].append(msg)
+
+
+class FakeBus:
+    """What the planner shell uses of shared.bus.Bus, in memory: what it publishes is kept per topic;
+    `deliver` plays a message to its subscribers and `peer` a liveliness change."""
+
+    wait_for = Bus.wait_for   # the real bounded wait, on this bus's slots
+
+    def __init__(self, cfg: config_mod.Config):
+        self.cfg = cfg.bus
+        self.service = "planner"
+        self.lock = threading.Lock()
+        self.sent: dict[str, list[Any]] = defaultdict(list)
+        self.subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
+        self.watchers: list[Callable[[str, bool], None]] = []
+
+    def publisher(self, topic: topics.Topic) -> FakePublisher:
+        return FakePublisher(self, topic)
+
+    def subscribe(self, topic: topics.Topic, callback: Callable[[Any], None]) -> None:
+        self.subs[topic.key].append(callback)
+
+    def latest(self, topic: topics.Topic) -> Latest[Any]:
+        slot: Latest[Any] = Latest()
+        self.subscribe(topic, slot.put)
+        return slot
+
+    def watch_services(self, on_change: Callable[[str, bool], None]) -> None:
+        self.watchers.append(on_change)
+
+    def deliver(self, topic: topics.Topic, msg: Any) -> None:
+        for cb in self.subs[topic.key]:
+            cb(msg)
+
+    def peer(self, name: str, alive: bool) -> None:
+        for w in self.watchers:
+            w(name, alive)
+
+    def published(self, topic: topics.Topic) -> list[Any]:
+        with self.lock:
+            return list(self.sent[topic.key])
+
+
+@pytest.fixture
+def planner():
+    cfg = config_mod.load()
+    cfg.planner.peer_wait_s = 20.0
+    bus, stop = FakeBus(cfg), threading.Event()
+    shell = PlannerShell(cfg, bus, stop)   # type: ignore[arg-type]
+    names = shell.model.joint_names
+    bus.state = lambda q, t_ns: bus.deliver(topics.JOINT_STATES, JointState(  # type: ignore[attr-defined]
+        Header(Time.from_ns(t_ns)), list(names), np.asarray(q, float), np.zeros(len(names)), np.zeros(len(names))))
+    q0 = np.array([cfg.robot.initial_position.get(n, 0.0) for n in names])
+    bus.state(q0, 1_000_000)
+    for peer in ("controller", "sim"):
+        bus.peer(peer, True)
+    worker = threading.Thread(target=shell.run, daemon=True)
+    worker.start()
+    try:
+        yield shell, bus, q0
+    finally:
+        stop.set()
+        worker.join(10)
+
+
+def statuses(bus: FakeBus, topic: topics.Topic, goal_id: str) -> list[Any]:
+    return [s for s in bus.published(topic) if s.goal_id == goal_id]
+
+
+def answer(bus: FakeBus, traj: JointTrajectory, state: int, message: str) -> None:
+    bus.deliver(topics.CONTROLLER_STATUS, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp, state, 0.0, message))
+
+
+def test_a_motion_goal_pauses_for_a_lost_controller_and_resumes_where_the_arm_is(planner):
+    shell, bus, q0 = planner
+    bus.deliver(topics.GOAL, MotionGoal(goal_id="m1", joint_names=["shoulder_yaw"],
+                                        waypoints=[JointTrajectoryPoint(np.array([0.6]))]))
+    first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
+    bus.peer("controller", False)
+    paused = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if "paused" in s.message],
+                        WAIT_S, "the pause to be published")[0]
+    assert paused.state == MotionStatus.ACTIVE, paused
+    assert paused.message == "paused at segment 0: controller left the bus; waiting up to 20 s for it to return", paused.message
+    assert len(bus.published(topics.TRAJECTORY)) == 1, "nothing is sent while the controller is away"
+    # back, with the arm measured part of the way there: the segment is planned again from there
+    q_mid = q0.copy()
+    q_mid[0] = 0.25
+    bus.peer("controller", True)
+    stamps = iter(range(2_000_000, 10**12, 1_000_000))
+
+    def sim_runs_on() -> list[JointTrajectory]:
+        bus.state(q_mid, next(stamps))   # the planner resumes on a state newer than the peer's return
+        return bus.published(topics.TRAJECTORY)[1:]
+
+    trajs = wait_until(sim_runs_on, WAIT_S, "the re-planned segment")
+    again = trajs[-1]
+    assert again.header.stamp.ns > first.header.stamp.ns
+    np.testing.assert_allclose(again.points[0].positions, q_mid, atol=1e-9)
+    np.testing.assert_allclose(again.points[-1].positions[0], 0.6, atol=1e-9)
+    answer(bus, again, TrajectoryStatus.SUCCEEDED, "reached the last point")
+    done = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if s.state == MotionStatus.SUCCEEDED],
+                      WAIT_S, "the goal to succeed")[0]
+    assert done.message == "1 segment(s) done", done.message
+    assert not [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if s.state == MotionStatus.ABORTED]
+
+
+def one_brick_wall() -> str:
+    data = tomllib.loads(load_spec().source)
+    data["wall"].update(courses=1, bricks_per_course=1)
+    return tomli_w.dumps(data)
+
+
+@pytest.mark.timeout(120)
+def test_a_wall_goal_is_aborted_at_once_with_the_peer_named_and_the_next_goal_is_taken(planner):
+    shell, bus, _ = planner
+    bus.deliver(topics.WALL_GOAL, WallGoal(goal_id="w1", spec_toml=one_brick_wall()))
+    wait_until(lambda: bus.published(topics.TRAJECTORY), 60, "the wall's first move")
+    bus.peer("sim", False)
+    result = wait_until(lambda: [s for s in statuses(bus, topics.WALL_STATUS, "w1") if s.state != WallStatus.ACTIVE
+                                 and s.state != WallStatus.ACCEPTED], WAIT_S, "the wall goal's result")[0]
+    assert result.state == WallStatus.ABORTED, result
+    assert result.message.startswith("brick 1 of 1 (approach): sim left the bus; a wall goal does not wait for a lost "
+                                     "peer"), result.message
+    assert (result.brick, result.brick_count, result.phase) == (0, 1, "approach")
+    assert [b.outcome for b in result.bricks] == [BrickOutcome.PENDING]
+    assert not [s for s in statuses(bus, topics.WALL_STATUS, "w1") if "paused" in s.message]
+    # the peer is back: the planner is free and takes a goal without a restart
+    bus.peer("sim", True)
+    wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free")
+    n = len(bus.published(topics.TRAJECTORY))
+    bus.deliver(topics.GOAL, MotionGoal(goal_id="m2", named_sequence="demo"))
+    wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.ACTIVE],
+               WAIT_S, "the next goal to run")
+    wait_until(lambda: len(bus.published(topics.TRAJECTORY)) > n, WAIT_S, "its first trajectory")

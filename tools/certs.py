@@ -1,0 +1,127 @@
+"""mason certs: a test certificate authority and one certificate per identity, for the secure mode.
+
+Writes into a directory (default certs/, git-ignored):
+
+  ca.pem, ca.key                 the CA (keep ca.key on the machine that issues certificates)
+  <identity>.pem, <identity>.key one per identity of shared/security.py: router, sim, controller,
+                                 planner, recorder, servo_bridge, tools (the CLI tools) and stranger
+                                 (signed by the CA, with no publish permission: for tests)
+
+with the `openssl` command line tool (Python's ssl module cannot issue certificates). What rustls,
+Zenoh's TLS library, insists on (webpki): the CA certificate carries basicConstraints CA:TRUE and
+keyUsage keyCertSign; a leaf must not be a CA (CaUsedAsEndEntity otherwise) and is checked against
+its subjectAltName, never its common name, so the router's certificate names every host the
+services dial (`--router-host`; localhost and 127.0.0.1 by default). Zenoh itself reads the
+identity from the common name (the access control's `cert_common_names`; a certificate without one
+makes zenoh-link-tls panic, eclipse-zenoh/zenoh#2400), so every leaf has CN=<identity>. Keys are
+EC P-256 in PKCS#8, which rustls reads; every leaf may serve and be a client (extendedKeyUsage
+serverAuth, clientAuth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from shared.config import ROOT
+from shared.security import IDENTITIES
+
+DEFAULT_DIR = ROOT / "certs"
+DEFAULT_ROUTER_HOSTS = ("localhost", "127.0.0.1")
+CA_NAME = "mason test CA"
+
+
+def san(names: list[str]) -> str:
+    """subjectAltName value: IP entries for addresses, DNS entries for the rest."""
+    out = []
+    for n in names:
+        try:
+            ipaddress.ip_address(n)
+            out.append(f"IP:{n}")
+        except ValueError:
+            out.append(f"DNS:{n}")
+    return ",".join(out)
+
+
+def leaf_extensions(identity: str, router_hosts: list[str]) -> str:
+    """The openssl extension section of an identity's certificate."""
+    names = [identity] + (list(router_hosts) if identity == "router" else [])
+    return ("[leaf]\n"
+            "basicConstraints = critical, CA:FALSE\n"
+            "keyUsage = critical, digitalSignature\n"
+            "extendedKeyUsage = serverAuth, clientAuth\n"
+            f"subjectAltName = {san(names)}\n"
+            "subjectKeyIdentifier = hash\n"
+            "authorityKeyIdentifier = keyid, issuer\n")
+
+
+def _openssl(*args: str) -> None:
+    out = subprocess.run(["openssl", *args], capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"openssl {' '.join(args[:2])} failed ({out.returncode}): {out.stderr.strip()}")
+
+
+def _key(path: Path) -> None:
+    _openssl("genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", str(path))
+    path.chmod(0o600)
+
+
+def generate(directory: Path, identities: tuple[str, ...] = IDENTITIES,
+             router_hosts: tuple[str, ...] | list[str] = DEFAULT_ROUTER_HOSTS, days: int = 365,
+             force: bool = False) -> list[Path]:
+    """Issue a CA (unless the directory has one, or `force`) and a certificate and key per identity.
+    Returns the files written."""
+    if shutil.which("openssl") is None:
+        raise RuntimeError("the openssl command is not installed (apt-get install openssl)")
+    directory.mkdir(parents=True, exist_ok=True)
+    ca_pem, ca_key = directory / "ca.pem", directory / "ca.key"
+    written: list[Path] = []
+    if force or not (ca_pem.is_file() and ca_key.is_file()):
+        _key(ca_key)
+        _openssl("req", "-x509", "-new", "-key", str(ca_key), "-sha256", "-days", str(days), "-subj", f"/CN={CA_NAME}",
+                 "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign",
+                 "-addext", "subjectKeyIdentifier=hash", "-out", str(ca_pem))
+        written += [ca_pem, ca_key]
+    with tempfile.TemporaryDirectory() as tmp:
+        for identity in identities:
+            pem, key = directory / f"{identity}.pem", directory / f"{identity}.key"
+            csr, ext = Path(tmp) / f"{identity}.csr", Path(tmp) / f"{identity}.cnf"
+            ext.write_text(leaf_extensions(identity, list(router_hosts)))
+            _key(key)
+            _openssl("req", "-new", "-key", str(key), "-subj", f"/CN={identity}", "-out", str(csr))
+            _openssl("x509", "-req", "-in", str(csr), "-CA", str(ca_pem), "-CAkey", str(ca_key), "-sha256",
+                     "-days", str(days), "-set_serial", str(secrets.randbits(63)), "-extfile", str(ext),
+                     "-extensions", "leaf", "-out", str(pem))
+            written += [pem, key]
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mason certs", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dir", default=str(DEFAULT_DIR), help="output directory (default: %(default)s)")
+    p.add_argument("--router-host", action="append", default=None, metavar="NAME",
+                   help="a host name or address the services reach the router by (repeatable; default: "
+                        + ", ".join(DEFAULT_ROUTER_HOSTS) + ")")
+    p.add_argument("--identity", action="append", default=None, choices=IDENTITIES,
+                   help="issue only these identities (repeatable; default: all)")
+    p.add_argument("--days", type=int, default=365, help="validity (default: %(default)s)")
+    p.add_argument("--new-ca", action="store_true", help="replace the CA too (every certificate must then be re-issued)")
+    args = p.parse_args(argv)
+    try:
+        files = generate(Path(args.dir), tuple(args.identity or IDENTITIES), args.router_host or DEFAULT_ROUTER_HOSTS,
+                         args.days, args.new_ca)
+    except RuntimeError as exc:
+        print(f"mason certs: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {len(files)} files to {args.dir}: " + ", ".join(f.name for f in files))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
