@@ -1,4 +1,4 @@
-"""controller: computed-torque (or PD) control of the arm, following the planner's trajectories.
+"""controller: computed-torque, PD, adaptive or a user's control of the arm, following the planner's trajectories.
 
 Reads  sim/joint_states (from the sim or the servo bridge), planner/trajectory, estop.
 Writes controller/command (one per joint state), controller/state (every `controller.state_every`
@@ -36,7 +36,8 @@ def make_controller(cfg: Config) -> JointController:
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
     return JointController(model, c.law, c.gains, c.kp, c.kd, state_every=c.state_every,
                            settle_tolerance_rad=c.settle_tolerance_rad, settle_timeout_s=c.settle_timeout_s,
-                           pause_when_idle=cfg.run.time_mode == "lockstep", resume_gap_s=c.resume_gap_s)
+                           pause_when_idle=cfg.run.time_mode == "lockstep", resume_gap_s=c.resume_gap_s,
+                           config=c, output=c.output)
 
 
 class ControllerShell:
@@ -145,6 +146,7 @@ class ControllerShell:
                       "state_gaps": str(self.ctl.gaps),
                       "messages_dropped": str(sum(self.bus.dropped.values()))}
             values |= {f"dropped {k}": str(v) for k, v in self.bus.dropped.items()}
+            values |= self.ctl.law_diagnostics()   # e.g. the adaptive law's payload estimate
             stamp = self.latest.header.stamp if self.latest else None
         self.pub_diag.put(DiagnosticArray(Header(stamp) if stamp else Header(), [DiagnosticStatus(
             DiagnosticStatus.OK, "controller", "idle" if self.ctl.idle else "following a trajectory", "",
@@ -153,6 +155,7 @@ class ControllerShell:
 
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     shell = ControllerShell(cfg, bus)
+    service.settle_heap()   # the model and the shell too
     log.info("ready: law %s, gains %s, joints %s", cfg.controller.law, cfg.controller.gains, shell.ctl.model.joint_names)
     while not stop.wait(1.0):
         shell.diagnostics()
@@ -162,7 +165,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service.main("controller", __doc__ or "", READS, WRITES, run, argv)
+    return service.main("controller", __doc__ or "", READS, WRITES, run, argv, on_loop=True)
 
 
 if __name__ == "__main__":

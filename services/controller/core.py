@@ -1,35 +1,33 @@
-"""Joint-space control: trajectory sampling, the control laws, and the follow-a-trajectory state machine.
+"""Joint-space control: trajectory sampling and the follow-a-trajectory state machine.
 
 Pure core: state and trajectory messages in, command and status messages out; no bus, no clock.
-Control laws (tau in N m, gains as in shared.gains):
-  ctc         tau = M(q) (qdd_d + Kd e' + Kp e) + C(q, q') q' + g(q)     (thesis eq. 3.20)
-  pd          tau = M0 (Kp e + Kd e')     with M0 = diag M(q_home), so the gains mean the same
-  pd_gravity  tau = M0 (Kp e + Kd e') + g(q)
-Torques saturate at the joints' effort limits; saturation is reported per joint.
+The control law (ctc, pd, pd_gravity, adaptive or a user's class) comes from
+services/controller/laws.py by name. Torques saturate at the joints' effort limits; saturation is
+reported per joint.
 """
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
+from services.controller.laws import LAWS, ControlLawLike, Sample, make_law
+from shared.config import ControllerConfig
 from shared.gains import gains as gain_preset
 from shared.messages import (ControllerState, Header, JointCommand, JointState, JointTrajectory,
                              JointTrajectoryPoint, Time, TrajectoryStatus)
 from shared.robot import RobotModel
 
 
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False   # the unused fields of every effort command share it
+
+
 class TrajectoryError(ValueError):
     """A trajectory the controller refuses; it keeps holding its last safe setpoint."""
-
-
-@dataclass
-class Sample:
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
 
 
 class TrajectorySampler:
@@ -38,6 +36,13 @@ class TrajectorySampler:
     def __init__(self, t_s: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
         self.t_s, self.q, self.qd, self.qdd = t_s, q, qd, qdd
         self.duration_s = float(t_s[-1])
+        # Sampled at every control step: the knot times as a list (bisect on it costs a fraction of
+        # np.searchsorted's call) and each segment's six Hermite data rows, scaled to s in [0, 1], as
+        # one (segments, 6, joints) array, so a sample is one small matrix product.
+        self._t = [float(x) for x in t_s]
+        h = np.diff(t_s)[:, None]
+        self._h = h[:, 0].tolist()
+        self._coef = np.stack([q[:-1], qd[:-1] * h, qdd[:-1] * h * h, q[1:], qd[1:] * h, qdd[1:] * h * h], axis=1)
 
     def sample(self, t: float) -> Sample:
         # before the first point and after the last: hold it at rest; at a knot: its values exactly
@@ -48,12 +53,9 @@ class TrajectorySampler:
         if t == self.t_s[0] or t == self.duration_s:
             k = 0 if t == self.t_s[0] else -1
             return Sample(self.q[k].copy(), self.qd[k].copy(), self.qdd[k].copy())
-        i = int(np.searchsorted(self.t_s, t, side="right")) - 1
-        h = self.t_s[i + 1] - self.t_s[i]
-        s = (t - self.t_s[i]) / h
-        p0, p1 = self.q[i], self.q[i + 1]
-        v0, v1 = self.qd[i] * h, self.qd[i + 1] * h
-        a0, a1 = self.qdd[i] * h * h, self.qdd[i + 1] * h * h
+        i = bisect_right(self._t, t) - 1
+        h = self._h[i]
+        s = (t - self._t[i]) / h
         # quintic Hermite basis on s in [0, 1]: position, and its first two derivatives
         s2, s3, s4, s5 = s * s, s ** 3, s ** 4, s ** 5
         h00 = 1 - 10 * s3 + 15 * s4 - 6 * s5
@@ -74,9 +76,11 @@ class TrajectorySampler:
         e01 = -e00
         e11 = -24 * s + 84 * s2 - 60 * s3
         e21 = 0.5 * (6 * s - 24 * s2 + 20 * s3)
-        q = h00 * p0 + h10 * v0 + h20 * a0 + h01 * p1 + h11 * v1 + h21 * a1
-        qd = (d00 * p0 + d10 * v0 + d20 * a0 + d01 * p1 + d11 * v1 + d21 * a1) / h
-        qdd = (e00 * p0 + e10 * v0 + e20 * a0 + e01 * p1 + e11 * v1 + e21 * a1) / (h * h)
+        hh = h * h
+        basis = np.array([[h00, h10, h20, h01, h11, h21],
+                          [d00 / h, d10 / h, d20 / h, d01 / h, d11 / h, d21 / h],
+                          [e00 / hh, e10 / hh, e20 / hh, e01 / hh, e11 / hh, e21 / hh]])
+        q, qd, qdd = basis @ self._coef[i]
         return Sample(q, qd, qdd)
 
 
@@ -130,16 +134,25 @@ class ControlOutput:
 class JointController:
     """Follows the last accepted trajectory with one control law; holds the last setpoint otherwise."""
 
-    LAWS = ("ctc", "pd", "pd_gravity")
+    LAWS = tuple(LAWS)   # the built-in names; a "module:Class" spec names a user's law
 
     def __init__(self, model: RobotModel, law: str = "ctc", gains: str = "kp2",
                  kp: list[float] | None = None, kd: list[float] | None = None, *,
                  state_every: int = 10, settle_tolerance_rad: float = 0.02, settle_timeout_s: float = 1.0,
-                 pause_when_idle: bool = False, resume_gap_s: float = 0.05):
-        if law not in self.LAWS:
-            raise ValueError(f"unknown control law {law!r}; known: {self.LAWS}")
+                 pause_when_idle: bool = False, resume_gap_s: float = 0.05, config: ControllerConfig | None = None,
+                 output: str = "effort"):
+        """`law` is a name `make_law` resolves (ConfigError when it cannot); `config` carries the law's own
+        settings (the adaptive gains, a user law's params)."""
         self.model, self.law = model, law
+        if output not in ("effort", "position"):
+            raise ValueError(f"controller output must be 'effort' or 'position', not {output!r}")
+        # effort: the law's torques (MODE_EFFORT); position: the reference itself (MODE_POSITION), for
+        # servos that close their own position loop (the AX-12A) and cannot take a torque
+        self.output = output
         self.kp, self.kd = gain_preset(gains, model.nv, kp, kd)
+        self.control_law: ControlLawLike = make_law(law, model, self.kp, self.kd, config)
+        self._law_reset = getattr(self.control_law, "reset", None)
+        self._law_diagnostics = getattr(self.control_law, "diagnostics", None)
         self.state_every = state_every
         self.settle_tol, self.settle_timeout_s = settle_tolerance_rad, settle_timeout_s
         self.pause_when_idle = pause_when_idle   # lockstep: no command while idle, so time stands still
@@ -149,7 +162,6 @@ class JointController:
         self._traj_stamp = Time()
         self._t0_ns = 0
         self._pending: tuple[JointTrajectory, TrajectorySampler] | None = None
-        self._m0 = np.diag(model.mass_matrix(np.clip(np.zeros(model.nv), model.lower, model.upper)))
         self.saturated_steps = 0
         self._names: list[str] = []
         self._seen_stamps: deque[int] = deque(maxlen=64)
@@ -159,7 +171,12 @@ class JointController:
         self._last_t_ns: int | None = None
         self._dt_ns = 1 << 62                   # smallest state period seen
         self.locked = ""              # why trajectories are refused (e-stop), empty when they are not
-        self._order: list[int] = []
+        self._order: np.ndarray | None = None   # state index of each model joint; None: the same order
+        # Built once rather than every step: the name list every command and state carries (shared by
+        # them: read it, do not mutate it), the effort bounds, and the reference while holding.
+        self._joint_names = list(model.joint_names)
+        self._effort_lo, self._effort_hi = -model.effort_max, model.effort_max.copy()
+        self._hold_ref: Sample | None = None
 
     @property
     def idle(self) -> bool:
@@ -168,6 +185,8 @@ class JointController:
     def abort(self, reason: str) -> TrajectoryStatus | None:
         """Drop the running or pending trajectory and hold where the arm is at the next state.
         Returns the ABORTED status to publish, or None when nothing was running."""
+        if self._law_reset is not None:
+            self._law_reset()
         if self._traj is not None:
             stamp = self._traj_stamp
         elif self._pending is not None:
@@ -198,15 +217,15 @@ class JointController:
         self._seen_stamps.append(traj.header.stamp.ns)
         return None
 
-    def law_torque(self, q: np.ndarray, v: np.ndarray, ref: "Sample") -> np.ndarray:
-        e, ed = ref.q - q, ref.qd - v
-        if self.law == "ctc":
-            a = ref.qdd + self.kd * ed + self.kp * e
-            return self.model.mass_matrix(q) @ a + self.model.nonlinear_effects(q, v)
-        tau = self._m0 * (self.kp * e + self.kd * ed)
-        if self.law == "pd_gravity":
-            tau += self.model.gravity(q)
-        return tau
+    def law_torque(self, q: np.ndarray, v: np.ndarray, ref: Sample) -> np.ndarray:
+        """The law's unsaturated torque for state (q, v) and reference `ref`."""
+        return self.control_law.torque(q, v, ref)
+
+    def law_diagnostics(self) -> dict[str, str]:
+        """The law's own diagnostics (the adaptive law's payload estimate), as strings."""
+        if self._law_diagnostics is None:
+            return {}
+        return {str(k): str(v) for k, v in self._law_diagnostics().items()}
 
     def check_state(self, js: JointState) -> None:
         """Raise TrajectoryError unless `js` has every model joint, equal lengths and finite values."""
@@ -227,9 +246,12 @@ class JointController:
             if missing:
                 raise TrajectoryError(f"joint state lacks joint(s) {missing}")
             self._names = list(js.name)
-            self._order = [js.name.index(n) for n in self.model.joint_names]
-        order = self._order
-        q, v = js.position[order], js.velocity[order]
+            order = [js.name.index(n) for n in self.model.joint_names]
+            self._order = None if order == list(range(len(order))) else np.array(order)
+        if self._order is None:
+            q, v = js.position, js.velocity   # read only, never stored: the state's own arrays will do
+        else:
+            q, v = js.position[self._order], js.velocity[self._order]
         t_ns = js.header.stamp.ns
         status = None
         if (self._traj is not None and self._last_t_ns is not None and self._dt_ns < self.gap_ns
@@ -253,8 +275,8 @@ class JointController:
         if self._traj is not None:
             t = (t_ns - self._t0_ns) * 1e-9
             ref = self._traj.sample(t)
-            err = float(np.max(np.abs(ref.q - q)))
             if t >= self._traj.duration_s:
+                err = float(np.max(np.abs(ref.q - q)))
                 self.setpoint = ref.q
                 settled = err < self.settle_tol
                 if settled or t >= self._traj.duration_s + self.settle_timeout_s:
@@ -264,22 +286,29 @@ class JointController:
                     status = TrajectoryStatus(Header(Time.from_ns(t_ns)), self._traj_stamp, state, err, msg)
                     self._traj = None
         else:
-            ref = Sample(self.setpoint, np.zeros(self.model.nv), np.zeros(self.model.nv))
+            if self._hold_ref is None or self._hold_ref.q is not self.setpoint:
+                self._hold_ref = Sample(self.setpoint, np.zeros(self.model.nv), np.zeros(self.model.nv))
+            ref = self._hold_ref
         if self._traj is None and self.pause_when_idle and status is None:
             return None
-        tau_raw = self.law_torque(q, v, ref)
-        tau = np.clip(tau_raw, -self.model.effort_max, self.model.effort_max)
-        saturated = np.abs(tau_raw) > self.model.effort_max
-        self.saturated_steps += bool(saturated.any())
-        header = Header(Time.from_ns(t_ns))
-        cmd = JointCommand(header, JointCommand.MODE_EFFORT, list(self.model.joint_names),
-                           np.zeros(0), np.zeros(0), tau)
+        ref.stamp_ns = t_ns
+        tau_raw = self.control_law.torque(q, v, ref)
+        # minimum/maximum: np.clip's argument handling costs more than the clipping of six numbers
+        tau = np.minimum(np.maximum(tau_raw, self._effort_lo), self._effort_hi)
+        saturated = (np.abs(tau_raw) > self._effort_hi).tolist()
+        if True in saturated:
+            self.saturated_steps += 1
+        header = Header(js.header.stamp)
+        if self.output == "position":   # the reference position and velocity (the servo's moving speed)
+            cmd = JointCommand(header, JointCommand.MODE_POSITION, self._joint_names, ref.q, ref.qd, _EMPTY)
+        else:
+            cmd = JointCommand(header, JointCommand.MODE_EFFORT, self._joint_names, _EMPTY, _EMPTY, tau)
         cs = None
         if self.steps % self.state_every == 0 or status is not None:
-            cs = ControllerState(header, self.law, list(self.model.joint_names),
+            cs = ControllerState(header, self.law, self._joint_names,
                                  JointTrajectoryPoint(ref.q, ref.qd, ref.qdd),
                                  JointTrajectoryPoint(q.copy(), v.copy()),
                                  JointTrajectoryPoint(ref.q - q, ref.qd - v),
-                                 tau, saturated.tolist())
+                                 tau, saturated)
         self.steps += 1
         return ControlOutput(cmd, cs, status)
