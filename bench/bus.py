@@ -1,7 +1,9 @@
 """Bus baseline: bare zenoh-python ping-pong between two processes, the physical limit of the loop.
 
 The payload has the size of an encoded JointState of the Reactor; the waiting side blocks on a
-threading.Event, as the services do. No encoding, no physics, no control law.
+threading.Event, as the services do. No encoding, no physics, no control law. It runs with both
+kinds of put, express (written on the caller's thread) and queued (the services' choice,
+shared/bus.py), and the faster is the baseline: the loop is held against the best the bus does.
 """
 
 from __future__ import annotations
@@ -33,25 +35,25 @@ def _config(listen: str | None, connect: str | None) -> zenoh.Config:
     return c
 
 
-def pong(endpoint: str) -> None:
+def pong(endpoint: str, express: bool) -> None:
     with zenoh.open(_config(None, endpoint)) as s:
-        pub = s.declare_publisher("bench/pong", express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+        pub = s.declare_publisher("bench/pong", express=express, congestion_control=zenoh.CongestionControl.BLOCK)
         s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload))
         print("ready", flush=True)
         sys.stdin.read()   # until the parent closes our stdin
 
 
-def ping_pong(round_trips: int, repeats: int) -> list[float]:
+def ping_pong(round_trips: int, repeats: int, express: bool = False) -> list[float]:
     """Median round-trip time (s) of each repeat."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(_config(endpoint, None)) as s:
-        child = subprocess.Popen([sys.executable, "-m", "bench.bus", "pong", endpoint], cwd=ROOT,
+        child = subprocess.Popen([sys.executable, "-m", "bench.bus", "pong", endpoint, str(int(express))], cwd=ROOT,
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             assert child.stdout is not None and child.stdout.readline().strip() == "ready"
             got = threading.Event()
             s.declare_subscriber("bench/pong", lambda smp: got.set())
-            pub = s.declare_publisher("bench/ping", express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = s.declare_publisher("bench/ping", express=express, congestion_control=zenoh.CongestionControl.BLOCK)
             payload = bytes(PAYLOAD_BYTES)
             deadline = time.monotonic() + 10
             while not got.is_set():   # until the route exists both ways
@@ -78,17 +80,26 @@ def ping_pong(round_trips: int, repeats: int) -> list[float]:
 
 
 def baseline(quick: bool) -> tuple[float, float]:
-    """(median round trip s, IQR) of the bare bus."""
-    med, iqr = median_iqr(ping_pong(300 if quick else 3000, 2 if quick else 7))
-    return med, iqr
+    """(median round trip s, IQR) of the bare bus: the faster of express and queued puts."""
+    return min(measure(quick).values())
+
+
+def measure(quick: bool) -> dict[str, tuple[float, float]]:
+    n, repeats = (300, 2) if quick else (3000, 7)
+    return {"express": median_iqr(ping_pong(n, repeats, express=True)),
+            "queued": median_iqr(ping_pong(n, repeats, express=False))}
 
 
 def run(quick: bool) -> list[dict]:
-    rtt, spread = baseline(quick)
-    return [row("bus ping-pong round trip", rtt * 1e6, "µs", spread * 1e6, note=f"{PAYLOAD_BYTES}-byte payload, 2 processes"),
-            row("bus ping-pong rate", 1.0 / rtt, "round trips/s", None, note="1 / median round trip")]
+    kinds = measure(quick)
+    best = min(kinds, key=lambda k: kinds[k][0])
+    rows = [row(f"bus ping-pong round trip, {kind} put", rtt * 1e6, "µs", spread * 1e6,
+                note=f"{PAYLOAD_BYTES}-byte payload, 2 processes") for kind, (rtt, spread) in kinds.items()]
+    rows.append(row("bus ping-pong rate", 1.0 / kinds[best][0], "round trips/s", None,
+                    note=f"1 / median round trip of the faster ({best}); the loop's baseline"))
+    return rows
 
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["pong"]:
-        pong(sys.argv[2])
+        pong(sys.argv[2], sys.argv[3] == "1")

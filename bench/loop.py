@@ -9,6 +9,7 @@ diagnostics.
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -81,11 +82,13 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
         with Bus(cfg.bus, "bench-probe", announce=False) as probe:
             # a session of its own, closed before the run: the bench must not be a third receiver of
             # every joint state, taking CPU from the loop it measures (the recorder has them all)
-            first = probe.wait_for(probe.latest(topics.JOINT_STATES), "joint states")
+            state0 = probe.wait_for(probe.latest(topics.JOINT_STATES), "joint states")
         with Bus(cfg.bus, "bench") as bus:
             status = bus.latest(topics.CONTROLLER_STATUS)
-            traj = sweep(model, duration_s, stamp_ns=first.header.stamp.ns + 1)
+            traj = sweep(model, duration_s, stamp_ns=state0.header.stamp.ns + 1)
             pub = bus.publisher(topics.TRAJECTORY)
+            pids = {name: proc.popen.pid for name, proc in launcher.procs.items()}
+            cpu0 = {name: cpu_s(pid) for name, pid in pids.items()}
             t0 = time.monotonic()
             heard, seen, next_send = False, 0, 0.0
             while time.monotonic() - t0 < 60 + 3 * duration_s:
@@ -98,6 +101,7 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
                     if st.state in (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED):
                         break
             wall_s = time.monotonic() - t0
+            cpu_used = {name: cpu_s(pid) - cpu0[name] for name, pid in pids.items()}
     finally:
         launcher.stop()
     assert launcher.recording_path is not None
@@ -111,11 +115,19 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
         t_log = np.array([first[s] for s in moving]) * 1e-9
         figures["steps_per_s"] = (len(moving) - 1) / (t_log[-1] - t_log[0])
         figures["sim_s"] = (moving[-1] - moving[0]) * 1e-9
+        # where the time goes: each process's CPU time over the run, per step of the loop
+        figures |= {f"cpu_us_per_step {name}": used / len(moving) * 1e6 for name, used in cpu_used.items()}
     for _, diag, _, _ in iter_messages(launcher.recording_path, {topics.DIAGNOSTICS.key}):
         for s in diag.status:
             if s.name == "sim":
                 figures |= {kv.key: float(kv.value) for kv in s.values if _is_number(kv.value)}
     return figures, launcher.recording_path
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of a process so far (s), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _is_number(s: str) -> bool:
@@ -127,17 +139,23 @@ def _is_number(s: str) -> bool:
 
 
 def run(quick: bool) -> list[dict]:
-    rtt, _ = baseline(quick)
-    bus_rate = 1.0 / rtt
     rows = []
     rates = [in_process(0.5 if quick else 3.0) for _ in range(1 if quick else 3)]
     med, iqr = median_iqr(rates)
     rows.append(row("in-process loop (sim + CTC + codecs)", med, "steps/s", iqr, "1 kHz real time", med / 1000.0,
-                    "ratio = real-time factor"))
-    lock = [on_bus("lockstep", 1.0 if quick else 8.0)[0] for _ in range(1 if quick else 3)]
-    med, iqr = median_iqr([f["steps_per_s"] for f in lock])
-    rows.append(row("lockstep loop over the bus (sim + CTC + recorder)", med, "steps/s", iqr, "bus ping-pong rate",
-                    med / bus_rate, f"real-time factor {med / 1000:.2f}"))
+                    f"ratio = real-time factor; {1e6 / med:.0f} µs per step"))
+    # the bus baseline right before each lockstep run, so both see the same machine
+    pairs = [(1.0 / baseline(quick)[0], on_bus("lockstep", 1.0 if quick else 8.0)[0]) for _ in range(1 if quick else 3)]
+    med, iqr = median_iqr([f["steps_per_s"] for _, f in pairs])
+    ratio = float(np.median([f["steps_per_s"] / rate for rate, f in pairs]))
+    bus_rate = float(np.median([rate for rate, _ in pairs]))
+    rows.append(row("lockstep loop over the bus (sim + CTC + recorder)", med, "steps/s", iqr,
+                    f"bus ping-pong rate ({bus_rate:,.0f}/s)", ratio, f"real-time factor {med / 1000:.2f}"))
+    names = sorted({k for _, f in pairs for k in f if k.startswith("cpu_us_per_step ")})
+    cpu = {k.split(" ", 1)[1]: float(np.median([f.get(k, np.nan) for _, f in pairs])) for k in names}
+    rows.append(row("lockstep loop: CPU time per step, all processes", sum(cpu.values()), "µs", None, None, None,
+                    "; ".join(f"{k} {v:.0f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]))
+                    + f"; the machine has 2 cores, so at most {2e6 / med:.0f} µs of CPU fit in one step's wall time"))
     rt, _ = on_bus("realtime", 3.0 if quick else 60.0)
     rows.append(row("real-time 1 kHz: state-to-command latency p50", rt.get("latency_p50_us", float("nan")), "µs"))
     rows.append(row("real-time 1 kHz: state-to-command latency p99", rt.get("latency_p99_us", float("nan")), "µs",

@@ -79,6 +79,9 @@ def realtime_scheduling(priority: int, log: logging.Logger) -> bool:
         log.warning("real-time scheduling (SCHED_FIFO %d) refused: %s; ticks may be late under load "
                     "(grant CAP_SYS_NICE or set run.realtime_priority = 0)", priority, exc)
         return False
+    # A thread woken for its tick may wait for the GIL as long as the switch interval (5 ms by
+    # default) while a bus callback holds it; 0.5 ms keeps that wait inside half a period.
+    sys.setswitchinterval(0.0005)
     log.info("real-time scheduling: SCHED_FIFO priority %d", priority)
     return True
 
