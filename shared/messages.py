@@ -139,23 +139,30 @@ def _primitive(typ: str) -> tuple[Encoder, Decoder]:
     return enc, dec
 
 
+_U32 = struct.Struct("<I")
+
+
 def _enc_string(buf: bytearray, v: str) -> None:
     data = v.encode()
-    _pad(buf, 4)
-    buf += struct.pack("<I", len(data) + 1)
+    buf += _ZEROS[-(len(buf) - 4) % 4]
+    buf += _U32.pack(len(data) + 1)
     buf += data
     buf += b"\x00"
 
 
 def _dec_string(buf: memoryview, off: int) -> tuple[str, int]:
-    n, off = _read_len(buf, off, 1)
+    off += -(off - 4) % 4
+    (n,) = _U32.unpack_from(buf, off)   # struct.error when truncated: DecodeError in Message.decode
+    off += 4
     if n == 0:
         return "", off
-    raw = bytes(buf[off:off + n])
-    if raw[-1] != 0:
+    end = off + n
+    if n > MAX_SEQUENCE_LEN or end > len(buf):
+        raise DecodeError(f"sequence length {n} at offset {off - 4} exceeds the payload")
+    if buf[end - 1] != 0:
         raise DecodeError(f"string at offset {off} is not NUL-terminated")
     try:
-        return raw[:-1].decode(), off + n
+        return str(buf[off:end - 1], "utf-8"), end
     except UnicodeDecodeError as exc:
         raise DecodeError(f"string at offset {off} is not UTF-8: {exc}") from None
 

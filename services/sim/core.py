@@ -76,6 +76,7 @@ class Simulator:
         self._hold_q: np.ndarray | None = None
         self._tau_cmd = np.zeros(len(self.joint_names))                   # effort mode: N m or N
         self._goal: tuple[np.ndarray, np.ndarray] | None = None           # position mode: (q, qd)
+        self._effort_step = -1       # the step whose starting state self.effort was worked out for
         unknown = sorted(set(initial_position or {}) - set(self.joint_names))
         if unknown:
             raise ValueError(f"robot.initial_position names unknown joints {unknown}; the model has {self.joint_names}")
@@ -106,8 +107,9 @@ class Simulator:
         return self.data.qvel[self._vadr]
 
     def state(self) -> JointState:
+        # position and velocity are fresh arrays already (fancy indexing copies)
         return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names),
-                          self.position.copy(), self.velocity.copy(), self.effort.copy())
+                          self.position, self.velocity, self.effort.copy())
 
     def check(self, cmd: JointCommand) -> None:
         """Raise CommandError unless `cmd` names every actuated joint, in order, with finite values."""
@@ -159,9 +161,11 @@ class Simulator:
         self.effort = servo_torque(tau, self.velocity, self.position, self.effort_max, self.velocity_max,
                                    self.lower, self.upper)
         self.data.ctrl[self._act] = self.effort
+        self._effort_step = self.step_count
 
     def step(self) -> None:
-        self._update_effort()
+        if self._effort_step != self.step_count:   # not already worked out for this state by apply/hold
+            self._update_effort()
         mujoco.mj_step(self.model, self.data)
         self.step_count += 1
         if self.bricks is not None:
