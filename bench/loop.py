@@ -68,6 +68,41 @@ def in_process(duration_s: float) -> float:
     return steps / (time.perf_counter() - t0)
 
 
+STAGES = ("sim state + encode", "decode state", "control law step", "encode command", "decode command",
+          "sim apply", "physics step")
+
+
+def stage_costs(duration_s: float) -> dict[str, float]:
+    """Median µs of each stage of the in-process loop: where a step's time goes without the bus."""
+    from services.controller.__main__ import make_controller
+    from services.sim.__main__ import make_sim
+    from shared.messages import JointCommand, JointState
+    cfg = config_mod.load()
+    sim, ctl = make_sim(cfg), make_controller(cfg)
+    ctl.submit(sweep(ctl.model, duration_s))
+    steps = int(duration_s / cfg.sim.physics_dt_s)
+    clock = time.perf_counter
+    t = np.empty((steps, len(STAGES) + 1))
+    for k in range(steps):
+        t[k, 0] = clock()
+        data = sim.state().encode()
+        t[k, 1] = clock()
+        js = JointState.decode(data)
+        t[k, 2] = clock()
+        out = ctl.update(js)
+        t[k, 3] = clock()
+        data = out.command.encode()
+        t[k, 4] = clock()
+        cmd = JointCommand.decode(data)
+        t[k, 5] = clock()
+        sim.apply(cmd)
+        t[k, 6] = clock()
+        sim.step()
+        t[k, 7] = clock()
+    cost = np.median(np.diff(t, axis=1), axis=0) * 1e6
+    return dict(zip(STAGES, cost.tolist()))
+
+
 def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
     """Run the sweep through real processes, recording everything; returns (figures, recording)."""
     tmp = Path(tempfile.mkdtemp(prefix="mason-bench-"))
@@ -144,6 +179,10 @@ def run(quick: bool) -> list[dict]:
     med, iqr = median_iqr(rates)
     rows.append(row("in-process loop (sim + CTC + codecs)", med, "steps/s", iqr, "1 kHz real time", med / 1000.0,
                     f"ratio = real-time factor; {1e6 / med:.0f} µs per step"))
+    stages = stage_costs(0.5 if quick else 3.0)
+    rows.append(row("in-process step, sum of stage medians", sum(stages.values()), "µs", None,
+                    "20x real time (50 µs per step)", sum(stages.values()) / 50.0,
+                    "; ".join(f"{k} {v:.1f}" for k, v in stages.items())))
     # the bus baseline right before each lockstep run, so both see the same machine
     pairs = [(1.0 / baseline(quick)[0], on_bus("lockstep", 1.0 if quick else 8.0)[0]) for _ in range(1 if quick else 3)]
     med, iqr = median_iqr([f["steps_per_s"] for _, f in pairs])
