@@ -10,10 +10,16 @@ Rows:
   writer queue's peak. Zero loss is checked (every message
   in the file, no gap on /recorder/gaps). Baseline: the same publisher into a bare zenoh-python
   subscriber process that only counts.
-- replay to Rerun: `tools.replay.convert` on a synthetic demo-like recording (1 kHz joint states and
-  commands, 100 Hz controller state and clock), as a multiple of the recording's simulated
-  duration; the anchor is `rerun mcap convert` (Rerun's native importer) on the same file, timed in
-  the same run (ratio = anchor time / our time: above 1 means faster than the anchor).
+- replay to Rerun: `tools.replay.convert` on a synthetic demo-shaped recording (1 kHz joint states
+  and commands, 100 Hz controller state and clock, a few diagnostics a second, chunks closed every
+  0.5 s of receipt time as the recorder's flush interval does), as a multiple of the recording's
+  simulated duration. The anchor is `rerun mcap convert` (Rerun's native importer) on the same
+  file, timed in the same run, alternating with ours (ratio = anchor time / our time: above 1 means
+  faster than the anchor). Values are medians of REPLAY_REPEATS runs after an untimed one each.
+  Two rows per recording length: in process (`convert` with its imports done, as `mason demo`
+  calls it) and end to end as a command (`python -m tools.replay FILE`: interpreter start and the
+  imports, about a second of rerun's, included), against the anchor as a command either way. The
+  full run converts 6.4 s (the demo's length: fixed costs weigh) and 30 s (the per-second cost).
 """
 
 from __future__ import annotations
@@ -183,7 +189,8 @@ def bare_run(n: int) -> float:
 
 
 def synthetic_recording(path: Path, duration_s: float) -> float:
-    """A demo-shaped recording: returns its simulated duration in seconds."""
+    """A demo-shaped recording: returns its simulated duration in seconds. Chunks end every 0.5 s
+    (the recorder's default flush interval) as in a real recording, not only when 1 MiB is full."""
     from services.recorder.core import McapRecorder
     from shared import messages as m
     from shared import topics
@@ -197,6 +204,8 @@ def synthetic_recording(path: Path, duration_s: float) -> float:
         rec.attach("robot.urdf", "application/xml", URDF.read_bytes(), wall0)
         rec.attach("launch.toml", "application/toml", (ROOT / "shared" / "config" / "demo.toml").read_bytes(), wall0)
         k_arr = np.arange(1, n + 1)
+        diag = m.DiagnosticArray(m.Header(), [m.DiagnosticStatus(m.DiagnosticStatus.OK, "sim", "running", "",
+                                                                 [m.KeyValue("steps", "0")])])
         for k in range(steps):
             t_ns = k * 1_000_000
             q = 0.3 * np.sin(2 * np.pi * k_arr * k / steps)
@@ -210,39 +219,67 @@ def synthetic_recording(path: Path, duration_s: float) -> float:
                 rec.write(topics.CONTROLLER_STATE.key, m.ControllerState(h, "ctc", list(names), p, p, p, q,
                                                                          [False] * n).encode(), wall0 + t_ns + 2000)
                 rec.write(topics.CLOCK.key, m.Clock(m.Time.from_ns(t_ns)).encode(), wall0 + t_ns + 3000)
+            if k % 333 == 0:   # each service's 1 Hz diagnostics
+                diag.header = h
+                diag.status[0].values[0].value = str(k)
+                rec.write(topics.DIAGNOSTICS.key, diag.encode(), wall0 + t_ns + 4000)
+            if k % 500 == 499:
+                rec.flush()
         rec.finish()
     return (steps - 1) * 1e-3
 
 
-def replay_times(mcap: Path, repeats: int) -> tuple[list[float], list[float]]:
-    """Seconds per conversion: ours in this process (tools.replay.convert, as `mason demo` calls it:
-    imports already done), the anchor as the `rerun` process a user runs (its start included).
-    One untimed run of each first: the file in the page cache, lazy setup done."""
-    from tools.replay import convert
-    ours, anchor = [], []
-    for i in range(-1, repeats):
-        rrd = mcap.with_name(f"ours{i}.rrd")
-        t0 = time.perf_counter()
-        convert(mcap, rrd)
-        ours.append(time.perf_counter() - t0)
-        out = mcap.with_name(f"rerun{i}.rrd")
-        t0 = time.perf_counter()
-        done = subprocess.run([str(RERUN), "mcap", "convert", str(mcap), "-o", str(out)], env=ENV,
-                              capture_output=True, text=True)
-        anchor.append(time.perf_counter() - t0)
-        if done.returncode != 0:
-            raise RuntimeError(f"rerun mcap convert failed: {done.stderr[-1000:]}")
-    return ours[1:], anchor[1:]
+REPLAY_REPEATS = 5
 
 
-def replay_cli_s(mcap: Path) -> float:
+def _anchor_s(mcap: Path, out: Path) -> float:
+    t0 = time.perf_counter()
+    done = subprocess.run([str(RERUN), "mcap", "convert", str(mcap), "-o", str(out)], env=ENV,
+                          capture_output=True, text=True)
+    elapsed = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"rerun mcap convert failed: {done.stderr[-1000:]}")
+    return elapsed
+
+
+def _cli_s(mcap: Path, out: Path) -> float:
     """`python -m tools.replay FILE` as a process: interpreter start and imports included."""
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "tools.replay", str(mcap), "--out", str(mcap.with_name("cli.rrd"))],
+    done = subprocess.run([sys.executable, "-m", "tools.replay", str(mcap), "--out", str(out)],
                           cwd=ROOT, env=ENV, capture_output=True, text=True)
+    elapsed = time.perf_counter() - t0
     if done.returncode != 0:
         raise RuntimeError(f"tools.replay failed: {done.stderr[-1000:]}")
-    return time.perf_counter() - t0
+    return elapsed
+
+
+def replay_times(mcap: Path, repeats: int, cli: bool) -> dict[str, list[float]]:
+    """Seconds per conversion of one file: ours in this process (tools.replay.convert, imports
+    done), ours as a command (with `cli`), and the anchor as the `rerun` command a user runs. One
+    untimed run of each first (the file in the page cache, lazy set-up done); then the three
+    alternate, so a busy moment of the machine falls on all of them alike."""
+    from tools.replay import convert
+    times: dict[str, list[float]] = {"ours": [], "cli": [], "anchor": []}
+    for i in range(-1, repeats):
+        t0 = time.perf_counter()
+        convert(mcap, mcap.with_name(f"ours{i}.rrd"))
+        ours = time.perf_counter() - t0
+        cli_s = _cli_s(mcap, mcap.with_name(f"cli{i}.rrd")) if cli else None
+        anchor = _anchor_s(mcap, mcap.with_name(f"rerun{i}.rrd"))
+        if i >= 0:
+            times["ours"].append(ours)
+            times["anchor"].append(anchor)
+            if cli_s is not None:
+                times["cli"].append(cli_s)
+    return times
+
+
+def _speed_spread(sim_s: float, samples: list[float]) -> float | None:
+    """The interquartile range of the speed (sim_s / time) over the samples."""
+    if len(samples) < 2:
+        return None
+    q1, q3 = np.percentile(sim_s / np.asarray(samples), [25, 75])
+    return float(q3 - q1)
 
 
 def run(quick: bool) -> list[dict]:
@@ -265,21 +302,30 @@ def run(quick: bool) -> list[dict]:
                     f"target >= 50,000"))
 
     # the demo's length (fixed costs weigh) and a longer run (the per-second cost dominates)
+    replay_repeats = 1 if quick else REPLAY_REPEATS
     for duration_s in ([5.0] if quick else [6.4, 30.0]):
         with tempfile.TemporaryDirectory(prefix="mason-bench-replay-") as tmp_s:
             mcap = Path(tmp_s) / "synthetic.mcap"
             sim_s = synthetic_recording(mcap, duration_s)
-            ours, anchor = replay_times(mcap, repeats)
-            t_ours, iqr_ours = median_iqr(ours)
-            t_anchor, _ = median_iqr(anchor)
-            speed = sim_s / t_ours
-            spread = (sim_s / max(t_ours - iqr_ours / 2, 1e-9) - sim_s / (t_ours + iqr_ours / 2)) if repeats > 1 else None
+            times = replay_times(mcap, replay_repeats, cli=not quick)
+            t_ours, _ = median_iqr(times["ours"])
+            t_anchor, _ = median_iqr(times["anchor"])
             size_mb = mcap.stat().st_size / 1e6
-            cli = "" if quick else f"; as a process (python start and imports) {replay_cli_s(mcap):.2f} s"
-            rows.append(row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s", speed, "x real time",
-                            spread, "rerun mcap convert (native importer, own process), same file", t_anchor / t_ours,
-                            f"{sim_s:.1f} s of sim time, {size_mb:.1f} MB: ours {t_ours:.3f} s in process{cli}; "
-                            f"rerun mcap convert {t_anchor:.3f} s ({sim_s / t_anchor:.0f}x real time); target >= 100x"))
+            anchor = "rerun mcap convert (native importer, own process), same file, alternating"
+            rows.append(row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s, in process",
+                            sim_s / t_ours, "x real time", _speed_spread(sim_s, times["ours"]), anchor,
+                            t_anchor / t_ours,
+                            f"{sim_s:.1f} s of sim time, {size_mb:.1f} MB, median of {replay_repeats}: ours "
+                            f"{t_ours:.3f} s (fastest {min(times['ours']):.3f} s), rerun mcap convert {t_anchor:.3f} s "
+                            f"({sim_s / t_anchor:.0f}x real time); target >= 100x"))
+            if times["cli"]:
+                t_cli, _ = median_iqr(times["cli"])
+                rows.append(row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s, as a command",
+                                sim_s / t_cli, "x real time", _speed_spread(sim_s, times["cli"]), anchor,
+                                t_anchor / t_cli,
+                                f"`python -m tools.replay FILE`, interpreter start and imports included: {t_cli:.3f} s "
+                                f"median of {replay_repeats} (fastest {min(times['cli']):.3f} s), of which "
+                                f"{t_cli - t_ours:.2f} s is not the conversion; rerun mcap convert {t_anchor:.3f} s"))
     return rows
 
 

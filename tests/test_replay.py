@@ -196,6 +196,31 @@ def test_joint_transforms_match_rerun() -> None:
         np.testing.assert_allclose(quat * sign, want, atol=1e-6, err_msg=joint.name)
 
 
+def test_tool_path_kinematics_match_pinocchio() -> None:
+    """The replay's vectorised forward kinematics over the URDF's own joints (what the viewer draws)
+    puts the tool where Pinocchio does, for seeded random joint vectors, mimic joints included."""
+    from rerun.urdf import UrdfTree
+    model = RobotModel(URDF)
+    chain = replay.joint_chain(UrdfTree.from_file_path(URDF), "tool_link")
+    rng = np.random.default_rng(12)
+    q = rng.uniform(-2.0, 2.0, size=(200, model.nv))   # past the limits too: the replay shows what was measured
+    q[:, model.index["gripper"]] = rng.uniform(0.0, 0.03, 200)
+    got = replay.link_positions(chain, {name: q[:, model.index[name]] for name in model.joint_names}, len(q))
+    want = np.array([model.tool_pose(row).translation for row in q])
+    np.testing.assert_allclose(got, want, atol=1e-12)
+    with pytest.raises(ValueError, match="no link 'nope'"):
+        replay.joint_chain(UrdfTree.from_file_path(URDF), "nope")
+
+
+def test_scalars_column_is_what_rerun_builds() -> None:
+    import rerun as rr
+    v = np.random.default_rng(2).normal(size=97)
+    (want,) = list(rr.Scalars.columns(scalars=v))
+    got = replay.scalars_column(v)
+    assert got.component_descriptor() == want.component_descriptor()
+    assert got.as_arrow_array().equals(want.as_arrow_array())
+
+
 def test_decimate() -> None:
     t = np.arange(0, 0.1, 0.001)
     idx = replay.decimate(t, 0.005)

@@ -3,6 +3,10 @@
     mason diff A.mcap B.mcap [--topics KEY ...]
     mason diff --resim A.mcap [--topics KEY ...]     # default topic: sim/joint_states
 
+A or B may be the directory of a split recording (services/recorder/split.py): its parts are
+compared as one run. Two parts of one split recording are refused (that compares a run with
+itself piece by piece): pass the directory and another recording.
+
 Messages are matched by their stamp (the MCAP publish time): lockstep repeats a message while it
 waits, so identical repeats of one stamp count once, and different messages sharing a stamp are
 matched in order. A stamp one file lacks where its recorder logged a gap in that publisher's
@@ -36,7 +40,7 @@ import numpy as np
 
 from services.recorder.core import GAPS_TOPIC, Gap, bus_key, channel_topic, msgtype_of_schema
 from shared import messages
-from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, open_mcap
+from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
 
 EXIT_DIFFERENT = 1
 RESIM_TOPICS = ["sim/joint_states"]
@@ -85,11 +89,23 @@ class Streams:
     gap_ends: dict[str, set[int]]         # per topic: stamps of the messages right after a recorded gap
 
 
-def read_streams(path: str | Path, keys: set[str] | None) -> Streams:
-    """Per channel topic: its messages grouped by stamp, its type, and where its recorder saw gaps."""
+def _files(recording: str | Path | RecordingFiles) -> RecordingFiles:
+    return recording if isinstance(recording, RecordingFiles) else recording_files([recording])
+
+
+def read_streams(recording: str | Path | RecordingFiles, keys: set[str] | None) -> Streams:
+    """Per channel topic: its messages grouped by stamp, its type, and where its recorder saw gaps;
+    over every part of a split recording."""
     streams: dict[str, Stream] = {}
     types: dict[str, str | None] = {}
     gap_ends: dict[str, set[int]] = {}
+    for path in _files(recording).paths:
+        _read_part_streams(path, keys, streams, types, gap_ends)
+    return Streams(streams, types, gap_ends)
+
+
+def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Stream], types: dict[str, str | None],
+                       gap_ends: dict[str, set[int]]) -> None:
     with open_mcap(path) as reader:
         summary = reader.get_summary()
         assert summary is not None
@@ -99,9 +115,10 @@ def read_streams(path: str | Path, keys: set[str] | None) -> Streams:
             schema = summary.schemas.get(ch.schema_id)
             known = schema is not None and schema.encoding == "ros2msg" and ch.message_encoding == "cdr"
             name = msgtype_of_schema(schema.name) if known else None
-            types[ch.topic] = name if name is not None and _registered(name) else None
+            types.setdefault(ch.topic, name if name is not None and _registered(name) else None)
             streams.setdefault(ch.topic, {})
-        wanted = [*streams, GAPS_TOPIC] if streams else []
+        here = {ch.topic for ch in summary.channels.values()} & set(streams)
+        wanted = [*here, GAPS_TOPIC] if here else []
         for _schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
             if channel.topic == GAPS_TOPIC:
                 try:
@@ -114,7 +131,6 @@ def read_streams(path: str | Path, keys: set[str] | None) -> Streams:
             same = streams[channel.topic].setdefault(msg.publish_time, [])
             if msg.data not in same:
                 same.append(bytes(msg.data))
-    return Streams(streams, types, gap_ends)
 
 
 def _lost(stamp: int, stamps: list[int], gap_ends: set[int]) -> bool:
@@ -201,14 +217,16 @@ def _note(td: TopicDiff, name: str, stamp_ns: int, d: float | None) -> None:
         fd.first_stamp_ns = stamp_ns
 
 
-def diff(path_a: str | Path, path_b: str | Path, keys: list[str] | None = None) -> list[TopicDiff]:
+def diff(path_a: str | Path | RecordingFiles, path_b: str | Path | RecordingFiles,
+         keys: list[str] | None = None) -> list[TopicDiff]:
     wanted = {bus_key(k) for k in keys} if keys else None
-    ra, rb = read_streams(path_a, wanted), read_streams(path_b, wanted)
+    fa, fb = _files(path_a), _files(path_b)
+    ra, rb = read_streams(fa, wanted), read_streams(fb, wanted)
     sa, sb, types_a, types_b = ra.by_topic, rb.by_topic, ra.types, rb.types
     if wanted is not None:
         absent = sorted(k for k in wanted if channel_topic(k) not in sa and channel_topic(k) not in sb)
         if absent:
-            raise BadInput(f"topic(s) {absent} are in neither {path_a} nor {path_b}")
+            raise BadInput(f"topic(s) {absent} are in neither {fa.label} nor {fb.label}")
     out = []
     for topic in sorted(set(sa) | set(sb)):
         td = TopicDiff(topic)
@@ -277,25 +295,31 @@ class RecordedSession:
     time_mode: str
 
 
-def recorded_session(path: str | Path) -> RecordedSession:
+def recorded_session(path: str | Path | RecordingFiles) -> RecordedSession:
     final = (messages.MotionStatus.SUCCEEDED, messages.MotionStatus.ABORTED, messages.MotionStatus.REJECTED,
              messages.MotionStatus.CANCELED)
-    with open_mcap(path) as reader:
-        att = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        goals: dict[str, messages.MotionGoal] = {}
-        results: dict[str, int] = {}
-        for _s_, channel, msg in reader.iter_messages(topics=["/planner/goal", "/planner/status"], log_time_order=True):
-            try:
-                if channel.topic == "/planner/goal":
-                    g = messages.MotionGoal.decode(msg.data)
-                    goals.setdefault(g.goal_id, g)   # senders repeat a goal until it is heard
-                else:
-                    st = messages.MotionStatus.decode(msg.data)
-                    if st.state in final:
-                        results.setdefault(st.goal_id, st.state)
-            except messages.DecodeError:
-                continue
+    files = _files(path)
+    att: dict[str, bytes] = {}
+    meta: dict[str, dict[str, str]] = {}
+    goals: dict[str, messages.MotionGoal] = {}
+    results: dict[str, int] = {}
+    for i, part in enumerate(files.paths):
+        with open_mcap(part) as reader:
+            if i == 0:   # every part carries the run's attachments and metadata
+                att = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+                meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            for _s_, channel, msg in reader.iter_messages(topics=["/planner/goal", "/planner/status"],
+                                                          log_time_order=True):
+                try:
+                    if channel.topic == "/planner/goal":
+                        g = messages.MotionGoal.decode(msg.data)
+                        goals.setdefault(g.goal_id, g)   # senders repeat a goal until it is heard
+                    else:
+                        st = messages.MotionStatus.decode(msg.data)
+                        if st.state in final:
+                            results.setdefault(st.goal_id, st.state)
+                except messages.DecodeError:
+                    continue
     if "launch.toml" not in att:
         raise BadInput(f"{path}: no launch.toml attachment: cannot re-simulate it")
     text = att["launch.toml"].decode(errors="replace")
@@ -321,13 +345,16 @@ def resim(path: str | Path, out: str | Path | None = None, *, echo: bool = False
     session = recorded_session(src)
     if session.time_mode != "lockstep":
         raise BadInput(f"{src}: recorded in {session.time_mode!r} time mode; only lockstep runs re-simulate exactly")
-    dst = Path(out) if out else src.with_name(src.stem + ".resim.mcap")
+    # next to A; for a split recording's directory, beside the directory
+    dst = Path(out) if out else src.with_name((src.name if src.is_dir() else src.stem) + ".resim.mcap")
     finals: dict[str, int | None] = {}
     with tempfile.TemporaryDirectory(prefix="mason-resim-") as tmp_s:
         tmp = Path(tmp_s)
         base = tmp / "recorded.toml"
         base.write_text(session.launch_toml)
-        over: dict[str, Any] = {"launch": {"services": RESIM_SERVICES}, "run": {"name": "resim"}}
+        # one file, even if A was split: the comparison reads it whole
+        over: dict[str, Any] = {"launch": {"services": RESIM_SERVICES}, "run": {"name": "resim"},
+                                "recorder": {"split_size_bytes": 0, "split_duration_s": 0.0}}
         if session.urdf is not None:
             urdf = tmp / "robot.urdf"
             urdf.write_bytes(session.urdf)
@@ -358,9 +385,22 @@ def _state_name(state: int | None) -> str:
     return "no result" if state is None else names.get(state, str(state))
 
 
+def _refuse_parts_of_one(a: str, b: str | None) -> None:
+    """Two parts of one split recording are not two runs; one part alone is compared, with a note."""
+    pa = split_part(Path(a)) if not Path(a).is_dir() else None
+    pb = split_part(Path(b)) if b is not None and not Path(b).is_dir() else None
+    if pa is not None and pb is not None and pa.recording_id == pb.recording_id:
+        raise BadInput(f"{a} and {b} are parts {pa.index} and {pb.index} of one split recording: to compare that "
+                       f"run with another, pass its directory {Path(a).parent} and the other recording")
+    for name, part in (("A", pa), ("B", pb)):
+        if part is not None:
+            print(f"diff: note: {name} is part {part.index} of a split recording; pass its directory "
+                  f"{part.path.parent} to compare the whole run", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason diff", description=__doc__.splitlines()[0])
-    p.add_argument("a", help="recording A")
+    p.add_argument("a", help="recording A (a file, or the directory of a split recording)")
     p.add_argument("b", nargs="?", help="recording B (not with --resim)")
     p.add_argument("--topics", nargs="+", metavar="KEY", help="keys to compare (default: all; with --resim: "
                    + " ".join(RESIM_TOPICS) + ")")
@@ -371,6 +411,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.resim == (args.b is not None):
         p.error("give two recordings, or one with --resim")
     try:
+        _refuse_parts_of_one(args.a, args.b)
         if args.resim:
             b, finals = resim(args.a, args.output, echo=args.verbose)
             recorded = recorded_session(args.a).results

@@ -2,14 +2,18 @@
 attachments; metadata.
 
     python -m tools.mcapinfo recordings/demo-20250101-120000.mcap
+    python -m tools.mcapinfo recordings/demo-20250101-120000/          # a split recording, as one
+    python -m tools.mcapinfo recordings/demo-…/demo-…_001.mcap recordings/demo-…/demo-…_002.mcap
 
 Rates and stamps come from the messages' publish times, which the recorder sets to each message's
 header stamp (simulated time in lockstep mode); `wall_duration_s` is the span of receipt times.
 Gaps are the recorder's `/recorder/gaps` diagnostics: messages a publisher sent (its sequence
 numbers say so) that never reached the recorder.
-Also home of `check_mcap`, `open_mcap` and `read_errors`, the bad-input handling every recording
-tool shares: a missing, foreign, truncated or corrupt file gives one line naming the file and what
-is wrong, and exit code 2, never a traceback.
+A split recording (services/recorder/split.py), given as its directory or as several of its parts,
+is summarised as one run, with a table of its parts; one part alone is summarised like any file.
+Also home of `check_mcap`, `open_mcap`, `read_errors` and `recording_files`, the input handling
+every recording tool shares: a missing, foreign, truncated or corrupt file gives one line naming the
+file and what is wrong, and exit code 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import struct
 import sys
 import zlib
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Iterator, Sequence
 
@@ -27,7 +32,8 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import ChunkIndex
 
-from services.recorder.core import GAPS_TOPIC, Gap
+from services.recorder.core import GAPS_TOPIC, ROSBAG2_METADATA, Gap
+from services.recorder.split import SPLIT_END_METADATA, SPLIT_METADATA
 from shared.messages import DecodeError, DiagnosticArray
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -56,7 +62,7 @@ def check_mcap(path: str | Path) -> Path:
     except FileNotFoundError:
         raise BadInput(f"{p}: no such file") from None
     except IsADirectoryError:
-        raise BadInput(f"{p}: is a directory, not an MCAP file") from None
+        raise BadInput(f"{p}: is a directory, not an MCAP file; pass one of the .mcap files in it") from None
     except OSError as exc:
         raise BadInput(f"{p}: cannot read: {exc.strerror or exc}") from None
     if head != MAGIC:
@@ -98,14 +104,24 @@ def read_chunk(f: IO[bytes], ci: ChunkIndex, with_indexes: bool = False) -> tupl
     """The decompressed records of the chunk `ci` points at, its CRC checked, and (with_indexes)
     the raw message index records after it. McapError for a chunk that is cut short or damaged."""
     f.seek(ci.chunk_start_offset)
-    want = ci.chunk_length + (ci.message_index_length if with_indexes else 0)
-    raw = f.read(want)
+    return decode_chunk(f.read(chunk_read_length(ci, with_indexes)), ci, with_indexes)
+
+
+def chunk_read_length(ci: ChunkIndex, with_indexes: bool = False) -> int:
+    return ci.chunk_length + (ci.message_index_length if with_indexes else 0)
+
+
+def decode_chunk(raw: bytes, ci: ChunkIndex, with_indexes: bool = False) -> tuple[bytes, bytes]:
+    """`read_chunk` on bytes the caller read from the chunk's offset (`chunk_read_length` of them)."""
+    want = chunk_read_length(ci, with_indexes)
     if len(raw) != want or raw[:1] != b"\x06":
         raise McapError(f"chunk at offset {ci.chunk_start_offset} is cut short or not a chunk")
     _start, _end, usize, crc, clen = struct.unpack_from("<QQQII", raw, 9)
-    comp = raw[41:41 + clen].decode()
+    comp = bytes(raw[41:41 + clen]).decode()
     (dlen,) = struct.unpack_from("<Q", raw, 41 + clen)
-    data = raw[49 + clen:49 + clen + dlen]
+    if 49 + clen + dlen > ci.chunk_length:
+        raise McapError(f"chunk at offset {ci.chunk_start_offset}: its records run past the chunk")
+    data = memoryview(raw)[49 + clen:49 + clen + dlen]   # no copy of the compressed bytes
     if comp == "zstd":
         data = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize)
     elif comp == "lz4":
@@ -113,11 +129,148 @@ def read_chunk(f: IO[bytes], ci: ChunkIndex, with_indexes: bool = False) -> tupl
         data = lz4.frame.decompress(data)
     elif comp:
         raise McapError(f"chunk at offset {ci.chunk_start_offset}: unsupported compression {comp!r}")
+    else:
+        data = bytes(data)
     if len(data) != usize:
         raise McapError(f"chunk at offset {ci.chunk_start_offset}: {len(data)} bytes, the index says {usize}")
     if crc and zlib.crc32(data) != crc:
         raise McapError(f"chunk at offset {ci.chunk_start_offset}: CRC mismatch")
     return data, raw[ci.chunk_length:]
+
+
+# --- one recording, in one file or in the parts of a split recording --------------------------------
+
+@dataclass(frozen=True)
+class Part:
+    """What a part of a split recording says about itself (its `mason.split` record)."""
+
+    path: Path
+    recording_id: str
+    index: int
+    stem: str
+    last: bool = False    # its mason.split.end says it is the last part
+    closed: bool = True   # it has a mason.split.end (a part recovered after a crash has none)
+
+
+@dataclass(frozen=True)
+class RecordingFiles:
+    """The files of one recording, in order: one file, or parts of one split recording."""
+
+    paths: list[Path]
+    name: str                        # stem for outputs: the file's, or the split recording's
+    parts: list[Part] | None = None  # None: a file not read as a split recording
+    directory: Path | None = None    # the directory given, if one was
+
+    @property
+    def split(self) -> bool:
+        return self.parts is not None
+
+    @property
+    def whole(self) -> bool:
+        """A single file, or every part of a split recording from the first to the last (or to
+        the one being written when the recorder stopped without closing it)."""
+        return self.parts is None or (self.parts[0].index == 0 and (self.parts[-1].last or not self.parts[-1].closed))
+
+    def completeness(self) -> str:
+        """What of the split recording these parts are, in words."""
+        if self.parts is None:
+            return "one file"
+        if self.parts[0].index != 0:
+            return f"NOT all of it: it starts at part {self.parts[0].index}"
+        if not self.parts[-1].closed:
+            return (f"up to where the recorder stopped: part {self.parts[-1].index} was never closed "
+                    f"(recovered after a crash?)")
+        if not self.parts[-1].last:
+            return f"NOT all of it: more parts follow part {self.parts[-1].index}"
+        return "all of it"
+
+    @property
+    def label(self) -> str:
+        """How tools name it: the file, the directory, or the first part's path and the count."""
+        if self.directory is not None:
+            return str(self.directory)
+        if len(self.paths) == 1:
+            return str(self.paths[0])
+        return f"{self.paths[0]} and {len(self.paths) - 1} more part(s)"
+
+
+def split_part(path: Path) -> Part | None:
+    """The `mason.split` record of a complete MCAP file, None for a file that is not a part."""
+    with open_mcap(path) as reader:
+        records = {m.name: m.metadata for m in reader.iter_metadata()}
+    split = records.get(SPLIT_METADATA)
+    if split is None:
+        return None
+    try:
+        end = records.get(SPLIT_END_METADATA)
+        return Part(path, split["recording_id"], int(split["part"]), split.get("stem", ""),
+                    end is not None and end.get("last") == "true", end is not None)
+    except (KeyError, ValueError):
+        raise BadInput(f"{path}: its {SPLIT_METADATA} metadata record has no valid recording_id and part") from None
+
+
+def _directory_files(d: Path) -> list[Path]:
+    """The .mcap files of a directory; a `<name>.recovered.mcap` (`mason recover`) replaces `<name>.mcap`."""
+    files = {f.name: f for f in sorted(d.glob("*.mcap")) if not f.name.endswith(".recovered.mcap")}
+    for f in sorted(d.glob("*.recovered.mcap")):
+        files[f.name.removesuffix(".recovered.mcap") + ".mcap"] = f
+    return [files[k] for k in sorted(files)]
+
+
+def recording_files(args: Sequence[str | Path]) -> RecordingFiles:
+    """Resolve what a user named: one file (read as it is, whatever it holds), a directory (the
+    parts of one split recording, or its only file), or several files (parts of one split
+    recording, in any order, none missing between the first and the last). BadInput otherwise,
+    saying what to pass instead."""
+    paths = [Path(a) for a in args]
+    if not paths:
+        raise BadInput("no recording given")
+    if len(paths) == 1 and not paths[0].is_dir():
+        return RecordingFiles(paths, paths[0].stem)
+    if len(paths) == 1:
+        d = paths[0]
+        files = _directory_files(d)
+        if not files:
+            raise BadInput(f"{d}: no .mcap files in this directory; pass a recording file, or the directory "
+                           f"of a split recording")
+        found = [(f, split_part(f)) for f in files]
+        if len(found) == 1 and found[0][1] is None:
+            return RecordingFiles(files, files[0].stem, directory=d)
+        for f, part in found:
+            if part is None:
+                raise BadInput(f"{d}: {f.name} is not a part of a split recording, and a directory must hold the "
+                               f"parts of one split recording; pass {f} by itself")
+        return _one_split([part for _, part in found if part is not None], d, whole=True)
+    for p in paths:
+        if p.is_dir():
+            raise BadInput(f"{p}: is a directory; pass either one directory or several part files, not both")
+    parts = []
+    for p in paths:
+        part = split_part(p)
+        if part is None:
+            raise BadInput(f"{p}: not a part of a split recording; several files must be parts of one split "
+                           f"recording: pass one recording at a time")
+        parts.append(part)
+    return _one_split(parts, None, whole=False)
+
+
+def _one_split(parts: list[Part], directory: Path | None, whole: bool) -> RecordingFiles:
+    where = str(directory if directory is not None else parts[0].path.parent)
+    ids = sorted({p.recording_id for p in parts})
+    if len(ids) > 1:
+        raise BadInput(f"{where}: parts of {len(ids)} different split recordings; pass the parts of one recording "
+                       f"(each split recording is a directory of its own)")
+    parts = sorted(parts, key=lambda p: p.index)
+    for a, b in zip(parts, parts[1:]):
+        if a.index == b.index:
+            raise BadInput(f"{where}: part {a.index} twice: {a.path} and {b.path}")
+    first = 0 if whole else parts[0].index
+    missing = sorted(set(range(first, parts[-1].index + 1)) - {p.index for p in parts})
+    if missing:
+        raise BadInput(f"{where}: part(s) {missing} of split recording {ids[0]} are missing (have "
+                       f"{[p.index for p in parts]})")
+    name = parts[0].stem or parts[0].path.stem.rpartition("_")[0] or parts[0].path.stem
+    return RecordingFiles([p.path for p in parts], name, parts, directory)
 
 
 def verify(path: str | Path) -> None:
@@ -184,12 +337,73 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "message_count": sum(t["count"] for t in topics.values()),
         "duration_s": (end - start) * 1e-9,
         "wall_duration_s": (log_last - log_first) * 1e-9 if log_first >= 0 else 0.0,
+        "first_log_ns": log_first if log_first >= 0 else None,
+        "last_log_ns": log_last if log_last >= 0 else None,
+        "size_bytes": Path(path).stat().st_size,
         "topics": topics,
         "attachments": attachments,
         "metadata": metadata,
         "gaps": [{"topic": g.topic, "publisher": g.publisher, "expected_sn": g.expected_sn,
                   "received_sn": g.received_sn, "missed": g.missed, "log_time_ns": g.log_time_ns,
                   "stamp_ns": g.publish_time_ns} for g in gaps],
+    }
+
+
+_PER_PART = (SPLIT_METADATA, SPLIT_END_METADATA, ROSBAG2_METADATA)   # records that differ from part to part
+
+
+def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
+    """`summarize` of one file, or of the parts of a split recording merged into one run (counts
+    added, stamps and rates over the whole, gaps of every part), with a `parts` table."""
+    if not files.split:
+        return summarize(files.paths[0])
+    infos = [summarize(p) for p in files.paths]
+    topics: dict[str, dict[str, Any]] = {}
+    for info in infos:
+        for name, t in info["topics"].items():
+            m = topics.setdefault(name, {**t, "count": 0, "first_stamp_ns": None, "last_stamp_ns": None,
+                                         "gaps": 0, "missed": 0})
+            m["count"] += t["count"]
+            m["gaps"] += t["gaps"]
+            m["missed"] += t["missed"]
+            if t["count"]:
+                m["first_stamp_ns"] = t["first_stamp_ns"] if m["first_stamp_ns"] is None else \
+                    min(m["first_stamp_ns"], t["first_stamp_ns"])
+                m["last_stamp_ns"] = max(m["last_stamp_ns"] or 0, t["last_stamp_ns"])
+    for m in topics.values():
+        span_s = (m["last_stamp_ns"] - m["first_stamp_ns"]) * 1e-9 if m["count"] else 0.0
+        m["rate_hz"] = (m["count"] - 1) / span_s if m["count"] > 1 and span_s > 0 else None
+    topics = dict(sorted(topics.items()))
+    stamped = [t for t in topics.values() if t["count"]]
+    start = min((t["first_stamp_ns"] for t in stamped), default=0)
+    end = max((t["last_stamp_ns"] for t in stamped), default=0)
+    logs = [(i["first_log_ns"], i["last_log_ns"]) for i in infos if i["first_log_ns"] is not None]
+    first = infos[0]
+    parts = []
+    for path, info in zip(files.paths, infos):
+        ended = info["metadata"].get(SPLIT_END_METADATA, {})
+        parts.append({"file": str(path), "messages": info["message_count"], "size_bytes": info["size_bytes"],
+                      "first_log_ns": info["first_log_ns"], "last_log_ns": info["last_log_ns"],
+                      "ended_by": ended.get("reason", "-") if ended else "(no end record: recovered?)",
+                      "last": ended.get("last") == "true"})
+    assert files.parts is not None
+    return {
+        "path": files.label,
+        "profile": first["profile"],
+        "library": first["library"],
+        "message_count": sum(t["count"] for t in topics.values()),
+        "duration_s": (end - start) * 1e-9,
+        "wall_duration_s": (max(b for _, b in logs) - min(a for a, _ in logs)) * 1e-9 if logs else 0.0,
+        "first_log_ns": min((a for a, _ in logs), default=None),
+        "last_log_ns": max((b for _, b in logs), default=None),
+        "size_bytes": sum(i["size_bytes"] for i in infos),
+        "topics": topics,
+        "attachments": first["attachments"],   # every part carries the run's attachments
+        "metadata": {k: v for k, v in first["metadata"].items() if k not in _PER_PART},
+        "gaps": [g for i in infos for g in i["gaps"]],
+        "split": {"recording_id": files.parts[0].recording_id, "parts": len(parts), "complete": files.whole,
+                  "completeness": files.completeness()},
+        "parts": parts,
     }
 
 
@@ -202,6 +416,22 @@ def format_summary(info: dict[str, Any]) -> str:
              f"profile   {info['profile'] or '-'} (written by {info['library'] or '?'})",
              f"messages  {info['message_count']} over {info['duration_s']:.3f} s of stamps, "
              f"{info['wall_duration_s']:.3f} s of wall clock", ""]
+    if "parts" in info:
+        split = info["split"]
+        lines[0] = f"recording {info['path']}"
+        lines.insert(1, f"split     {split['parts']} part(s) of recording {split['recording_id']} "
+                        f"({split['completeness']})")
+        t0 = info["first_log_ns"] or 0
+        prow = [("part", "messages", "bytes", "from s", "to s", "ended by")]
+        for p in info["parts"]:
+            prow.append((Path(p["file"]).name, str(p["messages"]), str(p["size_bytes"]),
+                         "-" if p["first_log_ns"] is None else f"{(p['first_log_ns'] - t0) * 1e-9:.3f}",
+                         "-" if p["last_log_ns"] is None else f"{(p['last_log_ns'] - t0) * 1e-9:.3f}", p["ended_by"]))
+        pw = [max(len(r[i]) for r in prow) for i in range(len(prow[0]))]
+        for r in prow:
+            lines.insert(-1, "  ".join(c.ljust(w) if i in (0, 5) else c.rjust(w)
+                                       for i, (c, w) in enumerate(zip(r, pw))).rstrip())
+        lines.insert(-1, "(from/to: receipt times after the first message)")
     rows = [("topic", "type", "count", "rate Hz", "first s", "last s", "missed")]
     for name, t in info["topics"].items():
         rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.1f}"
@@ -235,10 +465,10 @@ def format_summary(info: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.mcapinfo", description=__doc__.splitlines()[0])
-    p.add_argument("file", help="MCAP recording")
+    p.add_argument("file", nargs="+", help="MCAP recording, the directory of a split recording, or several of its parts")
     args = p.parse_args(argv)
     try:
-        info = summarize(args.file)
+        info = summarize_recording(recording_files(args.file))
     except BadInput as exc:
         print(f"mcapinfo: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

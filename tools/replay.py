@@ -1,11 +1,12 @@
 """Replay a recording in Rerun: an MCAP file from the recorder becomes a Rerun `.rrd` file.
 
     python -m tools.replay recordings/demo-20250101-120000.mcap [--out demo.rrd] [--spawn]
+    python -m tools.replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
 
 Everything time-varying is on the `sim_time` timeline: the message stamps, in seconds.
   /<robot>/...        the arm from the recording's own URDF attachment, moved by sim/joint_states
                       (one Transform3D entity per joint under /transforms; mimic joints follow their leader)
-  /tool/path          the tool frame's path (Pinocchio forward kinematics), /tool/position the moving point
+  /tool/path          the tool frame's path (forward kinematics over the URDF's joints), /tool/position the point
   /position/<joint>/  measured (sim/joint_states), desired and actual (controller/state), rad or m
   /velocity/<joint>/  the same for velocities, rad/s or m/s
   /error/<joint>/     controller tracking error (desired - actual) of position and velocity
@@ -22,7 +23,6 @@ A missing, foreign, truncated or corrupt file gives one error line naming it and
 from __future__ import annotations
 
 import argparse
-import copy
 import functools
 import logging
 import os
@@ -34,23 +34,27 @@ import tomllib
 import uuid
 import xml.etree.ElementTree as ET
 from collections import Counter, defaultdict
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
-from rerun.urdf import UrdfTree
 from mcap.exceptions import McapError
+from mcap.records import ChunkIndex
+from numpy.lib.stride_tricks import sliding_window_view
+from rerun.urdf import UrdfTree
 from tqdm import tqdm
 
 from services.recorder.core import GAPS_KEY, bus_key, msgtype_of_schema
 from shared import topics
 from shared.messages import (DecodeError, DiagnosticStatus, MotionStatus, TrajectoryStatus, message_type, msg_text,
                              parse_msg)
-from shared.robot import RobotModel, urdf_joints
-from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, open_mcap, read_chunk
+from tools.mcapinfo import (EXIT_BAD_INPUT, BadInput, RecordingFiles, chunk_read_length, decode_chunk, open_mcap,
+                            recording_files)
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = "sim_time"
@@ -78,7 +82,8 @@ class Recording:
     rows: dict[str, list[Block]] = field(default_factory=lambda: defaultdict(list))  # path pattern -> blocks
     logs: dict[str, list[tuple[float, str, str]]] = field(default_factory=lambda: defaultdict(list))
     attachments: dict[str, bytes] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)   # of the first part of a split recording
+    parts: list[str] = field(default_factory=list)   # file names of a split recording's parts, in order
     first_ns: int | None = None
     last_ns: int | None = None
 
@@ -155,7 +160,7 @@ class Layout:
             if count == 0:
                 self.fields[path] = (0, dtype, 0)
                 continue
-            probe = copy.deepcopy(self.first)
+            probe = cls.decode(first)   # a fresh copy to change: cheaper than deepcopy
             if is_array:
                 arr = np.array(value, dtype=np.dtype(dtype) if typ != "bool" else bool).copy()
                 arr[:1] = _flip_low_bit(arr[:1], typ)
@@ -221,8 +226,10 @@ def decode_columns(msgtype: str, blocks: dict[int, np.ndarray], paths: list[str]
                 continue
             except ValueError:
                 break   # no fixed layout: decode these one by one
-            ok = layout.matches(block[rest])
-            out.groups.append((layout.first, {p: layout.column(block[rest[ok]], p) for p in paths}))
+            whole = len(rest) == len(block)   # rest is every row: no need to copy the block
+            ok = layout.matches(block if whole else block[rest])
+            sub = block if whole and ok.all() else block[rest[ok]]   # one copy per group, not one per field
+            out.groups.append((layout.first, {p: layout.column(sub, p) for p in paths}))
             rest = rest[~ok]
         for i in rest:
             try:
@@ -234,11 +241,12 @@ def decode_columns(msgtype: str, blocks: dict[int, np.ndarray], paths: list[str]
 
 class Payloads:
     """The messages of one channel as (messages x bytes) arrays, one per payload size, and their
-    publish times: gathered straight from the decompressed chunks with numpy, never one bytes
-    object per message."""
+    publish times: the many messages of a stream gathered straight from the decompressed chunks
+    with numpy, never one bytes object per message; the few of an event topic as bytes."""
 
     def __init__(self) -> None:
         self.parts: dict[int, list[np.ndarray]] = defaultdict(list)
+        self.loose: list[bytes] = []   # messages taken one at a time
         self.count = 0
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -252,15 +260,23 @@ class Payloads:
             self.last_ns = hi if self.last_ns is None else max(self.last_ns, hi)
 
     def add_bytes(self, data: bytes, publish_ns: int) -> None:
-        self.add_block(len(data), np.frombuffer(data, np.uint8).reshape(1, -1), np.array([publish_ns]))
+        self.loose.append(data)
+        self.count += 1
+        self.first_ns = publish_ns if self.first_ns is None else min(self.first_ns, publish_ns)
+        self.last_ns = publish_ns if self.last_ns is None else max(self.last_ns, publish_ns)
 
     def blocks(self) -> dict[int, np.ndarray]:
-        return {size: np.concatenate(parts) for size, parts in self.parts.items()}
+        parts = {size: list(blocks) for size, blocks in self.parts.items()}
+        for data in self.loose:
+            parts.setdefault(len(data), []).append(np.frombuffer(data, np.uint8).reshape(1, -1))
+        return {size: blocks[0] if len(blocks) == 1 else np.concatenate(blocks) for size, blocks in parts.items()}
 
     def messages(self) -> Iterator[bytes]:
-        for block in self.blocks().values():
-            for row in block:
-                yield row.tobytes()
+        yield from self.loose
+        for blocks in self.parts.values():
+            for block in blocks:
+                for row in block:
+                    yield row.tobytes()
 
 
 # what the replay draws from each stamped series topic: (names field, [(field, row pattern)])
@@ -322,40 +338,68 @@ def _text(rec: Recording, path: str, msg: Any, level: str, text: str) -> None:
     rec.logs[path].append((msg.header.stamp.ns * 1e-9, f"{text}: {msg.message}" if msg.message else text, level))
 
 
-def _u64_at(data: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """Little-endian u64 values at byte positions `at` of a uint8 array."""
-    return np.ascontiguousarray(data[at[:, None] + np.arange(8)]).view("<u8").ravel()
+def _chunk_payloads(path: Path, chunk_indexes: Sequence[ChunkIndex], wanted: dict[int, Payloads], progress: Any) -> None:
+    """Add the wanted channels' messages to their Payloads, chunk by chunk in file order. The
+    message index after each chunk gives every message's offset, so headers and payloads are cut
+    out with numpy (a sliding-window view indexed by the offsets: one C copy per block, no Python
+    object per message); a chunk without message indexes is walked record by record. (Reading
+    ahead in threads while zstd and zlib release the GIL measured slower on 2 busy cores: the
+    threads' GIL hand-overs cost more than the overlap gained.)"""
+    with path.open("rb") as f:
+        for ci in sorted(chunk_indexes, key=lambda c: c.chunk_start_offset):
+            progress.update(ci.chunk_length)
+            if ci.message_index_offsets and not (wanted.keys() & ci.message_index_offsets.keys()):
+                continue   # no message of a drawn channel in this chunk
+            f.seek(ci.chunk_start_offset)
+            data, index = decode_chunk(f.read(chunk_read_length(ci, True)), ci, True)
+            _cut_chunk(ci, data, index, wanted)
 
 
-def _chunk_payloads(f: Any, summary: Any, wanted: set[int], out: dict[int, Payloads], progress: Any) -> None:
-    """Fill `out` with the wanted channels' messages, chunk by chunk. The message index after each
-    chunk gives every message's offset, so payloads are cut out with numpy fancy indexing; a chunk
-    without message indexes is walked record by record."""
-    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        progress.update(ci.chunk_length)
-        if ci.message_index_offsets and not (wanted & ci.message_index_offsets.keys()):
-            continue   # no message of a drawn channel in this chunk
-        data, index = read_chunk(f, ci, with_indexes=True)
-        arr = np.frombuffer(data, np.uint8)
-        offsets = _index_offsets(index, wanted) if ci.message_index_length else _walk_offsets(data, wanted)
-        for cid, at in offsets.items():
-            if not len(at):
-                continue
-            if at.max() + 31 > len(arr) or not (arr[at] == 0x05).all():
-                raise McapError(f"chunk at offset {ci.chunk_start_offset}: a message index points outside its messages")
-            sizes = _u64_at(arr, at + 1).astype(np.int64) - 22
-            publish = _u64_at(arr, at + 23)
-            if (sizes < 0).any() or (at + 31 + sizes).max() > len(arr):
-                raise McapError(f"chunk at offset {ci.chunk_start_offset}: a message runs past the chunk")
-            for size in np.unique(sizes).tolist():
-                sel = sizes == size
-                starts = (at[sel] + 31).tolist()
-                # one slice per message joined in C: cheaper than a (messages x bytes) index array
-                joined = b"".join([data[a:a + size] for a in starts])
-                out[cid].add_block(size, np.frombuffer(joined, np.uint8).reshape(len(starts), size), publish[sel])
+def _cut_chunk(ci: ChunkIndex, data: bytes, index: bytes, wanted: dict[int, Payloads]) -> None:
+    arr = np.frombuffer(data, np.uint8)
+    offsets = _index_offsets(index, wanted.keys()) if ci.message_index_length else _walk_offsets(data, wanted.keys())
+    where = f"chunk at offset {ci.chunk_start_offset}"
+    for cid, at in offsets.items():
+        if not len(at):
+            continue
+        if len(at) <= FEW_MESSAGES:   # an event topic: numpy's per-call cost would outweigh the work
+            _cut_few(where, data, at.tolist(), wanted[cid])
+            continue
+        if at.min() < 0 or at.max() + 31 > len(arr):
+            raise McapError(f"{where}: a message index points outside its messages")
+        heads = sliding_window_view(arr, 31)[at]   # opcode, length, channel, sequence, log and publish time
+        if not (heads[:, 0] == 0x05).all():
+            raise McapError(f"{where}: a message index points outside its messages")
+        sizes = np.ascontiguousarray(heads[:, 1:9]).view("<u8").ravel().astype(np.int64) - 22
+        publish = np.ascontiguousarray(heads[:, 23:31]).view("<u8").ravel()
+        if (sizes < 0).any() or (at + 31 + sizes).max() > len(arr):
+            raise McapError(f"{where}: a message runs past the chunk")
+        starts = at + 31
+        one_size = (sizes == sizes[0]).all()
+        for size in [int(sizes[0])] if one_size else np.unique(sizes).tolist():
+            sel = slice(None) if one_size else sizes == size
+            rows = starts[sel]
+            block = sliding_window_view(arr, size)[rows] if size else np.zeros((len(rows), 0), np.uint8)
+            wanted[cid].add_block(size, block, publish[sel])
 
 
-def _index_offsets(index: bytes, wanted: set[int]) -> dict[int, np.ndarray]:
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")   # opcode, length, channel id, sequence, log time, publish time
+FEW_MESSAGES = 16   # per channel and chunk: up to this many are cut out one by one
+
+
+def _cut_few(where: str, data: bytes, starts: list[int], out: Payloads) -> None:
+    for a in starts:
+        if a < 0 or a + 31 > len(data):
+            raise McapError(f"{where}: a message index points outside its messages")
+        op, length, _cid, _seq, _log, publish = _MESSAGE_HEAD.unpack_from(data, a)
+        if op != 0x05:
+            raise McapError(f"{where}: a message index points outside its messages")
+        if length < 22 or a + 9 + length > len(data):
+            raise McapError(f"{where}: a message runs past the chunk")
+        out.add_bytes(data[a + 31:a + 9 + length], publish)
+
+
+def _index_offsets(index: bytes, wanted: AbstractSet[int]) -> dict[int, np.ndarray]:
     out: dict[int, np.ndarray] = {}
     off = 0
     while off + 9 <= len(index):
@@ -369,7 +413,7 @@ def _index_offsets(index: bytes, wanted: set[int]) -> dict[int, np.ndarray]:
     return out
 
 
-def _walk_offsets(data: bytes, wanted: set[int]) -> dict[int, np.ndarray]:
+def _walk_offsets(data: bytes, wanted: AbstractSet[int]) -> dict[int, np.ndarray]:
     found: dict[int, list[int]] = defaultdict(list)
     off, end = 0, len(data)
     while off < end:
@@ -388,53 +432,30 @@ DIAG_LEVELS = {DiagnosticStatus.OK: "DEBUG", DiagnosticStatus.WARN: "WARN", Diag
 EVENTS = {topics.GOAL_STATUS.key, topics.CONTROLLER_STATUS.key, topics.DIAGNOSTICS.key, GAPS_KEY}
 
 
-def read_recording(mcap_path: str | Path) -> Recording:
-    """Count every message and decode those the replay draws; BadInput for files that are not usable MCAP."""
+def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles) -> Recording:
+    """Count every message and decode those the replay draws, from one file or every part of a split
+    recording (as one run: the parts' messages are gathered per topic, then decoded together);
+    BadInput for files that are not usable MCAP."""
+    files = recording if isinstance(recording, RecordingFiles) else \
+        recording_files([recording] if isinstance(recording, (str, Path)) else recording)
     rec = Recording()
-    path = Path(mcap_path)
-    with open_mcap(path) as reader:
-        summary = reader.get_summary()
-        assert summary is not None
-        rec.attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
-        rec.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        drawn: dict[int, tuple[str, str]] = {}   # channel id -> (key, shared.messages type)
-        for cid, ch in summary.channels.items():
-            schema = summary.schemas.get(ch.schema_id)
-            key = bus_key(ch.topic)
-            if (key in SERIES or key in EVENTS) and schema is not None and schema.encoding == "ros2msg" \
-                    and ch.message_encoding == "cdr":
-                drawn[cid] = (key, msgtype_of_schema(schema.name))
-        payloads: dict[int, Payloads] = defaultdict(Payloads)
-        if summary.chunk_indexes:
-            stats = summary.statistics
-            for cid, n in (stats.channel_message_counts.items() if stats else ()):
-                if cid in summary.channels:
-                    rec.counts[summary.channels[cid].topic] += n
-            total = sum(c.chunk_length for c in summary.chunk_indexes)
-            with path.open("rb") as f, \
-                    tqdm(total=total, unit="B", unit_scale=True, desc=path.name, disable=None, leave=False) as bar:
-                _chunk_payloads(f, summary, set(drawn), payloads, bar)
-        else:   # an unchunked file: the general reader
-            for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-                rec.counts[channel.topic] += 1
-                rec.stamp(msg.publish_time)
-                if channel.id in drawn:
-                    payloads[channel.id].add_bytes(msg.data, msg.publish_time)
-    for cid, items in payloads.items():
-        key, msgtype = drawn[cid]
-        topic = summary.channels[cid].topic
+    payloads: dict[tuple[str, str, str], Payloads] = defaultdict(Payloads)   # (topic, key, type) -> messages
+    for i, path in enumerate(files.paths):
+        _read_part(path, rec, payloads, first=i == 0)
+    if files.split:
+        rec.parts = [p.name for p in files.paths]
+    for (topic, key, msgtype), items in payloads.items():
         if items.first_ns is not None and items.last_ns is not None:
             rec.stamp(items.first_ns)   # the span of the drawn messages' stamps: the run's sim time
             rec.stamp(items.last_ns)
         try:
-            message_type(msgtype)
+            cls = message_type(msgtype)
         except KeyError:
             rec.undecodable[topic] += items.count
             continue
         if key in SERIES:
             take_series(rec, key, msgtype, items, topic)
             continue
-        cls = message_type(msgtype)
         for data in items.messages():
             try:
                 take_event(rec, key, cls.decode(data))
@@ -443,8 +464,53 @@ def read_recording(mcap_path: str | Path) -> Recording:
     return rec
 
 
+def _read_part(path: Path, rec: Recording, payloads: dict[tuple[str, str, str], Payloads], first: bool) -> None:
+    """Count one file's messages into `rec` and gather the drawn ones into `payloads`; the first
+    part gives the attachments and metadata (every part carries the same)."""
+    with open_mcap(path) as reader:
+        summary = reader.get_summary()
+        assert summary is not None
+        if first:
+            rec.attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+            rec.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        drawn: dict[int, Payloads] = {}   # channel id -> where its messages go
+        for cid, ch in summary.channels.items():
+            schema = summary.schemas.get(ch.schema_id)
+            key = bus_key(ch.topic)
+            if (key in SERIES or key in EVENTS) and schema is not None and schema.encoding == "ros2msg" \
+                    and ch.message_encoding == "cdr":
+                drawn[cid] = payloads[(ch.topic, key, msgtype_of_schema(schema.name))]
+        if summary.chunk_indexes:
+            stats = summary.statistics
+            for cid, n in (stats.channel_message_counts.items() if stats else ()):
+                if cid in summary.channels:
+                    rec.counts[summary.channels[cid].topic] += n
+            total = sum(c.chunk_length for c in summary.chunk_indexes)
+            with tqdm(total=total, unit="B", unit_scale=True, desc=path.name, disable=None, leave=False) as bar:
+                _chunk_payloads(path, summary.chunk_indexes, drawn, bar)
+        else:   # an unchunked file: the general reader
+            for _schema, channel, msg in reader.iter_messages(log_time_order=False):
+                rec.counts[channel.topic] += 1
+                rec.stamp(msg.publish_time)
+                if channel.id in drawn:
+                    drawn[channel.id].add_bytes(msg.data, msg.publish_time)
+
+
 def per_joint(rows: list[Block]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Blocks of (t, names, values) as one time-sorted (t_s, value) pair of arrays per joint name."""
+    """Blocks of (t, names, values) as one time-sorted (t_s, value) pair of arrays per joint name.
+    When every block names the same joints (the usual case) they share one time array, the same
+    object, so a caller builds one time column (and one decimation) for all of them."""
+    names_seen = {names for _, names, _ in rows}
+    if len(names_seen) == 1:
+        (names,) = names_seen
+        if len(set(names)) == len(names):
+            t = rows[0][0] if len(rows) == 1 else np.concatenate([r[0] for r in rows])
+            v = rows[0][2] if len(rows) == 1 else np.vstack([r[2] for r in rows])
+            if len(t) > 1 and not (t[1:] >= t[:-1]).all():   # stamps arrive in order unless reordered
+                order = np.argsort(t, kind="stable")
+                t, v = t[order], v[order]
+            by_joint = np.ascontiguousarray(v.T)   # one contiguous row per joint
+            return {name: (t, by_joint[i]) for i, name in enumerate(names)}
     parts: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
     for t_arr, names, v_arr in rows:
         for i, name in enumerate(names):
@@ -470,6 +536,27 @@ def time_columns(t_s: np.ndarray) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(SIM_TIME, duration=t_s)]
 
 
+class _PerTimes:
+    """What is computed once per time array (a time column, a decimation) however many series share
+    it; keyed by identity, holding each array so its id stays its own."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[int, str], tuple[np.ndarray, Any]] = {}
+
+    def get(self, t_s: np.ndarray, what: str, make: Any) -> Any:
+        hit = self._cache.get((id(t_s), what))
+        if hit is None or hit[0] is not t_s:
+            hit = self._cache[(id(t_s), what)] = (t_s, make(t_s))
+        return hit[1]
+
+
+def _repeated_utf8(text: str, n: int) -> pa.Array:
+    """n copies of one string as an Arrow utf8 array, built from two buffers, not n Python strings."""
+    b = text.encode()
+    offsets = np.arange(n + 1, dtype=np.int32) * len(b)
+    return pa.StringArray.from_buffers(n, pa.py_buffer(offsets), pa.py_buffer(b * n))
+
+
 def log_robot(stream: rr.RecordingStream, urdf: Path, positions: dict[str, tuple[np.ndarray, np.ndarray]]) -> UrdfTree:
     stream.log_file_from_path(urdf, static=True)
     tree = UrdfTree.from_file_path(urdf)
@@ -480,6 +567,7 @@ def log_robot(stream: rr.RecordingStream, urdf: Path, positions: dict[str, tuple
 def log_joint_transforms(stream: rr.RecordingStream, tree: UrdfTree,
                          positions: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
     """One Transform3D column per moving joint, from (t_s, q) per joint name; mimics follow their leader."""
+    per_t = _PerTimes()
     for joint in tree.joints():
         if joint.joint_type == "fixed":
             continue
@@ -490,21 +578,37 @@ def log_joint_transforms(stream: rr.RecordingStream, tree: UrdfTree,
             q = joint.mimic.multiplier * lead + joint.mimic.offset
         else:
             continue
-        keep = decimate(t, TRANSFORM_PERIOD_S)
+        keep, t_cols = per_t.get(t, "transforms", lambda t_s: (k := decimate(t_s, TRANSFORM_PERIOD_S),
+                                                                 time_columns(t_s[k])))
         # no clamping: the replay shows what was measured, even past a limit
         translation, quaternion = joint_transforms(joint, q[keep])
         n = len(keep)
-        stream.send_columns(f"transforms/{joint.name}", time_columns(t[keep]), rr.Transform3D.columns(
+        stream.send_columns(f"transforms/{joint.name}", t_cols, rr.Transform3D.columns(
             translation=translation, quaternion=quaternion,
-            parent_frame=[joint.parent_link] * n, child_frame=[joint.child_link] * n))
+            parent_frame=_repeated_utf8(joint.parent_link, n), child_frame=_repeated_utf8(joint.child_link, n)))
+
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+
+
+def scalars_column(v: np.ndarray, offsets: np.ndarray | None = None) -> rr.ComponentColumn:
+    """What `rr.Scalars.columns(scalars=v)` gives for a 1-D float array (a test checks it), built
+    straight from one Arrow array: rerun's generic path costs more than the sending for 60 series.
+    `offsets`: np.arange(len(v) + 1, dtype=np.int32), shared by series of one length."""
+    values = pa.array(np.asarray(v, np.float64), pa.float64())
+    if offsets is None:
+        offsets = np.arange(len(values) + 1, dtype=np.int32)
+    return rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values), offsets=offsets)
 
 
 def log_series_and_logs(stream: rr.RecordingStream, series: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]],
                         logs: dict[str, list[tuple[float, str, str]]]) -> None:
     """The plots (one Scalars column per row pattern and joint) and the text logs."""
+    per_t = _PerTimes()
     for pattern, by_joint in series.items():
         for name, (t, v) in by_joint.items():
-            stream.send_columns(pattern.format(name), time_columns(t), rr.Scalars.columns(scalars=v))
+            offsets = per_t.get(t, "offsets", lambda t_s: np.arange(len(t_s) + 1, dtype=np.int32))
+            stream.send_columns(pattern.format(name), per_t.get(t, "all", time_columns), [scalars_column(v, offsets)])
     for path, entries in logs.items():
         if not entries:
             continue
@@ -515,8 +619,8 @@ def log_series_and_logs(stream: rr.RecordingStream, series: dict[str, dict[str, 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton products of xyzw quaternions, row by row (broadcasting)."""
-    ax, ay, az, aw = np.moveaxis(np.broadcast_to(a, np.broadcast_shapes(a.shape, b.shape)), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.broadcast_to(b, np.broadcast_shapes(a.shape, b.shape)), -1, 0)
+    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
@@ -555,30 +659,69 @@ def joint_transforms(joint: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return np.tile(xyz, (n, 1)), np.tile(q0, (n, 1))
 
 
+def _rotate_rows(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Vectors v (N, 3) rotated by unit xyzw quaternions q (N, 4), row by row."""
+    u, w = q[:, :3], q[:, 3:]
+    return 2 * np.sum(u * v, axis=1, keepdims=True) * u + (w * w - np.sum(u * u, axis=1, keepdims=True)) * v \
+        + 2 * w * np.cross(u, v)
+
+
+def joint_chain(tree: UrdfTree, link: str) -> list[Any]:
+    """The joints from the URDF's root link to `link`, root first; ValueError for a link it lacks."""
+    by_child = {j.child_link: j for j in tree.joints()}
+    root = tree.root_link().name
+    if link != root and link not in by_child:
+        raise ValueError(f"the URDF has no link {link!r} (robot.tool_frame)")
+    chain = []
+    while link != root:
+        joint = by_child[link]
+        chain.append(joint)
+        link = joint.parent_link
+    return chain[::-1]
+
+
+def link_positions(chain: list[Any], q_by_joint: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """(n, 3) positions in the root link's frame of the last link of `chain` for n joint vectors
+    (joint name -> (n,) values; a joint without values is at 0, a mimic follows its leader):
+    forward kinematics from the URDF's own joints, the transforms the viewer draws, for every
+    sample at once (a test checks it against Pinocchio)."""
+    pos = np.zeros((n, 3))
+    rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+    for joint in chain:
+        q = q_by_joint.get(joint.name)
+        if q is None and joint.mimic is not None and joint.mimic.joint in q_by_joint:
+            q = joint.mimic.multiplier * q_by_joint[joint.mimic.joint] + joint.mimic.offset
+        translation, quaternion = joint_transforms(joint, np.zeros(n) if q is None else q)
+        pos = pos + _rotate_rows(rot, translation)
+        rot = _quat_mul(rot, quaternion)
+    return pos
+
+
 def log_tool(stream: rr.RecordingStream, urdf: Path, tool_frame: str, base_frame: str, rows: list[Block]) -> None:
     try:
-        model = RobotModel(urdf, tool_frame)
+        chain = joint_chain(UrdfTree.from_file_path(urdf), tool_frame)
     except ValueError as exc:
         log.warning("no tool path: %s", exc)
         return
     # every measured sample as one joint vector (names mapped once per block), in stamp order
-    t_parts, q_parts = [], []
-    for t_arr, names, values in rows:
-        cols = [(i, model.index[n]) for i, n in enumerate(names) if n in model.index]
-        q = np.zeros((len(t_arr), model.nv))
-        for i, j in cols:
-            q[:, j] = values[:, i]
-        t_parts.append(t_arr)
-        q_parts.append(q)
-    t_all, q_all = np.concatenate(t_parts), np.vstack(q_parts)
+    t_all = np.concatenate([r[0] for r in rows])
+    names = sorted({n for _, block_names, _ in rows for n in block_names})
+    q_all = np.zeros((len(names), len(t_all)))
+    col = {n: i for i, n in enumerate(names)}
+    at = 0
+    for t_arr, block_names, values in rows:
+        for i, n in enumerate(block_names):
+            q_all[col[n], at:at + len(t_arr)] = values[:, i]
+        at += len(t_arr)
     order = np.argsort(t_all, kind="stable")
-    t_all, q_all = t_all[order], q_all[order]
+    t_all = t_all[order]
     keep = decimate(t_all, PATH_PERIOD_S)
     if len(keep) > MAX_PATH_POINTS:
         keep = keep[np.unique(np.linspace(0, len(keep) - 1, MAX_PATH_POINTS).round().astype(int))]
     t_s = t_all[keep]
-    xyz = np.array([model.tool_pose(q).translation for q in q_all[keep]]).reshape(-1, 3)
-    frame = rr.CoordinateFrame(base_frame)   # Pinocchio's world is the URDF root link
+    picked = order[keep]
+    xyz = link_positions(chain, {n: q_all[i, picked] for n, i in col.items()}, len(keep))
+    frame = rr.CoordinateFrame(base_frame)   # positions in the URDF's root link frame
     stream.log("tool/path", rr.LineStrips3D([xyz], radii=0.002, colors=[[255, 200, 0]]), frame, static=True)
     stream.log("tool/position", frame, static=True)
     stream.send_columns("tool/position", time_columns(t_s), rr.Points3D.columns(positions=xyz, radii=[0.006] * len(xyz)))
@@ -615,15 +758,55 @@ def _tool_frame(launch_toml: bytes | None) -> str:
     return "tool_link"
 
 
+def urdf_joint_order(urdf: Path) -> list[str]:
+    """Movable joints of a URDF in file order: the order of the plots."""
+    root = ET.parse(urdf).getroot()
+    return [j.get("name", "") for j in root.findall("joint") if j.get("type") not in ("fixed", "floating", "planar")]
+
+
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def convert(mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn: bool = False) -> dict[str, Any]:
-    """Write the .rrd for an MCAP recording; returns messages per topic, duration and what was drawn."""
-    mcap_path = Path(mcap_path)
-    rrd = Path(rrd_path) if rrd_path else mcap_path.with_suffix(".rrd")
-    rec = read_recording(mcap_path)
+def default_rrd(files: RecordingFiles) -> Path:
+    """Next to the recording: `run.mcap` -> `run.rrd`; a split recording's directory `run/` ->
+    `run/run.rrd`; some of its parts only -> `run/run_001-002.rrd` (first and last part)."""
+    if not files.split and files.directory is None:
+        return files.paths[0].with_suffix(".rrd")
+    where = files.directory if files.directory is not None else files.paths[0].parent
+    if files.whole or files.parts is None:
+        return where / f"{files.name}.rrd"
+    return where / f"{files.name}_{files.parts[0].index:03d}-{files.parts[-1].index:03d}.rrd"
+
+
+def _wall_source(files: RecordingFiles, tmp: Path) -> Path:
+    """One file with the wall's messages for tools.replay_wall, which reads one file: the recording
+    itself, or the bricks and wall goals of every part copied into a scratch file."""
+    if len(files.paths) == 1:
+        return files.paths[0]
+    from mcap.reader import make_reader
+
+    from services.recorder.core import McapRecorder
+    out = tmp / "wall.mcap"
+    keep = ["/" + topics.BRICKS.key, "/" + topics.WALL_GOAL.key]
+    with out.open("wb") as f:
+        rec = McapRecorder(f, compression="none")
+        for path in files.paths:
+            with path.open("rb") as src:
+                for _schema, channel, msg in make_reader(src).iter_messages(topics=keep, log_time_order=True):
+                    rec.write(bus_key(channel.topic), msg.data, msg.log_time)
+        rec.finish()
+    return out
+
+
+def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_path: str | Path | None = None, *,
+            spawn: bool = False) -> dict[str, Any]:
+    """Write the .rrd for a recording (a file, a split recording's directory, or several of its
+    parts, drawn as one run); returns messages per topic, duration and what was drawn."""
+    files = mcap_path if isinstance(mcap_path, RecordingFiles) else \
+        recording_files([mcap_path] if isinstance(mcap_path, (str, Path)) else mcap_path)
+    rrd = Path(rrd_path) if rrd_path else default_rrd(files)
+    rec = read_recording(files)
 
     series = {pattern: per_joint(rows) for pattern, rows in rec.rows.items()}
     measured = series.get("position/{}/measured", {})
@@ -638,16 +821,16 @@ def convert(mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn:
             urdf.write_bytes(urdf_bytes)
             try:
                 robot = UrdfTree.from_file_path(urdf).name
-                joint_order = [j.name for j in urdf_joints(urdf)]
+                joint_order = urdf_joint_order(urdf)
             except (ValueError, RuntimeError, ET.ParseError) as exc:
-                log.warning("%s: unusable robot.urdf attachment (%s): no 3D robot and no tool path", mcap_path, exc)
+                log.warning("%s: unusable robot.urdf attachment (%s): no 3D robot and no tool path", files.label, exc)
                 urdf_bytes = None
         else:
-            log.warning("%s has no robot.urdf attachment: no 3D robot and no tool path", mcap_path)
+            log.warning("%s has no robot.urdf attachment: no 3D robot and no tool path", files.label)
         joints = [j for j in joint_order if j in joints] + [j for j in joints if j not in joint_order]
         rrd.parent.mkdir(parents=True, exist_ok=True)
         stream.save(rrd, default_blueprint=blueprint(robot, joints))
-        stream.send_recording_name(mcap_path.stem)
+        stream.send_recording_name(files.name)
 
         if urdf_bytes:
             tree = log_robot(stream, urdf, measured)
@@ -658,20 +841,22 @@ def convert(mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn:
         if "launch.toml" in rec.attachments:
             stream.log("run/launch.toml", rr.TextDocument(rec.attachments["launch.toml"].decode(errors="replace")),
                        static=True)
-        if rec.metadata:
+        if rec.metadata or rec.parts:
             text = "\n".join(f"[{name}]\n" + "\n".join(f"{k} = {v}" for k, v in kv.items())
                              for name, kv in rec.metadata.items())
+            if rec.parts:   # the metadata above is the first part's
+                text += f"\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
             from tools.replay_wall import log_wall
-            log_wall(stream, mcap_path, tree.root_link().name if urdf_bytes else None)
+            log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None)
         stream.flush()
         stream.disconnect()
 
     duration_s = (rec.last_ns - rec.first_ns) * 1e-9 if rec.first_ns is not None else 0.0
-    result = {"mcap": str(mcap_path), "rrd": str(rrd), "messages": dict(rec.counts),
+    result = {"mcap": files.label, "rrd": str(rrd), "messages": dict(rec.counts),
               "undecodable": dict(rec.undecodable), "duration_s": duration_s, "joints": joints,
-              "robot": robot, "spawned": False}
+              "robot": robot, "spawned": False, "parts": [str(p) for p in files.paths]}
     if spawn:
         if has_display():
             # detached, so the viewer outlives this command
@@ -685,8 +870,10 @@ def convert(mcap_path: str | Path, rrd_path: str | Path | None = None, *, spawn:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.replay", description=__doc__.splitlines()[0])
-    p.add_argument("file", help="MCAP recording from the recorder")
-    p.add_argument("--out", metavar="RRD", default=None, help="output .rrd (default: next to the MCAP file)")
+    p.add_argument("file", nargs="+", help="MCAP recording from the recorder, the directory of a split recording, "
+                   "or several of its parts (drawn as one run)")
+    p.add_argument("--out", metavar="RRD", default=None,
+                   help="output .rrd (default: next to the MCAP file; in a split recording's directory)")
     p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the result if a display exists")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="replay: %(message)s", stream=sys.stderr)

@@ -3,10 +3,14 @@
 Reads  every key under `<prefix>/<recorder.key_filter>` (default: all of them, see shared/topics.py),
        except liveliness tokens (`<prefix>/alive/...`).
 Writes diagnostics (1 Hz: messages written per key, queued, not yet flushed, gaps) and
-       `recordings/<run.name>-<YYYYmmdd-HHMMSS>.mcap` (or `--output`).
+       `recordings/<run.name>-<YYYYmmdd-HHMMSS>.mcap` (or `--output`); split by size or duration
+       (`recorder.split_size_bytes`, `recorder.split_duration_s`, `--split-size`, `--split-duration`)
+       a directory `recordings/<run.name>-<YYYYmmdd-HHMMSS>/` of parts `<that name>_000.mcap`, ...
+       and rosbag2's `metadata.yaml` (services/recorder/split.py).
 
-At start it logs `recording to PATH` (the launcher reads the path from that line) and stores the
-URDF (`robot.urdf`), the launch file (`launch.toml`) and a `mason` metadata record with versions.
+At start it logs `recording to PATH` (the launcher reads the path from that line; the directory
+when splitting) and stores the URDF (`robot.urdf`), the launch file (`launch.toml`) and a `mason`
+metadata record with versions, in every part of a split recording.
 The Zenoh callback only stamps the receipt time and queues the bytes: the MCAP writer is not
 thread-safe and must not stall the bus thread, so one writer thread owns the file. On SIGINT or
 SIGTERM the queue is drained, the summary written, and `wrote N messages on K topics to PATH` logged.
@@ -15,13 +19,15 @@ Crash safety: the writer thread ends the open chunk and writes it at least every
 `recorder.flush_interval_s` (0.5 s), and a third thread fsyncs it right after, so after a kill -9
 (or, give or take the fsync, a power cut) the file holds everything received until one interval
 before, readable by streaming readers; `mason recover FILE` then
-writes the summary and footer. Gaps in a publisher's sequence numbers are logged (the first
+writes the summary and footer. A split recording's finished parts are complete files; the same
+holds for the part being written. Gaps in a publisher's sequence numbers are logged (the first
 twenty) and written to the file on `/recorder/gaps`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import platform
@@ -30,18 +36,20 @@ import sys
 import threading
 import time
 import tomllib
+import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import IO, Any, Callable, Iterator
 
 import zenoh
 
 from services.recorder.core import GAPS_TOPIC, McapRecorder
+from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
 from shared import service, topics
 from shared.bus import Bus
-from shared.config import ROOT, Config
+from shared.config import ROOT, Config, ConfigError
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Time
 
 log = logging.getLogger("mason.recorder")
@@ -79,6 +87,26 @@ def output_path(cfg: Config, override: str | None) -> Path:
     if override:
         return Path(override)
     return cfg.recorder.path / f"{cfg.run.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+
+
+def split_directory(path: Path) -> Path:
+    """The directory of a split recording whose single file would have been `path`:
+    `recordings/demo-20250101-120000.mcap` -> `recordings/demo-20250101-120000/`."""
+    return path.with_suffix("") if path.suffix == ".mcap" else path
+
+
+def split_policy(cfg: Config, args: Any) -> SplitPolicy:
+    """The configuration's split limits, with `--split-size` / `--split-duration` in their place."""
+    rc = cfg.recorder
+    size, duration = getattr(args, "split_size", None), getattr(args, "split_duration", None)
+    if size is not None or duration is not None:
+        rc = dataclasses.replace(rc, split_size_bytes=rc.split_size_bytes if size is None else size,
+                                 split_duration_s=rc.split_duration_s if duration is None else duration)
+        try:
+            rc.check()
+        except ConfigError as exc:
+            raise ConfigError(f"--split-size/--split-duration: {exc}") from None
+    return SplitPolicy(rc.split_size_bytes, rc.split_duration_s)
 
 
 def source_of(info: Any) -> tuple[str | None, int | None]:
@@ -156,10 +184,12 @@ class ShellStats:
 class Syncer:
     """fsync off the writer thread: on a busy disk an fsync takes long, and the writer must keep
     writing meanwhile. A kill -9 needs only the write (the page cache survives the process); the
-    fsync, asked for after every flush, is what a power cut needs."""
+    fsync, asked for after every flush, is what a power cut needs. A split recording moves it to
+    each new part (`retarget`), after which the old part may be closed."""
 
-    def __init__(self, fd: int):
+    def __init__(self, fd: int | None = None):
         self._fd = fd
+        self._lock = threading.Lock()   # held during an fsync: a retarget waits for it
         self._asked = threading.Event()
         self._done = False
         self.failed: list[OSError] = []
@@ -169,17 +199,24 @@ class Syncer:
     def request(self) -> None:
         self._asked.set()
 
+    def retarget(self, fd: int) -> None:
+        with self._lock:
+            self._fd = fd
+
     def _run(self) -> None:
         while True:
             self._asked.wait()
             self._asked.clear()
             if self._done:
                 return
-            try:
-                os.fsync(self._fd)
-            except OSError as exc:
-                self.failed.append(exc)
-                log.error("fsync of the recording failed: %s", exc)
+            with self._lock:
+                if self._fd is None:
+                    continue
+                try:
+                    os.fsync(self._fd)
+                except OSError as exc:
+                    self.failed.append(exc)
+                    log.error("fsync of the recording failed: %s", exc)
 
     def close(self) -> None:
         self._done = True
@@ -187,7 +224,55 @@ class Syncer:
         self._thread.join()
 
 
-def writer_loop(rec: McapRecorder, inbox: Inbox, failed: list[BaseException], flush_interval_s: float,
+class PartFiles:
+    """The files of a split recording (split.PartSink): each part opened only if it is new, moved
+    under the fsync thread, and closed only once fsync'ed, so a finished part is on disk whole;
+    metadata.yaml replaced atomically."""
+
+    def __init__(self, directory: Path, syncer: Syncer):
+        self.directory = directory
+        self.syncer = syncer
+        self.current: Path | None = None
+        self.opened: list[IO[bytes]] = []
+
+    def open(self, name: str) -> IO[bytes]:
+        path = self.directory / name
+        f = path.open("xb")   # never over a part of another recording
+        self.opened.append(f)
+        self.syncer.retarget(f.fileno())
+        self.current = path
+        log.info("part %d: %s", len(self.opened) - 1, path)
+        return f
+
+    def close(self, stream: IO[bytes]) -> None:
+        stream.flush()
+        os.fsync(stream.fileno())
+        stream.close()
+
+    def write_index(self, text: str) -> None:
+        tmp = self.directory / (BAG_METADATA_FILE + ".part")
+        tmp.write_text(text)
+        os.replace(tmp, self.directory / BAG_METADATA_FILE)
+
+    def discard(self) -> None:
+        """Remove the parts opened so far and the directory if that leaves it empty (a recording
+        refused before its first message)."""
+        for f in self.opened:
+            f.close()
+            Path(f.name).unlink(missing_ok=True)
+        try:
+            self.directory.rmdir()
+        except OSError:
+            pass   # not empty: something else lives there
+
+    def close_all(self) -> None:
+        """After an error: close what is still open (no summary: `mason recover` finishes it)."""
+        for f in self.opened:
+            if not f.closed:
+                f.close()
+
+
+def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[BaseException], flush_interval_s: float,
                 sync: Callable[[], None], stats: ShellStats | None = None) -> None:
     """Own the file: write what the bus thread left, flush on time, report gaps; return once the
     inbox is closed and empty (the caller then finishes the file)."""
@@ -238,7 +323,7 @@ def writer_loop(rec: McapRecorder, inbox: Inbox, failed: list[BaseException], fl
             time.sleep(POLL_S if wait is None else min(POLL_S, wait))
 
 
-def diagnostics(rec: McapRecorder, queued: int, stats: ShellStats, failed: list[BaseException],
+def diagnostics(rec: McapRecorder | SplitRecorder, queued: int, stats: ShellStats, failed: list[BaseException],
                 path: Path) -> DiagnosticArray:
     """The recorder's health: what it wrote, what it still holds, and the gaps it saw."""
     counts = rec.counts.copy()   # one C-level copy: the writer thread adds keys meanwhile
@@ -257,29 +342,61 @@ def diagnostics(rec: McapRecorder, queued: int, stats: ShellStats, failed: list[
         level, "recorder", state, "", [KeyValue(k, str(v)) for k, v in values.items()])])
 
 
-def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
-    path = output_path(cfg, getattr(getattr(cfg, "args", None), "output", None))
+def _open_output(path: Path, policy: SplitPolicy) -> tuple[Path, IO[bytes] | None]:
+    """The recording's path (the directory when splitting) and, for one file, the file; errors
+    end the service with a line naming the path."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        f = path.open("wb")
+        if not policy.enabled:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return path, path.open("wb")
+        directory = split_directory(path)
+        directory.mkdir(parents=True, exist_ok=True)
+        if any(directory.glob("*.mcap")):
+            log.error("cannot write %s: it already holds MCAP files; give another --output", directory)
+            raise SystemExit(service.EXIT_ERROR)
+        return directory, None
     except OSError as exc:
         log.error("cannot write %s: %s", path, exc.strerror or exc)
         raise SystemExit(service.EXIT_ERROR) from None
+
+
+def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
+    args = getattr(cfg, "args", None)
+    policy = split_policy(cfg, args)
+    path, single = _open_output(output_path(cfg, getattr(args, "output", None)), policy)
     inbox = Inbox()
     failed: list[BaseException] = []
-
-    with f:
-        syncer = Syncer(f.fileno())
-        meta = run_metadata(cfg)
-        rec = McapRecorder(f, chunk_size_bytes=cfg.recorder.chunk_size_bytes,
-                           compression=cfg.recorder.compression, file_name=path.name,
-                           custom_metadata={f"mason.{k}": meta[k] for k in ("project_version", "run_name", "seed")})
+    syncer = Syncer()
+    meta = run_metadata(cfg)
+    custom = {f"mason.{k}": meta[k] for k in ("project_version", "run_name", "seed")}
+    parts: PartFiles | None = None
+    rec: McapRecorder | SplitRecorder
+    try:
+        if single is not None:
+            syncer.retarget(single.fileno())
+            rec = McapRecorder(single, chunk_size_bytes=cfg.recorder.chunk_size_bytes,
+                               compression=cfg.recorder.compression, file_name=path.name, custom_metadata=custom)
+        else:
+            parts = PartFiles(path, syncer)
+            try:
+                rec = SplitRecorder(parts, stem=path.name, policy=policy, recording_id=uuid.uuid4().hex,
+                                    chunk_size_bytes=cfg.recorder.chunk_size_bytes,
+                                    compression=cfg.recorder.compression, custom_metadata=custom)
+            except OSError as exc:
+                log.error("cannot write %s: %s", path / part_name(path.name, 0), exc.strerror or exc)
+                raise SystemExit(service.EXIT_ERROR) from None
         now_ns = time.time_ns()
         urdf = cfg.robot.urdf_path
         rec.attach("robot.urdf", "application/xml", urdf.read_bytes(), now_ns)
         rec.attach("launch.toml", "application/toml", cfg.source.encode(), now_ns)
         rec.add_metadata("mason", meta)
-        os.fsync(f.fileno())
+        if isinstance(rec, SplitRecorder) and policy.size_bytes and 2 * rec.head_bytes > policy.size_bytes:
+            assert parts is not None
+            parts.discard()   # nothing recorded yet: leave no half-written part behind
+            raise ConfigError(f"recorder.split_size_bytes {policy.size_bytes} is too small: every part starts with "
+                              f"{rec.head_bytes} bytes of attachments and metadata; give at least {4 * rec.head_bytes}")
+        if single is not None:
+            os.fsync(single.fileno())
         stats = ShellStats()
         writer = threading.Thread(target=writer_loop, name="mcap-writer", daemon=True,
                                   args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats))
@@ -298,9 +415,12 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
         bus.announce()   # only now: sessions that await the recorder know it is listening
-        log.info("recording to %s (flushed every %.2f s)", path, cfg.recorder.flush_interval_s)
+        split_note = f", split every {policy.describe()} into {path / part_name(path.name, 0)}, ..." \
+            if policy.enabled else ""
+        log.info("recording to %s (flushed every %.2f s%s)", path, cfg.recorder.flush_interval_s, split_note)
         while not stop.wait(DIAGNOSTICS_PERIOD_S):
-            pub_diag.put(diagnostics(rec, len(inbox), stats, failed, path))
+            current = parts.current if parts is not None and parts.current is not None else path
+            pub_diag.put(diagnostics(rec, len(inbox), stats, failed, current))
 
         inbox.close()   # what came before this is written; what comes after is not recorded
         writer.join()
@@ -308,16 +428,23 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         failed.extend(syncer.failed)
         try:
             rec.finish()
-            os.fsync(f.fileno())
+            if single is not None:
+                os.fsync(single.fileno())
         except OSError as exc:
             failed.append(exc)
+    finally:
+        if single is not None:
+            single.close()
+        if parts is not None:
+            parts.close_all()
     topics_n = len(rec.counts)
     if rec.unknown:
         log.info("keys outside the topic table, recorded raw: %s", dict(rec.unknown))
     if rec.gaps.gaps:
         log.warning("%d gap(s) in the sequence numbers, %d message(s) missed: see %s in the file",
                     len(rec.gaps.gaps), rec.gaps.missed, GAPS_TOPIC)
-    log.info("wrote %d messages on %d topics to %s", rec.message_count, topics_n, path)
+    in_parts = f" ({len(rec.parts)} parts)" if isinstance(rec, SplitRecorder) else ""
+    log.info("wrote %d messages on %d topics to %s%s", rec.message_count, topics_n, path, in_parts)
     if failed:
         log.error("the recording %s is incomplete: %s", path, failed[0])
         raise SystemExit(service.EXIT_ERROR)
@@ -325,7 +452,12 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output", metavar="PATH", default=None,
-                   help="MCAP file to write (default: <recorder.directory>/<run.name>-<YYYYmmdd-HHMMSS>.mcap)")
+                   help="MCAP file to write (default: <recorder.directory>/<run.name>-<YYYYmmdd-HHMMSS>.mcap); "
+                        "when splitting, the directory of the parts (PATH without .mcap)")
+    p.add_argument("--split-size", metavar="BYTES", type=int, default=None,
+                   help="split into parts of at most BYTES before their summary (recorder.split_size_bytes; 0: never)")
+    p.add_argument("--split-duration", metavar="S", type=float, default=None,
+                   help="split into parts of less than S seconds of receipt times (recorder.split_duration_s; 0: never)")
 
 
 def main(argv: list[str] | None = None) -> int:

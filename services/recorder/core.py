@@ -19,13 +19,14 @@ Foxglove and the replay show it), and `mason info` lists them.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import PurePath
 from typing import IO, Any
 
-from services.recorder.mcap_writer import COMPRESSIONS, McapWriter
+from services.recorder.mcap_writer import COMPRESSIONS, McapWriter, channel_record, schema_record
 from shared import messages, topics
 
 PROFILE = "ros2"
@@ -194,12 +195,38 @@ class GapDetector:
 
 # --- rosbag2 metadata ----------------------------------------------------------------------------
 
+@dataclass(frozen=True)
+class BagFile:
+    """One file of a bag, as rosbag2's BagMetadata `files` lists it."""
+
+    path: str              # file name, relative to the bag directory
+    start_ns: int          # earliest receipt time in the file
+    end_ns: int            # latest receipt time in the file
+    message_count: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"path": self.path, "starting_time": {"nanoseconds_since_epoch": self.start_ns},
+                "duration": {"nanoseconds": max(0, self.end_ns - self.start_ns)}, "message_count": self.message_count}
+
+
 def rosbag2_metadata(topics_info: list[dict[str, Any]], start_ns: int, end_ns: int, message_count: int,
                      file_name: str, compression: str, custom: dict[str, str]) -> str:
-    """`serialized_metadata` as rosbag2's MCAP plugin writes it (BagMetadata, version 9)."""
+    """`serialized_metadata` as rosbag2's MCAP plugin writes it (BagMetadata, version 9), for one file."""
+    bag = bag_metadata(topics_info, [BagFile(file_name, start_ns, end_ns, message_count)], compression, custom)
+    return to_yaml(bag) + "\n"
+
+
+def bag_metadata(topics_info: list[dict[str, Any]], files: list[BagFile], compression: str,
+                 custom: dict[str, str]) -> dict[str, Any]:
+    """rosbag2's BagMetadata (version 9) of a bag made of `files`, with per-topic totals over them:
+    what rosbag2's writer puts in each file it closes (then the files so far) and in metadata.yaml."""
+    counted = [f for f in files if f.message_count]
+    start_ns = min((f.start_ns for f in counted), default=0)
+    end_ns = max((f.end_ns for f in counted), default=0)
+    message_count = sum(f.message_count for f in files)
     duration = {"nanoseconds": max(0, end_ns - start_ns)}
     starting = {"nanoseconds_since_epoch": start_ns}
-    meta = {
+    return {
         "version": ROSBAG2_VERSION,
         "storage_identifier": "mcap",
         "duration": duration,
@@ -213,15 +240,33 @@ def rosbag2_metadata(topics_info: list[dict[str, Any]], start_ns: int, end_ns: i
         # chunk compression is inside the MCAP file; rosbag2's own compression modes are file/message
         "compression_format": "",
         "compression_mode": "",
-        "relative_file_paths": [file_name],
-        "files": [{"path": file_name, "starting_time": starting, "duration": duration, "message_count": message_count}],
+        "relative_file_paths": [f.path for f in files],
+        "files": [f.to_dict() for f in files],
         "custom_data": custom,
         "ros_distro": "",
     }
-    return to_yaml(meta) + "\n"
 
 
 # --- the recorder --------------------------------------------------------------------------------
+
+def key_msgtype(key: str) -> str | None:
+    """The shared.messages type recorded on a relative key; None for keys recorded raw."""
+    topic = topics.lookup(key)
+    return topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key == GAPS_KEY else None
+
+
+@functools.lru_cache(maxsize=None)
+def definition_sizes(key: str) -> tuple[str, int, int]:
+    """(schema name, schema record bytes, channel record bytes) the recorder writes for a key."""
+    msgtype = key_msgtype(key)
+    qos = {"offered_qos_profiles": offered_qos_profiles()}
+    if msgtype is None:
+        return (RAW_SCHEMA, len(schema_record(1, RAW_SCHEMA, "", b"")),
+                len(channel_record(1, 1, channel_topic(key), RAW_ENCODING, qos)))
+    name = ros_type_name(msgtype)
+    return (name, len(schema_record(1, name, "ros2msg", messages.schema_text(msgtype).encode())),
+            len(channel_record(1, 1, channel_topic(key), "cdr", qos)))
+
 
 @dataclass
 class _Channel:
@@ -238,17 +283,22 @@ class McapRecorder:
     crash of the process (`kill -9`) and reads back with streaming readers and `tools.recover`."""
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int = 1 << 20, compression: str = "zstd",
-                 file_name: str = "", custom_metadata: dict[str, str] | None = None):
+                 file_name: str = "", custom_metadata: dict[str, str] | None = None,
+                 gaps: GapDetector | None = None, totals: Counter[str] | None = None, last_publish_ns: int = 0):
+        """`gaps` and `totals` carry over from the previous part of a split recording: each
+        publisher's next sequence number, and the messages per key so far (the MCAP sequence of
+        messages without a publisher's own number counts on from there)."""
         if compression not in COMPRESSIONS:
             raise ValueError(f"recorder.compression must be one of {sorted(COMPRESSIONS)}, not {compression!r}")
         self._writer = McapWriter(stream, chunk_size_bytes=chunk_size_bytes, compression=compression)
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._channels: dict[str, _Channel] = {}    # relative key -> channel
         self._schemas: dict[str, int] = {}          # schema name -> id
-        self.counts: Counter[str] = Counter()       # relative key -> messages written
+        self.counts: Counter[str] = Counter()       # relative key -> messages written to this file
+        self.totals = self.counts if totals is None else totals   # ... to the whole recording
         self.unknown: Counter[str] = Counter()      # keys not in the topic table, written raw
-        self.gaps = GapDetector()
-        self.last_publish_ns = 0                    # stamp of the latest stamped message: "now" in the run
+        self.gaps = GapDetector() if gaps is None else gaps
+        self.last_publish_ns = last_publish_ns      # stamp of the latest stamped message: "now" in the run
         self.file_name = file_name or "recording.mcap"
         self.custom_metadata = dict(custom_metadata or {})
         self.finished = False
@@ -262,6 +312,28 @@ class McapRecorder:
         """Messages not yet in the file: what a crash now would lose."""
         return self._writer.buffered_messages
 
+    @property
+    def size_bytes(self) -> int:
+        """An upper bound of the file's size so far, summary not counted (McapWriter.size_bytes)."""
+        return self._writer.size_bytes
+
+    @property
+    def first_log_ns(self) -> int | None:
+        """The earliest receipt time in the file; None before its first message."""
+        st = self._writer.stats
+        return st.start_ns if st.message_count else None
+
+    def definition_bytes(self, key: str) -> int:
+        """Bytes of the channel and schema records the first message on `key` adds to this file (0 after it)."""
+        if key in self._channels:
+            return 0
+        schema, schema_len, channel_len = definition_sizes(key)
+        return channel_len + (0 if schema in self._schemas else schema_len)
+
+    def bag_file(self) -> BagFile:
+        st = self._writer.stats
+        return BagFile(PurePath(self.file_name).name, st.start_ns, st.end_ns, st.message_count)
+
     def _schema(self, name: str, encoding: str, data: bytes) -> int:
         sid = self._schemas.get(name)
         if sid is None:
@@ -273,8 +345,7 @@ class McapRecorder:
         found = self._channels.get(key)
         if found is not None:
             return found
-        topic = topics.lookup(key)
-        msgtype = topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key == GAPS_KEY else None
+        msgtype = key_msgtype(key)
         cid = len(self._channels) + 1
         if msgtype is None:
             sid = self._schema(RAW_SCHEMA, "", b"")
@@ -300,11 +371,13 @@ class McapRecorder:
                 publish_ns = self.last_publish_ns = stamp
         gap = None
         if sequence is None:
-            sequence = self.counts[topic_key]
+            sequence = self.totals[topic_key]
         elif publisher is not None:
             gap = self.gaps.check(ch.topic, publisher, sequence, log_time_ns, publish_ns)
         self._writer.add_message(ch.id, sequence, log_time_ns, publish_ns, data)
         self.counts[topic_key] += 1
+        if self.totals is not self.counts:
+            self.totals[topic_key] += 1
         if ch.msgtype is None:
             self.unknown[topic_key] += 1
         if gap is not None:
@@ -328,14 +401,18 @@ class McapRecorder:
                         "encoding": "cdr" if ch.msgtype else RAW_ENCODING, "count": self.counts[key]})
         return out
 
-    def finish(self) -> None:
-        """Write the rosbag2 metadata, the summary and the footer; the caller closes the stream.
-        Calling it twice is harmless."""
+    @property
+    def compression(self) -> str:
+        return self._writer.compression
+
+    def finish(self, serialized_metadata: str | None = None) -> None:
+        """Write the rosbag2 metadata (`serialized_metadata`, or that of this file alone), the summary
+        and the footer; the caller closes the stream. Calling it twice is harmless."""
         if self.finished:
             return
-        st = self._writer.stats
-        self.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": rosbag2_metadata(
-            self.topics_info(), st.start_ns, st.end_ns, st.message_count, PurePath(self.file_name).name,
-            self._writer.compression, self.custom_metadata)})
+        if serialized_metadata is None:
+            serialized_metadata = to_yaml(bag_metadata(self.topics_info(), [self.bag_file()], self._writer.compression,
+                                                       self.custom_metadata)) + "\n"
+        self.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": serialized_metadata})
         self._writer.finish()
         self.finished = True

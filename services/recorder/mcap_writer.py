@@ -45,6 +45,7 @@ _MESSAGE = struct.Struct("<BQHIQQ")   # opcode, length, channel id, sequence, lo
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
 _U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _LITTLE = sys.byteorder == "little"
+_CHUNK_OVERHEAD = 9 + 8 + 8 + 8 + 4 + 4 + 4 + 8 + 32   # chunk record header with "zstd", and frame headers
 
 
 def _str(s: str) -> bytes:
@@ -227,6 +228,18 @@ class McapWriter:
     def buffered_messages(self) -> int:
         """Messages in the open chunk: what a crash now would lose."""
         return self._chunk_messages
+
+    @property
+    def size_bytes(self) -> int:
+        """An upper bound of the file's size if the open chunk were written now (summary and footer
+        not counted): the chunk counted uncompressed, plus its record header, its message indexes
+        (16 bytes a message, 15 a channel) and the framing zstd or lz4 add to data they cannot
+        shrink (under 0.1 %), so a part kept below a limit by this stays below it once written."""
+        size = self._pos + sum(len(r) for r in self._pending_defs)
+        if self._chunk_messages:
+            n = len(self._chunk)
+            size += n + _CHUNK_OVERHEAD + n // 1000 + 16 * self._chunk_messages + 15 * len(self._chunk_index)
+        return size
 
     def flush_chunk(self) -> None:
         """End the open chunk (if it holds messages), write it and its indexes, and flush the stream."""
