@@ -243,6 +243,10 @@ class PlannerConfig:
                 raise ConfigError(f"planner.{n} must be > 0, not {v}")
 
 
+RECORDER_MIN_SPLIT_SIZE_BYTES = 64 * 1024   # a split part holds at least this much (see RecorderConfig)
+RECORDER_MIN_SPLIT_DURATION_S = 1.0        # rosbag2's unit for --max-bag-duration
+
+
 @dataclass
 class RecorderConfig:
     directory: str = "recordings"        # relative to the project root, or absolute
@@ -252,6 +256,12 @@ class RecorderConfig:
     # s; the open chunk is closed, written and fsync'ed at least this often, so a kill -9 or a
     # power cut loses at most this much of the recording (smaller: more, smaller chunks)
     flush_interval_s: float = 0.5
+    # split the recording into parts (a directory of <stem>_000.mcap, <stem>_001.mcap, ...) so no
+    # file grows past what a disk, an upload or a viewer handles: a part is finished before the
+    # message that would take it past this many bytes (its summary comes on top). 0: never
+    split_size_bytes: int = 0
+    # the same by receipt time: a part holds less than this many seconds of messages. 0: never
+    split_duration_s: float = 0.0
 
     @property
     def path(self) -> Path:
@@ -261,6 +271,20 @@ class RecorderConfig:
     def check(self) -> None:
         if not 0 < self.flush_interval_s <= 60:
             raise ConfigError(f"recorder.flush_interval_s {self.flush_interval_s} must be within (0, 60] s")
+        if self.chunk_size_bytes < 1:
+            raise ConfigError(f"recorder.chunk_size_bytes must be >= 1, not {self.chunk_size_bytes}")
+        # each part repeats the URDF and launch file attachments (about 11 KB for the Reactor), so
+        # a part much smaller than this would hold them and hardly any data
+        if self.split_size_bytes and not self.split_size_bytes >= RECORDER_MIN_SPLIT_SIZE_BYTES:
+            raise ConfigError(f"recorder.split_size_bytes must be 0 (never split) or at least "
+                              f"{RECORDER_MIN_SPLIT_SIZE_BYTES} bytes, not {self.split_size_bytes}")
+        if self.split_size_bytes and self.split_size_bytes < self.chunk_size_bytes:
+            raise ConfigError(f"recorder.split_size_bytes {self.split_size_bytes} is smaller than "
+                              f"recorder.chunk_size_bytes {self.chunk_size_bytes}: a part must hold a whole chunk; "
+                              f"lower chunk_size_bytes or raise split_size_bytes")
+        if self.split_duration_s and not RECORDER_MIN_SPLIT_DURATION_S <= self.split_duration_s < float("inf"):
+            raise ConfigError(f"recorder.split_duration_s must be 0 (never split) or at least "
+                              f"{RECORDER_MIN_SPLIT_DURATION_S:g} s, not {self.split_duration_s}")
 
 
 @dataclass
@@ -280,8 +304,9 @@ class ServoBridgeConfig:
     # operating mode 0 and MODE_EFFORT commands become goal currents, so computed torque reaches the
     # motors (MX-64(2.0) servo maps only; the thesis's future work 3)
     operating_mode: str = "position"
-    # current mode: stale commands (or a safe stop) hold the arm where it was with this PD in current
-    # at each servo horn, N m/rad and N m s/rad; a goal current of 0 would drop the arm (docs/hardware.md)
+    # current mode: stale commands (or a safe stop) hold the arm where it was with this PD in current,
+    # per joint, N m/rad and N m s/rad (the gripper: the same at its servo's horn); a goal current of 0
+    # would drop the arm (docs/hardware.md)
     hold_stiffness_nm_per_rad: float = 8.0
     hold_damping_nm_s_per_rad: float = 0.25
 
