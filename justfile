@@ -52,7 +52,7 @@ replay FILE *ARGS:
 info FILE:
     {{py}} -m tools.mcapinfo {{FILE}}
 
-# run every benchmark; writes bench/results.json and docs/benchmarks.md (--quick: a few seconds each)
+# run every benchmark but the soak (just soak); writes bench/results.json and docs/benchmarks.md (--quick: a few seconds each, the soak too)
 bench *ARGS:
     {{py}} -m bench {{ARGS}}
 
@@ -95,3 +95,7 @@ compare-controllers *ARGS:
 # the arm in the loop: planner -> controller (position output) -> servo bridge -> a virtual AX-12A chain on a pty, in real time, recorded and converted for Rerun; the real arm: set servo_bridge.port in shared/config/hardware.toml
 demo-hardware *ARGS:
     {{py}} -m tools.demo --config shared/config/hardware.toml {{ARGS}}
+
+# the 10-minute real-time soak (memory per service, late ticks, dropped messages, the recording checked); writes bench/soak.json and docs/soak.md
+soak *ARGS:
+    {{py}} -m bench --only soak --out bench/soak.json --doc docs/soak.md {{ARGS}}

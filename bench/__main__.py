@@ -23,6 +23,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 ORDER = ["messages", "controller", "bus", "loop", "kinematics", "energy", "servo_bus"]
+LONG = {"soak"}   # minutes long: a full `just bench` leaves them out unless named with --only (`just soak`)
 
 
 def machine() -> dict[str, str]:
@@ -78,6 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     names = [n for n in ORDER if n in found] + [n for n in found if n not in ORDER]
     if args.only:
         names = [n for n in names if n in args.only]
+    elif not args.quick:
+        names = [n for n in names if n not in LONG]
     rows: list[dict] = []
     failed = []
     for name in names:

@@ -22,6 +22,7 @@ import pytest
 
 from shared.config import ROOT
 from tools.analysis import iter_messages
+from tools.mcapinfo import summarize
 from tools.variants import write_variant
 
 ID = f"{os.getpid() % 10000}"
@@ -155,3 +156,6 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
     assert (heard > t_cut + 1.0).sum() > 500, "and the states after the link came back"
     print(f"sim safe {detect_s * 1e3:.0f} ms after the link was down ({(log_time(stale[0]) - t_asked) * 1e3:.0f} ms "
           f"after the cut was asked for); recording gap {gaps.max():.2f} s")
+    steps = re.search(r"after (\d+) steps", sim.text()).group(1)
+    print(f"gaps the recorder marked: {[(g['topic'], g['missed']) for g in summarize(recording)['gaps']]}; "
+          f"joint states recorded {len(heard)} of the sim's {steps} steps")

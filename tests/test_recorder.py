@@ -573,3 +573,23 @@ def test_rosbags_opens_it_as_a_rosbag2_bag(recorded: Recorded, tmp_path: Path) -
             got.setdefault(conn.topic, []).append(plain(store.deserialize_cdr(raw, conn.msgtype)))
     for key, originals in sent.items():
         assert got[channel_topic(key)] == [plain(o) for o in originals], key
+
+
+def test_an_old_backlog_is_written_in_whole_chunks() -> None:
+    """A writer that fell behind (its backlog already older than the flush interval) must catch up in
+    whole chunks, not end a chunk, flush and fsync after every message: that would make it slower
+    exactly when it is behind."""
+    rec = McapRecorder(io.BytesIO())
+    inbox = shell.Inbox()
+    old_ns = time.time_ns() - 1_000_000_000          # received 1 s ago, the interval is 0.5 s
+    data = messages.JointState(messages.Header(messages.Time(1, 0)), ["a"], np.zeros(1)).encode()
+    for _ in range(20_000):
+        inbox.put((topics.JOINT_STATES.key, data, old_ns, None))
+    inbox.close()
+    syncs: list[int] = []
+    stats = shell.ShellStats()
+    shell.writer_loop(rec, inbox, [], 0.5, lambda: syncs.append(1), stats)
+    assert rec.message_count == 20_000
+    # a flush at most every margin (50 ms) while catching up, and one at the end
+    assert stats.flushes <= 25, stats.flushes
+    assert len(syncs) == stats.flushes

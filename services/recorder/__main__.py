@@ -126,11 +126,16 @@ class Flusher:
         self.interval_s = flush_interval_s
         self.margin_s = min(0.05, flush_interval_s / 10)
         self.deadline: float | None = None   # time.monotonic() by which the open chunk must be written
+        self._last_flush = -1e9
 
     def wrote(self, receipt_age_s: float) -> None:
         if self.deadline is None:
             age = min(max(receipt_age_s, 0.0), self.interval_s)
-            self.deadline = time.monotonic() + self.interval_s - self.margin_s - age
+            # A backlog already older than the interval must not make every message its own chunk
+            # (a flush and an fsync each: the writer would fall further behind); flushes stay at
+            # least a margin apart, so catching up writes whole chunks.
+            self.deadline = max(time.monotonic() + self.interval_s - self.margin_s - age,
+                                self._last_flush + self.margin_s)
 
     def timeout_s(self) -> float | None:
         return None if self.deadline is None else max(0.0, self.deadline - time.monotonic())
@@ -140,6 +145,7 @@ class Flusher:
 
     def flushed(self) -> None:
         self.deadline = None
+        self._last_flush = time.monotonic()
 
 
 class Inbox:
