@@ -4,11 +4,15 @@ the wire-time limit, and the command-to-servo latency.
 The virtual chain (tools/virtual_servos.py) runs in its own process on a pty with its wire timing
 on: every reply is written when its last byte would have crossed a real 1 Mbps wire (10 bits a
 byte, plus the return delay). The bridge here is the service's own ServoBridge on pyserial, doing
-what its loop does each cycle: READ 8 bytes from each servo one at a time,
-encode the JointState, take the newest command, SYNC_WRITE goal + speed.
+what its loop does each cycle: READ 8 bytes from each servo one at a time, take the newest command,
+SYNC_WRITE goal + speed, encode the JointState (while the SYNC_WRITE is on the wire).
 
 Wire limit = baud / (10 x bytes per cycle): the rate if the wire were never idle. A real
 USB2Dynamixel adds its latency timer (1 ms at best) to every reply on top of this.
+
+Scheduling: both processes at normal priority (servo_bus.loop_rate), and, where the kernel grants
+it, as the service runs in realtime mode: the bridge under SCHED_FIFO at run.realtime_priority (50)
+and the chain one step above it, since hardware is never preempted (servo_bus.loop_rate_realtime).
 
 Latency: a thread plays the bus callback, dropping a new command into the bridge's inbox at random
 times; the latency is from that moment to the moment the servo has received the last byte of the
@@ -39,16 +43,22 @@ from shared.messages import Header, JointCommand
 
 BAUD = 1_000_000
 SERVO_MAP = ROOT / "shared" / "config" / "reactor_servos.toml"
+MX_SERVO_MAP = ROOT / "shared" / "config" / "reactor_mx64_servos.toml"
 URDF = ROOT / "shared" / "robots" / "phantomx_reactor.urdf"
 
 
 class Chain:
     """The virtual chain as a child process, driven through its stdin commands."""
 
-    def __init__(self, link: Path, wire_timing: bool = True):
-        args = [sys.executable, "-m", "tools.virtual_servos", "--link", str(link), "--baud", str(BAUD)]
+    def __init__(self, link: Path, wire_timing: bool = True, servo_map: Path = SERVO_MAP, realtime_priority: int = 0):
+        args = [sys.executable, "-m", "tools.virtual_servos", "--link", str(link), "--baud", str(BAUD),
+                "--servo-map", str(servo_map)]
         if not wire_timing:
             args.append("--no-wire-timing")
+        if realtime_priority:
+            # the emulated wire above the bridge: hardware is never preempted; at real-time priority
+            # it sleeps to its deadlines (a busy-wait there would keep the bridge off its core)
+            args += ["--realtime-priority", str(min(99, realtime_priority + 1))]
         self.proc = subprocess.Popen(args, cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert self.proc.stdout is not None
         for line in self.proc.stdout:
@@ -75,19 +85,36 @@ class Chain:
 
 
 def _command(smap: servo_map.ServoMap, q: list[float]) -> JointCommand:
+    """A position command (AX-12A) or, for a current-mode map, the same numbers as efforts in N m."""
+    if smap.servo_model.modes[0] == "current":
+        return JointCommand(Header(), JointCommand.MODE_EFFORT, smap.joint_names, np.zeros(0), np.zeros(0),
+                            0.1 * np.asarray(q, float))
     return JointCommand(Header(), JointCommand.MODE_POSITION, smap.joint_names, np.asarray(q, float),
                         np.zeros(0), np.zeros(0))
 
 
-def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: bool = True) -> dict:
-    smap = servo_map.load(SERVO_MAP, URDF)
+def _realtime(priority: int) -> bool:
+    """SCHED_FIFO for this thread (and the threads it starts), as the bridge service runs in realtime
+    mode (run.realtime_priority); False where it is refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, AttributeError, OSError):
+        return False
+    return True
+
+
+def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: bool = True,
+            map_path: Path = SERVO_MAP, realtime_priority: int = 0) -> dict:
+    smap = servo_map.load(map_path, URDF)
+    policy = os.sched_getscheduler(0), os.sched_getparam(0)
+    realtime = bool(realtime_priority) and _realtime(realtime_priority)
     with tempfile.TemporaryDirectory() as tmp:
         link = Path(tmp) / "servos"
-        chain = Chain(link, wire_timing)
+        chain = Chain(link, wire_timing, map_path, realtime_priority if realtime else 0)
         try:
             port = serial.Serial(str(link), BAUD, timeout=0.05)
             core = BridgeCore(smap, command_timeout_s=1.0)
-            bridge = ServoBridge(DynamixelBus(port, reply_timeout_s=0.05), core)
+            bridge = ServoBridge(DynamixelBus(port, smap.servo_model.protocol, reply_timeout_s=0.05), core)
             bridge.start()
             rates, bytes_per_cycle = [], []
             inbox: list[tuple[JointCommand, float] | None] = [None]
@@ -118,15 +145,15 @@ def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: 
                 b0 = bridge.dxl.bytes_in + bridge.dxl.bytes_out
                 n, t0 = 0, time.perf_counter()
                 while time.perf_counter() - t0 < duration_s:
-                    # what the service's loop does: read all, publish the state, take the newest
-                    # command, write the goals
+                    # what the service's loop does: read all, take the newest command, write the
+                    # goals, encode the state (while the SYNC_WRITE is on the wire)
                     bridge.cycle_read()
-                    core.joint_state(0).encode()
                     item = inbox[0]
                     if item is not None and item is not taken:
                         taken = item
                         core.accept(*item)
                     bridge.cycle_write(time.monotonic())
+                    core.joint_state(0).encode()
                     n += 1
                 dt = time.perf_counter() - t0
                 if th:
@@ -147,14 +174,21 @@ def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: 
                     k = j
                     while k < len(goals) and goals[k][1] != g:
                         k += 1
-                    if k < len(goals):
+                    # a command replaced in the inbox before a cycle took it is never sent: its goal
+                    # turning up again much later (the commander repeats values) is not its latency
+                    if k < len(goals) and goals[k][0] - t_cmd < 0.1:
                         lat_ms.append((goals[k][0] - t_cmd) * 1e3)
             bridge.torque_off()
             port.close()
         finally:
             chain.close()
+            if realtime:     # the benchmarks after this one run as they were
+                os.sched_setscheduler(0, *policy)
     return {"rates": rates, "bytes_per_cycle": float(np.median(bytes_per_cycle)), "wire_bytes": wire_bytes,
-            "errors": errors, "latency_ms": lat_ms, "faults": [f.message for f in core.faults]}
+            "errors": errors, "latency_ms": lat_ms, "faults": [f.message for f in core.faults], "realtime": realtime}
+
+
+REALTIME_PRIORITY = 50    # run.realtime_priority's default: how the bridge service runs in realtime mode
 
 
 def run(quick: bool) -> list[dict]:
@@ -164,8 +198,8 @@ def run(quick: bool) -> list[dict]:
     rate, spread = median_iqr(m["rates"])
     load = os.getloadavg()[0]
     note = (f"8 AX-12A on a virtual chain with wire timing, return delay 0; {m['wire_bytes']} B/cycle on the wire "
-            f"(measured {m['bytes_per_cycle']:.0f}); {m['errors']} bus errors; load average {load:.1f} "
-            f"on {os.cpu_count()} cores (the chain and the bridge are two processes that must both get a core)")
+            f"(measured {m['bytes_per_cycle']:.0f}); {m['errors']} bus errors; normal scheduling; load average "
+            f"{load:.1f} on {os.cpu_count()} cores (the chain and the bridge are two processes that must both get a core)")
     if m["faults"]:
         note += f"; faults: {m['faults']}"
     rows = [row("servo_bus.loop_rate", rate, "Hz", spread, f"wire limit {limit_hz:.0f} Hz", rate / limit_hz, note)]
@@ -176,11 +210,27 @@ def run(quick: bool) -> list[dict]:
         rows.append(row("servo_bus.command_to_servo_latency", p50, "ms", iqr, f"one cycle {cycle_ms:.2f} ms",
                         p50 / cycle_ms, f"command in the bridge's inbox to SYNC_WRITE received by the servo; "
                                         f"p90 {np.percentile(lat, 90):.2f} ms, max {lat.max():.2f} ms, n = {len(lat)}"))
+    rt = measure(duration, repeats, latency=False, realtime_priority=REALTIME_PRIORITY)
+    if rt["realtime"]:
+        rrate, rspread = median_iqr(rt["rates"])
+        rows.append(row("servo_bus.loop_rate_realtime", rrate, "Hz", rspread, f"wire limit {limit_hz:.0f} Hz",
+                        rrate / limit_hz, f"the same loop as the service runs it in realtime mode: bridge SCHED_FIFO "
+                                          f"{REALTIME_PRIORITY}, the chain one above (hardware is never preempted), "
+                                          f"sleeping to its deadlines; {rt['errors']} bus errors; load average "
+                                          f"{os.getloadavg()[0]:.1f} (on a busy machine it keeps its rate, on an idle "
+                                          f"one it loses a little to the real-time wake-ups of a VM)"))
     if not quick:
         soft = measure(duration, repeats, wire_timing=False, latency=False)
         srate, sspread = median_iqr(soft["rates"])
         rows.append(row("servo_bus.loop_rate_no_wire_time", srate, "Hz", sspread, f"wire limit {limit_hz:.0f} Hz",
                         srate / limit_hz, "the same loop with the virtual chain answering at once: the software's own limit"))
+        mx = measure(duration, repeats, latency=False, map_path=MX_SERVO_MAP)
+        mx_limit = BAUD / (10 * mx["wire_bytes"])
+        mrate, mspread = median_iqr(mx["rates"])
+        rows.append(row("servo_bus.loop_rate_mx64_current", mrate, "Hz", mspread, f"wire limit {mx_limit:.0f} Hz",
+                        mrate / mx_limit, f"8 MX-64 in current mode, Protocol 2.0: one SYNC_READ of 21 bytes and one "
+                                          f"SYNC_WRITE of Goal Current per cycle, {mx['wire_bytes']} B on the wire; "
+                                          f"{mx['errors']} bus errors; normal scheduling"))
     return rows
 
 

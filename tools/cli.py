@@ -11,6 +11,7 @@
   mason diff     compare two recordings per topic and field (--resim: re-run one and compare)
   mason view     stream the running system live to a Rerun viewer (spawn, connect, serve or save)
   mason estop    engage the emergency stop (--reset releases it)
+  mason calibrate  read the servos at a known pose and work out the servo map's offsets
   mason sim|controller|planner|recorder|router   run one service in this terminal
 """
 
@@ -23,6 +24,7 @@ COMMANDS = {
     "up": "tools.launch", "demo": "tools.demo", "goal": "tools.goal", "replay": "tools.replay",
     "info": "tools.mcapinfo", "estop": "tools.estop", "wall": "tools.wall",
     "recover": "tools.recover", "play": "tools.play", "diff": "tools.diff", "view": "tools.view",
+    "calibrate": "tools.calibrate_servos",
     "sim": "services.sim.__main__", "controller": "services.controller.__main__",
     "planner": "services.planner.__main__", "recorder": "services.recorder.__main__",
     "router": "services.router.__main__",

@@ -6,6 +6,10 @@ its open port, the recorder by its output path, the others by a "ready:" log lin
 starts, so nothing is published unrecorded and a service that fails on start stops the launch. A service
 that dies is reported (and restarted under `launch.restart = "on-failure"`). Stopping sends SIGINT
 in reverse order, recorder and router last, so the recording is finished; stragglers are killed.
+
+`virtual_servos` in `launch.services` is not a service but tools/virtual_servos.py serving the
+servo chain on a pty behind `servo_bridge.port` (ready when it says "ready"); it is left out when
+that port is a /dev device, so one launch file drives the virtual chain or the real arm.
 """
 
 from __future__ import annotations
@@ -42,6 +46,13 @@ class Launcher:
         self.config_path = str(config_path)
         self.cfg: Config = config_mod.load(config_path)
         self.services = services if services is not None else list(self.cfg.launch.services)
+        self.notes: list[str] = []
+        port = self.cfg.servo_bridge.port
+        if "virtual_servos" in self.services and port.startswith("/dev/"):
+            # a real adapter is always a /dev device: the same launch file drives the real arm, and
+            # the virtual chain never puts a link into /dev
+            self.services.remove("virtual_servos")
+            self.notes.append(f"servo_bridge.port {port} is a device: the real arm is used, no virtual servo chain")
         self.extra_args = extra_args or {}
         self.echo = echo
         self.procs: dict[str, Proc] = {}
@@ -56,8 +67,22 @@ class Launcher:
             sys.stdout.write(f"[{name:<10}] {line}\n")
             sys.stdout.flush()
 
+    def _command(self, name: str) -> list[str]:
+        extra = self.extra_args.get(name, [])
+        if name == "virtual_servos":
+            # the servo chain on a pty behind servo_bridge.port, for the bridge to open like an adapter
+            sb, run = self.cfg.servo_bridge, self.cfg.run
+            cmd = [sys.executable, "-m", "tools.virtual_servos", "--link", sb.port, "--servo-map",
+                   str(sb.servo_map_path), "--baud", str(sb.baud), "--no-stdin"]
+            if run.time_mode == "realtime" and run.realtime_priority:
+                # hardware is never preempted: the emulated wire one step above the bridge, sleeping
+                # to its deadlines (a busy-wait at that priority would keep the bridge off its core)
+                cmd += ["--realtime-priority", str(min(99, run.realtime_priority + 1))]
+            return cmd + extra
+        return [sys.executable, "-m", f"services.{name}", "--config", self.config_path, *extra]
+
     def _spawn(self, name: str) -> Proc:
-        cmd = [sys.executable, "-m", f"services.{name}", "--config", self.config_path, *self.extra_args.get(name, [])]
+        cmd = self._command(name)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         popen = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                  text=True, bufsize=1, start_new_session=True)
@@ -85,6 +110,8 @@ class Launcher:
                 return
             if proc.name == "recorder" and self.recording_path is not None:
                 return
+            if proc.name == "virtual_servos" and "ready" in proc.lines:
+                return
             if proc.name not in ("router", "recorder") and any(" ready: " in ln for ln in proc.lines):
                 return
             time.sleep(0.02)
@@ -103,6 +130,8 @@ class Launcher:
         return True
 
     def start(self) -> "Launcher":
+        for note in self.notes:
+            self._say("launch", note)
         for name in self.services:
             proc = self._spawn(name)
             self.procs[name] = proc

@@ -1,10 +1,12 @@
-"""servo_bridge: the real arm's AX-12A servo chain, speaking exactly what the sim speaks.
+"""servo_bridge: the real arm's Dynamixel servo chain, speaking exactly what the sim speaks.
 
-Reads  controller/command (mason_msgs/JointCommand, MODE_POSITION: rad or m per joint, optional
-       speed limit per joint).
-Writes sim/joint_states (measured positions, velocities, estimated efforts) once per bus cycle and
-       diagnostics at 1 Hz (voltage, temperature, load and error bits per servo, loop rate, bus
-       errors by reason, commands refused or clamped, the goals really sent).
+Reads  controller/command (mason_msgs/JointCommand): MODE_POSITION, rad or m per joint with an
+       optional speed limit per joint (AX-12A, `servo_bridge.operating_mode = "position"`), or
+       MODE_EFFORT, N m or N per joint (MX-64(2.0) in current mode, `operating_mode = "current"`).
+Writes sim/joint_states (measured positions, velocities, efforts: estimated from Present Load on
+       the AX-12A, from Present Current on the MX-64) once per bus cycle and diagnostics at 1 Hz
+       (voltage, temperature, load or current and error bits per servo, loop rate, bus errors by
+       reason, commands refused or clamped, the goals really sent).
 
 Swap the sim for this service in the launch file and the controller cannot tell the difference:
 same topics, same message types, same joint names and units. Joint states are stamped with the
@@ -12,8 +14,9 @@ bridge's monotonic clock from its start (it is the clock of a hardware run, as t
 simulated one), so the stamps are monotonic across a reconnect.
 
 At start the port is opened with pyserial (`servo_bridge.port`, `.baud`, low latency), every servo
-of the servo map is pinged (the missing ones are named), checked to be an AX-12A, and configured
-(return delay, angle limits, torque limit); it holds where it is, torque on. If the port vanishes
+of the servo map is pinged (the missing ones are named), checked to be the servo map's model, and
+configured (return delay, angle limits and torque limit; or operating mode and current limit); it
+holds where it is, torque on. If the port vanishes
 (cable pulled) the bridge says so, keeps looking for it every `reconnect_period_s`, and starts
 again when it is back. On any exit the torque is switched off.
 """
@@ -66,7 +69,9 @@ class BridgeShell:
         self.cfg, self.sb, self.bus, self.stop = cfg, cfg.servo_bridge, bus, stop
         self.smap = servo_map_mod.load(self.sb.servo_map_path, cfg.robot.urdf_path)
         self.core = BridgeCore(self.smap, command_timeout_s=self.sb.command_timeout_s,
-                               max_missed_replies=self.sb.max_missed_replies)
+                               max_missed_replies=self.sb.max_missed_replies, mode=self.sb.operating_mode,
+                               hold_stiffness_nm_per_rad=self.sb.hold_stiffness_nm_per_rad,
+                               hold_damping_nm_s_per_rad=self.sb.hold_damping_nm_s_per_rad)
         self.pub_state = bus.publisher(topics.JOINT_STATES)
         self.pub_diag = bus.publisher(topics.DIAGNOSTICS)
         self._inbox: tuple[JointCommand, float] | None = None    # latest command wins
@@ -184,9 +189,12 @@ class BridgeShell:
     def _loop(self, bridge: ServoBridge) -> None:
         while not self.stop.is_set():
             _, _, new_faults = bridge.cycle_read()
-            self.pub_state.put(self.core.joint_state(self.stamp_ns()))
-            self._take_command()       # the newest command, as late as possible before the write
+            stamp_ns = self.stamp_ns()  # the state is as of the reads
+            self._take_command()        # the newest command, as late as possible before the write
             bridge.cycle_write(time.monotonic())
+            # published while the SYNC_WRITE is still on the wire: the encoding and the put cost the
+            # bus nothing then, and the command answering this state comes next cycle either way
+            self.pub_state.put(self.core.joint_state(stamp_ns))
             self._diag_cycles += 1
             self.cycles += 1
             self._note_clamps()
@@ -202,13 +210,15 @@ class BridgeShell:
                 if port is None:
                     return
                 self.port = port
-                self.bridge = ServoBridge(DynamixelBus(port, reply_timeout_s=self.sb.reply_timeout_s), self.core)
+                self.bridge = ServoBridge(DynamixelBus(port, self.smap.servo_model.protocol,
+                                                       reply_timeout_s=self.sb.reply_timeout_s), self.core)
                 try:
                     if not self._start(self.bridge):
                         return
                     self.connected, self.port_error = True, ""
-                    log.info("ready: %d servos %s on %s at %d baud, joints %s", len(self.smap.servo_ids),
-                             self.smap.servo_ids, self.sb.port, self.sb.baud, self.smap.joint_names)
+                    log.info("ready: %d %s servos %s on %s at %d baud, operating mode %s, joints %s",
+                             len(self.smap.servo_ids), self.smap.model, self.smap.servo_ids, self.sb.port,
+                             self.sb.baud, self.core.mode, self.smap.joint_names)
                     self._loop(self.bridge)
                 except TimeoutError:
                     raise          # an OSError too, but it means servos are missing, not the port
@@ -251,7 +261,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service.main("servo_bridge", __doc__ or "", READS, WRITES, run, argv)
+    # on the control loop's path: SCHED_FIFO at run.realtime_priority in realtime mode, so other
+    # processes cannot hold a bus cycle up
+    return service.main("servo_bridge", __doc__ or "", READS, WRITES, run, argv, on_loop=True)
 
 
 if __name__ == "__main__":

@@ -2,19 +2,24 @@
 stop (BridgeCore, pure: time is passed in), and one bus cycle over a DynamixelBus (ServoBridge:
 bus I/O, but no threads, no clocks of its own, no Zenoh).
 
-One cycle, at the bus's best rate:
-  1. READ Present Position .. Present Temperature (8 bytes) from every servo, one at a time
-     (Protocol 1.0 has no sync read; the AX-12A does not answer BULK_READ);
+One cycle, at the bus's best rate (models.py has the registers of each servo model):
+  1. read the present state of every servo: AX-12A, READ Present Position .. Present Temperature
+     (8 bytes) one servo at a time (Protocol 1.0 has no sync read; the AX-12A does not answer
+     BULK_READ); MX-64, one SYNC_READ of Present Current .. Present Temperature (21 bytes);
   2. turn the readings into joint positions, velocities and efforts (servo_map.joint_readings),
      check the mirrored pairs and every status error byte;
-  3. SYNC_WRITE Goal Position + Moving Speed to every servo in one packet.
+  3. SYNC_WRITE the goals to every servo in one packet: Goal Position + Moving Speed (position
+     mode, AX-12A) or Goal Current (current mode, MX-64).
 
-Goals come from the newest position command while it is fresh. When commands go stale (older than
-command_timeout_s) the arm holds where it was when they stopped. A servo reporting overload,
-overheating or a bad input voltage, a pair that disagrees, or a servo that stops answering stops
-the arm: the bridge stops following commands, holds every other servo where it was, switches the
-torque of the faulty servo off, and says why. The stop latches until the bridge is restarted, so
-a person looks at the arm before it moves again.
+Goals come from the newest command while it is fresh: MODE_POSITION commands in position mode,
+MODE_EFFORT commands (N m per joint, turned into goal currents) in current mode. When commands go
+stale (older than command_timeout_s) the arm holds where it was when they stopped: in position mode
+with goal positions, in current mode with a PD in current toward that pose (hold_stiffness, hold_damping)
+-- a goal current of 0 would let the arm and its brick fall. A servo reporting overload, overheating
+or a bad input voltage, a pair that disagrees, or a servo that stops answering stops the arm: the
+bridge stops following commands, holds every other servo where it was, switches the torque of the
+faulty servo off, and says why. The stop latches until the bridge is restarted, so a person looks at
+the arm before it moves again.
 """
 
 from __future__ import annotations
@@ -25,22 +30,36 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.servo_bridge import protocol1 as p1
+from services.servo_bridge import protocol2 as p2
 from services.servo_bridge import units
 from services.servo_bridge.dxl import DynamixelBus, NoReply
+from services.servo_bridge.models import AX12A_MODEL, MxModel
 from services.servo_bridge.packets import Status
-from services.servo_bridge.servo_map import (Goals, ServoMap, ServoReading, joint_readings, pair_disagreements,
-                                             safe_goals)
-from services.servo_bridge.tables import AX12A
+from services.servo_bridge.servo_map import (Goals, JointReadings, ServoMap, ServoReading, joint_readings,
+                                             pair_disagreements, safe_goals)
+from services.servo_bridge.tables import MX_CURRENT_MODE
 from shared.messages import DiagnosticStatus, Header, JointCommand, JointState, KeyValue, Time
 
-READ_FIRST, READ_LAST = "PRESENT_POSITION", "PRESENT_TEMPERATURE"
-READ_ADDRESS, READ_LENGTH = AX12A.span(READ_FIRST, READ_LAST)     # 36, 8
-GOAL_ADDRESS, GOAL_LENGTH = AX12A.span("GOAL_POSITION", "MOVING_SPEED")   # 30, 4
-_HARDWARE_FAULTS = ((int(p1.ErrorBit.OVERLOAD), "overload"), (int(p1.ErrorBit.OVERHEATING), "overheating"),
-                    (int(p1.ErrorBit.INPUT_VOLTAGE), "input_voltage"))
+# the AX-12A's cycle registers, kept for the tools that name them
+READ_ADDRESS, READ_LENGTH = AX12A_MODEL.read_span                       # 36, 8
+GOAL_ADDRESS, GOAL_LENGTH = AX12A_MODEL.goal_span("position")           # 30, 4
 PAIR_DEBOUNCE_CYCLES = 3     # one glitched reading must not stop the arm; three in a row do
+# The current-mode hold is a PD closed through the bus, one cycle late: its gains are meant for
+# cycles up to this long, and are scaled down for slower ones (stiffness by (this / period)^2,
+# damping by this / period), which keeps kp dt^2 / J and kd dt / J -- what decides a sampled PD's
+# stability on an inertia J -- where they were, however slow a busy machine makes the loop.
+HOLD_DESIGN_PERIOD_S = 0.005
 TEMPERATURE_WARN_MARGIN_C = 5.0
+MODES = ("position", "current")
+
+_FAULT_TEXT = {
+    "overload": "reports OVERLOAD: the load cannot be held with the set torque (blocked or too heavy)",
+    "overheating": "reports OVERHEATING at {temperature:.0f} C",
+    "input_voltage": "reports INPUT_VOLTAGE error at {voltage:.1f} V (outside its voltage limits)",
+    "motor_encoder": "reports MOTOR_ENCODER error: the motor's encoder does not read",
+    "electrical_shock": "reports ELECTRICAL_SHOCK: an electrical fault in its circuit (a shorted motor?)",
+    "alert": "reports ALERT (a latched hardware error; Hardware Error Status could not be read)",
+}
 
 
 class CommandError(ValueError):
@@ -49,7 +68,8 @@ class CommandError(ValueError):
 
 class BridgeError(ValueError):
     """The chain on the bus is not the one the servo map describes (missing servos, wrong model,
-    a register a servo refuses); the message names the servos."""
+    a register a servo refuses), or the bridge is configured for a mode its servos lack; the message
+    names the servos."""
 
 
 class MissingServos(BridgeError):
@@ -58,7 +78,7 @@ class MissingServos(BridgeError):
 
 @dataclass(frozen=True)
 class Fault:
-    kind: str            # overload | overheating | input_voltage | pair | silent
+    kind: str            # overload | overheating | input_voltage | motor_encoder | electrical_shock | alert | pair | silent
     servo_id: int
     message: str
 
@@ -71,6 +91,7 @@ class ServoStatus:
     voltage_v: float = math.nan
     temperature_c: float = math.nan
     error: int = 0
+    hardware_error: int = 0      # MX-64: Hardware Error Status, read once an ALERT shows
     missed_in_a_row: int = 0
     replies: int = 0
     misses: int = 0
@@ -78,15 +99,36 @@ class ServoStatus:
 
 
 class BridgeCore:
-    """Pure: what to send and what to publish, from commands, readings and the time."""
+    """Pure: what to send and what to publish, from commands, readings and the time.
+
+    mode: "position" (MODE_POSITION commands, goal positions; AX-12A) or "current" (MODE_EFFORT
+    commands, goal currents; MX-64(2.0)). hold_stiffness_nm_per_rad and hold_damping_nm_s_per_rad
+    are the current-mode hold's PD per joint (for a prismatic joint, the same at its servo's horn)."""
 
     def __init__(self, smap: ServoMap, *, command_timeout_s: float = 0.1, max_missed_replies: int = 3,
-                 temperature_limit_c: float = 70.0):
+                 temperature_limit_c: float | None = None, mode: str | None = None,
+                 hold_stiffness_nm_per_rad: float = 8.0, hold_damping_nm_s_per_rad: float = 0.25):
         self.smap = smap
+        self.model = smap.servo_model
+        self.mode = mode if mode is not None else self.model.modes[0]
+        if self.mode not in MODES:
+            raise BridgeError(f"operating mode {self.mode!r} is not one of {MODES}")
+        if self.mode not in self.model.modes:
+            raise BridgeError(f"servo_bridge.operating_mode {self.mode!r} is not available for {self.model.name} servos "
+                              f"(the bridge drives them in {' or '.join(self.model.modes)} mode); "
+                              + ("current mode needs MX-64(2.0) servos, which measure and command motor current"
+                                 if self.mode == "current" else "the MX-64 is driven by torque, in current mode"))
         self.command_timeout_s = command_timeout_s
         self.max_missed_replies = max_missed_replies
-        self.temperature_limit_c = temperature_limit_c
+        top = self.model.table["TEMPERATURE_LIMIT"].initial
+        self.temperature_limit_c = temperature_limit_c if temperature_limit_c is not None else float(top or 70)
+        # the hold PD per joint; a prismatic joint's gain in N/m is the same stiffness at its servo's
+        # horn, times (rad of horn per m)^2
+        s2 = np.array([jm.servo_rad_per_joint_unit ** 2 for jm in smap.joints])
+        self.hold_kp = hold_stiffness_nm_per_rad * s2
+        self.hold_kd = hold_damping_nm_s_per_rad * s2
         self.servos: dict[int, ServoStatus] = {i: ServoStatus() for i in smap.servo_ids}
+        self._readings: dict[int, ServoReading] = {}    # the newest reading per servo
         self.command: JointCommand | None = None
         self.command_t_s = -math.inf
         self.commands_accepted = 0
@@ -101,10 +143,14 @@ class BridgeCore:
         self._hold_q: np.ndarray | None = None
         self._pair_bad: Counter[str] = Counter()
         self.last_goals: Goals | None = None
+        self._live_ids = list(smap.servo_ids)       # the goal packet's servos: all but those switched off
+        self._pairs = [jm for jm in smap.joints if jm.mirror is not None]
+        self._last_goals_s: float | None = None
+        self.period_s = 0.0                          # the goals' period, smoothed (current-mode hold)
 
     # --- commands --------------------------------------------------------------------------------
     def accept(self, cmd: JointCommand, now_s: float) -> None:
-        """Take a position command as the newest setpoint, or raise CommandError saying why not."""
+        """Take a command as the newest setpoint, or raise CommandError saying why not."""
         try:
             self._check(cmd)
         except CommandError as exc:
@@ -117,15 +163,22 @@ class BridgeCore:
 
     def _check(self, cmd: JointCommand) -> None:
         names = self.smap.joint_names
-        if cmd.mode != JointCommand.MODE_POSITION:
+        if self.mode == "position" and cmd.mode != JointCommand.MODE_POSITION:
             raise CommandError(f"mode: command mode {cmd.mode} refused; {self.smap.model} servos take positions "
                                f"only (MODE_POSITION = {JointCommand.MODE_POSITION}); effort needs MX-64s in current mode")
+        if self.mode == "current" and cmd.mode != JointCommand.MODE_EFFORT:
+            raise CommandError(f"mode: command mode {cmd.mode} refused; the {self.smap.model} servos run in current "
+                               f"mode and take efforts only (MODE_EFFORT = {JointCommand.MODE_EFFORT}); set "
+                               f"controller.output = \"effort\"")
         if list(cmd.name) != names:
             raise CommandError(f"joints: command joints {list(cmd.name)} do not match the servo map's {names}")
         n = len(names)
-        arrays = {"position": np.asarray(cmd.position, float)}
-        if len(cmd.velocity):
-            arrays["velocity"] = np.asarray(cmd.velocity, float)
+        if self.mode == "current":
+            arrays = {"effort": np.asarray(cmd.effort, float)}
+        else:
+            arrays = {"position": np.asarray(cmd.position, float)}
+            if len(cmd.velocity):
+                arrays["velocity"] = np.asarray(cmd.velocity, float)
         for fld, arr in arrays.items():
             if len(arr) != n:
                 raise CommandError(f"length: command {fld} has {len(arr)} values for {n} joints")
@@ -134,28 +187,29 @@ class BridgeCore:
                 raise CommandError(f"not_finite: command {fld} is not finite for {bad}")
 
     # --- readings --------------------------------------------------------------------------------
-    def update(self, replies: dict[int, Status], missing: dict[int, str]) -> list[Fault]:
-        """Take one cycle's replies (ID -> READ status) and misses (ID -> why); returns new faults."""
+    def update(self, replies: dict[int, Status], missing: dict[int, str],
+               hardware: dict[int, int] | None = None) -> list[Fault]:
+        """Take one cycle's replies (ID -> read status), misses (ID -> why) and, for Protocol 2.0,
+        the Hardware Error Status of servos that raised ALERT; returns new faults."""
         new: list[Fault] = []
+        model = self.model
+        read_length = model.read_span[1]
         for ident, st in replies.items():
             s = self.servos[ident]
             s.replies += 1
             s.missed_in_a_row = 0
             s.error = st.error
+            if len(st.params) == read_length:
+                d = model.decode(st.params)
+                s.reading = self._readings[ident] = d.reading
+                s.voltage_v, s.temperature_c = d.voltage_v, d.temperature_c
             if st.error:
-                for name in p1.error_names(st.error):
+                for name in model.error_names(st.error):
                     s.error_bits_seen[name] += 1
-            if len(st.params) == READ_LENGTH:
-                d = st.params
-                s.reading = ServoReading(d[0] | d[1] << 8, d[2] | d[3] << 8, d[4] | d[5] << 8)
-                s.voltage_v = units.ax_voltage_to_v(d[6])
-                s.temperature_c = float(d[7])
-            hw = st.error & p1.HARDWARE_ERRORS
-            for bit, kind in _HARDWARE_FAULTS if hw else ():
-                if hw & bit:
-                    what = {"overload": "reports OVERLOAD: the load cannot be held with the set torque (blocked or too heavy)",
-                            "overheating": f"reports OVERHEATING at {s.temperature_c:.0f} C",
-                            "input_voltage": f"reports INPUT_VOLTAGE error at {s.voltage_v:.1f} V (outside its voltage limits)"}[kind]
+                if hardware and ident in hardware:
+                    s.hardware_error = hardware[ident]
+                for kind in model.hardware_faults(st.error, s.hardware_error):
+                    what = _FAULT_TEXT[kind].format(temperature=s.temperature_c, voltage=s.voltage_v)
                     new += self._fault(kind, ident, f"{self.smap.label(ident)} {what}")
         for ident, why in missing.items():
             s = self.servos[ident]
@@ -164,17 +218,15 @@ class BridgeCore:
             if s.missed_in_a_row == self.max_missed_replies:
                 new += self._fault("silent", ident, f"{self.smap.label(ident)} stopped answering: "
                                                     f"{s.missed_in_a_row} replies missing in a row (last: {why})")
-        readings = self.readings()
-        bad_now = {d.joint: d for d in pair_disagreements(self.smap, readings)}
-        for jm in self.smap.joints:
-            if jm.mirror is None:
-                continue
-            if jm.name in bad_now:
-                self._pair_bad[jm.name] += 1
-                if self._pair_bad[jm.name] == PAIR_DEBOUNCE_CYCLES:
-                    new += self._fault("pair", jm.mirror.id, str(bad_now[jm.name]))
-            else:
-                self._pair_bad[jm.name] = 0
+        if self._pairs:
+            bad_now = {d.joint: d for d in pair_disagreements(self.smap, self._readings)}
+            for jm in self._pairs:
+                if jm.name in bad_now:
+                    self._pair_bad[jm.name] += 1
+                    if self._pair_bad[jm.name] == PAIR_DEBOUNCE_CYCLES:
+                        new += self._fault("pair", jm.mirror.id, str(bad_now[jm.name]))
+                elif self._pair_bad[jm.name]:
+                    self._pair_bad[jm.name] = 0
         return new
 
     def _fault(self, kind: str, ident: int, message: str) -> list[Fault]:
@@ -188,14 +240,19 @@ class BridgeCore:
             # the faulty servo lets go (its alarm shutdown has usually done so already) and gets no
             # more goals; a silent one cannot be told anything, so it is not on the list
             self.torque_off_ids.add(ident)
+            self._live_ids = [i for i in self.smap.servo_ids if i not in self.torque_off_ids]
         return [f]
 
     def readings(self) -> dict[int, ServoReading]:
-        return {i: s.reading for i, s in self.servos.items() if s.reading is not None}
+        """The newest reading per servo (the core's own dict: read it, do not change it)."""
+        return self._readings
 
-    def _measured_q(self) -> np.ndarray:
-        q = joint_readings(self.smap, self.readings()).position
-        if self.last_goals is not None:
+    def joint_readings(self) -> JointReadings:
+        return joint_readings(self.smap, self._readings)
+
+    def _measured_q(self, r: JointReadings | None = None) -> np.ndarray:
+        q = (r or self.joint_readings()).position
+        if self.last_goals is not None and self.mode == "position":
             q = np.where(np.isfinite(q), q, self.last_goals.q_sent)
         if not np.all(np.isfinite(q)):
             # ServoBridge.start reads every servo before the first goal, so this is a bug, not a state
@@ -212,16 +269,34 @@ class BridgeCore:
         """What to send this cycle: follow the fresh command, else hold; a stop holds for good."""
         cmd = self.command
         fresh = cmd is not None and now_s - self.command_t_s <= self.command_timeout_s
+        if self._last_goals_s is not None and now_s >= self._last_goals_s:
+            self.period_s += 0.1 * (now_s - self._last_goals_s - self.period_s)
+        self._last_goals_s = now_s
+        r = self.joint_readings() if self.mode == "current" else None
+        if r is not None:
+            k = min(1.0, HOLD_DESIGN_PERIOD_S / self.period_s) if self.period_s > 0 else 1.0
+            kp, kd = self.hold_kp * (k * k), self.hold_kd * k
         if self.stopped or not fresh:
             if not self.holding or self._hold_q is None:
                 self.holding = True
                 self.hold_events += 1
                 if self._hold_q is None or not self.stopped:
-                    self._hold_q = self._measured_q()
-            g = safe_goals(self.smap, self._hold_q, None)
+                    self._hold_q = self._measured_q(r)
+            if r is None:
+                g = safe_goals(self.smap, self._hold_q, None)
+            else:
+                q = np.where(np.isfinite(r.position), r.position, self._hold_q)
+                v = np.where(np.isfinite(r.velocity), r.velocity, 0.0)
+                tau = kp * (self._hold_q - q) - kd * v
+                g = safe_goals(self.smap, tau=tau, q_measured=q, v_measured=v, wall=(kp, kd))
         else:
+            assert cmd is not None
             self.holding = False
-            g = safe_goals(self.smap, cmd.position, cmd.velocity if len(cmd.velocity) else None)
+            if r is None:
+                g = safe_goals(self.smap, cmd.position, cmd.velocity if len(cmd.velocity) else None)
+            else:
+                g = safe_goals(self.smap, tau=cmd.effort, q_measured=r.position, v_measured=r.velocity,
+                               wall=(kp, kd))
             for joint, msg in zip(g.clamped_joints, g.clamped):
                 self.clamped[joint] += 1
                 self.last_clamp = msg
@@ -229,18 +304,22 @@ class BridgeCore:
         return g
 
     def goal_packet_data(self, g: Goals) -> dict[int, bytes]:
-        """Goal Position + Moving Speed per servo for the SYNC_WRITE; switched-off servos are left out,
-        so a goal can never wake a servo the safe stop let go."""
-        return {i: g.position_counts[i].to_bytes(2, "little") + g.speed_units[i].to_bytes(2, "little")
-                for i in self.smap.servo_ids if i not in self.torque_off_ids}
+        """The SYNC_WRITE's data per servo: Goal Position + Moving Speed (position mode) or Goal
+        Current (current mode). Switched-off servos are left out, so a goal can never wake a servo
+        the safe stop let go."""
+        if self.mode == "current":
+            cur = g.current_units
+            return {i: (cur[i] & 0xFFFF).to_bytes(2, "little") for i in self._live_ids}
+        pos, spd = g.position_counts, g.speed_units
+        return {i: (pos[i] | spd[i] << 16).to_bytes(4, "little") for i in self._live_ids}
 
     # --- what is published -----------------------------------------------------------------------
     def joint_state(self, stamp_ns: int) -> JointState:
-        r = joint_readings(self.smap, self.readings())
+        r = self.joint_readings()
         return JointState(Header(Time.from_ns(stamp_ns)), self.smap.joint_names, r.position, r.velocity, r.effort)
 
     def diagnostics(self, extra: dict[str, str]) -> list[DiagnosticStatus]:
-        """One status for the bridge and one per servo: voltage, temperature, load, error bits."""
+        """One status for the bridge and one per servo: voltage, temperature, load or current, error bits."""
         if self.faults:
             level, message = DiagnosticStatus.ERROR, "stopped: " + "; ".join(f.message for f in self.faults)
         elif self.holding:
@@ -251,6 +330,7 @@ class BridgeCore:
             level = DiagnosticStatus.WARN
         values = dict(extra)
         values.update({
+            "operating_mode": self.mode,
             "commands_accepted": str(self.commands_accepted),
             "commands_rejected": str(sum(self.commands_rejected.values())),
             **{f"rejected_{k}": str(v) for k, v in sorted(self.commands_rejected.items())},
@@ -260,28 +340,41 @@ class BridgeCore:
             "hold_events": str(self.hold_events),
             "faults": "; ".join(f.message for f in self.faults),
         })
-        if self.last_goals is not None:
-            values["goal_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, self.last_goals.q_sent))
+        g = self.last_goals
+        if g is not None and self.mode == "position":
+            values["goal_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.q_sent))
+        elif g is not None and g.tau_sent is not None:
+            values["effort_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.tau_sent))
         out = [DiagnosticStatus(level, "servo_bridge", message, self.smap.model,
                                 [KeyValue(k, v) for k, v in values.items()])]
+        model = self.model
         for ident, s in self.servos.items():
             r = s.reading
             slevel = DiagnosticStatus.OK
-            if s.error & p1.HARDWARE_ERRORS or any(f.servo_id == ident for f in self.faults):
+            if model.hardware_faults(s.error, s.hardware_error) or any(f.servo_id == ident for f in self.faults):
                 slevel = DiagnosticStatus.ERROR
             elif s.missed_in_a_row or s.temperature_c > self.temperature_limit_c - TEMPERATURE_WARN_MARGIN_C:
                 slevel = DiagnosticStatus.WARN
-            sv = {"voltage_v": f"{s.voltage_v:.1f}", "temperature_c": f"{s.temperature_c:.0f}",
-                  "load_fraction": f"{units.ax_load_to_fraction(r.load):+.3f}" if r else "nan",
-                  "position_counts": str(r.position) if r else "",
-                  "error_bits": ",".join(p1.error_names(s.error)),
-                  "error_bits_seen": ",".join(f"{k}:{v}" for k, v in sorted(s.error_bits_seen.items())),
-                  "replies": str(s.replies), "missed": str(s.misses),
-                  "torque": "off (safe stop)" if ident in self.torque_off_ids else "on"}
-            if self.last_goals is not None and ident in self.last_goals.position_counts:
-                sv["goal_counts"] = str(self.last_goals.position_counts[ident])
-            out.append(DiagnosticStatus(slevel, f"servo_bridge/{self.smap.label(ident)}",
-                                        ",".join(p1.error_names(s.error)) or "ok", f"dynamixel:{ident}",
+            sv = {"voltage_v": f"{s.voltage_v:.1f}", "temperature_c": f"{s.temperature_c:.0f}"}
+            if isinstance(model, MxModel):
+                sv["current_a"] = f"{r.load * units.MX_CURRENT_UNIT_A:+.3f}" if r else "nan"
+                sv["effort_nm"] = f"{model.effort_to_nm(r.load):+.3f}" if r else "nan"
+                sv["hardware_error"] = ",".join(p2.hardware_error_names(s.hardware_error))
+            else:
+                sv["load_fraction"] = f"{model.effort_to_nm(r.load) / model.stall_torque_nm:+.3f}" if r else "nan"
+            sv.update({"position_counts": str(r.position) if r else "",
+                       "error_bits": ",".join(model.error_names(s.error)),
+                       "error_bits_seen": ",".join(f"{k}:{v}" for k, v in sorted(s.error_bits_seen.items())),
+                       "replies": str(s.replies), "missed": str(s.misses),
+                       "torque": "off (safe stop)" if ident in self.torque_off_ids else "on"})
+            if g is not None and ident in g.position_counts:
+                sv["goal_counts"] = str(g.position_counts[ident])
+            if g is not None and ident in g.current_units:
+                sv["goal_current_units"] = str(g.current_units[ident])
+            # the name is a path for tools (the replay's entity path): no spaces; the label rides along
+            out.append(DiagnosticStatus(slevel, f"servo_bridge/servo_{ident}",
+                                        ",".join(model.error_names(s.error)) or "ok", f"dynamixel:{ident}",
+                                        [KeyValue("servo", self.smap.label(ident))] +
                                         [KeyValue(k, v) for k, v in sv.items()]))
         return out
 
@@ -300,8 +393,20 @@ class ServoBridge:
         self.dxl = dxl
         self.core = core
         self.smap = core.smap
-        self.table = AX12A
+        self.model = core.model
+        self.table = self.model.table
+        if dxl.proto is not self.model.protocol:
+            raise BridgeError(f"the bus speaks {dxl.proto.__name__.rsplit('.', 1)[-1]}, but {self.model.name} servos "
+                              f"speak Protocol {self.table.protocol}.0")
         self.cycles = 0
+        ids = self.smap.servo_ids
+        self.read_address, self.read_length = self.model.read_span
+        self.goal_address, self.goal_length = self.model.goal_span(core.mode)
+        # the cycle's request packets never change: built once, not every cycle
+        proto = self.model.protocol
+        self._sync_read = self.model.table.protocol == 2
+        self._read_packets = {i: proto.read(i, self.read_address, self.read_length) for i in ids}
+        self._sync_read_packet = proto.sync_read(self.read_address, self.read_length, ids) if self._sync_read else b""
 
     def ping_all(self) -> list[int]:
         """IDs of the servo map that do not answer a PING."""
@@ -309,7 +414,15 @@ class ServoBridge:
 
     def start(self) -> None:
         """Find every servo, check its model, configure it and hold it where it is, torque on.
-        BridgeError names the missing or wrong servos."""
+        BridgeError names the missing or wrong servos; MissingServos (a BridgeError, worth retrying)
+        also names a servo that stopped answering halfway through."""
+        try:
+            self._start()
+        except NoReply as exc:
+            raise MissingServos(f"{self.smap.label(exc.id)} stopped answering while the bridge configured the chain "
+                                f"({exc.reason}: {exc.detail})") from None
+
+    def _start(self) -> None:
         missing = self.ping_all()
         if missing:
             raise MissingServos(f"servo(s) {', '.join(self.smap.label(i) for i in missing)} did not answer a PING "
@@ -323,19 +436,10 @@ class ServoBridge:
                 wrong.append(f"{self.smap.label(i)} is model {model}")
         if wrong:
             raise BridgeError(f"{'; '.join(wrong)}, but the servo map expects {t.model} (model {t.model_number})")
-        delay = self.smap.return_delay_us // 2
-        for i in self.smap.servo_ids:
-            jm, spec = self.smap.servo(i)
-            # EEPROM registers are written only when they differ: EEPROM wears out
-            for name, value in (("STATUS_RETURN_LEVEL", 2), ("RETURN_DELAY_TIME", delay),
-                                ("CW_ANGLE_LIMIT", spec.min_counts), ("CCW_ANGLE_LIMIT", spec.max_counts)):
-                current, _ = self.dxl.read_register(i, t[name])
-                if current != value:
-                    self._configure(i, name, value)
-            self._configure(i, "TORQUE_LIMIT", int(round(spec.torque_limit * units.AX_MAX_COUNT)))
-            # hold where it is before the torque comes on, so nothing jumps
-            pos, _ = self.dxl.read_register(i, t["PRESENT_POSITION"])
-            self._configure(i, "GOAL_POSITION", min(max(pos, spec.min_counts), spec.max_counts))
+        if self.core.mode == "current":
+            self._configure_current_mode()
+        else:
+            self._configure_position_mode()
         for _ in range(3):       # every servo must have been read before the first goal goes out
             _, missing, _ = self.cycle_read()
             if not missing:
@@ -347,21 +451,64 @@ class ServoBridge:
             if i not in self.core.torque_off_ids:
                 self._configure(i, "TORQUE_ENABLE", 1)
 
+    def _write_if_different(self, ident: int, name: str, value: int) -> None:
+        # EEPROM registers are written only when they differ: EEPROM wears out
+        current, _ = self.dxl.read_register(ident, self.table[name])
+        if current != value:
+            self._configure(ident, name, value)
+
+    def _configure_position_mode(self) -> None:
+        t = self.table
+        delay = self.smap.return_delay_us // 2
+        for i in self.smap.servo_ids:
+            jm, spec = self.smap.servo(i)
+            for name, value in (("STATUS_RETURN_LEVEL", 2), ("RETURN_DELAY_TIME", delay),
+                                ("CW_ANGLE_LIMIT", spec.min_counts), ("CCW_ANGLE_LIMIT", spec.max_counts)):
+                self._write_if_different(i, name, value)
+            self._configure(i, "TORQUE_LIMIT", int(round(spec.torque_limit * t["TORQUE_LIMIT"].top)))
+            # hold where it is before the torque comes on, so nothing jumps
+            pos, _ = self.dxl.read_register(i, t["PRESENT_POSITION"])
+            self._configure(i, "GOAL_POSITION", min(max(pos, spec.min_counts), spec.max_counts))
+
+    def _configure_current_mode(self) -> None:
+        delay = self.smap.return_delay_us // 2
+        for i in self.smap.servo_ids:
+            _, spec = self.smap.servo(i)
+            # Protocol 2.0 servos refuse EEPROM writes while the torque is on
+            self._configure(i, "TORQUE_ENABLE", 0)
+            for name, value in (("STATUS_RETURN_LEVEL", 2), ("RETURN_DELAY_TIME", delay),
+                                ("OPERATING_MODE", MX_CURRENT_MODE), ("CURRENT_LIMIT", spec.current_limit_units)):
+                self._write_if_different(i, name, value)
+            # no torque until the first cycle's hold says how much
+            self._configure(i, "GOAL_CURRENT", 0)
+
     def _configure(self, ident: int, name: str, value: int) -> None:
         err = self.dxl.write_register(ident, self.table[name], value)
-        bad = err & ~p1.HARDWARE_ERRORS     # hardware errors are the core's to act on, via the readings
+        bad = self.model.refusal(err)     # hardware errors are the core's to act on, via the readings
         if bad:
-            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: {', '.join(p1.error_names(bad))}")
+            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: {', '.join(self.model.error_names(bad))}")
 
     def cycle_read(self) -> tuple[dict[int, Status], dict[int, str], list[Fault]]:
         replies: dict[int, Status] = {}
         missing: dict[int, str] = {}
-        for i in self.smap.servo_ids:
-            try:
-                replies[i] = self.dxl.read(i, READ_ADDRESS, READ_LENGTH)
-            except NoReply as exc:
-                missing[i] = f"{exc.reason}: {exc.detail}"
-        faults = self.core.update(replies, missing)
+        hardware: dict[int, int] = {}
+        if self._sync_read:
+            replies, missing = self.dxl.sync_read_packet(self._sync_read_packet, self.smap.servo_ids, self.read_length)
+            for i, st in replies.items():
+                # which hardware error an ALERT means: asked once, it stays latched until a reboot
+                if self.model.needs_hardware_status(st.error) and not self.core.servos[i].hardware_error:
+                    try:
+                        hardware[i], _ = self.dxl.read_register(i, self.table["HARDWARE_ERROR_STATUS"])
+                    except NoReply:
+                        pass
+        else:
+            length = self.read_length
+            for i, pkt in self._read_packets.items():
+                try:
+                    replies[i] = self.dxl.request(i, pkt, length)
+                except NoReply as exc:
+                    missing[i] = f"{exc.reason}: {exc.detail}"
+        faults = self.core.update(replies, missing, hardware)
         for f in faults:
             if f.servo_id in self.core.torque_off_ids:
                 try:
@@ -376,7 +523,7 @@ class ServoBridge:
         g = self.core.goals(now_s)
         data = self.core.goal_packet_data(g)
         if data:
-            self.dxl.sync_write(GOAL_ADDRESS, GOAL_LENGTH, data)
+            self.dxl.sync_write(self.goal_address, self.goal_length, data)
         self.cycles += 1
         return g
 
@@ -397,5 +544,13 @@ class ServoBridge:
 
     def wire_bytes_per_cycle(self) -> int:
         """Bytes one cycle puts on the wire (requests and replies), for the wire-time limit."""
-        req, rep = p1.wire_bytes_read(READ_LENGTH)
-        return len(self.smap.servo_ids) * (req + rep) + p1.wire_bytes_sync_write(GOAL_LENGTH, len(self.smap.servo_ids))
+        proto = self.model.protocol
+        n = len(self.smap.servo_ids)
+        reply = proto.STATUS_FRAME + self.read_length
+        if self._sync_read:
+            reads = len(self._sync_read_packet) + n * reply
+        else:
+            reads = sum(len(p) for p in self._read_packets.values()) + n * reply
+        write = len(proto.sync_write(self.goal_address, self.goal_length,
+                                     {i: bytes(self.goal_length) for i in self.smap.servo_ids}))
+        return reads + write

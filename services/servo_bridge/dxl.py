@@ -8,7 +8,9 @@ so a bad reply is as good as none and the caller decides what a missing reading 
 
 The port is passed in (a serial.Serial in the bridge, anything with read/write/in_waiting in a
 test), so this module does no opening, no threads and no sleeping: pyserial's read timeout bounds
-each wait.
+each wait. Each read asks for the whole reply it expects (status frame + data), so a reply is one
+read call; the transaction gives up at reply_timeout_s, however many reads it took (open the port
+with its read timeout at most that, or a read may overrun it).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Mapping, Protocol
+from typing import Mapping, Protocol, Sequence
 
 from services.servo_bridge import protocol1
 from services.servo_bridge.packets import BadBytes, Frame, Reason, Status
@@ -94,39 +96,24 @@ class DynamixelBus:
     def request(self, ident: int, packet: bytes, reply_params: int | None = None, *, quiet: bool = False) -> Status:
         """Write `packet` to servo `ident` and return its status packet; NoReply if none usable came.
         quiet: silence alone is not counted as a bus error (a PING asking whether a servo is there)."""
-        self._drain()
-        self.port.write(packet)
-        self.bytes_out += len(packet)
-        self.transactions += 1
+        self.send(packet)
         deadline = time.monotonic() + self.reply_timeout_s
-        want = (self.proto.MIN_FRAME + reply_params) if reply_params is not None else self.proto.MIN_FRAME
+        # ask for the whole reply in one read: the port returns it as soon as it is there
+        want = self.proto.STATUS_FRAME + (reply_params or 0)
         last: tuple[Reason, str] | None = None
         while True:
             data = self.port.read(want)
             self.bytes_in += len(data)
+            if reply_params is not None and not self.parser.pending:
+                st = self.proto.quick_status(data, ident, reply_params)
+                if st is not None:
+                    return st
             for ev in self.parser.feed(data):
-                if isinstance(ev, BadBytes):
-                    self._note(ev.reason, ev.detail)
-                    last = (ev.reason, ev.detail)
-                    continue
-                if ev.id != ident:
-                    detail = f"reply from ID {ev.id} to a request for ID {ident}"
-                    self._note(Reason.MISADDRESSED, detail)
-                    last = (Reason.MISADDRESSED, detail)
-                    continue
-                try:
-                    st = self.proto.status(ev)
-                except ValueError as exc:
-                    self._note(Reason.MALFORMED, str(exc))
-                    last = (Reason.MALFORMED, str(exc))
-                    continue
-                if reply_params is not None and len(st.params) != reply_params and not st.error:
-                    detail = f"ID {ident} answered {len(st.params)} data byte(s), {reply_params} were asked for"
-                    self._note(Reason.MALFORMED, detail)
-                    last = (Reason.MALFORMED, detail)
-                    continue
-                return st
-            if not data or time.monotonic() >= deadline:
+                got = self._check(ev, reply_params, (ident,))
+                if isinstance(got, Status):
+                    return got
+                last = got
+            if time.monotonic() >= deadline:
                 for bad in self.parser.flush():
                     self._note(bad.reason, bad.detail)
                     last = (bad.reason, bad.detail)
@@ -135,14 +122,87 @@ class DynamixelBus:
                     if not quiet:
                         self._note(*last)
                 raise NoReply(ident, *last)
-            want = self.parser.needed()
+            # an empty read before the deadline (a port timeout shorter than the reply timeout) reads again
+            want = self.parser.needed() if self.parser.pending else want
+
+    def _check(self, ev: Frame | BadBytes, reply_params: int | None, expected: tuple[int, ...] | set[int]
+               ) -> Status | tuple[Reason, str]:
+        """A frame from the stream as the status of one of the `expected` servos, or why it is not
+        one (counted)."""
+        if isinstance(ev, BadBytes):
+            self._note(ev.reason, ev.detail)
+            return ev.reason, ev.detail
+        if ev.id not in expected:
+            detail = f"reply from ID {ev.id} to a request for ID {'/'.join(map(str, sorted(expected)))}"
+            self._note(Reason.MISADDRESSED, detail)
+            return Reason.MISADDRESSED, detail
+        try:
+            st = self.proto.status(ev)
+        except ValueError as exc:
+            self._note(Reason.MALFORMED, str(exc))
+            return Reason.MALFORMED, str(exc)
+        if reply_params is not None and len(st.params) != reply_params and not st.error:
+            detail = f"ID {ev.id} answered {len(st.params)} data byte(s), {reply_params} were asked for"
+            self._note(Reason.MALFORMED, detail)
+            return Reason.MALFORMED, detail
+        return st
+
+    def sync_read_packet(self, packet: bytes, ids: Sequence[int], length: int
+                         ) -> tuple[dict[int, Status], dict[int, str]]:
+        """Send a prepared SYNC_READ (Protocol 2.0) for `ids` and collect their replies, which come one
+        after another in list order: (status by ID, why each missing ID is missing)."""
+        self.send(packet)
+        deadline = time.monotonic() + self.reply_timeout_s
+        want = self.proto.STATUS_FRAME + length
+        pending = set(ids)
+        replies: dict[int, Status] = {}
+        last: tuple[Reason, str] | None = None
+        quick = self.proto.quick_status
+        order = list(ids)
+        while pending:
+            data = self.port.read(want)
+            self.bytes_in += len(data)
+            # the fast path: the next servo in the list, one clean reply
+            st = quick(data, order[len(replies)], length) if not self.parser.pending and len(replies) < len(order) else None
+            if st is not None and st.id in pending:
+                replies[st.id] = st
+                pending.discard(st.id)
+                continue
+            for ev in self.parser.feed(data):
+                got = self._check(ev, length, pending)
+                if isinstance(got, Status):
+                    replies[got.id] = got
+                    pending.discard(got.id)
+                else:
+                    last = got
+            if not pending:
+                break
+            if time.monotonic() >= deadline:
+                for bad in self.parser.flush():
+                    self._note(bad.reason, bad.detail)
+                    last = (bad.reason, bad.detail)
+                missing: dict[int, str] = {}
+                for i in ids:
+                    if i in pending:
+                        reason, detail = last if last is not None else (
+                            Reason.NO_REPLY, f"no reply to SYNC_READ within {self.reply_timeout_s * 1e3:.0f} ms")
+                        if last is None:
+                            self._note(reason, f"ID {i}: {detail}")
+                        missing[i] = f"{reason}: {detail}"
+                        last = None      # a bad packet explains one missing reply, not all of them
+                return replies, missing
+            want = self.parser.needed() if self.parser.pending else self.proto.STATUS_FRAME + length
+        return replies, {}
+
+    def sync_read(self, address: int, length: int, ids: Sequence[int]) -> tuple[dict[int, Status], dict[int, str]]:
+        return self.sync_read_packet(self.proto.sync_read(address, length, ids), ids, length)
 
     # --- instructions ----------------------------------------------------------------------------
     def ping(self, ident: int) -> Status | None:
         """The servo's status, or None if it did not answer (not counted as a bus error: pinging is
         how one asks whether a servo is there)."""
         try:
-            return self.request(ident, self.proto.ping(ident), 0, quiet=True)
+            return self.request(ident, self.proto.ping(ident), self.proto.PING_PARAMS, quiet=True)
         except NoReply:
             return None
 

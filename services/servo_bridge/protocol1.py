@@ -19,6 +19,8 @@ HEADER = b"\xff\xff"
 BROADCAST_ID = 0xFE
 MAX_ID = 0xFD                  # IDs 0..253; 254 is broadcast, 255 cannot follow a header
 MIN_FRAME = 6                  # header, ID, LEN, INST/ERR, CHK
+STATUS_FRAME = 6               # a status packet without its data: header, ID, LEN, ERR, CHK
+PING_PARAMS = 0                # a PING's status carries no data
 
 
 class Instruction(IntEnum):
@@ -158,6 +160,15 @@ def status(frame: Frame) -> Status:
     """Read a frame as a status packet (protocol 1.0 frames carry the error byte where an
     instruction packet has its instruction)."""
     return Status(frame.id, frame.code, frame.params)
+
+
+def quick_status(data: bytes, ident: int, n_params: int) -> Status | None:
+    """`data` as exactly one clean status packet from `ident` with `n_params` data bytes, else None
+    (then the stream parser sorts out what it is). The bus master's fast path: most replies are this."""
+    if (len(data) != STATUS_FRAME + n_params or data[0] != 0xFF or data[1] != 0xFF or data[2] != ident
+            or data[3] != n_params + 2 or data[-1] != ~sum(data[2:-1]) & 0xFF):
+        return None
+    return Status(ident, data[4], data[5:-1])
 
 
 def decode(data: bytes) -> Frame:

@@ -23,6 +23,8 @@ BROADCAST_ID = 0xFE
 MAX_ID = 0xFC                  # IDs 0..252
 MAX_LENGTH = 1024              # a length field beyond this is corruption (the SDK's buffers are 1 KiB)
 MIN_FRAME = 10                 # header, ID, LEN(2), INST, CRC(2)
+STATUS_FRAME = 11              # a status packet without its data: header, ID, LEN(2), 0x55, ERR, CRC(2)
+PING_PARAMS = 3                # a PING's status carries the model number (2 bytes) and firmware version
 
 
 class Instruction(IntEnum):
@@ -270,6 +272,16 @@ def status(frame: Frame) -> Status:
     if frame.code != Instruction.STATUS or not frame.params:
         raise PacketError(f"packet from ID {frame.id} is instruction 0x{frame.code:02X}, not a status packet")
     return Status(frame.id, frame.params[0], frame.params[1:])
+
+
+def quick_status(data: bytes, ident: int, n_params: int) -> Status | None:
+    """`data` as exactly one clean, unstuffed status packet from `ident` with `n_params` data bytes,
+    else None (then the stream parser sorts out what it is). The bus master's fast path."""
+    if (len(data) != STATUS_FRAME + n_params or data[:4] != HEADER or data[4] != ident
+            or (data[5] | data[6] << 8) != n_params + 4 or data[7] != Instruction.STATUS
+            or (data[-2] | data[-1] << 8) != crc16(data[:-2])):
+        return None
+    return Status(ident, data[8], data[9:-2])
 
 
 def decode(data: bytes) -> Frame:

@@ -2,11 +2,15 @@
 loaded from a TOML file (shared/config/reactor_servos.toml) into checked dataclasses.
 
 Pure functions turn joint commands into servo goals and servo readings into joint values:
-  safe_goals          joint positions (rad, m) -> goal counts per servo, clamped to the limits; the
-                      one place a goal is clamped, and it returns what is really sent
-  joint_readings      raw Present Position/Speed/Load per servo -> joint position, velocity, effort
+  safe_goals          joint positions (rad, m) -> goal counts per servo, or joint efforts (N m, N) ->
+                      goal currents per servo (MX-64 in current mode), clamped to the limits; the one
+                      place a goal is clamped, and it returns what is really sent
+  joint_readings      raw Present Position/Speed/Load (AX) or Current (MX) per servo -> joint
+                      position, velocity, effort
   pair_disagreements  the two servos of a mirrored pair must read the same joint angle
 Holding position (watchdog, safe stop) also goes through safe_goals, with the measured positions.
+The servo model (models.py) supplies the units: 1024 counts over 300 deg for the AX-12A, 4096 per
+turn for the MX-64.
 
 A mirrored pair (shoulder, elbow) is two servos on one joint facing each other: the partner is
 commanded `mirror_sum - x` and read back through the same mirror, so both report one joint.
@@ -14,16 +18,19 @@ commanded `mirror_sum - x` and read back through the same mirror, so both report
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from services.servo_bridge import units
+# ServoReading is defined with the models (their decoders make it); servo-map users find it here too
+from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReading  # noqa: F401
 from services.servo_bridge.tables import AX12A
 
 
@@ -36,6 +43,7 @@ class JointLimit:
     kind: str          # "revolute" or "prismatic"
     lower: float       # rad or m
     upper: float
+    effort: float = math.inf   # N m or N, the URDF's <limit effort>: efforts sent are clamped to it
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,7 @@ class ServoSpec:
     max_counts: int            # also the CCW angle limit
     mirror_of: int | None      # the primary servo of the pair, for the mirrored partner
     torque_limit: float        # fraction of the maximum torque
+    current_limit_units: int = 0   # MX-64: Current Limit written to the servo and goal currents clamp to
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,10 @@ class JointMap:
     units_per_count: float     # rad per count (revolute) or m per count (prismatic)
     lower: float               # joint limits the bridge enforces: the servo range cut by the URDF's
     upper: float
+    servo_rad_per_count: float = units.AX_RAD_PER_COUNT   # the servo model's position unit
+    # N m (N): largest effort the bridge sends in current mode, the URDF's effort limit cut by what
+    # the joint's servos can give at their current limits
+    effort_limit: float = math.inf
 
     @property
     def servos(self) -> tuple[ServoSpec, ...]:
@@ -69,7 +82,7 @@ class JointMap:
     @property
     def servo_rad_per_joint_unit(self) -> float:
         """How far the servo horn turns per joint unit: 1 for revolute, rad per m for the gripper."""
-        return units.AX_RAD_PER_COUNT / self.units_per_count
+        return self.servo_rad_per_count / self.units_per_count
 
     def to_counts(self, value: float) -> float:
         return self.offset_counts + self.direction * value / self.units_per_count
@@ -103,6 +116,10 @@ class ServoMap:
                     return j, s
         raise KeyError(f"servo ID {ident} is not in the servo map (IDs {self.servo_ids})")
 
+    @property
+    def servo_model(self) -> ServoModel:
+        return MODELS[self.model]
+
     def label(self, ident: int) -> str:
         """'ID 3 (shoulder_pitch, mirror)' for messages a person reads."""
         try:
@@ -129,7 +146,8 @@ def urdf_limits(urdf_path: str | Path) -> dict[str, JointLimit]:
         lim = j.find("limit")
         lo = float(lim.get("lower", "-inf")) if lim is not None else -math.inf
         hi = float(lim.get("upper", "inf")) if lim is not None else math.inf
-        out[j.get("name", "")] = JointLimit(kind, lo, hi)
+        effort = float(lim.get("effort", "inf")) if lim is not None else math.inf
+        out[j.get("name", "")] = JointLimit(kind, lo, hi, effort)
     return out
 
 
@@ -173,15 +191,19 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise ServoMapError(f"unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
-    model = data.get("model", "AX-12A")
-    if model != AX12A.model:
-        raise ServoMapError(f"model {model!r} is not supported; the bridge drives {AX12A.model} chains")
-    protocol = _int(data, "protocol", "top level") if "protocol" in data else AX12A.protocol
-    if protocol != AX12A.protocol:
-        raise ServoMapError(f"protocol {protocol} does not match the {model}'s protocol {AX12A.protocol}")
-    mirror_sum = _int(data, "mirror_sum", "top level") if "mirror_sum" in data else units.AX_MAX_COUNT
-    if mirror_sum not in (1023, 1024):
-        raise ServoMapError(f"mirror_sum {mirror_sum} must be 1023 (dynamixel_motor) or 1024 (Trossen firmware)")
+    model = data.get("model", AX12A.model)
+    if model not in MODELS:
+        raise ServoMapError(f"model {model!r} is not supported; the bridge drives {' and '.join(MODELS)} chains")
+    smodel = MODELS[model]
+    protocol = _int(data, "protocol", "top level") if "protocol" in data else smodel.table.protocol
+    if protocol != smodel.table.protocol:
+        raise ServoMapError(f"protocol {protocol} does not match the {model}'s protocol {smodel.table.protocol}")
+    max_count = smodel.max_count
+    mirror_sum = _int(data, "mirror_sum", "top level") if "mirror_sum" in data else smodel.mirror_sums[0]
+    if mirror_sum not in smodel.mirror_sums:
+        a, b = smodel.mirror_sums
+        why = " (dynamixel_motor) or 1024 (Trossen firmware)" if model == AX12A.model else f" or {b} for the {model}"
+        raise ServoMapError(f"mirror_sum {mirror_sum} must be {a}{why}")
     tol = _num(data, "pair_tolerance_rad", "top level", 0.1)
     if not tol > 0:
         raise ServoMapError(f"pair_tolerance_rad {tol} must be > 0")
@@ -224,8 +246,8 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             raise ServoMapError(f"{where}: joint already driven by servo ID {joints[s['joint']].primary.id}; "
                                 "a second servo on a joint must be its mirror (mirror_of)")
         lo, hi = _int(s, "min", where), _int(s, "max", where)
-        if not 0 <= lo < hi <= units.AX_MAX_COUNT:
-            raise ServoMapError(f"{where}: min {lo} and max {hi} must satisfy 0 <= min < max <= {units.AX_MAX_COUNT}")
+        if not 0 <= lo < hi <= max_count:
+            raise ServoMapError(f"{where}: min {lo} and max {hi} must satisfy 0 <= min < max <= {max_count}")
         direction = _int(s, "direction", where)
         if direction not in (1, -1):
             raise ServoMapError(f"{where}: direction must be 1 or -1, not {direction}")
@@ -245,9 +267,9 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             offset = float(_int(s, "offset", where))
             if not lo <= offset <= hi:
                 raise ServoMapError(f"{where}: offset {offset:.0f} is outside min..max {lo}..{hi}")
-            per_count = units.AX_RAD_PER_COUNT
-        spec = ServoSpec(ident, s["joint"], lo, hi, None, s["torque_limit"])
-        jm = JointMap(s["joint"], kind, spec, None, offset, direction, per_count, 0.0, 0.0)
+            per_count = smodel.rad_per_count
+        spec = ServoSpec(ident, s["joint"], lo, hi, None, s["torque_limit"], _current_limit(smodel, s["torque_limit"]))
+        jm = JointMap(s["joint"], kind, spec, None, offset, direction, per_count, 0.0, 0.0, smodel.rad_per_count)
         a, b = jm.to_value(lo), jm.to_value(hi)
         lower, upper = min(a, b), max(a, b)
         if urdf is not None and s["joint"] in urdf:
@@ -256,7 +278,7 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             if not lower < upper:
                 raise ServoMapError(f"{where}: servo range {min(a, b):.3f}..{max(a, b):.3f} does not overlap "
                                     f"the URDF limits {lim.lower:.3f}..{lim.upper:.3f}")
-        joints[s["joint"]] = JointMap(jm.name, kind, spec, None, offset, direction, per_count, lower, upper)
+        joints[s["joint"]] = dataclasses.replace(jm, lower=lower, upper=upper)
 
     for ident, s in mirrors.items():
         where = f"servo ID {ident} ({s['joint']})"
@@ -272,11 +294,18 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
         if jm.mirror is not None:
             raise ServoMapError(f"{where}: {jm.name} already has mirror ID {jm.mirror.id}; a pair is two servos")
         lo, hi = mirror_sum - jm.primary.max_counts, mirror_sum - jm.primary.min_counts
-        if lo < 0 or hi > units.AX_MAX_COUNT:
-            raise ServoMapError(f"{where}: mirrored range {lo}..{hi} leaves 0..{units.AX_MAX_COUNT}; narrow ID {partner}'s min/max")
-        spec = ServoSpec(ident, jm.name, lo, hi, partner, s["torque_limit"])
-        joints[jm.name] = JointMap(jm.name, jm.kind, jm.primary, spec, jm.offset_counts, jm.direction,
-                                   jm.units_per_count, jm.lower, jm.upper)
+        if lo < 0 or hi > max_count:
+            raise ServoMapError(f"{where}: mirrored range {lo}..{hi} leaves 0..{max_count}; narrow ID {partner}'s min/max")
+        spec = ServoSpec(ident, jm.name, lo, hi, partner, s["torque_limit"], _current_limit(smodel, s["torque_limit"]))
+        joints[jm.name] = dataclasses.replace(jm, mirror=spec)
+
+    for name, jm in joints.items():
+        # what the servos can give, as a joint effort: each servo's stall torque cut by its torque limit
+        servo_nm = sum(smodel.stall_torque_nm * sv.torque_limit for sv in jm.servos)
+        limit = servo_nm * jm.servo_rad_per_joint_unit
+        if urdf is not None and name in urdf:
+            limit = min(limit, urdf[name].effort)
+        joints[name] = dataclasses.replace(jm, effort_limit=limit)
 
     ordered = list(joints.values())
     if urdf is not None:
@@ -292,24 +321,46 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
     return ServoMap(model, protocol, mirror_sum, tol, delay_us, tuple(ordered))
 
 
+def _current_limit(smodel: ServoModel, torque_limit: float) -> int:
+    return smodel.current_limit_units(torque_limit) if isinstance(smodel, MxModel) else 0
+
+
 # --- joint <-> servo ------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Goals:
-    """What is really sent: goal counts and moving speeds per servo, and the joint values they mean."""
+    """What is really sent: goal counts and moving speeds per servo (position mode) or goal currents
+    (current mode), and the joint values they mean."""
 
     position_counts: dict[int, int]    # servo ID -> Goal Position
     speed_units: dict[int, int]        # servo ID -> Moving Speed (0 = the servo's maximum)
-    q_sent: np.ndarray                 # joint order, rad or m, after clamping and rounding
+    q_sent: np.ndarray                 # joint order, rad or m, after clamping and rounding; NaN in current mode
     clamped: tuple[str, ...]           # one message per joint that had to be clamped
     clamped_joints: tuple[str, ...]    # the names of those joints
+    current_units: dict[int, int] = field(default_factory=dict)   # servo ID -> Goal Current (current mode)
+    tau_sent: np.ndarray | None = None  # joint order, N m or N, after clamping and rounding (current mode)
 
 
-def safe_goals(smap: ServoMap, q: Sequence[float], v: Sequence[float] | None = None) -> Goals:
-    """Joint goals (joint order; rad, m) and optional speed limits (rad/s, m/s; 0 = servo maximum)
-    to servo goals inside every limit. The only place goals are clamped: whatever comes in, every
-    count that leaves lies within its servo's [min, max], and the mirror is derived from the
-    clamped primary, so it cannot leave its range either."""
+def safe_goals(smap: ServoMap, q: Sequence[float] | None = None, v: Sequence[float] | None = None, *,
+               tau: Sequence[float] | None = None, q_measured: Sequence[float] | None = None,
+               v_measured: Sequence[float] | None = None, wall: tuple[Sequence[float], Sequence[float]] | None = None
+               ) -> Goals:
+    """Servo goals inside every limit, from either joint goals `q` (joint order; rad, m) with optional
+    speed limits `v` (rad/s, m/s; 0 = servo maximum), or joint efforts `tau` (N m, N) for servos in
+    current mode. The only place goals are clamped: whatever comes in, every count that leaves lies
+    within its servo's [min, max] (the mirror is derived from the clamped primary, so it cannot leave
+    its range either), and every current within its servo's Current Limit.
+
+    With efforts, `q_measured` (the joint positions now) lets the clamp refuse torque that would
+    drive a joint further past its position limit: in current mode the servo itself enforces none.
+    With `wall` = (stiffness, damping) per joint and `v_measured`, a joint past a limit is also
+    braked and pushed back, as by a spring-damper at the limit: the effort is at most (past the
+    upper limit; at least, past the lower) stiffness * (limit - q) - damping * v."""
+    if (q is None) == (tau is None):
+        raise ValueError("safe_goals takes joint positions or joint efforts, exactly one of them")
+    if tau is not None:
+        return _safe_efforts(smap, tau, q_measured, v_measured, wall)
+    assert q is not None
     n = len(smap.joints)
     if len(q) != n or (v is not None and len(v) != n):
         raise ValueError(f"{len(q)} positions / {None if v is None else len(v)} speeds for {n} joints {smap.joint_names}")
@@ -322,11 +373,11 @@ def safe_goals(smap: ServoMap, q: Sequence[float], v: Sequence[float] | None = N
         value = float(q[i])
         if not math.isfinite(value):
             raise ValueError(f"goal for {jm.name} is {value}; only finite goals can be sent")
-        unit = "m" if jm.kind == "prismatic" else "rad"
         if value < jm.lower or value > jm.upper:
+            unit = "m" if jm.kind == "prismatic" else "rad"
             clamped.append(f"goal for {jm.name} {value:.4f} {unit} is outside [{jm.lower:.4f}, {jm.upper:.4f}]")
             clamped_joints.append(jm.name)
-        value = min(max(value, jm.lower), jm.upper)
+            value = min(max(value, jm.lower), jm.upper)
         c = int(round(jm.to_counts(value)))
         # rounding at a limit may step one count past it: step back inside
         if jm.to_value(c) > jm.upper + 1e-12:
@@ -347,46 +398,95 @@ def safe_goals(smap: ServoMap, q: Sequence[float], v: Sequence[float] | None = N
     return Goals(counts, speeds, sent, tuple(clamped), tuple(clamped_joints))
 
 
-@dataclass(frozen=True)
-class ServoReading:
-    """Raw registers of one servo, as read in one transaction."""
-
-    position: int      # Present Position, counts
-    speed: int         # Present Speed, raw (bit 10 = CW)
-    load: int          # Present Load, raw (bit 10 = CW)
+def _safe_efforts(smap: ServoMap, tau: Sequence[float], q_measured: Sequence[float] | None,
+                  v_measured: Sequence[float] | None, wall: tuple[Sequence[float], Sequence[float]] | None) -> Goals:
+    n = len(smap.joints)
+    if len(tau) != n or (q_measured is not None and len(q_measured) != n):
+        raise ValueError(f"{len(tau)} efforts / {None if q_measured is None else len(q_measured)} positions "
+                         f"for {n} joints {smap.joint_names}")
+    currents: dict[int, int] = {}
+    sent = np.empty(n)
+    clamped: list[str] = []
+    clamped_joints: list[str] = []
+    for i, jm in enumerate(smap.joints):
+        value = float(tau[i])
+        if not math.isfinite(value):
+            raise ValueError(f"effort for {jm.name} is {value}; only finite efforts can be sent")
+        unit = "N" if jm.kind == "prismatic" else "N m"
+        why = ""
+        if abs(value) > jm.effort_limit:
+            why = f"effort for {jm.name} {value:.3f} {unit} is outside [{-jm.effort_limit:.3f}, {jm.effort_limit:.3f}]"
+            value = math.copysign(jm.effort_limit, value)
+        q = float(q_measured[i]) if q_measured is not None else math.nan
+        # past a limit, torque that pushes further out is cut; torque that brings the joint back is not
+        if q > jm.upper or q < jm.lower:
+            bound = jm.upper if q > jm.upper else jm.lower
+            push = 0.0
+            if wall is not None:
+                w = float(v_measured[i]) if v_measured is not None and math.isfinite(v_measured[i]) else 0.0
+                push = float(wall[0][i]) * (bound - q) - float(wall[1][i]) * w
+                push = min(max(push, -jm.effort_limit), jm.effort_limit)
+            if (q > jm.upper and value > push) or (q < jm.lower and value < push):
+                why = (f"effort for {jm.name} {value:.3f} {unit} would drive it further past its limit "
+                       f"[{jm.lower:.4f}, {jm.upper:.4f}] (at {q:.4f}): {push:.3f} {unit} sent")
+                value = push
+        if why:
+            clamped.append(why)
+            clamped_joints.append(jm.name)
+        # the joint's servos share the effort equally; the horn torque of each, signed as it turns
+        horn_nm = value / len(jm.servos) / jm.servo_rad_per_joint_unit
+        total_nm = 0.0
+        for spec in jm.servos:
+            sign = -jm.direction if spec.mirror_of is not None else jm.direction
+            lim = spec.current_limit_units
+            c = min(max(units.nm_to_mx_current(sign * horn_nm), -lim), lim)
+            currents[spec.id] = c
+            total_nm += sign * units.mx_current_to_nm(c)
+        sent[i] = total_nm * jm.servo_rad_per_joint_unit
+    return Goals({}, {}, np.full(n, np.nan), tuple(clamped), tuple(clamped_joints), currents, sent)
 
 
 @dataclass(frozen=True)
 class JointReadings:
     position: np.ndarray     # rad or m, joint order
     velocity: np.ndarray     # rad/s or m/s
-    effort: np.ndarray       # N m or N (estimated from Present Load)
-
-
-def _servo_joint_values(smap: ServoMap, jm: JointMap, spec: ServoSpec, r: ServoReading) -> tuple[float, float, float]:
-    mirrored = spec.mirror_of is not None
-    counts = smap.mirror_sum - r.position if mirrored else r.position
-    sign = -1.0 if mirrored else 1.0     # a mirrored servo turns the other way for the same joint motion
-    q = jm.to_value(counts)
-    v = sign * jm.direction * units.ax_speed_to_rad_s(r.speed) / jm.servo_rad_per_joint_unit
-    tau = sign * jm.direction * units.ax_load_to_nm(r.load) * jm.servo_rad_per_joint_unit
-    return q, v, tau
+    effort: np.ndarray       # N m or N (AX: estimated from Present Load; MX: from Present Current)
 
 
 def joint_readings(smap: ServoMap, readings: Mapping[int, ServoReading]) -> JointReadings:
     """Servo readings to joint values (joint order). A pair's position and velocity are the mean of
-    its servos and its effort their sum; a joint missing a reading altogether is NaN."""
+    its servos and its effort their sum; a joint missing a reading altogether is NaN. Runs every
+    bus cycle, so it works on plain floats and builds each array once."""
     n = len(smap.joints)
-    q, v, tau = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    nan = math.nan
+    q, v, tau = [nan] * n, [nan] * n, [nan] * n
+    model = smap.servo_model
+    speed_of, effort_of = model.speed_to_rad_s, model.effort_to_nm
+    ms = smap.mirror_sum
     for i, jm in enumerate(smap.joints):
-        vals = [_servo_joint_values(smap, jm, s, readings[s.id]) for s in jm.servos if s.id in readings]
-        if not vals:
+        k, s = jm.direction, jm.servo_rad_per_joint_unit
+        r = readings.get(jm.primary.id)
+        rm = readings.get(jm.mirror.id) if jm.mirror is not None else None
+        if r is None and rm is None:
             continue
-        q[i] = sum(x[0] for x in vals) / len(vals)
-        v[i] = sum(x[1] for x in vals) / len(vals)
+        qs, vs, ts = 0.0, 0.0, 0.0
+        got = 0
+        if r is not None:
+            qs += jm.to_value(r.position)
+            vs += k * speed_of(r.speed)
+            ts += k * effort_of(r.load)
+            got += 1
+        if rm is not None:
+            # a mirrored servo turns the other way for the same joint motion
+            qs += jm.to_value(ms - rm.position)
+            vs -= k * speed_of(rm.speed)
+            ts -= k * effort_of(rm.load)
+            got += 1
+        q[i] = qs / got
+        v[i] = vs / got / s
         # with one servo of a pair unread, assume its partner carries the same share
-        tau[i] = sum(x[2] for x in vals) * len(jm.servos) / len(vals)
-    return JointReadings(q, v, tau)
+        tau[i] = ts * len(jm.servos) / got * s
+    return JointReadings(np.array(q), np.array(v), np.array(tau))
 
 
 @dataclass(frozen=True)
@@ -407,12 +507,13 @@ def pair_disagreements(smap: ServoMap, readings: Mapping[int, ServoReading]) -> 
     """Mirrored pairs whose two servos read joint angles further apart than pair_tolerance_rad."""
     out = []
     for jm in smap.joints:
-        if jm.mirror is None or jm.primary.id not in readings or jm.mirror.id not in readings:
+        if jm.mirror is None:
             continue
-        a = jm.to_value(readings[jm.primary.id].position)
-        b = jm.to_value(smap.mirror_sum - readings[jm.mirror.id].position)
-        diff = abs(a - b) / jm.units_per_count * units.AX_RAD_PER_COUNT   # as a servo angle, rad
+        r, rm = readings.get(jm.primary.id), readings.get(jm.mirror.id)
+        if r is None or rm is None:
+            continue
+        # as a servo angle, rad: the pair's two horns should sit mirror_sum counts apart
+        diff = abs(r.position + rm.position - smap.mirror_sum) * jm.servo_rad_per_count
         if diff > smap.pair_tolerance_rad:
             out.append(PairDisagreement(jm.name, jm.primary.id, jm.mirror.id, diff, smap.pair_tolerance_rad))
     return out
-
