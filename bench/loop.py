@@ -18,9 +18,11 @@ import numpy as np
 
 from bench._stats import median_iqr, row
 from bench.bus import baseline
+from bench.soak import machine_ticks
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
+from shared.service import settle_heap
 from shared.messages import (Duration, Header, JointTrajectory, JointTrajectoryPoint, Time,
                              TrajectoryStatus)
 from shared.robot import RobotModel
@@ -55,6 +57,7 @@ def in_process(duration_s: float) -> float:
     cfg = config_mod.load()
     sim, ctl = make_sim(cfg), make_controller(cfg)
     ctl.submit(sweep(ctl.model, duration_s))
+    settle_heap()   # as the services do before their loop
     steps = int(duration_s / cfg.sim.physics_dt_s)
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -195,12 +198,18 @@ def run(quick: bool) -> list[dict]:
     rows.append(row("lockstep loop: CPU time per step, all processes", sum(cpu.values()), "µs", None, None, None,
                     "; ".join(f"{k} {v:.0f}" for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]))
                     + f"; the machine has 2 cores, so at most {2e6 / med:.0f} µs of CPU fit in one step's wall time"))
+    # the machine's own 1 kHz tick (no bus, no work, the sim's scheduling) right before, as the baseline
+    bare = machine_ticks(2.0 if quick else 10.0, config_mod.load().run.realtime_priority)
+    rows.append(row("real-time 1 kHz: the machine's own tick, late ticks", 100 * bare["late_fraction"], "%",
+                    note=f"a bare process sleeping to 1 ms deadlines, {'SCHED_FIFO' if bare['realtime'] else 'normal'}:"
+                         f" {bare['late_ticks']:.0f} of {bare['ticks']:.0f} late, max period {bare['period_max_us']:.0f} µs"))
     rt, _ = on_bus("realtime", 3.0 if quick else 60.0)
     rows.append(row("real-time 1 kHz: state-to-command latency p50", rt.get("latency_p50_us", float("nan")), "µs"))
     rows.append(row("real-time 1 kHz: state-to-command latency p99", rt.get("latency_p99_us", float("nan")), "µs",
                     note="goal ≤ 1000 µs"))
     rows.append(row("real-time 1 kHz: state-to-command latency max", rt.get("latency_max_us", float("nan")), "µs"))
-    rows.append(row("real-time 1 kHz: late ticks", 100 * rt.get("late_fraction", float("nan")), "%",
+    rows.append(row("real-time 1 kHz: late ticks", 100 * rt.get("late_fraction", float("nan")), "%", None,
+                    "the machine's own tick", rt.get("late_fraction", float("nan")) / max(bare["late_fraction"], 1e-9),
                     note=f"{rt.get('late_ticks', 0):.0f} of {rt.get('ticks', 0):.0f} ticks started > 0.5 ms late; goal ≤ 0.5 %"))
     rows.append(row("real-time 1 kHz: period jitter (std)", rt.get("period_jitter_us", float("nan")), "µs",
                     note=f"max period {rt.get('period_max_us', float('nan')):.0f} µs"))
