@@ -59,8 +59,8 @@ def test_pd_laws_keep_their_numbers(robot: RobotModel, kp2) -> None:
 
 
 def test_ctc_is_eq_3_20_written_out(robot: RobotModel, kp2) -> None:
-    """The law runs as one inverse-dynamics pass; it must equal M(q) a + C(q, q') q' + g(q) built term
-    by term, with a = qdd_d + Kd e' + Kp e."""
+    """The law must equal M(q) a + C(q, q') q' + g(q) with C from the Christoffel symbols, with
+    a = qdd_d + Kd e' + Kp e, and the inverse dynamics at acceleration a."""
     kp, kd = kp2
     ctc = make_law("ctc", robot, kp, kd)
     rng = np.random.default_rng(SEED + 1)
@@ -70,6 +70,7 @@ def test_ctc_is_eq_3_20_written_out(robot: RobotModel, kp2) -> None:
         a = ref.qdd + kd * (ref.qd - v) + kp * (ref.q - q)
         want = robot.mass_matrix(q) @ a + robot.coriolis(q, v) @ v + robot.gravity(q)
         np.testing.assert_allclose(ctc.torque(q, v, ref), want, rtol=0, atol=1e-12, err_msg=str(q.tolist()))
+        np.testing.assert_allclose(robot.inverse_dynamics(q, v, a), want, rtol=0, atol=1e-12, err_msg=str(q.tolist()))
 
 
 # --- the adaptive law ---------------------------------------------------------------------------

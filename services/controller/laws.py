@@ -82,9 +82,7 @@ class ComputedTorque(ControlLaw):
 
     def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
         a = ref.qdd + self.kd * (ref.qd - v_rad_s) + self.kp * (ref.q - q_rad)
-        # M(q) a + C(q, q') q' + g(q) is the inverse dynamics at acceleration a: one recursive
-        # Newton-Euler pass instead of building M (tests check both ways agree to 1e-12)
-        return self.model.inverse_dynamics(q_rad, v_rad_s, a)
+        return self.model.mass_matrix(q_rad) @ a + self.model.nonlinear_effects(q_rad, v_rad_s)
 
 
 class PD(ControlLaw):
