@@ -13,6 +13,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -23,8 +24,8 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.service import settle_heap
-from shared.messages import (Duration, Header, JointTrajectory, JointTrajectoryPoint, Time,
-                             TrajectoryStatus)
+from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
+                             Time, TrajectoryStatus)
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
 from tools.launch import Launcher
@@ -49,16 +50,20 @@ def sweep(model: RobotModel, duration_s: float, stamp_ns: int = 0, dt_s: float =
     return JointTrajectory(Header(Time.from_ns(stamp_ns)), list(model.joint_names), pts)
 
 
-def in_process(duration_s: float) -> float:
-    """Steps per second of sim + controller + encode/decode of every message, no bus."""
+def _loop_parts(duration_s: float) -> tuple[Any, Any, int]:
+    """A sim and a controller following the sweep, as the services build them, and the step count."""
     from services.controller.__main__ import make_controller
     from services.sim.__main__ import make_sim
-    from shared.messages import JointCommand, JointState
     cfg = config_mod.load()
     sim, ctl = make_sim(cfg), make_controller(cfg)
     ctl.submit(sweep(ctl.model, duration_s))
     settle_heap()   # as the services do before their loop
-    steps = int(duration_s / cfg.sim.physics_dt_s)
+    return sim, ctl, int(duration_s / cfg.sim.physics_dt_s)
+
+
+def in_process(duration_s: float) -> float:
+    """Steps per second of sim + controller + encode/decode of every message, no bus."""
+    sim, ctl, steps = _loop_parts(duration_s)
     t0 = time.perf_counter()
     for _ in range(steps):
         js = JointState.decode(sim.state().encode())
@@ -77,13 +82,7 @@ STAGES = ("sim state + encode", "decode state", "control law step", "encode comm
 
 def stage_costs(duration_s: float) -> dict[str, float]:
     """Median µs of each stage of the in-process loop: where a step's time goes without the bus."""
-    from services.controller.__main__ import make_controller
-    from services.sim.__main__ import make_sim
-    from shared.messages import JointCommand, JointState
-    cfg = config_mod.load()
-    sim, ctl = make_sim(cfg), make_controller(cfg)
-    ctl.submit(sweep(ctl.model, duration_s))
-    steps = int(duration_s / cfg.sim.physics_dt_s)
+    sim, ctl, steps = _loop_parts(duration_s)
     clock = time.perf_counter
     t = np.empty((steps, len(STAGES) + 1))
     for k in range(steps):
