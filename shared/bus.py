@@ -43,6 +43,8 @@ def zenoh_config(cfg: BusConfig, *, router: bool = False, identity: str = "") ->
         if cfg.mode == "peer":
             zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    zc.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                    json.dumps(int(cfg.block_timeout_s * 1e6)))
     if cfg.tls.enabled:
         identity = identity or ("router" if router else security.TOOLS)
         for key, value in security.zenoh_settings(tls_files(cfg, identity), router=router, prefix=cfg.prefix,

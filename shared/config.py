@@ -81,12 +81,18 @@ class BusConfig:
     prefix: str = "mason"                                      # first chunk of every key expression
     multicast_scouting: bool = False                           # off: loopback-only default needs no multicast
     wait_timeout_s: float = 30.0                               # how long a service waits for its peers
+    # a put blocks while a peer's queue is full (nothing is dropped); a peer that reads nothing for
+    # this long loses its link, and everyone notices its liveliness token go. zenoh's own 5 s cut
+    # links when a flood kept a normally scheduled peer off the CPU behind the real-time services.
+    block_timeout_s: float = 30.0
     # services every session waits for before it publishes anything (the recorder: nothing
     # goes unrecorded); after wait_timeout_s it goes on without them and says so
     await_services: list[str] = field(default_factory=list)
     tls: TlsConfig = field(default_factory=TlsConfig)          # secure mode; off: plain TCP on loopback
 
     def check(self) -> None:
+        if not self.block_timeout_s > 0:
+            raise ConfigError(f"bus.block_timeout_s must be > 0 s, not {self.block_timeout_s}")
         if self.mode not in ("peer", "client"):
             raise ConfigError(f"bus.mode must be 'peer' or 'client', not {self.mode!r}")
         if not self.prefix or "*" in self.prefix or self.prefix.endswith("/"):
@@ -174,6 +180,7 @@ class ControllerConfig:
     output: str = "effort"
     state_every: int = 10                # publish controller/state every N control steps
     settle_tolerance_rad: float = 0.02   # a trajectory succeeds when every error is below this ...
+    settle_velocity_rad_s: float = 0.03  # ... and every velocity error below this (rad/s; m/s for a slide) ...
     settle_timeout_s: float = 1.0        # ... within this long after its last point
     # states that stop for longer than this (a cut link) pause the trajectory instead of letting
     # its time run on without the arm
@@ -210,6 +217,9 @@ class ControllerConfig:
         for name in ("adaptive_gamma_mass", "adaptive_gamma_com", "adaptive_com_bound_m"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"controller.{name} must be >= 0, not {getattr(self, name)}")
+        for name in ("settle_tolerance_rad", "settle_velocity_rad_s", "settle_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"controller.{name} must be > 0, not {getattr(self, name)}")
         if not self.adaptive_mass_max_kg > 0:
             raise ConfigError(f"controller.adaptive_mass_max_kg must be > 0, not {self.adaptive_mass_max_kg}")
         bad = [x for x in self.adaptive_lambda if not x > 0]

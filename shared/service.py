@@ -15,6 +15,8 @@ import sys
 import threading
 from typing import Callable, Sequence
 
+import zenoh
+
 from shared import config as config_mod
 from shared.bus import Bus
 from shared.config import Config, ConfigError
@@ -34,6 +36,8 @@ def setup_logging(name: str, verbose: bool = False) -> logging.Logger:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
                         format=f"%(asctime)s.%(msecs)03d {name:<10} %(levelname)-7s %(message)s", datefmt="%H:%M:%S",
                         stream=sys.stderr)
+    # zenoh's own errors (a link closed, a peer refused) go to stderr too; RUST_LOG=zenoh=warn shows more
+    zenoh.init_log_from_env_or("error")
     return logging.getLogger(f"mason.{name}")
 
 

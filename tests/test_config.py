@@ -121,9 +121,12 @@ def test_sequence_naming_an_unknown_pose(tmp_path: Path) -> None:
 def test_other_bad_values_name_their_key(tmp_path: Path) -> None:
     for old, new, key in [('law = "ctc"', 'law = "lqr"', "controller.law"),
                           ("state_every = 10", "state_every = 0", "controller.state_every"),
+                          ("state_every = 10", "state_every = 10\nsettle_velocity_rad_s = -0.1",
+                           "controller.settle_velocity_rad_s"),
                           ("physics_dt_s = 0.001", "physics_dt_s = 0.5", "sim.physics_dt_s"),
                           ("max_jerk = 80.0", "max_jerk = -1.0", "planner.max_jerk"),
                           ('prefix = "mason"', 'prefix = "mason/"', "bus.prefix"),
+                          ('prefix = "mason"', 'prefix = "mason"\nblock_timeout_s = 0', "bus.block_timeout_s"),
                           ('services = ["router", "recorder", "sim", "controller", "planner"]',
                            'services = ["router", "gui"]', "launch.services")]:
         msg = load_error(write(tmp_path, edited(old, new)))

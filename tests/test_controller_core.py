@@ -295,6 +295,35 @@ def test_pause_when_idle(robot: RobotModel, limits: Limits) -> None:
     assert ctrl.idle
 
 
+def test_a_trajectory_succeeds_only_once_the_arm_is_at_rest(robot: RobotModel, limits: Limits) -> None:
+    """On the last point but still turning (a brake that ended while the wrist moved on) is not done:
+    the status waits for the velocity to settle, and aborts if it never does."""
+    q0 = pose(robot, "home", robot.vector(CFG.robot.initial_position))
+    q1 = q0.copy()
+    q1[0] += 0.05
+    traj = plan_segment(robot, q0, q1, limits, "time", stamp=Time.from_ns(0))
+    end_ns = int(traj.points[-1].time_from_start.s * 1e9)
+    for settles in (True, False):
+        ctrl = JointController(robot, "ctc", "kp2", settle_velocity_rad_s=0.03, settle_timeout_s=0.5)
+        ctrl.submit(traj)
+        ctrl.update(joint_state(robot, q0, 0))
+        turning = np.zeros(robot.nv)
+        turning[3] = 0.06                      # the wrist, rad/s, on the final position
+        t_ns, status = end_ns, None
+        while status is None:
+            if settles and t_ns >= end_ns + 200_000_000:
+                turning[3] = 0.02              # below the tolerance from 0.2 s on
+            out = ctrl.update(joint_state(robot, q1, t_ns, turning))
+            status = out.status if out is not None else None
+            t_ns += 1_000_000
+        waited_s = (t_ns - end_ns) * 1e-9
+        if settles:
+            assert status.state == TrajectoryStatus.SUCCEEDED and 0.2 <= waited_s < 0.21, (status, waited_s)
+        else:
+            assert status.state == TrajectoryStatus.ABORTED and waited_s >= 0.5, (status, waited_s)
+            assert "0.0600 rad/s still above" in status.message, status.message
+
+
 def test_joint_state_order_does_not_matter(robot: RobotModel) -> None:
     rng = np.random.default_rng(SEED + 1)
     a = JointController(robot, "ctc", "kp2")

@@ -126,9 +126,13 @@ def test_fuzz_every_subscribed_topic_during_a_live_run(make_config):
     recorded: dict[str, Counter[bytes]] = {}
     for _, channel, msg in _raw(path):
         recorded.setdefault(channel, Counter())[bytes(msg.data)] += 1
+    # what the services said about the bus (zenoh's errors, the recorder's gaps): the evidence if one is lost
+    said = "\n".join(ln for proc in launcher.procs.values() for ln in proc.lines
+                     if "zenoh" in ln.lower() or " gap" in ln or "WARN" in ln or "ERROR" in ln)
     for key, payloads_sent in sent.items():
         missing = payloads_sent - recorded.get("/" + key, Counter())
-        assert not missing, f"{key}: {sum(missing.values())} of {sum(payloads_sent.values())} fuzz payloads not recorded"
+        assert not missing, (f"{key}: {sum(missing.values())} of {sum(payloads_sent.values())} fuzz payloads "
+                             f"not recorded; the services said:\n{said}")
     model = RobotModel(cfg.robot.urdf_path)
     worst = 0.0
     real = 0

@@ -320,19 +320,26 @@ def _start_recorder(cfg_path: Path, out: Path) -> subprocess.Popen:
     return proc
 
 
-def _wait_written(session: Any, prefix: str, key: str, n: int, timeout_s: float = 15.0) -> None:
-    """Until the recorder's own diagnostics say it wrote n messages on key."""
+def _wait_written(session: Any, prefix: str, key: str, n: int, timeout_s: float = 15.0, *,
+                  key_value: str = "", each: Any = None) -> None:
+    """Until the recorder's own diagnostics say it wrote n messages on key (or, with `key_value`,
+    until that value reaches n), calling `each` every 0.25 s meanwhile."""
     seen: list[int] = [0]
+    name = key_value or f"written {key}"
 
     def on_diag(sample: Any) -> None:
         for st in messages.DiagnosticArray.decode(sample.payload.to_bytes()).status:
             if st.name == "recorder":
-                seen[0] = max(seen[0], int({kv.key: kv.value for kv in st.values}.get(f"written {key}", 0)))
+                seen[0] = max(seen[0], int({kv.key: kv.value for kv in st.values}.get(name, 0)))
 
     sub = session.declare_subscriber(f"{prefix}/diagnostics", on_diag)
     deadline = time.monotonic() + timeout_s
+    next_each = 0.0
     while seen[0] < n:
-        assert time.monotonic() < deadline, f"the recorder wrote {seen[0]} of {n} messages on {key}"
+        assert time.monotonic() < deadline, f"the recorder's {name!r} reached {seen[0]}, not {n}"
+        if each is not None and time.monotonic() > next_each:
+            each()
+            next_each = time.monotonic() + 0.25
         time.sleep(0.02)
     sub.undeclare()
 
@@ -407,6 +414,59 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     assert mcapinfo.main([str(out)]) == 0
     text = capsys.readouterr().out
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
+
+
+@pytest.mark.parametrize("block_timeout_s, lossless", [(30.0, True), (1.0, False)])
+def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Path, block_timeout_s: float,
+                                                                     lossless: bool) -> None:
+    """The recorder is stopped (SIGSTOP) for 7 s, longer than zenoh's own 5 s, while a shared.bus
+    publisher sends 24 MB: within bus.block_timeout_s the put waits and every message arrives; past
+    it the link is cut, and what was lost shows as a gap once the publisher is heard again."""
+    import zenoh
+
+    from shared.bus import Publisher, zenoh_config
+    from shared.config import BusConfig
+    port, prefix = _free_port(), f"recstall{os.getpid()}"
+    out = tmp_path / "stall.mcap"
+    proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
+    n, blob = 1500, os.urandom(16_384)
+    bus_cfg = BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], block_timeout_s=block_timeout_s)
+    try:
+        with zenoh.open(zenoh_config(bus_cfg)) as session:
+            pub = Publisher(session, f"{prefix}/test/bulk", topics.CONTROLLER_STATUS)
+            _wait_matched(pub._pub)
+            proc.send_signal(signal.SIGSTOP)
+            putter = threading.Thread(target=lambda: [pub.put_bytes(blob) for _ in range(n)], daemon=True)
+            t0 = time.monotonic()
+            putter.start()
+            time.sleep(7.0)
+            blocked_s = time.monotonic() - t0 if putter.is_alive() else None
+            proc.send_signal(signal.SIGCONT)
+            putter.join(60)
+            assert not putter.is_alive(), "the put never came back after the recorder resumed"
+            if lossless:
+                pub.put_bytes(b"last")
+                _wait_written(session, prefix, "test/bulk", n + 1, 60)
+            else:   # the client reconnects on its own: "last" until the recorder hears it and sees the gap
+                _wait_written(session, prefix, "test/bulk", 1, 60, key_value="gaps",
+                              each=lambda: pub.put_bytes(b"last"))
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(30) == 0, rest
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
+            proc.kill()
+    _, _, msgs, _, _ = read_back(out.read_bytes())
+    got = [m for _, c, m in msgs if c.topic == "/test/bulk"]
+    if lossless:
+        assert blocked_s is not None, "the put never blocked: the flood did not fill the link"
+        assert len(got) == n + 1 and [m.sequence for m in got] == list(range(n + 1)), len(got)
+        assert "gap" not in rest, rest
+    else:
+        # (what the cut link had already handed to the kernel still arrives, around "last")
+        assert len(got) < n + 1 and b"last" in [m.data for m in got], len(got)
+        assert re.search(r"\d+ message\(s\) missed on /test/bulk", rest), rest
 
 
 # --- gap detection, pure ------------------------------------------------------------------------

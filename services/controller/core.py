@@ -139,6 +139,7 @@ class JointController:
     def __init__(self, model: RobotModel, law: str = "ctc", gains: str = "kp2",
                  kp: list[float] | None = None, kd: list[float] | None = None, *,
                  state_every: int = 10, settle_tolerance_rad: float = 0.02, settle_timeout_s: float = 1.0,
+                 settle_velocity_rad_s: float = 0.03,
                  pause_when_idle: bool = False, resume_gap_s: float = 0.05, config: ControllerConfig | None = None,
                  output: str = "effort"):
         """`law` is a name `make_law` resolves (ConfigError when it cannot); `config` carries the law's own
@@ -155,6 +156,7 @@ class JointController:
         self._law_diagnostics = getattr(self.control_law, "diagnostics", None)
         self.state_every = state_every
         self.settle_tol, self.settle_timeout_s = settle_tolerance_rad, settle_timeout_s
+        self.settle_vel = settle_velocity_rad_s
         self.pause_when_idle = pause_when_idle   # lockstep: no command while idle, so time stands still
         self.steps = 0
         self.setpoint: np.ndarray | None = None  # held when no trajectory runs
@@ -277,12 +279,16 @@ class JointController:
             ref = self._traj.sample(t)
             if t >= self._traj.duration_s:
                 err = float(np.max(np.abs(ref.q - q)))
+                # at rest, not just passing through: a brake that ends on the point while the arm
+                # still turns has not stopped it
+                verr = float(np.max(np.abs(ref.qd - v)))
                 self.setpoint = ref.q
-                settled = err < self.settle_tol
+                settled = err < self.settle_tol and verr < self.settle_vel
                 if settled or t >= self._traj.duration_s + self.settle_timeout_s:
                     state = TrajectoryStatus.SUCCEEDED if settled else TrajectoryStatus.ABORTED
                     msg = "reached the last point" if settled else (
-                        f"error {err:.4f} rad still above {self.settle_tol} rad {self.settle_timeout_s} s after the end")
+                        f"error {err:.4f} rad, {verr:.4f} rad/s still above {self.settle_tol} rad, "
+                        f"{self.settle_vel} rad/s {self.settle_timeout_s} s after the end")
                     status = TrajectoryStatus(Header(Time.from_ns(t_ns)), self._traj_stamp, state, err, msg)
                     self._traj = None
         else:
