@@ -201,11 +201,12 @@ def test_every_part_is_crash_safe_while_written() -> None:
     assert streamed == list(range(1000, 1500)) and rec.buffered_messages == 0
 
 
-def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path) -> None:
+def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     """The recorder dies while writing part 1: part 0 is complete, part 1 ends after its last
-    flushed chunk; `mason recover` finishes it, and the directory then reads as the run up to the
-    crash, the recovered part standing in for the unfinished one."""
-    from tools import recover
+    flushed chunk; `mason recover DIR` finishes it, and the directory then reads (and plays) as the
+    run up to the crash, the recovered part standing in for the unfinished one."""
+    from tools import play, recover
     rng = np.random.default_rng(5)
     sink = MemorySink()
     rec = SplitRecorder(sink, stem="run", policy=SplitPolicy(duration_s=1.0), recording_id="crash")
@@ -218,10 +219,20 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
     first, second = _write_parts(directory, sink)   # what the disk holds after a kill -9
     with pytest.raises(mcapinfo.BadInput, match="truncated MCAP file .* `mason recover"):
         mcapinfo.recording_files([directory])
-    result = recover.recover(second)
-    assert result.output == directory / "run_001.recovered.mcap" and result.messages["/sim/joint_states"] == 600
+    assert play.main([str(directory)]) == 2 and "mason recover" in capsys.readouterr().err
+    assert recover.main([str(directory)]) == 0
+    out = capsys.readouterr().out
+    assert f"recovered 600 messages on 1 topics from {second} into {directory / 'run_001.recovered.mcap'}" in out
+    assert "recovered 1 part(s); 1 part(s) were complete already" in out
+    assert recover.main([str(directory)]) == 0 and "nothing to recover" in capsys.readouterr().out
+    assert recover.main([str(directory), "-o", str(tmp_path / "x.mcap")]) == 2
+    assert "-o takes a single file" in capsys.readouterr().err
     files = mcapinfo.recording_files([directory])
-    assert files.paths == [first, result.output] and files.whole
+    assert files.paths == [first, directory / "run_001.recovered.mcap"] and files.whole
+    sent: list[int] = []
+    played = play.play(files, play.recorded_keys(files), lambda k, d: sent.append(m.JointState.decode(d).header.stamp.ns),
+                       rate=0)
+    assert played.counts == {"sim/joint_states": 1600} and sent == [k * 1_000_000 for k in range(1600)]
     info = mcapinfo.summarize_recording(files)
     assert info["topics"]["/sim/joint_states"]["count"] == 1600 and info["gaps"] == []
     assert "up to where the recorder stopped: part 1 was never closed" in mcapinfo.format_summary(info)

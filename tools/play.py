@@ -1,12 +1,13 @@
 """Play a recording back onto the bus, like `ros2 bag play`: run a new controller against recorded inputs.
 
     mason play recordings/demo-….mcap --topics sim/joint_states [--rate 2] [--loop] [--config FILE]
+    mason play recordings/long-…/            # a split recording: its parts in order, as one run
 
 Messages go out in the order the recorder received them, paced by their recorded publish times
 (the message stamps: simulated time for a lockstep run) divided by `--rate`; `--rate 0` sends as
 fast as the bus takes them: the player's publishers block rather than drop (even for topics whose
 live publisher drops when congested, sim/joint_states), so that is as fast as possible without loss. `--clock log` paces by receipt times instead. Before the first
-message it checks every chunk of the file (a damaged file fails before anything is sent), then
+message it checks every chunk of every file (a damaged file fails before anything is sent), then
 waits (at most `bus.wait_timeout_s`) until every selected topic has a subscriber (any: a running
 recorder counts), so nothing is played into the void. The bus is the one of `--config` (default: the demo's); the
 recorder's own `/recorder/gaps` is never played.
@@ -30,7 +31,7 @@ from typing import Callable, Iterator, Sequence
 from services.recorder.core import GAPS_TOPIC, bus_key, channel_topic
 from shared import config as config_mod
 from shared import topics
-from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, open_mcap, verify
+from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, verify
 
 log = logging.getLogger("mason.play")
 CLOCKS = ("publish", "log")
@@ -67,23 +68,36 @@ class Played:
         return sum(self.counts.values())
 
 
-def recorded_keys(path: str | Path) -> list[str]:
-    """Relative keys of the channels in a recording, except the recorder's own gap channel."""
-    with open_mcap(path) as reader:
-        summary = reader.get_summary()
-        assert summary is not None
-        return sorted(bus_key(c.topic) for c in summary.channels.values() if c.topic != GAPS_TOPIC)
+Source = str | Path | RecordingFiles
 
 
-def frames(path: str | Path, keys: list[str], clock: str) -> Iterator[tuple[str, bytes, int]]:
-    """(key, payload, time ns) in receipt order, for the selected keys."""
-    with open_mcap(path) as reader:
-        for _schema, channel, msg in reader.iter_messages(topics=[channel_topic(k) for k in keys],
-                                                          log_time_order=True):
-            yield bus_key(channel.topic), msg.data, msg.publish_time if clock == "publish" else msg.log_time
+def _paths(source: Source) -> list[Path]:
+    return source.paths if isinstance(source, RecordingFiles) else [Path(source)]
 
 
-def play(path: str | Path, keys: list[str], send: Callable[[str, bytes], None], *, rate: float = 1.0,
+def recorded_keys(source: Source) -> list[str]:
+    """Relative keys of the channels in a recording (every part of a split one), except the
+    recorder's own gap channel."""
+    keys: set[str] = set()
+    for path in _paths(source):
+        with open_mcap(path) as reader:
+            summary = reader.get_summary()
+            assert summary is not None
+            keys |= {bus_key(c.topic) for c in summary.channels.values() if c.topic != GAPS_TOPIC}
+    return sorted(keys)
+
+
+def frames(source: Source, keys: list[str], clock: str) -> Iterator[tuple[str, bytes, int]]:
+    """(key, payload, time ns) in receipt order, for the selected keys; the parts of a split
+    recording one after the other (each part holds the messages received after the last one's)."""
+    for path in _paths(source):
+        with open_mcap(path) as reader:
+            for _schema, channel, msg in reader.iter_messages(topics=[channel_topic(k) for k in keys],
+                                                              log_time_order=True):
+                yield bus_key(channel.topic), msg.data, msg.publish_time if clock == "publish" else msg.log_time
+
+
+def play(path: Source, keys: list[str], send: Callable[[str, bytes], None], *, rate: float = 1.0,
          loops: int | None = 1, clock: str = "publish", stop: threading.Event | None = None,
          sleep: Callable[[float], None] = time.sleep, now: Callable[[], float] = time.perf_counter) -> Played:
     """Send the selected messages of `path` through `send(key, payload)`, `loops` times (None: until
@@ -127,7 +141,7 @@ def _select(available: list[str], wanted: list[str] | None) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason play", description=__doc__.splitlines()[0])
-    p.add_argument("file", help="MCAP recording")
+    p.add_argument("file", nargs="+", help="MCAP recording: a file, the directory of a split recording, or its parts")
     p.add_argument("--topics", nargs="+", metavar="KEY", help="keys to play, e.g. sim/joint_states (default: all)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor; 0 = as fast as possible (default: 1)")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
@@ -141,8 +155,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"play: error: --rate must be >= 0 (0: as fast as possible), not {args.rate}", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        keys = _select(recorded_keys(args.file), args.topics)
-        verify(args.file)   # a damaged file fails now, before the bus, not halfway through playing
+        files = recording_files(args.file)
+        keys = _select(recorded_keys(files), args.topics)
+        for path in files.paths:
+            verify(path)   # a damaged file fails now, before the bus, not halfway through playing
+        if files.split and not files.whole:
+            log.warning("%s is %s", files.label, files.completeness())
         cfg = config_mod.load(args.config)
     except BadInput as exc:
         print(f"play: error: {exc}", file=sys.stderr)
@@ -172,10 +190,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 lonely = [k for k, pub in pubs.items() if not pub.matched()]
                 if lonely and not stop.is_set():
                     log.warning("no subscriber on %s after %.0f s: playing anyway", lonely, cfg.bus.wait_timeout_s)
-        log.info("playing %s from %s at rate %s%s", ", ".join(keys), args.file, args.rate or "max",
+        log.info("playing %s from %s at rate %s%s", ", ".join(keys), files.label, args.rate or "max",
                  ", looping" if args.loop else "")
         try:
-            result = play(args.file, keys, lambda k, d: pubs[k].put_bytes(d), rate=args.rate,
+            result = play(files, keys, lambda k, d: pubs[k].put_bytes(d), rate=args.rate,
                           loops=None if args.loop else 1, clock=args.clock, stop=stop)
         except BadInput as exc:
             print(f"play: error: {exc}", file=sys.stderr)

@@ -1,6 +1,7 @@
 """Recover an unfinished recording: rewrite an MCAP file without a footer into a complete one.
 
     mason recover recordings/demo-20250101-120000.mcap [-o OUT]
+    mason recover recordings/long-20250101-120000/      # a split recording: its unfinished part(s)
 
 A recorder killed with -9 (or a power cut) leaves a file that ends after its last flushed chunk,
 or inside a chunk it was writing, with no summary and no footer, which seeking readers (Foxglove,
@@ -9,8 +10,10 @@ keeps every record up to the first one that is truncated or corrupt (a chunk cou
 its length present, its CRC right, its compression intact), and writes them to OUT (default:
 `<file>.recovered.mcap` next to it) with a fresh summary, footer, `rosbag2` metadata and a
 `mason.recovery` metadata record saying what was kept and why the rest was dropped. It prints how
-many messages it kept on which topics. A file that is not MCAP, or holds no complete message,
-gives one error line naming it and exit code 2.
+many messages it kept on which topics. Given the directory of a split recording, it does this for
+every part without a footer (the one being written when the recorder died) that has no recovered
+copy yet; the tools then read `<part>.recovered.mcap` in its place. A file that is not MCAP, or
+holds no complete message, gives one error line naming it and exit code 2.
 """
 
 from __future__ import annotations
@@ -226,6 +229,21 @@ def _rewrite(records: Iterator[McapRecord], scan: Scan, out: IO[bytes], result: 
     writer.finish()
 
 
+def recover_directory(directory: str | Path, *, force: bool = False) -> list[Recovered]:
+    """`recover` for each part of a split recording's directory that lacks a footer (with `force`,
+    every part); a part that already has a `.recovered.mcap` beside it is left alone unless `force`."""
+    d = Path(directory)
+    parts = sorted(f for f in d.glob("*.mcap") if not f.name.endswith(".recovered.mcap"))
+    if not parts:
+        raise BadInput(f"{d}: no .mcap files in this directory")
+    results = []
+    for part in parts:
+        if part.with_name(part.stem + ".recovered.mcap").exists() and not force:
+            continue
+        results.append(recover(part, force=force))
+    return results
+
+
 def report(r: Recovered) -> str:
     if r.complete and r.output is None:
         return (f"{r.source} is complete (it has a footer) with {r.messages['']} messages: nothing to recover "
@@ -244,11 +262,28 @@ def report(r: Recovered) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason recover", description=__doc__.splitlines()[0])
-    p.add_argument("file", help="unfinished MCAP recording")
+    p.add_argument("file", help="unfinished MCAP recording, or the directory of a split recording")
     p.add_argument("-o", "--output", metavar="OUT", default=None,
                    help="complete MCAP file to write (default: <file>.recovered.mcap next to it)")
     p.add_argument("--force", action="store_true", help="rewrite even a file that is already complete")
     args = p.parse_args(argv)
+    if Path(args.file).is_dir():
+        if args.output:
+            print(f"recover: error: {args.file} is a directory: its parts are recovered next to themselves; "
+                  f"-o takes a single file", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        try:
+            results = recover_directory(args.file, force=args.force)
+        except BadInput as exc:
+            print(f"recover: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        done = [r for r in results if r.output is not None]
+        for r in done:
+            print(report(r))
+        complete = len(results) - len(done)
+        print(f"{args.file}: recovered {len(done)} part(s); {complete} part(s) were complete already"
+              if done else f"{args.file}: every part is complete (or recovered already): nothing to recover")
+        return 0
     try:
         result = recover(args.file, args.output, force=args.force)
     except BadInput as exc:
