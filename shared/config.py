@@ -272,6 +272,10 @@ class RecorderConfig:
     split_size_bytes: int = 0
     # the same by receipt time: a part holds less than this many seconds of messages. 0: never
     split_duration_s: float = 0.0
+    # payload bytes received but not yet written that the recorder holds at most; when a slow disk
+    # lets it fill, the recorder stops reading the bus and the publishers wait (they block, nothing
+    # is dropped; bus.block_timeout_s bounds the wait) rather than the recorder running out of memory
+    max_queue_bytes: int = 256 << 20
 
     @property
     def path(self) -> Path:
@@ -292,6 +296,8 @@ class RecorderConfig:
             raise ConfigError(f"recorder.split_size_bytes {self.split_size_bytes} is smaller than "
                               f"recorder.chunk_size_bytes {self.chunk_size_bytes}: a part must hold a whole chunk; "
                               f"lower chunk_size_bytes or raise split_size_bytes")
+        if self.max_queue_bytes < 1 << 20:
+            raise ConfigError(f"recorder.max_queue_bytes must be at least 1 MiB ({1 << 20}), not {self.max_queue_bytes}")
         if self.split_duration_s and not RECORDER_MIN_SPLIT_DURATION_S <= self.split_duration_s < float("inf"):
             raise ConfigError(f"recorder.split_duration_s must be 0 (never split) or at least "
                               f"{RECORDER_MIN_SPLIT_DURATION_S:g} s, not {self.split_duration_s}")

@@ -653,3 +653,43 @@ def test_an_old_backlog_is_written_in_whole_chunks() -> None:
     # a flush at most every margin (50 ms) while catching up, and one at the end
     assert stats.flushes <= 25, stats.flushes
     assert len(syncs) == stats.flushes
+
+
+def test_a_full_inbox_holds_the_bus_back_and_loses_nothing() -> None:
+    """A writer slower than the bus (a slow disk): the inbox never holds much more than its bound;
+    puts wait for room (so the bus thread, and the publishers behind it, slow down) and every
+    message is written, in order; the diagnostics say the queue filled."""
+    inbox = shell.Inbox(max_bytes=2 << 20)
+    blob = bytes(10_000)
+    n = 1_000                                         # 10 MB through a 2 MiB inbox
+    peak = [0]
+
+    class SlowRecorder:
+        def __init__(self) -> None:
+            self.seen: list[int] = []
+
+        def write(self, key: str, data: bytes, t_ns: int, publisher: Any, sn: Any) -> None:
+            peak[0] = max(peak[0], inbox.bytes)
+            self.seen.append(t_ns)
+            time.sleep(0.0002)                        # 50 MB/s: slower than the puts
+            return None
+
+        def flush(self) -> None:
+            pass
+
+    rec = SlowRecorder()
+    writer = threading.Thread(target=shell.writer_loop, args=(rec, inbox, [], 0.5, lambda: None), daemon=True)
+    writer.start()
+    for k in range(n):
+        inbox.put((topics.JOINT_STATES.key, blob, k, None))
+    inbox.close()
+    writer.join(30)
+    assert not writer.is_alive() and rec.seen == list(range(n))
+    assert inbox.full_waits > 0 and inbox.bytes == 0
+    # the bound, plus what was queued before the writer gave room back (one step) and one message
+    assert peak[0] <= (2 << 20) + shell.Inbox.GIVE_BACK_BYTES + len(blob), peak[0]
+    inbox.put((topics.JOINT_STATES.key, blob, n, None))   # closed: nothing more gets in, nothing waits
+    assert len(inbox) == 0
+    diag = shell.diagnostics(McapRecorder(io.BytesIO()), inbox, shell.ShellStats(), [], Path("x.mcap"))
+    values = {kv.key: kv.value for kv in diag.status[0].values}
+    assert int(values["queue_full_waits"]) == inbox.full_waits and values["queue_bytes"] == "0"

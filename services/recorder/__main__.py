@@ -151,26 +151,53 @@ class Flusher:
 class Inbox:
     """Where the bus thread leaves samples for the writer thread. Putting is an uncontended lock and
     a deque append, with no wake-up per message (the writer polls every POLL_S: at 50,000 messages/s
-    a wake-up each would cost more than the writing); once closed, nothing more gets in."""
+    a wake-up each would cost more than the writing); once closed, nothing more gets in. It holds at
+    most `max_bytes` of payload: past that a put waits for the writer to take some (the bus thread
+    stops reading, and the publishers block behind it) instead of memory growing without end."""
 
-    def __init__(self) -> None:
+    GIVE_BACK_BYTES = 1 << 20   # the writer frees room in steps of this, one lock each
+
+    def __init__(self, max_bytes: int = 256 << 20) -> None:
         self._items: deque[tuple[str, bytes, int, Any]] = deque()
         self._lock = threading.Lock()
+        self._room = threading.Condition(self._lock)
+        self.max_bytes = max_bytes
+        self.bytes = 0          # payload bytes queued (given back by the writer in steps)
+        self.full_waits = 0     # puts that found the inbox full and waited
         self.closed = False
 
     def put(self, item: tuple[str, bytes, int, Any]) -> None:
         with self._lock:
+            if self.bytes >= self.max_bytes and not self.closed:
+                self.full_waits += 1
+                while self.bytes >= self.max_bytes and not self.closed:
+                    self._room.wait(0.1)
             if not self.closed:
                 self._items.append(item)
+                self.bytes += len(item[1])
 
     def close(self) -> None:
         with self._lock:
             self.closed = True
+            self._room.notify_all()
 
     def take(self) -> Iterator[tuple[str, bytes, int, Any]]:
         items = self._items
+        taken = 0
         while items:
-            yield items.popleft()
+            item = items.popleft()
+            taken += len(item[1])
+            if taken >= self.GIVE_BACK_BYTES:
+                self._give_back(taken)
+                taken = 0
+            yield item
+        if taken:
+            self._give_back(taken)
+
+    def _give_back(self, n: int) -> None:
+        with self._lock:
+            self.bytes -= n
+            self._room.notify_all()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -329,17 +356,20 @@ def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[Ba
             time.sleep(POLL_S if wait is None else min(POLL_S, wait))
 
 
-def diagnostics(rec: McapRecorder | SplitRecorder, queued: int, stats: ShellStats, failed: list[BaseException],
+def diagnostics(rec: McapRecorder | SplitRecorder, inbox: Inbox, stats: ShellStats, failed: list[BaseException],
                 path: Path) -> DiagnosticArray:
     """The recorder's health: what it wrote, what it still holds, and the gaps it saw."""
     counts = rec.counts.copy()   # one C-level copy: the writer thread adds keys meanwhile
-    values = {"messages_written": sum(counts.values()), "messages_queued": queued,
+    values = {"messages_written": sum(counts.values()), "messages_queued": len(inbox),
+              "queue_bytes": inbox.bytes, "queue_full_waits": inbox.full_waits,
               "messages_unflushed": rec.buffered_messages, "flushes": stats.flushes,
               "gaps": len(rec.gaps.gaps), "messages_missed": rec.gaps.missed, "file": str(path)}
     values |= {f"written {k}": n for k, n in sorted(counts.items())}
     values |= {f"last write ns {k}": t for k, t in sorted(stats.last_write_ns.copy().items())}
     if failed:
         level, state = DiagnosticStatus.ERROR, f"writing failed: {failed[0]}"
+    elif inbox.bytes >= inbox.max_bytes:
+        level, state = DiagnosticStatus.WARN, (f"queue full ({inbox.max_bytes} bytes): the bus waits for the disk")
     elif rec.gaps.gaps:
         level, state = DiagnosticStatus.WARN, f"recording; {rec.gaps.missed} message(s) missed in gaps"
     else:
@@ -370,7 +400,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     args = getattr(cfg, "args", None)
     policy = split_policy(cfg, args)
     path, single = _open_output(output_path(cfg, getattr(args, "output", None)), policy)
-    inbox = Inbox()
+    inbox = Inbox(cfg.recorder.max_queue_bytes)
     failed: list[BaseException] = []
     syncer = Syncer()
     meta = run_metadata(cfg)
@@ -426,7 +456,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         log.info("recording to %s (flushed every %.2f s%s)", path, cfg.recorder.flush_interval_s, split_note)
         while not stop.wait(DIAGNOSTICS_PERIOD_S):
             current = parts.current if parts is not None and parts.current is not None else path
-            pub_diag.put(diagnostics(rec, len(inbox), stats, failed, current))
+            pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
 
         inbox.close()   # what came before this is written; what comes after is not recorded
         writer.join()
