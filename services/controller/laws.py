@@ -82,7 +82,9 @@ class ComputedTorque(ControlLaw):
 
     def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
         a = ref.qdd + self.kd * (ref.qd - v_rad_s) + self.kp * (ref.q - q_rad)
-        return self.model.mass_matrix(q_rad) @ a + self.model.nonlinear_effects(q_rad, v_rad_s)
+        # M(q) a + C(q, q') q' + g(q) in one recursive Newton-Euler pass (2 us, where crba and the
+        # nonlinear terms take 10); tests/test_control_laws.py checks it against the Christoffel form
+        return self.model.inverse_dynamics(q_rad, v_rad_s, a)
 
 
 class PD(ControlLaw):
