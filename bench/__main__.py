@@ -74,9 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="*", help="module names to run")
     p.add_argument("--out", default=str(BENCH / "results.json"))
     p.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
+    p.add_argument("--merge", action="store_true",
+                   help="with --only: replace those modules' rows in the existing --out and keep the others")
     args = p.parse_args(argv)
+    if args.merge and not args.only:
+        p.error("--merge needs --only: the modules whose rows are measured again")
     found = sorted(f.stem for f in BENCH.glob("*.py") if not f.stem.startswith("_"))
-    names = [n for n in ORDER if n in found] + [n for n in found if n not in ORDER]
+    every = [n for n in ORDER if n in found] + [n for n in found if n not in ORDER]
+    names = every
     if args.only:
         names = [n for n in names if n in args.only]
     elif not args.quick:
@@ -98,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
                   + (f" (ratio {fmt(r.get('ratio'))} to {r['baseline']})" if r.get("ratio") is not None else ""), flush=True)
         rows += got
         print(f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
+    if args.merge and Path(args.out).is_file():
+        # the other modules' rows stay as they were measured; the table keeps the modules' order
+        kept = [r for r in json.loads(Path(args.out).read_text())["rows"] if r["module"] not in names]
+        rows = sorted(kept + rows, key=lambda r: every.index(r["module"]) if r["module"] in every else len(every))
     info = machine()
     Path(args.out).write_text(json.dumps({"machine": info, "quick": args.quick, "rows": rows}, indent=1) + "\n")
     Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
