@@ -17,7 +17,7 @@ import json
 import logging
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, TypeVar
 
@@ -125,11 +125,81 @@ class Publisher:
         self.put_bytes(msg.encode())
 
     def put_bytes(self, data: bytes) -> None:
-        self._pub.put(data, source_info=zenoh.SourceInfo(self._id, next(self._sn) & 0xFFFFFFFF))
+        self._send(data, next(self._sn) & 0xFFFFFFFF)
+
+    def _send(self, data: bytes, sn: int) -> None:
+        self._pub.put(data, source_info=zenoh.SourceInfo(self._id, sn))
 
     def matched(self) -> bool:
         """True once a subscriber somewhere on the bus matches this key (a player waits for it)."""
         return bool(self._pub.matching_status.matching)
+
+
+class LoopSender:
+    """What lets a real-time loop (the sim's, the servo bridge's) publish without ever waiting on the
+    bus. A blocked put (a cut link, a stopped subscriber: BLOCK waits up to bus.block_timeout_s)
+    would stop the loop, and with it the physics or the servo bridge's watchdog; so the loop only
+    queues the encoded bytes and this sender's thread does the waiting, in the loop's order. The
+    queue holds `max_queue` messages; when the bus has taken none for that long the oldest go,
+    counted per topic in `dropped`. Sequence numbers are taken when queued, so a dropped message is
+    a gap the recorder sees and writes down."""
+
+    def __init__(self, max_queue: int):
+        self.max_queue = max_queue
+        self.dropped: Counter[str] = Counter()
+        self._queue: deque[tuple[Publisher, bytes, int]] = deque()
+        self._cond = threading.Condition()
+        self._closing = False
+        self._thread = threading.Thread(target=self._run, name="loop-sender", daemon=True)
+        self._thread.start()
+
+    def put(self, pub: Publisher, data: bytes, sn: int) -> None:
+        with self._cond:
+            if len(self._queue) >= self.max_queue:
+                old = self._queue.popleft()[0].topic.key
+                self.dropped[old] += 1
+                if sum(self.dropped.values()) == 1:
+                    log.warning("the bus took nothing for %d messages; dropping the oldest so the loop keeps its "
+                                "period (counted per topic; the recording shows the gap)", self.max_queue)
+            self._queue.append((pub, data, sn))
+            self._cond.notify()
+
+    def queued(self) -> int:
+        return len(self._queue)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._queue or self._closing)
+                if not self._queue:
+                    return
+                pub, data, sn = self._queue.popleft()
+            try:
+                pub._send(data, sn)
+            except zenoh.ZError:
+                if not self._closing:
+                    raise
+
+    def close(self, timeout_s: float) -> None:
+        """Send what is queued, waiting at most `timeout_s`, then stop."""
+        with self._cond:
+            self._closing = True
+            self._cond.notify()
+        self._thread.join(timeout_s)
+        if self._queue:
+            log.warning("%d queued messages were not sent: the bus took none for %.0f s at close",
+                        len(self._queue), timeout_s)
+
+
+class LoopPublisher(Publisher):
+    """A publisher whose put only queues for the bus's LoopSender and returns."""
+
+    def __init__(self, session: zenoh.Session, key: str, topic: Topic, sender: LoopSender):
+        super().__init__(session, key, topic)
+        self._sender = sender
+
+    def put_bytes(self, data: bytes) -> None:
+        self._sender.put(self, data, next(self._sn) & 0xFFFFFFFF)
 
 
 class Bus:
@@ -143,6 +213,7 @@ class Bus:
         self.session = zenoh.open(zenoh_config(cfg, identity=self.identity))
         self.dropped: Counter[str] = Counter()   # "topic: reason" -> count of rejected messages
         self._subs: list[Any] = []
+        self._sender: LoopSender | None = None   # made by the first loop_publisher
         self._token: Any = None
         self.closed = False
         if announce:
@@ -181,6 +252,16 @@ class Bus:
 
     def publisher(self, topic: Topic) -> Publisher:
         return Publisher(self.session, self.key(topic.key), topic)
+
+    def loop_publisher(self, topic: Topic) -> LoopPublisher:
+        """A publisher whose put never blocks the calling loop (see LoopSender)."""
+        if self._sender is None:
+            self._sender = LoopSender(self.cfg.loop_queue_messages)
+        return LoopPublisher(self.session, self.key(topic.key), topic, self._sender)
+
+    def unsent(self) -> Counter[str]:
+        """Messages of the loop publishers dropped because the bus took none for a whole queue, by topic."""
+        return self._sender.dropped if self._sender is not None else Counter()
 
     def drop(self, topic: Topic, exc: Exception) -> None:
         """Count a refused message by topic and kind of fault; say so once per kind, not per message
@@ -249,6 +330,8 @@ class Bus:
         return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
 
     def close(self) -> None:
+        if self._sender is not None:   # what the loop queued still goes out, unless the bus is stuck
+            self._sender.close(timeout_s=2.0)
         self.closed = True
         for s in self._subs:
             s.undeclare()

@@ -85,6 +85,10 @@ class BusConfig:
     # this long loses its link, and everyone notices its liveliness token go. zenoh's own 5 s cut
     # links when a flood kept a normally scheduled peer off the CPU behind the real-time services.
     block_timeout_s: float = 30.0
+    # a real-time loop (the sim's, the servo bridge's) never waits on a put: its states go through
+    # a queue of this many messages (5 s at 1 kHz) to a sender thread; past that the oldest go,
+    # counted and marked as gaps in the recording, and the loop keeps its period and its watchdog
+    loop_queue_messages: int = 5000
     # services every session waits for before it publishes anything (the recorder: nothing
     # goes unrecorded); after wait_timeout_s it goes on without them and says so
     await_services: list[str] = field(default_factory=list)
@@ -93,6 +97,8 @@ class BusConfig:
     def check(self) -> None:
         if not self.block_timeout_s > 0:
             raise ConfigError(f"bus.block_timeout_s must be > 0 s, not {self.block_timeout_s}")
+        if not self.loop_queue_messages >= 1:
+            raise ConfigError(f"bus.loop_queue_messages must be at least 1, not {self.loop_queue_messages}")
         if self.mode not in ("peer", "client"):
             raise ConfigError(f"bus.mode must be 'peer' or 'client', not {self.mode!r}")
         if not self.prefix or "*" in self.prefix or self.prefix.endswith("/"):

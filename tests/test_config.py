@@ -127,6 +127,7 @@ def test_other_bad_values_name_their_key(tmp_path: Path) -> None:
                           ("max_jerk = 80.0", "max_jerk = -1.0", "planner.max_jerk"),
                           ('prefix = "mason"', 'prefix = "mason/"', "bus.prefix"),
                           ('prefix = "mason"', 'prefix = "mason"\nblock_timeout_s = 0', "bus.block_timeout_s"),
+                          ('prefix = "mason"', 'prefix = "mason"\nloop_queue_messages = 0', "bus.loop_queue_messages"),
                           ("[recorder]\n", "[recorder]\nmax_queue_bytes = 1000\n", "recorder.max_queue_bytes"),
                           ('services = ["router", "recorder", "sim", "controller", "planner"]',
                            'services = ["router", "gui"]', "launch.services")]:

@@ -18,6 +18,7 @@ from shared.bus import Bus
 from shared.messages import MotionGoal, MotionStatus
 from tests.conftest import wait_until
 from tools.analysis import iter_messages
+from tools.mcapinfo import summarize
 from tools.demo import send_goal
 from tools.launch import Launcher
 
@@ -76,5 +77,10 @@ def test_each_service_killed_in_turn_and_the_run_completes(make_config):
     # the recording shows the gaps: no commands while the controller was dead
     heard = np.array([t for _, _, t, _ in iter_messages(launcher.recording_path, {topics.COMMAND.key})]) * 1e-9
     assert np.diff(heard).max() > 0.3
+    # and says itself who died and came back, in the order it happened
+    events = [(e["service"], e["alive"]) for e in summarize(launcher.recording_path)["peers"]]
+    assert [s for s, alive in events if not alive][:3] == ["controller", "sim", "planner"], events
+    for victim in ("controller", "sim", "planner"):
+        assert (victim, True) in events[events.index((victim, False)) + 1:], f"{victim} never back: {events}"
     print("noticed after: " + ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in detections.items())
           + f"; longest gap in recorded commands {np.diff(heard).max():.2f} s")

@@ -138,6 +138,7 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
         time.sleep(1.0)
         sh("ip", "netns", "exec", ns("br"), "ip", "link", "set", f"e{ID}sim", "up")
         assert goal.proc.wait(200) == 0, goal.text() + procs[4].text()
+        t_done = time.time()
         assert "succeeded" in goal.text()
     finally:
         codes = [p.stop() for p in reversed(procs)]
@@ -154,8 +155,19 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
     gaps = np.diff(heard)
     assert gaps.max() > 0.8, "the recording should show the cut"
     assert (heard > t_cut + 1.0).sum() > 500, "and the states after the link came back"
+    # and what the sim did meanwhile: its diagnostics, sent during the cut and delivered after it,
+    # count the steps it held (1 kHz: about the second the link was down, less the 50 ms timeout)
+    holds = [(t * 1e-9, int({kv.key: kv.value for kv in st.values}["hold_steps"]))
+             for _, diag, t, _ in iter_messages(recording, {"diagnostics"}) for st in diag.status if st.name == "sim"]
+    before = max(h for t, h in holds if t < t_asked)
+    held = max(h for t, h in holds if t < t_done) - before
+    assert 500 < held < 2500, f"the recorded sim diagnostics show {held} steps held across the cut"
+    # its loop did not wait on the cut link: what it sent meanwhile was queued, none of it dropped
+    unsent = [int({kv.key: kv.value for kv in st.values}["messages_unsent"])
+              for _, diag, _, _ in iter_messages(recording, {"diagnostics"}) for st in diag.status if st.name == "sim"]
+    assert unsent and unsent[-1] == 0, unsent
     print(f"sim safe {detect_s * 1e3:.0f} ms after the link was down ({(log_time(stale[0]) - t_asked) * 1e3:.0f} ms "
-          f"after the cut was asked for); recording gap {gaps.max():.2f} s")
+          f"after the cut was asked for); recording gap {gaps.max():.2f} s; {held} steps held across it")
     steps = re.search(r"after (\d+) steps", sim.text()).group(1)
     print(f"gaps the recorder marked: {[(g['topic'], g['missed']) for g in summarize(recording)['gaps']]}; "
           f"joint states recorded {len(heard)} of the sim's {steps} steps")

@@ -28,8 +28,8 @@ from mcap.reader import make_reader
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from services.recorder import __main__ as shell
-from services.recorder.core import (GAPS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
-                                    msgtype_of_schema, ros_type_name, starts_with_stamp)
+from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
+                                    msgtype_of_schema, peer_events, ros_type_name, starts_with_stamp)
 from shared import messages, topics
 from shared.config import ROOT, Config
 
@@ -226,9 +226,13 @@ class FakeBus:
         self.subscribed: list[str] = []
         self.announced_after: list[str] | None = None
         self.publishers: dict[str, FakePublisher] = {}
+        self.watchers: list[Any] = []
 
     def publisher(self, topic: topics.Topic) -> FakePublisher:
         return self.publishers.setdefault(topic.key, FakePublisher())
+
+    def watch_services(self, on_change: Any) -> None:
+        self.watchers.append(on_change)
 
     def relative(self, key: str) -> str:
         return key.removeprefix("mason/")
@@ -257,6 +261,8 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
         bus.callbacks[0](FakeSample("mason/sim/joint_states", js.encode()))
     bus.callbacks[0](FakeSample("mason/alive/sim", b""))
     bus.callbacks[0](FakeSample("mason/sim/clock", messages.Clock(messages.Time(1, 0)).encode()))
+    for name, alive in (("sim", True), ("recorder", True), ("sim", False)):
+        bus.watchers[0](name, alive)   # the recorder's own token is not news
     stop.set()
     worker.join(10)
     assert not worker.is_alive()
@@ -265,9 +271,11 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
 
     path = tmp_path / "out" / "shell.mcap"
     assert f"recording to {path}" in caplog.text
-    assert f"wrote 101 messages on 2 topics to {path}" in caplog.text
+    assert f"wrote 103 messages on 3 topics to {path}" in caplog.text
     header, summary, msgs, attachments, metadata = read_back(path.read_bytes())
-    assert len(msgs) == 101 and {c.topic for _, c, _ in msgs} == {"/sim/joint_states", "/sim/clock"}
+    assert len(msgs) == 103 and {c.topic for _, c, _ in msgs} == {"/sim/joint_states", "/sim/clock", "/recorder/peers"}
+    peers = [peer_events(m.data) for _, c, m in msgs if c.topic == PEERS_TOPIC]
+    assert peers == [[("sim", True)], [("sim", False)]]
     assert {a.name: a.media_type for a in attachments} == {
         "robot.urdf": "application/xml", "launch.toml": "application/toml"}
     assert next(a.data for a in attachments if a.name == "launch.toml") == cfg.source.encode()
@@ -414,6 +422,34 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     assert mcapinfo.main([str(out)]) == 0
     text = capsys.readouterr().out
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
+
+
+def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A service's liveliness token comes and goes: the recording says so on /recorder/peers, and
+    `mason info` lists it."""
+    from tools import mcapinfo
+    port, prefix = _free_port(), f"recpeer{os.getpid()}"
+    out = tmp_path / "peers.mcap"
+    proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
+    try:
+        with _client(port) as session:
+            token = session.liveliness().declare_token(f"{prefix}/alive/probe")
+            _wait_written(session, prefix, "recorder/peers", 1)
+            token.undeclare()
+            _wait_written(session, prefix, "recorder/peers", 2)
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(15) == 0, rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    info = mcapinfo.summarize(out)
+    assert [(e["service"], e["alive"]) for e in info["peers"]] == [("probe", True), ("probe", False)]
+    assert info["topics"]["/recorder/peers"]["type"] == "diagnostic_msgs/msg/DiagnosticArray"
+    assert mcapinfo.main([str(out)]) == 0
+    text = capsys.readouterr().out
+    assert re.search(r"peers \(services joining and leaving the bus\)\n +[\d.]+ s  probe +joined.*\n +[\d.]+ s  probe +LEFT",
+                     text), text
 
 
 @pytest.mark.parametrize("block_timeout_s, lossless", [(30.0, True), (1.0, False)])

@@ -38,7 +38,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from services.recorder.core import GAPS_TOPIC, Gap, bus_key, channel_topic, msgtype_of_schema
+from services.recorder.core import GAPS_TOPIC, RECORDER_TOPICS, Gap, bus_key, channel_topic, msgtype_of_schema
 from shared import messages
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
 
@@ -110,7 +110,7 @@ def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Str
         summary = reader.get_summary()
         assert summary is not None
         for ch in summary.channels.values():
-            if ch.topic == GAPS_TOPIC or (keys is not None and bus_key(ch.topic) not in keys):
+            if ch.topic in RECORDER_TOPICS or (keys is not None and bus_key(ch.topic) not in keys):
                 continue
             schema = summary.schemas.get(ch.schema_id)
             known = schema is not None and schema.encoding == "ros2msg" and ch.message_encoding == "cdr"

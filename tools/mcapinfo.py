@@ -32,7 +32,7 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import ChunkIndex
 
-from services.recorder.core import GAPS_TOPIC, ROSBAG2_METADATA, Gap
+from services.recorder.core import GAPS_TOPIC, PEERS_TOPIC, ROSBAG2_METADATA, Gap, peer_events
 from services.recorder.split import SPLIT_END_METADATA, SPLIT_METADATA
 from shared.messages import DecodeError, DiagnosticArray
 
@@ -292,12 +292,19 @@ def summarize(path: str | Path) -> dict[str, Any]:
         per: dict[int, list[int]] = {cid: [0, -1, -1] for cid in summary.channels}  # count, first, last
         log_first, log_last = -1, -1
         gaps: list[Gap] = []
+        peers: list[dict[str, Any]] = []
         for _schema, channel, msg in reader.iter_messages(log_time_order=False):
             if channel.topic == GAPS_TOPIC:
                 try:
                     gaps.extend(Gap.from_message(DiagnosticArray.decode(msg.data), msg.log_time))
                 except DecodeError:
                     pass   # counted below like any message; not a gap record we can read
+            elif channel.topic == PEERS_TOPIC:
+                try:
+                    peers += [{"service": name, "alive": alive, "log_time_ns": msg.log_time,
+                               "stamp_ns": msg.publish_time} for name, alive in peer_events(msg.data)]
+                except DecodeError:
+                    pass
             row = per.setdefault(channel.id, [0, -1, -1])
             row[0] += 1
             t = msg.publish_time
@@ -346,6 +353,7 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "gaps": [{"topic": g.topic, "publisher": g.publisher, "expected_sn": g.expected_sn,
                   "received_sn": g.received_sn, "missed": g.missed, "log_time_ns": g.log_time_ns,
                   "stamp_ns": g.publish_time_ns} for g in gaps],
+        "peers": sorted(peers, key=lambda e: e["log_time_ns"]),
     }
 
 
@@ -401,6 +409,7 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
         "attachments": first["attachments"],   # every part carries the run's attachments
         "metadata": {k: v for k, v in first["metadata"].items() if k not in _PER_PART},
         "gaps": [g for i in infos for g in i["gaps"]],
+        "peers": [e for i in infos for e in i["peers"]],
         "split": {"recording_id": files.parts[0].recording_id, "parts": len(parts), "complete": files.whole,
                   "completeness": files.completeness()},
         "parts": parts,
@@ -450,6 +459,14 @@ def format_summary(info: dict[str, Any]) -> str:
                      f"at {_stamp(g['stamp_ns'])} s, publisher {g['publisher']}")
     if len(gaps) > MAX_GAP_LINES:
         lines.append(f"  ... and {len(gaps) - MAX_GAP_LINES} more")
+    peers = info.get("peers", [])
+    t0 = info["first_log_ns"] or 0
+    lines.append("peers (services joining and leaving the bus)" if peers else "peers (none recorded)")
+    for e in peers[:MAX_GAP_LINES]:
+        lines.append(f"  {(e['log_time_ns'] - t0) * 1e-9:9.3f} s  {e['service']:<14} {'joined' if e['alive'] else 'LEFT'}"
+                     f"   (stamp {_stamp(e['stamp_ns'])} s)")
+    if len(peers) > MAX_GAP_LINES:
+        lines.append(f"  ... and {len(peers) - MAX_GAP_LINES} more")
     lines.append("attachments" if info["attachments"] else "attachments (none)")
     for a in info["attachments"]:
         lines.append(f"  {a['name']:<24} {a['media_type']:<24} {a['size_bytes']} bytes")

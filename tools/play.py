@@ -5,12 +5,12 @@
 
 Messages go out in the order the recorder received them, paced by their recorded publish times
 (the message stamps: simulated time for a lockstep run) divided by `--rate`; `--rate 0` sends as
-fast as the bus takes them: the player's publishers block rather than drop (even for topics whose
-live publisher drops when congested, sim/joint_states), so that is as fast as possible without loss. `--clock log` paces by receipt times instead. Before the first
+fast as the bus takes them: the player's publishers block rather than drop, like every publisher
+on the bus, so that is as fast as possible without loss. `--clock log` paces by receipt times instead. Before the first
 message it checks every chunk of every file (a damaged file fails before anything is sent), then
 waits (at most `bus.wait_timeout_s`) until every selected topic has a subscriber (any: a running
 recorder counts), so nothing is played into the void. The bus is the one of `--config` (default: the demo's); the
-recorder's own `/recorder/gaps` is never played.
+recorder's own `/recorder/gaps` and `/recorder/peers` are never played.
 A missing, foreign, truncated or corrupt file gives one error line naming it and exit code 2.
 """
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-from services.recorder.core import GAPS_TOPIC, bus_key, channel_topic
+from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic
 from shared import config as config_mod
 from shared import topics
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, verify
@@ -77,13 +77,13 @@ def _paths(source: Source) -> list[Path]:
 
 def recorded_keys(source: Source) -> list[str]:
     """Relative keys of the channels in a recording (every part of a split one), except the
-    recorder's own gap channel."""
+    recorder's own (gaps, peers)."""
     keys: set[str] = set()
     for path in _paths(source):
         with open_mcap(path) as reader:
             summary = reader.get_summary()
             assert summary is not None
-            keys |= {bus_key(c.topic) for c in summary.channels.values() if c.topic != GAPS_TOPIC}
+            keys |= {bus_key(c.topic) for c in summary.channels.values() if c.topic not in RECORDER_TOPICS}
     return sorted(keys)
 
 
@@ -177,7 +177,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         pubs = {}
         for k in keys:
             topic = topics.lookup(k) or topics.Topic(k, bytes, "play", 0.0, "raw payload from a recording")
-            # a replay is for reproducing: block rather than drop, even where the live publisher drops
             pubs[k] = bus.publisher(topic)
         if not args.no_wait:
             deadline = time.monotonic() + cfg.bus.wait_timeout_s

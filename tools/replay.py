@@ -49,7 +49,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from rerun.urdf import UrdfTree
 from tqdm import tqdm
 
-from services.recorder.core import GAPS_KEY, bus_key, msgtype_of_schema
+from services.recorder.core import GAPS_KEY, PEERS_KEY, bus_key, msgtype_of_schema
 from shared import topics
 from shared.messages import (DecodeError, DiagnosticStatus, MotionStatus, TrajectoryStatus, message_type, msg_text,
                              parse_msg)
@@ -332,6 +332,10 @@ def take_event(rec: Recording, key: str, msg: Any) -> None:
     elif key == GAPS_KEY:
         for st in msg.status:
             rec.logs["logs/recorder"].append((msg.header.stamp.ns * 1e-9, st.message, "WARN"))
+    elif key == PEERS_KEY:
+        for st in msg.status:
+            rec.logs["logs/recorder/peers"].append((msg.header.stamp.ns * 1e-9, f"{st.name} {st.message}",
+                                                    "INFO" if st.level == DiagnosticStatus.OK else "ERROR"))
 
 
 def _text(rec: Recording, path: str, msg: Any, level: str, text: str) -> None:
@@ -429,7 +433,7 @@ def _walk_offsets(data: bytes, wanted: AbstractSet[int]) -> dict[int, np.ndarray
 _RECORD_HEAD = struct.Struct("<BQ")
 DIAG_LEVELS = {DiagnosticStatus.OK: "DEBUG", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",
                DiagnosticStatus.STALE: "WARN"}
-EVENTS = {topics.GOAL_STATUS.key, topics.CONTROLLER_STATUS.key, topics.DIAGNOSTICS.key, GAPS_KEY}
+EVENTS = {topics.GOAL_STATUS.key, topics.CONTROLLER_STATUS.key, topics.DIAGNOSTICS.key, GAPS_KEY, PEERS_KEY}
 
 
 def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles) -> Recording:

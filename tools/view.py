@@ -7,8 +7,8 @@ the arm moved by sim/joint_states, the tool path, desired vs actual positions an
 tracking error, efforts, and planner, controller, diagnostics and gap logs as text. It is its own
 process and never slows the control loop: the bus callbacks only append the payload to a queue;
 a worker thread decodes what arrived every `--period` (default 0.05 s) as columns (the replay's
-columnar decoder) and sends it with Rerun's columnar API. sim/joint_states drops when congested,
-so a viewer that cannot keep up loses joint states, never holds up the sim.
+columnar decoder) and sends it with Rerun's columnar API, so a viewer that cannot keep up grows its
+own queue and does not hold up the sim.
 
 Sinks: `--spawn` starts a native viewer (the default where there is a display), `--connect URL`
 streams to a running one (`rerun` listens on rerun+http://127.0.0.1:9876/proxy), `--serve` serves

@@ -21,7 +21,8 @@ Crash safety: the writer thread ends the open chunk and writes it at least every
 before, readable by streaming readers; `mason recover FILE` then
 writes the summary and footer. A split recording's finished parts are complete files; the same
 holds for the part being written. Gaps in a publisher's sequence numbers are logged (the first
-twenty) and written to the file on `/recorder/gaps`.
+twenty) and written to the file on `/recorder/gaps`; services joining and leaving the bus (their
+liveliness tokens) on `/recorder/peers`, so the file itself says when a peer died and came back.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from typing import IO, Any, Callable, Iterator
 
 import zenoh
 
-from services.recorder.core import GAPS_TOPIC, McapRecorder
+from services.recorder.core import GAPS_TOPIC, PEERS_KEY, McapRecorder, peer_event
 from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
 from shared import service, topics
 from shared.bus import Bus
@@ -450,6 +451,13 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
+
+        def on_peer(name: str, alive: bool) -> None:
+            # stamped like the latest message recorded, so it sits on the run's own timeline
+            if name != "recorder":
+                inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_publish_ns), time.time_ns(), None))
+
+        bus.watch_services(on_peer)
         bus.announce()   # only now: sessions that await the recorder know it is listening
         split_note = f", split every {policy.describe()} into {path / part_name(path.name, 0)}, ..." \
             if policy.enabled else ""

@@ -35,6 +35,9 @@ RAW_ENCODING = "application/octet-stream"
 RAW_SCHEMA = "mason/raw"                 # schema name of channels the topic table does not know
 GAPS_KEY = "recorder/gaps"               # written by the recorder itself, never on the bus
 GAPS_TOPIC = "/" + GAPS_KEY
+PEERS_KEY = "recorder/peers"             # the same: services joining and leaving the bus
+PEERS_TOPIC = "/" + PEERS_KEY
+RECORDER_TOPICS = (GAPS_TOPIC, PEERS_TOPIC)   # what a recording says about itself: never played or compared
 ROSBAG2_METADATA = "rosbag2"             # metadata record rosbag2's MCAP plugin reads (serialized_metadata)
 ROSBAG2_VERSION = 9                      # bag metadata version whose QoS policies are strings (Jazzy on)
 _STAMPED_FIRST = ("std_msgs/Header", "builtin_interfaces/Time")
@@ -252,7 +255,22 @@ def bag_metadata(topics_info: list[dict[str, Any]], files: list[BagFile], compre
 def key_msgtype(key: str) -> str | None:
     """The shared.messages type recorded on a relative key; None for keys recorded raw."""
     topic = topics.lookup(key)
-    return topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key == GAPS_KEY else None
+    return topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key in (GAPS_KEY, PEERS_KEY) else None
+
+
+def peer_event(service: str, alive: bool, stamp_ns: int) -> bytes:
+    """A /recorder/peers message: `service`'s liveliness token appeared (OK) or went (ERROR: it
+    exited, crashed, or its link was cut for longer than zenoh's lease), stamped on the run's clock."""
+    level = messages.DiagnosticStatus.OK if alive else messages.DiagnosticStatus.ERROR
+    text = "joined the bus" if alive else "left the bus (its liveliness token went: exit, crash or cut link)"
+    return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [messages.DiagnosticStatus(
+        level, service, text, "", [messages.KeyValue("alive", str(alive).lower())])]).encode()
+
+
+def peer_events(data: bytes) -> list[tuple[str, bool]]:
+    """(service, alive) of a /recorder/peers message."""
+    msg = messages.DiagnosticArray.decode(data)
+    return [(st.name, {kv.key: kv.value for kv in st.values}.get("alive") == "true") for st in msg.status]
 
 
 @functools.lru_cache(maxsize=None)

@@ -72,8 +72,9 @@ class BridgeShell:
                                max_missed_replies=self.sb.max_missed_replies, mode=self.sb.operating_mode,
                                hold_stiffness_nm_per_rad=self.sb.hold_stiffness_nm_per_rad,
                                hold_damping_nm_s_per_rad=self.sb.hold_damping_nm_s_per_rad)
-        self.pub_state = bus.publisher(topics.JOINT_STATES)
-        self.pub_diag = bus.publisher(topics.DIAGNOSTICS)
+        # the loop never waits on the bus: a stalled link must not stop the reads and the watchdog
+        self.pub_state = bus.loop_publisher(topics.JOINT_STATES)
+        self.pub_diag = bus.loop_publisher(topics.DIAGNOSTICS)
         self._inbox: tuple[JointCommand, float] | None = None    # latest command wins
         self._taken: tuple[JointCommand, float] | None = None
         self.commands_received = 0
@@ -138,7 +139,7 @@ class BridgeShell:
         extra = {"port": self.sb.port, "baud": str(self.sb.baud), "connected": str(self.connected),
                  "port_error": self.port_error, "reconnects": str(self.reconnects),
                  "loop_rate_hz": f"{self.loop_rate_hz:.1f}", "commands_received": str(self.commands_received),
-                 "bus_errors": str(sum(errors.values())),
+                 "bus_errors": str(sum(errors.values())), "messages_unsent": str(sum(self.bus.unsent().values())),
                  **{f"bus_{k}": str(v) for k, v in sorted(errors.items())},
                  "last_bus_error": f"{dxl.events[-1].reason}: {dxl.events[-1].detail}" if dxl and dxl.events else ""}
         status = self.core.diagnostics(extra)

@@ -54,8 +54,10 @@ class SimShell:
     def __init__(self, cfg: Config, bus: Bus, stop: threading.Event):
         self.cfg, self.bus, self.stop = cfg, bus, stop
         self.sim = make_sim(cfg)
-        self.pub_state = bus.publisher(topics.JOINT_STATES)
-        self.pub_clock = bus.publisher(topics.CLOCK)
+        # real time does not wait for the bus; lockstep does, which is what keeps it lossless
+        loop_pub = bus.loop_publisher if cfg.run.time_mode == "realtime" else bus.publisher
+        self.pub_state = loop_pub(topics.JOINT_STATES)
+        self.pub_clock = loop_pub(topics.CLOCK)
         self.pub_diag = bus.publisher(topics.DIAGNOSTICS)
         self.commands: Latest[JointCommand] = Latest()
         # commands that arrived and passed the checks, lockstep or not (diagnostics: commands_received)
@@ -76,8 +78,8 @@ class SimShell:
         self.loop_stats: LoopStats | None = None   # realtime only: latency and tick timing
         self._last_diag = 0.0
         # a wall scene: ground truth on its own topics
-        self.pub_bricks = bus.publisher(topics.BRICKS) if self.sim.bricks is not None else None
-        self.pub_contacts = bus.publisher(topics.ARM_CONTACTS) if self.sim.bricks is not None else None
+        self.pub_bricks = loop_pub(topics.BRICKS) if self.sim.bricks is not None else None
+        self.pub_contacts = loop_pub(topics.ARM_CONTACTS) if self.sim.bricks is not None else None
         self.bricks_every = max(1, round(cfg.sim.bricks_period_s / cfg.sim.physics_dt_s))
         self.contacts_every = max(1, round(1.0 / cfg.sim.physics_dt_s))
         self._contacts_sent = (-1, -1)
@@ -156,8 +158,10 @@ class SimShell:
                   "commands_received": str(self.commands_received),
                   "commands_rejected": str(self.rejected), "hold_steps": str(self.holds),
                   "commands_too_old": str(self.old_commands),
-                  "messages_dropped": str(sum(self.bus.dropped.values())), "time_mode": mode}
+                  "messages_dropped": str(sum(self.bus.dropped.values())), "time_mode": mode,
+                  "messages_unsent": str(sum(self.bus.unsent().values()))}
         values |= {f"dropped {k}": str(v) for k, v in self.bus.dropped.items()}
+        values |= {f"unsent {k}": str(v) for k, v in self.bus.unsent().items()}
         if self.loop_stats is not None:
             values |= {k: f"{v:.6g}" for k, v in self.loop_stats.summary().items()}
         if self.sim.bricks is not None:

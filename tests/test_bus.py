@@ -1,0 +1,68 @@
+"""The bus's loop publishers: a real-time loop's put never waits, even when the bus does not move."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from typing import Any
+
+import pytest
+
+from shared import topics
+from shared.bus import Bus
+from shared.config import BusConfig
+from shared.messages import Clock, Time
+
+
+@pytest.fixture
+def bus() -> Any:
+    cfg = BusConfig(connect=[], listen=["tcp/127.0.0.1:0"], prefix=f"loopbus{os.getpid()}", loop_queue_messages=10)
+    with Bus(cfg, "sim") as b:
+        yield b
+
+
+@pytest.mark.timeout(60)
+def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus) -> None:
+    got: list[tuple[int, int]] = []   # (stamp in s, sequence number) as received
+    arrived = threading.Event()
+
+    def on_sample(sample: Any) -> None:
+        got.append((Clock.decode(sample.payload.to_bytes()).clock.sec, sample.source_info.source_sn))
+        if len(got) == 11:
+            arrived.set()
+
+    bus.subscribe_raw(topics.CLOCK.key, on_sample)
+    pub = bus.loop_publisher(topics.CLOCK)
+    gate, stuck = threading.Event(), threading.Event()
+    send = pub._send
+
+    def stalled_send(data: bytes, sn: int) -> None:   # the bus takes nothing until the gate opens
+        stuck.set()
+        gate.wait()
+        send(data, sn)
+
+    pub._send = stalled_send   # type: ignore[method-assign]
+    pub.put(Clock(Time(0, 0)))
+    assert stuck.wait(10), "the sender thread never took the first message"
+    for i in range(1, 100):    # the loop goes on while the bus is stuck: none of these may wait
+        pub.put(Clock(Time(i, 0)))
+    assert bus._sender is not None and bus._sender.queued() == 10
+    assert bus.unsent() == {topics.CLOCK.key: 89}, "the oldest 89 behind the stuck one go, counted"
+    gate.set()
+    assert arrived.wait(10), f"only {len(got)} of 11 arrived: {got}"
+    time.sleep(0.2)
+    # in order, the stuck one first, then the newest ten; their sequence numbers show the 89 missing
+    assert got == [(0, 0)] + [(i, i) for i in range(90, 100)]
+
+
+def test_close_sends_what_the_loop_queued(bus: Bus) -> None:
+    got: list[int] = []
+    bus.subscribe_raw(topics.CLOCK.key, lambda s: got.append(Clock.decode(s.payload.to_bytes()).clock.sec))
+    pub = bus.loop_publisher(topics.CLOCK)
+    for i in range(8):
+        pub.put(Clock(Time(i, 0)))
+    assert bus._sender is not None
+    bus._sender.close(timeout_s=5.0)
+    time.sleep(0.2)
+    assert got == list(range(8)) and bus.unsent() == {}
