@@ -19,7 +19,8 @@ new goal id as soon as the last one ends, so it is moving the whole time. What i
   note has the most messages its writer had queued, which its memory follows.
 - tick timing and latency: the LoopStats figures (shared/timing.py) of the sim's final
   diagnostics, read back from the recording; how many 1 s diagnostic intervals had a late tick.
-- dropped messages: `messages_dropped` of every service that reports it (sim, controller), the
+- dropped messages: `messages_dropped` of every service that reports it (sim, controller) and the
+  sim's `messages_unsent` (its loop sender's drops when the bus takes nothing for a whole queue), the
   recorder's gaps and messages missed, and exact counts: joint states in the recording against the
   sim's `steps`, commands in the recording against the commands the sim received.
 - the recording's validity: every chunk's CRC checked, and the summary's message count equal to
@@ -382,6 +383,7 @@ def run(quick: bool) -> list[dict]:
     info = r["info"]
     counts = {k.lstrip("/"): v["count"] for k, v in info["topics"].items()}
     dropped = {n: _f(d, "messages_dropped") for n, d in (("sim", sim), ("controller", ctl))}
+    unsent = _f(sim, "messages_unsent")   # dropped by the sim's loop sender: the bus took none for a whole queue
     missed = sum(g["missed"] for g in info["gaps"])
     steps = _f(sim, "steps")
     cmd_seen = _f(sim, "commands_received") + sum(float(v) for k, v in sim.items()
@@ -391,9 +393,10 @@ def run(quick: bool) -> list[dict]:
     valid = info["message_count"] == r["summary_count"]
     goals: Goals = r["goals"]
     rows += [
-        row(f"{label}, messages dropped by the services", sum(dropped.values()), "messages",
+        row(f"{label}, messages dropped by the services", sum(dropped.values()) + unsent, "messages",
             note=", ".join(f"{n} {v:.0f}" for n, v in dropped.items())
-                 + " (messages_dropped of the final diagnostics; the planner publishes none)"),
+                 + f" refused (messages_dropped of the final diagnostics; the planner publishes none); "
+                   f"{unsent:.0f} unsent by the sim's loop sender (messages_unsent)"),
         row(f"{label}, recorded messages lost", missed, "messages",
             note=f"{len(info['gaps'])} gaps on /recorder/gaps; recorder's last diagnostics: gaps {rec.get('gaps', '?')}, "
                  f"messages_missed {rec.get('messages_missed', '?')}; target 0"),

@@ -113,7 +113,7 @@ class McapWriter:
         self._chunk_sorted = True
         self._chunk_last_ns = 0
         # the summary's chunk indexes, encoded as each chunk is written: a long run has thousands of
-        # chunks, and as records they take 235 bytes each, a sixth of what the same fields took as objects
+        # chunks, and as records they take 235 bytes each, a sixth of the same fields as Python objects
         self._chunk_indexes: list[bytes] = []
         self._attachment_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
