@@ -187,6 +187,7 @@ class ControllerConfig:
     state_every: int = 10                # publish controller/state every N control steps
     settle_tolerance_rad: float = 0.02   # a trajectory succeeds when every error is below this ...
     settle_velocity_rad_s: float = 0.03  # ... and every velocity error below this (rad/s; m/s for a slide) ...
+    settle_dwell_s: float = 0.03         # ... both for this long without a break (0: at one instant) ...
     settle_timeout_s: float = 1.0        # ... within this long after its last point
     # states that stop for longer than this (a cut link) pause the trajectory instead of letting
     # its time run on without the arm
@@ -226,6 +227,9 @@ class ControllerConfig:
         for name in ("settle_tolerance_rad", "settle_velocity_rad_s", "settle_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"controller.{name} must be > 0, not {getattr(self, name)}")
+        if not 0 <= self.settle_dwell_s < self.settle_timeout_s:
+            raise ConfigError(f"controller.settle_dwell_s must be >= 0 and below settle_timeout_s "
+                              f"({self.settle_timeout_s} s), not {self.settle_dwell_s}")
         if not self.adaptive_mass_max_kg > 0:
             raise ConfigError(f"controller.adaptive_mass_max_kg must be > 0, not {self.adaptive_mass_max_kg}")
         bad = [x for x in self.adaptive_lambda if not x > 0]

@@ -123,6 +123,7 @@ def test_other_bad_values_name_their_key(tmp_path: Path) -> None:
                           ("state_every = 10", "state_every = 0", "controller.state_every"),
                           ("state_every = 10", "state_every = 10\nsettle_velocity_rad_s = -0.1",
                            "controller.settle_velocity_rad_s"),
+                          ("state_every = 10", "state_every = 10\nsettle_dwell_s = 2.0", "controller.settle_dwell_s"),
                           ("physics_dt_s = 0.001", "physics_dt_s = 0.5", "sim.physics_dt_s"),
                           ("max_jerk = 80.0", "max_jerk = -1.0", "planner.max_jerk"),
                           ('prefix = "mason"', 'prefix = "mason/"', "bus.prefix"),

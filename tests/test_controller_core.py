@@ -296,29 +296,40 @@ def test_pause_when_idle(robot: RobotModel, limits: Limits) -> None:
 
 
 def test_a_trajectory_succeeds_only_once_the_arm_is_at_rest(robot: RobotModel, limits: Limits) -> None:
-    """On the last point but still turning (a brake that ended while the wrist moved on) is not done:
-    the status waits for the velocity to settle, and aborts if it never does."""
+    """On the last point but still turning (a brake that ended while the wrist moved on) is not done,
+    nor is a wrist whose velocity chatters through zero: the status waits until position and
+    velocity have stayed within their bounds for settle_dwell_s, and aborts if they never do."""
     q0 = pose(robot, "home", robot.vector(CFG.robot.initial_position))
     q1 = q0.copy()
     q1[0] += 0.05
     traj = plan_segment(robot, q0, q1, limits, "time", stamp=Time.from_ns(0))
     end_ns = int(traj.points[-1].time_from_start.s * 1e9)
-    for settles in (True, False):
-        ctrl = JointController(robot, "ctc", "kp2", settle_velocity_rad_s=0.03, settle_timeout_s=0.5)
+    dwell_s = 0.03
+
+    def wrist(after_end_s: float, case: str) -> float:
+        """The wrist's velocity, rad/s, on the final position."""
+        if case == "settles":
+            return 0.06 if after_end_s < 0.2 else 0.02           # below the bound from 0.2 s on
+        if case == "chatters":                                    # stick-slip: 0, 0.08, 0, ... for 0.3 s
+            return (0.08 if int(after_end_s * 200) % 2 else 0.0) if after_end_s < 0.3 else 0.01
+        return 0.06                                               # never settles
+
+    for case, calm_from_s in (("settles", 0.2), ("chatters", 0.3), ("turns", None)):
+        ctrl = JointController(robot, "ctc", "kp2", settle_velocity_rad_s=0.03, settle_dwell_s=dwell_s,
+                               settle_timeout_s=0.5)
         ctrl.submit(traj)
         ctrl.update(joint_state(robot, q0, 0))
-        turning = np.zeros(robot.nv)
-        turning[3] = 0.06                      # the wrist, rad/s, on the final position
         t_ns, status = end_ns, None
         while status is None:
-            if settles and t_ns >= end_ns + 200_000_000:
-                turning[3] = 0.02              # below the tolerance from 0.2 s on
-            out = ctrl.update(joint_state(robot, q1, t_ns, turning))
+            v = np.zeros(robot.nv)
+            v[3] = wrist((t_ns - end_ns) * 1e-9, case)
+            out = ctrl.update(joint_state(robot, q1, t_ns, v))
             status = out.status if out is not None else None
             t_ns += 1_000_000
         waited_s = (t_ns - end_ns) * 1e-9
-        if settles:
-            assert status.state == TrajectoryStatus.SUCCEEDED and 0.2 <= waited_s < 0.21, (status, waited_s)
+        if calm_from_s is not None:
+            assert status.state == TrajectoryStatus.SUCCEEDED, (case, status)
+            assert calm_from_s + dwell_s <= waited_s < calm_from_s + dwell_s + 0.01, (case, waited_s)
         else:
             assert status.state == TrajectoryStatus.ABORTED and waited_s >= 0.5, (status, waited_s)
             assert "0.0600 rad/s still above" in status.message, status.message

@@ -95,7 +95,8 @@ def test_a_short_wall_over_the_bus(tmp_path: Path):
                            60, "wall-c to end")
             assert c.state == WallStatus.CANCELED and "canceled: test" in c.message, c.message
             js = states.value
-            assert float(np.max(np.abs(js.velocity))) < 0.05, f"arm still moving after the cancel: {js.velocity}"
+            said = "\n".join(ln for name in ("planner", "controller") for ln in launcher.procs[name].lines[-15:])
+            assert float(np.max(np.abs(js.velocity))) < 0.05, f"arm still moving after the cancel: {js.velocity}\n{said}"
             assert js.position[js.name.index("gripper")] < spec.brick.width_m / 2 + 0.002, "the brick was let go"
     finally:
         codes = launcher.stop()

@@ -36,7 +36,7 @@ def make_controller(cfg: Config) -> JointController:
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
     return JointController(model, c.law, c.gains, c.kp, c.kd, state_every=c.state_every,
                            settle_tolerance_rad=c.settle_tolerance_rad, settle_timeout_s=c.settle_timeout_s,
-                           settle_velocity_rad_s=c.settle_velocity_rad_s,
+                           settle_velocity_rad_s=c.settle_velocity_rad_s, settle_dwell_s=c.settle_dwell_s,
                            pause_when_idle=cfg.run.time_mode == "lockstep", resume_gap_s=c.resume_gap_s,
                            config=c, output=c.output)
 

@@ -139,7 +139,7 @@ class JointController:
     def __init__(self, model: RobotModel, law: str = "ctc", gains: str = "kp2",
                  kp: list[float] | None = None, kd: list[float] | None = None, *,
                  state_every: int = 10, settle_tolerance_rad: float = 0.02, settle_timeout_s: float = 1.0,
-                 settle_velocity_rad_s: float = 0.03,
+                 settle_velocity_rad_s: float = 0.03, settle_dwell_s: float = 0.03,
                  pause_when_idle: bool = False, resume_gap_s: float = 0.05, config: ControllerConfig | None = None,
                  output: str = "effort"):
         """`law` is a name `make_law` resolves (ConfigError when it cannot); `config` carries the law's own
@@ -157,6 +157,8 @@ class JointController:
         self.state_every = state_every
         self.settle_tol, self.settle_timeout_s = settle_tolerance_rad, settle_timeout_s
         self.settle_vel = settle_velocity_rad_s
+        self.settle_dwell_ns = int(settle_dwell_s * 1e9)
+        self._calm_since_ns: int | None = None   # since when the arm has been within both bounds
         self.pause_when_idle = pause_when_idle   # lockstep: no command while idle, so time stands still
         self.steps = 0
         self.setpoint: np.ndarray | None = None  # held when no trajectory runs
@@ -270,6 +272,7 @@ class JointController:
             self._pending = None
             self._traj, self._traj_stamp = sampler, traj.header.stamp
             self._t0_ns = max(traj.header.stamp.ns, t_ns)   # a late trajectory starts now, whole
+            self._calm_since_ns = None
             status = TrajectoryStatus(Header(Time.from_ns(t_ns)), self._traj_stamp, TrajectoryStatus.EXECUTING, 0.0,
                                       f"following {len(traj.points)} points over {sampler.duration_s:.2f} s")
         if self.setpoint is None or self._rehome:
@@ -280,10 +283,16 @@ class JointController:
             if t >= self._traj.duration_s:
                 err = float(np.max(np.abs(ref.q - q)))
                 # at rest, not just passing through: a brake that ends on the point while the arm
-                # still turns has not stopped it
+                # still turns has not stopped it, nor has a wrist whose velocity chatters through
+                # zero (stick-slip under a brick), so both bounds must hold for settle_dwell_s
                 verr = float(np.max(np.abs(ref.qd - v)))
                 self.setpoint = ref.q
-                settled = err < self.settle_tol and verr < self.settle_vel
+                if err < self.settle_tol and verr < self.settle_vel:
+                    if self._calm_since_ns is None:
+                        self._calm_since_ns = t_ns
+                else:
+                    self._calm_since_ns = None
+                settled = self._calm_since_ns is not None and t_ns - self._calm_since_ns >= self.settle_dwell_ns
                 if settled or t >= self._traj.duration_s + self.settle_timeout_s:
                     state = TrajectoryStatus.SUCCEEDED if settled else TrajectoryStatus.ABORTED
                     msg = "reached the last point" if settled else (
