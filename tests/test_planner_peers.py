@@ -34,6 +34,8 @@ class FakePublisher:
     def put(self, msg: Any) -> None:
         with self.bus.lock:
             self.bus.sent[self.topic.key].append(msg)
+        if self.bus.on_put is not None:
+            self.bus.on_put(self.topic, msg)
 
 
 class FakeBus:
@@ -49,6 +51,7 @@ class FakeBus:
         self.sent: dict[str, list[Any]] = defaultdict(list)
         self.subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
         self.watchers: list[Callable[[str, bool], None]] = []
+        self.on_put: Callable[[topics.Topic, Any], None] | None = None   # a peer reacting to what is sent
 
     def publisher(self, topic: topics.Topic) -> FakePublisher:
         return FakePublisher(self, topic)
@@ -168,3 +171,29 @@ def test_a_wall_goal_is_aborted_at_once_with_the_peer_named_and_the_next_goal_is
     wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.ACTIVE],
                WAIT_S, "the next goal to run")
     wait_until(lambda: len(bus.published(topics.TRAJECTORY)) > n, WAIT_S, "its first trajectory")
+
+
+def test_a_goal_sent_the_moment_the_last_one_ends_is_taken(planner):
+    """A sender that answers a result with its next goal at once (on the thread that delivered the
+    result, before the planner has done anything else) finds the planner free."""
+    shell, bus, _ = planner
+    assert (WallStatus.SUCCEEDED, WallStatus.ABORTED, WallStatus.REJECTED, WallStatus.CANCELED) == \
+        (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
+
+    def next_goal_on_result(topic: topics.Topic, msg: Any) -> None:
+        if topic.key == topics.GOAL_STATUS.key and msg.goal_id == "m1" and msg.state == MotionStatus.SUCCEEDED:
+            bus.deliver(topics.GOAL, MotionGoal(goal_id="m2", joint_names=["shoulder_yaw"],
+                                                waypoints=[JointTrajectoryPoint(np.array([0.0]))]))
+
+    bus.on_put = next_goal_on_result
+    bus.deliver(topics.GOAL, MotionGoal(goal_id="m1", joint_names=["shoulder_yaw"],
+                                        waypoints=[JointTrajectoryPoint(np.array([0.3]))]))
+    first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "m1's trajectory")[0]
+    answer(bus, first, TrajectoryStatus.SUCCEEDED, "reached the last point")
+    active = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.ACTIVE],
+                        WAIT_S, "m2 to run")
+    assert not [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.REJECTED], active
+    second = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "m2's trajectory")[0]
+    assert shell.busy.is_set(), "m2 runs: the planner is busy with it"
+    answer(bus, second, TrajectoryStatus.SUCCEEDED, "reached the last point")
+    wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free after m2")

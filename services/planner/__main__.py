@@ -44,6 +44,8 @@ WRITES = (topics.TRAJECTORY, topics.GOAL_STATUS, topics.WALL_STATUS)
 RESEND_S = 0.5
 PEERS = ("controller", "sim", "servo_bridge")   # what a goal needs on the bus
 STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
+# the same numbers in MotionStatus and WallStatus
+FINAL_STATES = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
 
 
 class PlannerShell:
@@ -58,6 +60,7 @@ class PlannerShell:
         self.ctrl_status = bus.latest(topics.CONTROLLER_STATUS)
         self.goals: queue.Queue[MotionGoal] = queue.Queue()
         self.busy = threading.Event()
+        self.current = ""          # the goal id the worker runs, until its final status is out
         self.last_stamp_ns = 0
         self.goal_ids: deque[str] = deque(maxlen=256)
         self.estop = ""            # why goals are refused, empty when they are not
@@ -108,9 +111,17 @@ class PlannerShell:
         log.info("peers back after %s: resuming at segment %d", reason, i)
         return True
 
+    def finishing(self, goal_id: str, state: int) -> None:
+        """Free the worker before the running goal's final status goes out: a sender that answers a
+        result with its next goal at once must find the planner free, not be told it is busy."""
+        if state in FINAL_STATES and goal_id == self.current:
+            self.current = ""
+            self.busy.clear()
+
     def status(self, goal: MotionGoal, state: int, message: str, segment: int = 0, count: int = 0) -> None:
         js = self.states.value
         stamp = js.header.stamp if js is not None else Time()
+        self.finishing(goal.goal_id, state)
         self.pub_status.put(MotionStatus(Header(stamp), goal.goal_id, state, segment, count, message))
         log.log(logging.WARNING if state in (MotionStatus.ABORTED, MotionStatus.REJECTED) else logging.INFO,
                 "goal %s %s: %s", goal.goal_id, STATE_NAMES[state], message)
@@ -219,13 +230,16 @@ class PlannerShell:
                 goal = self.goals.get(timeout=0.2)
             except queue.Empty:
                 continue
+            self.current = goal.goal_id
             try:
                 if isinstance(goal, WallGoal):
                     self.wall.execute(goal)
                 else:
                     self.execute(goal)
             finally:
-                self.busy.clear()
+                if self.current == goal.goal_id:   # it ended without a final status (an error)
+                    self.current = ""
+                    self.busy.clear()
 
 
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:

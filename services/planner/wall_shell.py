@@ -82,6 +82,7 @@ class WallShell:
                bricks: list[BrickOutcome] | None = None) -> None:
         js = self.shell.states.value
         stamp = js.header.stamp if js is not None else Time()
+        self.shell.finishing(goal.goal_id, state)
         self.pub_status.put(WallStatus(Header(stamp), goal.goal_id, state, brick, count, phase, message, bricks or []))
         level = logging.WARNING if state in (WallStatus.ABORTED, WallStatus.REJECTED) else logging.INFO
         if state != WallStatus.ACTIVE or phase in ("approach", "return"):
