@@ -176,9 +176,10 @@ class LoopSender:
                 pub, data, sn = self._queue.popleft()
             try:
                 pub._send(data, sn)
-            except zenoh.ZError:
+            except zenoh.ZError as exc:   # one refused put must not end the sending of every later one
+                self.dropped[pub.topic.key] += 1
                 if not self._closing:
-                    raise
+                    log.error("%s: a put failed (%s); counted as dropped, sending on", pub.topic.key, exc)
 
     def close(self, timeout_s: float) -> None:
         """Send what is queued, waiting at most `timeout_s`, then stop."""

@@ -66,3 +66,24 @@ def test_close_sends_what_the_loop_queued(bus: Bus) -> None:
     bus._sender.close(timeout_s=5.0)
     time.sleep(0.2)
     assert got == list(range(8)) and bus.unsent() == {}
+
+
+def test_a_failed_put_is_counted_and_the_rest_still_go(bus: Bus) -> None:
+    import zenoh
+    got: list[int] = []
+    bus.subscribe_raw(topics.CLOCK.key, lambda s: got.append(Clock.decode(s.payload.to_bytes()).clock.sec))
+    pub = bus.loop_publisher(topics.CLOCK)
+    send = pub._send
+
+    def refuse_the_third(data: bytes, sn: int) -> None:
+        if sn == 2:
+            raise zenoh.ZError("refused")
+        send(data, sn)
+
+    pub._send = refuse_the_third   # type: ignore[method-assign]
+    for i in range(6):
+        pub.put(Clock(Time(i, 0)))
+    assert bus._sender is not None
+    bus._sender.close(timeout_s=5.0)
+    time.sleep(0.2)
+    assert got == [0, 1, 3, 4, 5] and bus.unsent() == {topics.CLOCK.key: 1}
