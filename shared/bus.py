@@ -147,6 +147,7 @@ class LoopSender:
     def __init__(self, max_queue: int):
         self.max_queue = max_queue
         self.dropped: Counter[str] = Counter()
+        self.failed_puts = 0
         self._queue: deque[tuple[Publisher, bytes, int]] = deque()
         self._cond = threading.Condition()
         self._closing = False
@@ -177,9 +178,12 @@ class LoopSender:
             try:
                 pub._send(data, sn)
             except zenoh.ZError as exc:   # one refused put must not end the sending of every later one
-                self.dropped[pub.topic.key] += 1
-                if not self._closing:
-                    log.error("%s: a put failed (%s); counted as dropped, sending on", pub.topic.key, exc)
+                with self._cond:
+                    self.dropped[pub.topic.key] += 1
+                    self.failed_puts += 1
+                if self.failed_puts == 1 and not self._closing:
+                    log.error("%s: a put failed (%s); counted as dropped, sending on (further ones are only "
+                              "counted)", pub.topic.key, exc)
 
     def close(self, timeout_s: float) -> None:
         """Send what is queued, waiting at most `timeout_s`, then stop."""
