@@ -157,14 +157,14 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
     assert (heard > t_cut + 1.0).sum() > 500, "and the states after the link came back"
     # and what the sim did meanwhile: its diagnostics, sent during the cut and delivered after it,
     # count the steps it held (1 kHz: about the second the link was down, less the 50 ms timeout)
-    holds = [(t * 1e-9, int({kv.key: kv.value for kv in st.values}["hold_steps"]))
-             for _, diag, t, _ in iter_messages(recording, {"diagnostics"}) for st in diag.status if st.name == "sim"]
+    sim_diags = [(t * 1e-9, {kv.key: kv.value for kv in st.values})
+                 for _, diag, t, _ in iter_messages(recording, {"diagnostics"}) for st in diag.status if st.name == "sim"]
+    holds = [(t, int(values["hold_steps"])) for t, values in sim_diags]
     before = max(h for t, h in holds if t < t_asked)
     held = max(h for t, h in holds if t < t_done) - before
     assert 500 < held < 2500, f"the recorded sim diagnostics show {held} steps held across the cut"
     # its loop did not wait on the cut link: what it sent meanwhile was queued, none of it dropped
-    unsent = [int({kv.key: kv.value for kv in st.values}["messages_unsent"])
-              for _, diag, _, _ in iter_messages(recording, {"diagnostics"}) for st in diag.status if st.name == "sim"]
+    unsent = [int(values["messages_unsent"]) for _, values in sim_diags]
     assert unsent and unsent[-1] == 0, unsent
     print(f"sim safe {detect_s * 1e3:.0f} ms after the link was down ({(log_time(stale[0]) - t_asked) * 1e3:.0f} ms "
           f"after the cut was asked for); recording gap {gaps.max():.2f} s; {held} steps held across it")

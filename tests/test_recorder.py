@@ -328,6 +328,15 @@ def _start_recorder(cfg_path: Path, out: Path) -> subprocess.Popen:
     return proc
 
 
+def _stop_recorder(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> str:
+    """Stop the recorder with `sig`; what it said on stderr since starting, once it exited cleanly."""
+    proc.send_signal(sig)
+    assert proc.stderr is not None
+    rest = proc.stderr.read()
+    assert proc.wait(timeout_s) == 0, rest
+    return rest
+
+
 def _wait_written(session: Any, prefix: str, key: str, n: int, timeout_s: float = 15.0, *,
                   key_value: str = "", each: Any = None) -> None:
     """Until the recorder's own diagnostics say it wrote n messages on key (or, with `key_value`,
@@ -370,9 +379,7 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
             for i in range(20):
                 pub.put(messages.Clock(messages.Time(i, 0)).encode())
             _wait_written(session, prefix, "sim/clock", 20)
-        proc.send_signal(signal.SIGTERM)
-        rest = proc.stderr.read()
-        assert proc.wait(15) == 0, rest
+        rest = _stop_recorder(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -405,9 +412,7 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
                 numbered.put(messages.TrajectoryStatus(messages.Header(messages.Time(i, 0))))
             _wait_written(session, prefix, "controller/status", 30)
             raw_id = f"{raw.id.zid}/{raw.id.eid}"
-        proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(15) == 0, rest
+        rest = _stop_recorder(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -437,9 +442,7 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
             _wait_written(session, prefix, "recorder/peers", 1)
             token.undeclare()
             _wait_written(session, prefix, "recorder/peers", 2)
-        proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(15) == 0, rest
+        rest = _stop_recorder(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -486,9 +489,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
             else:   # the client reconnects on its own: "last" until the recorder hears it and sees the gap
                 _wait_written(session, prefix, "test/bulk", 1, 60, key_value="gaps",
                               each=lambda: pub.put_bytes(b"last"))
-        proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(30) == 0, rest
+        rest = _stop_recorder(proc, timeout_s=30.0)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGCONT)

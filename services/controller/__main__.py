@@ -3,6 +3,9 @@
 Reads  sim/joint_states (from the sim or the servo bridge), planner/trajectory, estop.
 Writes controller/command (one per joint state), controller/state (every `controller.state_every`
 steps), controller/status (on each change: EXECUTING, SUCCEEDED, ABORTED, REJECTED), diagnostics.
+A trajectory SUCCEEDS once, after its last point, every position and velocity error has stayed
+within `controller.settle_tolerance_rad` and `settle_velocity_rad_s` for `settle_dwell_s`; it is
+ABORTED if that has not happened `settle_timeout_s` after the end.
 
 The command for a state is computed on the bus thread that delivered the state, the shortest path
 from measurement to torque. In lockstep the controller sends nothing while it has no trajectory,

@@ -18,7 +18,9 @@ of the servo map is pinged (the missing ones are named), checked to be the servo
 configured (return delay, angle limits and torque limit; or operating mode and current limit); it
 holds where it is, torque on. If the port vanishes
 (cable pulled) the bridge says so, keeps looking for it every `reconnect_period_s`, and starts
-again when it is back. On any exit the torque is switched off.
+again when it is back. On any exit the torque is switched off. The loop never waits on the bus (a
+cut link must not stop the reads and the command watchdog): it publishes through the bus's loop
+sender, and messages it had to drop are `messages_unsent` on diagnostics.
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ Time modes (`run.time_mode`):
             command comes (the controller is idle), simulated time stands still.
   realtime  wall-clock paced; the newest command is applied, and one older than
             `sim.command_timeout_s` is stale: the arm holds its position within the effort limits.
+            The loop never waits on the bus: its messages go through the bus's loop sender
+            (`bus.loop_queue_messages`), and any it had to drop are `messages_unsent` on diagnostics.
 
 Safe state: on an engaged e-stop (latched until a reset) or stale commands the sim ignores
 commands and holds the position the arm had, within the effort limits; diagnostics say why.
