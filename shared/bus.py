@@ -1,4 +1,11 @@
-"""The bus: Zenoh sessions, typed publishers and subscribers, waiting for peers.
+"""The bus: Zenoh sessions, typed publishers and subscribers, waiting for peers, all in rmw_zenoh's
+wire format, so every service is a ROS 2 node on the wire (shared/rmw.py, README: With ROS 2).
+
+Each session is one ROS 2 node: it declares a node token, and a graph token for every publisher
+and subscription, so `ros2 node list` and `ros2 topic list -t` show it; every sample goes on its
+topic's data key (`<domain>/<name>/<dds type>/<type hash>`) with rmw_zenoh's 33-byte attachment
+(sequence number, source timestamp, publisher GID), which ROS 2 subscribers require and from which
+the recorder tells a lost message from a quiet publisher.
 
 Default topology (see README): one small router process listens on tcp/127.0.0.1:7447; every
 service is a Zenoh peer that connects to it, learns the other peers from it by gossip and then
@@ -15,6 +22,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
+import os
 import threading
 import time
 from collections import Counter, deque
@@ -23,7 +31,7 @@ from typing import Any, Callable, Generic, TypeVar
 
 import zenoh
 
-from shared import security
+from shared import rmw, security
 from shared.config import BusConfig, ConfigError
 from shared.topics import Topic
 
@@ -47,7 +55,7 @@ def zenoh_config(cfg: BusConfig, *, router: bool = False, identity: str = "") ->
                     json.dumps(int(cfg.block_timeout_s * 1e6)))
     if cfg.tls.enabled:
         identity = identity or ("router" if router else security.TOOLS)
-        for key, value in security.zenoh_settings(tls_files(cfg, identity), router=router, prefix=cfg.prefix,
+        for key, value in security.zenoh_settings(tls_files(cfg, identity), router=router, bus=cfg,
                                                   access_control=cfg.tls.acl,
                                                   connect_timeout_ms=int(cfg.wait_timeout_s * 1000)).items():
             zc.insert_json5(key, json.dumps(value))
@@ -116,19 +124,18 @@ class Publisher:
             express=False,
             reliability=zenoh.Reliability.RELIABLE,
         )
-        # Every sample carries (this publisher's id, its sequence number) as zenoh source info, so the
-        # recorder can tell a lost message from a quiet publisher (zenoh sets none unless asked).
-        self._id = self._pub.id
-        self._sn = itertools.count()   # next() is atomic under the GIL: safe from several threads
+        # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment
+        self.gid = os.urandom(rmw.GID_BYTES)
+        self._sn = itertools.count(1)   # next() is atomic under the GIL: safe from several threads
 
     def put(self, msg: Any) -> None:
         self.put_bytes(msg.encode())
 
     def put_bytes(self, data: bytes) -> None:
-        self._send(data, next(self._sn) & 0xFFFFFFFF)
+        self._send(data, next(self._sn), time.time_ns())
 
-    def _send(self, data: bytes, sn: int) -> None:
-        self._pub.put(data, source_info=zenoh.SourceInfo(self._id, sn))
+    def _send(self, data: bytes, sn: int, stamp_ns: int) -> None:
+        self._pub.put(data, attachment=rmw.attachment(sn, stamp_ns, self.gid))
 
     def matched(self) -> bool:
         """True once a subscriber somewhere on the bus matches this key (a player waits for it)."""
@@ -148,13 +155,13 @@ class LoopSender:
         self.max_queue = max_queue
         self.dropped: Counter[str] = Counter()
         self.failed_puts = 0
-        self._queue: deque[tuple[Publisher, bytes, int]] = deque()
+        self._queue: deque[tuple[Publisher, bytes, int, int]] = deque()
         self._cond = threading.Condition()
         self._closing = False
         self._thread = threading.Thread(target=self._run, name="loop-sender", daemon=True)
         self._thread.start()
 
-    def put(self, pub: Publisher, data: bytes, sn: int) -> None:
+    def put(self, pub: Publisher, data: bytes, sn: int, stamp_ns: int) -> None:
         with self._cond:
             if len(self._queue) >= self.max_queue:
                 old = self._queue.popleft()[0].topic.key
@@ -162,7 +169,7 @@ class LoopSender:
                 if sum(self.dropped.values()) == 1:
                     log.warning("the bus took nothing for %d messages; dropping the oldest so the loop keeps its "
                                 "period (counted per topic; the recording shows the gap)", self.max_queue)
-            self._queue.append((pub, data, sn))
+            self._queue.append((pub, data, sn, stamp_ns))
             self._cond.notify()
 
     def queued(self) -> int:
@@ -174,9 +181,9 @@ class LoopSender:
                 self._cond.wait_for(lambda: self._queue or self._closing)
                 if not self._queue:
                     return
-                pub, data, sn = self._queue.popleft()
+                pub, data, sn, stamp_ns = self._queue.popleft()
             try:
-                pub._send(data, sn)
+                pub._send(data, sn, stamp_ns)
             except zenoh.ZError as exc:   # one refused put must not end the sending of every later one
                 with self._cond:
                     self.dropped[pub.topic.key] += 1
@@ -204,11 +211,12 @@ class LoopPublisher(Publisher):
         self._sender = sender
 
     def put_bytes(self, data: bytes) -> None:
-        self._sender.put(self, data, next(self._sn) & 0xFFFFFFFF)
+        self._sender.put(self, data, next(self._sn), time.time_ns())
 
 
 class Bus:
-    """One service's Zenoh session: typed pub/sub on the topic table, liveliness, drop counters."""
+    """One service's Zenoh session as one ROS 2 node: typed pub/sub on the topic table, graph
+    tokens, waiting for other nodes, drop counters."""
 
     def __init__(self, cfg: BusConfig, service: str, *, announce: bool = True, identity: str | None = None):
         self.cfg = cfg
@@ -216,9 +224,13 @@ class Bus:
         # secure mode: the certificate this session presents (a service's own, else the tools')
         self.identity = identity or security.identity_for(service)
         self.session = zenoh.open(zenoh_config(cfg, identity=self.identity))
+        self.zid = str(self.session.info.zid())
         self.dropped: Counter[str] = Counter()   # "topic: reason" -> count of rejected messages
         self._subs: list[Any] = []
+        self._tokens: list[Any] = []             # graph tokens of this node's publishers and subscriptions
         self._sender: LoopSender | None = None   # made by the first loop_publisher
+        self._ids = itertools.count()            # rmw_zenoh numbers a context's nodes and entities from 0
+        self.node_id = next(self._ids)
         self._token: Any = None
         self.closed = False
         if announce:
@@ -229,14 +241,24 @@ class Bus:
             if missing:
                 log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
 
+    def _entity(self, kind: str, topic: Topic | None = None) -> rmw.Entity:
+        eid = self.node_id if kind == rmw.NODE else next(self._ids)
+        extra: dict[str, Any] = {}
+        if topic is not None:
+            extra = dict(name=self.name(topic.key), type_name=topic.type_name, type_hash=topic.type_hash, qos=topic.qos)
+        return rmw.Entity(self.cfg.domain_id, self.zid, self.node_id, eid, kind, self.cfg.namespace, self.service, **extra)
+
     def announce(self) -> None:
-        """Declare this service's liveliness token. A service that must be listening before others
-        talk (the recorder) announces only once its subscribers are declared."""
+        """Declare this node's token: the node is in the ROS graph, and ready. A service that must be
+        listening before others talk (the recorder) announces only once its subscribers are declared."""
         if self._token is None:
-            self._token = self.session.liveliness().declare_token(self.key(f"alive/{self.service}"))
+            self._token = self.session.liveliness().declare_token(self._entity(rmw.NODE).token())
+
+    def _declare_endpoint(self, kind: str, topic: Topic) -> None:
+        self._tokens.append(self.session.liveliness().declare_token(self._entity(kind, topic).token()))
 
     def wait_alive(self, services: list[str], timeout_s: float) -> set[str]:
-        """Wait until every named service's token is visible; returns those still missing."""
+        """Wait until every named node is in the graph; returns those still missing."""
         deadline = time.monotonic() + timeout_s
         missing = set(services)
         next_note = time.monotonic() + 2.0
@@ -249,20 +271,36 @@ class Bus:
                 time.sleep(0.02)
         return missing
 
-    def key(self, relative: str) -> str:
-        return f"{self.cfg.prefix}/{relative}"
+    def name(self, relative: str) -> str:
+        """The fully qualified ROS name of a topic name relative to the namespace."""
+        return rmw.resolve(self.cfg.namespace, relative)
 
-    def relative(self, key: str) -> str:
-        return key[len(self.cfg.prefix) + 1:] if key.startswith(self.cfg.prefix + "/") else key
+    def key(self, topic: Topic) -> str:
+        """The data key of a topic's samples."""
+        return rmw.data_key(self.cfg.domain_id, self.name(topic.key), topic.type_name, topic.type_hash)
+
+    def relative(self, key: str) -> str | None:
+        """The topic name, relative to the namespace, of a data key; None for another namespace or
+        a key not in rmw_zenoh's format."""
+        try:
+            name = rmw.parse_data_key(key).name
+        except rmw.WireError:
+            return None
+        head = self.cfg.namespace + "/"
+        return name[len(head):] if name.startswith(head) else None
 
     def publisher(self, topic: Topic) -> Publisher:
-        return Publisher(self.session, self.key(topic.key), topic)
+        pub = Publisher(self.session, self.key(topic), topic)
+        self._declare_endpoint(rmw.PUBLISHER, topic)
+        return pub
 
     def loop_publisher(self, topic: Topic) -> LoopPublisher:
         """A publisher whose put never blocks the calling loop (see LoopSender)."""
         if self._sender is None:
             self._sender = LoopSender(self.cfg.loop_queue_messages)
-        return LoopPublisher(self.session, self.key(topic.key), topic, self._sender)
+        pub = LoopPublisher(self.session, self.key(topic), topic, self._sender)
+        self._declare_endpoint(rmw.PUBLISHER, topic)
+        return pub
 
     def unsent(self) -> Counter[str]:
         """Messages of the loop publishers dropped because the bus took none for a whole queue, by topic."""
@@ -291,10 +329,17 @@ class Bus:
                 if not self.closed:      # a reply published as the session closes is moot
                     raise
 
-        self._subs.append(self.session.declare_subscriber(self.key(topic.key), on_sample))
+        self._subs.append(self.session.declare_subscriber(self.key(topic), on_sample))
+        self._declare_endpoint(rmw.SUBSCRIPTION, topic)
 
-    def subscribe_raw(self, key_expr: str, callback: Callable[[zenoh.Sample], None]) -> None:
-        self._subs.append(self.session.declare_subscriber(self.key(key_expr), callback))
+    def subscribe_raw(self, name_expr: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Every sample whose topic name, relative to the namespace, matches `name_expr` (a key
+        expression such as `**` or `sim/bricks`), of any type."""
+        head = self.cfg.namespace.lstrip("/")
+        expr = "/".join(p for p in (str(self.cfg.domain_id), head, name_expr) if p)
+        if not name_expr.endswith("**"):
+            expr += "/*/*"   # the type and hash chunks
+        self._subs.append(self.session.declare_subscriber(expr, callback))
 
     def latest(self, topic: Topic) -> Latest[Any]:
         slot: Latest[Any] = Latest()
@@ -312,27 +357,41 @@ class Bus:
                 raise InterruptedError(f"{self.service}: stopped while waiting for {what}")
             now = time.monotonic()
             if now > deadline:
-                raise TimeoutError(f"{self.service}: no {what} after {timeout_s:.0f} s; "
-                                   f"is it running and on the same bus (prefix {self.cfg.prefix!r}, connect {self.cfg.connect})?")
+                raise TimeoutError(f"{self.service}: no {what} after {timeout_s:.0f} s; is it running and on the "
+                                   f"same bus (domain {self.cfg.domain_id}, namespace {self.cfg.namespace or '/'!r}, "
+                                   f"connect {self.cfg.connect})?")
             if now > next_note:
                 log.info("waiting for %s", what)
                 next_note = now + 5.0
             slot.wait_newer(0, 0.1)
         return slot.value
 
+    def _nodes_key(self) -> str:
+        return rmw.graph_key(self.cfg.domain_id, self.cfg.namespace, kind=rmw.NODE)
+
     def watch_services(self, on_change: Callable[[str, bool], None]) -> None:
-        """Call `on_change(service, alive)` whenever a service's liveliness token appears or goes
+        """Call `on_change(node, alive)` whenever a node of this namespace joins or leaves the graph
         (a crashed process loses its token when its session times out or its link drops)."""
 
         def on_token(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
-            on_change(name, sample.kind == zenoh.SampleKind.PUT)
+            try:
+                entity = rmw.parse_token(str(sample.key_expr))
+            except rmw.WireError:
+                return
+            on_change(entity.node, sample.kind == zenoh.SampleKind.PUT)
 
-        self._subs.append(self.session.liveliness().declare_subscriber(self.key("alive/*"), on_token, history=True))
+        self._subs.append(self.session.liveliness().declare_subscriber(self._nodes_key(), on_token, history=True))
 
     def alive_services(self) -> set[str]:
-        replies = self.session.liveliness().get(self.key("alive/*"), timeout=1.0)
-        return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
+        """The names of the nodes in this namespace's graph now."""
+        out = set()
+        for r in self.session.liveliness().get(self._nodes_key(), timeout=1.0):
+            if r.ok is not None:
+                try:
+                    out.add(rmw.parse_token(str(r.ok.key_expr)).node)
+                except rmw.WireError:
+                    pass
+        return out
 
     def close(self) -> None:
         if self._sender is not None:   # what the loop queued still goes out, unless the bus is stuck
@@ -341,6 +400,9 @@ class Bus:
         for s in self._subs:
             s.undeclare()
         self._subs.clear()
+        for tok in self._tokens:
+            tok.undeclare()
+        self._tokens.clear()
         if self._token is not None:
             self._token.undeclare()
         self.session.close()

@@ -7,6 +7,7 @@ values are refused on load with the file, the key and what was expected.
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 import types
 import typing
@@ -14,7 +15,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from shared import rmw
+
 ROOT = Path(__file__).resolve().parent.parent
+# rmw_zenoh takes any uint; ROS 2 documents 0-232 (rmw's RMW_DEFAULT_DOMAIN_ID aside)
+MAX_DOMAIN_ID = 232
 DEFAULT_CONFIG = ROOT / "shared" / "config" / "demo.toml"
 
 
@@ -78,7 +83,10 @@ class BusConfig:
     connect: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])  # the router
     listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])      # loopback only by default
     router_listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
-    prefix: str = "mason"                                      # first chunk of every key expression
+    # the ROS 2 domain and namespace of every node and topic (shared/rmw.py); two systems on one
+    # network are kept apart by either. ROS_DOMAIN_ID, when set, takes the domain's place, as in ROS 2
+    domain_id: int = 0
+    namespace: str = ""                                        # "" (the root) or "/a/b"
     multicast_scouting: bool = False                           # off: loopback-only default needs no multicast
     wait_timeout_s: float = 30.0                               # how long a service waits for its peers
     # a put blocks while a peer's queue is full (nothing is dropped); a peer that reads nothing for
@@ -101,8 +109,12 @@ class BusConfig:
             raise ConfigError(f"bus.loop_queue_messages must be at least 1, not {self.loop_queue_messages}")
         if self.mode not in ("peer", "client"):
             raise ConfigError(f"bus.mode must be 'peer' or 'client', not {self.mode!r}")
-        if not self.prefix or "*" in self.prefix or self.prefix.endswith("/"):
-            raise ConfigError(f"bus.prefix {self.prefix!r} must be a plain key chunk such as 'mason'")
+        if not 0 <= self.domain_id <= MAX_DOMAIN_ID:
+            raise ConfigError(f"bus.domain_id must be 0-{MAX_DOMAIN_ID}, not {self.domain_id}")
+        try:
+            self.namespace = rmw.check_namespace(self.namespace)
+        except rmw.WireError as exc:
+            raise ConfigError(f"bus.namespace: {exc}") from None
         endpoints = [("bus.connect", e) for e in self.connect] + [("bus.router_listen", e) for e in self.router_listen]
         if self.tls.enabled:
             if self.mode != "client":
@@ -447,5 +459,10 @@ def load(path: str | Path | None = None) -> Config:
         cfg = _build(Config, data, "")
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from None
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if env:
+        if not env.isdigit() or int(env) > MAX_DOMAIN_ID:
+            raise ConfigError(f"ROS_DOMAIN_ID={env!r} in the environment must be an integer 0-{MAX_DOMAIN_ID}")
+        cfg.bus.domain_id = int(env)
     cfg.source, cfg.path = text, str(p)
     return cfg

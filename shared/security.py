@@ -14,47 +14,43 @@ the router's certificate against the CA and the host name it dialled.
 Identity = the certificate's common name. The access control matches a client's transport on
 `cert_common_names`; a message is allowed only by an explicit rule (`default_permission = "deny"`):
 
-- every CA-signed certificate may subscribe and watch and query liveliness;
-- every identity of the table may declare liveliness tokens under `<prefix>/alive/`, but never the
-  token of a service it is not (a certificate with another name declares none);
-- it may put only on the keys of PUBLISH[identity] (checked as the put enters the router);
-- the router forwards (egress) every put, token and reply under the prefix to whoever subscribed.
+- every CA-signed certificate may subscribe and watch and query the ROS graph;
+- every identity of the table may declare graph tokens (`@ros2_lv/<domain>/...`), but never one
+  of a node it is not (a certificate with another name declares none);
+- it may put only on the data keys of PUBLISH[identity] (checked as the put enters the router);
+- the router forwards (egress) every put, token and reply of the domain and namespace to whoever
+  subscribed.
 
-Anything outside `<prefix>/**` is refused for everyone.
+Anything outside the domain and namespace (`<domain>/<namespace>/**`) is refused for everyone.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from shared import topics as t
+from shared import nodes, rmw
 from shared.topics import Topic
 
-# The services that run under their own certificate. Any other session (the goal, estop, view,
-# demo, wall and play tools, tests) runs as TOOLS unless told otherwise.
-SERVICES: tuple[str, ...] = ("router", "sim", "controller", "planner", "recorder", "servo_bridge")
+if TYPE_CHECKING:
+    from shared.config import BusConfig
+
+# The services that run under their own certificate (the router and every node of shared/nodes.py).
+# Any other session (the goal, estop, view, demo, wall and play tools, tests) runs as TOOLS unless
+# told otherwise.
+SERVICES: tuple[str, ...] = ("router",) + tuple(n.name for n in nodes.NODES)
 TOOLS = "tools"
 # signed by the CA, so it may connect and listen, but it has no publish permission at all: what
 # any other holder of a CA-signed certificate without a role in this table gets
 STRANGER = "stranger"
 IDENTITIES: tuple[str, ...] = SERVICES + (TOOLS, STRANGER)
 
-# Who may put on which topic. The sim and the servo bridge speak the same topics (the controller
-# cannot tell them apart); the operator's tools send goals, cancels and the e-stop, and nothing on
-# the control path (commands, joint states, trajectories), so a laptop with the tools certificate
-# cannot move the arm except through the planner's checks.
-PUBLISH: dict[str, tuple[Topic, ...]] = {
-    "router": (),
-    "sim": (t.JOINT_STATES, t.CLOCK, t.BRICKS, t.ARM_CONTACTS, t.DIAGNOSTICS),
-    "servo_bridge": (t.JOINT_STATES, t.DIAGNOSTICS),
-    "controller": (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
-    "planner": (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS, t.DIAGNOSTICS),
-    "recorder": (t.DIAGNOSTICS,),
-    TOOLS: (t.GOAL, t.WALL_GOAL, t.WALL_CANCEL, t.ESTOP),
-    STRANGER: (),
-}
+# Who may put on which topic: each node what the table says it publishes (the sim and the servo
+# bridge speak the same topics: the controller cannot tell them apart); the operator's tools
+# goals, cancels and the e-stop, and nothing on the control path.
+PUBLISH: dict[str, tuple[Topic, ...]] = {"router": ()} | {n.name: n.publishes for n in nodes.NODES} | {
+    TOOLS: nodes.TOOLS_PUBLISH, STRANGER: ()}
 
 # ACL message kinds (zenoh 1.x access_control "messages")
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
@@ -79,19 +75,21 @@ def cert_paths(directory: Path, identity: str) -> tuple[Path, Path]:
     return directory / f"{identity}.pem", directory / f"{identity}.key"
 
 
-def acl(prefix: str, publish: dict[str, tuple[Topic, ...]] | None = None) -> dict[str, Any]:
-    """The router's `access_control` section for a bus prefix (see the module docstring)."""
+def acl(bus: "BusConfig", publish: dict[str, tuple[Topic, ...]] | None = None) -> dict[str, Any]:
+    """The router's `access_control` section for a bus's domain and namespace (see the module docstring)."""
     publish = PUBLISH if publish is None else publish
-    everything = f"{prefix}/**"
+    d, ns = bus.domain_id, bus.namespace
+    data = "/".join(p for p in (str(d), ns.lstrip("/"), "**") if p)
+    graph = f"{rmw.LIVELINESS_ROOT}/{d}/**"
     rules: list[dict[str, Any]] = [
         {"id": "read", "permission": "allow", "flows": ["ingress", "egress"], "messages": _READ,
-         "key_exprs": [everything]},
+         "key_exprs": [data, graph]},
         {"id": "forward", "permission": "allow", "flows": ["egress"], "messages": _FORWARD,
-         "key_exprs": [everything]},
+         "key_exprs": [data, graph]},
         # granted per identity below, so a CA-signed certificate with a name outside the table can
         # declare no token at all (there is no "every name but these" subject to deny it with)
         {"id": "tokens", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
-         "key_exprs": [f"{prefix}/alive/*"]},
+         "key_exprs": [graph]},
     ]
     subjects: list[dict[str, Any]] = [{"id": "any-ca-signed"}]   # no property: every (mTLS) transport
     policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "forward"], "subjects": ["any-ca-signed"]}]
@@ -99,12 +97,13 @@ def acl(prefix: str, publish: dict[str, tuple[Topic, ...]] | None = None) -> dic
         subjects.append({"id": f"cn-{identity}", "cert_common_names": [identity]})
         own: list[str] = ["tokens"]
         if allowed:
-            rules.append({"id": f"put-{identity}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put"], "key_exprs": [f"{prefix}/{topic.key}" for topic in allowed]})
+            rules.append({"id": f"put-{identity}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                          "key_exprs": [rmw.data_key(d, rmw.resolve(ns, topic.key), topic.type_name, topic.type_hash)
+                                        for topic in allowed]})
             own.append(f"put-{identity}")
-        # explicit deny beats explicit allow: no identity may pose as a service it is not (the sim
+        # explicit deny beats explicit allow: no identity may pose as a node it is not (the sim
         # holds when the controller's token goes; a forged token would hide that)
-        others = [f"{prefix}/alive/{s}" for s in SERVICES if s != identity]
+        others = [rmw.graph_key(d, ns, node=s) for s in SERVICES if s not in (identity, "router")]
         rules.append({"id": f"no-forged-tokens-{identity}", "permission": "deny", "flows": ["ingress"],
                       "messages": ["liveliness_token"], "key_exprs": others})
         own.append(f"no-forged-tokens-{identity}")
@@ -113,7 +112,7 @@ def acl(prefix: str, publish: dict[str, tuple[Topic, ...]] | None = None) -> dic
             "policies": policies}
 
 
-def zenoh_settings(files: TlsFiles, *, router: bool, prefix: str, access_control: bool,
+def zenoh_settings(files: TlsFiles, *, router: bool, bus: "BusConfig", access_control: bool,
                    connect_timeout_ms: int) -> dict[str, Any]:
     """Config paths -> values that turn a session into a secure one (applied after the plain ones)."""
     tls: dict[str, Any] = {"root_ca_certificate": str(files.ca), "enable_mtls": True,
@@ -126,7 +125,7 @@ def zenoh_settings(files: TlsFiles, *, router: bool, prefix: str, access_control
     out |= {f"transport/link/tls/{k}": v for k, v in tls.items()}
     if router:
         if access_control:
-            out["access_control"] = acl(prefix)
+            out["access_control"] = acl(bus)
     else:
         # a client does not retry by default: it fails at once when the router is not up yet;
         # services start in any order, so it keeps trying as long as a peer would be waited for

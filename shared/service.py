@@ -28,7 +28,7 @@ RunFn = Callable[[Config, Bus, threading.Event], None]
 
 
 def _topic_lines(title: str, topics: Sequence[Topic]) -> str:
-    rows = [f"  <prefix>/{t.key:<22} {t.msgtype:<34} {t.doc}" for t in topics]
+    rows = [f"  <namespace>/{t.key:<22} {t.msgtype:<34} {t.doc}" for t in topics]
     return f"{title}:\n" + ("\n".join(rows) if rows else "  (none)")
 
 
@@ -108,7 +108,8 @@ def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], r
         realtime_scheduling(cfg.run.realtime_priority, log)
     try:
         with Bus(cfg.bus, name, announce=announce) as bus:
-            log.info("started (prefix %s, time mode %s)", cfg.bus.prefix, cfg.run.time_mode)
+            log.info("started (ROS 2 node %s/%s, domain %d, time mode %s)", cfg.bus.namespace, name,
+                     cfg.bus.domain_id, cfg.run.time_mode)
             settle_heap()
             run(cfg, bus, stop)
     except (TimeoutError, InterruptedError) as exc:

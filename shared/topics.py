@@ -1,7 +1,11 @@
-"""The table of topics: every key expression on the bus, its message type, its publisher and rate.
+"""The table of topics: every topic on the bus, its message type, its publisher, rate and QoS.
 
-Keys are relative; the bus puts the configured prefix (default `mason`) in front, so two systems can
-share a network. The recorder, the replay tools and the docs all read this table.
+Names are ROS 2 topic names relative to the configured namespace (`bus.namespace`, default the
+root), so with the defaults `joint_states` is the `/joint_states` a ROS 2 graph expects (REP-144,
+ros2_control's names). The bus turns a name into rmw_zenoh's data key
+(`<domain>/<name>/<dds type>/<type hash>`, shared/rmw.py); two systems share a network under
+different domains or namespaces. Which node publishes and subscribes what: shared/nodes.py.
+The recorder, the replay tools and the docs all read this table.
 """
 
 from __future__ import annotations
@@ -9,26 +13,39 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared import messages as m
+from shared import rmw, rosidl
 
 
 @dataclass(frozen=True)
 class Topic:
-    key: str            # relative key expression, e.g. "sim/joint_states"
+    key: str            # ROS 2 name relative to the namespace, e.g. "joint_states"
     type: type          # message dataclass from shared.messages
     publisher: str      # the service that publishes it ("any" where several do)
     rate_hz: float      # nominal rate; 0 = on event
     doc: str
     realtime: bool = False  # on the control loop's path: sent at real-time priority, ahead of bulk data
+    # what the publishers offer: reliable and keep-all (zenoh's BLOCK congestion control, so nothing
+    # is dropped) for streams; transient local for what a late joiner must still get
+    qos: rmw.Qos = rmw.STREAM_QOS
 
     @property
     def msgtype(self) -> str:
         return self.type.__msgtype__
 
+    @property
+    def type_name(self) -> str:
+        """The ROS 2 type name, `sensor_msgs/msg/JointState`."""
+        return rosidl.full_name(self.msgtype)
 
-JOINT_STATES = Topic("sim/joint_states", m.JointState, "sim", 1000.0,
+    @property
+    def type_hash(self) -> str:
+        return rosidl.LIBRARY.type_hash(self.type_name)
+
+
+JOINT_STATES = Topic("joint_states", m.JointState, "sim", 1000.0,
                      "measured joint positions, velocities and efforts; the servo bridge publishes the same",
                      realtime=True)
-CLOCK = Topic("sim/clock", m.Clock, "sim", 100.0, "simulated time, ROS /clock style")
+CLOCK = Topic("clock", m.Clock, "sim", 100.0, "simulated time, for ROS 2 nodes with use_sim_time")
 COMMAND = Topic("controller/command", m.JointCommand, "controller", 1000.0,
                 "effort or position command for every actuated joint, one per joint state", realtime=True)
 CONTROLLER_STATE = Topic("controller/state", m.ControllerState, "controller", 100.0,
@@ -62,5 +79,5 @@ BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL}
 
 
 def lookup(key: str) -> Topic | None:
-    """The topic for a relative key, or None for keys the table does not know."""
+    """The topic of a name relative to the namespace, or None for names the table does not know."""
     return BY_KEY.get(key)

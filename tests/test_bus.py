@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from shared import topics
+from shared import rmw, topics
 from shared.bus import Bus
 from shared.config import BusConfig
 from shared.messages import Clock, Time
@@ -17,7 +17,7 @@ from shared.messages import Clock, Time
 
 @pytest.fixture
 def bus() -> Any:
-    cfg = BusConfig(connect=[], listen=["tcp/127.0.0.1:0"], prefix=f"loopbus{os.getpid()}", loop_queue_messages=10)
+    cfg = BusConfig(connect=[], listen=["tcp/127.0.0.1:0"], namespace=f"/loopbus{os.getpid()}", loop_queue_messages=10)
     with Bus(cfg, "sim") as b:
         yield b
 
@@ -28,7 +28,7 @@ def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus)
     arrived = threading.Event()
 
     def on_sample(sample: Any) -> None:
-        got.append((Clock.decode(sample.payload.to_bytes()).clock.sec, sample.source_info.source_sn))
+        got.append((Clock.decode(sample.payload.to_bytes()).clock.sec, rmw.parse_attachment(sample.attachment.to_bytes()).sequence_number))
         if len(got) == 11:
             arrived.set()
 
@@ -37,10 +37,10 @@ def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus)
     gate, stuck = threading.Event(), threading.Event()
     send = pub._send
 
-    def stalled_send(data: bytes, sn: int) -> None:   # the bus takes nothing until the gate opens
+    def stalled_send(data: bytes, sn: int, stamp_ns: int) -> None:   # the bus takes nothing until the gate opens
         stuck.set()
         gate.wait()
-        send(data, sn)
+        send(data, sn, stamp_ns)
 
     pub._send = stalled_send   # type: ignore[method-assign]
     pub.put(Clock(Time(0, 0)))
@@ -53,7 +53,7 @@ def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus)
     assert arrived.wait(10), f"only {len(got)} of 11 arrived: {got}"
     time.sleep(0.2)
     # in order, the stuck one first, then the newest ten; their sequence numbers show the 89 missing
-    assert got == [(0, 0)] + [(i, i) for i in range(90, 100)]
+    assert got == [(0, 1)] + [(i, i + 1) for i in range(90, 100)]
 
 
 def test_close_sends_what_the_loop_queued(bus: Bus) -> None:
@@ -75,10 +75,10 @@ def test_a_failed_put_is_counted_and_the_rest_still_go(bus: Bus) -> None:
     pub = bus.loop_publisher(topics.CLOCK)
     send = pub._send
 
-    def refuse_the_third(data: bytes, sn: int) -> None:
-        if sn == 2:
+    def refuse_the_third(data: bytes, sn: int, stamp_ns: int) -> None:
+        if sn == 3:   # rmw_zenoh numbers a publisher's samples from 1
             raise zenoh.ZError("refused")
-        send(data, sn)
+        send(data, sn, stamp_ns)
 
     pub._send = refuse_the_third   # type: ignore[method-assign]
     for i in range(6):

@@ -1,6 +1,6 @@
 """Variants of a launch file on a private bus: what tests and benchmarks run on.
 
-A variant gets its own router port and key prefix, so it never hears another run on the machine
+A variant gets its own router port and ROS namespace, so it never hears another run on the machine
 (a demo, another test), and its own recording folder.
 """
 
@@ -35,7 +35,7 @@ def write_variant(directory: Path, overrides: dict[str, Any] | None = None, name
     port = free_port()
     merge_sections(data, {
         "bus": {"connect": [f"tcp/127.0.0.1:{port}"], "router_listen": [f"tcp/127.0.0.1:{port}"],
-                "prefix": f"run{port}", "wait_timeout_s": 30.0},
+                "namespace": f"/run{port}", "wait_timeout_s": 30.0},
         "recorder": {"directory": str(directory / "recordings")},
     })
     merge_sections(data, overrides or {})

@@ -22,7 +22,7 @@ import threading
 import time
 
 from services.controller.core import JointController, TrajectoryError
-from shared import service, topics
+from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
 from shared.messages import (DiagnosticArray, DiagnosticStatus, EStop, Header, JointState, JointTrajectory,
@@ -30,8 +30,8 @@ from shared.messages import (DiagnosticArray, DiagnosticStatus, EStop, Header, J
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")
-READS = (topics.JOINT_STATES, topics.TRAJECTORY, topics.ESTOP)
-WRITES = (topics.COMMAND, topics.CONTROLLER_STATE, topics.CONTROLLER_STATUS, topics.DIAGNOSTICS)
+READS = nodes.CONTROLLER.subscribes
+WRITES = nodes.CONTROLLER.publishes
 
 
 def make_controller(cfg: Config) -> JointController:

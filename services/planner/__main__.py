@@ -31,7 +31,7 @@ import numpy as np
 
 from services.planner.core import Limits, PlanningError, plan_segment, resolve_waypoints
 from services.planner.wall_shell import WallShell
-from shared import service, topics
+from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
 from shared.messages import (EStop, Header, JointState, JointTrajectory, MotionGoal, MotionStatus, Time, WallGoal,
@@ -39,8 +39,8 @@ from shared.messages import (EStop, Header, JointState, JointTrajectory, MotionG
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.planner")
-READS = (topics.GOAL, topics.JOINT_STATES, topics.CONTROLLER_STATUS, topics.ESTOP, topics.WALL_GOAL, topics.WALL_CANCEL)
-WRITES = (topics.TRAJECTORY, topics.GOAL_STATUS, topics.WALL_STATUS)
+READS = nodes.PLANNER.subscribes
+WRITES = nodes.PLANNER.publishes
 RESEND_S = 0.5
 PEERS = ("controller", "sim", "servo_bridge")   # what a goal needs on the bus
 STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")

@@ -1,7 +1,7 @@
 """recorder: everything on the bus into one MCAP file per run, for replay in Rerun or Foxglove.
 
-Reads  every key under `<prefix>/<recorder.key_filter>` (default: all of them, see shared/topics.py),
-       except liveliness tokens (`<prefix>/alive/...`).
+Reads  every topic of the domain and namespace matching `recorder.key_filter` (default: all of
+       them, see shared/topics.py), whatever its type.
 Writes diagnostics (1 Hz: messages written per key, queued, not yet flushed, gaps) and
        `recordings/<run.name>-<YYYYmmdd-HHMMSS>.mcap` (or `--output`); split by size or duration
        (`recorder.split_size_bytes`, `recorder.split_duration_s`, `--split-size`, `--split-duration`)
@@ -48,14 +48,14 @@ import zenoh
 
 from services.recorder.core import GAPS_TOPIC, PEERS_KEY, McapRecorder, peer_event
 from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
-from shared import service, topics
+from shared import nodes, rmw, service, topics
 from shared.bus import Bus
 from shared.config import ROOT, Config, ConfigError
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Time
 
 log = logging.getLogger("mason.recorder")
-READS = topics.ALL
-WRITES = (topics.DIAGNOSTICS,)
+READS = nodes.RECORDER.subscribes
+WRITES = nodes.RECORDER.publishes
 DIAGNOSTICS_PERIOD_S = 1.0
 PACKAGES = ("eclipse-zenoh", "mujoco", "pin", "ruckig", "mcap", "numpy", "scipy")
 POLL_S = 0.005      # how often the writer thread looks for new samples
@@ -75,7 +75,8 @@ def project_version() -> str:
 def run_metadata(cfg: Config) -> dict[str, str]:
     out = {"project_version": project_version(), "run_name": cfg.run.name, "seed": str(cfg.run.seed),
            "time_mode": cfg.run.time_mode, "config_path": cfg.path, "host": socket.gethostname(),
-           "python": platform.python_version(), "bus_prefix": cfg.bus.prefix}
+           "python": platform.python_version(), "ros_domain_id": str(cfg.bus.domain_id),
+           "ros_namespace": cfg.bus.namespace or "/"}
     for pkg in PACKAGES:
         try:
             out[f"version.{pkg}"] = metadata.version(pkg)
@@ -110,12 +111,16 @@ def split_policy(cfg: Config, args: Any) -> SplitPolicy:
     return SplitPolicy(rc.split_size_bytes, rc.split_duration_s)
 
 
-def source_of(info: Any) -> tuple[str | None, int | None]:
-    """(publisher id, sequence number) of a sample's zenoh source info; (None, None) without one."""
-    if info is None:
+def source_of(attachment: bytes | None) -> tuple[str | None, int | None]:
+    """(publisher GID in hex, sequence number) of a sample's rmw_zenoh attachment; (None, None)
+    without one or with one in another format (recorded all the same, without gap detection)."""
+    if attachment is None:
         return None, None
-    sid = info.source_id
-    return f"{sid.zid}/{sid.eid}", info.source_sn
+    try:
+        att = rmw.parse_attachment(attachment)
+    except rmw.WireError:
+        return None, None
+    return att.gid.hex(), att.sequence_number
 
 
 class Flusher:
@@ -438,16 +443,21 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         writer = threading.Thread(target=writer_loop, name="mcap-writer", daemon=True,
                                   args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats))
         writer.start()
-        relative: dict[str, str] = {}   # full key -> relative key, computed once per key
+        relative: dict[str, str | None] = {}   # data key -> topic name, worked out once per key
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_ns = time.time_ns()   # receipt time, taken first so queueing does not skew it
             key = str(sample.key_expr)
-            rel = relative.get(key)
-            if rel is None:
+            try:
+                rel = relative[key]
+            except KeyError:
                 rel = relative[key] = bus.relative(key)
-            if "/alive/" not in key:
-                inbox.put((rel, sample.payload.to_bytes(), t_ns, sample.source_info))
+                if rel is None:
+                    log.warning("not recorded: samples on %s, which is not a ROS 2 data key of namespace %r", key,
+                                cfg.bus.namespace or "/")
+            if rel is not None:
+                att = sample.attachment
+                inbox.put((rel, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)

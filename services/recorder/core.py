@@ -10,7 +10,8 @@ Keys the table does not know are kept anyway, raw, on a channel whose schema is 
 Times: `log_time` is when the recorder received the message (the caller's clock); `publish_time` is
 the message's own header stamp, which in lockstep mode is simulated time, so the two tell apart
 "when it happened" from "when it was heard". The MCAP `sequence` is the publisher's own sequence
-number when the sample carries one (shared.bus publishers do), else a per-topic count.
+number when the sample carries one (rmw_zenoh's attachment: every ROS 2 publisher's and mason's do),
+else a per-topic count.
 
 Gaps: `GapDetector` follows each publisher's sequence numbers per topic; a jump is written into the
 file at once as a diagnostic_msgs/DiagnosticArray on `/recorder/gaps` (so it survives a crash, and
@@ -41,7 +42,7 @@ RECORDER_TOPICS = (GAPS_TOPIC, PEERS_TOPIC)   # what a recording says about itse
 ROSBAG2_METADATA = "rosbag2"             # metadata record rosbag2's MCAP plugin reads (serialized_metadata)
 ROSBAG2_VERSION = 9                      # bag metadata version whose QoS policies are strings (Jazzy on)
 _STAMPED_FIRST = ("std_msgs/Header", "builtin_interfaces/Time")
-_SN_MOD = 1 << 32                        # zenoh source sequence numbers are u32
+_SN_MOD = 1 << 32                        # rmw_zenoh's are int64, MCAP's sequence u32: compared modulo 2^32
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}   # rmw's RMW_DURATION_INFINITE, as rosbag2 writes it
 
 

@@ -34,14 +34,14 @@ import serial
 from services.servo_bridge import servo_map as servo_map_mod
 from services.servo_bridge.core import BridgeCore, CommandError, MissingServos, ServoBridge
 from services.servo_bridge.dxl import DynamixelBus
-from shared import service, topics
+from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config, ServoBridgeConfig
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, JointCommand, Time
 
 log = logging.getLogger("mason.servo_bridge")
-READS = (topics.COMMAND,)
-WRITES = (topics.JOINT_STATES, topics.DIAGNOSTICS)
+READS = nodes.SERVO_BRIDGE.subscribes
+WRITES = nodes.SERVO_BRIDGE.publishes
 DIAG_PERIOD_S = 1.0
 NOTE_PERIOD_S = 5.0          # repeated refusals are summarised, not logged one by one
 

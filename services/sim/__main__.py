@@ -27,7 +27,7 @@ import threading
 import time
 
 from services.sim.core import CommandError, Simulator
-from shared import service, topics
+from shared import nodes, service, topics
 from shared.bus import Bus, Latest
 from shared.config import Config
 from shared.scene import Payload
@@ -37,8 +37,8 @@ from shared.messages import (Clock, DiagnosticArray, DiagnosticStatus, EStop, He
                              Time)
 
 log = logging.getLogger("mason.sim")
-READS = (topics.COMMAND, topics.ESTOP)
-WRITES = (topics.JOINT_STATES, topics.CLOCK, topics.DIAGNOSTICS, topics.BRICKS, topics.ARM_CONTACTS)
+READS = nodes.SIM.subscribes
+WRITES = nodes.SIM.publishes
 REPUBLISH_S = 0.1   # lockstep: while waiting, repeat the state so late joiners see it
 
 

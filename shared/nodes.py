@@ -1,0 +1,58 @@
+"""The table of services: every mason process on the bus as the ROS 2 node it is.
+
+For each: its node name (also its certificate identity in secure mode), the module that runs it,
+the topics it publishes and subscribes, and how it says it is ready. The graph tokens the bus
+declares, the launcher's readiness checks, `--help`, the tools' waits, secure mode's access control
+(shared/security.py) and the README's topic table all come from here.
+
+Ready: every node declares its node token (`@ros2_lv/.../NN/...`, shared/rmw.py) once it can do
+its work (the recorder only once it records), so "the node is in the ROS graph" means "ready"; the
+router is no node and is ready when its port accepts connections.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from shared import topics as t
+from shared.topics import Topic
+
+
+@dataclass(frozen=True)
+class Node:
+    name: str                         # ROS node name and secure-mode identity
+    module: str                       # `python -m <module>`
+    publishes: tuple[Topic, ...]
+    subscribes: tuple[Topic, ...]
+    doc: str
+    on_loop: bool = False             # on the control loop's path (real-time scheduling)
+
+
+SIM = Node("sim", "services.sim", (t.JOINT_STATES, t.CLOCK, t.DIAGNOSTICS, t.BRICKS, t.ARM_CONTACTS),
+           (t.COMMAND, t.ESTOP), "MuJoCo physics of the arm and its scene", on_loop=True)
+SERVO_BRIDGE = Node("servo_bridge", "services.servo_bridge", (t.JOINT_STATES, t.DIAGNOSTICS), (t.COMMAND,),
+                    "the Dynamixel servo chain in the sim's place", on_loop=True)
+CONTROLLER = Node("controller", "services.controller",
+                  (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
+                  (t.JOINT_STATES, t.TRAJECTORY, t.ESTOP), "computed torque (and the other laws) at 1 kHz",
+                  on_loop=True)
+PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS),
+               (t.GOAL, t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP, t.WALL_GOAL, t.WALL_CANCEL),
+               "motion and wall goals into trajectories")
+RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL,
+                "every topic into MCAP")
+
+NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER)
+BY_NAME: dict[str, Node] = {n.name: n for n in NODES}
+
+# The operator's tools (goal, estop, wall, view, play, ...): goals, cancels and the e-stop, and nothing
+# on the control path, so a laptop with the tools' certificate cannot move the arm but through the
+# planner's checks.
+TOOLS_PUBLISH: tuple[Topic, ...] = (t.GOAL, t.WALL_GOAL, t.WALL_CANCEL, t.ESTOP)
+
+
+def node(name: str) -> Node:
+    try:
+        return BY_NAME[name]
+    except KeyError:
+        raise KeyError(f"no service named {name!r}; known: {sorted(BY_NAME)}") from None
