@@ -47,7 +47,7 @@ ENV = {**os.environ, "CI": "1", "PYTHONUNBUFFERED": "1"}   # CI=1: rerun's analy
 
 def _config(tmp: Path, port: int, prefix: str) -> Path:
     p = tmp / "bench.toml"
-    p.write_text(f'[run]\nname = "bench"\n[bus]\nprefix = "{prefix}"\nconnect = []\n'
+    p.write_text(f'[run]\nname = "bench"\n[bus]\nnamespace = "/{prefix}"\nconnect = []\n'
                  f'listen = ["tcp/127.0.0.1:{port}"]\nwait_timeout_s = 20.0\n[recorder]\ndirectory = "{tmp}"\n')
     return p
 
@@ -56,7 +56,7 @@ def _publisher_bus(port: int, prefix: str):
     from shared.bus import Bus
     from shared.config import BusConfig
     return Bus(BusConfig(mode="peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"],
-                         prefix=prefix, wait_timeout_s=20.0), "bench", announce=False)
+                         namespace=f"/{prefix}", wait_timeout_s=20.0), "bench", announce=False)
 
 
 def _payloads(n: int) -> list[bytes]:
@@ -68,7 +68,7 @@ def _payloads(n: int) -> list[bytes]:
 
 
 def _bench_publisher(bus):
-    """sim/joint_states exactly as the sim publishes it (block on congestion, never drop)."""
+    """joint_states exactly as the sim publishes it (block on congestion, never drop)."""
     from shared import topics
     return bus.publisher(topics.JOINT_STATES)
 
@@ -114,10 +114,10 @@ def recorder_run(n: int) -> dict:
                 last: dict[str, str] = {}
                 while time.monotonic() < deadline:
                     last = reports[-1] if reports else {}
-                    if int(last.get("written sim/joint_states", 0)) >= n:
+                    if int(last.get("written joint_states", 0)) >= n:
                         break
                     time.sleep(0.05)
-                written_ns = int(last.get("last write ns sim/joint_states", 0))
+                written_ns = int(last.get("last write ns joint_states", 0))
                 peak_queue = max((int(r.get("messages_queued", 0)) for r in reports), default=0)
             proc.send_signal(signal.SIGINT)
             rest = proc.stderr.read()
@@ -133,7 +133,7 @@ def recorder_run(n: int) -> dict:
             for _s, ch, msg in make_reader(f).iter_messages(log_time_order=False):
                 if ch.topic == "/recorder/gaps":
                     gaps += 1
-                elif ch.topic == "/sim/joint_states":
+                elif ch.topic == "/joint_states":
                     got += 1
                     first = msg.log_time if first is None else min(first, msg.log_time)
                     last_ns = msg.log_time if last_ns is None else max(last_ns, msg.log_time)

@@ -111,7 +111,7 @@ def fault_kind(exc: Exception) -> str:
 
 
 class Publisher:
-    def __init__(self, session: zenoh.Session, key: str, topic: Topic):
+    def __init__(self, session: zenoh.Session, key: str, topic: Topic, gid: bytes | None = None):
         self.topic = topic
         self.key = key
         self._pub = session.declare_publisher(
@@ -124,8 +124,9 @@ class Publisher:
             express=False,
             reliability=zenoh.Reliability.RELIABLE,
         )
-        # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment
-        self.gid = os.urandom(rmw.GID_BYTES)
+        # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment (the bus
+        # derives it from the publisher's graph token, as rmw_zenoh does)
+        self.gid = gid or os.urandom(rmw.GID_BYTES)
         self._sn = itertools.count(1)   # next() is atomic under the GIL: safe from several threads
 
     def put(self, msg: Any) -> None:
@@ -206,8 +207,8 @@ class LoopSender:
 class LoopPublisher(Publisher):
     """A publisher whose put only queues for the bus's LoopSender and returns."""
 
-    def __init__(self, session: zenoh.Session, key: str, topic: Topic, sender: LoopSender):
-        super().__init__(session, key, topic)
+    def __init__(self, session: zenoh.Session, key: str, topic: Topic, sender: LoopSender, gid: bytes | None = None):
+        super().__init__(session, key, topic, gid)
         self._sender = sender
 
     def put_bytes(self, data: bytes) -> None:
@@ -254,8 +255,10 @@ class Bus:
         if self._token is None:
             self._token = self.session.liveliness().declare_token(self._entity(rmw.NODE).token())
 
-    def _declare_endpoint(self, kind: str, topic: Topic) -> None:
-        self._tokens.append(self.session.liveliness().declare_token(self._entity(kind, topic).token()))
+    def _declare_endpoint(self, kind: str, topic: Topic) -> rmw.Entity:
+        entity = self._entity(kind, topic)
+        self._tokens.append(self.session.liveliness().declare_token(entity.token()))
+        return entity
 
     def wait_alive(self, services: list[str], timeout_s: float) -> set[str]:
         """Wait until every named node is in the graph; returns those still missing."""
@@ -282,25 +285,17 @@ class Bus:
     def relative(self, key: str) -> str | None:
         """The topic name, relative to the namespace, of a data key; None for another namespace or
         a key not in rmw_zenoh's format."""
-        try:
-            name = rmw.parse_data_key(key).name
-        except rmw.WireError:
-            return None
-        head = self.cfg.namespace + "/"
-        return name[len(head):] if name.startswith(head) else None
+        return rmw.relative_name(self.cfg.namespace, key)
 
     def publisher(self, topic: Topic) -> Publisher:
-        pub = Publisher(self.session, self.key(topic), topic)
-        self._declare_endpoint(rmw.PUBLISHER, topic)
-        return pub
+        return Publisher(self.session, self.key(topic), topic, self._declare_endpoint(rmw.PUBLISHER, topic).gid)
 
     def loop_publisher(self, topic: Topic) -> LoopPublisher:
         """A publisher whose put never blocks the calling loop (see LoopSender)."""
         if self._sender is None:
             self._sender = LoopSender(self.cfg.loop_queue_messages)
-        pub = LoopPublisher(self.session, self.key(topic), topic, self._sender)
-        self._declare_endpoint(rmw.PUBLISHER, topic)
-        return pub
+        return LoopPublisher(self.session, self.key(topic), topic, self._sender,
+                             self._declare_endpoint(rmw.PUBLISHER, topic).gid)
 
     def unsent(self) -> Counter[str]:
         """Messages of the loop publishers dropped because the bus took none for a whole queue, by topic."""

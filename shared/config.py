@@ -462,7 +462,7 @@ def load(path: str | Path | None = None) -> Config:
     env = os.environ.get("ROS_DOMAIN_ID", "").strip()
     if env:
         if not env.isdigit() or int(env) > MAX_DOMAIN_ID:
-            raise ConfigError(f"ROS_DOMAIN_ID={env!r} in the environment must be an integer 0-{MAX_DOMAIN_ID}")
+            raise ConfigError(f"{p}: ROS_DOMAIN_ID={env!r} in the environment must be an integer 0-{MAX_DOMAIN_ID}")
         cfg.bus.domain_id = int(env)
     cfg.source, cfg.path = text, str(p)
     return cfg

@@ -16,6 +16,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+import xxhash
+
 LIVELINESS_ROOT = "@ros2_lv"
 GID_BYTES = 16
 NODE, PUBLISHER, SUBSCRIPTION, SERVICE, CLIENT = "NN", "MP", "MS", "SS", "SC"
@@ -84,6 +86,17 @@ class DataKey:
     type_hash: str
 
 
+def relative_name(namespace: str, key: str) -> str | None:
+    """The topic name, relative to `namespace`, of a data key; None for a key of another namespace
+    or one not in rmw_zenoh's format."""
+    try:
+        name = parse_data_key(key).name
+    except WireError:
+        return None
+    head = namespace + "/"
+    return name[len(head):] if name.startswith(head) else None
+
+
 def parse_data_key(key: str) -> DataKey:
     parts = key.split("/")
     if len(parts) < 4 or not parts[0].isdigit() or not parts[-1].startswith("RIHS01_"):
@@ -107,7 +120,8 @@ class Qos:
         rel = "" if self.reliability == "reliable" else str(_RELIABILITY[self.reliability])
         dur = "" if self.durability == "volatile" else str(_DURABILITY[self.durability])
         hist = "" if self.history == "keep_last" else str(_HISTORY[self.history])
-        depth = "" if self.history == "keep_all" else str(self.depth)
+        # keep-all has no depth (rmw's 0, adapted to the default and so left out)
+        depth = "" if self.history == "keep_all" or self.depth == _DEFAULT_DEPTH else str(self.depth)
         return f"{rel}:{dur}:{hist},{depth}:,:,:,,"
 
     @staticmethod
@@ -115,8 +129,9 @@ class Qos:
         try:
             rel, dur, hist, _deadline, _lifespan, _liveliness = chunk.split(":")
             h, depth = hist.split(",")
-            return Qos(_name(_RELIABILITY, rel, "reliable"), _name(_DURABILITY, dur, "volatile"),
-                       _name(_HISTORY, h, "keep_last"), int(depth) if depth else 0)
+            history = _name(_HISTORY, h, "keep_last")
+            return Qos(_name(_RELIABILITY, rel, "reliable"), _name(_DURABILITY, dur, "volatile"), history,
+                       int(depth) if depth else 0 if history == "keep_all" else _DEFAULT_DEPTH)
         except (ValueError, KeyError):
             raise WireError(f"{chunk!r} is not an rmw_zenoh QoS string such as '::,10:,:,:,,'") from None
 
@@ -125,7 +140,9 @@ class Qos:
         return f"{self.reliability}, {self.durability}, {self.history}{depth}"
 
 
-# rmw_qos_*_policy_e values (rmw/types.h)
+# rmw_qos_*_policy_e values (rmw/types.h); an empty field in a token is rmw_zenoh's default
+# (reliable, volatile, keep last, depth 42: qos.cpp), the durability's since Jazzy 0.2.3 / Rolling 0.5.0
+_DEFAULT_DEPTH = 42
 _RELIABILITY = {"reliable": 1, "best_effort": 2}
 _DURABILITY = {"transient_local": 1, "volatile": 2}
 _HISTORY = {"keep_last": 1, "keep_all": 2}
@@ -139,7 +156,7 @@ def _name(table: dict[str, int], code: str, default: str) -> str:
 
 DEFAULT_QOS = Qos()
 LATCHED_QOS = Qos(durability="transient_local", depth=1)   # /robot_description, /tf_static
-STREAM_QOS = Qos(history="keep_all")                       # BLOCK congestion control: nothing dropped
+STREAM_QOS = Qos(history="keep_all", depth=0)              # BLOCK congestion control: nothing dropped
 
 
 # --- graph tokens -------------------------------------------------------------------------------------
@@ -171,6 +188,16 @@ class Entity:
     @property
     def node_fqn(self) -> str:
         return f"{self.namespace}/{self.node}"
+
+    @property
+    def gid(self) -> bytes:
+        """rmw_zenoh's GID of the entity: XXH3-128 of its token, little-endian (liveliness_utils.cpp),
+        so a ROS 2 peer works out from the token the GID the attachments carry."""
+        return gid_of(self.token())
+
+
+def gid_of(token: str) -> bytes:
+    return xxhash.xxh3_128_intdigest(token.encode()).to_bytes(GID_BYTES, "little")
 
 
 def parse_token(key: str) -> Entity:

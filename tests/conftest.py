@@ -1,6 +1,6 @@
 """Fixtures shared by the tests that start real processes on a real Zenoh bus.
 
-Every such test gets its own router port and key prefix, so tests never hear each other (or a demo
+Every such test gets its own router port and ROS namespace, so tests never hear each other (or a demo
 running on the same machine).
 """
 

@@ -84,7 +84,8 @@ def test_unknown_key(tmp_path: Path, old: str, new: str, key: str) -> None:
     ("max_velocity = 2.26", 'max_velocity = "fast"', "planner.max_velocity", "number"),
     ("max_velocity = 2.26", "max_velocity = false", "planner.max_velocity", "number"),
     ('law = "ctc"', "law = 3", "controller.law", "str"),
-    ('prefix = "mason"', 'prefix = ["mason"]', "bus.prefix", "str"),
+    ('namespace = ""', 'namespace = ["mason"]', "bus.namespace", "str"),
+    ("domain_id = 0", 'domain_id = "0"', "bus.domain_id", "integer"),
     ('connect = ["tcp/127.0.0.1:7447"]', 'connect = "tcp/127.0.0.1:7447"', "bus.connect", "list"),
     ('connect = ["tcp/127.0.0.1:7447"]', "connect = [7447]", r"bus.connect\[0\]", "str"),
     ("initial_position = { gripper = 0.02 }", 'initial_position = { gripper = "open" }',
@@ -126,9 +127,11 @@ def test_other_bad_values_name_their_key(tmp_path: Path) -> None:
                           ("state_every = 10", "state_every = 10\nsettle_dwell_s = 2.0", "controller.settle_dwell_s"),
                           ("physics_dt_s = 0.001", "physics_dt_s = 0.5", "sim.physics_dt_s"),
                           ("max_jerk = 80.0", "max_jerk = -1.0", "planner.max_jerk"),
-                          ('prefix = "mason"', 'prefix = "mason/"', "bus.prefix"),
-                          ('prefix = "mason"', 'prefix = "mason"\nblock_timeout_s = 0', "bus.block_timeout_s"),
-                          ('prefix = "mason"', 'prefix = "mason"\nloop_queue_messages = 0', "bus.loop_queue_messages"),
+                          ('namespace = ""', 'namespace = "mason"', "bus.namespace"),
+                          ('namespace = ""', 'namespace = "/1st"', "bus.namespace"),
+                          ("domain_id = 0", "domain_id = 300", "bus.domain_id"),
+                          ("domain_id = 0", "domain_id = 0\nblock_timeout_s = 0", "bus.block_timeout_s"),
+                          ("domain_id = 0", "domain_id = 0\nloop_queue_messages = 0", "bus.loop_queue_messages"),
                           ("[recorder]\n", "[recorder]\nmax_queue_bytes = 1000\n", "recorder.max_queue_bytes"),
                           ('services = ["router", "recorder", "sim", "controller", "planner"]',
                            'services = ["router", "gui"]', "launch.services")]:
@@ -166,3 +169,14 @@ def test_absolute_urdf_path_is_used(tmp_path: Path) -> None:
     copy.write_text((ROOT / "shared/robots/phantomx_reactor.urdf").read_text())
     cfg = load(write(tmp_path, edited('urdf = "shared/robots/phantomx_reactor.urdf"', f'urdf = "{copy}"')))
     assert cfg.robot.urdf_path == copy
+
+
+def test_ros_domain_id_from_the_environment_takes_the_domains_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = write(tmp_path, edited("domain_id = 0", "domain_id = 3"))
+    assert load(path).bus.domain_id == 3
+    monkeypatch.setenv("ROS_DOMAIN_ID", "42")
+    assert load(path).bus.domain_id == 42
+    for bad in ("x", "-1", "233"):
+        monkeypatch.setenv("ROS_DOMAIN_ID", bad)
+        msg = load_error(path)
+        assert "ROS_DOMAIN_ID" in msg and repr(bad) in msg, msg

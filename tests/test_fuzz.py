@@ -167,7 +167,7 @@ def _raw(path):
 
 
 def iter_messages_valid(path):
-    """The sim's own joint states: what decodes on sim/joint_states and came from the sim (its
+    """The sim's own joint states: what decodes on joint_states and came from the sim (its
     effort column is what it applied; the fuzzer's states are mostly malformed or out of limits)."""
     from mcap.reader import make_reader
     with open(path, "rb") as f:

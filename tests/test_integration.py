@@ -79,7 +79,7 @@ def test_recording_passes_independent_readers(short_runs):
             assert schema is not None and schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             decoded = factory.decoder_for("cdr", schema)(msg.data)
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
-            if channel.topic == "/sim/joint_states":
+            if channel.topic == "/joint_states":
                 t = decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec
                 assert t >= last_stamp.get(channel.topic, 0), "joint-state stamps go backwards"
                 last_stamp[channel.topic] = t

@@ -111,7 +111,7 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
     cfgs = {h: write_variant(tmp_path / h, {
         "run": {"time_mode": "realtime", "name": "multihost"},
         "bus": {"connect": [router], "router_listen": [f"tcp/{HOSTS['ctl']}:7447"],
-                "listen": [f"tcp/{ip}:0"], "prefix": f"mh{ID}", "await_services": ["recorder"]},
+                "listen": [f"tcp/{ip}:0"], "namespace": f"/mh{ID}", "await_services": ["recorder"]},
         "recorder": {"directory": str(tmp_path / "recordings")},
         "planner": seq, "controller": {"settle_tolerance_rad": 0.06, "settle_timeout_s": 2.0}})
         for h, ip in HOSTS.items()}
@@ -151,7 +151,7 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
     # leaves room for that and the figure is printed.
     assert detect_s < 0.25, f"the sim went safe {detect_s * 1e3:.0f} ms after the cut"
     recording = Path(re.search(r"recording to (\S+)", rec.text()).group(1))
-    heard = np.array([t for _, _, t, _ in iter_messages(recording, {"sim/joint_states"})]) * 1e-9
+    heard = np.array([t for _, _, t, _ in iter_messages(recording, {"joint_states"})]) * 1e-9
     gaps = np.diff(heard)
     assert gaps.max() > 0.8, "the recording should show the cut"
     assert (heard > t_cut + 1.0).sum() > 500, "and the states after the link came back"

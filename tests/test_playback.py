@@ -47,7 +47,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def distinct_states(path: Path) -> list[tuple[int, bytes]]:
     out: dict[int, bytes] = {}
     with path.open("rb") as f:
-        for _, channel, msg in make_reader(f).iter_messages(topics=["/sim/joint_states"]):
+        for _, channel, msg in make_reader(f).iter_messages(topics=["/joint_states"]):
             assert out.setdefault(msg.publish_time, msg.data) == msg.data, f"two states stamped {msg.publish_time}"
     return sorted(out.items())
 
@@ -57,7 +57,7 @@ def test_resim_is_bit_identical(session: Path, tmp_path: Path, capsys: pytest.Ca
     assert diff.main(["--resim", str(session), "-o", str(out)]) == 0, capsys.readouterr()
     text = capsys.readouterr().out
     assert "goal one-move: SUCCEEDED (recorded: SUCCEEDED)" in text and text.rstrip().endswith("identical")
-    (js,) = diff.diff(session, out, ["sim/joint_states"])
+    (js,) = diff.diff(session, out, ["joint_states"])
     assert js.identical and js.compared > 500, js
     a, b = dict(distinct_states(session)), dict(distinct_states(out))
     # a state either recording lacks was lost on the bus to that recorder, and its gap record says so
@@ -102,15 +102,15 @@ def test_diff_names_the_field_and_the_first_divergence(session: Path, tmp_path: 
 
     b = tmp_path / "nudged.mcap"
     _rewrite(session, b, nudge)
-    result = {td.topic: td for td in diff.diff(session, b, ["sim/joint_states", "controller/command"])}
-    js = result["/sim/joint_states"]
+    result = {td.topic: td for td in diff.diff(session, b, ["joint_states", "controller/command"])}
+    js = result["/joint_states"]
     assert not js.identical and js.first_divergence_ns == t_bad and js.only_a == js.only_b == 0
     assert set(js.fields) == {"position"}
     assert js.fields["position"].max_abs == pytest.approx(delta, rel=1e-6)
     assert js.fields["position"].first_stamp_ns == t_bad
     assert js.fields["position"].mismatches == sum(1 for t, _ in states if t >= t_bad)
     assert result["/controller/command"].identical
-    assert diff.main([str(session), str(b), "--topics", "sim/joint_states"]) == 1
+    assert diff.main([str(session), str(b), "--topics", "joint_states"]) == 1
     text = capsys.readouterr().out
     assert f"first at {t_bad * 1e-9:.6f} s" in text and "position" in text and text.rstrip().endswith("different")
     same = tmp_path / "same.mcap"
@@ -123,19 +123,19 @@ def test_diff_tells_a_recording_gap_from_a_difference(session: Path, tmp_path: P
     t_gone = states[100][0]
     lossy = tmp_path / "lossy.mcap"
     _rewrite(session, lossy, lambda k, t, d: None if k == topics.JOINT_STATES.key and t == t_gone else d)
-    (js,) = diff.diff(session, lossy, ["sim/joint_states"])
+    (js,) = diff.diff(session, lossy, ["joint_states"])
     assert js.identical and js.lost_b == 1 and js.only_a == 0, js   # B's recorder logged the gap
-    (back,) = diff.diff(lossy, session, ["sim/joint_states"])
+    (back,) = diff.diff(lossy, session, ["joint_states"])
     assert back.identical and back.lost_a == 1
     # the same message missing with no gap on record: a real difference
     silent = tmp_path / "silent.mcap"
     with session.open("rb") as f, silent.open("wb") as out:
         rec = McapRecorder(out)
         for _, channel, msg in make_reader(f).iter_messages(log_time_order=True):
-            if not (channel.topic == "/sim/joint_states" and msg.publish_time == t_gone):
+            if not (channel.topic == "/joint_states" and msg.publish_time == t_gone):
                 rec.write(bus_key(channel.topic), msg.data, msg.log_time)
         rec.finish()
-    (js,) = diff.diff(session, silent, ["sim/joint_states"])
+    (js,) = diff.diff(session, silent, ["joint_states"])
     assert not js.identical and js.only_a == 1 and js.first_divergence_ns == t_gone
 
 
@@ -165,11 +165,11 @@ def test_play_into_a_live_controller(session: Path, make_config, services) -> No
         bus.subscribe(topics.COMMAND, on_command)
         ctl = services("controller", cfg_path)
         ctl.wait_output("ready:")
-        done = subprocess.run([sys.executable, "-m", "tools.play", str(session), "--topics", "sim/joint_states",
+        done = subprocess.run([sys.executable, "-m", "tools.play", str(session), "--topics", "joint_states",
                                "--rate", "4", "--config", str(cfg_path)], cwd=ROOT, capture_output=True, text=True,
                               timeout=60)
         assert done.returncode == 0, done.stderr
-        assert f"played {sum(1 for _ in _messages(session, '/sim/joint_states'))} messages on 1 topics" in done.stdout
+        assert f"played {sum(1 for _ in _messages(session, '/joint_states'))} messages on 1 topics" in done.stdout
         wait_until(lambda: answered >= played, 20, "a command for every played joint state")
     with lock:
         assert answered == played, f"commands for stamps never played: {sorted(answered - played)[:5]}"
@@ -207,14 +207,14 @@ def test_play_selects_paces_and_loops(tmp_path: Path) -> None:
         clock[0] += s
 
     sent: list[tuple[str, int]] = []
-    result = play.play(path, ["sim/clock"], lambda k, d: sent.append((k, m.Clock.decode(d).clock.ns)),
+    result = play.play(path, ["clock"], lambda k, d: sent.append((k, m.Clock.decode(d).clock.ns)),
                        rate=2.0, loops=2, sleep=sleep, now=lambda: clock[0])
-    assert result.loops == 2 and result.counts == {"sim/clock": 100}
-    assert sent == [("sim/clock", k * 10_000_000) for k in range(50)] * 2
+    assert result.loops == 2 and result.counts == {"clock": 100}
+    assert sent == [("clock", k * 10_000_000) for k in range(50)] * 2
     assert clock[0] == pytest.approx(2 * 49 * 0.01 / 2)   # 0.49 s of stamps at rate 2, twice
     stop = threading.Event()
     stop.set()
-    assert play.play(path, ["sim/clock"], lambda k, d: None, loops=None, stop=stop).interrupted
+    assert play.play(path, ["clock"], lambda k, d: None, loops=None, stop=stop).interrupted
 
 
 def test_play_refuses_unknown_topics(session: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -281,4 +281,4 @@ def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> Non
             assert plain(theirs) == plain(ours), (conn.topic, ours)
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
         assert sum(counts.values()) == bag.message_count
-    assert counts["/sim/joint_states"] > 500 and {"/planner/goal", "/controller/command", "/diagnostics"} <= set(counts)
+    assert counts["/joint_states"] > 500 and {"/planner/goal", "/controller/command", "/diagnostics"} <= set(counts)

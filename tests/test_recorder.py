@@ -30,7 +30,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from services.recorder import __main__ as shell
 from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
                                     msgtype_of_schema, peer_events, ros_type_name, starts_with_stamp)
-from shared import messages, topics
+from shared import messages, rmw, topics
 from shared.config import ROOT, Config
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
@@ -207,7 +207,7 @@ class FakeSample:
     def __init__(self, key: str, data: bytes):
         self.key_expr = key
         self.payload = Namespace(to_bytes=lambda: data)
-        self.source_info = None
+        self.attachment = None
 
 
 class FakePublisher:
@@ -234,8 +234,8 @@ class FakeBus:
     def watch_services(self, on_change: Any) -> None:
         self.watchers.append(on_change)
 
-    def relative(self, key: str) -> str:
-        return key.removeprefix("mason/")
+    def relative(self, key: str) -> str | None:
+        return rmw.relative_name("", key)
 
     def subscribe_raw(self, key_expr: str, callback: Any) -> None:
         self.subscribed.append(key_expr)
@@ -258,22 +258,22 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
         time.sleep(0.01)
     js = messages.JointState(messages.Header(messages.Time(1, 500)), ["a"], np.ones(1), np.zeros(1), np.zeros(1))
     for _ in range(100):
-        bus.callbacks[0](FakeSample("mason/sim/joint_states", js.encode()))
-    bus.callbacks[0](FakeSample("mason/alive/sim", b""))
-    bus.callbacks[0](FakeSample("mason/sim/clock", messages.Clock(messages.Time(1, 0)).encode()))
+        bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))
+    bus.callbacks[0](FakeSample("mason/sim/joint_states", js.encode()))   # not a ROS 2 key: not recorded
+    bus.callbacks[0](FakeSample(_key("", topics.CLOCK), messages.Clock(messages.Time(1, 0)).encode()))
     for name, alive in (("sim", True), ("recorder", True), ("sim", False)):
         bus.watchers[0](name, alive)   # the recorder's own token is not news
     stop.set()
     worker.join(10)
     assert not worker.is_alive()
-    assert bus.subscribed == ["**"]   # Bus.subscribe_raw puts the prefix in front
+    assert bus.subscribed == ["**"]   # Bus.subscribe_raw puts the domain and namespace in front
     assert bus.announced_after == ["**"], "the recorder announces itself only once it listens"
 
     path = tmp_path / "out" / "shell.mcap"
     assert f"recording to {path}" in caplog.text
     assert f"wrote 103 messages on 3 topics to {path}" in caplog.text
     header, summary, msgs, attachments, metadata = read_back(path.read_bytes())
-    assert len(msgs) == 103 and {c.topic for _, c, _ in msgs} == {"/sim/joint_states", "/sim/clock", "/recorder/peers"}
+    assert len(msgs) == 103 and {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers"}
     peers = [peer_events(m.data) for _, c, m in msgs if c.topic == PEERS_TOPIC]
     assert peers == [[("sim", True)], [("sim", False)]]
     assert {a.name: a.media_type for a in attachments} == {
@@ -299,9 +299,14 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _key(ns: str, topic: topics.Topic, name: str = "") -> str:
+    """The data key of a topic (or of another name with the topic's type) in namespace /ns."""
+    return rmw.data_key(0, f"/{ns}/{name or topic.key}".replace("//", "/"), topic.type_name, topic.type_hash)
+
+
 def _recorder_config(tmp_path: Path, port: int, prefix: str, extra: str = "") -> Path:
     cfg_path = tmp_path / "launch.toml"
-    cfg_path.write_text(f"""[run]\nname = "zen"\n[bus]\nprefix = "{prefix}"\nconnect = []\n"""
+    cfg_path.write_text(f"""[run]\nname = "zen"\n[bus]\nnamespace = "/{prefix}"\nconnect = []\n"""
                         f"""listen = ["tcp/127.0.0.1:{port}"]\n[recorder]\ndirectory = "{tmp_path}"\n{extra}""")
     return cfg_path
 
@@ -349,7 +354,7 @@ def _wait_written(session: Any, prefix: str, key: str, n: int, timeout_s: float 
             if st.name == "recorder":
                 seen[0] = max(seen[0], int({kv.key: kv.value for kv in st.values}.get(name, 0)))
 
-    sub = session.declare_subscriber(f"{prefix}/diagnostics", on_diag)
+    sub = session.declare_subscriber(_key(prefix, topics.DIAGNOSTICS), on_diag)
     deadline = time.monotonic() + timeout_s
     next_each = 0.0
     while seen[0] < n:
@@ -374,27 +379,25 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
     try:
         with _client(port) as session:
-            pub = session.declare_publisher(f"{prefix}/sim/clock")
+            pub = session.declare_publisher(_key(prefix, topics.CLOCK))
             _wait_matched(pub)
             for i in range(20):
                 pub.put(messages.Clock(messages.Time(i, 0)).encode())
-            _wait_written(session, prefix, "sim/clock", 20)
+            _wait_written(session, prefix, "clock", 20)
         rest = _stop_recorder(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert re.search(rf"wrote \d+ messages on \d+ topics to {re.escape(str(out))}", rest), rest
     _, _, msgs, _, _ = read_back(out.read_bytes())
-    clock = [m for _, c, m in msgs if c.topic == "/sim/clock"]
+    clock = [m for _, c, m in msgs if c.topic == "/clock"]
     assert [m.publish_time for m in clock] == [i * 1_000_000_000 for i in range(20)]
-    assert [m.sequence for m in clock] == list(range(20)), "no source info: the recorder counts per topic"
+    assert [m.sequence for m in clock] == list(range(20)), "no attachment: the recorder counts per topic"
 
 
 def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A publisher whose sequence numbers jump (messages deliberately never sent) and a shared.bus
     publisher (numbered by the bus) on one session: the jump is written and shown, the rest is clean."""
-    import zenoh
-
     from shared.bus import Publisher
     from tools import mcapinfo
     port, prefix = _free_port(), f"recgap{os.getpid()}"
@@ -403,27 +406,28 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     sent = [*range(10), *range(15, 20), *range(40, 42)]   # 5 then 20 messages "lost"
     try:
         with _client(port) as session:
-            raw = session.declare_publisher(f"{prefix}/sim/clock")
-            numbered = Publisher(session, f"{prefix}/controller/status", topics.CONTROLLER_STATUS)
+            raw = session.declare_publisher(_key(prefix, topics.CLOCK))
+            numbered = Publisher(session, _key(prefix, topics.CONTROLLER_STATUS), topics.CONTROLLER_STATUS)
             _wait_matched(raw)
-            for sn in sent:
-                raw.put(messages.Clock(messages.Time(sn, 0)).encode(), source_info=zenoh.SourceInfo(raw.id, sn))
+            gid = bytes(range(16))
+            for sn in sent:   # rmw_zenoh's attachment, as a ROS 2 publisher writes it
+                raw.put(messages.Clock(messages.Time(sn, 0)).encode(), attachment=rmw.attachment(sn, time.time_ns(), gid))
             for i in range(30):
                 numbered.put(messages.TrajectoryStatus(messages.Header(messages.Time(i, 0))))
             _wait_written(session, prefix, "controller/status", 30)
-            raw_id = f"{raw.id.zid}/{raw.id.eid}"
+            raw_id = gid.hex()
         rest = _stop_recorder(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert "5 message(s) missed on /sim/clock" in rest and "2 gap(s) in the sequence numbers, 25 message(s)" in rest
+    assert "5 message(s) missed on /clock" in rest and "2 gap(s) in the sequence numbers, 25 message(s)" in rest
     _, _, msgs, _, _ = read_back(out.read_bytes())
-    assert [m.sequence for _, c, m in msgs if c.topic == "/sim/clock"] == sent   # the publisher's own numbers
-    assert [m.sequence for _, c, m in msgs if c.topic == "/controller/status"] == list(range(30))
+    assert [m.sequence for _, c, m in msgs if c.topic == "/clock"] == sent   # the publisher's own numbers
+    assert [m.sequence for _, c, m in msgs if c.topic == "/controller/status"] == list(range(1, 31))
     info = mcapinfo.summarize(out)
     assert [(g["topic"], g["publisher"], g["expected_sn"], g["received_sn"], g["missed"]) for g in info["gaps"]] == [
-        ("/sim/clock", raw_id, 10, 15, 5), ("/sim/clock", raw_id, 20, 40, 20)]
-    assert info["topics"]["/sim/clock"]["missed"] == 25 and info["topics"]["/controller/status"]["gaps"] == 0
+        ("/clock", raw_id, 10, 15, 5), ("/clock", raw_id, 20, 40, 20)]
+    assert info["topics"]["/clock"]["missed"] == 25 and info["topics"]["/controller/status"]["gaps"] == 0
     assert mcapinfo.main([str(out)]) == 0
     text = capsys.readouterr().out
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
@@ -438,7 +442,7 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
     proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
     try:
         with _client(port) as session:
-            token = session.liveliness().declare_token(f"{prefix}/alive/probe")
+            token = session.liveliness().declare_token(rmw.Entity(0, "0123abcd", 0, 0, rmw.NODE, f"/{prefix}", "probe").token())
             _wait_written(session, prefix, "recorder/peers", 1)
             token.undeclare()
             _wait_written(session, prefix, "recorder/peers", 2)
@@ -472,7 +476,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
     bus_cfg = BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], block_timeout_s=block_timeout_s)
     try:
         with zenoh.open(zenoh_config(bus_cfg)) as session:
-            pub = Publisher(session, f"{prefix}/test/bulk", topics.CONTROLLER_STATUS)
+            pub = Publisher(session, _key(prefix, topics.CONTROLLER_STATUS, "test/bulk"), topics.CONTROLLER_STATUS)
             _wait_matched(pub._pub)
             proc.send_signal(signal.SIGSTOP)
             putter = threading.Thread(target=lambda: [pub.put_bytes(blob) for _ in range(n)], daemon=True)
@@ -498,7 +502,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
     got = [m for _, c, m in msgs if c.topic == "/test/bulk"]
     if lossless:
         assert blocked_s is not None, "the put never blocked: the flood did not fill the link"
-        assert len(got) == n + 1 and [m.sequence for m in got] == list(range(n + 1)), len(got)
+        assert len(got) == n + 1 and [m.sequence for m in got] == list(range(1, n + 2)), len(got)
         assert "gap" not in rest, rest
     else:
         # (what the cut link had already handed to the kernel still arrives, around "last")
@@ -551,7 +555,7 @@ def test_gap_records_round_trip_through_the_file() -> None:
     channel, m = gaps[0]
     arr = messages.DiagnosticArray.decode(m.data)
     assert arr.status[0].level == messages.DiagnosticStatus.WARN and "4 message(s) missed" in arr.status[0].message
-    assert Gap.from_message(arr, m.log_time) == [Gap("/sim/clock", "pub/3", 3, 7, 10**18 + 7, 7 * 10**9)]
+    assert Gap.from_message(arr, m.log_time) == [Gap("/clock", "pub/3", 3, 7, 10**18 + 7, 7 * 10**9)]
     assert m.publish_time == 7 * 10**9   # at the stamp of the message after the gap: lines up in a replay
 
 

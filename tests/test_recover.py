@@ -46,7 +46,7 @@ def stream_messages(path: Path) -> tuple[list[m.JointState], str]:
             for r in StreamReader(f, validate_crcs=True).records:
                 if isinstance(r, Channel):
                     channels[r.id] = r.topic
-                elif isinstance(r, Message) and channels[r.channel_id] == "/sim/joint_states":
+                elif isinstance(r, Message) and channels[r.channel_id] == "/joint_states":
                     got.append(m.JointState.decode(r.data))
     except (McapError, struct.error, zstandard.ZstdError) as exc:
         return got, f"{type(exc).__name__}: {exc}"
@@ -67,8 +67,7 @@ def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pyte
         wait_until(lambda: "recorder" in bus.alive_services(), 10, "the recorder's liveliness token")
         # blocking, unlike the sim's own joint-state publisher (which drops when congested): this
         # test is about what the recorder keeps of what it received, not about the bus
-        pub = Publisher(bus.session, bus.key(topics.JOINT_STATES.key),
-                        topics.JOINT_STATES)
+        pub = Publisher(bus.session, bus.key(topics.JOINT_STATES), topics.JOINT_STATES)
         wait_until(pub.matched, 10, "the recorder's subscription")
         t_end = time.monotonic() + 1.6
         k = 0
@@ -93,18 +92,18 @@ def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pyte
 
     result = recover.recover(out)
     assert result.output == out.with_name("killed.recovered.mcap") and not result.complete
-    kept = result.messages["/sim/joint_states"]
+    kept = result.messages["/joint_states"]
     assert kept == len(streamed), "recover keeps exactly what a streaming reader reads"
     due = sum(1 for t in sent_at if t <= kill_t - flush_s)   # published at least one interval before the kill
     assert kept >= due, f"kept {kept} of {k} published; {due} were published more than {flush_s} s before the kill"
     info = mcapinfo.summarize(result.output)
-    assert info["topics"]["/sim/joint_states"]["count"] == kept and info["gaps"] == []
+    assert info["topics"]["/joint_states"]["count"] == kept and info["gaps"] == []
     assert {a["name"] for a in info["attachments"]} == {"robot.urdf", "launch.toml"}
     assert {"mason", "rosbag2", "mason.recovery"} <= set(info["metadata"])
     assert info["metadata"]["mason.recovery"]["kept_messages"] == str(sum(result.messages.values()))
     with result.output.open("rb") as f:
         got = [m.JointState.decode(msg.data) for _, c, msg in make_reader(f).iter_messages()
-               if c.topic == "/sim/joint_states"]
+               if c.topic == "/joint_states"]
     assert [int(js.position[0]) for js in got] == list(range(kept))
     check = subprocess.run([str(RERUN), "mcap", "check", str(result.output)], capture_output=True, text=True,
                            env=RERUN_ENV, timeout=60)
@@ -112,7 +111,7 @@ def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pyte
 
     assert recover.main([str(out), "-o", str(tmp_path / "again.mcap")]) == 0
     text = capsys.readouterr().out
-    assert f"recovered {sum(result.messages.values())} messages" in text and "/sim/joint_states" in text
+    assert f"recovered {sum(result.messages.values())} messages" in text and "/joint_states" in text
     assert f"{kept}" in text
 
 
@@ -146,7 +145,7 @@ def test_recover_keeps_every_whole_chunk_before_a_cut(flushed_file, tmp_path: Pa
         src = tmp_path / f"cut{cut}.mcap"
         src.write_bytes(data[:cut])
         result = recover.recover(src)
-        kept = result.messages["/sim/joint_states"]
+        kept = result.messages["/joint_states"]
         assert kept == _kept_at(boundaries, cut), f"cut at byte {cut}: {result.problem}"
         with result.output.open("rb") as f:
             got = [int(m.JointState.decode(x.data).position[0]) for _, _, x in make_reader(f).iter_messages()]
@@ -162,7 +161,7 @@ def test_recover_stops_at_a_corrupt_chunk(flushed_file, tmp_path: Path) -> None:
     src = tmp_path / "corrupt.mcap"
     src.write_bytes(bytes(bad))
     result = recover.recover(src)
-    assert result.messages["/sim/joint_states"] == kept_before
+    assert result.messages["/joint_states"] == kept_before
     assert result.problem is not None and f"corrupt chunk record at offset {third_start}" in result.problem
 
 

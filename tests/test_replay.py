@@ -79,7 +79,7 @@ def converted(recording: Path) -> tuple[dict, Path]:
 
 def test_convert_summary(converted: tuple[dict, Path]) -> None:
     result, rrd = converted
-    assert result["messages"] == {"/sim/joint_states": N_STATES, "/controller/state": N_CONTROL,
+    assert result["messages"] == {"/joint_states": N_STATES, "/controller/state": N_CONTROL,
                                   "/planner/status": 2, "/controller/status": 1, "/recorder/gaps": 1,
                                   "/diagnostics": 1}
     assert result["undecodable"] == {}
@@ -229,7 +229,7 @@ def test_decimate() -> None:
 
 def test_info_summary(recording: Path) -> None:
     info = mcapinfo.summarize(recording)
-    js = info["topics"]["/sim/joint_states"]
+    js = info["topics"]["/joint_states"]
     assert js["type"] == "sensor_msgs/msg/JointState" and js["count"] == N_STATES
     assert js["rate_hz"] == pytest.approx(1000.0) and js["first_stamp_ns"] == 0
     assert info["topics"]["/controller/state"]["rate_hz"] == pytest.approx(100.0)

@@ -113,7 +113,7 @@ def test_data_keys_are_rmw_zenohs() -> None:
     assert key == f"2/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
     assert rmw.parse_data_key(key) == rmw.DataKey(2, "/robot1/chatter", "std_msgs/msg/String", STRING_HASH)
     assert rmw.dds_type_name("example_interfaces/srv/AddTwoInts") == "example_interfaces::srv::dds_::AddTwoInts_"
-    for bad in ("mason/sim/joint_states", "0/x/std_msgs::msg::String_/RIHS01_00", "0/x/y"):
+    for bad in ("mason/joint_states", "0/x/std_msgs::msg::String_/RIHS01_00", "0/x/y"):
         with pytest.raises(rmw.WireError):
             rmw.parse_data_key(bad)
 
@@ -171,3 +171,26 @@ def test_the_table_of_services_covers_every_topic_and_the_access_control() -> No
         assert security.PUBLISH[n.name] == n.publishes
         assert set(n.subscribes) <= set(topics.ALL + topics.WALL)
     assert messages.JointState.__msgtype__ == "sensor_msgs/JointState"
+
+
+@pytest.mark.parametrize("qos, chunk", [
+    (rmw.Qos(depth=10), "::,10:,:,:,,"),                        # rmw_qos_profile_default
+    (rmw.LATCHED_QOS, ":1:,1:,:,:,,"),                          # robot_state_publisher's /robot_description
+    (rmw.STREAM_QOS, "::2,:,:,:,,"),                            # keep all: no depth
+    (rmw.Qos(reliability="best_effort"), "2::,10:,:,:,,"),
+    (rmw.Qos(depth=42), "::,:,:,:,,"),                          # rmw_zenoh's default depth is left out
+])
+def test_qos_chunks_are_rmw_zenohs(qos: rmw.Qos, chunk: str) -> None:
+    assert qos.token() == chunk
+    assert rmw.Qos.parse(chunk) == qos
+
+
+def test_the_gid_is_xxh3_of_the_token() -> None:
+    # rmw_zenoh: the 128-bit XXH3 of the entity's token, low 64 bits first
+    e = rmw.Entity(0, "aac3178e146ba6f1fc6e6a4085e77f21", 0, 3, rmw.PUBLISHER, "", "sim", name="/joint_states",
+                   type_name="sensor_msgs/msg/JointState", type_hash=GOLDEN["sensor_msgs/msg/JointState"],
+                   qos=rmw.STREAM_QOS)
+    import xxhash
+    h = xxhash.xxh3_128(e.token().encode())
+    assert e.gid == h.intdigest().to_bytes(16, "little")
+    assert e.gid[:8] == h.digest()[8:][::-1]   # digest() is big-endian: its low half, reversed

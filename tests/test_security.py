@@ -21,7 +21,7 @@ import tomli_w
 import zenoh
 
 from shared import config as config_mod
-from shared import security, topics
+from shared import rmw, security, topics
 from shared.bus import Bus, tls_files, zenoh_config
 from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfig
 from shared.messages import Header, JointCommand, JointState, MotionGoal, MotionStatus
@@ -131,16 +131,22 @@ def test_a_session_without_a_valid_client_certificate_cannot_connect(secure_sim,
     heard: list[str] = []
     with zenoh.open(raw_session_config("peer", endpoint, {"root_ca_certificate": ca})) as outsider, \
             Bus(cfg.bus, "probe", identity=security.STRANGER) as insider:
-        outsider.declare_subscriber(f"{cfg.bus.prefix}/**", lambda s: heard.append(str(s.key_expr)))
+        outsider.declare_subscriber(f"{cfg.bus.domain_id}/**", lambda s: heard.append(str(s.key_expr)))
         states = insider.latest(topics.JOINT_STATES)
         wait_until(lambda: "sim" in insider.alive_services() and states.count > 0, WAIT_S, "the sim, seen by a certified session")
         t_end = time.monotonic() + QUIET_S
         while time.monotonic() < t_end:
-            tokens = [str(r.ok.key_expr) for r in outsider.liveliness().get(f"{cfg.bus.prefix}/alive/*", timeout=0.3)
+            tokens = [str(r.ok.key_expr) for r in outsider.liveliness().get(f"@ros2_lv/{cfg.bus.domain_id}/**", timeout=0.3)
                       if r.ok is not None]
             assert tokens == [], f"an uncertified peer saw liveliness tokens {tokens}"
         assert list(outsider.info.routers_zid()) == [] and list(outsider.info.peers_zid()) == []
         assert heard == [], f"an uncertified peer heard {heard[:5]}"
+
+
+def key(cfg: BusConfig, topic: topics.Topic, namespace: str | None = None) -> str:
+    """A topic's data key, as a ROS 2 node on rmw_zenoh would write it."""
+    ns = cfg.namespace if namespace is None else namespace
+    return rmw.data_key(cfg.domain_id, f"{ns}/{topic.key}", topic.type_name, topic.type_hash)
 
 
 # --- (b) a certified session without the right: its commands never reach the sim -------------------
@@ -192,7 +198,7 @@ def test_commands_from_identities_other_than_the_controller_never_reach_the_sim(
 @pytest.fixture
 def acl_router(cert_dir) -> Iterator[BusConfig]:
     port = free_port()
-    cfg = BusConfig(**{k: v for k, v in secure_bus(cert_dir, port).items() if k != "tls"}, prefix=f"acl{port}",
+    cfg = BusConfig(**{k: v for k, v in secure_bus(cert_dir, port).items() if k != "tls"}, namespace=f"/acl{port}",
                     wait_timeout_s=WAIT_S, tls=TlsConfig(True, str(cert_dir / "ca.pem"), str(cert_dir), True))
     with zenoh.open(zenoh_config(cfg, router=True)):
         yield cfg
@@ -206,20 +212,23 @@ def test_each_identity_puts_only_on_its_own_topics(acl_router):
 
     def on_sample(s: zenoh.Sample) -> None:
         with lock:
-            heard.add((s.payload.to_bytes().decode(), str(s.key_expr)[len(cfg.prefix) + 1:]))
+            heard.add((s.payload.to_bytes().decode(), rmw.relative_name(cfg.namespace, str(s.key_expr)) or str(s.key_expr)))
 
     senders = [i for i in security.IDENTITIES if i != "router"]
     outside: list[str] = []
     with zenoh.open(zenoh_config(cfg, identity="recorder")) as listener:
-        listener.declare_subscriber(f"{cfg.prefix}/**", on_sample)
-        listener.declare_subscriber(f"x{cfg.prefix}/**", lambda s: outside.append(str(s.key_expr)))
+        listener.declare_subscriber(f"{cfg.domain_id}/{cfg.namespace[1:]}/**", on_sample)
+        listener.declare_subscriber(f"{cfg.domain_id}/x{cfg.namespace[1:]}/**", lambda s: outside.append(str(s.key_expr)))
         sessions = {i: zenoh.open(zenoh_config(cfg, identity=i)) for i in senders}
         try:
             for identity, s in sessions.items():
                 # forbidden first: had any been let through, it would come before the allowed ones
-                s.put(f"x{cfg.prefix}/{topics.COMMAND.key}", identity.encode())   # outside the prefix
+                cmd = topics.COMMAND
+                s.put(key(cfg, cmd, f"/x{cfg.namespace[1:]}"), identity.encode())   # outside the namespace
+                # the command's name with another type's hash: a different key, refused for everyone
+                s.put(key(cfg, cmd).rsplit("/", 1)[0] + "/" + topics.ESTOP.type_hash, identity.encode())
                 for t in sorted(every, key=lambda t: t in security.PUBLISH[identity]):
-                    s.put(f"{cfg.prefix}/{t.key}", identity.encode())
+                    s.put(key(cfg, t), identity.encode())
             expected = {(i, t.key) for i in senders for t in security.PUBLISH[i]}
             wait_until(lambda: expected <= heard, WAIT_S, f"the allowed puts ({len(expected)})")
             t_end = time.monotonic() + 0.3
@@ -232,7 +241,7 @@ def test_each_identity_puts_only_on_its_own_topics(acl_router):
         assert heard == expected, f"let through: {sorted(heard - expected)}; held back: {sorted(expected - heard)}"
     assert ("controller", topics.COMMAND.key) in heard and ("planner", topics.TRAJECTORY.key) in heard
     assert not [h for h in heard if h[0] == security.STRANGER]
-    assert outside == [], f"puts outside the prefix passed: {outside}"
+    assert outside == [], f"puts outside the namespace passed: {outside}"
 
 
 def test_no_identity_can_declare_another_services_token(acl_router):
@@ -241,14 +250,23 @@ def test_no_identity_can_declare_another_services_token(acl_router):
             zenoh.open(zenoh_config(cfg, identity=security.STRANGER)) as stranger, \
             zenoh.open(zenoh_config(cfg, identity=security.TOOLS)) as tools:
         seen: set[str] = set()
-        sim.liveliness().declare_subscriber(f"{cfg.prefix}/alive/*", lambda s: seen.add(str(s.key_expr).rsplit("/", 1)[-1]),
-                                            history=True)
-        keep = [stranger.liveliness().declare_token(f"{cfg.prefix}/alive/controller"),
-                tools.liveliness().declare_token(f"{cfg.prefix}/alive/planner"),
-                stranger.liveliness().declare_token(f"{cfg.prefix}/alive/stranger"),
-                tools.liveliness().declare_token(f"{cfg.prefix}/alive/goal")]
+        graph = f"@ros2_lv/{cfg.domain_id}/**"
+        sim.liveliness().declare_subscriber(graph, lambda s: seen.add(rmw.parse_token(str(s.key_expr)).node), history=True)
+
+        def node(session: zenoh.Session, name: str, kind: str = rmw.NODE) -> str:
+            extra = {} if kind == rmw.NODE else dict(name=f"{cfg.namespace}/planner/trajectory", qos=rmw.DEFAULT_QOS,
+                                                     type_name=topics.TRAJECTORY.type_name,
+                                                     type_hash=topics.TRAJECTORY.type_hash)
+            return rmw.Entity(cfg.domain_id, str(session.info.zid()), 0, 0 if kind == rmw.NODE else 1, kind,
+                              cfg.namespace, name, **extra).token()
+
+        keep = [stranger.liveliness().declare_token(node(stranger, "controller")),
+                tools.liveliness().declare_token(node(tools, "planner")),
+                tools.liveliness().declare_token(node(tools, "planner", rmw.PUBLISHER)),   # a forged publisher
+                stranger.liveliness().declare_token(node(stranger, "stranger")),
+                tools.liveliness().declare_token(node(tools, "goal"))]
         wait_until(lambda: {"stranger", "goal"} <= seen, WAIT_S, "the honest tokens")
-        got = {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in sim.liveliness().get(f"{cfg.prefix}/alive/*", timeout=1.0)
+        got = {rmw.parse_token(str(r.ok.key_expr)).node for r in sim.liveliness().get(graph, timeout=1.0)
                if r.ok is not None}
         assert seen == {"stranger", "goal"} and got == {"stranger", "goal"}, (seen, got)
         del keep
@@ -400,7 +418,8 @@ def test_certificates_have_what_rustls_and_the_acl_need(cert_dir):
 
 
 def test_the_acl_table_gives_the_control_path_to_one_identity_each():
-    acl = security.acl("mason")
+    bus = BusConfig()
+    acl = security.acl(bus)
     assert acl["enabled"] and acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     assert len(rules) == len(acl["rules"]), "rule ids must be unique"
@@ -417,15 +436,15 @@ def test_the_acl_table_gives_the_control_path_to_one_identity_each():
                     out |= {s.removeprefix("cn-") for s in p["subjects"]}
         return out
 
-    assert putters("mason/controller/command") == {"controller"}
-    assert putters("mason/planner/trajectory") == {"planner"}
-    assert putters("mason/sim/joint_states") == {"sim", "servo_bridge"}
-    assert putters("mason/planner/goal") == putters("mason/estop") == {security.TOOLS}
+    assert putters(key(bus, topics.COMMAND)) == {"controller"}
+    assert putters(key(bus, topics.TRAJECTORY)) == {"planner"}
+    assert putters(key(bus, topics.JOINT_STATES)) == {"sim", "servo_bridge"}
+    assert putters(key(bus, topics.GOAL)) == putters(key(bus, topics.ESTOP)) == {security.TOOLS}
     assert not any(security.PUBLISH[i] for i in (security.STRANGER, "router"))
     # every topic someone publishes has a publisher in the table, and the row of a service's own
     # topics (topics.py `publisher`) includes that service
     for t in topics.ALL + topics.WALL:
-        assert putters(f"mason/{t.key}"), f"nobody may publish {t.key}"
+        assert putters(key(bus, t)), f"nobody may publish {t.key}"
         if t.publisher in security.SERVICES:
-            assert t.publisher in putters(f"mason/{t.key}"), t.key
+            assert t.publisher in putters(key(bus, t)), t.key
     assert security.identity_for("sim") == "sim" and security.identity_for("goal") == security.TOOLS

@@ -35,7 +35,7 @@ from services.recorder.split import (BAG_METADATA_FILE, SPLIT_END_METADATA, SPLI
                                      SplitRecorder, part_name)
 from shared import config as config_mod
 from shared import messages as m
-from shared import topics
+from shared import rmw, topics
 from shared.config import ROOT, ConfigError, RecorderConfig
 from tests.conftest import free_port, wait_until
 from tools import diff, mcapinfo, replay
@@ -135,12 +135,12 @@ def test_split_by_size_keeps_every_message_once() -> None:
         if i < len(parts) - 1:
             assert p["closing_offset"] > policy.size_bytes - 8192 - 2048, (i, p["closing_offset"])
             assert p["metadata"][SPLIT_END_METADATA]["reason"] == "size"
-    assert sequences(parts, "/sim/joint_states") == list(range(3000))
-    assert sequences(parts, "/sim/clock") == list(range(300)), "unnumbered messages count on across parts"
-    assert [msg.log_time for p in parts for t, msg in p["messages"] if t == "/sim/joint_states"] == \
+    assert sequences(parts, "/joint_states") == list(range(3000))
+    assert sequences(parts, "/clock") == list(range(300)), "unnumbered messages count on across parts"
+    assert [msg.log_time for p in parts for t, msg in p["messages"] if t == "/joint_states"] == \
         [T0_NS + k * 1_000_000 for k in range(3000)]
     assert not any(t == GAPS_TOPIC for p in parts for t, _ in p["messages"]), "a split is not a gap"
-    assert rec.message_count == 3300 and rec.counts == {"sim/joint_states": 3000, "sim/clock": 300}
+    assert rec.message_count == 3300 and rec.counts == {"joint_states": 3000, "clock": 300}
 
 
 def test_split_by_duration_and_a_gap_at_the_boundary() -> None:
@@ -149,12 +149,12 @@ def test_split_by_duration_and_a_gap_at_the_boundary() -> None:
     rec, sink = record(policy, 3500, skip_at=2000)
     parts = check_parts(sink, policy)
     assert len(parts) == 4
-    js = [[msg for t, msg in p["messages"] if t == "/sim/joint_states"] for p in parts]
+    js = [[msg for t, msg in p["messages"] if t == "/joint_states"] for p in parts]
     assert [len(x) for x in js] == [1000, 1000, 1000, 500]
     for x in js:
         assert x[-1].log_time - x[0].log_time < 1_000_000_000
     assert [p["metadata"][SPLIT_END_METADATA]["reason"] for p in parts] == ["duration"] * 3 + ["end"]
-    got = sequences(parts, "/sim/joint_states")
+    got = sequences(parts, "/joint_states")
     assert got == [*range(2000), *range(2007, 3507)]
     gaps = [(i, Gap.from_message(m.DiagnosticArray.decode(msg.data), msg.log_time))
             for i, p in enumerate(parts) for t, msg in p["messages"] if t == GAPS_TOPIC]
@@ -177,7 +177,7 @@ def test_rosbag2_metadata_lists_the_parts_so_far() -> None:
     index = yaml.load(sink.index)["rosbag2_bagfile_information"]
     assert index["relative_file_paths"] == names and index["message_count"] == rec.message_count == 2750
     by_topic = {t["topic_metadata"]["name"]: t["message_count"] for t in index["topics_with_message_count"]}
-    assert by_topic == {"/sim/joint_states": 2500, "/sim/clock": 250}
+    assert by_topic == {"/joint_states": 2500, "/clock": 250}
 
 
 def test_every_part_is_crash_safe_while_written() -> None:
@@ -232,9 +232,9 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
     sent: list[int] = []
     played = play.play(files, play.recorded_keys(files), lambda k, d: sent.append(m.JointState.decode(d).header.stamp.ns),
                        rate=0)
-    assert played.counts == {"sim/joint_states": 1600} and sent == [k * 1_000_000 for k in range(1600)]
+    assert played.counts == {"joint_states": 1600} and sent == [k * 1_000_000 for k in range(1600)]
     info = mcapinfo.summarize_recording(files)
-    assert info["topics"]["/sim/joint_states"]["count"] == 1600 and info["gaps"] == []
+    assert info["topics"]["/joint_states"]["count"] == 1600 and info["gaps"] == []
     assert "up to where the recorder stopped: part 1 was never closed" in mcapinfo.format_summary(info)
 
 
@@ -335,9 +335,13 @@ def read_back_single() -> bytes:
 
 def _recorder_config(tmp_path: Path, port: int, prefix: str, extra: str) -> Path:
     cfg_path = tmp_path / "launch.toml"
-    cfg_path.write_text(f"""[run]\nname = "split"\n[bus]\nprefix = "{prefix}"\nconnect = []\n"""
+    cfg_path.write_text(f"""[run]\nname = "split"\n[bus]\nnamespace = "/{prefix}"\nconnect = []\n"""
                         f"""listen = ["tcp/127.0.0.1:{port}"]\n[recorder]\ndirectory = "{tmp_path}"\n{extra}""")
     return cfg_path
+
+
+def _key(ns: str, topic: Any) -> str:
+    return rmw.data_key(0, f"/{ns}/{topic.key}", topic.type_name, topic.type_hash)
 
 
 def _client(port: int) -> Any:
@@ -368,7 +372,7 @@ def live_split(tmp_path: Path, extra_config: str, flags: list[str], n: int, peri
                 break
         assert f"recording to {tmp_path / 'live'} " in "".join(head), "".join(head)
         with _client(port) as session:
-            pub = Publisher(session, f"{prefix}/{topics.JOINT_STATES.key}", topics.JOINT_STATES)
+            pub = Publisher(session, _key(prefix, topics.JOINT_STATES), topics.JOINT_STATES)
             wait_until(pub.matched, 15, "the recorder's subscription")
             written = [0]
 
@@ -376,9 +380,9 @@ def live_split(tmp_path: Path, extra_config: str, flags: list[str], n: int, peri
                 for st in m.DiagnosticArray.decode(sample.payload.to_bytes()).status:
                     if st.name == "recorder":
                         kv = {v.key: v.value for v in st.values}
-                        written[0] = max(written[0], int(kv.get("written sim/joint_states", 0)))
+                        written[0] = max(written[0], int(kv.get("written joint_states", 0)))
 
-            sub = session.declare_subscriber(f"{prefix}/diagnostics", on_diag)
+            sub = session.declare_subscriber(_key(prefix, topics.DIAGNOSTICS), on_diag)
             rng = np.random.default_rng(n)
             t0 = time.monotonic()
             for k in range(n):
@@ -422,15 +426,15 @@ def check_live(directory: Path, log_text: str, n: int) -> list[Path]:
                     store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
             for conn, _t, raw in bag.messages():
                 # the recorder's own 1 Hz diagnostics come along; no /recorder/gaps: a split is not a gap
-                assert conn.topic in ("/sim/joint_states", "/diagnostics"), conn.topic
+                assert conn.topic in ("/joint_states", "/diagnostics"), conn.topic
                 msg = store.deserialize_cdr(raw, conn.msgtype)
                 total += 1
-                if conn.topic == "/sim/joint_states":
+                if conn.topic == "/joint_states":
                     got.append(int(msg.position[0]))
         with part.open("rb") as f:
             reader = make_reader(f, validate_crcs=True)
             seqs += [msg.sequence for _, c, msg in reader.iter_messages(log_time_order=False)
-                     if c.topic == "/sim/joint_states"]
+                     if c.topic == "/joint_states"]
             meta = {r.name: r.metadata for r in reader.iter_metadata()}
             assert {"mason", SPLIT_METADATA, SPLIT_END_METADATA, "rosbag2"} <= set(meta)
             assert {a.name for a in reader.iter_attachments()} == {"robot.urdf", "launch.toml"}
@@ -454,16 +458,16 @@ def test_live_split_by_size_then_info_and_replay_take_the_set(tmp_path: Path,
         assert idx[SPLIT_END_METADATA] <= 131072
 
     info = mcapinfo.summarize_recording(mcapinfo.recording_files([directory]))
-    assert info["topics"]["/sim/joint_states"]["count"] == n
+    assert info["topics"]["/joint_states"]["count"] == n
     assert info["split"]["parts"] == len(parts) and info["split"]["complete"]
-    assert info["topics"]["/sim/joint_states"]["rate_hz"] > 0 and info["gaps"] == []
+    assert info["topics"]["/joint_states"]["rate_hz"] > 0 and info["gaps"] == []
     assert mcapinfo.main([str(directory)]) == 0
     text = capsys.readouterr().out
     assert f"split     {len(parts)} part(s)" in text and parts[-1].name in text and "end" in text
 
     result = replay.convert(directory)
     rrd = Path(result["rrd"])
-    assert rrd == directory / "live.rrd" and result["messages"]["/sim/joint_states"] == n
+    assert rrd == directory / "live.rrd" and result["messages"]["/joint_states"] == n
     assert result["parts"] == [str(p) for p in parts]
     verify = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True,
                             env=RERUN_ENV, timeout=120)
@@ -488,5 +492,5 @@ def test_live_split_by_duration(tmp_path: Path) -> None:
             times = [msg.log_time for _, _, msg in make_reader(f).iter_messages(log_time_order=True)]
         assert times[-1] - times[0] < 1_000_000_000, p
     info = mcapinfo.summarize_recording(mcapinfo.recording_files(parts))
-    assert info["topics"]["/sim/joint_states"]["count"] == n and [Path(x["file"]) for x in info["parts"]] == parts
+    assert info["topics"]["/joint_states"]["count"] == n and [Path(x["file"]) for x in info["parts"]] == parts
     assert [x["ended_by"] for x in info["parts"]] == ["duration"] * (len(parts) - 1) + ["end"]

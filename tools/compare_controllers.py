@@ -286,7 +286,7 @@ def report(runs: list[RunData], ms: dict[Case, Metrics], window_s: float, wall_s
          "adaptive law is Slotine-Li with the same gains (K_D = M0 Kd, Lambda = Kp/Kd) and "
          f"Gamma = {cfg.controller.adaptive_gamma_mass:g} kg^2/(N m) on the payload mass (docs/control.md). "
          "Errors are desired - actual, from `controller/state` (100 Hz); torques and energy from "
-         "`sim/joint_states` (1 kHz, the torque the sim applied). Energy is the positive mechanical work "
+         "`joint_states` (1 kHz, the torque the sim applied). Energy is the positive mechanical work "
          "sum_i integral max(tau_i q_i', 0) dt (servos do not recover braking energy).", ""]
     L += ["## Tracking error per joint", "", "RMS error over the window (mrad):", "",
           "| case | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]

@@ -1,7 +1,7 @@
 """Compare two recordings topic by topic, or re-simulate one and compare the result with it.
 
     mason diff A.mcap B.mcap [--topics KEY ...]
-    mason diff --resim A.mcap [--topics KEY ...]     # default topic: sim/joint_states
+    mason diff --resim A.mcap [--topics KEY ...]     # default topic: joint_states
 
 A or B may be the directory of a split recording (services/recorder/split.py): its parts are
 compared as one run. Two parts of one split recording are refused (that compares a run with
@@ -43,7 +43,7 @@ from shared import messages
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
 
 EXIT_DIFFERENT = 1
-RESIM_TOPICS = ["sim/joint_states"]
+RESIM_TOPICS = ["joint_states"]
 RESIM_SERVICES = ["router", "recorder", "sim", "controller", "planner"]
 PAYLOAD = "(payload)"   # the field name of raw channels, compared as bytes
 

@@ -1,6 +1,6 @@
 """Play a recording back onto the bus, like `ros2 bag play`: run a new controller against recorded inputs.
 
-    mason play recordings/demo-….mcap --topics sim/joint_states [--rate 2] [--loop] [--config FILE]
+    mason play recordings/demo-….mcap --topics joint_states [--rate 2] [--loop] [--config FILE]
     mason play recordings/long-…/            # a split recording: its parts in order, as one run
 
 Messages go out in the order the recorder received them, paced by their recorded publish times
@@ -142,7 +142,7 @@ def _select(available: list[str], wanted: list[str] | None) -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason play", description=__doc__.splitlines()[0])
     p.add_argument("file", nargs="+", help="MCAP recording: a file, the directory of a split recording, or its parts")
-    p.add_argument("--topics", nargs="+", metavar="KEY", help="keys to play, e.g. sim/joint_states (default: all)")
+    p.add_argument("--topics", nargs="+", metavar="KEY", help="keys to play, e.g. joint_states (default: all)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor; 0 = as fast as possible (default: 1)")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     p.add_argument("--clock", choices=CLOCKS, default="publish",

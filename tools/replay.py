@@ -4,10 +4,10 @@
     python -m tools.replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
 
 Everything time-varying is on the `sim_time` timeline: the message stamps, in seconds.
-  /<robot>/...        the arm from the recording's own URDF attachment, moved by sim/joint_states
+  /<robot>/...        the arm from the recording's own URDF attachment, moved by joint_states
                       (one Transform3D entity per joint under /transforms; mimic joints follow their leader)
   /tool/path          the tool frame's path (forward kinematics over the URDF's joints), /tool/position the point
-  /position/<joint>/  measured (sim/joint_states), desired and actual (controller/state), rad or m
+  /position/<joint>/  measured (joint_states), desired and actual (controller/state), rad or m
   /velocity/<joint>/  the same for velocities, rad/s or m/s
   /error/<joint>/     controller tracking error (desired - actual) of position and velocity
   /effort/<joint>/    measured effort and the controller's effort command, N m or N

@@ -3,7 +3,7 @@
     mason view [--config FILE] [--spawn | --connect URL | --serve | --save RRD] [--period S]
 
 The same entities and blueprint as `mason replay` (tools/replay.py), on the `sim_time` timeline:
-the arm moved by sim/joint_states, the tool path, desired vs actual positions and velocities,
+the arm moved by joint_states, the tool path, desired vs actual positions and velocities,
 tracking error, efforts, and planner, controller, diagnostics and gap logs as text. It is its own
 process and never slows the control loop: the bus callbacks only append the payload to a queue;
 a worker thread decodes what arrived every `--period` (default 0.05 s) as columns (the replay's

@@ -1,6 +1,6 @@
 """controller: computed-torque, PD, adaptive or a user's control of the arm, following the planner's trajectories.
 
-Reads  sim/joint_states (from the sim or the servo bridge), planner/trajectory, estop.
+Reads  joint_states (from the sim or the servo bridge), planner/trajectory, estop.
 Writes controller/command (one per joint state), controller/state (every `controller.state_every`
 steps), controller/status (on each change: EXECUTING, SUCCEEDED, ABORTED, REJECTED), diagnostics.
 A trajectory SUCCEEDS once, after its last point, every position and velocity error has stayed

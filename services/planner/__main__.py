@@ -1,7 +1,7 @@
 """planner: turns motion goals into time-parameterised trajectories and sees them through.
 
 Reads  planner/goal (joint waypoints or a named pose sequence from `planner.sequences`),
-       sim/joint_states (where the arm is), controller/status (when a trajectory is done), estop.
+       joint_states (where the arm is), controller/status (when a trajectory is done), estop.
 Writes planner/trajectory (one rest-to-rest segment per waypoint), planner/status (ACCEPTED,
        ACTIVE per segment, then SUCCEEDED, ABORTED or REJECTED), diagnostics.
 

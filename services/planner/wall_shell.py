@@ -5,7 +5,7 @@ worker as motion goals, so one goal of either kind runs at a time; a goal that a
 runs is rejected, never mixed in or queued behind it).
 
 Reads  planner/wall_goal (a wall spec as TOML text and a profile), planner/wall_cancel, and through
-       the planner shell sim/joint_states, controller/status, estop and the peers' liveliness.
+       the planner shell joint_states, controller/status, estop and the peers' liveliness.
 Writes planner/trajectory (every motion of every brick), planner/wall_status: REJECTED with the
        reason when the spec cannot be built (checked before anything moves: shared/wall.py and the
        straight lines' clearance), ACCEPTED, ACTIVE on every phase (brick i of N, phase), then

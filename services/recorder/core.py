@@ -3,7 +3,7 @@
 Each topic of the table gets one channel whose schema is the type's ros2msg text, named as rosbag2
 names it (`sensor_msgs/msg/JointState`, encoding `ros2msg`, messages `cdr`), with the channel
 metadata `offered_qos_profiles` rosbag2 reads, so Foxglove, ROS 2 tools, rosbags and Rerun read the
-file as they read a rosbag2 recording. Channel topics are ROS-style absolute names: `/sim/joint_states`.
+file as they read a rosbag2 recording. Channel topics are ROS-style absolute names: `/joint_states`.
 Keys the table does not know are kept anyway, raw, on a channel whose schema is the empty-encoding
 `mason/raw` (rosbag2 wants a schema record for every channel). docs/recording.md lists every field.
 
@@ -47,7 +47,7 @@ _INFINITE = {"sec": 9223372036, "nsec": 854775807}   # rmw's RMW_DURATION_INFINI
 
 
 def channel_topic(key: str) -> str:
-    """The MCAP channel topic of a relative bus key: `sim/joint_states` -> `/sim/joint_states`."""
+    """The MCAP channel topic of a relative bus key: `joint_states` -> `/joint_states`."""
     return "/" + key.lstrip("/")
 
 
@@ -127,7 +127,7 @@ def offered_qos_profiles() -> str:
 class Gap:
     """A jump in one publisher's sequence numbers on one topic."""
 
-    topic: str             # channel topic, e.g. /sim/clock
+    topic: str             # channel topic, e.g. /clock
     publisher: str         # zenoh entity of the publisher: "<session zid>/<entity id>"
     expected_sn: int
     received_sn: int

@@ -3,7 +3,7 @@
 Reads  controller/command (mason_msgs/JointCommand): MODE_POSITION, rad or m per joint with an
        optional speed limit per joint (AX-12A, `servo_bridge.operating_mode = "position"`), or
        MODE_EFFORT, N m or N per joint (MX-64(2.0) in current mode, `operating_mode = "current"`).
-Writes sim/joint_states (measured positions, velocities, efforts: estimated from Present Load on
+Writes joint_states (measured positions, velocities, efforts: estimated from Present Load on
        the AX-12A, from Present Current on the MX-64) once per bus cycle and diagnostics at 1 Hz
        (voltage, temperature, load or current and error bits per servo, loop rate, bus errors by
        reason, commands refused or clamped, the goals really sent).

@@ -1,7 +1,7 @@
 """sim: the arm in MuJoCo at 1 kHz, speaking exactly what the servo bridge speaks.
 
 Reads  controller/command (effort or position per joint), estop.
-Writes sim/joint_states every physics step, sim/clock every `sim.clock_period_s`, diagnostics at 1 Hz.
+Writes joint_states every physics step, clock every `sim.clock_period_s`, diagnostics at 1 Hz.
 With a wall scene (`sim.wall`): sim/bricks (ground-truth brick poses) every `sim.bricks_period_s`
 and sim/arm_contacts (the arm's contacts with the scene) when they change and once a simulated
 second; both are for metrics and visualisation only, nothing on the control path reads them.
