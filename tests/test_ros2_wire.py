@@ -194,3 +194,43 @@ def test_the_gid_is_xxh3_of_the_token() -> None:
     h = xxhash.xxh3_128(e.token().encode())
     assert e.gid == h.intdigest().to_bytes(16, "little")
     assert e.gid[:8] == h.digest()[8:][::-1]   # digest() is big-endian: its low half, reversed
+
+
+# control_msgs 5.x (Jazzy), from the type description rosidl generated for it (KNOWN_HASHES.md);
+# control_msgs >= 6.3 (Kilted, Rolling) adds two feedback fields, so its hashes differ
+JAZZY_FOLLOW_JOINT_TRAJECTORY = {
+    "": "RIHS01_738ebcb7a2d7cfa42f9f1001cc99ce3a4383d1cfe508015d9be8485e4b1c66f6",
+    "_Goal": "RIHS01_8a9060704b269608f5a340934cc26e66869dd14bdac29e2e7fd9ec8b9882d205",
+    "_SendGoal": "RIHS01_b13789dddc325a7a962825c45e28c77d37237ec129dd0c34dc5994562938c57f",
+    "_GetResult": "RIHS01_e3ceb38e3e1867c8dc0f46014df26e90eb93422f27e9e97f936e07f94be4bc8b",
+    "_FeedbackMessage": "RIHS01_80398fcb9674a79081a9906e2ccf0c804dd7cb15e22e362e606ee87186beab71",
+    "_GetResult_Event": "RIHS01_43161a489e52daaa5bbc2fa74f73f1804d099574fcf8f819170807d75472662a",
+}
+
+
+def test_follow_joint_trajectory_hashes_reproduce_jazzys(tmp_path: Path) -> None:
+    import shutil
+    root = tmp_path / "share"
+    shutil.copytree(Path(__file__).parent / "upstream_interfaces", root)
+    action = root / "control_msgs" / "action"
+    (action / "FollowJointTrajectory.action").write_text((action / "FollowJointTrajectory.jazzy.action").read_text())
+    jazzy = Library([root])
+    for suffix, expected in JAZZY_FOLLOW_JOINT_TRAJECTORY.items():
+        assert jazzy.type_hash(f"control_msgs/action/FollowJointTrajectory{suffix}") == expected, suffix
+    newer = UPSTREAM.type_hash("control_msgs/action/FollowJointTrajectory_FeedbackMessage")
+    assert newer != JAZZY_FOLLOW_JOINT_TRAJECTORY["_FeedbackMessage"]
+
+
+@pytest.mark.parametrize("name, expected", [
+    # `ros2 action info -v` in the ROS 2 documentation's actions tutorial
+    ("action_msgs/srv/CancelGoal", "RIHS01_573d8b0a534451d7bc2ac8c5ffde8ac14b8593b7001175d0cd6516dcbeb8689a"),
+    ("action_msgs/msg/GoalStatusArray", "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e"),
+    # `ros2 topic info -v` of a Jazzy install
+    ("trajectory_msgs/msg/JointTrajectory", "RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e"),
+    ("rosgraph_msgs/msg/Clock", "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564"),
+    ("tf2_msgs/msg/TFMessage", "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"),
+    ("diagnostic_msgs/msg/DiagnosticArray", "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e"),
+    ("builtin_interfaces/msg/Time", "RIHS01_b106235e25a4c5ed35098aa0a61a3ee9c9b18d197f398b0e4206cea9acf9c197"),
+])
+def test_more_published_hashes(name: str, expected: str) -> None:
+    assert UPSTREAM.type_hash(name) == expected

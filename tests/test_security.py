@@ -337,7 +337,7 @@ def test_the_default_local_mode_is_zero_config_and_listens_on_loopback_only():
     defaults = BusConfig()
     assert defaults.listen == ["tcp/127.0.0.1:0"] and defaults.router_listen == ["tcp/127.0.0.1:7447"]
     port = free_port()
-    cfg = BusConfig(connect=[f"tcp/127.0.0.1:{port}"], router_listen=[f"tcp/127.0.0.1:{port}"], prefix=f"lo{port}")
+    cfg = BusConfig(connect=[f"tcp/127.0.0.1:{port}"], router_listen=[f"tcp/127.0.0.1:{port}"], namespace=f"/lo{port}")
     before = set(own_listening_sockets())
     with zenoh.open(zenoh_config(cfg, router=True)), Bus(cfg, "probe") as bus:
         assert bus.identity == security.TOOLS

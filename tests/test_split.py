@@ -439,7 +439,7 @@ def check_live(directory: Path, log_text: str, n: int) -> list[Path]:
             assert {"mason", SPLIT_METADATA, SPLIT_END_METADATA, "rosbag2"} <= set(meta)
             assert {a.name for a in reader.iter_attachments()} == {"robot.urdf", "launch.toml"}
     assert got == list(range(n)), "every message once, in order, across the parts"
-    assert seqs == list(range(n)), "the publisher's own numbers, none missing or repeated"
+    assert seqs == list(range(1, n + 1)), "the publisher's own numbers (rmw_zenoh counts from 1), none missing or repeated"
     assert int(wrote.group(1)) == total
     with BagReader(directory) as bag:   # the directory as a rosbag2 bag, through metadata.yaml
         assert bag.message_count == total and len(list(bag.messages())) == total
