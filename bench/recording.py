@@ -155,7 +155,7 @@ def cb(s):
     s.payload.to_bytes(); seen[0] += 1
     if seen[0] == n: done.set()
 with zenoh.open(c) as z:
-    sub = z.declare_subscriber("bare/**", cb)
+    sub = z.declare_subscriber("0/bare/**", cb)   # domain 0, namespace /bare
     print("ready", flush=True)
     done.wait(120)
     print(seen[0], flush=True)
