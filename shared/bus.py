@@ -27,7 +27,7 @@ import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
-from typing import Any, Callable, Generic, TypeVar
+from typing import Any, Callable, Generic, Iterable, TypeVar
 
 import zenoh
 
@@ -336,6 +336,12 @@ class Bus:
             expr += "/*/*"   # the type and hash chunks
         self._subs.append(self.session.declare_subscriber(expr, callback))
 
+    def declare_subscriptions(self, topics: Iterable[Topic]) -> None:
+        """Graph tokens for topics this node takes through subscribe_raw (the recorder), so the ROS
+        graph shows it among their subscribers."""
+        for topic in topics:
+            self._declare_endpoint(rmw.SUBSCRIPTION, topic)
+
     def latest(self, topic: Topic) -> Latest[Any]:
         slot: Latest[Any] = Latest()
         self.subscribe(topic, slot.put)
@@ -387,6 +393,22 @@ class Bus:
                 except rmw.WireError:
                     pass
         return out
+
+    def graph(self, timeout_s: float = 1.0) -> list[rmw.Entity]:
+        """Every node and endpoint of this domain in the ROS graph now, mason's and any other ROS 2 node's."""
+        out = []
+        for r in self.session.liveliness().get(f"{rmw.LIVELINESS_ROOT}/{self.cfg.domain_id}/**", timeout=timeout_s):
+            if r.ok is not None:
+                try:
+                    out.append(rmw.parse_token(str(r.ok.key_expr)))
+                except rmw.WireError:
+                    pass
+        return out
+
+    def subscribers(self, topic: Topic) -> set[str]:
+        """The nodes (fully qualified names) that subscribe to a topic now."""
+        name = self.name(topic.key)
+        return {e.node_fqn for e in self.graph() if e.kind == rmw.SUBSCRIPTION and e.name == name}
 
     def close(self) -> None:
         if self._sender is not None:   # what the loop queued still goes out, unless the bus is stuck

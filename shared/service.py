@@ -1,7 +1,9 @@
 """What every service process shares: command line, logging, signals, the bus session, exit codes.
 
 A service is `main(NAME, DOC, READS, WRITES, run)`: `run(cfg, bus, stop)` is its shell and returns
-when `stop` is set (SIGINT or SIGTERM) or when its work is done. `--help` lists its topics.
+when `stop` is set (SIGINT or SIGTERM) or when its work is done. `--help` lists its topics. The shell
+calls `ready(bus, ...)` once it can do its work: that logs it and puts the node into the ROS graph
+(its node token), which is what the launcher and the other services wait for (shared/nodes.py).
 """
 
 from __future__ import annotations
@@ -90,10 +92,15 @@ def realtime_scheduling(priority: int, log: logging.Logger) -> bool:
     return True
 
 
+def ready(bus: Bus, log: logging.Logger, fmt: str, *args: object) -> None:
+    """The service can do its work: say so, and join the ROS graph (idempotent)."""
+    log.info("ready: " + fmt, *args)
+    bus.announce()
+
+
 def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], run: RunFn,
          argv: Sequence[str] | None = None,
-         extra: Callable[[argparse.ArgumentParser], None] | None = None, *, announce: bool = True,
-         on_loop: bool = False) -> int:
+         extra: Callable[[argparse.ArgumentParser], None] | None = None, *, on_loop: bool = False) -> int:
     """`on_loop`: the service is on the control loop's path, scheduled real-time in realtime mode."""
     args = parse_args(name, doc, reads, writes, argv, extra)
     log = setup_logging(name, args.verbose)
@@ -107,7 +114,7 @@ def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], r
     if on_loop and cfg.run.time_mode == "realtime" and cfg.run.realtime_priority:
         realtime_scheduling(cfg.run.realtime_priority, log)
     try:
-        with Bus(cfg.bus, name, announce=announce) as bus:
+        with Bus(cfg.bus, name, announce=False) as bus:   # its node token once it is ready
             log.info("started (ROS 2 node %s/%s, domain %d, time mode %s)", cfg.bus.namespace, name,
                      cfg.bus.domain_id, cfg.run.time_mode)
             settle_heap()

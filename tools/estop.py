@@ -9,11 +9,15 @@ from __future__ import annotations
 import argparse
 import getpass
 import sys
+import time
 
 from shared import config as config_mod
-from shared import topics
+from shared import nodes, topics
 from shared.bus import Bus
 from shared.messages import EStop
+
+
+DISCOVERY_S = 2.0   # how long the e-stop waits for a subscriber to be reachable
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,11 +35,16 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(cfg.bus, "estop") as bus:
         pub = bus.publisher(topics.ESTOP)
         msg = EStop(engaged=not args.reset, source=f"mason estop ({getpass.getuser()})", reason=args.reason)
-        missing = bus.wait_alive(["sim"], 2.0)
+        deadline = time.monotonic() + DISCOVERY_S
+        while not pub.matched() and time.monotonic() < deadline:
+            time.sleep(0.02)
         for _ in range(5):   # repeated: the latch makes repeats harmless, and one may precede discovery
             pub.put(msg)
-        print(("reset" if args.reset else "ENGAGED") + (" (no sim seen on the bus)" if missing else ""))
-    return 0
+        heard = sorted(bus.subscribers(topics.ESTOP))
+        expected = sorted(n.name for n in nodes.NODES if topics.ESTOP in n.subscribes)
+        print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(heard)})" if heard else
+              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
+    return 0 if heard else 1
 
 
 if __name__ == "__main__":

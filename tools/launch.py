@@ -1,9 +1,10 @@
 """Launch: start the services of a launch file as separate OS processes and look after them.
 
 Each service runs as `python -m services.<name> --config FILE`; its log lines are prefixed with its
-name. Start order is the file's `launch.services`; each service must say it is ready (the router by
-its open port, the recorder by its output path, the others by a "ready:" log line) before the next
-starts, so nothing is published unrecorded and a service that fails on start stops the launch. A service
+name. Start order is the file's `launch.services`; each service must be ready before the next starts
+(the router by its open port, a node by its node token in the ROS graph, which it declares once it
+can do its work: shared/nodes.py; the recorder also by its output path), so nothing is published
+unrecorded and a service that fails on start stops the launch. A service
 that dies is reported (and restarted under `launch.restart = "on-failure"`). Stopping sends SIGINT
 in reverse order, recorder and router last, so the recording is finished; stragglers are killed.
 
@@ -14,6 +15,7 @@ that port is a /dev device, so one launch file drives the virtual chain or the r
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import signal
@@ -24,9 +26,10 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from shared import config as config_mod
+from shared import nodes
 from shared.config import ROOT, Config
 
 STOP_TIMEOUT_S = 15.0
@@ -61,6 +64,9 @@ class Launcher:
         self.failures: list[str] = []
         self._lock = threading.Lock()
         self._watch = threading.Thread(target=self._watchdog, daemon=True)
+        self._graph: Any = None          # a bus session that watches the node tokens (not a node itself)
+        self._in_graph: set[str] = set()
+        self._graph_lock = threading.Lock()
 
     def _say(self, name: str, line: str) -> None:
         if self.echo:
@@ -108,14 +114,27 @@ class Launcher:
                                    + "\n  ".join(proc.lines[-10:]))
             if proc.name == "router" and self._router_port_open():
                 return
-            if proc.name == "recorder" and self.recording_path is not None:
-                return
             if proc.name == "virtual_servos" and "ready" in proc.lines:
                 return
-            if proc.name not in ("router", "recorder") and any(" ready: " in ln for ln in proc.lines):
+            if proc.name in nodes.BY_NAME and proc.name in self._nodes() and (
+                    proc.name != "recorder" or self.recording_path is not None):
                 return
             time.sleep(0.02)
         raise RuntimeError(f"{proc.name} not ready after {timeout_s:.0f} s")
+
+    def _nodes(self) -> set[str]:
+        """The nodes of this launch's namespace in the ROS graph now."""
+        if self._graph is None:
+            from shared.bus import Bus
+
+            def on_change(name: str, alive: bool) -> None:
+                with self._graph_lock:
+                    (self._in_graph.add if alive else self._in_graph.discard)(name)
+
+            self._graph = Bus(dataclasses.replace(self.cfg.bus, await_services=[]), "launch", announce=False)
+            self._graph.watch_services(on_change)
+        with self._graph_lock:
+            return set(self._in_graph)
 
     def _router_port_open(self) -> bool:
         for ep in self.cfg.bus.router_listen:
@@ -179,6 +198,9 @@ class Launcher:
                 self._say("launch", f"{name} did not stop within {STOP_TIMEOUT_S:.0f} s: killing it")
                 proc.popen.kill()
                 codes[name] = proc.popen.wait()
+        if self._graph is not None:
+            self._graph.close()
+            self._graph = None
         return codes
 
     def __enter__(self) -> "Launcher":

@@ -160,7 +160,8 @@ class ControllerShell:
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     shell = ControllerShell(cfg, bus)
     service.settle_heap()   # the model and the shell too
-    log.info("ready: law %s, gains %s, joints %s", cfg.controller.law, cfg.controller.gains, shell.ctl.model.joint_names)
+    service.ready(bus, log, "law %s, gains %s, joints %s", cfg.controller.law, cfg.controller.gains,
+                  shell.ctl.model.joint_names)
     while not stop.wait(1.0):
         shell.diagnostics()
     # Let the in-flight callback finish before the session closes.

@@ -244,7 +244,7 @@ class PlannerShell:
 
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     shell = PlannerShell(cfg, bus, stop)
-    log.info("ready: sequences %s", sorted(cfg.planner.sequences))
+    service.ready(bus, log, "sequences %s", sorted(cfg.planner.sequences))
     shell.run()
 
 

@@ -461,6 +461,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
+        bus.declare_subscriptions(t for t in READS if zenoh.KeyExpr(t.key).intersects(
+            zenoh.KeyExpr.autocanonize(cfg.recorder.key_filter)))
 
         def on_peer(name: str, alive: bool) -> None:
             # stamped like the latest message recorded, so it sits on the run's own timeline
@@ -515,7 +517,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return service.main("recorder", __doc__.splitlines()[0], READS, WRITES, run, argv, add_args, announce=False)
+    return service.main("recorder", __doc__.splitlines()[0], READS, WRITES, run, argv, add_args)
 
 
 if __name__ == "__main__":

@@ -219,9 +219,9 @@ class BridgeShell:
                     if not self._start(self.bridge):
                         return
                     self.connected, self.port_error = True, ""
-                    log.info("ready: %d %s servos %s on %s at %d baud, operating mode %s, joints %s",
-                             len(self.smap.servo_ids), self.smap.model, self.smap.servo_ids, self.sb.port,
-                             self.sb.baud, self.core.mode, self.smap.joint_names)
+                    service.ready(self.bus, log, "%d %s servos %s on %s at %d baud, operating mode %s, joints %s",
+                                  len(self.smap.servo_ids), self.smap.model, self.smap.servo_ids, self.sb.port,
+                                  self.sb.baud, self.core.mode, self.smap.joint_names)
                     self._loop(self.bridge)
                 except TimeoutError:
                     raise          # an OSError too, but it means servos are missing, not the port

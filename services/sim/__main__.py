@@ -253,7 +253,8 @@ class SimShell:
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     shell = SimShell(cfg, bus, stop)
     service.settle_heap()   # the physics model and the shell too
-    log.info("ready: %d joints %s, dt %.1f ms", len(shell.sim.joint_names), shell.sim.joint_names, cfg.sim.physics_dt_s * 1e3)
+    service.ready(bus, log, "%d joints %s, dt %.1f ms", len(shell.sim.joint_names), shell.sim.joint_names,
+                  cfg.sim.physics_dt_s * 1e3)
     if cfg.run.time_mode == "lockstep":
         shell.run_lockstep()
     else:
