@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Generic, Iterable, TypeVar
 
 import zenoh
+import zenoh.ext
 
 from shared import rmw, security
 from shared.config import BusConfig, ConfigError
@@ -143,6 +144,21 @@ class Publisher:
         return bool(self._pub.matching_status.matching)
 
 
+class LatchedPublisher(Publisher):
+    """A transient-local publisher (/robot_description, an action's status): zenoh's advanced
+    publisher keeps the last `depth` samples for a subscriber that joins later, as rmw_zenoh's does
+    (publisher detection, a cache, sporadic heartbeats for miss detection)."""
+
+    def __init__(self, session: zenoh.Session, key: str, topic: Topic, gid: bytes | None = None, depth: int = 1):
+        self.topic, self.key = topic, key
+        self._pub = zenoh.ext.declare_advanced_publisher(
+            session, key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+            cache=zenoh.ext.CacheConfig(depth), publisher_detection=True,
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5))
+        self.gid = gid or os.urandom(rmw.GID_BYTES)
+        self._sn = itertools.count(1)
+
+
 class LoopSender:
     """What lets a real-time loop (the sim's, the servo bridge's) publish without ever waiting on the
     bus. A blocked put (a cut link, a stopped subscriber: BLOCK waits up to bus.block_timeout_s)
@@ -213,6 +229,39 @@ class LoopPublisher(Publisher):
 
     def put_bytes(self, data: bytes) -> None:
         self._sender.put(self, data, next(self._sn), time.time_ns())
+
+
+class ServiceClient:
+    """Calls a ROS 2 service (a get with target ALL_COMPLETE, as rmw_zenoh's clients do)."""
+
+    def __init__(self, bus: "Bus", service: Topic, gid: bytes):
+        self.bus, self.service, self.gid = bus, service, gid
+        self.key = bus.key(service)
+        self._sn = itertools.count(1)
+
+    def call(self, request: Any, response_type: type, timeout_s: float,
+             interrupted: Callable[[], bool] | None = None) -> Any:
+        """The decoded response; TimeoutError when none came within `timeout_s` (or `interrupted()`
+        turned true meanwhile: InterruptedError)."""
+        replies = self.bus.session.get(self.key, payload=request.encode(), target=zenoh.QueryTarget.ALL_COMPLETE,
+                                       consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s,
+                                       attachment=rmw.attachment(next(self._sn), time.time_ns(), self.gid))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline + 0.5:
+            if interrupted is not None and interrupted():
+                raise InterruptedError(f"{self.service.key}: interrupted while waiting for the reply")
+            try:
+                reply = replies.recv() if interrupted is None else replies.try_recv()
+            except zenoh.ZError:   # the query is over: every reply is in
+                break
+            if reply is None:
+                time.sleep(0.005)
+                continue
+            if reply.ok is not None:
+                return response_type.decode(reply.ok.payload.to_bytes())
+            raise ValueError(f"{self.service.key}: the server replied with an error: {reply.err.payload.to_string()}")
+        raise TimeoutError(f"no reply from {self.bus.name(self.service.key)} within {timeout_s:.0f} s; "
+                           f"is its server running?")
 
 
 class Bus:
@@ -335,6 +384,51 @@ class Bus:
         if not name_expr.endswith("**"):
             expr += "/*/*"   # the type and hash chunks
         self._subs.append(self.session.declare_subscriber(expr, callback))
+
+    def latched_publisher(self, topic: Topic) -> LatchedPublisher:
+        """A publisher whose last `topic.qos.depth` samples a late subscriber still gets."""
+        return LatchedPublisher(self.session, self.key(topic), topic, self._declare_endpoint(rmw.PUBLISHER, topic).gid,
+                                max(1, topic.qos.depth))
+
+    def serve(self, service: Topic, handler: Callable[[Any, Callable[[Any], None]], None]) -> None:
+        """A ROS 2 service server (rmw_zenoh: a complete queryable on the service's key): for each
+        request that decodes, `handler(request, reply)`; `reply(response)` may be called later, from
+        any thread (an action's get_result answers when the goal ends). `service.type` is the
+        request's class, `service.type_name` the service type (`pkg/srv/S`)."""
+        key = self.key(service)
+        pending: dict[int, zenoh.Query] = {}   # queries kept open until they are answered
+        ids = itertools.count()
+        lock = threading.Lock()
+
+        def on_query(query: zenoh.Query) -> None:
+            if self.closed:
+                return
+            try:
+                att = rmw.parse_attachment(query.attachment.to_bytes() if query.attachment is not None else b"")
+                request = service.type.decode(query.payload.to_bytes() if query.payload is not None else b"")
+            except ValueError as exc:   # rmw_zenoh's servers too refuse a request without its attachment
+                self.drop(service, exc)
+                return
+            qid = next(ids)
+            with lock:
+                pending[qid] = query
+
+            def reply(response: Any) -> None:
+                with lock:
+                    q = pending.pop(qid, None)
+                if q is None or self.closed:
+                    return
+                # the request's sequence number and the client's GID, so the client matches it up
+                q.reply(key, response.encode(), attachment=rmw.attachment(att.sequence_number, time.time_ns(), att.gid))
+                q.drop()
+
+            handler(request, reply)
+
+        self._subs.append(self.session.declare_queryable(key, on_query, complete=True))
+        self._declare_endpoint(rmw.SERVICE, service)
+
+    def client(self, service: Topic) -> "ServiceClient":
+        return ServiceClient(self, service, self._declare_endpoint(rmw.CLIENT, service).gid)
 
     def declare_subscriptions(self, topics: Iterable[Topic]) -> None:
         """Graph tokens for topics this node takes through subscribe_raw (the recorder), so the ROS

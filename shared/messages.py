@@ -12,13 +12,14 @@ Numeric arrays decode to numpy arrays; a malformed payload raises `DecodeError` 
 from __future__ import annotations
 
 import dataclasses
-import re
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, ClassVar
 
 import numpy as np
+
+from shared import rosidl
 
 MSG_DIR = Path(__file__).parent / "msgs"
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
@@ -40,8 +41,9 @@ class DecodeError(ValueError):
 @dataclass(frozen=True)
 class MsgField:
     name: str
-    type: str          # primitive name, "string", or "pkg/Type"
+    type: str          # primitive name, "string", or a message type ("pkg/Type"; "pkg/srv/S_Request" ...)
     is_sequence: bool
+    array_size: int = 0   # a fixed-size array T[N]: N (no length on the wire)
 
 
 def _msg_path(msgtype: str) -> Path:
@@ -53,25 +55,28 @@ def msg_text(msgtype: str) -> str:
     return _msg_path(msgtype).read_text()
 
 
-def parse_msg(text: str, package: str) -> tuple[list[MsgField], dict[str, Any]]:
-    """Fields and constants of a .msg text. Relative type names resolve inside `package`."""
-    fields: list[MsgField] = []
-    constants: dict[str, Any] = {}
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        m = re.fullmatch(r"([\w/]+)(\[\])?\s+(\w+)\s*(=\s*(.+))?", line)
-        if not m:
-            raise ValueError(f"cannot parse .msg line {raw!r}")
-        typ, seq, name, _, const = m.groups()
-        if typ not in _PRIMITIVES and typ != "string" and "/" not in typ:
-            typ = f"{package}/{typ}"
-        if const is not None:
-            constants[name] = float(const) if typ.startswith("float") else int(const)
-        else:
-            fields.append(MsgField(name, typ, seq is not None))
+def short_name(full: str) -> str:
+    """The name this module registers a type under: `pkg/T` for a message, the full name for the
+    structs a service or action defines (`control_msgs/action/FollowJointTrajectory_Goal`)."""
+    pkg, kind, base = full.split("/")
+    return f"{pkg}/{base}" if kind == "msg" else full
+
+
+def _from_struct(struct: rosidl.Struct) -> tuple[list[MsgField], dict[str, Any]]:
+    fields = [MsgField(f.name, f.base if f.base in _PRIMITIVES or f.base == "string" else short_name(f.base),
+                       f.is_sequence, f.capacity if f.array == "fixed" else 0) for f in struct.fields]
+    constants = {c.name: float(c.value) if c.type.startswith("float") else int(c.value) for c in struct.constants}
     return fields, constants
+
+
+def parse_msg(text: str, package: str) -> tuple[list[MsgField], dict[str, Any]]:
+    """Fields and constants of a .msg text (shared/rosidl.py parses). Relative type names resolve in `package`."""
+    return _from_struct(rosidl.parse_struct(text, f"{package}/msg/_"))
+
+
+def fields_of(msgtype: str) -> tuple[list[MsgField], dict[str, Any]]:
+    """Fields and constants of a registered type's definition (a .msg, or part of a .srv or .action)."""
+    return _from_struct(rosidl.LIBRARY.struct(rosidl.full_name(msgtype)))
 
 
 def schema_text(msgtype: str) -> str:
@@ -274,7 +279,48 @@ def _bool_sequence() -> tuple[Encoder, Decoder]:
     return enc, dec
 
 
+def _fixed_numeric(typ: str, n: int) -> tuple[Encoder, Decoder]:
+    """T[N] of a numeric type: N values, no length (a UUID's uint8[16]); bytes are taken as uint8[N]."""
+    dtype = np.dtype(_NUMPY_ARRAYS[typ])
+    size = dtype.itemsize
+
+    def enc(buf: bytearray, v: Any) -> None:
+        arr = np.frombuffer(v, dtype) if isinstance(v, (bytes, bytearray)) else np.ascontiguousarray(v, dtype=dtype)
+        if arr.size != n:
+            raise ValueError(f"{typ}[{n}] needs {n} values, not {arr.size}")
+        _pad(buf, size)
+        buf += arr.tobytes()
+
+    def dec(buf: memoryview, off: int) -> tuple[Any, int]:
+        off = _aligned(off, size)
+        _need(buf, off, n * size)
+        return np.frombuffer(buf, dtype, n, off).copy(), off + n * size
+
+    return enc, dec
+
+
+def _fixed(item_enc: Encoder, item_dec: Decoder, n: int) -> tuple[Encoder, Decoder]:
+    def enc(buf: bytearray, v: Any) -> None:
+        if len(v) != n:
+            raise ValueError(f"a fixed array of {n} items, not {len(v)}")
+        for item in v:
+            item_enc(buf, item)
+
+    def dec(buf: memoryview, off: int) -> tuple[Any, int]:
+        out = []
+        for _ in range(n):
+            item, off = item_dec(buf, off)
+            out.append(item)
+        return out, off
+
+    return enc, dec
+
+
 def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
+    if f.array_size:
+        if f.type in _NUMPY_ARRAYS:
+            return _fixed_numeric(f.type, f.array_size)
+        return _fixed(*_field_codec(MsgField(f.name, f.type, False)), f.array_size)
     if f.type == "string":
         if f.is_sequence:
             return _string_sequence()
@@ -315,10 +361,11 @@ def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
         while i < len(flds):
             f = flds[i]
             k = next(counter)
-            if f.type in _PRIMITIVES and not f.is_sequence:
+            if f.type in _PRIMITIVES and not f.is_sequence and not f.array_size:
                 size = struct.calcsize(_PRIMITIVES[f.type])
                 group = [f]
                 while (i + len(group) < len(flds) and not flds[i + len(group)].is_sequence
+                       and not flds[i + len(group)].array_size
                        and flds[i + len(group)].type in _PRIMITIVES
                        and struct.calcsize(_PRIMITIVES[flds[i + len(group)].type]) == size):
                     group.append(flds[i + len(group)])
@@ -334,7 +381,7 @@ def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
                 values += names
                 i += len(group)
                 continue
-            if "/" in f.type and not f.is_sequence:
+            if "/" in f.type and not f.is_sequence and not f.array_size:
                 sub = _REGISTRY[f.type]
                 values.append(emit(sub, sub._msg_fields, f"{path}.{f.name}"))
             else:
@@ -359,7 +406,7 @@ def message(msgtype: str) -> Callable[[type], type]:
     """Bind a dataclass to its .msg definition and give it `encode()` and `decode()`."""
 
     def bind(cls: type) -> type:
-        fields, constants = parse_msg(msg_text(msgtype), msgtype.split("/")[0])
+        fields, constants = fields_of(msgtype)
         names = [f.name for f in dataclasses.fields(cls)]
         if names != [f.name for f in fields]:
             raise TypeError(f"{cls.__name__} fields {names} do not match {msgtype}.msg {[f.name for f in fields]}")
@@ -561,6 +608,189 @@ class TFMessage(Message):
     transforms: list[TransformStamped] = field(default_factory=list)
 
 
+@message("geometry_msgs/Twist")
+@dataclass(slots=True)
+class Twist(Message):
+    linear: Vector3 = field(default_factory=Vector3)
+    angular: Vector3 = field(default_factory=Vector3)
+
+
+@message("trajectory_msgs/MultiDOFJointTrajectoryPoint")
+@dataclass(slots=True)
+class MultiDOFJointTrajectoryPoint(Message):
+    transforms: list[Transform] = field(default_factory=list)
+    velocities: list[Twist] = field(default_factory=list)
+    accelerations: list[Twist] = field(default_factory=list)
+    time_from_start: Duration = field(default_factory=Duration)
+
+
+@message("trajectory_msgs/MultiDOFJointTrajectory")
+@dataclass(slots=True)
+class MultiDOFJointTrajectory(Message):
+    header: Header = field(default_factory=Header)
+    joint_names: list[str] = field(default_factory=list)
+    points: list[MultiDOFJointTrajectoryPoint] = field(default_factory=list)
+
+
+# --- actions (action_msgs: the protocol every ROS 2 action speaks) ----------------------------------
+
+def _uuid() -> np.ndarray:
+    return np.zeros(16, np.uint8)
+
+
+@message("unique_identifier_msgs/UUID")
+@dataclass(slots=True)
+class UUID(Message):
+    uuid: np.ndarray = field(default_factory=_uuid)   # uint8[16]; bytes are taken too
+
+    @property
+    def hex(self) -> str:
+        return bytes(np.asarray(self.uuid, np.uint8)).hex()
+
+
+@message("action_msgs/GoalInfo")
+@dataclass(slots=True)
+class GoalInfo(Message):
+    goal_id: UUID = field(default_factory=UUID)
+    stamp: Time = field(default_factory=Time)   # when the server accepted it
+
+
+@message("action_msgs/GoalStatus")
+@dataclass(slots=True)
+class GoalStatus(Message):
+    STATUS_UNKNOWN: ClassVar[int] = 0
+    STATUS_ACCEPTED: ClassVar[int] = 1
+    STATUS_EXECUTING: ClassVar[int] = 2
+    STATUS_CANCELING: ClassVar[int] = 3
+    STATUS_SUCCEEDED: ClassVar[int] = 4
+    STATUS_CANCELED: ClassVar[int] = 5
+    STATUS_ABORTED: ClassVar[int] = 6
+    goal_info: GoalInfo = field(default_factory=GoalInfo)
+    status: int = 0
+
+
+@message("action_msgs/GoalStatusArray")
+@dataclass(slots=True)
+class GoalStatusArray(Message):
+    status_list: list[GoalStatus] = field(default_factory=list)
+
+
+@message("action_msgs/srv/CancelGoal_Request")
+@dataclass(slots=True)
+class CancelGoalRequest(Message):
+    goal_info: GoalInfo = field(default_factory=GoalInfo)   # zero id: every goal; zero stamp: any time
+
+
+@message("action_msgs/srv/CancelGoal_Response")
+@dataclass(slots=True)
+class CancelGoalResponse(Message):
+    ERROR_NONE: ClassVar[int] = 0
+    ERROR_REJECTED: ClassVar[int] = 1
+    ERROR_UNKNOWN_GOAL_ID: ClassVar[int] = 2
+    ERROR_GOAL_TERMINATED: ClassVar[int] = 3
+    return_code: int = 0
+    goals_canceling: list[GoalInfo] = field(default_factory=list)
+
+
+# --- control_msgs/action/FollowJointTrajectory (control_msgs 5.x, as in Jazzy) ---------------------
+
+@message("control_msgs/JointTolerance")
+@dataclass(slots=True)
+class JointTolerance(Message):
+    name: str = ""
+    position: float = 0.0       # rad or m; 0: the controller's default, < 0: not checked
+    velocity: float = 0.0       # rad/s or m/s
+    acceleration: float = 0.0   # rad/s^2 or m/s^2
+
+
+@message("control_msgs/JointComponentTolerance")
+@dataclass(slots=True)
+class JointComponentTolerance(Message):
+    X_AXIS: ClassVar[int] = 1
+    Y_AXIS: ClassVar[int] = 2
+    Z_AXIS: ClassVar[int] = 3
+    TRANSLATION: ClassVar[int] = 4
+    ROTATION: ClassVar[int] = 5
+    joint_name: str = ""
+    component: int = 0
+    position: float = 0.0
+    velocity: float = 0.0
+    acceleration: float = 0.0
+
+
+@message("control_msgs/action/FollowJointTrajectory_Goal")
+@dataclass(slots=True)
+class FollowJointTrajectoryGoal(Message):
+    trajectory: JointTrajectory = field(default_factory=JointTrajectory)
+    multi_dof_trajectory: MultiDOFJointTrajectory = field(default_factory=MultiDOFJointTrajectory)
+    path_tolerance: list[JointTolerance] = field(default_factory=list)
+    component_path_tolerance: list[JointComponentTolerance] = field(default_factory=list)
+    goal_tolerance: list[JointTolerance] = field(default_factory=list)
+    component_goal_tolerance: list[JointComponentTolerance] = field(default_factory=list)
+    goal_time_tolerance: Duration = field(default_factory=Duration)
+
+
+@message("control_msgs/action/FollowJointTrajectory_Result")
+@dataclass(slots=True)
+class FollowJointTrajectoryResult(Message):
+    SUCCESSFUL: ClassVar[int] = 0
+    INVALID_GOAL: ClassVar[int] = -1
+    INVALID_JOINTS: ClassVar[int] = -2
+    OLD_HEADER_TIMESTAMP: ClassVar[int] = -3
+    PATH_TOLERANCE_VIOLATED: ClassVar[int] = -4
+    GOAL_TOLERANCE_VIOLATED: ClassVar[int] = -5
+    error_code: int = 0
+    error_string: str = ""
+
+
+@message("control_msgs/action/FollowJointTrajectory_Feedback")
+@dataclass(slots=True)
+class FollowJointTrajectoryFeedback(Message):
+    header: Header = field(default_factory=Header)
+    joint_names: list[str] = field(default_factory=list)
+    desired: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    actual: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    error: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    multi_dof_joint_names: list[str] = field(default_factory=list)
+    multi_dof_desired: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+    multi_dof_actual: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+    multi_dof_error: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+
+
+@message("control_msgs/action/FollowJointTrajectory_SendGoal_Request")
+@dataclass(slots=True)
+class FollowJointTrajectorySendGoalRequest(Message):
+    goal_id: UUID = field(default_factory=UUID)
+    goal: FollowJointTrajectoryGoal = field(default_factory=FollowJointTrajectoryGoal)
+
+
+@message("control_msgs/action/FollowJointTrajectory_SendGoal_Response")
+@dataclass(slots=True)
+class SendGoalResponse(Message):
+    accepted: bool = False
+    stamp: Time = field(default_factory=Time)
+
+
+@message("control_msgs/action/FollowJointTrajectory_GetResult_Request")
+@dataclass(slots=True)
+class FollowJointTrajectoryGetResultRequest(Message):
+    goal_id: UUID = field(default_factory=UUID)
+
+
+@message("control_msgs/action/FollowJointTrajectory_GetResult_Response")
+@dataclass(slots=True)
+class FollowJointTrajectoryGetResultResponse(Message):
+    status: int = 0
+    result: FollowJointTrajectoryResult = field(default_factory=FollowJointTrajectoryResult)
+
+
+@message("control_msgs/action/FollowJointTrajectory_FeedbackMessage")
+@dataclass(slots=True)
+class FollowJointTrajectoryFeedbackMessage(Message):
+    goal_id: UUID = field(default_factory=UUID)
+    feedback: FollowJointTrajectoryFeedback = field(default_factory=FollowJointTrajectoryFeedback)
+
+
 @message("mason_msgs/JointCommand")
 @dataclass(slots=True)
 class JointCommand(Message):
@@ -595,11 +825,14 @@ class TrajectoryStatus(Message):
     SUCCEEDED: ClassVar[int] = 2
     ABORTED: ClassVar[int] = 3
     REJECTED: ClassVar[int] = 4
+    CANCELED: ClassVar[int] = 5
     header: Header = field(default_factory=Header)
     trajectory_stamp: Time = field(default_factory=Time)
     state: int = 0
     max_position_error: float = 0.0
     message: str = ""
+    goal_id: str = ""
+    error_code: int = 0
 
 
 @message("mason_msgs/MotionGoal")

@@ -1,7 +1,7 @@
 """The table of services: every mason process on the bus as the ROS 2 node it is.
 
 For each: its node name (also its certificate identity in secure mode), the module that runs it,
-the topics it publishes and subscribes, and how it says it is ready. The graph tokens the bus
+the topics it publishes and subscribes, the actions it serves, and how it says it is ready. The graph tokens the bus
 declares, the launcher's readiness checks, `--help`, the tools' waits, secure mode's access control
 (shared/security.py) and the README's topic table all come from here.
 
@@ -15,7 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared import topics as t
+from shared.actions import FOLLOW_JOINT_TRAJECTORY as FJT
+from shared.actions import Action
 from shared.topics import Topic
+
+# what joint_trajectory_controller serves, so MoveIt 2's simple controller manager drives the arm
+FOLLOW_JOINT_TRAJECTORY = Action("controller/follow_joint_trajectory", FJT, "controller",
+                                 "a joint trajectory to follow, with path and goal tolerances")
 
 
 @dataclass(frozen=True)
@@ -26,19 +32,23 @@ class Node:
     subscribes: tuple[Topic, ...]
     doc: str
     on_loop: bool = False             # on the control loop's path (real-time scheduling)
+    actions: tuple[Action, ...] = ()  # served
+    action_clients: tuple[Action, ...] = ()
 
 
 SIM = Node("sim", "services.sim", (t.JOINT_STATES, t.CLOCK, t.DIAGNOSTICS, t.BRICKS, t.ARM_CONTACTS),
            (t.COMMAND, t.ESTOP), "MuJoCo physics of the arm and its scene", on_loop=True)
 SERVO_BRIDGE = Node("servo_bridge", "services.servo_bridge", (t.JOINT_STATES, t.DIAGNOSTICS), (t.COMMAND,),
                     "the Dynamixel servo chain in the sim's place", on_loop=True)
+# planner/trajectory: the controller runs only what an accepted goal brings; a trajectory on the
+# topic (a stray publisher, a replayed recording) is refused and counted
 CONTROLLER = Node("controller", "services.controller",
                   (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
                   (t.JOINT_STATES, t.TRAJECTORY, t.ESTOP), "computed torque (and the other laws) at 1 kHz",
-                  on_loop=True)
+                  on_loop=True, actions=(FOLLOW_JOINT_TRAJECTORY,))
 PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS),
                (t.GOAL, t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP, t.WALL_GOAL, t.WALL_CANCEL),
-               "motion and wall goals into trajectories")
+               "motion and wall goals into trajectories", action_clients=(FOLLOW_JOINT_TRAJECTORY,))
 RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL,
                 "every topic into MCAP")
 

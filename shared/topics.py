@@ -27,6 +27,9 @@ class Topic:
     # what the publishers offer: reliable and keep-all (zenoh's BLOCK congestion control, so nothing
     # is dropped) for streams; transient local for what a late joiner must still get
     qos: rmw.Qos = rmw.STREAM_QOS
+    # a service's (or an action part's) ROS 2 type, whose hash is in its key; `type` is then the
+    # class of what is sent (the request)
+    ros_type: str = ""
 
     @property
     def msgtype(self) -> str:
@@ -35,7 +38,7 @@ class Topic:
     @property
     def type_name(self) -> str:
         """The ROS 2 type name, `sensor_msgs/msg/JointState`."""
-        return rosidl.full_name(self.msgtype)
+        return self.ros_type or rosidl.full_name(self.msgtype)
 
     @property
     def type_hash(self) -> str:

@@ -80,12 +80,39 @@ class FakeBus:
             return list(self.sent[topic.key])
 
 
+class FakeFollower:
+    """The controller's action as the planner sees it through shared.follow: the trajectory goes out
+    (kept on planner/trajectory) and the answer is the controller/status delivered for its stamp."""
+
+    def __init__(self, bus: FakeBus):
+        self.bus = bus
+        self.record = bus.publisher(topics.TRAJECTORY)
+        self.answers: dict[int, TrajectoryStatus] = {}
+        self.cond = threading.Condition()
+        bus.subscribe(topics.CONTROLLER_STATUS, self.on_status)
+
+    def on_status(self, st: TrajectoryStatus) -> None:
+        with self.cond:
+            self.answers[st.trajectory_stamp.ns] = st
+            self.cond.notify_all()
+
+    def follow(self, traj: JointTrajectory, timeout_s: float, interrupted: Callable[[], bool]) -> TrajectoryStatus | None:
+        self.record.put(traj)
+        stamp = traj.header.stamp.ns
+        with self.cond:
+            while stamp not in self.answers:
+                if interrupted():
+                    return None
+                self.cond.wait(0.02)
+            return self.answers.pop(stamp)
+
+
 @pytest.fixture
 def planner():
     cfg = config_mod.load()
     cfg.planner.peer_wait_s = 20.0
     bus, stop = FakeBus(cfg), threading.Event()
-    shell = PlannerShell(cfg, bus, stop)   # type: ignore[arg-type]
+    shell = PlannerShell(cfg, bus, stop, FakeFollower(bus))   # type: ignore[arg-type]
     names = shell.model.joint_names
     bus.state = lambda q, t_ns: bus.deliver(topics.JOINT_STATES, JointState(  # type: ignore[attr-defined]
         Header(Time.from_ns(t_ns)), list(names), np.asarray(q, float), np.zeros(len(names)), np.zeros(len(names))))

@@ -8,6 +8,7 @@ decodes /joint_states with rosbags' CDR codec, and publishes a goal that mason's
 
 from __future__ import annotations
 
+import re
 import struct
 import subprocess
 import sys
@@ -20,6 +21,7 @@ from typing import Any
 import pytest
 import xxhash
 import zenoh
+import zenoh.ext
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from shared.config import ROOT
@@ -46,6 +48,12 @@ def graph(session: zenoh.Session) -> list[list[str]]:
     """Every graph token of the domain, split into its chunks (rmw_zenoh's liveliness_utils)."""
     return [str(r.ok.key_expr).split("/") for r in session.liveliness().get(f"@ros2_lv/{DOMAIN}/**", timeout=2.0)
             if r.ok is not None]
+
+
+def graph_when(session: zenoh.Session, node: str, topic: str) -> list[list[str]]:
+    """The graph once it shows `node` with an endpoint on `topic` (a new session needs a moment)."""
+    return wait_until(lambda: (t := graph(session)) and any(x[8] == node and len(x) > 9 and name(x[9]) == topic
+                                                          for x in t) and t, 10, f"{node} on {topic} in the graph")
 
 
 def name(chunk: str) -> str:
@@ -150,7 +158,7 @@ def test_a_goal_published_by_a_ros2_node_is_carried_out(ros: zenoh.Session) -> N
     store = get_typestore(Stores.ROS2_JAZZY)
     for t in ("MotionGoal", "MotionStatus"):
         store.register(get_types_from_msg((MSGS / "mason_msgs" / f"{t}.msg").read_text(), f"mason_msgs/msg/{t}"))
-    tokens = graph(ros)
+    tokens = graph_when(ros, "planner", "/planner/status")
     # the types' hashes as the planner's own endpoint tokens give them
     (goal_sub,) = [t for t in endpoints(tokens, "MS", "/planner/goal") if t[8] == "planner"]
     (status_pub,) = endpoints(tokens, "MP", "/planner/status")
@@ -176,6 +184,191 @@ def test_a_goal_published_by_a_ros2_node_is_carried_out(ros: zenoh.Session) -> N
     assert arrived.wait(120), "no result for the goal"
     sub.undeclare()
     assert results[0].state == 2, results[0].message   # SUCCEEDED
+
+
+# control_msgs 5.x (Jazzy): the hashes of the action's services and feedback, as rosidl makes them
+FJT = "control_msgs/action/FollowJointTrajectory"
+FJT_HASHES = {"send_goal": "RIHS01_b13789dddc325a7a962825c45e28c77d37237ec129dd0c34dc5994562938c57f",
+              "get_result": "RIHS01_e3ceb38e3e1867c8dc0f46014df26e90eb93422f27e9e97f936e07f94be4bc8b",
+              "cancel_goal": "RIHS01_573d8b0a534451d7bc2ac8c5ffde8ac14b8593b7001175d0cd6516dcbeb8689a",
+              "feedback": "RIHS01_80398fcb9674a79081a9906e2ccf0c804dd7cb15e22e362e606ee87186beab71",
+              "status": "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e"}
+UPSTREAM = ROOT / "tests" / "upstream_interfaces"
+
+
+def action_typestore() -> Any:
+    """rosbags' codec taught FollowJointTrajectory's parts from the upstream definitions."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types: dict[str, Any] = {}
+    for name in ("JointTolerance", "JointComponentTolerance"):
+        types |= get_types_from_msg((UPSTREAM / "control_msgs" / "msg" / f"{name}.msg").read_text(), f"control_msgs/msg/{name}")
+    text = (UPSTREAM / "control_msgs/action/FollowJointTrajectory.jazzy.action").read_text()
+    # rosbags would look for the action's own package types under control_msgs/action/
+    text = re.sub(r"^(Joint\w*Tolerance)", r"control_msgs/msg/\1", text, flags=re.MULTILINE)
+    goal, result, feedback = text.split("\n---\n")
+    uuid = "unique_identifier_msgs/UUID goal_id\n"
+    for suffix, text in (("_Goal", goal), ("_Result", result), ("_Feedback", feedback),
+                         ("_SendGoal_Request", uuid + f"{FJT}_Goal goal"),
+                         ("_SendGoal_Response", "bool accepted\nbuiltin_interfaces/Time stamp"),
+                         ("_GetResult_Request", uuid), ("_GetResult_Response", f"int8 status\n{FJT}_Result result"),
+                         ("_FeedbackMessage", uuid + f"{FJT}_Feedback feedback")):
+        types |= get_types_from_msg(text, FJT + suffix)
+    store.register(types)
+    return store
+
+
+class RosActionClient:
+    """A FollowJointTrajectory client from the wire format: queries with rmw_zenoh's attachment."""
+
+    def __init__(self, session: zenoh.Session, tokens: list[list[str]], action: str):
+        self.session, self.store, self.sn = session, action_typestore(), 0
+        self.keys = {}
+        for t in tokens:
+            if t[5] in ("SS", "MP") and name(t[9]).startswith(action + "/_action/"):
+                self.keys[name(t[9]).rsplit("/", 1)[1]] = (f"{DOMAIN}/{name(t[9])[1:]}/{t[10]}/{t[11]}", t)
+        self.gid = bytes(16 * [7])
+
+    def call(self, entity: str, request: Any, typename: str, reply_type: str, timeout_s: float = 10.0) -> Any:
+        self.sn += 1
+        replies = self.session.get(self.keys[entity][0], payload=bytes(self.store.serialize_cdr(request, typename)),
+                                   attachment=struct.pack("<qqB16s", self.sn, time.time_ns(), 16, self.gid),
+                                   target=zenoh.QueryTarget.ALL_COMPLETE, timeout=timeout_s)
+        for r in replies:
+            assert r.ok is not None, r.err
+            sn, _, n, gid = struct.unpack("<qqB16s", r.ok.attachment.to_bytes())
+            assert (sn, gid) == (self.sn, self.gid), "the reply echoes the request's number and the client's GID"
+            return self.store.deserialize_cdr(r.ok.payload.to_bytes(), reply_type)
+        raise AssertionError(f"no reply on {entity}")
+
+    def goal(self, uuid: bytes, positions: list[list[float]], times_s: list[float], names: list[str]) -> Any:
+        T = self.store.types
+        dur = lambda t: T["builtin_interfaces/msg/Duration"](sec=int(t), nanosec=int(round((t % 1) * 1e9)))  # noqa: E731
+        import numpy as np
+        points = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
+            positions=np.array(p, float), velocities=np.zeros(len(p)), accelerations=np.zeros(len(p)),
+            effort=np.zeros(0), time_from_start=dur(t)) for p, t in zip(positions, times_s)]
+        header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="")
+        trajectory = T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=names, points=points)
+        multi = T["trajectory_msgs/msg/MultiDOFJointTrajectory"](header=header, joint_names=[], points=[])
+        goal = T[f"{FJT}_Goal"](trajectory=trajectory, multi_dof_trajectory=multi, path_tolerance=[],
+                                 component_path_tolerance=[], goal_tolerance=[], component_goal_tolerance=[],
+                                 goal_time_tolerance=dur(0.0))
+        return T[f"{FJT}_SendGoal_Request"](goal_id=T["unique_identifier_msgs/msg/UUID"](
+            uuid=np.frombuffer(uuid, np.uint8).copy()), goal=goal)
+
+
+def joint_state_now(ros: zenoh.Session) -> Any:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got: list[Any] = []
+    sub = ros.declare_subscriber(f"{DOMAIN}/joint_states/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}",
+                                 lambda s: got.append(store.deserialize_cdr(s.payload.to_bytes(), "sensor_msgs/msg/JointState")))
+    wait_until(lambda: got, 10, "a joint state")
+    sub.undeclare()
+    return got[-1]
+
+
+def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
+    import numpy as np
+    tokens = graph_when(ros, "controller", "/controller/follow_joint_trajectory/_action/status")
+    client = RosActionClient(ros, tokens, "/controller/follow_joint_trajectory")
+    assert set(client.keys) == set(FJT_HASHES), client.keys
+    for entity, h in FJT_HASHES.items():
+        key, token = client.keys[entity]
+        assert token[8] == "controller" and token[11] == h, (entity, token)
+    assert client.keys["status"][1][12] == ":1:,1:,:,:,,", "status is reliable, transient local, depth 1"
+    assert client.keys["send_goal"][1][10] == "control_msgs::action::dds_::FollowJointTrajectory_SendGoal_"
+    js = joint_state_now(ros)
+    names, q0 = list(js.name), np.array(js.position)
+    q1 = q0.copy()
+    q1[0] += 0.3
+    feedback: list[Any] = []
+    fb_sub = ros.declare_subscriber(client.keys["feedback"][0], lambda s: feedback.append(
+        client.store.deserialize_cdr(s.payload.to_bytes(), f"{FJT}_FeedbackMessage")))
+    uuid = bytes(range(16))
+    resp = client.call("send_goal", client.goal(uuid, [q0.tolist(), q1.tolist()], [0.0, 1.0], names),
+                       f"{FJT}_SendGoal_Request", f"{FJT}_SendGoal_Response")
+    assert resp.accepted
+    T = client.store.types
+    request = T[f"{FJT}_GetResult_Request"](goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uuid, np.uint8).copy()))
+    result = client.call("get_result", request, f"{FJT}_GetResult_Request", f"{FJT}_GetResult_Response", 60.0)
+    assert result.status == 4 and result.result.error_code == 0, result   # SUCCEEDED, SUCCESSFUL
+    fb_sub.undeclare()
+    ours = [f for f in feedback if bytes(f.goal_id.uuid) == uuid]
+    assert len(ours) >= 10 and list(ours[-1].feedback.joint_names) == names
+    assert abs(ours[-1].feedback.desired.positions[0] - q1[0]) < 0.05
+    assert abs(joint_state_now(ros).position[0] - q1[0]) < 0.03, "the arm went where the goal said"
+    # a late joiner gets the goal's state from the transient-local status topic
+    late: list[Any] = []
+    sub = zenoh.ext.declare_advanced_subscriber(ros, client.keys["status"][0], lambda s: late.append(
+        client.store.deserialize_cdr(s.payload.to_bytes(), "action_msgs/msg/GoalStatusArray")),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+    wait_until(lambda: late, 10, "the status history")
+    sub.undeclare()
+    assert [(bytes(s.goal_info.goal_id.uuid), s.status) for s in late[-1].status_list if bytes(s.goal_info.goal_id.uuid) == uuid] \
+        == [(uuid, 4)]
+
+
+def test_a_goal_outside_the_limits_is_refused_with_the_reason(ros: zenoh.Session) -> None:
+    import numpy as np
+    tokens = graph_when(ros, "controller", "/controller/status")
+    client = RosActionClient(ros, tokens, "/controller/follow_joint_trajectory")
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for t in ("TrajectoryStatus",):
+        store.register(get_types_from_msg((MSGS / "mason_msgs" / f"{t}.msg").read_text(), f"mason_msgs/msg/{t}"))
+    (status_pub,) = endpoints(tokens, "MP", "/controller/status")
+    statuses: list[Any] = []
+    sub = ros.declare_subscriber(f"{DOMAIN}/controller/status/{status_pub[10]}/{status_pub[11]}", lambda s: statuses.append(
+        store.deserialize_cdr(s.payload.to_bytes(), "mason_msgs/msg/TrajectoryStatus")))
+    js = joint_state_now(ros)
+    q_bad = np.array(js.position)
+    q_bad[2] = 3.0   # elbow_pitch far outside its limits
+    uuid = bytes(range(100, 116))
+    resp = client.call("send_goal", client.goal(uuid, [list(js.position), q_bad.tolist()], [0.0, 1.0], list(js.name)),
+                       f"{FJT}_SendGoal_Request", f"{FJT}_SendGoal_Response")
+    assert not resp.accepted
+    why = wait_until(lambda: [s for s in statuses if s.goal_id == uuid.hex()], 10, "the refusal on /controller/status")[0]
+    sub.undeclare()
+    assert why.state == 4 and "elbow_pitch" in why.message and why.error_code == -1, why
+
+
+def test_a_trajectory_outside_a_goal_is_refused_and_counted(ros: zenoh.Session) -> None:
+    """A copy of a trajectory published on /planner/trajectory (a replay, a stray node) never runs."""
+    import numpy as np
+    js = joint_state_now(ros)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    q1 = np.array(js.position)
+    q1[0] += 0.4
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="")
+    points = [T["trajectory_msgs/msg/JointTrajectoryPoint"](positions=np.array(q, float), velocities=np.zeros(6),
+                                                             accelerations=np.zeros(0), effort=np.zeros(0),
+                                                             time_from_start=T["builtin_interfaces/msg/Duration"](sec=t, nanosec=0))
+              for q, t in ((js.position, 0), (q1, 1))]
+    traj = T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=list(js.name), points=points)
+    (sub_token,) = [t for t in endpoints(graph_when(ros, "controller", "/planner/trajectory"), "MS",
+                                         "/planner/trajectory") if t[8] == "controller"]
+    pub = ros.declare_publisher(f"{DOMAIN}/planner/trajectory/{sub_token[10]}/{sub_token[11]}")
+    wait_until(lambda: pub.matching_status.matching, 10, "the controller's subscription")
+    for k in range(3):
+        pub.put(bytes(store.serialize_cdr(traj, "trajectory_msgs/msg/JointTrajectory")),
+                attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(16)))
+    time.sleep(1.5)
+    assert abs(joint_state_now(ros).position[0] - js.position[0]) < 0.01, "the arm did not move"
+    diag: list[Any] = []
+    (dpub,) = [t for t in endpoints(graph_when(ros, "controller", "/diagnostics"), "MP", "/diagnostics")
+               if t[8] == "controller"]
+    dsub = ros.declare_subscriber(f"{DOMAIN}/diagnostics/{dpub[10]}/{dpub[11]}", lambda s: diag.append(
+        store.deserialize_cdr(s.payload.to_bytes(), "diagnostic_msgs/msg/DiagnosticArray")))
+
+    def refused() -> int:
+        for d in diag:
+            for st in d.status:
+                if st.name == "controller":
+                    return int({kv.key: kv.value for kv in st.values}["trajectories_refused_not_goals"])
+        return 0
+
+    assert wait_until(lambda: refused() >= 3, 10, "the controller's count of refused trajectories")
+    dsub.undeclare()
 
 
 def test_estop_says_which_nodes_heard_it(system: Launcher) -> None:

@@ -10,12 +10,15 @@ import threading
 import numpy as np
 import pytest
 
+from typing import Any
+
 from shared import config as config_mod
-from shared import topics
+from shared import nodes, topics
+from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import ROOT
-from shared.messages import (Header, JointState, JointTrajectoryPoint, MotionGoal, MotionStatus, Time,
-                             TrajectoryStatus)
+from shared.messages import (FollowJointTrajectoryResult, GoalStatus, Header, JointState, JointTrajectoryPoint,
+                             MotionGoal, MotionStatus, Time)
 from tests.conftest import wait_until
 
 EXIT_BOUND_S = 5.0
@@ -115,6 +118,9 @@ def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
     services("router", realtime_config).wait_output("router listening")
     with Bus(cfg.bus, "test") as bus:
         c = Collector(bus, topics.TRAJECTORY, topics.GOAL_STATUS)
+        accepted: list[tuple[Any, Any]] = []
+        server = ActionServer(bus, nodes.FOLLOW_JOINT_TRAJECTORY, lambda gid, g: None,
+                              lambda gid, g: accepted.append((gid, g)), lambda gid: None, Time)
         planner = services("planner", realtime_config)
         planner.wait_output("ready")
         names = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll", "gripper"]
@@ -128,9 +134,10 @@ def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
         np.testing.assert_allclose(traj.points[-1].positions, [0.5, 0, 0, 0, 0, 0], atol=1e-9)
         states = [s.state for s in c[topics.GOAL_STATUS.key]]
         assert states[:2] == [MotionStatus.ACCEPTED, MotionStatus.ACTIVE]
-        # the controller reports success: the planner finishes the goal
-        bus.publisher(topics.CONTROLLER_STATUS).put(TrajectoryStatus(
-            Header(), traj.header.stamp, TrajectoryStatus.SUCCEEDED, 0.0, "done"))
+        # the trajectory came as a goal of the controller's action: reporting success finishes the goal
+        (goal_id, sent) = wait_until(lambda: accepted, 10, "the goal at the controller's action")[0]
+        np.testing.assert_allclose(sent.trajectory.points[-1].positions, traj.points[-1].positions)
+        server.finish(goal_id, GoalStatus.STATUS_SUCCEEDED, FollowJointTrajectoryResult(0, "done"))
         wait_until(lambda: c[topics.GOAL_STATUS.key][-1].state == MotionStatus.SUCCEEDED, 10, "goal success")
         # a goal outside the limits is rejected with the joint named
         bad = MotionGoal(goal_id="bad", joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))])

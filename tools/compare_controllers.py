@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from services.planner.core import Limits, plan_segment
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
+from shared.follow import TrajectoryFollower
 from shared.config import ROOT
 from shared.gains import gains as gain_preset
 from shared.messages import Duration, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
@@ -50,7 +50,6 @@ START_OFFSET_RAD = 0.05       # initial error on every arm joint
 SETTLE_BAND_RAD = 1e-3        # settled: every arm joint's error stays below this (2 % of the offset)
 FROM_POSE, TO_POSE = "home", "above_pick"
 ARM_JOINTS = 5                # the thesis's five; the gripper is held and left out of the tables
-FINAL = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED)
 
 
 @dataclass(frozen=True)
@@ -89,26 +88,10 @@ def experiment(cfg: config_mod.Config, robot: RobotModel, window_s: float) -> tu
 
 
 def send_trajectory(bus: Bus, traj: JointTrajectory, timeout_s: float) -> tuple[TrajectoryStatus | None, float]:
-    """Publish until the controller answers for it, then wait for its final status."""
-    got: list[TrajectoryStatus] = []
-    news = threading.Event()
-
-    def on_status(st: TrajectoryStatus) -> None:
-        if st.trajectory_stamp == traj.header.stamp:
-            got.append(st)
-            news.set()
-
-    bus.subscribe(topics.CONTROLLER_STATUS, on_status)
-    pub = bus.publisher(topics.TRAJECTORY)
+    """Send the trajectory as a FollowJointTrajectory goal; its final status and how long it took."""
     t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        if not got:
-            pub.put(traj)        # the controller takes a trajectory once; repeats are for a late subscriber
-        news.wait(0.5)
-        news.clear()
-        if got and got[-1].state in FINAL:
-            return got[-1], time.monotonic() - t0
-    return None, time.monotonic() - t0
+    st = TrajectoryFollower(bus).follow(traj, timeout_s)
+    return st, time.monotonic() - t0
 
 
 def run_case(case: Case, workdir: Path, base: Path, traj: JointTrajectory, start: np.ndarray,

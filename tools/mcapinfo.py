@@ -467,6 +467,10 @@ def format_summary(info: dict[str, Any]) -> str:
                      f"   (stamp {_stamp(e['stamp_ns'])} s)")
     if len(peers) > MAX_GAP_LINES:
         lines.append(f"  ... and {len(peers) - MAX_GAP_LINES} more")
+    skipped = info["metadata"].get("mason.skipped", {})
+    lines.append("not recorded" if skipped else "not recorded (nothing)")
+    for topic, why in sorted(skipped.items()):
+        lines.append(f"  {topic:<24} {why}")
     lines.append("attachments" if info["attachments"] else "attachments (none)")
     for a in info["attachments"]:
         lines.append(f"  {a['name']:<24} {a['media_type']:<24} {a['size_bytes']} bytes")

@@ -1,11 +1,20 @@
-"""controller: computed-torque, PD, adaptive or a user's control of the arm, following the planner's trajectories.
+"""controller: computed-torque, PD, adaptive or a user's control of the arm, following trajectories.
 
-Reads  joint_states (from the sim or the servo bridge), planner/trajectory, estop.
+Serves controller/follow_joint_trajectory (control_msgs/action/FollowJointTrajectory), as ros2_control's
+       joint_trajectory_controller does, so the planner, MoveIt 2 or any ROS 2 action client
+       drives the arm: a goal is refused (with the reason on controller/status) when its joints,
+       points or limits are wrong or the e-stop is engaged; an accepted goal preempts the one
+       running; feedback every `controller.state_every` steps; cancel holds where the arm is.
+Reads  joint_states (from the sim or the servo bridge), estop; planner/trajectory only to refuse
+       and count what comes that way (a stray publisher, a replayed recording).
 Writes controller/command (one per joint state), controller/state (every `controller.state_every`
-steps), controller/status (on each change: EXECUTING, SUCCEEDED, ABORTED, REJECTED), diagnostics.
+steps), controller/status (on each change: EXECUTING, SUCCEEDED, ABORTED, REJECTED, CANCELED, with
+the goal's id and control_msgs' error code), diagnostics.
 A trajectory SUCCEEDS once, after its last point, every position and velocity error has stayed
-within `controller.settle_tolerance_rad` and `settle_velocity_rad_s` for `settle_dwell_s`; it is
-ABORTED if that has not happened `settle_timeout_s` after the end.
+within the goal tolerances (by default `controller.settle_tolerance_rad` and
+`settle_velocity_rad_s`) for `settle_dwell_s`; it is ABORTED (GOAL_TOLERANCE_VIOLATED) if that has
+not happened `settle_timeout_s` (the goal's goal_time_tolerance) after the end, and at once
+(PATH_TOLERANCE_VIOLATED) when the goal's path tolerances are exceeded on the way.
 
 The command for a state is computed on the bus thread that delivered the state, the shortest path
 from measurement to torque. In lockstep the controller sends nothing while it has no trajectory,
@@ -20,16 +29,20 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 
-from services.controller.core import JointController, TrajectoryError
+from services.controller.core import JointController, TrajectoryError, check_trajectory, goal_tolerances
 from shared import nodes, service, topics
+from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import Config
-from shared.messages import (DiagnosticArray, DiagnosticStatus, EStop, Header, JointState, JointTrajectory,
-                             KeyValue, TrajectoryStatus)
+from shared.messages import (UUID, DiagnosticArray, DiagnosticStatus, EStop, FollowJointTrajectoryFeedback,
+                             FollowJointTrajectoryGoal, FollowJointTrajectoryResult, GoalStatus, Header, JointState,
+                             JointTrajectory, KeyValue, Time, TrajectoryStatus)
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")
+STATE_NAMES = ("idle", "executing", "succeeded", "aborted", "rejected", "canceled")
 READS = nodes.CONTROLLER.subscribes
 WRITES = nodes.CONTROLLER.publishes
 
@@ -62,18 +75,90 @@ class ControllerShell:
         self.abort_after_silence_s = cfg.controller.abort_after_silence_s
 
         self.bad_states = 0
-        bus.subscribe(topics.TRAJECTORY, self.on_trajectory)
+        self.stray_trajectories = 0
+        self.goal_stamps: deque[int] = deque(maxlen=64)   # of accepted goals' trajectories: their record copies
+        self.goals: dict[str, UUID] = {}      # goal id (hex) -> the action's goal id, while it runs
+        self.tolerances: dict[str, object] = {}
+        self.action = ActionServer(bus, nodes.FOLLOW_JOINT_TRAJECTORY, self.on_goal, self.on_accepted,
+                                   self.on_cancel, self.now)
+        bus.subscribe(topics.TRAJECTORY, self.on_stray_trajectory)
         bus.subscribe(topics.JOINT_STATES, self.on_state)
         bus.subscribe(topics.ESTOP, self.on_estop)
         bus.watch_services(self.on_service)
 
+    def now(self) -> Time:
+        """The controller's clock: the stamp of the latest joint state (simulated time in a sim)."""
+        js = self.latest
+        return Time(js.header.stamp.sec, js.header.stamp.nanosec) if js is not None else Time()
+
     def _abort(self, reason: str) -> None:
-        status = self.ctl.abort(reason)
-        if status is not None:
-            if self.latest is not None:
-                status.header = Header(self.latest.header.stamp)
-            self.pub_status.put(status)
+        if self.ctl.abort(reason) is not None:
             log.warning("trajectory aborted: %s", reason)
+        self._pass_on()
+
+    def _pass_on(self) -> None:
+        """The core's statuses onto controller/status and into the goals' states and results."""
+        for tag, st in self.ctl.take_events():
+            if st.header.stamp.ns == 0 and self.latest is not None:
+                st.header = Header(self.latest.header.stamp)
+            self.pub_status.put(st)
+            uuid = self.goals.get(tag)
+            if uuid is None:
+                continue
+            if st.state == TrajectoryStatus.EXECUTING:
+                self.action.executing(uuid)
+                continue
+            status = {TrajectoryStatus.SUCCEEDED: GoalStatus.STATUS_SUCCEEDED,
+                      TrajectoryStatus.CANCELED: GoalStatus.STATUS_CANCELED}.get(st.state, GoalStatus.STATUS_ABORTED)
+            self.goals.pop(tag, None)
+            self.action.finish(uuid, status, FollowJointTrajectoryResult(st.error_code, st.message))
+
+    def on_goal(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> str | None:
+        """Accept (None) or refuse a FollowJointTrajectory goal, with the reason."""
+        with self.lock:
+            reason = self.ctl.locked and f"refused: {self.ctl.locked}"
+            if not reason:
+                try:
+                    self.tolerances[goal_id.hex] = goal_tolerances(goal, self.ctl.model)
+                    check_trajectory(goal.trajectory, self.ctl.model)
+                except TrajectoryError as exc:
+                    reason = str(exc)
+            if not reason:
+                self.goal_stamps.append(goal.trajectory.header.stamp.ns)
+                return None
+            self.tolerances.pop(goal_id.hex, None)
+            self.pub_status.put(TrajectoryStatus(Header(self.now()), goal.trajectory.header.stamp,
+                                                 TrajectoryStatus.REJECTED, 0.0, reason, goal_id.hex,
+                                                 FollowJointTrajectoryResult.INVALID_GOAL))
+            return reason
+
+    def on_accepted(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> None:
+        with self.lock:
+            tag = goal_id.hex
+            self.goals[tag] = goal_id
+            self.ctl.submit(goal.trajectory, self.tolerances.pop(tag, None), tag)   # type: ignore[arg-type]
+            log.info("goal %s accepted: %d points", tag[:8], len(goal.trajectory.points))
+            self._pass_on()
+            if self.latest is not None and self.latest.header.stamp.ns != self.answered_ns:
+                self._answer(self.latest)   # lockstep: the sim is waiting on this state
+
+    def on_cancel(self, goal_id: UUID) -> None:
+        with self.lock:
+            if self.ctl.cancel(goal_id.hex) is None and goal_id.hex in self.goals:
+                # it ended as the cancel came: its result stands
+                return
+            log.info("goal %s canceled: holding where the arm is", goal_id.hex[:8])
+            self._pass_on()
+
+    def on_stray_trajectory(self, traj: JointTrajectory) -> None:
+        """A trajectory not brought by an accepted goal: never run, counted and said once (the
+        planner's record of a goal it sent, stamped like it, is no stray)."""
+        if traj.header.stamp.ns and traj.header.stamp.ns in self.goal_stamps:
+            return
+        self.stray_trajectories += 1
+        if self.stray_trajectories == 1:
+            log.warning("refused a trajectory on %s: trajectories run only as %s goals (further ones are counted)",
+                        self.bus.name(topics.TRAJECTORY.key), self.bus.name(nodes.FOLLOW_JOINT_TRAJECTORY.key))
 
     def on_estop(self, msg: EStop) -> None:
         with self.lock:
@@ -110,19 +195,6 @@ class ControllerShell:
                 return
             self._answer(js)
 
-    def on_trajectory(self, traj: JointTrajectory) -> None:
-        with self.lock:
-            if self.ctl.knows(traj):
-                return
-            rejected = self.ctl.submit(traj)
-            if rejected is not None:
-                self.bus.drop(topics.TRAJECTORY, TrajectoryError(rejected.message))
-                self.pub_status.put(rejected)
-                return
-            log.info("trajectory accepted: %d points", len(traj.points))
-            if self.latest is not None and self.latest.header.stamp.ns != self.answered_ns:
-                self._answer(self.latest)   # lockstep: the sim is waiting on this state
-
     def _answer(self, js: JointState) -> None:
         try:
             out = self.ctl.update(js)
@@ -137,17 +209,21 @@ class ControllerShell:
         self.answered_ns, self.last_cmd_bytes = js.header.stamp.ns, data
         if out.state is not None:
             self.pub_state.put(out.state)
+            if out.tag in self.goals:
+                s = out.state
+                self.action.feedback(self.goals[out.tag], FollowJointTrajectoryFeedback(
+                    s.header, s.joint_names, s.desired, s.actual, s.error))
         if out.status is not None:
-            self.pub_status.put(out.status)
             level = logging.INFO if out.status.state != TrajectoryStatus.ABORTED else logging.WARNING
-            log.log(level, "trajectory %s: %s", ("idle", "executing", "succeeded", "aborted", "rejected")[out.status.state],
-                    out.status.message)
+            log.log(level, "trajectory %s: %s", STATE_NAMES[out.status.state], out.status.message)
+        self._pass_on()
 
     def diagnostics(self) -> None:
         with self.lock:
             values = {"law": self.ctl.law, "steps": str(self.ctl.steps), "states_seen": str(self.states_seen),
                       "saturated_steps": str(self.ctl.saturated_steps), "bad_states": str(self.bad_states),
-                      "state_gaps": str(self.ctl.gaps),
+                      "state_gaps": str(self.ctl.gaps), "goals_refused": str(self.action.refused),
+                      "trajectories_refused_not_goals": str(self.stray_trajectories),
                       "messages_dropped": str(sum(self.bus.dropped.values()))}
             values |= {f"dropped {k}": str(v) for k, v in self.bus.dropped.items()}
             values |= self.ctl.law_diagnostics()   # e.g. the adaptive law's payload estimate

@@ -9,7 +9,6 @@ reported per joint.
 from __future__ import annotations
 
 from bisect import bisect_right
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,8 +16,9 @@ import numpy as np
 from services.controller.laws import LAWS, ControlLawLike, Sample, make_law
 from shared.config import ControllerConfig
 from shared.gains import gains as gain_preset
-from shared.messages import (ControllerState, Header, JointCommand, JointState, JointTrajectory,
-                             JointTrajectoryPoint, Time, TrajectoryStatus)
+from shared.messages import (ControllerState, FollowJointTrajectoryGoal, FollowJointTrajectoryResult, Header,
+                             JointCommand, JointState, JointTolerance, JointTrajectory, JointTrajectoryPoint, Time,
+                             TrajectoryStatus)
 from shared.robot import RobotModel
 
 
@@ -124,11 +124,60 @@ def check_trajectory(traj: JointTrajectory, model: RobotModel) -> TrajectorySamp
     return TrajectorySampler(t, q, np.array(rows["velocities"]), np.array(rows["accelerations"]))
 
 
+@dataclass(frozen=True)
+class Tolerances:
+    """How closely a trajectory must be followed, per joint in the model's order (inf: unchecked);
+    control_msgs' FollowJointTrajectory tolerances once resolved. None: the controller's settings
+    (controller.settle_tolerance_rad, settle_velocity_rad_s, settle_timeout_s; no path check)."""
+    path_position: np.ndarray | None = None
+    path_velocity: np.ndarray | None = None
+    goal_position: np.ndarray | None = None
+    goal_velocity: np.ndarray | None = None
+    goal_time_s: float | None = None
+
+
+def _resolve(tols: list[JointTolerance], model: RobotModel, what: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """control_msgs' rule per value: > 0 that tolerance, 0 the controller's default, < 0 none."""
+    if not tols:
+        return None, None
+    pos, vel = np.full(model.nv, np.nan), np.full(model.nv, np.nan)
+    for t in tols:
+        if t.name not in model.index:
+            raise TrajectoryError(f"{what} names joint {t.name!r} the model lacks; it has {model.joint_names}")
+        i = model.joint_names.index(t.name)
+        for arr, v in ((pos, t.position), (vel, t.velocity)):
+            arr[i] = v if v > 0 else np.inf if v < 0 else np.nan   # nan: the default, filled in by the core
+    return pos, vel
+
+
+def goal_tolerances(goal: FollowJointTrajectoryGoal, model: RobotModel) -> Tolerances:
+    """The tolerances of a FollowJointTrajectory goal; TrajectoryError for what the arm cannot do."""
+    if goal.multi_dof_trajectory.points or goal.multi_dof_trajectory.joint_names:
+        raise TrajectoryError("multi-DOF trajectories are not supported: the arm has no multi-DOF joint")
+    path_p, path_v = _resolve(goal.path_tolerance, model, "path_tolerance")
+    goal_p, goal_v = _resolve(goal.goal_tolerance, model, "goal_tolerance")
+    t = goal.goal_time_tolerance.s
+    return Tolerances(path_p, path_v, goal_p, goal_v, t if t > 0 else None)
+
+
+@dataclass
+class _Running:
+    sampler: TrajectorySampler
+    stamp: Time
+    tag: str                       # the goal it belongs to (the action's goal id), for its statuses
+    path_pos: np.ndarray
+    path_vel: np.ndarray
+    goal_pos: np.ndarray
+    goal_vel: np.ndarray
+    goal_time_s: float
+
+
 @dataclass
 class ControlOutput:
     command: JointCommand
     state: ControllerState | None       # published every `state_every` steps
     status: TrajectoryStatus | None     # published when the state of the trajectory changes
+    tag: str = ""                       # the goal the running trajectory belongs to
 
 
 class JointController:
@@ -162,13 +211,13 @@ class JointController:
         self.pause_when_idle = pause_when_idle   # lockstep: no command while idle, so time stands still
         self.steps = 0
         self.setpoint: np.ndarray | None = None  # held when no trajectory runs
-        self._traj: TrajectorySampler | None = None
-        self._traj_stamp = Time()
+        self._traj: _Running | None = None
         self._t0_ns = 0
-        self._pending: tuple[JointTrajectory, TrajectorySampler] | None = None
+        self._pending: tuple[JointTrajectory, _Running] | None = None
+        # every status with the goal it is about, in order, for the shell to pass on (take_events)
+        self._events: list[tuple[str, TrajectoryStatus]] = []
         self.saturated_steps = 0
         self._names: list[str] = []
-        self._seen_stamps: deque[int] = deque(maxlen=64)
         self._rehome = False          # take the next measured position as the setpoint
         self.gap_ns = int(resume_gap_s * 1e9)   # a longer silence between states pauses the trajectory
         self.gaps = 0
@@ -186,39 +235,74 @@ class JointController:
     def idle(self) -> bool:
         return self._traj is None and self._pending is None
 
+    def _event(self, tag: str, status: TrajectoryStatus) -> TrajectoryStatus:
+        status.goal_id = tag
+        self._events.append((tag, status))
+        return status
+
+    def take_events(self) -> list[tuple[str, TrajectoryStatus]]:
+        """The statuses since the last call, each with the goal it is about, oldest first."""
+        out, self._events = self._events, []
+        return out
+
+    def _end(self, state: int, reason: str, code: int, stamp: Time = Time()) -> TrajectoryStatus | None:
+        """End the running and the pending trajectory and hold where the arm is at the next state;
+        the last status, or None when nothing was running."""
+        if self._law_reset is not None:
+            self._law_reset()
+        last = None
+        for traj, run in ((None, self._traj), self._pending or (None, None)):
+            if run is not None:
+                last = self._event(run.tag, TrajectoryStatus(Header(stamp), run.stamp, state, 0.0, reason, "", code))
+        self._traj = self._pending = None
+        self._rehome = True
+        return last
+
     def abort(self, reason: str) -> TrajectoryStatus | None:
         """Drop the running or pending trajectory and hold where the arm is at the next state.
         Returns the ABORTED status to publish, or None when nothing was running."""
-        if self._law_reset is not None:
-            self._law_reset()
-        if self._traj is not None:
-            stamp = self._traj_stamp
-        elif self._pending is not None:
-            stamp = self._pending[0].header.stamp
-        else:
-            self._rehome = True
-            return None
-        self._traj = self._pending = None
-        self._rehome = True
-        return TrajectoryStatus(Header(), stamp, TrajectoryStatus.ABORTED, 0.0, reason)
+        return self._end(TrajectoryStatus.ABORTED, reason, FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED)
 
-    def knows(self, traj: JointTrajectory) -> bool:
-        """True for a trajectory already accepted: the planner repeats one until it hears of it."""
-        return traj.header.stamp.ns in self._seen_stamps
-
-    def submit(self, traj: JointTrajectory) -> TrajectoryStatus | None:
-        """Queue a trajectory to start at the next state; returns a REJECTED status if it is refused."""
-        if self.knows(traj):
+    def cancel(self, tag: str) -> TrajectoryStatus | None:
+        """Stop goal `tag`'s trajectory and hold where the arm is (CANCELED); None when it is not
+        the running or the pending one."""
+        ours = [run for run in (self._traj, self._pending[1] if self._pending else None) if run is not None]
+        if not any(run.tag == tag for run in ours):
             return None
+        return self._end(TrajectoryStatus.CANCELED, "canceled", FollowJointTrajectoryResult.SUCCESSFUL)
+
+    def submit(self, traj: JointTrajectory, tolerances: Tolerances | None = None, tag: str = "") -> TrajectoryStatus | None:
+        """Queue a trajectory to start at the next state, in place of any that runs (which ends
+        ABORTED, preempted); returns a REJECTED status if it is refused."""
+        def refuse(reason: str, code: int) -> TrajectoryStatus:
+            return self._event(tag, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp,
+                                                     TrajectoryStatus.REJECTED, 0.0, reason, "", code))
+
         if self.locked:
-            return TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp, TrajectoryStatus.REJECTED, 0.0,
-                                    f"refused: {self.locked}")
+            return refuse(f"refused: {self.locked}", FollowJointTrajectoryResult.INVALID_GOAL)
         try:
             sampler = check_trajectory(traj, self.model)
         except TrajectoryError as exc:
-            return TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp, TrajectoryStatus.REJECTED, 0.0, str(exc))
-        self._pending = (traj, sampler)
-        self._seen_stamps.append(traj.header.stamp.ns)
+            joints = "joint" in str(exc) and ("lacks" in str(exc) or "leaves out" in str(exc) or "twice" in str(exc))
+            return refuse(str(exc), FollowJointTrajectoryResult.INVALID_JOINTS if joints
+                          else FollowJointTrajectoryResult.INVALID_GOAL)
+        tol = tolerances or Tolerances()
+        n = self.model.nv
+
+        def filled(arr: np.ndarray | None, default: float) -> np.ndarray:
+            out = np.full(n, default) if arr is None else arr.copy()
+            out[np.isnan(out)] = default
+            return out
+
+        run = _Running(sampler, traj.header.stamp, tag, filled(tol.path_position, np.inf), filled(tol.path_velocity, np.inf),
+                       filled(tol.goal_position, self.settle_tol), filled(tol.goal_velocity, self.settle_vel),
+                       self.settle_timeout_s if tol.goal_time_s is None else tol.goal_time_s)
+        if self._pending is not None:
+            old = self._pending[1]
+            self._event(old.tag, TrajectoryStatus(Header(), old.stamp, TrajectoryStatus.ABORTED, 0.0,
+                                                  "replaced by a newer goal before it started", "",
+                                                  FollowJointTrajectoryResult.INVALID_GOAL))
+        self._pending = (traj, run)
         return None
 
     def law_torque(self, q: np.ndarray, v: np.ndarray, ref: Sample) -> np.ndarray:
@@ -268,37 +352,60 @@ class JointController:
             self._dt_ns = min(self._dt_ns, t_ns - self._last_t_ns)
         self._last_t_ns = t_ns
         if self._pending is not None:
-            traj, sampler = self._pending
+            traj, run = self._pending
             self._pending = None
-            self._traj, self._traj_stamp = sampler, traj.header.stamp
+            if self._traj is not None:   # preempted, as joint_trajectory_controller does
+                old = self._traj
+                self._event(old.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), old.stamp, TrajectoryStatus.ABORTED, 0.0,
+                                                      "preempted by a newer goal", "",
+                                                      FollowJointTrajectoryResult.INVALID_GOAL))
+            self._traj = run
             self._t0_ns = max(traj.header.stamp.ns, t_ns)   # a late trajectory starts now, whole
             self._calm_since_ns = None
-            status = TrajectoryStatus(Header(Time.from_ns(t_ns)), self._traj_stamp, TrajectoryStatus.EXECUTING, 0.0,
-                                      f"following {len(traj.points)} points over {sampler.duration_s:.2f} s")
+            status = self._event(run.tag, TrajectoryStatus(
+                Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.EXECUTING, 0.0,
+                f"following {len(traj.points)} points over {run.sampler.duration_s:.2f} s"))
         if self.setpoint is None or self._rehome:
             self.setpoint, self._rehome = q.copy(), False
         if self._traj is not None:
+            run = self._traj
             t = (t_ns - self._t0_ns) * 1e-9
-            ref = self._traj.sample(t)
-            if t >= self._traj.duration_s:
-                err = float(np.max(np.abs(ref.q - q)))
+            ref = run.sampler.sample(t)
+            if t < run.sampler.duration_s:
+                # the goal's path tolerances, while the trajectory runs (unchecked: inf)
+                perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)
+                bad = np.flatnonzero((perr > run.path_pos) | (verr_j > run.path_vel))
+                if bad.size:
+                    j = int(bad[0])
+                    msg = (f"path tolerance of {self.model.joint_names[j]} violated at {t:.3f} s: error "
+                           f"{perr[j]:.4f} (tolerance {run.path_pos[j]:g}), {verr_j[j]:.4f}/s (tolerance {run.path_vel[j]:g})")
+                    status = self._event(run.tag, TrajectoryStatus(
+                        Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED, float(np.max(perr)), msg, "",
+                        FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
+                    self._traj, self._rehome = None, True   # hold where the arm is
+            else:
+                perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)
+                err, verr = float(np.max(perr)), float(np.max(verr_j))
                 # at rest, not just passing through: a brake that ends on the point while the arm
                 # still turns has not stopped it, nor has a wrist whose velocity chatters through
                 # zero (stick-slip under a brick), so both bounds must hold for settle_dwell_s
-                verr = float(np.max(np.abs(ref.qd - v)))
                 self.setpoint = ref.q
-                if err < self.settle_tol and verr < self.settle_vel:
+                if np.all(perr < run.goal_pos) and np.all(verr_j < run.goal_vel):
                     if self._calm_since_ns is None:
                         self._calm_since_ns = t_ns
                 else:
                     self._calm_since_ns = None
                 settled = self._calm_since_ns is not None and t_ns - self._calm_since_ns >= self.settle_dwell_ns
-                if settled or t >= self._traj.duration_s + self.settle_timeout_s:
+                if settled or t >= run.sampler.duration_s + run.goal_time_s:
                     state = TrajectoryStatus.SUCCEEDED if settled else TrajectoryStatus.ABORTED
                     msg = "reached the last point" if settled else (
-                        f"error {err:.4f} rad, {verr:.4f} rad/s still above {self.settle_tol} rad, "
-                        f"{self.settle_vel} rad/s {self.settle_timeout_s} s after the end")
-                    status = TrajectoryStatus(Header(Time.from_ns(t_ns)), self._traj_stamp, state, err, msg)
+                        f"error {err:.4f} rad, {verr:.4f} rad/s still above the goal tolerance "
+                        f"({float(np.min(run.goal_pos)):g} rad, {float(np.min(run.goal_vel)):g} rad/s at the tightest) "
+                        f"{run.goal_time_s:g} s after the end")
+                    code = (FollowJointTrajectoryResult.SUCCESSFUL if settled
+                            else FollowJointTrajectoryResult.GOAL_TOLERANCE_VIOLATED)
+                    status = self._event(run.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), run.stamp, state, err,
+                                                                   msg, "", code))
                     self._traj = None
         else:
             if self._hold_ref is None or self._hold_ref.q is not self.setpoint:
@@ -326,4 +433,4 @@ class JointController:
                                  JointTrajectoryPoint(ref.q - q, ref.qd - v),
                                  tau, saturated)
         self.steps += 1
-        return ControlOutput(cmd, cs, status)
+        return ControlOutput(cmd, cs, status, self._traj.tag if self._traj is not None else "")

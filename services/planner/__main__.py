@@ -1,8 +1,10 @@
 """planner: turns motion goals into time-parameterised trajectories and sees them through.
 
 Reads  planner/goal (joint waypoints or a named pose sequence from `planner.sequences`),
-       joint_states (where the arm is), controller/status (when a trajectory is done), estop.
-Writes planner/trajectory (one rest-to-rest segment per waypoint), planner/status (ACCEPTED,
+       joint_states (where the arm is), controller/status (the controller's word on each segment), estop.
+Sends  each rest-to-rest segment as a goal of the controller's FollowJointTrajectory action
+       (shared/follow.py), and waits for its result.
+Writes planner/trajectory (each segment it sends, for the record), planner/status (ACCEPTED,
        ACTIVE per segment, then SUCCEEDED, ABORTED or REJECTED), diagnostics.
 
 One goal runs at a time; a goal that arrives while another runs is rejected, never mixed in.
@@ -33,6 +35,7 @@ from services.planner.core import Limits, PlanningError, plan_segment, resolve_w
 from services.planner.wall_shell import WallShell
 from shared import nodes, service, topics
 from shared.bus import Bus
+from shared.follow import TrajectoryFollower
 from shared.config import Config
 from shared.messages import (EStop, Header, JointState, JointTrajectory, MotionGoal, MotionStatus, Time, WallGoal,
                              TrajectoryStatus)
@@ -41,7 +44,6 @@ from shared.robot import RobotModel
 log = logging.getLogger("mason.planner")
 READS = nodes.PLANNER.subscribes
 WRITES = nodes.PLANNER.publishes
-RESEND_S = 0.5
 PEERS = ("controller", "sim", "servo_bridge")   # what a goal needs on the bus
 STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
 # the same numbers in MotionStatus and WallStatus
@@ -49,15 +51,14 @@ FINAL_STATES = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJEC
 
 
 class PlannerShell:
-    def __init__(self, cfg: Config, bus: Bus, stop: threading.Event):
+    def __init__(self, cfg: Config, bus: Bus, stop: threading.Event, follower: TrajectoryFollower | None = None):
         self.cfg, self.bus, self.stop = cfg, bus, stop
         self.model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
         p = cfg.planner
         self.limits = Limits.for_model(self.model, p.max_velocity, p.max_acceleration, p.max_jerk)
-        self.pub_traj = bus.publisher(topics.TRAJECTORY)
+        self.follower = follower or TrajectoryFollower(bus)   # the controller's FollowJointTrajectory action
         self.pub_status = bus.publisher(topics.GOAL_STATUS)
         self.states = bus.latest(topics.JOINT_STATES)
-        self.ctrl_status = bus.latest(topics.CONTROLLER_STATUS)
         self.goals: queue.Queue[MotionGoal] = queue.Queue()
         self.busy = threading.Event()
         self.current = ""          # the goal id the worker runs, until its final status is out
@@ -172,9 +173,8 @@ class PlannerShell:
                 self.status(goal, MotionStatus.ABORTED, f"segment {i} to {label}: {exc}", i, len(wps))
                 return
             duration = traj.points[-1].time_from_start.s
-            seen = self.ctrl_status.count
             self.status(goal, MotionStatus.ACTIVE, f"to {label} in {duration:.2f} s", i, len(wps))
-            result = self.follow(traj, seen, timeout_s=self.cfg.bus.wait_timeout_s + 5.0 * duration)
+            result = self.follow(traj, timeout_s=self.cfg.bus.wait_timeout_s + 5.0 * duration)
             if self.peer_lost and not self.abort_reason:
                 reason = self.peer_lost
                 if not self.wait_for_peers(goal, i, len(wps)):
@@ -204,25 +204,11 @@ class PlannerShell:
             retries = 0
         self.status(goal, MotionStatus.SUCCEEDED, f"{len(wps)} segment(s) done", len(wps), len(wps))
 
-    def follow(self, traj: JointTrajectory, seen: int, timeout_s: float) -> TrajectoryStatus | None:
-        """Send `traj` and wait for the controller's result. Until the controller says anything about
-        it the trajectory is sent again every RESEND_S: a peer that has just joined may have missed it
-        (the controller takes each trajectory once, by its stamp)."""
-        stamp_ns = traj.header.stamp.ns
-        deadline = time.monotonic() + timeout_s
-        final = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED)
-        heard = False
-        next_send = 0.0
-        while not self.stop.is_set() and time.monotonic() < deadline and not self.abort_reason and not self.peer_lost:
-            if not heard and time.monotonic() >= next_send:
-                self.pub_traj.put(traj)
-                next_send = time.monotonic() + RESEND_S
-            st, seen = self.ctrl_status.wait_newer(seen, 0.05)
-            if st is not None and st.trajectory_stamp.ns == stamp_ns:
-                heard = True
-                if st.state in final:
-                    return st
-        return None
+    def follow(self, traj: JointTrajectory, timeout_s: float) -> TrajectoryStatus | None:
+        """Send `traj` as a goal to the controller and wait for its result; None when the goal stops
+        (e-stop, a peer lost, the planner stopping: the goal is canceled) or no result came."""
+        return self.follower.follow(traj, timeout_s,
+                                    lambda: self.stop.is_set() or bool(self.abort_reason) or bool(self.peer_lost))
 
     def run(self) -> None:
         while not self.stop.is_set():

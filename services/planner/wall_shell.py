@@ -45,7 +45,6 @@ if TYPE_CHECKING:
     from services.planner.__main__ import PlannerShell
 
 log = logging.getLogger("mason.planner")
-RESEND_S = 0.5
 STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
 OUTCOMES = {"pending": BrickOutcome.PENDING, "placed": BrickOutcome.PLACED, "failed": BrickOutcome.FAILED}
 
@@ -126,30 +125,19 @@ class WallShell:
         return ""
 
     def follow(self, traj: JointTrajectory, timeout_s: float) -> tuple[TrajectoryStatus | None, JointState | None]:
-        """Send `traj` (again every RESEND_S until the controller speaks of it) and wait for its result;
-        returns the result and the joint state it was decided on (or newer)."""
+        """Send `traj` as a goal to the controller and wait for its result; returns the result and
+        the joint state it was decided on (or newer)."""
         shell = self.shell
-        stamp_ns = traj.header.stamp.ns
-        seen = shell.ctrl_status.count
-        final = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED)
+        st = shell.follower.follow(traj, timeout_s, lambda: bool(self._stopping()))
+        if st is None:
+            return None, shell.states.value
         deadline = time.monotonic() + timeout_s
-        heard, next_send = False, 0.0
-        while time.monotonic() < deadline and not self._stopping():
-            if not heard and time.monotonic() >= next_send:
-                shell.pub_traj.put(traj)
-                next_send = time.monotonic() + RESEND_S
-            st, seen = shell.ctrl_status.wait_newer(seen, 0.05)
-            if st is not None and st.trajectory_stamp.ns == stamp_ns:
-                heard = True
-                if st.state in final:
-                    # the state the controller decided on, or a newer one
-                    while time.monotonic() < deadline:
-                        js = shell.states.value
-                        if js is not None and js.header.stamp.ns >= st.header.stamp.ns:
-                            return st, js
-                        shell.states.wait_newer(shell.states.count, 0.05)
-                    return st, shell.states.value
-        return None, shell.states.value
+        while time.monotonic() < deadline:   # the state the controller decided on, or a newer one
+            js = shell.states.value
+            if js is not None and js.header.stamp.ns >= st.header.stamp.ns:
+                return st, js
+            shell.states.wait_newer(shell.states.count, 0.05)
+        return st, shell.states.value
 
     def stamp(self, traj: JointTrajectory) -> None:
         js = self.shell.states.value

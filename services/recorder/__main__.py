@@ -38,7 +38,7 @@ import threading
 import time
 import tomllib
 import uuid
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -60,6 +60,14 @@ DIAGNOSTICS_PERIOD_S = 1.0
 PACKAGES = ("eclipse-zenoh", "mujoco", "pin", "ruckig", "mcap", "numpy", "scipy")
 POLL_S = 0.005      # how often the writer thread looks for new samples
 MAX_GAP_LOGS = 20   # log lines for gaps; every gap is in the file regardless
+SKIPPED_METADATA = "mason.skipped"
+HIDDEN_REASON = ("a hidden topic (a name part starts with '_', as an action's feedback and status do), which "
+                 "ros2 bag record -a leaves out too; the controller's goals are on /controller/status")
+
+
+def is_hidden(name: str) -> bool:
+    """ROS 2's hidden names: a part that starts with an underscore."""
+    return any(part.startswith("_") for part in name.split("/"))
 
 
 def project_version() -> str:
@@ -444,6 +452,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                                   args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats))
         writer.start()
         relative: dict[str, str | None] = {}   # data key -> topic name, worked out once per key
+        skipped: Counter[str] = Counter()        # topic name -> messages not recorded
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_ns = time.time_ns()   # receipt time, taken first so queueing does not skew it
@@ -455,9 +464,15 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                 if rel is None:
                     log.warning("not recorded: samples on %s, which is not a ROS 2 data key of namespace %r", key,
                                 cfg.bus.namespace or "/")
-            if rel is not None:
-                att = sample.attachment
-                inbox.put((rel, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
+            if rel is None:
+                return
+            if rel in skipped or is_hidden(rel):
+                if not skipped[rel]:
+                    log.info("not recorded: /%s, %s", rel, HIDDEN_REASON)
+                skipped[rel] += 1
+                return
+            att = sample.attachment
+            inbox.put((rel, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
@@ -483,6 +498,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         syncer.close()
         failed.extend(syncer.failed)
         try:
+            if skipped:   # what `mason info` lists as not recorded, and why
+                rec.add_metadata(SKIPPED_METADATA, {f"/{k}": f"{n} messages: {HIDDEN_REASON}" for k, n in skipped.items()})
             rec.finish()
             if single is not None:
                 os.fsync(single.fileno())
