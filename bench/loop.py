@@ -23,9 +23,10 @@ from bench.soak import machine_ticks
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
+from shared.follow import TrajectoryFollower
 from shared.service import settle_heap
 from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
-                             Time, TrajectoryStatus)
+                             Time)
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
 from tools.launch import Launcher
@@ -121,22 +122,12 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
             # every joint state, taking CPU from the loop it measures (the recorder has them all)
             state0 = probe.wait_for(probe.latest(topics.JOINT_STATES), "joint states")
         with Bus(cfg.bus, "bench") as bus:
-            status = bus.latest(topics.CONTROLLER_STATUS)
+            follower = TrajectoryFollower(bus, record=False)   # the controller's FollowJointTrajectory action
             traj = sweep(model, duration_s, stamp_ns=state0.header.stamp.ns + 1)
-            pub = bus.publisher(topics.TRAJECTORY)
             pids = {name: proc.popen.pid for name, proc in launcher.procs.items()}
             cpu0 = {name: cpu_s(pid) for name, pid in pids.items()}
             t0 = time.monotonic()
-            heard, seen, next_send = False, 0, 0.0
-            while time.monotonic() - t0 < 60 + 3 * duration_s:
-                if not heard and time.monotonic() > next_send:
-                    pub.put(traj)
-                    next_send = time.monotonic() + 0.5
-                st, seen = status.wait_newer(seen, 0.05)
-                if st is not None and st.trajectory_stamp.ns == traj.header.stamp.ns:
-                    heard = True
-                    if st.state in (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED):
-                        break
+            follower.follow(traj, 60 + 3 * duration_s)
             wall_s = time.monotonic() - t0
             cpu_used = {name: cpu_s(pid) - cpu0[name] for name, pid in pids.items()}
     finally:
