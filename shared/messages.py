@@ -31,7 +31,8 @@ _PRIMITIVES: dict[str, str] = {
     "int32": "i", "uint32": "I", "int64": "q", "uint64": "Q", "float32": "f", "float64": "d",
 }
 _NUMPY_ARRAYS = {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8",
-                 "uint64": "<u8", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "byte": "u1"}
+                 "uint64": "<u8", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "byte": "u1",
+                 "char": "u1"}
 
 
 class DecodeError(ValueError):
@@ -79,17 +80,31 @@ def fields_of(msgtype: str) -> tuple[list[MsgField], dict[str, Any]]:
     return _from_struct(rosidl.LIBRARY.struct(rosidl.full_name(msgtype)))
 
 
+def _definition(msgtype: str) -> str:
+    """A type's definition text: its .msg file, or for a part of a .srv or .action (which has
+    none) its fields written out, nested names as `pkg/Type` (what ros2msg parsers accept)."""
+    if msgtype.count("/") == 1:
+        return msg_text(msgtype).rstrip("\n")
+    lines = []
+    for f in fields_of(msgtype)[0]:
+        typ = f.type if f.type.count("/") < 2 else "{0}/{2}".format(*f.type.split("/"))
+        suffix = f"[{f.array_size}]" if f.array_size else "[]" if f.is_sequence else ""
+        lines.append(f"{typ}{suffix} {f.name}")
+    return "\n".join(lines)
+
+
 def schema_text(msgtype: str) -> str:
-    """The ros2msg schema of a type: its .msg text followed by every type it uses, once each."""
-    parts = [msg_text(msgtype).rstrip("\n")]
+    """The ros2msg schema of a type: its definition followed by every type it uses, once each."""
+    parts = [_definition(msgtype)]
     seen = {msgtype}
     todo = [msgtype]
     while todo:
-        for f in parse_msg(msg_text(t := todo.pop(0)), t.split("/")[0])[0]:
+        for f in fields_of(todo.pop(0))[0]:
             if "/" in f.type and f.type not in seen:
                 seen.add(f.type)
                 todo.append(f.type)
-                parts.append("=" * 80 + f"\nMSG: {f.type}\n" + msg_text(f.type).rstrip("\n"))
+                name = f.type if f.type.count("/") < 2 else "{0}/{2}".format(*f.type.split("/"))
+                parts.append("=" * 80 + f"\nMSG: {name}\n" + _definition(f.type))
     return "\n".join(parts) + "\n"
 
 
@@ -690,6 +705,20 @@ class CancelGoalResponse(Message):
     ERROR_GOAL_TERMINATED: ClassVar[int] = 3
     return_code: int = 0
     goals_canceling: list[GoalInfo] = field(default_factory=list)
+
+
+@message("service_msgs/ServiceEventInfo")
+@dataclass(slots=True)
+class ServiceEventInfo(Message):
+    """Part of every service's event message, so of its type hash (mason publishes no events)."""
+    REQUEST_SENT: ClassVar[int] = 0
+    REQUEST_RECEIVED: ClassVar[int] = 1
+    RESPONSE_SENT: ClassVar[int] = 2
+    RESPONSE_RECEIVED: ClassVar[int] = 3
+    event_type: int = 0
+    stamp: Time = field(default_factory=Time)
+    client_gid: np.ndarray = field(default_factory=_uuid)   # char[16]
+    sequence_number: int = 0
 
 
 # --- control_msgs/action/FollowJointTrajectory (control_msgs 5.x, as in Jazzy) ---------------------

@@ -17,7 +17,9 @@ Identity = the certificate's common name. The access control matches a client's 
 - every CA-signed certificate may subscribe and watch and query the ROS graph;
 - every identity of the table may declare graph tokens (`@ros2_lv/<domain>/...`), but never one
   of a node it is not (a certificate with another name declares none);
-- it may put only on the data keys of PUBLISH[identity] (checked as the put enters the router);
+- it may put only on the data keys of PUBLISH[identity] and of the actions it serves (their
+  feedback and status), serve only its own actions' services, and call only the actions the
+  table of services says it uses (the planner the controller's FollowJointTrajectory);
 - the router forwards (egress) every put, token and reply of the domain and namespace to whoever
   subscribed.
 
@@ -54,7 +56,25 @@ PUBLISH: dict[str, tuple[Topic, ...]] = {"router": ()} | {n.name: n.publishes fo
 
 # ACL message kinds (zenoh 1.x access_control "messages")
 _READ = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
-_FORWARD = ["put", "delete", "reply", "liveliness_token"]
+_FORWARD = ["put", "delete", "reply", "liveliness_token", "query", "declare_queryable"]
+_SERVE = ["declare_queryable", "reply"]
+# a transient-local publisher (zenoh's advanced publisher) keeps its history under <key>/@adv/...:
+# a queryable there for late joiners, a token that announces it, heartbeats; `**` never matches an
+# @-chunk, so these keys are named on their own
+_LATCHED = ["put", "declare_queryable", "reply", "liveliness_token"]
+
+
+def _keys(bus: "BusConfig", topic: Topic) -> str:
+    return rmw.data_key(bus.domain_id, rmw.resolve(bus.namespace, topic.key), topic.type_name, topic.type_hash)
+
+
+def _served(identity: str) -> tuple[list[Topic], list[Topic], list[Topic]]:
+    """(topics it puts on, services it serves, services it calls) of an identity."""
+    node = nodes.BY_NAME.get(identity)
+    if node is None:
+        return list(PUBLISH.get(identity, ())), [], []
+    puts = list(PUBLISH.get(identity, node.publishes)) + [t for a in node.actions for t in (a.feedback, a.status)]
+    return puts, [s for a in node.actions for s in a.services], [s for a in node.action_clients for s in a.services]
 
 
 def identity_for(service: str) -> str:
@@ -75,32 +95,40 @@ def cert_paths(directory: Path, identity: str) -> tuple[Path, Path]:
     return directory / f"{identity}.pem", directory / f"{identity}.key"
 
 
-def acl(bus: "BusConfig", publish: dict[str, tuple[Topic, ...]] | None = None) -> dict[str, Any]:
+def acl(bus: "BusConfig") -> dict[str, Any]:
     """The router's `access_control` section for a bus's domain and namespace (see the module docstring)."""
-    publish = PUBLISH if publish is None else publish
     d, ns = bus.domain_id, bus.namespace
     data = "/".join(p for p in (str(d), ns.lstrip("/"), "**") if p)
+    history = data + "/@adv/**"
     graph = f"{rmw.LIVELINESS_ROOT}/{d}/**"
     rules: list[dict[str, Any]] = [
         {"id": "read", "permission": "allow", "flows": ["ingress", "egress"], "messages": _READ,
-         "key_exprs": [data, graph]},
+         "key_exprs": [data, graph, history]},
         {"id": "forward", "permission": "allow", "flows": ["egress"], "messages": _FORWARD,
-         "key_exprs": [data, graph]},
+         "key_exprs": [data, graph, history]},
+        # a late subscriber asks a transient-local publisher for what it missed
+        {"id": "history", "permission": "allow", "flows": ["ingress"], "messages": ["query"], "key_exprs": [history]},
         # granted per identity below, so a CA-signed certificate with a name outside the table can
         # declare no token at all (there is no "every name but these" subject to deny it with)
         {"id": "tokens", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
          "key_exprs": [graph]},
     ]
     subjects: list[dict[str, Any]] = [{"id": "any-ca-signed"}]   # no property: every (mTLS) transport
-    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "forward"], "subjects": ["any-ca-signed"]}]
-    for identity, allowed in publish.items():
+    policies: list[dict[str, Any]] = [{"id": "everyone", "rules": ["read", "forward", "history"],
+                                       "subjects": ["any-ca-signed"]}]
+    for identity in PUBLISH:
         subjects.append({"id": f"cn-{identity}", "cert_common_names": [identity]})
         own: list[str] = ["tokens"]
-        if allowed:
-            rules.append({"id": f"put-{identity}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                          "key_exprs": [rmw.data_key(d, rmw.resolve(ns, topic.key), topic.type_name, topic.type_hash)
-                                        for topic in allowed]})
-            own.append(f"put-{identity}")
+        puts, serves, calls = _served(identity)
+        latched = [t for t in puts if t.qos.durability == "transient_local"]
+        for rid, messages, keys in ((f"put-{identity}", ["put"], [_keys(bus, t) for t in puts]),
+                                    (f"serve-{identity}", _SERVE, [_keys(bus, t) for t in serves]),
+                                    (f"call-{identity}", ["query"], [_keys(bus, t) for t in calls]),
+                                    (f"latched-{identity}", _LATCHED, [_keys(bus, t) + "/@adv/**" for t in latched])):
+            if keys:
+                rules.append({"id": rid, "permission": "allow", "flows": ["ingress"], "messages": messages,
+                              "key_exprs": keys})
+                own.append(rid)
         # explicit deny beats explicit allow: no identity may pose as a node it is not (the sim
         # holds when the controller's token goes; a forged token would hide that)
         others = [rmw.graph_key(d, ns, node=s) for s in SERVICES if s not in (identity, "router")]

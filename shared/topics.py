@@ -56,7 +56,8 @@ CONTROLLER_STATE = Topic("controller/state", m.ControllerState, "controller", 10
 CONTROLLER_STATUS = Topic("controller/status", m.TrajectoryStatus, "controller", 0.0,
                           "progress of the trajectory being followed")
 TRAJECTORY = Topic("planner/trajectory", m.JointTrajectory, "planner", 0.0,
-                   "time-parameterised joint trajectory for the controller")
+                   "each segment the planner sent as a FollowJointTrajectory goal, for the record; "
+                   "the controller runs only goals and counts what comes this way")
 GOAL = Topic("planner/goal", m.MotionGoal, "any", 0.0, "motion goal for the planner")
 GOAL_STATUS = Topic("planner/status", m.MotionStatus, "planner", 0.0, "feedback and result of planner goals")
 ESTOP = Topic("estop", m.EStop, "any", 0.0,

@@ -47,7 +47,7 @@ def test_controller_position_output_sends_the_reference() -> None:
         cmd = out.command
         assert cmd.mode == cmd.MODE_POSITION and len(cmd.effort) == 0, cmd
         t_s = k * 1e-3
-        ref = ctl._traj.sample(t_s) if ctl._traj is not None else None
+        ref = ctl._traj.sampler.sample(t_s) if ctl._traj is not None else None
         if ref is not None:
             np.testing.assert_allclose(cmd.position, ref.q, err_msg=f"t = {t_s} s")
             np.testing.assert_allclose(cmd.velocity, ref.qd, err_msg=f"t = {t_s} s")

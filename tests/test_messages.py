@@ -10,6 +10,7 @@ raise DecodeError and nothing else.
 from __future__ import annotations
 
 import dataclasses
+import re
 import struct
 import time
 from dataclasses import dataclass
@@ -26,18 +27,20 @@ SEED = 20261213
 SEQ_LENGTHS = (0, 1, 2, 3, 5, 8)
 STRINGS = ("", "a", "joint_1", "épaule", "肘", "🤖 arm", "naïve café ü", "x" * 37, "Ωμέγα/δ", "tab\tand space")
 # Integer ranges by type; `sec` stays non-negative because mcap_ros2 treats builtin time as uint32.
-INT_RANGES = {"int8": (-128, 127), "uint8": (0, 255), "byte": (0, 255), "char": (0, 255),
+# `char` is uint8 to rosidl but int8 to mcap_ros2's writer: 0-127 is where both agree.
+INT_RANGES = {"int8": (-128, 127), "uint8": (0, 255), "byte": (0, 255), "char": (0, 127),
               "int16": (-(1 << 15), (1 << 15) - 1), "uint16": (0, (1 << 16) - 1),
               "int32": (-(1 << 31), (1 << 31) - 1), "uint32": (0, (1 << 32) - 1),
               "int64": (-(1 << 63), (1 << 63) - 1), "uint64": (0, (1 << 64) - 1)}
 NUMPY_DTYPES = {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8",
-                "uint64": "<u8", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "byte": "u1"}
+                "uint64": "<u8", "int16": "<i2", "uint16": "<u2", "int8": "i1", "uint8": "u1", "byte": "u1",
+                 "char": "u1"}
 
 ALL_TYPES = sorted(messages._REGISTRY)
 
 
 def fields_of(msgtype: str) -> list[messages.MsgField]:
-    return messages.parse_msg(messages.msg_text(msgtype), msgtype.split("/")[0])[0]
+    return messages.fields_of(msgtype)[0]
 
 
 def random_float(rng: np.random.Generator, typ: str) -> float:
@@ -70,6 +73,9 @@ def random_value(rng: np.random.Generator, f: messages.MsgField) -> Any:
             return int(rng.integers(lo, hi, endpoint=True, dtype=np.uint64 if lo >= 0 else np.int64))
         return random_message(rng, f.type)
 
+    if f.array_size:   # T[N]: exactly N
+        values = [one() for _ in range(f.array_size)]
+        return np.array(values, dtype=NUMPY_DTYPES[f.type]) if f.type in NUMPY_DTYPES else values
     if not f.is_sequence:
         return one()
     n = int(rng.choice(SEQ_LENGTHS))
@@ -124,15 +130,29 @@ def instances(msgtype: str, count: int = 12) -> list[Any]:
 @pytest.fixture(scope="module")
 def mcap_codecs() -> dict[str, tuple[Any, Any]]:
     out = {}
+    # mcap_ros2 takes no underscore in a type name, as a .srv's or .action's parts have: renamed for
+    # it (names are not in the CDR bytes)
+    parts = sorted(("{0}/{2}".format(*t.split("/")) for t in ALL_TYPES if t.count("/") == 2), key=len, reverse=True)
+
+    def renamed(text: str) -> str:
+        for n in parts:
+            text = re.sub(rf"\b{re.escape(n)}\b", n.replace("_", ""), text)
+        return text
+
     for t in ALL_TYPES:
-        schema = messages.message_type(t).schema()
-        out[t] = (serialize_dynamic(t, schema)[t], generate_dynamic(t, schema)[t])
+        schema = renamed(messages.message_type(t).schema())
+        name = t if t.count("/") == 1 else "{0}/{2}".format(*t.split("/")).replace("_", "")
+        out[t] = (serialize_dynamic(name, schema)[name], generate_dynamic(name, schema)[name])
     return out
 
 
 def test_registry_covers_every_msg_file() -> None:
     files = {f"{p.parent.name}/{p.stem}" for p in messages.MSG_DIR.glob("*/*.msg")}
-    assert set(messages._REGISTRY) == files
+    parts = set(messages._REGISTRY) - files   # what .srv and .action files define
+    assert files <= set(messages._REGISTRY) and parts
+    for t in parts:
+        pkg, kind, name = t.split("/")
+        assert kind in ("srv", "action") and any(messages.MSG_DIR.glob(f"{pkg}/{name.split('_')[0]}.{kind}")), t
     for t, cls in messages._REGISTRY.items():
         assert cls.__msgtype__ == t
         assert [f.name for f in dataclasses.fields(cls)] == [f.name for f in fields_of(t)]

@@ -241,6 +241,9 @@ class FakeBus:
         self.subscribed.append(key_expr)
         self.callbacks.append(callback)
 
+    def declare_subscriptions(self, topics: Any) -> None:
+        self.declared = list(topics)
+
     def announce(self) -> None:
         self.announced_after = list(self.subscribed)
 
@@ -268,6 +271,7 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
     assert not worker.is_alive()
     assert bus.subscribed == ["**"]   # Bus.subscribe_raw puts the domain and namespace in front
     assert bus.announced_after == ["**"], "the recorder announces itself only once it listens"
+    assert set(bus.declared) == set(shell.READS), "the ROS graph shows it subscribed to every topic it records"
 
     path = tmp_path / "out" / "shell.mcap"
     assert f"recording to {path}" in caplog.text

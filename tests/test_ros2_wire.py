@@ -234,3 +234,11 @@ def test_follow_joint_trajectory_hashes_reproduce_jazzys(tmp_path: Path) -> None
 ])
 def test_more_published_hashes(name: str, expected: str) -> None:
     assert UPSTREAM.type_hash(name) == expected
+
+
+def test_the_readme_carries_the_tables_the_table_of_services_makes() -> None:
+    from tools import tables
+    text = tables.README.read_text()
+    for name in tables.TABLES:
+        assert f"<!-- table:{name} -->" in text, name
+    assert tables.fill(text) == text, "README tables are stale: run python -m tools.tables"

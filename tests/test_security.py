@@ -21,7 +21,7 @@ import tomli_w
 import zenoh
 
 from shared import config as config_mod
-from shared import rmw, security, topics
+from shared import nodes, rmw, security, topics
 from shared.bus import Bus, tls_files, zenoh_config
 from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfig
 from shared.messages import Header, JointCommand, JointState, MotionGoal, MotionStatus
@@ -242,6 +242,42 @@ def test_each_identity_puts_only_on_its_own_topics(acl_router):
     assert ("controller", topics.COMMAND.key) in heard and ("planner", topics.TRAJECTORY.key) in heard
     assert not [h for h in heard if h[0] == security.STRANGER]
     assert outside == [], f"puts outside the namespace passed: {outside}"
+
+
+def test_only_the_planner_sends_the_controller_goals_and_only_the_controller_serves_them(acl_router):
+    """The FollowJointTrajectory services: a query from `tools` or `stranger` never reaches the
+    controller's queryable, the planner's does; a queryable `tools` declares on the same key
+    is never asked."""
+    cfg = acl_router
+    key = rmw.data_key(cfg.domain_id, f"{cfg.namespace}/{nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.key}",
+                       nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.type_name, nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.type_hash)
+    asked: list[tuple[str, str]] = []
+
+    def serve(who: str) -> Any:
+        def on_query(q: zenoh.Query) -> None:
+            asked.append((who, q.payload.to_bytes().decode() if q.payload is not None else ""))
+            q.reply(key, b"ok")
+        return on_query
+
+    names = ("controller", "planner", security.TOOLS, security.STRANGER)
+    sessions = {i: zenoh.open(zenoh_config(cfg, identity=i)) for i in names}
+    try:
+        qs = [sessions["controller"].declare_queryable(key, serve("controller"), complete=True),
+              sessions[security.TOOLS].declare_queryable(key, serve("tools"), complete=True)]
+        wait_until(lambda: [r for r in sessions["planner"].get(key, payload=b"probe", timeout=1.0) if r.ok is not None],
+                   WAIT_S, "the controller's queryable to reach the planner")
+        asked.clear()
+        answered = {}
+        for caller in ("planner", security.TOOLS, security.STRANGER):
+            replies = list(sessions[caller].get(key, payload=caller.encode(), timeout=1.5,
+                                                target=zenoh.QueryTarget.ALL))
+            answered[caller] = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
+        assert answered == {"planner": [b"ok"], security.TOOLS: [], security.STRANGER: []}, answered
+        assert asked == [("controller", "planner")], asked
+        del qs
+    finally:
+        for sess in sessions.values():
+            sess.close()
 
 
 def test_no_identity_can_declare_another_services_token(acl_router):
