@@ -369,6 +369,17 @@ class ServoBridgeConfig:
 
 
 @dataclass
+class StatePublisherConfig:
+    # /tf of the arm's links at most this often (robot_state_publisher's publish_frequency): the
+    # joint states come at 1 kHz, which a viewer needs no more than a screen refreshes
+    rate_hz: float = 50.0
+
+    def check(self) -> None:
+        if not 0 < self.rate_hz <= 1000:
+            raise ConfigError(f"state_publisher.rate_hz must be in (0, 1000], not {self.rate_hz}")
+
+
+@dataclass
 class LaunchConfig:
     services: list[str] = field(default_factory=lambda: ["router", "recorder", "sim", "controller", "planner"])
     restart: str = "never"               # never | on-failure
@@ -377,7 +388,8 @@ class LaunchConfig:
     def check(self) -> None:
         # servo_bridge: the arm instead of the sim; virtual_servos: tools/virtual_servos.py serving the
         # servo chain on a pty at servo_bridge.port (left out by the launcher when that port is a /dev device)
-        known = {"router", "recorder", "sim", "controller", "planner", "servo_bridge", "virtual_servos"}
+        known = {"router", "recorder", "sim", "controller", "planner", "servo_bridge", "state_publisher",
+                 "virtual_servos"}
         bad = [s for s in self.services if s not in known]
         if bad:
             raise ConfigError(f"launch.services names unknown services {bad}; known: {sorted(known)}")
@@ -394,6 +406,7 @@ class Config:
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     servo_bridge: ServoBridgeConfig = field(default_factory=ServoBridgeConfig)
+    state_publisher: StatePublisherConfig = field(default_factory=StatePublisherConfig)
     source: str = ""                     # the TOML text this was loaded from (recorded as attachment)
     path: str = ""
 

@@ -256,14 +256,17 @@ def test_only_the_planner_sends_the_controller_goals_and_only_the_controller_ser
     def serve(who: str) -> Any:
         def on_query(q: zenoh.Query) -> None:
             asked.append((who, q.payload.to_bytes().decode() if q.payload is not None else ""))
-            q.reply(key, b"ok")
+            q.reply(key, who.encode())
         return on_query
 
     names = ("controller", "planner", security.TOOLS, security.STRANGER)
     sessions = {i: zenoh.open(zenoh_config(cfg, identity=i)) for i in names}
+    # a second session under the tools' certificate poses as the server (in the caller's own
+    # session a queryable would answer without the router ever seeing the query)
+    sessions["fake server"] = zenoh.open(zenoh_config(cfg, identity=security.TOOLS))
     try:
         qs = [sessions["controller"].declare_queryable(key, serve("controller"), complete=True),
-              sessions[security.TOOLS].declare_queryable(key, serve("tools"), complete=True)]
+              sessions["fake server"].declare_queryable(key, serve("tools"), complete=True)]
         wait_until(lambda: [r for r in sessions["planner"].get(key, payload=b"probe", timeout=1.0) if r.ok is not None],
                    WAIT_S, "the controller's queryable to reach the planner")
         asked.clear()
@@ -272,7 +275,7 @@ def test_only_the_planner_sends_the_controller_goals_and_only_the_controller_ser
             replies = list(sessions[caller].get(key, payload=caller.encode(), timeout=1.5,
                                                 target=zenoh.QueryTarget.ALL))
             answered[caller] = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-        assert answered == {"planner": [b"ok"], security.TOOLS: [], security.STRANGER: []}, answered
+        assert answered == {"planner": [b"controller"], security.TOOLS: [], security.STRANGER: []}, answered
         assert asked == [("controller", "planner")], asked
         del qs
     finally:
