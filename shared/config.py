@@ -381,7 +381,8 @@ class StatePublisherConfig:
 
 @dataclass
 class LaunchConfig:
-    services: list[str] = field(default_factory=lambda: ["router", "recorder", "sim", "controller", "planner"])
+    services: list[str] = field(default_factory=lambda: ["router", "recorder", "sim", "controller", "planner",
+                                                         "state_publisher"])
     restart: str = "never"               # never | on-failure
     ready_timeout_s: float = 60.0
 

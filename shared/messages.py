@@ -523,6 +523,12 @@ class Header(Message):
     frame_id: str = ""
 
 
+@message("std_msgs/String")
+@dataclass(slots=True)
+class String(Message):
+    data: str = ""
+
+
 @message("sensor_msgs/JointState")
 @dataclass(slots=True)
 class JointState(Message):

@@ -49,10 +49,13 @@ CONTROLLER = Node("controller", "services.controller",
 PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS),
                (t.GOAL, t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP, t.WALL_GOAL, t.WALL_CANCEL),
                "motion and wall goals into trajectories", action_clients=(FOLLOW_JOINT_TRAJECTORY,))
-RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL,
+RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL + t.ROS,
                 "every topic into MCAP")
+STATE_PUBLISHER = Node("state_publisher", "services.state_publisher",
+                       (t.ROBOT_DESCRIPTION, t.TF, t.TF_STATIC, t.DIAGNOSTICS), (t.JOINT_STATES, t.BRICKS),
+                       "the arm's transforms and URDF for ROS 2 viewers, as robot_state_publisher")
 
-NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER)
+NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER, STATE_PUBLISHER)
 BY_NAME: dict[str, Node] = {n.name: n for n in NODES}
 
 # The operator's tools (goal, estop, wall, view, play, ...): goals, cancels and the e-stop, and nothing

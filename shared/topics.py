@@ -79,7 +79,17 @@ WALL_STATUS = Topic("planner/wall_status", m.WallStatus, "planner", 0.0,
                     "wall goal feedback (brick i of N, phase) and result (every brick's outcome)")
 WALL: tuple[Topic, ...] = (BRICKS, ARM_CONTACTS, WALL_GOAL, WALL_CANCEL, WALL_STATUS)
 
-BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL}
+# What ROS 2 viewers expect (robot_state_publisher's topics): on the bus while the state publisher runs.
+ROBOT_DESCRIPTION = Topic("robot_description", m.String, "state_publisher", 0.0,
+                          "the URDF's text, for rviz2's RobotModel and MoveIt", qos=rmw.LATCHED_QOS)
+TF = Topic("tf", m.TFMessage, "state_publisher", 50.0,
+           "each movable joint's transform (parent link -> child link) and the bricks in the world frame",
+           qos=rmw.Qos(depth=100))
+TF_STATIC = Topic("tf_static", m.TFMessage, "state_publisher", 0.0,
+                  "the fixed joints' transforms and world -> the URDF's root", qos=rmw.LATCHED_QOS)
+ROS: tuple[Topic, ...] = (ROBOT_DESCRIPTION, TF, TF_STATIC)
+
+BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL + ROS}
 
 
 def lookup(key: str) -> Topic | None:

@@ -49,7 +49,7 @@ def test_demo_loads() -> None:
     assert set(cfg.planner.sequences["demo"]) <= set(cfg.planner.poses)
     assert cfg.planner.poses["pick"]["elbow_pitch"] == -0.1035
     assert cfg.planner.poses["grip"] == {"gripper": 0.0}
-    assert cfg.launch.services == ["router", "recorder", "sim", "controller", "planner"]
+    assert cfg.launch.services == ["router", "recorder", "sim", "controller", "planner", "state_publisher"]
 
 
 def test_default_path_is_the_demo() -> None:
@@ -133,7 +133,7 @@ def test_other_bad_values_name_their_key(tmp_path: Path) -> None:
                           ("domain_id = 0", "domain_id = 0\nblock_timeout_s = 0", "bus.block_timeout_s"),
                           ("domain_id = 0", "domain_id = 0\nloop_queue_messages = 0", "bus.loop_queue_messages"),
                           ("[recorder]\n", "[recorder]\nmax_queue_bytes = 1000\n", "recorder.max_queue_bytes"),
-                          ('services = ["router", "recorder", "sim", "controller", "planner"]',
+                          ('services = ["router", "recorder", "sim", "controller", "planner", "state_publisher"]',
                            'services = ["router", "gui"]', "launch.services")]:
         msg = load_error(write(tmp_path, edited(old, new)))
         assert key in msg, (key, msg)

@@ -60,7 +60,8 @@ def test_controller_position_output_sends_the_reference() -> None:
 def test_launcher_starts_the_virtual_chain_only_for_a_path_outside_dev(tmp_path: Path) -> None:
     virtual = write_variant(tmp_path, {"servo_bridge": {"port": str(tmp_path / "servos")}}, "v.toml", base=HARDWARE)
     launcher = Launcher(virtual, echo=False)
-    assert launcher.services == ["router", "recorder", "virtual_servos", "servo_bridge", "controller", "planner"]
+    assert launcher.services == ["router", "recorder", "virtual_servos", "servo_bridge", "controller", "planner",
+                                 "state_publisher"]
     cmd = launcher._command("virtual_servos")
     assert cmd[1:3] == ["-m", "tools.virtual_servos"] and str(tmp_path / "servos") in cmd and "--no-stdin" in cmd
     real = write_variant(tmp_path, {"servo_bridge": {"port": "/dev/ttyUSB0"}}, "r.toml", base=HARDWARE)

@@ -18,6 +18,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import xxhash
 import zenoh
@@ -369,6 +370,51 @@ def test_a_trajectory_outside_a_goal_is_refused_and_counted(ros: zenoh.Session) 
 
     assert wait_until(lambda: refused() >= 3, 10, "the controller's count of refused trajectories")
     dsub.undeclare()
+
+
+def latched(ros: zenoh.Session, token: list[str], typename: str) -> Any:
+    """What a transient-local ROS 2 subscription that joins now receives first: the publisher's cache."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    got: list[Any] = []
+    sub = zenoh.ext.declare_advanced_subscriber(
+        ros, f"{DOMAIN}/{name(token[9])[1:]}/{token[10]}/{token[11]}",
+        lambda s: got.append(store.deserialize_cdr(s.payload.to_bytes(), typename)),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+    wait_until(lambda: got, 10, f"the history of {name(token[9])}")
+    sub.undeclare()
+    return got[-1]
+
+
+def test_rviz2_gets_the_robot_description_and_the_transforms(ros: zenoh.Session, system: Launcher) -> None:
+    tokens = graph_when(ros, "state_publisher", "/tf")
+    (desc,) = endpoints(tokens, "MP", "/robot_description")
+    (static,) = endpoints(tokens, "MP", "/tf_static")
+    assert desc[12] == static[12] == ":1:,1:,:,:,,", "transient local, depth 1, as robot_state_publisher offers them"
+    assert latched(ros, desc, "std_msgs/msg/String").data == system.cfg.robot.urdf_path.read_text()
+    fixed = {t.child_frame_id: t.header.frame_id for t in latched(ros, static, "tf2_msgs/msg/TFMessage").transforms}
+    assert fixed == {"base_link": "world", "gripper_guide_link": "wrist_2_link", "tool_link": "gripper_guide_link"}
+    store = get_typestore(Stores.ROS2_JAZZY)
+    (tf,) = endpoints(tokens, "MP", "/tf")
+    got: list[Any] = []
+    sub = ros.declare_subscriber(f"{DOMAIN}/tf/{tf[10]}/{tf[11]}", lambda s: got.append(
+        store.deserialize_cdr(s.payload.to_bytes(), "tf2_msgs/msg/TFMessage")))
+    # in lockstep the sim steps only while commanded: give the arm a move so time runs
+    client = RosActionClient(ros, graph_when(ros, "controller", "/controller/status"), "/controller/follow_joint_trajectory")
+    js = joint_state_now(ros)
+    q1 = list(js.position)
+    q1[0] -= 0.2
+    assert client.call("send_goal", client.goal(bytes(range(50, 66)), [list(js.position), q1], [0.0, 1.0], list(js.name)),
+                       f"{FJT}_SendGoal_Request", f"{FJT}_SendGoal_Response").accepted
+    wait_until(lambda: len(got) >= 20, 20, "20 /tf messages")
+    sub.undeclare()
+    frames = {(t.header.frame_id, t.child_frame_id) for m in got for t in m.transforms}
+    assert frames == {("base_link", "shoulder_link"), ("shoulder_link", "bicep_link"), ("bicep_link", "forearm_link"),
+                      ("forearm_link", "wrist_1_link"), ("wrist_1_link", "wrist_2_link"),
+                      ("gripper_guide_link", "gripper_finger_left_link"),
+                      ("gripper_guide_link", "gripper_finger_right_link")}, frames
+    stamps = [m.transforms[0].header.stamp.sec * 10**9 + m.transforms[0].header.stamp.nanosec for m in got]
+    steps = np.diff(sorted(set(stamps)))
+    assert steps.size and steps.min() >= 19_000_000, "at most 50 Hz of simulated time"
 
 
 def test_estop_says_which_nodes_heard_it(system: Launcher) -> None:

@@ -27,7 +27,7 @@ def _who(topic: topics.Topic, kind: str) -> str:
 def topic_table() -> str:
     lines = [_row("topic", "type", "published by", "subscribed by", "rate", "QoS", "what"),
              _row(*["---"] * 7)]
-    for t in topics.ALL + topics.WALL:
+    for t in topics.ALL + topics.WALL + topics.ROS:
         rate = f"{t.rate_hz:g} Hz" if t.rate_hz else "event"
         lines.append(_row(f"`/{t.key}`", f"`{t.type_name}`", _who(t, "pub"), _who(t, "sub"), rate, t.qos.describe(),
                           t.doc))
