@@ -4,6 +4,10 @@ The payload has the size of an encoded JointState of the Reactor; the waiting si
 threading.Event, as the services do. No encoding, no physics, no control law. It runs with both
 kinds of put, express (written on the caller's thread) and queued (the services' choice,
 shared/bus.py), and the faster is the baseline: the loop is held against the best the bus does.
+
+The same queued ping-pong runs once more in ROS 2's wire format (rmw_zenoh's long keys with the
+type and its hash, a fresh 33-byte attachment on every put, as shared/bus.py sends them): the
+ratio of the two is what the format costs a message, measured side by side.
 """
 
 from __future__ import annotations
@@ -22,6 +26,19 @@ from shared.config import ROOT
 from tools.variants import free_port
 
 PAYLOAD_BYTES = 292   # an encoded sensor_msgs/JointState with 6 joints
+JOINT_STATE_HASH = "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
+
+
+def _keys(wire: bool) -> tuple[str, str]:
+    """(ping key, pong key): short ones, or rmw_zenoh data keys."""
+    if not wire:
+        return "bench/ping", "bench/pong"
+    return tuple(f"0/bench/{n}/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}" for n in ("ping", "pong"))
+
+
+def _attach(wire: bool, sn: int, gid: bytes) -> bytes | None:
+    from shared import rmw
+    return rmw.attachment(sn, time.time_ns(), gid) if wire else None
 
 
 def _config(listen: str | None, connect: str | None) -> zenoh.Config:
@@ -35,29 +52,33 @@ def _config(listen: str | None, connect: str | None) -> zenoh.Config:
     return c
 
 
-def pong(endpoint: str, express: bool) -> None:
+def pong(endpoint: str, express: bool, wire: bool = False) -> None:
+    ping_key, pong_key = _keys(wire)
+    gid, sn = bytes(range(16)), iter(range(1, 1 << 62))
     with zenoh.open(_config(None, endpoint)) as s:
-        pub = s.declare_publisher("bench/pong", express=express, congestion_control=zenoh.CongestionControl.BLOCK)
-        s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload))
+        pub = s.declare_publisher(pong_key, express=express, congestion_control=zenoh.CongestionControl.BLOCK)
+        s.declare_subscriber(ping_key, lambda smp: pub.put(smp.payload, attachment=_attach(wire, next(sn), gid)))
         print("ready", flush=True)
         sys.stdin.read()   # until the parent closes our stdin
 
 
-def ping_pong(round_trips: int, repeats: int, express: bool = False) -> list[float]:
+def ping_pong(round_trips: int, repeats: int, express: bool = False, wire: bool = False) -> list[float]:
     """Median round-trip time (s) of each repeat."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ping_key, pong_key = _keys(wire)
+    gid, sn = bytes(range(16, 32)), iter(range(1, 1 << 62))
     with zenoh.open(_config(endpoint, None)) as s:
-        child = subprocess.Popen([sys.executable, "-m", "bench.bus", "pong", endpoint, str(int(express))], cwd=ROOT,
-                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        child = subprocess.Popen([sys.executable, "-m", "bench.bus", "pong", endpoint, str(int(express)),
+                                  str(int(wire))], cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         try:
             assert child.stdout is not None and child.stdout.readline().strip() == "ready"
             got = threading.Event()
-            s.declare_subscriber("bench/pong", lambda smp: got.set())
-            pub = s.declare_publisher("bench/ping", express=express, congestion_control=zenoh.CongestionControl.BLOCK)
+            s.declare_subscriber(pong_key, lambda smp: got.set())
+            pub = s.declare_publisher(ping_key, express=express, congestion_control=zenoh.CongestionControl.BLOCK)
             payload = bytes(PAYLOAD_BYTES)
             deadline = time.monotonic() + 10
             while not got.is_set():   # until the route exists both ways
-                pub.put(payload)
+                pub.put(payload, attachment=_attach(wire, next(sn), gid))
                 got.wait(0.05)
                 if time.monotonic() > deadline:
                     raise RuntimeError("ping-pong peer never answered")
@@ -67,7 +88,7 @@ def ping_pong(round_trips: int, repeats: int, express: bool = False) -> list[flo
                 for i in range(round_trips):
                     got.clear()
                     t0 = time.perf_counter()
-                    pub.put(payload)
+                    pub.put(payload, attachment=_attach(wire, next(sn), gid))
                     if not got.wait(1.0):
                         raise RuntimeError("a ping went unanswered for 1 s")
                     rtts[i] = time.perf_counter() - t0
@@ -90,6 +111,17 @@ def measure(quick: bool) -> dict[str, tuple[float, float]]:
             "queued": median_iqr(ping_pong(n, repeats, express=False))}
 
 
+def wire_cost(quick: bool) -> tuple[float, float, float]:
+    """(plain round trip s, ROS 2 wire round trip s, their ratio): queued puts, interleaved runs."""
+    n, repeats = (300, 2) if quick else (3000, 5)
+    plain, wire = [], []
+    for _ in range(repeats):   # alternating, so a busy moment of the machine falls on both
+        plain += ping_pong(n, 1, wire=False)
+        wire += ping_pong(n, 1, wire=True)
+    p, w = float(np.median(plain)), float(np.median(wire))
+    return p, w, w / p
+
+
 def run(quick: bool) -> list[dict]:
     kinds = measure(quick)
     best = min(kinds, key=lambda k: kinds[k][0])
@@ -97,9 +129,13 @@ def run(quick: bool) -> list[dict]:
                 note=f"{PAYLOAD_BYTES}-byte payload, 2 processes") for kind, (rtt, spread) in kinds.items()]
     rows.append(row("bus ping-pong rate", 1.0 / kinds[best][0], "round trips/s", None,
                     note=f"1 / median round trip of the faster ({best}); the loop's baseline"))
+    plain, wire, ratio = wire_cost(quick)
+    rows.append(row("bus ping-pong round trip, ROS 2 wire format / plain", ratio, "x", None,
+                    note=f"rmw_zenoh keys and a 33-byte attachment per put: {wire * 1e6:.0f} µs against "
+                         f"{plain * 1e6:.0f} µs, queued puts, interleaved runs"))
     return rows
 
 
 if __name__ == "__main__":
     if sys.argv[1:2] == ["pong"]:
-        pong(sys.argv[2], sys.argv[3] == "1")
+        pong(sys.argv[2], sys.argv[3] == "1", sys.argv[4:5] == ["1"])

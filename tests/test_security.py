@@ -206,7 +206,7 @@ def acl_router(cert_dir) -> Iterator[BusConfig]:
 
 def test_each_identity_puts_only_on_its_own_topics(acl_router):
     cfg = acl_router
-    every = topics.ALL + topics.WALL
+    every = topics.ALL + topics.WALL + topics.ROS
     heard: set[tuple[str, str]] = set()
     lock = threading.Lock()
 

@@ -12,7 +12,7 @@ import sys
 import time
 
 from shared import config as config_mod
-from shared import nodes, topics
+from shared import nodes, rmw, topics
 from shared.bus import Bus
 from shared.messages import EStop
 
@@ -40,8 +40,17 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(0.02)
         for _ in range(5):   # repeated: the latch makes repeats harmless, and one may precede discovery
             pub.put(msg)
-        heard = sorted(bus.subscribers(topics.ESTOP))
         expected = sorted(n.name for n in nodes.NODES if topics.ESTOP in n.subscribes)
+        # the graph as this new session learns it: asked until every running node that should
+        # subscribe does, or the discovery time is up
+        heard: list[str] = []
+        while True:
+            graph = bus.graph()
+            running = {e.node for e in graph if e.kind == rmw.NODE}
+            heard = sorted({e.node_fqn for e in graph if e.kind == rmw.SUBSCRIPTION and e.name == bus.name(topics.ESTOP.key)})
+            if {f"{cfg.bus.namespace}/{n}" for n in expected if n in running} <= set(heard) or time.monotonic() > deadline:
+                break
+            time.sleep(0.1)
         print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(heard)})" if heard else
               f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
     return 0 if heard else 1
