@@ -430,6 +430,27 @@ class Bus:
     def client(self, service: Topic) -> "ServiceClient":
         return ServiceClient(self, service, self._declare_endpoint(rmw.CLIENT, service).gid)
 
+    def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
+        """A subscription's graph token for a topic outside the table (the recorder's of another
+        node's topic), with the type and hash its publisher announced."""
+        e = rmw.Entity(self.cfg.domain_id, self.zid, self.node_id, next(self._ids), rmw.SUBSCRIPTION, self.cfg.namespace,
+                       self.service, name=self.name(name), type_name=type_name, type_hash=type_hash, qos=rmw.STREAM_QOS)
+        self._tokens.append(self.session.liveliness().declare_token(e.token()))
+
+    def watch_graph(self, on_change: Callable[[rmw.Entity, bool], None]) -> None:
+        """Call `on_change(entity, alive)` for every graph token of the domain that comes or goes,
+        those there already first."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            try:
+                entity = rmw.parse_token(str(sample.key_expr))
+            except rmw.WireError:
+                return
+            on_change(entity, sample.kind == zenoh.SampleKind.PUT)
+
+        self._subs.append(self.session.liveliness().declare_subscriber(
+            f"{rmw.LIVELINESS_ROOT}/{self.cfg.domain_id}/**", on_token, history=True))
+
     def declare_subscriptions(self, topics: Iterable[Topic]) -> None:
         """Graph tokens for topics this node takes through subscribe_raw (the recorder), so the ROS
         graph shows it among their subscribers."""

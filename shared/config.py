@@ -283,6 +283,9 @@ RECORDER_MIN_SPLIT_DURATION_S = 1.0        # rosbag2's unit for --max-bag-durati
 class RecorderConfig:
     directory: str = "recordings"        # relative to the project root, or absolute
     key_filter: str = "**"               # relative key expression of what is recorded
+    # more interface definitions for topics of other ROS 2 nodes, e.g. a workspace's install/share
+    # or /opt/ros/jazzy/share (laid out <pkg>/msg/<Type>.msg); shared/msgs is always searched first
+    msg_paths: list[str] = field(default_factory=list)
     chunk_size_bytes: int = 1 << 20
     compression: str = "zstd"            # zstd | lz4 | none
     # s; the open chunk is closed, written and fsync'ed at least this often, so a kill -9 or a
@@ -300,11 +303,18 @@ class RecorderConfig:
     max_queue_bytes: int = 256 << 20
 
     @property
+    def msg_roots(self) -> list[Path]:
+        return [Path(p) if Path(p).is_absolute() else ROOT / p for p in self.msg_paths]
+
+    @property
     def path(self) -> Path:
         p = Path(self.directory)
         return p if p.is_absolute() else ROOT / p
 
     def check(self) -> None:
+        for p in self.msg_roots:
+            if not p.is_dir():
+                raise ConfigError(f"recorder.msg_paths: {p} is not a directory of interface definitions")
         if not 0 < self.flush_interval_s <= 60:
             raise ConfigError(f"recorder.flush_interval_s {self.flush_interval_s} must be within (0, 60] s")
         if self.chunk_size_bytes < 1:

@@ -264,6 +264,26 @@ class Library:
         return {"type_description": desc(top),
                 "referenced_type_descriptions": [desc(seen[n]) for n in sorted(seen)]}
 
+    def schema_text(self, name: str) -> str:
+        """The ros2msg schema rosbag2 writes for a message type: its .msg text, then each type it
+        uses once, after a `MSG: pkg/Type` line."""
+        parts = [self.path(name).read_text().rstrip("\n")]
+        seen, todo = {name}, [name]
+        while todo:
+            for f in self.struct(todo.pop(0)).fields:
+                if f.base not in _TYPE_IDS and f.base not in seen:
+                    seen.add(f.base)
+                    todo.append(f.base)
+                    pkg, _, base = f.base.split("/")
+                    parts.append("=" * 80 + f"\nMSG: {pkg}/{base}\n" + self.path(f.base).read_text().rstrip("\n"))
+        return "\n".join(parts) + "\n"
+
+    def starts_with_stamp(self, name: str) -> bool:
+        """True when the first field is a Header or a Time: a message stamped where a reader looks."""
+        fields = self.struct(name).fields
+        return bool(fields) and not fields[0].array and fields[0].base in ("std_msgs/msg/Header",
+                                                                          "builtin_interfaces/msg/Time")
+
     @functools.cache
     def type_hash(self, name: str) -> str:
         """RIHS01_<sha256 hex> of a message, service or action, or of a struct a service or action defines."""

@@ -30,7 +30,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from services.recorder import __main__ as shell
 from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
                                     msgtype_of_schema, peer_events, ros_type_name, starts_with_stamp)
-from shared import messages, rmw, topics
+from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
@@ -227,6 +227,8 @@ class FakeBus:
         self.announced_after: list[str] | None = None
         self.publishers: dict[str, FakePublisher] = {}
         self.watchers: list[Any] = []
+        self.graph_watchers: list[Any] = []
+        self.graph_subscriptions: list[tuple[str, str]] = []
 
     def publisher(self, topic: topics.Topic) -> FakePublisher:
         return self.publishers.setdefault(topic.key, FakePublisher())
@@ -243,6 +245,12 @@ class FakeBus:
 
     def declare_subscriptions(self, topics: Any) -> None:
         self.declared = list(topics)
+
+    def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
+        self.graph_subscriptions.append((name, type_name))
+
+    def watch_graph(self, on_change: Any) -> None:
+        self.graph_watchers.append(on_change)
 
     def announce(self) -> None:
         self.announced_after = list(self.subscribed)
@@ -264,6 +272,15 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
         bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))
     bus.callbacks[0](FakeSample("mason/sim/joint_states", js.encode()))   # not a ROS 2 key: not recorded
     bus.callbacks[0](FakeSample(_key("", topics.CLOCK), messages.Clock(messages.Time(1, 0)).encode()))
+    # another ROS 2 node's topics: a type the recorder has the definition of, one it has not, a hidden one
+    string_hash = rosidl.LIBRARY.type_hash("std_msgs/msg/String")
+    for text in ("hello", "from", "ros"):
+        bus.callbacks[0](FakeSample(rmw.data_key(0, "/chatter", "std_msgs/msg/String", string_hash),
+                                    messages.String(text).encode()))
+    for _ in range(2):
+        bus.callbacks[0](FakeSample(rmw.data_key(0, "/odom", "nav_msgs/msg/Odometry", "RIHS01_" + "ab" * 32), b"\0\1\0\0"))
+    bus.callbacks[0](FakeSample(rmw.data_key(0, "/arm/_action/status", "action_msgs/msg/GoalStatusArray",
+                                             rosidl.LIBRARY.type_hash("action_msgs/msg/GoalStatusArray")), b"\0\1\0\0"))
     for name, alive in (("sim", True), ("recorder", True), ("sim", False)):
         bus.watchers[0](name, alive)   # the recorder's own token is not news
     stop.set()
@@ -275,9 +292,15 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
 
     path = tmp_path / "out" / "shell.mcap"
     assert f"recording to {path}" in caplog.text
-    assert f"wrote 103 messages on 3 topics to {path}" in caplog.text
+    assert f"wrote 106 messages on 4 topics to {path}" in caplog.text
     header, summary, msgs, attachments, metadata = read_back(path.read_bytes())
-    assert len(msgs) == 103 and {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers"}
+    assert len(msgs) == 106 and {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers", "/chatter"}
+    chatter = [(s.name, m.data) for s, c, m in msgs if c.topic == "/chatter"]
+    assert chatter == [("std_msgs/msg/String", messages.String(t).encode()) for t in ("hello", "from", "ros")]
+    assert bus.graph_subscriptions == [("chatter", "std_msgs/msg/String")]
+    skipped = {m.name: m.metadata for m in metadata}["mason.skipped"]
+    assert skipped["/odom"].startswith("2 messages: no definition of nav_msgs/msg/Odometry"), skipped
+    assert skipped["/arm/_action/status"].startswith("1 messages: a hidden topic"), skipped
     peers = [peer_events(m.data) for _, c, m in msgs if c.topic == PEERS_TOPIC]
     assert peers == [[("sim", True)], [("sim", False)]]
     assert {a.name: a.media_type for a in attachments} == {

@@ -429,3 +429,41 @@ def test_estop_with_nothing_running_says_so(tmp_path: Path) -> None:
     run = subprocess.run([sys.executable, "-m", "tools.estop", "--config", str(cfg)],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and "nothing on the bus subscribes" in run.stdout and "sim" in run.stdout, run.stdout
+
+
+STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"   # rmw_zenoh's design.md
+
+
+def test_the_recorder_records_another_nodes_topic_and_lists_what_it_skips(ros: zenoh.Session,
+                                                                         system: Launcher) -> None:
+    """Last in this module: it stops the system to read the recording."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    talker = ros.declare_publisher(f"{DOMAIN}/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}")
+    odd = ros.declare_publisher(f"{DOMAIN}/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_{'ab' * 32}")
+    zid = str(ros.info.zid())
+    tokens = [ros.liveliness().declare_token(t) for t in (
+        f"@ros2_lv/{DOMAIN}/{zid}/0/0/NN/%/%/talker",
+        f"@ros2_lv/{DOMAIN}/{zid}/0/1/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/{STRING_HASH}/::,10:,:,:,,",
+        f"@ros2_lv/{DOMAIN}/{zid}/0/2/MP/%/%/talker/%odom/nav_msgs::msg::dds_::Odometry_/RIHS01_{'ab' * 32}/::,10:,:,:,,")]
+    # the recorder joins the topic: `ros2 topic info /chatter` lists it among the subscriptions
+    wait_until(lambda: any(t[5] == "MS" and t[8] == "recorder" and name(t[9]) == "/chatter" for t in graph(ros)), 10,
+               "the recorder's subscription to /chatter")
+    for k, text in enumerate(("hello", "from", "ros 2")):
+        talker.put(bytes(store.serialize_cdr(T["std_msgs/msg/String"](data=text), "std_msgs/msg/String")),
+                   attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(16)))
+        odd.put(b"\x00\x01\x00\x00", attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(range(16))))
+    time.sleep(1.0)
+    system.stop()
+    del tokens
+    from mcap.reader import make_reader
+    with open(system.recording_path, "rb") as f:
+        reader = make_reader(f)
+        got = [(s.name, store.deserialize_cdr(m.data, "std_msgs/msg/String").data)
+               for s, c, m in reader.iter_messages(topics=["/chatter"])]
+        skipped = {m.name: m.metadata for m in reader.iter_metadata()}["mason.skipped"]
+    assert got == [("std_msgs/msg/String", t) for t in ("hello", "from", "ros 2")]
+    assert skipped["/odom"].startswith("3 messages: no definition of nav_msgs/msg/Odometry"), skipped
+    info = subprocess.run([sys.executable, "-m", "tools.mcapinfo", str(system.recording_path)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert "not recorded" in info.stdout and "/odom" in info.stdout and "no definition of nav_msgs/msg/Odometry" in info.stdout

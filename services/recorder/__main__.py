@@ -46,9 +46,9 @@ from typing import IO, Any, Callable, Iterator
 
 import zenoh
 
-from services.recorder.core import GAPS_TOPIC, PEERS_KEY, McapRecorder, peer_event
+from services.recorder.core import GAPS_TOPIC, PEERS_KEY, McapRecorder, TopicChooser, peer_event
 from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
-from shared import nodes, rmw, service, topics
+from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
 from shared.config import ROOT, Config, ConfigError
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Time
@@ -61,13 +61,6 @@ PACKAGES = ("eclipse-zenoh", "mujoco", "pin", "ruckig", "mcap", "numpy", "scipy"
 POLL_S = 0.005      # how often the writer thread looks for new samples
 MAX_GAP_LOGS = 20   # log lines for gaps; every gap is in the file regardless
 SKIPPED_METADATA = "mason.skipped"
-HIDDEN_REASON = ("a hidden topic (a name part starts with '_', as an action's feedback and status do), which "
-                 "ros2 bag record -a leaves out too; the controller's goals are on /controller/status")
-
-
-def is_hidden(name: str) -> bool:
-    """ROS 2's hidden names: a part that starts with an underscore."""
-    return any(part.startswith("_") for part in name.split("/"))
 
 
 def project_version() -> str:
@@ -420,18 +413,23 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     meta = run_metadata(cfg)
     custom = {f"mason.{k}": meta[k] for k in ("project_version", "run_name", "seed")}
     parts: PartFiles | None = None
+    # the topics of the ROS graph it records: the table's, and others' whose types it has definitions of
+    chooser = TopicChooser(rosidl.Library([rosidl.MSG_ROOT, *cfg.recorder.msg_roots]))
+    choosing = threading.Lock()
     rec: McapRecorder | SplitRecorder
     try:
         if single is not None:
             syncer.retarget(single.fileno())
             rec = McapRecorder(single, chunk_size_bytes=cfg.recorder.chunk_size_bytes,
-                               compression=cfg.recorder.compression, file_name=path.name, custom_metadata=custom)
+                               compression=cfg.recorder.compression, file_name=path.name, custom_metadata=custom,
+                               foreign=chooser.foreign)
         else:
             parts = PartFiles(path, syncer)
             try:
                 rec = SplitRecorder(parts, stem=path.name, policy=policy, recording_id=uuid.uuid4().hex,
                                     chunk_size_bytes=cfg.recorder.chunk_size_bytes,
-                                    compression=cfg.recorder.compression, custom_metadata=custom)
+                                    compression=cfg.recorder.compression, custom_metadata=custom,
+                                    foreign=chooser.foreign)
             except OSError as exc:
                 log.error("cannot write %s: %s", path / part_name(path.name, 0), exc.strerror or exc)
                 raise SystemExit(service.EXIT_ERROR) from None
@@ -451,28 +449,53 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         writer = threading.Thread(target=writer_loop, name="mcap-writer", daemon=True,
                                   args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats))
         writer.start()
-        relative: dict[str, str | None] = {}   # data key -> topic name, worked out once per key
-        skipped: Counter[str] = Counter()        # topic name -> messages not recorded
+        chosen: dict[str, str | None] = {}   # data key -> the topic name it records on, or None
+        skipped: Counter[str] = Counter()     # topic name -> messages not recorded
+        declared: set[str] = set()            # topics outside the table whose graph token is out
+
+        def choose(key: str, name: str) -> bool:
+            """Record the topic of this data key? (worked out once per key and per token)"""
+            dk = rmw.parse_data_key(key)
+            with choosing:
+                ok = chooser.choose(name, dk.type_name, dk.type_hash)
+                if not ok and not skipped[name]:
+                    log.info("not recorded: /%s, %s", name, chooser.skipped[name])
+                if ok and name in chooser.foreign and name not in declared:
+                    declared.add(name)   # the ROS graph shows the recorder among its subscribers
+                    bus.declare_graph_subscription(name, dk.type_name, dk.type_hash)
+                    log.info("recording /%s (%s) too: another node's topic", name, dk.type_name)
+            return ok
+
+        no_topic: dict[str, str] = {}   # data key not recorded -> its topic name, for the count
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_ns = time.time_ns()   # receipt time, taken first so queueing does not skew it
             key = str(sample.key_expr)
-            try:
-                rel = relative[key]
-            except KeyError:
-                rel = relative[key] = bus.relative(key)
+            if key in chosen:
+                name = chosen[key]
+            else:
+                rel = bus.relative(key)
                 if rel is None:
                     log.warning("not recorded: samples on %s, which is not a ROS 2 data key of namespace %r", key,
                                 cfg.bus.namespace or "/")
-            if rel is None:
-                return
-            if rel in skipped or is_hidden(rel):
-                if not skipped[rel]:
-                    log.info("not recorded: /%s, %s", rel, HIDDEN_REASON)
-                skipped[rel] += 1
+                name = chosen[key] = rel if rel is not None and choose(key, rel) else None
+                if name is None and rel is not None:
+                    no_topic[key] = rel
+            if name is None:
+                if key in no_topic:
+                    skipped[no_topic[key]] += 1
                 return
             att = sample.attachment
-            inbox.put((rel, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
+            inbox.put((name, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
+
+        def on_endpoint(entity: rmw.Entity, alive: bool) -> None:
+            """Another node's publisher: its topic is recorded (or listed as skipped) from the start."""
+            head = cfg.bus.namespace + "/"
+            if alive and entity.kind == rmw.PUBLISHER and entity.name.startswith(head):
+                name = entity.name[len(head):]
+                key = rmw.data_key(cfg.bus.domain_id, entity.name, entity.type_name, entity.type_hash)
+                if zenoh.KeyExpr.autocanonize(cfg.recorder.key_filter).intersects(zenoh.KeyExpr(name)):
+                    choose(key, name)
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
@@ -485,6 +508,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                 inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_publish_ns), time.time_ns(), None))
 
         bus.watch_services(on_peer)
+        bus.watch_graph(on_endpoint)
         bus.announce()   # only now: sessions that await the recorder know it is listening
         split_note = f", split every {policy.describe()} into {path / part_name(path.name, 0)}, ..." \
             if policy.enabled else ""
@@ -498,8 +522,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         syncer.close()
         failed.extend(syncer.failed)
         try:
-            if skipped:   # what `mason info` lists as not recorded, and why
-                rec.add_metadata(SKIPPED_METADATA, {f"/{k}": f"{n} messages: {HIDDEN_REASON}" for k, n in skipped.items()})
+            if chooser.skipped:   # what `mason info` lists as not recorded, and why
+                rec.add_metadata(SKIPPED_METADATA, {f"/{k}": f"{skipped[k]} messages: {why}"
+                                                    for k, why in chooser.skipped.items()})
             rec.finish()
             if single is not None:
                 os.fsync(single.fileno())

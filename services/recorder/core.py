@@ -28,7 +28,7 @@ from pathlib import PurePath
 from typing import IO, Any
 
 from services.recorder.mcap_writer import COMPRESSIONS, McapWriter, channel_record, schema_record
-from shared import messages, topics
+from shared import messages, rosidl, topics
 
 PROFILE = "ros2"
 LIBRARY = "mason-recorder"
@@ -57,9 +57,10 @@ def bus_key(channel: str) -> str:
 
 
 def ros_type_name(msgtype: str) -> str:
-    """`sensor_msgs/JointState` -> `sensor_msgs/msg/JointState`, the name rosbag2 and rclpy use."""
-    pkg, name = msgtype.split("/")
-    return f"{pkg}/msg/{name}"
+    """`sensor_msgs/JointState` -> `sensor_msgs/msg/JointState`, the name rosbag2 and rclpy use
+    (a full name passes unchanged)."""
+    parts = msgtype.split("/")
+    return msgtype if len(parts) == 3 else f"{parts[0]}/msg/{parts[1]}"
 
 
 def msgtype_of_schema(schema_name: str) -> str:
@@ -287,6 +288,65 @@ def definition_sizes(key: str) -> tuple[str, int, int]:
             len(channel_record(1, 1, channel_topic(key), "cdr", qos)))
 
 
+@dataclass(frozen=True)
+class ForeignType:
+    """The type of a topic outside the topic table (another ROS 2 node's), as its data key names it
+    and as the definitions the recorder was given describe it."""
+    type_name: str    # "pkg/msg/T"
+    schema: str       # its ros2msg text
+    stamped: bool     # its first field is a Header or a Time
+
+
+HIDDEN_REASON = ("a hidden topic (a name part starts with '_', as an action's feedback and status do), which "
+                 "ros2 bag record -a leaves out too")
+
+
+def is_hidden(name: str) -> bool:
+    """ROS 2's hidden names: a part that starts with an underscore."""
+    return any(part.startswith("_") for part in name.split("/"))
+
+
+class TopicChooser:
+    """Which topics of the ROS graph the recorder keeps, from the name, type and type hash their
+    data keys carry: the topic table's, and any other ROS 2 node's whose type `library` defines with
+    the same hash (so the file has its schema and readers decode it). Pure: no bus."""
+
+    def __init__(self, library: rosidl.Library):
+        self.library = library
+        self.foreign: dict[str, ForeignType] = {}   # topic name -> its type, for McapRecorder
+        self.skipped: dict[str, str] = {}           # topic name -> why it is not recorded
+
+    def choose(self, name: str, type_name: str, type_hash: str) -> bool:
+        """True to record samples of topic `name` (relative to the namespace) with this type."""
+        if name in self.skipped:
+            return False
+        reason = self._reason(name, type_name, type_hash)
+        if reason:
+            self.skipped[name] = reason
+        return not reason
+
+    def _reason(self, name: str, type_name: str, type_hash: str) -> str:
+        if is_hidden(name):
+            return HIDDEN_REASON
+        topic = topics.lookup(name)
+        if topic is not None:
+            if (topic.type_name, topic.type_hash) == (type_name, type_hash):
+                return ""
+            return f"published as {type_name} ({type_hash[:15]}...), not the topic table's {topic.type_name}"
+        known = self.foreign.get(name)
+        if known is not None:
+            return "" if known.type_name == type_name else f"a second type on it, {type_name} (recorded: {known.type_name})"
+        try:
+            ours = self.library.type_hash(type_name)
+        except rosidl.InterfaceError as exc:
+            return f"{exc} (recorder.msg_paths names more)"
+        if ours != type_hash:
+            return f"its type hash {type_hash[:15]}... is not that of the {type_name} defined here ({ours[:15]}...)"
+        self.foreign[name] = ForeignType(type_name, self.library.schema_text(type_name),
+                                         self.library.starts_with_stamp(type_name))
+        return ""
+
+
 @dataclass
 class _Channel:
     id: int
@@ -303,10 +363,12 @@ class McapRecorder:
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int = 1 << 20, compression: str = "zstd",
                  file_name: str = "", custom_metadata: dict[str, str] | None = None,
-                 gaps: GapDetector | None = None, totals: Counter[str] | None = None, last_publish_ns: int = 0):
+                 gaps: GapDetector | None = None, totals: Counter[str] | None = None, last_publish_ns: int = 0,
+                 foreign: dict[str, ForeignType] | None = None):
         """`gaps` and `totals` carry over from the previous part of a split recording: each
         publisher's next sequence number, and the messages per key so far (the MCAP sequence of
-        messages without a publisher's own number counts on from there)."""
+        messages without a publisher's own number counts on from there). `foreign`: the types of
+        keys outside the topic table, which the caller fills in before their first message."""
         if compression not in COMPRESSIONS:
             raise ValueError(f"recorder.compression must be one of {sorted(COMPRESSIONS)}, not {compression!r}")
         self._writer = McapWriter(stream, chunk_size_bytes=chunk_size_bytes, compression=compression)
@@ -317,6 +379,7 @@ class McapRecorder:
         self.totals = self.counts if totals is None else totals   # ... to the whole recording
         self.unknown: Counter[str] = Counter()      # keys not in the topic table, written raw
         self.gaps = GapDetector() if gaps is None else gaps
+        self.foreign = {} if foreign is None else foreign
         self.last_publish_ns = last_publish_ns      # stamp of the latest stamped message: "now" in the run
         self.file_name = file_name or "recording.mcap"
         self.custom_metadata = dict(custom_metadata or {})
@@ -346,7 +409,13 @@ class McapRecorder:
         """Bytes of the channel and schema records the first message on `key` adds to this file (0 after it)."""
         if key in self._channels:
             return 0
-        schema, schema_len, channel_len = definition_sizes(key)
+        ft = self.foreign.get(key) if key_msgtype(key) is None else None
+        if ft is not None:
+            qos = {"offered_qos_profiles": offered_qos_profiles()}
+            schema, schema_len = ft.type_name, len(schema_record(1, ft.type_name, "ros2msg", ft.schema.encode()))
+            channel_len = len(channel_record(1, 1, channel_topic(key), "cdr", qos))
+        else:
+            schema, schema_len, channel_len = definition_sizes(key)
         return channel_len + (0 if schema in self._schemas else schema_len)
 
     def bag_file(self) -> BagFile:
@@ -366,7 +435,12 @@ class McapRecorder:
             return found
         msgtype = key_msgtype(key)
         cid = len(self._channels) + 1
-        if msgtype is None:
+        ft = self.foreign.get(key) if msgtype is None else None
+        if ft is not None:
+            sid = self._schema(ft.type_name, "ros2msg", ft.schema.encode())
+            self._writer.add_channel(cid, channel_topic(key), "cdr", sid, {"offered_qos_profiles": offered_qos_profiles()})
+            found = _Channel(cid, channel_topic(key), ft.stamped, ft.type_name)
+        elif msgtype is None:
             sid = self._schema(RAW_SCHEMA, "", b"")
             self._writer.add_channel(cid, channel_topic(key), RAW_ENCODING, sid,
                                      {"offered_qos_profiles": offered_qos_profiles()})

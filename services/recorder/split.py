@@ -27,7 +27,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import IO, Any, Protocol
 
-from services.recorder.core import GAPS_KEY, BagFile, Gap, GapDetector, McapRecorder, bag_metadata, to_yaml
+from services.recorder.core import GAPS_KEY, BagFile, ForeignType, Gap, GapDetector, McapRecorder, bag_metadata, to_yaml
 
 SPLIT_METADATA = "mason.split"            # written first in every part
 SPLIT_END_METADATA = "mason.split.end"    # written last in every part
@@ -89,10 +89,11 @@ class SplitRecorder:
 
     def __init__(self, sink: PartSink, *, stem: str, policy: SplitPolicy, recording_id: str,
                  chunk_size_bytes: int = 1 << 20, compression: str = "zstd",
-                 custom_metadata: dict[str, str] | None = None):
+                 custom_metadata: dict[str, str] | None = None, foreign: dict[str, ForeignType] | None = None):
         if not policy.enabled:
             raise ValueError("a SplitRecorder needs a split size or duration; write one file with McapRecorder")
         self.sink = sink
+        self.foreign = {} if foreign is None else foreign   # shared by every part (McapRecorder)
         self.stem = stem
         self.policy = policy
         self.recording_id = recording_id
@@ -144,7 +145,7 @@ class SplitRecorder:
         name = part_name(self.stem, index)
         part = McapRecorder(self._stream, chunk_size_bytes=self._chunk_size_bytes, compression=self._compression,
                             file_name=name, custom_metadata=self.custom_metadata, gaps=self.gaps,
-                            totals=self.counts, last_publish_ns=last_publish_ns)
+                            totals=self.counts, last_publish_ns=last_publish_ns, foreign=self.foreign)
         part.add_metadata(SPLIT_METADATA, {
             "recording_id": self.recording_id, "stem": self.stem, "part": str(index), "previous": previous,
             "split_size_bytes": str(self.policy.size_bytes), "split_duration_s": f"{self.policy.duration_s:g}"})
