@@ -35,6 +35,8 @@ planner config=config:
     {{py}} -m services.planner --config {{config}}
 recorder config=config:
     {{py}} -m services.recorder --config {{config}}
+state_publisher config=config:
+    {{py}} -m services.state_publisher --config {{config}}
 
 # send a motion goal to the running planner, e.g. `just goal --sequence demo`
 goal *ARGS:
@@ -64,7 +66,7 @@ energy-sweep *ARGS:
 recover FILE *ARGS:
     {{py}} -m tools.recover {{FILE}} {{ARGS}}
 
-# re-publish a recording on the bus, e.g. `just play FILE --topics sim/joint_states --rate 2`
+# re-publish a recording on the bus, e.g. `just play FILE --topics joint_states --rate 2`
 play FILE *ARGS:
     {{py}} -m tools.play {{FILE}} --config {{config}} {{ARGS}}
 

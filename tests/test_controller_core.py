@@ -443,3 +443,86 @@ def test_a_silence_in_the_states_pauses_the_trajectory(robot: RobotModel, limits
     out = ctrl.update(joint_state(robot, q0, t0 + 99_000_000 + 500_000_000))   # then 0.5 s of nothing
     np.testing.assert_allclose(out.state.desired.positions, sampler.sample(0.1).q, atol=1e-12)
     assert ctrl.gaps == 1
+
+
+# --- FollowJointTrajectory semantics: tolerances, result codes, preemption, cancel -----------------
+
+def _still_arm(robot: RobotModel, limits: Limits) -> tuple[JointController, JointTrajectory, np.ndarray]:
+    q0 = np.zeros(robot.nv)
+    q1 = pose(robot, "above_pick", q0)
+    traj = plan_segment(robot, q0, q1, limits, "time", CFG.planner.sample_period_s, stamp=Time.from_ns(0))
+    return JointController(robot, "ctc", "kp2", state_every=1), traj, q0
+
+
+def _feed(ctrl: JointController, robot: RobotModel, q: np.ndarray, steps: int, t0_ms: int = 0) -> list[tuple[str, TrajectoryStatus]]:
+    """States of an arm that does not move at all; every status event the core gives on the way."""
+    events = []
+    for k in range(steps):
+        ctrl.update(JointState(Header(Time.from_ns((t0_ms + k) * 1_000_000)), list(robot.joint_names), q.copy(),
+                               np.zeros(robot.nv), np.zeros(robot.nv)))
+        events += ctrl.take_events()
+    return events
+
+
+def test_a_path_tolerance_aborts_with_its_code_and_the_joint(robot: RobotModel, limits: Limits) -> None:
+    from services.controller.core import Tolerances
+    from shared.messages import FollowJointTrajectoryResult as R
+    ctrl, traj, q0 = _still_arm(robot, limits)
+    tight = np.full(robot.nv, np.inf)
+    tight[robot.index["shoulder_yaw"]] = 0.01
+    assert ctrl.submit(traj, Tolerances(path_position=tight), tag="g1") is None
+    events = _feed(ctrl, robot, q0, 2000)
+    states = [(tag, st.state, st.error_code) for tag, st in events]
+    assert states == [("g1", TrajectoryStatus.EXECUTING, 0), ("g1", TrajectoryStatus.ABORTED, R.PATH_TOLERANCE_VIOLATED)]
+    msg = events[-1][1].message
+    assert "path tolerance of shoulder_yaw violated" in msg and "tolerance 0.01" in msg and events[-1][1].goal_id == "g1"
+
+
+def test_a_goal_tolerance_not_met_in_the_goal_time_aborts_with_its_code(robot: RobotModel, limits: Limits) -> None:
+    from services.controller.core import Tolerances
+    from shared.messages import FollowJointTrajectoryResult as R
+    ctrl, traj, q0 = _still_arm(robot, limits)
+    assert ctrl.submit(traj, Tolerances(goal_time_s=0.1), tag="g2") is None
+    duration_ms = int(traj.points[-1].time_from_start.s * 1000)
+    events = _feed(ctrl, robot, q0, duration_ms + 200)
+    tag, st = events[-1]
+    assert (tag, st.state, st.error_code) == ("g2", TrajectoryStatus.ABORTED, R.GOAL_TOLERANCE_VIOLATED)
+    assert "0.1 s after the end" in st.message
+    # ... met at once when the goal's own tolerance is loose enough for an arm that never moved
+    ctrl, traj, q0 = _still_arm(robot, limits)
+    loose = np.full(robot.nv, 10.0)
+    assert ctrl.submit(traj, Tolerances(goal_position=loose, goal_velocity=loose), tag="g3") is None
+    tag, st = _feed(ctrl, robot, q0, duration_ms + 200)[-1]
+    assert (tag, st.state, st.error_code) == ("g3", TrajectoryStatus.SUCCEEDED, R.SUCCESSFUL)
+
+
+def test_a_new_goal_preempts_the_running_one_and_cancel_holds(robot: RobotModel, limits: Limits) -> None:
+    ctrl, traj, q0 = _still_arm(robot, limits)
+    assert ctrl.submit(traj, tag="first") is None
+    _feed(ctrl, robot, q0, 50)
+    assert ctrl.submit(traj, tag="second") is None
+    events = _feed(ctrl, robot, q0, 5, t0_ms=50)
+    assert [(t, st.state) for t, st in events] == [("first", TrajectoryStatus.ABORTED), ("second", TrajectoryStatus.EXECUTING)]
+    assert "preempted" in events[0][1].message
+    assert ctrl.cancel("nobody") is None
+    st = ctrl.cancel("second")
+    assert st is not None and st.state == TrajectoryStatus.CANCELED and ctrl.idle
+    assert [(t, s.state) for t, s in ctrl.take_events()] == [("second", TrajectoryStatus.CANCELED)]
+
+
+def test_goal_tolerances_from_a_follow_joint_trajectory_goal(robot: RobotModel) -> None:
+    from services.controller.core import goal_tolerances
+    from shared.messages import FollowJointTrajectoryGoal, JointTolerance, MultiDOFJointTrajectory
+    goal = FollowJointTrajectoryGoal(path_tolerance=[JointTolerance("elbow_pitch", 0.05, -1.0),
+                                                     JointTolerance("wrist_roll", 0.0, 0.2)],
+                                     goal_time_tolerance=Duration.from_s(0.5))
+    tol = goal_tolerances(goal, robot)
+    e, w = robot.index["elbow_pitch"], robot.index["wrist_roll"]
+    assert tol.path_position[e] == 0.05 and tol.path_velocity[e] == np.inf   # < 0: not checked
+    assert np.isnan(tol.path_position[w]) and tol.path_velocity[w] == 0.2    # 0: the controller's default
+    assert tol.goal_position is None and tol.goal_time_s == 0.5
+    with pytest.raises(TrajectoryError, match="names joint 'elbow' the model lacks"):
+        goal_tolerances(FollowJointTrajectoryGoal(goal_tolerance=[JointTolerance("elbow", 0.1)]), robot)
+    with pytest.raises(TrajectoryError, match="multi-DOF"):
+        goal_tolerances(FollowJointTrajectoryGoal(multi_dof_trajectory=MultiDOFJointTrajectory(joint_names=["base"])),
+                        robot)

@@ -169,7 +169,7 @@ def test_recorder_writes_what_it_hears(make_config, services, tmp_path):
     assert [m.position[0] for m in got] == list(range(200))
 
 
-@pytest.mark.parametrize("name", ["router", "sim", "controller", "planner", "recorder"])
+@pytest.mark.parametrize("name", ["router"] + [n.name for n in nodes.NODES])
 def test_help_lists_topics(name):
     out = subprocess.run([sys.executable, "-m", f"services.{name}", "--help"], cwd=ROOT, capture_output=True,
                          text=True, timeout=60)

@@ -12,7 +12,7 @@
   mason view     stream the running system live to a Rerun viewer (spawn, connect, serve or save)
   mason estop    engage the emergency stop (--reset releases it)
   mason calibrate  read the servos at a known pose and work out the servo map's offsets
-  mason sim|controller|planner|recorder|router   run one service in this terminal
+  mason <service>  run one service in this terminal: router or a node of shared/nodes.py ({nodes})
 """
 
 from __future__ import annotations
@@ -20,21 +20,20 @@ from __future__ import annotations
 import importlib
 import sys
 
+from shared import nodes
+
 COMMANDS = {
     "up": "tools.launch", "demo": "tools.demo", "goal": "tools.goal", "replay": "tools.replay",
     "info": "tools.mcapinfo", "estop": "tools.estop", "wall": "tools.wall",
     "recover": "tools.recover", "play": "tools.play", "diff": "tools.diff", "view": "tools.view",
-    "calibrate": "tools.calibrate_servos",
-    "sim": "services.sim.__main__", "controller": "services.controller.__main__",
-    "planner": "services.planner.__main__", "recorder": "services.recorder.__main__",
-    "router": "services.router.__main__",
-}
+    "calibrate": "tools.calibrate_servos", "router": "services.router.__main__",
+} | {n.name: f"{n.module}.__main__" for n in nodes.NODES}   # every service of the table
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
-        print(__doc__)
+        print((__doc__ or "").format(nodes=", ".join(n.name for n in nodes.NODES)))
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:

@@ -170,6 +170,7 @@ class _Running:
     goal_pos: np.ndarray
     goal_vel: np.ndarray
     goal_time_s: float
+    checks_path: bool = False      # any finite path tolerance: checked every step while it runs
 
 
 @dataclass
@@ -294,9 +295,11 @@ class JointController:
             out[np.isnan(out)] = default
             return out
 
-        run = _Running(sampler, traj.header.stamp, tag, filled(tol.path_position, np.inf), filled(tol.path_velocity, np.inf),
+        path_pos, path_vel = filled(tol.path_position, np.inf), filled(tol.path_velocity, np.inf)
+        run = _Running(sampler, traj.header.stamp, tag, path_pos, path_vel,
                        filled(tol.goal_position, self.settle_tol), filled(tol.goal_velocity, self.settle_vel),
-                       self.settle_timeout_s if tol.goal_time_s is None else tol.goal_time_s)
+                       self.settle_timeout_s if tol.goal_time_s is None else tol.goal_time_s,
+                       bool(np.isfinite(path_pos).any() or np.isfinite(path_vel).any()))
         if self._pending is not None:
             old = self._pending[1]
             self._event(old.tag, TrajectoryStatus(Header(), old.stamp, TrajectoryStatus.ABORTED, 0.0,
@@ -326,6 +329,16 @@ class JointController:
             raise TrajectoryError(f"joint state lacks joint(s) {missing}")
         if not (np.all(np.isfinite(js.position)) and np.all(np.isfinite(js.velocity))):
             raise TrajectoryError("joint state is not finite")
+
+    def _path_violation(self, run: _Running, ref: Sample, q: np.ndarray, v: np.ndarray, t: float) -> str:
+        """What breaks the running goal's path tolerances now, or empty."""
+        perr, verr = np.abs(ref.q - q), np.abs(ref.qd - v)
+        bad = np.flatnonzero((perr > run.path_pos) | (verr > run.path_vel))
+        if not bad.size:
+            return ""
+        j = int(bad[0])
+        return (f"path tolerance of {self.model.joint_names[j]} violated at {t:.3f} s: error {perr[j]:.4f} "
+                f"(tolerance {run.path_pos[j]:g}), {verr[j]:.4f}/s (tolerance {run.path_vel[j]:g})")
 
     def update(self, js: JointState) -> ControlOutput | None:
         """The command answering joint state `js` (None: idle in lockstep, send nothing)."""
@@ -372,16 +385,12 @@ class JointController:
             t = (t_ns - self._t0_ns) * 1e-9
             ref = run.sampler.sample(t)
             if t < run.sampler.duration_s:
-                # the goal's path tolerances, while the trajectory runs (unchecked: inf)
-                perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)
-                bad = np.flatnonzero((perr > run.path_pos) | (verr_j > run.path_vel))
-                if bad.size:
-                    j = int(bad[0])
-                    msg = (f"path tolerance of {self.model.joint_names[j]} violated at {t:.3f} s: error "
-                           f"{perr[j]:.4f} (tolerance {run.path_pos[j]:g}), {verr_j[j]:.4f}/s (tolerance {run.path_vel[j]:g})")
+                # the goal's path tolerances, while the trajectory runs (none set: no cost per step)
+                bad = self._path_violation(run, ref, q, v, t) if run.checks_path else ""
+                if bad:
                     status = self._event(run.tag, TrajectoryStatus(
-                        Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED, float(np.max(perr)), msg, "",
-                        FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
+                        Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED,
+                        float(np.max(np.abs(ref.q - q))), bad, "", FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
                     self._traj, self._rehome = None, True   # hold where the arm is
             else:
                 perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)

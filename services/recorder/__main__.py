@@ -112,16 +112,20 @@ def split_policy(cfg: Config, args: Any) -> SplitPolicy:
     return SplitPolicy(rc.split_size_bytes, rc.split_duration_s)
 
 
+_GID_HEX: dict[bytes, str] = {}   # a publisher's GID -> its name in the recording, worked out once
+
+
 def source_of(attachment: bytes | None) -> tuple[str | None, int | None]:
     """(publisher GID in hex, sequence number) of a sample's rmw_zenoh attachment; (None, None)
     without one or with one in another format (recorded all the same, without gap detection)."""
-    if attachment is None:
+    src = rmw.attachment_source(attachment) if attachment is not None else None
+    if src is None:
         return None, None
-    try:
-        att = rmw.parse_attachment(attachment)
-    except rmw.WireError:
-        return None, None
-    return att.gid.hex(), att.sequence_number
+    sn, gid = src
+    name = _GID_HEX.get(gid)
+    if name is None:
+        name = _GID_HEX[gid] = gid.hex()
+    return name, sn
 
 
 class Flusher:
