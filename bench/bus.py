@@ -122,6 +122,27 @@ def wire_cost(quick: bool) -> tuple[float, float, float]:
     return p, w, w / p
 
 
+def put_cost(quick: bool) -> tuple[float, float]:
+    """Median µs of one put in this process, plain and in the ROS 2 wire format (the attachment built
+    per put, as shared.bus does), with nobody subscribed: the format's own cost on the sending side."""
+    n, repeats = (2000, 3) if quick else (20000, 7)
+    gid, payload = bytes(16), bytes(PAYLOAD_BYTES)
+    plain, wire = [], []
+    with zenoh.open(_config(None, None)) as s:
+        p_plain, p_wire = s.declare_publisher(_keys(False)[0]), s.declare_publisher(_keys(True)[0])
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for i in range(n):
+                p_plain.put(payload)
+            t1 = time.perf_counter()
+            for i in range(n):
+                p_wire.put(payload, attachment=_attach(True, i + 1, gid))
+            t2 = time.perf_counter()
+            plain.append((t1 - t0) / n * 1e6)
+            wire.append((t2 - t1) / n * 1e6)
+    return float(np.median(plain)), float(np.median(wire))
+
+
 def run(quick: bool) -> list[dict]:
     kinds = measure(quick)
     best = min(kinds, key=lambda k: kinds[k][0])
@@ -129,6 +150,10 @@ def run(quick: bool) -> list[dict]:
                 note=f"{PAYLOAD_BYTES}-byte payload, 2 processes") for kind, (rtt, spread) in kinds.items()]
     rows.append(row("bus ping-pong rate", 1.0 / kinds[best][0], "round trips/s", None,
                     note=f"1 / median round trip of the faster ({best}); the loop's baseline"))
+    put_plain, put_wire = put_cost(quick)
+    rows.append(row("put, ROS 2 wire format", put_wire, "µs", None, baseline=f"plain put ({put_plain:.2f} µs)",
+                    ratio=put_wire / put_plain, note="rmw_zenoh key and its 33-byte attachment built per put, "
+                                                      "nobody subscribed, one process"))
     plain, wire, ratio = wire_cost(quick)
     rows.append(row("bus ping-pong round trip, ROS 2 wire format / plain", ratio, "x", None,
                     note=f"rmw_zenoh keys and a 33-byte attachment per put: {wire * 1e6:.0f} µs against "
