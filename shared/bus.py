@@ -128,13 +128,17 @@ class Publisher:
         # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment (the bus
         # derives it from the publisher's graph token, as rmw_zenoh does)
         self.gid = gid or os.urandom(rmw.GID_BYTES)
-        self._sn = itertools.count(1)   # next() is atomic under the GIL: safe from several threads
+        self._sn = itertools.count(1)
+        # numbered and sent as one step, so a publisher shared by several threads (the state
+        # publisher's /tf) still sends its numbers in order: a subscriber sees no false gap
+        self._order = threading.Lock()
 
     def put(self, msg: Any) -> None:
         self.put_bytes(msg.encode())
 
     def put_bytes(self, data: bytes) -> None:
-        self._send(data, next(self._sn), time.time_ns())
+        with self._order:
+            self._send(data, next(self._sn), time.time_ns())
 
     def _send(self, data: bytes, sn: int, stamp_ns: int) -> None:
         self._pub.put(data, attachment=rmw.attachment(sn, stamp_ns, self.gid))
@@ -157,6 +161,7 @@ class LatchedPublisher(Publisher):
             sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5))
         self.gid = gid or os.urandom(rmw.GID_BYTES)
         self._sn = itertools.count(1)
+        self._order = threading.Lock()
 
 
 class LoopSender:

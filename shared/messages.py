@@ -975,12 +975,17 @@ class WallStatus(Message):
     bricks: list[BrickOutcome] = field(default_factory=list)
 
 
-def stamp_ns_of(data: bytes | memoryview) -> int | None:
-    """The stamp of an encoded message whose first field is a Header or a Time, without decoding it.
-
-    Used by the recorder for MCAP publish_time; None when the payload is too short.
-    """
-    if len(data) < 12:
+def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | None:
+    """The stamp of an encoded message whose first field is a Header or a Time, without decoding it;
+    with `first_item`, of the first element of a leading sequence of such (a TFMessage's first
+    transform). Used by the recorder for MCAP publish_time; None when the payload is too short or
+    the sequence is empty."""
+    offset = 4
+    if first_item:
+        if len(data) < 8 or struct.unpack_from("<I", data, 4)[0] == 0:
+            return None
+        offset = 8
+    if len(data) < offset + 8:
         return None
-    sec, nanosec = struct.unpack_from("<iI", data, 4)
+    sec, nanosec = struct.unpack_from("<iI", data, offset)
     return sec * 1_000_000_000 + nanosec

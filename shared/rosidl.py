@@ -278,11 +278,19 @@ class Library:
                     parts.append("=" * 80 + f"\nMSG: {pkg}/{base}\n" + self.path(f.base).read_text().rstrip("\n"))
         return "\n".join(parts) + "\n"
 
-    def starts_with_stamp(self, name: str) -> bool:
-        """True when the first field is a Header or a Time: a message stamped where a reader looks."""
+    def stamp_kind(self, name: str) -> str:
+        """Where a message's stamp is: "first" when its first field is a Header or a Time,
+        "first item" when that is a sequence of such (a TFMessage's transforms), else ""."""
+        stamped = ("std_msgs/msg/Header", "builtin_interfaces/msg/Time")
         fields = self.struct(name).fields
-        return bool(fields) and not fields[0].array and fields[0].base in ("std_msgs/msg/Header",
-                                                                          "builtin_interfaces/msg/Time")
+        if not fields:
+            return ""
+        f = fields[0]
+        if not f.array and f.base in stamped:
+            return "first"
+        if f.array == "unbounded" and f.base not in _TYPE_IDS and self.stamp_kind(f.base) == "first":
+            return "first item"
+        return ""
 
     @functools.cache
     def type_hash(self, name: str) -> str:

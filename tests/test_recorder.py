@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from services.recorder import __main__ as shell
 from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
-                                    msgtype_of_schema, peer_events, ros_type_name, starts_with_stamp)
+                                    msgtype_of_schema, peer_events, ros_type_name, stamp_kind)
 from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
 
@@ -172,8 +172,8 @@ def test_attachments_and_metadata(recorded: Recorded) -> None:
 
 
 def test_publish_time_falls_back_to_log_time() -> None:
-    assert all(starts_with_stamp(t.msgtype) for t in topics.ALL)
-    assert not starts_with_stamp("tf2_msgs/TFMessage")
+    assert all(stamp_kind(t.msgtype) == "first" for t in topics.ALL)
+    assert stamp_kind("tf2_msgs/TFMessage") == "first item" and stamp_kind("std_msgs/String") == ""
     buf = io.BytesIO()
     rec = McapRecorder(buf, compression="none")
     rec.write(topics.JOINT_STATES.key, b"\x00\x01\x00\x00", 42)   # too short to hold a stamp
@@ -761,3 +761,17 @@ def test_a_full_inbox_holds_the_bus_back_and_loses_nothing() -> None:
     diag = shell.diagnostics(McapRecorder(io.BytesIO()), inbox, shell.ShellStats(), [], Path("x.mcap"))
     values = {kv.key: kv.value for kv in diag.status[0].values}
     assert int(values["queue_full_waits"]) == inbox.full_waits and values["queue_bytes"] == "0"
+
+
+def test_a_tf_message_is_on_the_clock_of_its_first_transform() -> None:
+    """/tf and /sim/bricks carry their stamps inside: the first transform's is the publish time (sim
+    time in lockstep); an empty one falls back to the receipt time."""
+    buf = io.BytesIO()
+    rec = McapRecorder(buf, compression="none")
+    stamp = messages.Time(12, 345)
+    tf = messages.TFMessage([messages.TransformStamped(messages.Header(stamp, "world"), "brick_0")])
+    rec.write(topics.BRICKS.key, tf.encode(), 10**18)
+    rec.write(topics.BRICKS.key, messages.TFMessage([]).encode(), 10**18 + 1)
+    rec.finish()
+    _, _, msgs, _, _ = read_back(buf.getvalue())
+    assert [m.publish_time for _, _, m in msgs] == [stamp.ns, 10**18 + 1]

@@ -41,7 +41,6 @@ PEERS_TOPIC = "/" + PEERS_KEY
 RECORDER_TOPICS = (GAPS_TOPIC, PEERS_TOPIC)   # what a recording says about itself: never played or compared
 ROSBAG2_METADATA = "rosbag2"             # metadata record rosbag2's MCAP plugin reads (serialized_metadata)
 ROSBAG2_VERSION = 9                      # bag metadata version whose QoS policies are strings (Jazzy on)
-_STAMPED_FIRST = ("std_msgs/Header", "builtin_interfaces/Time")
 _SN_MOD = 1 << 32                        # rmw_zenoh's are int64, MCAP's sequence u32: compared modulo 2^32
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}   # rmw's RMW_DURATION_INFINITE, as rosbag2 writes it
 
@@ -69,10 +68,10 @@ def msgtype_of_schema(schema_name: str) -> str:
     return f"{parts[0]}/{parts[2]}" if len(parts) == 3 and parts[1] == "msg" else schema_name
 
 
-def starts_with_stamp(msgtype: str) -> bool:
-    """True when the type's first field is a Header or a Time, so `stamp_ns_of` reads its stamp."""
-    fields, _ = messages.parse_msg(messages.msg_text(msgtype), msgtype.split("/")[0])
-    return bool(fields) and not fields[0].is_sequence and fields[0].type in _STAMPED_FIRST
+def stamp_kind(msgtype: str) -> str:
+    """Where `stamp_ns_of` finds a type's stamp: "first" (a Header or Time first), "first item"
+    (a TFMessage's first transform), or "" (none: the receipt time stands in)."""
+    return rosidl.LIBRARY.stamp_kind(rosidl.full_name(msgtype))
 
 
 # --- YAML for rosbag2 (no YAML package needed: the shapes are fixed) ----------------------------
@@ -294,7 +293,7 @@ class ForeignType:
     and as the definitions the recorder was given describe it."""
     type_name: str    # "pkg/msg/T"
     schema: str       # its ros2msg text
-    stamped: bool     # its first field is a Header or a Time
+    stamp: str        # where its stamp is (stamp_kind)
 
 
 HIDDEN_REASON = ("a hidden topic (a name part starts with '_', as an action's feedback and status do), which "
@@ -343,7 +342,7 @@ class TopicChooser:
         if ours != type_hash:
             return f"its type hash {type_hash[:15]}... is not that of the {type_name} defined here ({ours[:15]}...)"
         self.foreign[name] = ForeignType(type_name, self.library.schema_text(type_name),
-                                         self.library.starts_with_stamp(type_name))
+                                         self.library.stamp_kind(type_name))
         return ""
 
 
@@ -351,7 +350,7 @@ class TopicChooser:
 class _Channel:
     id: int
     topic: str
-    stamped: bool
+    stamp: str            # stamp_kind of its type
     msgtype: str | None   # shared.messages name, None for raw channels
 
 
@@ -439,7 +438,7 @@ class McapRecorder:
         if ft is not None:
             sid = self._schema(ft.type_name, "ros2msg", ft.schema.encode())
             self._writer.add_channel(cid, channel_topic(key), "cdr", sid, {"offered_qos_profiles": offered_qos_profiles()})
-            found = _Channel(cid, channel_topic(key), ft.stamped, ft.type_name)
+            found = _Channel(cid, channel_topic(key), ft.stamp, ft.type_name)
         elif msgtype is None:
             sid = self._schema(RAW_SCHEMA, "", b"")
             self._writer.add_channel(cid, channel_topic(key), RAW_ENCODING, sid,
@@ -449,7 +448,7 @@ class McapRecorder:
             sid = self._schema(ros_type_name(msgtype), "ros2msg", messages.schema_text(msgtype).encode())
             self._writer.add_channel(cid, channel_topic(key), "cdr", sid,
                                      {"offered_qos_profiles": offered_qos_profiles()})
-            found = _Channel(cid, channel_topic(key), starts_with_stamp(msgtype), msgtype)
+            found = _Channel(cid, channel_topic(key), stamp_kind(msgtype), msgtype)
         self._channels[key] = found
         return found
 
@@ -458,8 +457,8 @@ class McapRecorder:
         """Write one message; with the publisher's id and sequence number, returns the gap it revealed."""
         ch = self._channel(topic_key)
         publish_ns = log_time_ns
-        if ch.stamped:
-            stamp = messages.stamp_ns_of(data)
+        if ch.stamp:
+            stamp = messages.stamp_ns_of(data, ch.stamp == "first item")
             if stamp is not None and stamp >= 0:   # MCAP times are unsigned
                 publish_ns = self.last_publish_ns = stamp
         gap = None
