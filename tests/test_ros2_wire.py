@@ -220,6 +220,11 @@ def test_follow_joint_trajectory_hashes_reproduce_jazzys(tmp_path: Path) -> None
     jazzy = Library([root])
     for suffix, expected in JAZZY_FOLLOW_JOINT_TRAJECTORY.items():
         assert jazzy.type_hash(f"control_msgs/action/FollowJointTrajectory{suffix}") == expected, suffix
+    # control_msgs >= 6.3 (Kilted, Rolling): the goal's services keep their hashes, only the feedback
+    # message's changes, so such a client sends goals and gets results but hears no feedback
+    for suffix in ("_SendGoal", "_GetResult"):
+        assert UPSTREAM.type_hash(f"control_msgs/action/FollowJointTrajectory{suffix}") == \
+            JAZZY_FOLLOW_JOINT_TRAJECTORY[suffix], suffix
     newer = UPSTREAM.type_hash("control_msgs/action/FollowJointTrajectory_FeedbackMessage")
     assert newer != JAZZY_FOLLOW_JOINT_TRAJECTORY["_FeedbackMessage"]
 
