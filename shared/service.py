@@ -57,14 +57,21 @@ def parse_args(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Top
     return p.parse_args(argv)
 
 
-def install_stop_handlers() -> threading.Event:
-    stop = threading.Event()
+def stop_on_signals(stop: threading.Event, signals: Sequence[int] = (signal.SIGINT, signal.SIGTERM)) -> None:
+    """Set `stop` on these signals. From a thread of its own: a handler runs on the main thread
+    between two bytecodes, maybe while that thread holds the event's lock inside `stop.wait()`, and
+    setting it there would wait for itself forever (a shutdown that hung)."""
 
     def on_signal(signum: int, _frame: object) -> None:
-        stop.set()
+        threading.Thread(target=stop.set, name="stop-signal", daemon=True).start()
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    for sig in signals:
+        signal.signal(sig, on_signal)
+
+
+def install_stop_handlers() -> threading.Event:
+    stop = threading.Event()
+    stop_on_signals(stop)
     return stop
 
 

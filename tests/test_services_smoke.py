@@ -186,3 +186,23 @@ def test_bad_config_is_refused_with_its_reason(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "time_mode" in out.stderr and "sometimes" in out.stderr
+
+
+def test_a_stop_signal_while_the_main_thread_holds_the_events_lock_does_not_hang():
+    """A signal handler runs on the main thread, maybe inside `stop.wait()` with the event's lock
+    held: setting the event right there would wait for itself forever (`mason view` hung so on
+    SIGINT). The handler sets it from a thread of its own."""
+    import signal
+
+    from shared import service
+    stop = threading.Event()
+    old = signal.getsignal(signal.SIGUSR1)
+    service.stop_on_signals(stop, (signal.SIGUSR1,))
+    try:
+        handler = signal.getsignal(signal.SIGUSR1)
+        with stop._cond:   # type: ignore[attr-defined]  # as inside stop.wait(): the lock is this thread's
+            handler(signal.SIGUSR1, None)
+            assert not stop.is_set()
+        assert stop.wait(2.0), "the event was never set"
+    finally:
+        signal.signal(signal.SIGUSR1, old)

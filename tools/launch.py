@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from shared import config as config_mod
-from shared import nodes
+from shared import nodes, service
 from shared.config import ROOT, Config
 
 STOP_TIMEOUT_S = 15.0
@@ -256,8 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mason up: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    service.stop_on_signals(stop)
     try:
         launcher.start()
         print(f"[launch    ] up: {', '.join(launcher.services)}; Ctrl-C stops everything", flush=True)

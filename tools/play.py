@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import signal
 import sys
 import threading
 import time
@@ -30,7 +29,7 @@ from typing import Callable, Iterator, Sequence
 
 from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic
 from shared import config as config_mod
-from shared import topics
+from shared import service, topics
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, verify
 
 log = logging.getLogger("mason.play")
@@ -171,8 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from shared.bus import Bus   # only now: a bad file must not wait for the bus
 
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    service.stop_on_signals(stop)
     with Bus(cfg.bus, "play") as bus:
         pubs = {}
         for k in keys:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 import time
@@ -34,7 +33,7 @@ from rerun.urdf import UrdfTree
 
 from services.recorder.core import GAPS_KEY
 from shared import config as config_mod
-from shared import topics
+from shared import service, topics
 from shared.messages import DiagnosticArray
 from shared.robot import RobotModel
 from tools import replay
@@ -144,8 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from shared.bus import Bus
 
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    service.stop_on_signals(stop)
     stream = rr.RecordingStream("mason", recording_id=uuid.uuid4())
     joints = RobotModel(cfg.robot.urdf_path).joint_names
     robot = UrdfTree.from_file_path(cfg.robot.urdf_path).name

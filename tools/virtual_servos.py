@@ -37,7 +37,6 @@ import json
 import math
 import os
 import select
-import signal
 import struct
 import sys
 import threading
@@ -54,6 +53,7 @@ from services.servo_bridge import protocol2 as p2
 from services.servo_bridge import units
 from services.servo_bridge.packets import BadBytes, Frame, Reason
 from services.servo_bridge.tables import AX12A, MX64_P2, MX_CURRENT_MODE, MX_POSITION_MODE, ControlTable, Register
+from shared import service
 from shared.config import ROOT
 
 E = p1.ErrorBit
@@ -1068,8 +1068,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"virtual servo chain: SCHED_FIFO {args.realtime_priority} refused ({exc}); normal scheduling",
                   flush=True)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    service.stop_on_signals(stop)
     spin_us = args.spin_us if args.spin_us is not None else (REALTIME_SPIN_US if args.realtime_priority else SPIN_US)
     pty = PtyServoChain(chain, args.link, spin_s=spin_us * 1e-6).start()
     model = next(iter(chain.servos.values())).table.model
