@@ -243,11 +243,26 @@ class ServiceClient:
         self.bus, self.service, self.gid = bus, service, gid
         self.key = bus.key(service)
         self._sn = itertools.count(1)
+        # only to know whether a server is reachable yet: a query sent before the route to the
+        # server exists gets no reply at all (a session that has just opened, a server starting)
+        self._route = bus.session.declare_querier(self.key, target=zenoh.QueryTarget.ALL_COMPLETE)
+        bus._subs.append(self._route)
+
+    def wait_for_server(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not self._route.matching_status.matching:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
 
     def call(self, request: Any, response_type: type, timeout_s: float,
              interrupted: Callable[[], bool] | None = None) -> Any:
-        """The decoded response; TimeoutError when none came within `timeout_s` (or `interrupted()`
-        turned true meanwhile: InterruptedError)."""
+        """The decoded response; TimeoutError when no server is reachable or no reply came within
+        `timeout_s` (or `interrupted()` turned true meanwhile: InterruptedError)."""
+        if not self.wait_for_server(timeout_s):
+            raise TimeoutError(f"no server of {self.bus.name(self.service.key)} reachable within {timeout_s:.0f} s; "
+                               f"is it running?")
         replies = self.bus.session.get(self.key, payload=request.encode(), target=zenoh.QueryTarget.ALL_COMPLETE,
                                        consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s,
                                        attachment=rmw.attachment(next(self._sn), time.time_ns(), self.gid))
