@@ -289,4 +289,6 @@ class ActionClient:
         return resp.status, resp.result
 
     def cancel(self, handle: GoalHandle, timeout_s: float) -> m.CancelGoalResponse:
-        return self.cancel_client.call(m.CancelGoalRequest(m.GoalInfo(handle.goal_id)), m.CancelGoalResponse, timeout_s)
+        """Cancel a goal; TimeoutError at once when its server is gone (it runs nothing then)."""
+        return self.cancel_client.call(m.CancelGoalRequest(m.GoalInfo(handle.goal_id)), m.CancelGoalResponse, timeout_s,
+                                       server_wait_s=0.0)

@@ -257,10 +257,11 @@ class ServiceClient:
         return True
 
     def call(self, request: Any, response_type: type, timeout_s: float,
-             interrupted: Callable[[], bool] | None = None) -> Any:
-        """The decoded response; TimeoutError when no server is reachable or no reply came within
-        `timeout_s` (or `interrupted()` turned true meanwhile: InterruptedError)."""
-        if not self.wait_for_server(timeout_s):
+             interrupted: Callable[[], bool] | None = None, server_wait_s: float | None = None) -> Any:
+        """The decoded response; TimeoutError when no server is reachable within `server_wait_s`
+        (default `timeout_s`) or no reply came within `timeout_s` (or `interrupted()` turned true
+        meanwhile: InterruptedError)."""
+        if not self.wait_for_server(timeout_s if server_wait_s is None else server_wait_s):
             raise TimeoutError(f"no server of {self.bus.name(self.service.key)} reachable within {timeout_s:.0f} s; "
                                f"is it running?")
         replies = self.bus.session.get(self.key, payload=request.encode(), target=zenoh.QueryTarget.ALL_COMPLETE,

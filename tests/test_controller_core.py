@@ -526,3 +526,23 @@ def test_goal_tolerances_from_a_follow_joint_trajectory_goal(robot: RobotModel) 
     with pytest.raises(TrajectoryError, match="multi-DOF"):
         goal_tolerances(FollowJointTrajectoryGoal(multi_dof_trajectory=MultiDOFJointTrajectory(joint_names=["base"])),
                         robot)
+
+
+def test_a_goal_whose_first_point_lies_ahead_begins_where_the_arm_is(robot: RobotModel) -> None:
+    """`ros2 action send_goal` with one point 2 s ahead: the reference starts at the measured
+    position and reaches the point at 2 s, with no jump (joint_trajectory_controller's rule)."""
+    ctrl = JointController(robot, "ctc", "kp2", state_every=1)
+    q_now = np.zeros(robot.nv)
+    q_now[robot.index["elbow_pitch"]] = -0.2
+    target = q_now.copy()
+    target[robot.index["shoulder_yaw"]] = 0.3
+    names = list(robot.joint_names)
+    js = JointState(Header(), names, q_now.copy(), np.zeros(robot.nv), np.zeros(robot.nv))
+    traj = JointTrajectory(Header(), names, [JointTrajectoryPoint(target, np.zeros(robot.nv), np.zeros(0),
+                                                                  np.zeros(0), Duration(2, 0))])
+    assert ctrl.submit(traj, tag="one", start=js) is None
+    first = ctrl.update(js)
+    assert first is not None and first.state is not None
+    np.testing.assert_allclose(first.state.desired.positions, q_now, atol=1e-12)   # no jump
+    ref = ctrl._traj.sampler.sample(2.0)
+    np.testing.assert_allclose(ref.q, target, atol=1e-12)

@@ -71,9 +71,10 @@ def node_list(tokens: list[list[str]]) -> list[str]:
 
 
 def topic_list(tokens: list[list[str]]) -> dict[str, set[str]]:
+    """What `ros2 topic list -t` shows: hidden names (a part starting with `_`) left out, as it does."""
     out: dict[str, set[str]] = defaultdict(set)
     for t in tokens:
-        if t[5] in ("MP", "MS"):
+        if t[5] in ("MP", "MS") and not any(part.startswith("_") for part in name(t[9]).split("/")):
             out[name(t[9])].add(ros_type(t[10]))
     return out
 
@@ -113,6 +114,7 @@ def test_ros2_node_list_and_topic_list_show_mason(ros: zenoh.Session) -> None:
     assert topics["/diagnostics"] == {"diagnostic_msgs/msg/DiagnosticArray"}
     assert topics["/controller/command"] == {"mason_msgs/msg/JointCommand"}
     assert topics["/planner/goal"] == {"mason_msgs/msg/MotionGoal"}
+    assert topics["/robot_description"] == {"std_msgs/msg/String"} and topics["/tf"] == {"tf2_msgs/msg/TFMessage"}
     # ros2 topic info -v /joint_states: one publisher (the sim), reliable keep-all; its subscribers
     pubs, subs = endpoints(tokens, "MP", "/joint_states"), endpoints(tokens, "MS", "/joint_states")
     assert [t[8] for t in pubs] == ["sim"] and {"controller", "planner", "recorder"} <= {t[8] for t in subs}

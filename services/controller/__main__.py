@@ -136,7 +136,17 @@ class ControllerShell:
         with self.lock:
             tag = goal_id.hex
             self.goals[tag] = goal_id
-            self.ctl.submit(goal.trajectory, self.tolerances.pop(tag, None), tag)   # type: ignore[arg-type]
+            try:
+                self.ctl.submit(goal.trajectory, self.tolerances.pop(tag, None), tag,   # type: ignore[arg-type]
+                                start=self.latest)
+            except TrajectoryError as exc:   # the state lacks a joint the goal names: refused on the way
+                self.pub_status.put(TrajectoryStatus(Header(self.now()), goal.trajectory.header.stamp,
+                                                     TrajectoryStatus.REJECTED, 0.0, str(exc), tag,
+                                                     FollowJointTrajectoryResult.INVALID_JOINTS))
+                self.goals.pop(tag, None)
+                self.action.finish(goal_id, GoalStatus.STATUS_ABORTED,
+                                   FollowJointTrajectoryResult(FollowJointTrajectoryResult.INVALID_JOINTS, str(exc)))
+                return
             log.info("goal %s accepted: %d points", tag[:8], len(goal.trajectory.points))
             self._pass_on()
             if self.latest is not None and self.latest.header.stamp.ns != self.answered_ns:

@@ -124,6 +124,17 @@ def check_trajectory(traj: JointTrajectory, model: RobotModel) -> TrajectorySamp
     return TrajectorySampler(t, q, np.array(rows["velocities"]), np.array(rows["accelerations"]))
 
 
+def from_start(traj: JointTrajectory, js: JointState) -> JointTrajectory:
+    """`traj` with a first point at time 0: the measured positions of its joints, at rest."""
+    n = len(traj.joint_names)
+    missing = [j for j in traj.joint_names if j not in js.name]
+    if missing:
+        raise TrajectoryError(f"joint state lacks joint(s) {missing} the trajectory names")
+    q = np.array([js.position[js.name.index(j)] for j in traj.joint_names], float)
+    first = JointTrajectoryPoint(q, np.zeros(n), np.zeros(n) if len(traj.points[0].accelerations) else np.zeros(0))
+    return JointTrajectory(traj.header, traj.joint_names, [first, *traj.points])
+
+
 @dataclass(frozen=True)
 class Tolerances:
     """How closely a trajectory must be followed, per joint in the model's order (inf: unchecked);
@@ -272,9 +283,14 @@ class JointController:
             return None
         return self._end(TrajectoryStatus.CANCELED, "canceled", FollowJointTrajectoryResult.SUCCESSFUL)
 
-    def submit(self, traj: JointTrajectory, tolerances: Tolerances | None = None, tag: str = "") -> TrajectoryStatus | None:
+    def submit(self, traj: JointTrajectory, tolerances: Tolerances | None = None, tag: str = "",
+               start: JointState | None = None) -> TrajectoryStatus | None:
         """Queue a trajectory to start at the next state, in place of any that runs (which ends
-        ABORTED, preempted); returns a REJECTED status if it is refused."""
+        ABORTED, preempted); returns a REJECTED status if it is refused. With `start` (where the arm
+        is), a trajectory whose first point lies ahead in time is begun from there, at rest, as
+        joint_trajectory_controller does (`ros2 action send_goal` with one point), not by a jump."""
+        if start is not None and traj.points and traj.points[0].time_from_start.s > 0:
+            traj = from_start(traj, start)
         def refuse(reason: str, code: int) -> TrajectoryStatus:
             return self._event(tag, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp,
                                                      TrajectoryStatus.REJECTED, 0.0, reason, "", code))
