@@ -51,10 +51,15 @@ def graph(session: zenoh.Session) -> list[list[str]]:
             if r.ok is not None]
 
 
-def graph_when(session: zenoh.Session, node: str, topic: str) -> list[list[str]]:
-    """The graph once it shows `node` with an endpoint on `topic` (a new session needs a moment)."""
-    return wait_until(lambda: (t := graph(session)) and any(x[8] == node and len(x) > 9 and name(x[9]) == topic
-                                                          for x in t) and t, 10, f"{node} on {topic} in the graph")
+def graph_when(session: zenoh.Session, node: str, *topics: str) -> list[list[str]]:
+    """The graph once it shows `node` with an endpoint on each of `topics` (a new session learns
+    the graph in a moment, not at once)."""
+    def complete() -> list[list[str]] | None:
+        t = graph(session)
+        seen = {name(x[9]) for x in t if x[8] == node and len(x) > 9}
+        return t if set(topics) <= seen else None
+
+    return wait_until(complete, 10, f"{node} on {', '.join(topics)} in the graph")
 
 
 def name(chunk: str) -> str:
@@ -161,7 +166,7 @@ def test_a_goal_published_by_a_ros2_node_is_carried_out(ros: zenoh.Session) -> N
     store = get_typestore(Stores.ROS2_JAZZY)
     for t in ("MotionGoal", "MotionStatus"):
         store.register(get_types_from_msg((MSGS / "mason_msgs" / f"{t}.msg").read_text(), f"mason_msgs/msg/{t}"))
-    tokens = graph_when(ros, "planner", "/planner/status")
+    tokens = graph_when(ros, "planner", "/planner/status", "/planner/goal")
     # the types' hashes as the planner's own endpoint tokens give them
     (goal_sub,) = [t for t in endpoints(tokens, "MS", "/planner/goal") if t[8] == "planner"]
     (status_pub,) = endpoints(tokens, "MP", "/planner/status")
@@ -197,6 +202,7 @@ FJT_HASHES = {"send_goal": "RIHS01_b13789dddc325a7a962825c45e28c77d37237ec129dd0
               "feedback": "RIHS01_80398fcb9674a79081a9906e2ccf0c804dd7cb15e22e362e606ee87186beab71",
               "status": "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e"}
 UPSTREAM = ROOT / "tests" / "upstream_interfaces"
+ACTION_ENTITIES = tuple(f"/controller/follow_joint_trajectory/_action/{e}" for e in FJT_HASHES)
 
 
 def action_typestore() -> Any:
@@ -272,7 +278,7 @@ def joint_state_now(ros: zenoh.Session) -> Any:
 
 def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
     import numpy as np
-    tokens = graph_when(ros, "controller", "/controller/follow_joint_trajectory/_action/status")
+    tokens = graph_when(ros, "controller", *ACTION_ENTITIES)
     client = RosActionClient(ros, tokens, "/controller/follow_joint_trajectory")
     assert set(client.keys) == set(FJT_HASHES), client.keys
     for entity, h in FJT_HASHES.items():
@@ -313,7 +319,7 @@ def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
 
 def test_a_goal_outside_the_limits_is_refused_with_the_reason(ros: zenoh.Session) -> None:
     import numpy as np
-    tokens = graph_when(ros, "controller", "/controller/status")
+    tokens = graph_when(ros, "controller", "/controller/status", *ACTION_ENTITIES)
     client = RosActionClient(ros, tokens, "/controller/follow_joint_trajectory")
     store = get_typestore(Stores.ROS2_JAZZY)
     for t in ("TrajectoryStatus",):
@@ -388,7 +394,7 @@ def latched(ros: zenoh.Session, token: list[str], typename: str) -> Any:
 
 
 def test_rviz2_gets_the_robot_description_and_the_transforms(ros: zenoh.Session, system: Launcher) -> None:
-    tokens = graph_when(ros, "state_publisher", "/tf")
+    tokens = graph_when(ros, "state_publisher", "/tf", "/tf_static", "/robot_description")
     (desc,) = endpoints(tokens, "MP", "/robot_description")
     (static,) = endpoints(tokens, "MP", "/tf_static")
     assert desc[12] == static[12] == ":1:,1:,:,:,,", "transient local, depth 1, as robot_state_publisher offers them"
@@ -401,7 +407,7 @@ def test_rviz2_gets_the_robot_description_and_the_transforms(ros: zenoh.Session,
     sub = ros.declare_subscriber(f"{DOMAIN}/tf/{tf[10]}/{tf[11]}", lambda s: got.append(
         store.deserialize_cdr(s.payload.to_bytes(), "tf2_msgs/msg/TFMessage")))
     # in lockstep the sim steps only while commanded: give the arm a move so time runs
-    client = RosActionClient(ros, graph_when(ros, "controller", "/controller/status"), "/controller/follow_joint_trajectory")
+    client = RosActionClient(ros, graph_when(ros, "controller", *ACTION_ENTITIES), "/controller/follow_joint_trajectory")
     js = joint_state_now(ros)
     q1 = list(js.position)
     q1[0] -= 0.2

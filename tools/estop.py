@@ -18,6 +18,7 @@ from shared.messages import EStop
 
 
 DISCOVERY_S = 2.0   # how long the e-stop waits for a subscriber to be reachable
+SETTLE_S = 0.3      # and for the graph to stop growing before it says who heard it
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,17 +42,23 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(5):   # repeated: the latch makes repeats harmless, and one may precede discovery
             pub.put(msg)
         expected = sorted(n.name for n in nodes.NODES if topics.ESTOP in n.subscribes)
-        # the graph as this new session learns it: asked until every running node that should
-        # subscribe does, or the discovery time is up
-        heard: list[str] = []
-        while True:
+        # the graph as this new session learns it, a little at a time: gathered until every running
+        # node that should subscribe is seen and nothing new came for a moment, or the time is up
+        heard: set[str] = set()
+        running: set[str] = set()
+        quiet_since, deadline = time.monotonic(), time.monotonic() + DISCOVERY_S
+        while time.monotonic() < deadline:
             graph = bus.graph()
-            running = {e.node for e in graph if e.kind == rmw.NODE}
-            heard = sorted({e.node_fqn for e in graph if e.kind == rmw.SUBSCRIPTION and e.name == bus.name(topics.ESTOP.key)})
-            if {f"{cfg.bus.namespace}/{n}" for n in expected if n in running} <= set(heard) or time.monotonic() > deadline:
+            before = (len(heard), len(running))
+            running |= {e.node for e in graph if e.kind == rmw.NODE}
+            heard |= {e.node_fqn for e in graph if e.kind == rmw.SUBSCRIPTION and e.name == bus.name(topics.ESTOP.key)}
+            if (len(heard), len(running)) != before:
+                quiet_since = time.monotonic()
+            everyone = {f"{cfg.bus.namespace}/{n}" for n in expected if n in running} <= heard
+            if everyone and time.monotonic() - quiet_since > SETTLE_S:
                 break
-            time.sleep(0.1)
-        print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(heard)})" if heard else
+            time.sleep(0.05)
+        print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(sorted(heard))})" if heard else
               f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
     return 0 if heard else 1
 
