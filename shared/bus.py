@@ -115,7 +115,18 @@ class Publisher:
     def __init__(self, session: zenoh.Session, key: str, topic: Topic, gid: bytes | None = None):
         self.topic = topic
         self.key = key
-        self._pub = session.declare_publisher(
+        self._pub = self._declare(session, key, topic)
+        # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment (the bus
+        # derives it from the publisher's graph token, as rmw_zenoh does)
+        self.gid = gid or os.urandom(rmw.GID_BYTES)
+        self._sn = itertools.count(1)
+        # numbered and sent as one step, so a publisher shared by several threads (the state
+        # publisher's /tf) still sends its numbers in order: a subscriber sees no false gap
+        self._order = threading.Lock()
+
+    @staticmethod
+    def _declare(session: zenoh.Session, key: str, topic: Topic) -> Any:
+        return session.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.BLOCK,  # never drop a command or a record
             priority=zenoh.Priority.REAL_TIME if topic.realtime else zenoh.Priority.DATA,
@@ -125,13 +136,6 @@ class Publisher:
             express=False,
             reliability=zenoh.Reliability.RELIABLE,
         )
-        # rmw_zenoh's publisher GID: 16 bytes that name this publisher in every attachment (the bus
-        # derives it from the publisher's graph token, as rmw_zenoh does)
-        self.gid = gid or os.urandom(rmw.GID_BYTES)
-        self._sn = itertools.count(1)
-        # numbered and sent as one step, so a publisher shared by several threads (the state
-        # publisher's /tf) still sends its numbers in order: a subscriber sees no false gap
-        self._order = threading.Lock()
 
     def put(self, msg: Any) -> None:
         self.put_bytes(msg.encode())
@@ -153,15 +157,12 @@ class LatchedPublisher(Publisher):
     publisher keeps the last `depth` samples for a subscriber that joins later, as rmw_zenoh's does
     (publisher detection, a cache, sporadic heartbeats for miss detection)."""
 
-    def __init__(self, session: zenoh.Session, key: str, topic: Topic, gid: bytes | None = None, depth: int = 1):
-        self.topic, self.key = topic, key
-        self._pub = zenoh.ext.declare_advanced_publisher(
+    @staticmethod
+    def _declare(session: zenoh.Session, key: str, topic: Topic) -> Any:
+        return zenoh.ext.declare_advanced_publisher(
             session, key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
-            cache=zenoh.ext.CacheConfig(depth), publisher_detection=True,
+            cache=zenoh.ext.CacheConfig(max(1, topic.qos.depth)), publisher_detection=True,
             sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5))
-        self.gid = gid or os.urandom(rmw.GID_BYTES)
-        self._sn = itertools.count(1)
-        self._order = threading.Lock()
 
 
 class LoopSender:
@@ -312,12 +313,15 @@ class Bus:
             if missing:
                 log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
 
-    def _entity(self, kind: str, topic: Topic | None = None) -> rmw.Entity:
+    def _entity(self, kind: str, topic: Topic | None = None, **endpoint: Any) -> rmw.Entity:
+        """This node, or one of its endpoints: a topic of the table, or a name, type and hash given."""
         eid = self.node_id if kind == rmw.NODE else next(self._ids)
-        extra: dict[str, Any] = {}
         if topic is not None:
-            extra = dict(name=self.name(topic.key), type_name=topic.type_name, type_hash=topic.type_hash, qos=topic.qos)
-        return rmw.Entity(self.cfg.domain_id, self.zid, self.node_id, eid, kind, self.cfg.namespace, self.service, **extra)
+            endpoint = dict(name=topic.key, type_name=topic.type_name, type_hash=topic.type_hash, qos=topic.qos)
+        if endpoint:
+            endpoint["name"] = self.name(endpoint["name"])
+        return rmw.Entity(self.cfg.domain_id, self.zid, self.node_id, eid, kind, self.cfg.namespace, self.service,
+                          **endpoint)
 
     def announce(self) -> None:
         """Declare this node's token: the node is in the ROS graph, and ready. A service that must be
@@ -408,8 +412,7 @@ class Bus:
 
     def latched_publisher(self, topic: Topic) -> LatchedPublisher:
         """A publisher whose last `topic.qos.depth` samples a late subscriber still gets."""
-        return LatchedPublisher(self.session, self.key(topic), topic, self._declare_endpoint(rmw.PUBLISHER, topic).gid,
-                                max(1, topic.qos.depth))
+        return LatchedPublisher(self.session, self.key(topic), topic, self._declare_endpoint(rmw.PUBLISHER, topic).gid)
 
     def serve(self, service: Topic, handler: Callable[[Any, Callable[[Any], None]], None]) -> None:
         """A ROS 2 service server (rmw_zenoh: a complete queryable on the service's key): for each
@@ -454,8 +457,7 @@ class Bus:
     def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
         """A subscription's graph token for a topic outside the table (the recorder's of another
         node's topic), with the type and hash its publisher announced."""
-        e = rmw.Entity(self.cfg.domain_id, self.zid, self.node_id, next(self._ids), rmw.SUBSCRIPTION, self.cfg.namespace,
-                       self.service, name=self.name(name), type_name=type_name, type_hash=type_hash, qos=rmw.STREAM_QOS)
+        e = self._entity(rmw.SUBSCRIPTION, name=name, type_name=type_name, type_hash=type_hash, qos=rmw.STREAM_QOS)
         self._tokens.append(self.session.liveliness().declare_token(e.token()))
 
     def watch_graph(self, on_change: Callable[[rmw.Entity, bool], None]) -> None:
@@ -540,11 +542,6 @@ class Bus:
                 except rmw.WireError:
                     pass
         return out
-
-    def subscribers(self, topic: Topic) -> set[str]:
-        """The nodes (fully qualified names) that subscribe to a topic now."""
-        name = self.name(topic.key)
-        return {e.node_fqn for e in self.graph() if e.kind == rmw.SUBSCRIPTION and e.name == name}
 
     def close(self) -> None:
         if self._sender is not None:   # what the loop queued still goes out, unless the bus is stuck

@@ -399,8 +399,8 @@ class LaunchConfig:
     def check(self) -> None:
         # servo_bridge: the arm instead of the sim; virtual_servos: tools/virtual_servos.py serving the
         # servo chain on a pty at servo_bridge.port (left out by the launcher when that port is a /dev device)
-        known = {"router", "recorder", "sim", "controller", "planner", "servo_bridge", "state_publisher",
-                 "virtual_servos"}
+        from shared import nodes   # the table of services (it needs no configuration: no cycle)
+        known = {"router", "virtual_servos"} | set(nodes.BY_NAME)
         bad = [s for s in self.services if s not in known]
         if bad:
             raise ConfigError(f"launch.services names unknown services {bad}; known: {sorted(known)}")

@@ -80,32 +80,9 @@ def fields_of(msgtype: str) -> tuple[list[MsgField], dict[str, Any]]:
     return _from_struct(rosidl.LIBRARY.struct(rosidl.full_name(msgtype)))
 
 
-def _definition(msgtype: str) -> str:
-    """A type's definition text: its .msg file, or for a part of a .srv or .action (which has
-    none) its fields written out, nested names as `pkg/Type` (what ros2msg parsers accept)."""
-    if msgtype.count("/") == 1:
-        return msg_text(msgtype).rstrip("\n")
-    lines = []
-    for f in fields_of(msgtype)[0]:
-        typ = f.type if f.type.count("/") < 2 else "{0}/{2}".format(*f.type.split("/"))
-        suffix = f"[{f.array_size}]" if f.array_size else "[]" if f.is_sequence else ""
-        lines.append(f"{typ}{suffix} {f.name}")
-    return "\n".join(lines)
-
-
 def schema_text(msgtype: str) -> str:
     """The ros2msg schema of a type: its definition followed by every type it uses, once each."""
-    parts = [_definition(msgtype)]
-    seen = {msgtype}
-    todo = [msgtype]
-    while todo:
-        for f in fields_of(todo.pop(0))[0]:
-            if "/" in f.type and f.type not in seen:
-                seen.add(f.type)
-                todo.append(f.type)
-                name = f.type if f.type.count("/") < 2 else "{0}/{2}".format(*f.type.split("/"))
-                parts.append("=" * 80 + f"\nMSG: {name}\n" + _definition(f.type))
-    return "\n".join(parts) + "\n"
+    return rosidl.LIBRARY.schema_text(rosidl.full_name(msgtype))
 
 
 # --- codec --------------------------------------------------------------------------------------

@@ -59,6 +59,14 @@ class Field:
             tid = NESTED_TYPE
         return tid + {"": 0, "fixed": _ARRAY, "bounded": _BOUNDED_SEQUENCE, "unbounded": _UNBOUNDED_SEQUENCE}[self.array]
 
+    def line(self) -> str:
+        """The field as a .msg line, nested types as `pkg/Type` (what ros2msg parsers accept)."""
+        typ = self.base if self.base in _TYPE_IDS else "{0}/{2}".format(*self.base.split("/"))
+        if self.string_capacity:
+            typ += f"<={self.string_capacity}"
+        suffix = {"": "", "fixed": f"[{self.capacity}]", "bounded": f"[<={self.capacity}]", "unbounded": "[]"}[self.array]
+        return f"{typ}{suffix} {self.name}"
+
     def description(self) -> dict[str, Any]:
         nested = "" if self.base in _TYPE_IDS else self.base
         return {"name": self.name, "type": {"type_id": self.type_id(), "capacity": self.capacity,
@@ -264,10 +272,17 @@ class Library:
         return {"type_description": desc(top),
                 "referenced_type_descriptions": [desc(seen[n]) for n in sorted(seen)]}
 
+    def definition_text(self, name: str) -> str:
+        """A type's definition: its .msg file's text, or, for a part of a .srv or .action (which
+        has no file of its own), its fields written out as .msg lines."""
+        if _split(name)[1] == "msg":
+            return self.path(name).read_text().rstrip("\n")
+        return "\n".join(f.line() for f in self.struct(name).fields)
+
     def schema_text(self, name: str) -> str:
-        """The ros2msg schema rosbag2 writes for a message type: its .msg text, then each type it
-        uses once, after a `MSG: pkg/Type` line."""
-        parts = [self.path(name).read_text().rstrip("\n")]
+        """The ros2msg schema rosbag2 writes for a type: its definition, then each type it uses
+        once, after a `MSG: pkg/Type` line."""
+        parts = [self.definition_text(name)]
         seen, todo = {name}, [name]
         while todo:
             for f in self.struct(todo.pop(0)).fields:
@@ -275,7 +290,7 @@ class Library:
                     seen.add(f.base)
                     todo.append(f.base)
                     pkg, _, base = f.base.split("/")
-                    parts.append("=" * 80 + f"\nMSG: {pkg}/{base}\n" + self.path(f.base).read_text().rstrip("\n"))
+                    parts.append("=" * 80 + f"\nMSG: {pkg}/{base}\n" + self.definition_text(f.base))
         return "\n".join(parts) + "\n"
 
     def stamp_kind(self, name: str) -> str:

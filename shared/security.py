@@ -72,8 +72,8 @@ def _served(identity: str) -> tuple[list[Topic], list[Topic], list[Topic]]:
     """(topics it puts on, services it serves, services it calls) of an identity."""
     node = nodes.BY_NAME.get(identity)
     if node is None:
-        return list(PUBLISH.get(identity, ())), [], []
-    puts = list(PUBLISH.get(identity, node.publishes)) + [t for a in node.actions for t in (a.feedback, a.status)]
+        return list(PUBLISH[identity]), [], []
+    puts = list(PUBLISH[identity]) + [t for a in node.actions for t in (a.feedback, a.status)]
     return puts, [s for a in node.actions for s in a.services], [s for a in node.action_clients for s in a.services]
 
 

@@ -43,6 +43,11 @@ from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")
 STATE_NAMES = ("idle", "executing", "succeeded", "aborted", "rejected", "canceled")
+
+
+def goal_id_of(tag: str) -> UUID:
+    """The action's goal id a trajectory's tag (its hex) names."""
+    return UUID(bytearray.fromhex(tag))
 READS = nodes.CONTROLLER.subscribes
 WRITES = nodes.CONTROLLER.publishes
 
@@ -77,8 +82,6 @@ class ControllerShell:
         self.bad_states = 0
         self.stray_trajectories = 0
         self.goal_stamps: deque[int] = deque(maxlen=64)   # of accepted goals' trajectories: their record copies
-        self.goals: dict[str, UUID] = {}      # goal id (hex) -> the action's goal id, while it runs
-        self.tolerances: dict[str, object] = {}
         self.action = ActionServer(bus, nodes.FOLLOW_JOINT_TRAJECTORY, self.on_goal, self.on_accepted,
                                    self.on_cancel, self.now)
         bus.subscribe(topics.TRAJECTORY, self.on_stray_trajectory)
@@ -102,15 +105,14 @@ class ControllerShell:
             if st.header.stamp.ns == 0 and self.latest is not None:
                 st.header = Header(self.latest.header.stamp)
             self.pub_status.put(st)
-            uuid = self.goals.get(tag)
-            if uuid is None:
+            if not tag:   # every trajectory here comes with a goal; the core allows none
                 continue
+            uuid = goal_id_of(tag)
             if st.state == TrajectoryStatus.EXECUTING:
                 self.action.executing(uuid)
                 continue
             status = {TrajectoryStatus.SUCCEEDED: GoalStatus.STATUS_SUCCEEDED,
                       TrajectoryStatus.CANCELED: GoalStatus.STATUS_CANCELED}.get(st.state, GoalStatus.STATUS_ABORTED)
-            self.goals.pop(tag, None)
             self.action.finish(uuid, status, FollowJointTrajectoryResult(st.error_code, st.message))
 
     def on_goal(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> str | None:
@@ -119,14 +121,13 @@ class ControllerShell:
             reason = self.ctl.locked and f"refused: {self.ctl.locked}"
             if not reason:
                 try:
-                    self.tolerances[goal_id.hex] = goal_tolerances(goal, self.ctl.model)
+                    goal_tolerances(goal, self.ctl.model)
                     check_trajectory(goal.trajectory, self.ctl.model)
                 except TrajectoryError as exc:
                     reason = str(exc)
             if not reason:
                 self.goal_stamps.append(goal.trajectory.header.stamp.ns)
                 return None
-            self.tolerances.pop(goal_id.hex, None)
             self.pub_status.put(TrajectoryStatus(Header(self.now()), goal.trajectory.header.stamp,
                                                  TrajectoryStatus.REJECTED, 0.0, reason, goal_id.hex,
                                                  FollowJointTrajectoryResult.INVALID_GOAL))
@@ -135,18 +136,8 @@ class ControllerShell:
     def on_accepted(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> None:
         with self.lock:
             tag = goal_id.hex
-            self.goals[tag] = goal_id
-            try:
-                self.ctl.submit(goal.trajectory, self.tolerances.pop(tag, None), tag,   # type: ignore[arg-type]
-                                start=self.latest)
-            except TrajectoryError as exc:   # the state lacks a joint the goal names: refused on the way
-                self.pub_status.put(TrajectoryStatus(Header(self.now()), goal.trajectory.header.stamp,
-                                                     TrajectoryStatus.REJECTED, 0.0, str(exc), tag,
-                                                     FollowJointTrajectoryResult.INVALID_JOINTS))
-                self.goals.pop(tag, None)
-                self.action.finish(goal_id, GoalStatus.STATUS_ABORTED,
-                                   FollowJointTrajectoryResult(FollowJointTrajectoryResult.INVALID_JOINTS, str(exc)))
-                return
+            # checked in on_goal; a refusal now (the state lacks a joint) ends the goal in _pass_on
+            self.ctl.submit(goal.trajectory, goal_tolerances(goal, self.ctl.model), tag, start=self.latest)
             log.info("goal %s accepted: %d points", tag[:8], len(goal.trajectory.points))
             self._pass_on()
             if self.latest is not None and self.latest.header.stamp.ns != self.answered_ns:
@@ -154,8 +145,7 @@ class ControllerShell:
 
     def on_cancel(self, goal_id: UUID) -> None:
         with self.lock:
-            if self.ctl.cancel(goal_id.hex) is None and goal_id.hex in self.goals:
-                # it ended as the cancel came: its result stands
+            if self.ctl.cancel(goal_id.hex) is None:   # it ended as the cancel came: its result stands
                 return
             log.info("goal %s canceled: holding where the arm is", goal_id.hex[:8])
             self._pass_on()
@@ -219,9 +209,9 @@ class ControllerShell:
         self.answered_ns, self.last_cmd_bytes = js.header.stamp.ns, data
         if out.state is not None:
             self.pub_state.put(out.state)
-            if out.tag in self.goals:
+            if out.tag:
                 s = out.state
-                self.action.feedback(self.goals[out.tag], FollowJointTrajectoryFeedback(
+                self.action.feedback(goal_id_of(out.tag), FollowJointTrajectoryFeedback(
                     s.header, s.joint_names, s.desired, s.actual, s.error))
         if out.status is not None:
             level = logging.INFO if out.status.state != TrajectoryStatus.ABORTED else logging.WARNING

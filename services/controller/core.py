@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from bisect import bisect_right
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -252,8 +253,11 @@ class JointController:
         self._events.append((tag, status))
         return status
 
-    def take_events(self) -> list[tuple[str, TrajectoryStatus]]:
-        """The statuses since the last call, each with the goal it is about, oldest first."""
+    def take_events(self) -> Sequence[tuple[str, TrajectoryStatus]]:
+        """The statuses since the last call, each with the goal it is about, oldest first (called
+        every step: no new list when there are none)."""
+        if not self._events:
+            return ()
         out, self._events = self._events, []
         return out
 
@@ -289,11 +293,15 @@ class JointController:
         ABORTED, preempted); returns a REJECTED status if it is refused. With `start` (where the arm
         is), a trajectory whose first point lies ahead in time is begun from there, at rest, as
         joint_trajectory_controller does (`ros2 action send_goal` with one point), not by a jump."""
-        if start is not None and traj.points and traj.points[0].time_from_start.s > 0:
-            traj = from_start(traj, start)
         def refuse(reason: str, code: int) -> TrajectoryStatus:
             return self._event(tag, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp,
                                                      TrajectoryStatus.REJECTED, 0.0, reason, "", code))
+
+        if start is not None and traj.points and traj.points[0].time_from_start.s > 0:
+            try:
+                traj = from_start(traj, start)
+            except TrajectoryError as exc:
+                return refuse(str(exc), FollowJointTrajectoryResult.INVALID_JOINTS)
 
         if self.locked:
             return refuse(f"refused: {self.locked}", FollowJointTrajectoryResult.INVALID_GOAL)

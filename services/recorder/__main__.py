@@ -457,17 +457,16 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         skipped: Counter[str] = Counter()     # topic name -> messages not recorded
         declared: set[str] = set()            # topics outside the table whose graph token is out
 
-        def choose(key: str, name: str) -> bool:
-            """Record the topic of this data key? (worked out once per key and per token)"""
-            dk = rmw.parse_data_key(key)
+        def choose(name: str, type_name: str, type_hash: str) -> bool:
+            """Record this topic with this type? (worked out once per data key and per token)"""
             with choosing:
-                ok = chooser.choose(name, dk.type_name, dk.type_hash)
+                ok = chooser.choose(name, type_name, type_hash)
                 if not ok and not skipped[name]:
                     log.info("not recorded: /%s, %s", name, chooser.skipped[name])
                 if ok and name in chooser.foreign and name not in declared:
                     declared.add(name)   # the ROS graph shows the recorder among its subscribers
-                    bus.declare_graph_subscription(name, dk.type_name, dk.type_hash)
-                    log.info("recording /%s (%s) too: another node's topic", name, dk.type_name)
+                    bus.declare_graph_subscription(name, type_name, type_hash)
+                    log.info("recording /%s (%s) too: another node's topic", name, type_name)
             return ok
 
         no_topic: dict[str, str] = {}   # data key not recorded -> its topic name, for the count
@@ -482,7 +481,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                 if rel is None:
                     log.warning("not recorded: samples on %s, which is not a ROS 2 data key of namespace %r", key,
                                 cfg.bus.namespace or "/")
-                name = chosen[key] = rel if rel is not None and choose(key, rel) else None
+                dk = rmw.parse_data_key(key) if rel is not None else None
+                name = chosen[key] = rel if dk is not None and choose(rel, dk.type_name, dk.type_hash) else None
                 if name is None and rel is not None:
                     no_topic[key] = rel
             if name is None:
@@ -497,9 +497,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
             head = cfg.bus.namespace + "/"
             if alive and entity.kind == rmw.PUBLISHER and entity.name.startswith(head):
                 name = entity.name[len(head):]
-                key = rmw.data_key(cfg.bus.domain_id, entity.name, entity.type_name, entity.type_hash)
                 if zenoh.KeyExpr.autocanonize(cfg.recorder.key_filter).intersects(zenoh.KeyExpr(name)):
-                    choose(key, name)
+                    choose(name, entity.type_name, entity.type_hash)
 
         pub_diag = bus.publisher(topics.DIAGNOSTICS)
         bus.subscribe_raw(cfg.recorder.key_filter, on_sample)
