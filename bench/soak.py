@@ -54,10 +54,11 @@ import numpy as np
 
 from bench._stats import row
 from shared import config as config_mod
-from shared import service, topics
+from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import ROOT
-from shared.messages import MotionGoal, MotionStatus
+from shared.goal_client import GoalClient
+from shared.messages import MotionStatus, MoveGoal
 from shared.timing import LoopStats
 from tools.analysis import iter_messages
 from tools.launch import Launcher
@@ -73,7 +74,6 @@ BLOCKS = 5                        # stretches of the memory fit window whose slo
 # granularity (CPython's arenas are 1 MiB; glibc maps larger blocks on their own): something held on
 STEP_MB = 1.0
 RESENT = "sent again (planner still busy)"
-FINAL = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
 SERVICES = ("router", "recorder", "sim", "controller", "planner")
 
 
@@ -126,27 +126,11 @@ class Goals:
 def keep_busy(bus: Bus, until: threading.Event, goals: Goals) -> None:
     """Send the sequence again the moment the last goal ends, until `until` is set (the goal then
     running is let finish, so every goal has an outcome)."""
-    status = bus.latest(topics.GOAL_STATUS)
-    pub = bus.publisher(topics.GOAL)
-    seen, k = 0, 0
+    client = GoalClient(bus, nodes.MOVE)
     idle_since = time.monotonic()
     while not until.is_set():
-        k += 1
-        goal = MotionGoal(goal_id=f"soak-{k}", named_sequence=SEQUENCE)
-        t0, heard, next_send, result = time.monotonic(), False, 0.0, None
-        while time.monotonic() - t0 < GOAL_TIMEOUT_S:
-            if not heard and time.monotonic() >= next_send:
-                pub.put(goal)   # repeated until the planner says anything about it (it takes each id once)
-                next_send = time.monotonic() + 0.5
-            st, seen = status.wait_newer(seen, 0.05)
-            if st is None or st.goal_id != goal.goal_id:
-                continue
-            if not heard:
-                heard = True
-                goals.idle_s += time.monotonic() - idle_since
-            if st.state in FINAL:
-                result = st
-                break
+        result, _ = client.run(MoveGoal(named_sequence=SEQUENCE), GOAL_TIMEOUT_S)
+        goals.idle_s += max(client.answered_at - idle_since, 0.0)
         idle_since = time.monotonic()
         if result is None:
             goals.count("no result")

@@ -38,29 +38,9 @@ FEEDBACK_QOS = rmw.Qos(depth=10)
 
 
 @dataclass(frozen=True)
-class ActionType:
-    """An action type and the classes of what its services and feedback topic carry."""
-    name: str                      # "control_msgs/action/FollowJointTrajectory"
-    send_goal_request: type        # goal_id, goal
-    get_result_request: type       # goal_id
-    get_result_response: type      # status, result
-    feedback_message: type         # goal_id, feedback
-    result: type
-
-    def goal(self) -> type:
-        return type(self.send_goal_request().goal)
-
-
-FOLLOW_JOINT_TRAJECTORY = ActionType(
-    "control_msgs/action/FollowJointTrajectory", m.FollowJointTrajectorySendGoalRequest,
-    m.FollowJointTrajectoryGetResultRequest, m.FollowJointTrajectoryGetResultResponse,
-    m.FollowJointTrajectoryFeedbackMessage, m.FollowJointTrajectoryResult)
-
-
-@dataclass(frozen=True)
 class Action:
     key: str           # ROS name relative to the namespace, e.g. "controller/follow_joint_trajectory"
-    type: ActionType
+    type: m.ActionMessages
     server: str        # the node that serves it
     doc: str
 
@@ -204,11 +184,11 @@ class ActionServer:
         if reason is not None:
             self.refused += 1
             log.warning("%s: goal %s refused: %s", self.action.key, request.goal_id.hex[:8], reason)
-            reply(m.SendGoalResponse(False, stamp))
+            reply(self.action.type.send_goal_response(False, stamp))
             return
         with self.lock:
             self.table.accept(request.goal_id, stamp)
-        reply(m.SendGoalResponse(True, stamp))
+        reply(self.action.type.send_goal_response(True, stamp))
         self._publish_status()
         self.on_accepted(request.goal_id, request.goal)
 
@@ -258,6 +238,32 @@ class ActionServer:
             return S.STATUS_UNKNOWN if g is None else g.status
 
 
+class StatusBook:
+    """The final statuses a server publishes on a record topic, by goal id, for its clients: where
+    a refused goal's reason is (the action protocol's reply says only accepted or not) and the
+    server's own account of how a goal ended."""
+
+    def __init__(self, bus: Any, topic: Topic, final: tuple[int, ...], keep: int = 256):
+        self.final, self.keep = final, keep
+        self._book: dict[str, Any] = {}
+        self._cond = threading.Condition()
+        bus.subscribe(topic, self._on_status)
+
+    def _on_status(self, st: Any) -> None:
+        if st.goal_id and st.state in self.final:
+            with self._cond:
+                self._book[st.goal_id] = st
+                if len(self._book) > self.keep:
+                    self._book.pop(next(iter(self._book)))
+                self._cond.notify_all()
+
+    def take(self, goal_id: str, timeout_s: float) -> Any:
+        """The final status of `goal_id`, waiting up to `timeout_s` for it; None if none came."""
+        with self._cond:
+            self._cond.wait_for(lambda: goal_id in self._book, timeout_s)
+            return self._book.pop(goal_id, None)
+
+
 @dataclass
 class GoalHandle:
     goal_id: m.UUID
@@ -279,7 +285,8 @@ class ActionClient:
 
     def send(self, goal: Any, timeout_s: float) -> GoalHandle:
         uuid = m.UUID(bytearray(os.urandom(16)))
-        resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal), m.SendGoalResponse, timeout_s)
+        resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal), self.action.type.send_goal_response,
+                                          timeout_s)
         return GoalHandle(uuid, resp.accepted, resp.stamp)
 
     def result(self, handle: GoalHandle, timeout_s: float,

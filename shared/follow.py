@@ -8,12 +8,11 @@ controller's own TrajectoryStatus for the goal (on controller/status, with the g
 
 from __future__ import annotations
 
-import threading
 from typing import Any, Callable
 
 from shared import messages as m
 from shared import nodes, topics
-from shared.actions import ActionClient
+from shared.actions import ActionClient, StatusBook
 from shared.messages import JointTrajectory, TrajectoryStatus
 
 FINAL = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED, TrajectoryStatus.CANCELED)
@@ -26,22 +25,7 @@ class TrajectoryFollower:
         self.bus = bus
         self.client = ActionClient(bus, nodes.FOLLOW_JOINT_TRAJECTORY)
         self.pub_record = bus.publisher(topics.TRAJECTORY) if record else None
-        self._final: dict[str, TrajectoryStatus] = {}   # goal id -> the controller's final status
-        self._cond = threading.Condition()
-        bus.subscribe(topics.CONTROLLER_STATUS, self._on_status)
-
-    def _on_status(self, st: TrajectoryStatus) -> None:
-        if st.goal_id and st.state in FINAL:
-            with self._cond:
-                self._final[st.goal_id] = st
-                if len(self._final) > 256:
-                    self._final.pop(next(iter(self._final)))
-                self._cond.notify_all()
-
-    def _status(self, goal_id: str, timeout_s: float) -> TrajectoryStatus | None:
-        with self._cond:
-            self._cond.wait_for(lambda: goal_id in self._final, timeout_s)
-            return self._final.pop(goal_id, None)
+        self.book = StatusBook(bus, topics.CONTROLLER_STATUS, FINAL)   # the controller's final statuses
 
     def follow(self, traj: JointTrajectory, timeout_s: float, interrupted: Callable[[], bool] | None = None,
                goal: m.FollowJointTrajectoryGoal | None = None) -> TrajectoryStatus | None:
@@ -57,7 +41,7 @@ class TrajectoryFollower:
         if self.pub_record is not None and handle.accepted:   # after: the controller knows it for its goal's
             self.pub_record.put(traj)
         if not handle.accepted:
-            return self._status(gid, STATUS_WAIT_S) or TrajectoryStatus(
+            return self.book.take(gid, STATUS_WAIT_S) or TrajectoryStatus(
                 m.Header(handle.stamp), traj.header.stamp, TrajectoryStatus.REJECTED, 0.0,
                 "refused by the controller", gid, m.FollowJointTrajectoryResult.INVALID_GOAL)
         try:
@@ -68,7 +52,7 @@ class TrajectoryFollower:
             except TimeoutError:
                 pass
             return None
-        st = self._status(gid, STATUS_WAIT_S)
+        st = self.book.take(gid, STATUS_WAIT_S)
         if st is not None:
             return st
         state = {m.GoalStatus.STATUS_SUCCEEDED: TrajectoryStatus.SUCCEEDED,

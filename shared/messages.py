@@ -769,38 +769,41 @@ class FollowJointTrajectoryFeedback(Message):
     multi_dof_error: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
 
 
-@message("control_msgs/action/FollowJointTrajectory_SendGoal_Request")
-@dataclass(slots=True)
-class FollowJointTrajectorySendGoalRequest(Message):
-    goal_id: UUID = field(default_factory=UUID)
-    goal: FollowJointTrajectoryGoal = field(default_factory=FollowJointTrajectoryGoal)
+@dataclass(frozen=True)
+class ActionMessages:
+    """What an action's three services and feedback topic carry, as rosidl defines them for it."""
+    name: str                     # "control_msgs/action/FollowJointTrajectory"
+    goal: type
+    result: type
+    feedback: type
+    send_goal_request: type       # goal_id, goal
+    send_goal_response: type      # accepted, stamp
+    get_result_request: type      # goal_id
+    get_result_response: type     # status, result
+    feedback_message: type        # goal_id, feedback
 
 
-@message("control_msgs/action/FollowJointTrajectory_SendGoal_Response")
-@dataclass(slots=True)
-class SendGoalResponse(Message):
-    accepted: bool = False
-    stamp: Time = field(default_factory=Time)
+def action_messages(name: str, goal: type, result: type, feedback: type) -> ActionMessages:
+    """The wrapper messages of an action whose goal, result and feedback classes are given:
+    the same five for every action, so they are made here rather than written out."""
+    def make(part: str, fields: list[tuple[str, type, Callable[[], Any]]]) -> type:
+        cls = dataclasses.make_dataclass(name.rsplit("/", 1)[1] + part.replace("_", ""),
+                                         [(n, t, field(default_factory=f)) for n, t, f in fields],
+                                         bases=(Message,), slots=True)
+        cls.__module__ = __name__
+        return message(f"{name}_{part}")(cls)
+
+    return ActionMessages(
+        name, goal, result, feedback,
+        make("SendGoal_Request", [("goal_id", UUID, UUID), ("goal", goal, goal)]),
+        make("SendGoal_Response", [("accepted", bool, bool), ("stamp", Time, Time)]),
+        make("GetResult_Request", [("goal_id", UUID, UUID)]),
+        make("GetResult_Response", [("status", int, int), ("result", result, result)]),
+        make("FeedbackMessage", [("goal_id", UUID, UUID), ("feedback", feedback, feedback)]))
 
 
-@message("control_msgs/action/FollowJointTrajectory_GetResult_Request")
-@dataclass(slots=True)
-class FollowJointTrajectoryGetResultRequest(Message):
-    goal_id: UUID = field(default_factory=UUID)
-
-
-@message("control_msgs/action/FollowJointTrajectory_GetResult_Response")
-@dataclass(slots=True)
-class FollowJointTrajectoryGetResultResponse(Message):
-    status: int = 0
-    result: FollowJointTrajectoryResult = field(default_factory=FollowJointTrajectoryResult)
-
-
-@message("control_msgs/action/FollowJointTrajectory_FeedbackMessage")
-@dataclass(slots=True)
-class FollowJointTrajectoryFeedbackMessage(Message):
-    goal_id: UUID = field(default_factory=UUID)
-    feedback: FollowJointTrajectoryFeedback = field(default_factory=FollowJointTrajectoryFeedback)
+FOLLOW_JOINT_TRAJECTORY = action_messages("control_msgs/action/FollowJointTrajectory", FollowJointTrajectoryGoal,
+                                          FollowJointTrajectoryResult, FollowJointTrajectoryFeedback)
 
 
 @message("mason_msgs/JointCommand")
@@ -904,14 +907,6 @@ class WallGoal(Message):
     spec_toml: str = ""
 
 
-@message("mason_msgs/GoalCancel")
-@dataclass(slots=True)
-class GoalCancel(Message):
-    header: Header = field(default_factory=Header)
-    goal_id: str = ""
-    reason: str = ""
-
-
 @message("mason_msgs/BrickOutcome")
 @dataclass(slots=True)
 class BrickOutcome(Message):
@@ -950,6 +945,52 @@ class WallStatus(Message):
     phase: str = ""
     message: str = ""
     bricks: list[BrickOutcome] = field(default_factory=list)
+
+
+# --- the planner's actions -----------------------------------------------------------------------
+
+@message("mason_msgs/action/Move_Goal")
+@dataclass(slots=True)
+class MoveGoal(Message):
+    profile: str = "time"
+    joint_names: list[str] = field(default_factory=list)
+    waypoints: list[JointTrajectoryPoint] = field(default_factory=list)
+    named_sequence: str = ""
+
+
+@message("mason_msgs/action/Move_Result")
+@dataclass(slots=True)
+class MoveResult(Message):
+    status: MotionStatus = field(default_factory=MotionStatus)
+
+
+@message("mason_msgs/action/Move_Feedback")
+@dataclass(slots=True)
+class MoveFeedback(Message):
+    status: MotionStatus = field(default_factory=MotionStatus)
+
+
+@message("mason_msgs/action/BuildWall_Goal")
+@dataclass(slots=True)
+class BuildWallGoal(Message):
+    profile: str = "time"
+    spec_toml: str = ""
+
+
+@message("mason_msgs/action/BuildWall_Result")
+@dataclass(slots=True)
+class BuildWallResult(Message):
+    status: WallStatus = field(default_factory=WallStatus)
+
+
+@message("mason_msgs/action/BuildWall_Feedback")
+@dataclass(slots=True)
+class BuildWallFeedback(Message):
+    status: WallStatus = field(default_factory=WallStatus)
+
+
+MOVE = action_messages("mason_msgs/action/Move", MoveGoal, MoveResult, MoveFeedback)
+BUILD_WALL = action_messages("mason_msgs/action/BuildWall", BuildWallGoal, BuildWallResult, BuildWallFeedback)
 
 
 def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | None:

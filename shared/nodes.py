@@ -15,13 +15,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared import topics as t
-from shared.actions import FOLLOW_JOINT_TRAJECTORY as FJT
+from shared import messages as m
 from shared.actions import Action
 from shared.topics import Topic
 
 # what joint_trajectory_controller serves, so MoveIt 2's simple controller manager drives the arm
-FOLLOW_JOINT_TRAJECTORY = Action("controller/follow_joint_trajectory", FJT, "controller",
+FOLLOW_JOINT_TRAJECTORY = Action("controller/follow_joint_trajectory", m.FOLLOW_JOINT_TRAJECTORY, "controller",
                                  "a joint trajectory to follow, with path and goal tolerances")
+# the planner's goals: one runs at a time, so a goal sent while another runs is refused
+MOVE = Action("planner/move", m.MOVE, "planner", "go through joint waypoints or a named pose sequence")
+BUILD_WALL = Action("planner/build_wall", m.BUILD_WALL, "planner", "build the wall a specification describes")
 
 
 @dataclass(frozen=True)
@@ -46,9 +49,9 @@ CONTROLLER = Node("controller", "services.controller",
                   (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
                   (t.JOINT_STATES, t.TRAJECTORY, t.ESTOP), "computed torque (and the other laws) at 1 kHz",
                   on_loop=True, actions=(FOLLOW_JOINT_TRAJECTORY,))
-PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL_STATUS, t.WALL_STATUS),
-               (t.GOAL, t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP, t.WALL_GOAL, t.WALL_CANCEL),
-               "motion and wall goals into trajectories", action_clients=(FOLLOW_JOINT_TRAJECTORY,))
+PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL, t.GOAL_STATUS, t.WALL_GOAL, t.WALL_STATUS),
+               (t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP), "motion and wall goals into trajectories",
+               actions=(MOVE, BUILD_WALL), action_clients=(FOLLOW_JOINT_TRAJECTORY,))
 RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL + t.ROS,
                 "every topic into MCAP")
 STATE_PUBLISHER = Node("state_publisher", "services.state_publisher",
@@ -58,10 +61,11 @@ STATE_PUBLISHER = Node("state_publisher", "services.state_publisher",
 NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER, STATE_PUBLISHER)
 BY_NAME: dict[str, Node] = {n.name: n for n in NODES}
 
-# The operator's tools (goal, estop, wall, view, play, ...): goals, cancels and the e-stop, and nothing
-# on the control path, so a laptop with the tools' certificate cannot move the arm but through the
-# planner's checks.
-TOOLS_PUBLISH: tuple[Topic, ...] = (t.GOAL, t.WALL_GOAL, t.WALL_CANCEL, t.ESTOP)
+# The operator's tools (goal, estop, wall, view, play, ...): the planner's actions and the e-stop, and
+# nothing on the control path, so a laptop with the tools' certificate cannot move the arm but
+# through the planner's checks.
+TOOLS_PUBLISH: tuple[Topic, ...] = (t.ESTOP,)
+TOOLS_CALL: tuple[Action, ...] = (MOVE, BUILD_WALL)
 
 
 def node(name: str) -> Node:

@@ -19,7 +19,8 @@ Identity = the certificate's common name. The access control matches a client's 
   of a node it is not (a certificate with another name declares none);
 - it may put only on the data keys of PUBLISH[identity] and of the actions it serves (their
   feedback and status), serve only its own actions' services, and call only the actions the
-  table of services says it uses (the planner the controller's FollowJointTrajectory);
+  table of services says it uses (the planner the controller's FollowJointTrajectory, the tools
+  the planner's Move and BuildWall);
 - the router forwards (egress) every put, token and reply of the domain and namespace to whoever
   subscribed.
 
@@ -49,8 +50,8 @@ STRANGER = "stranger"
 IDENTITIES: tuple[str, ...] = SERVICES + (TOOLS, STRANGER)
 
 # Who may put on which topic: each node what the table says it publishes (the sim and the servo
-# bridge speak the same topics: the controller cannot tell them apart); the operator's tools
-# goals, cancels and the e-stop, and nothing on the control path.
+# bridge speak the same topics: the controller cannot tell them apart); the operator's tools the
+# e-stop (and calls of the planner's actions), and nothing on the control path.
 PUBLISH: dict[str, tuple[Topic, ...]] = {"router": ()} | {n.name: n.publishes for n in nodes.NODES} | {
     TOOLS: nodes.TOOLS_PUBLISH, STRANGER: ()}
 
@@ -72,7 +73,8 @@ def _served(identity: str) -> tuple[list[Topic], list[Topic], list[Topic]]:
     """(topics it puts on, services it serves, services it calls) of an identity."""
     node = nodes.BY_NAME.get(identity)
     if node is None:
-        return list(PUBLISH[identity]), [], []
+        calls = nodes.TOOLS_CALL if identity == TOOLS else ()
+        return list(PUBLISH[identity]), [], [s for a in calls for s in a.services]
     puts = list(PUBLISH[identity]) + [t for a in node.actions for t in (a.feedback, a.status)]
     return puts, [s for a in node.actions for s in a.services], [s for a in node.action_clients for s in a.services]
 

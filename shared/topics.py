@@ -58,8 +58,10 @@ CONTROLLER_STATUS = Topic("controller/status", m.TrajectoryStatus, "controller",
 TRAJECTORY = Topic("planner/trajectory", m.JointTrajectory, "planner", 0.0,
                    "each segment the planner sent as a FollowJointTrajectory goal, for the record; "
                    "the controller runs only goals and counts what comes this way")
-GOAL = Topic("planner/goal", m.MotionGoal, "any", 0.0, "motion goal for the planner")
-GOAL_STATUS = Topic("planner/status", m.MotionStatus, "planner", 0.0, "feedback and result of planner goals")
+GOAL = Topic("planner/goal", m.MotionGoal, "planner", 0.0,
+             "each Move goal the planner accepted (planner/move), for the record")
+GOAL_STATUS = Topic("planner/status", m.MotionStatus, "planner", 0.0,
+                    "every Move goal's feedback and result, and each refused goal with the reason")
 ESTOP = Topic("estop", m.EStop, "any", 0.0,
               "emergency stop: engaged latches every service in its safe state until reset", realtime=True)
 DIAGNOSTICS = Topic("diagnostics", m.DiagnosticArray, "any", 1.0, "health of every service")
@@ -73,11 +75,12 @@ BRICKS = Topic("sim/bricks", m.TFMessage, "sim", 50.0,
                "ground-truth brick poses in the world frame, for metrics and visualisation only")
 ARM_CONTACTS = Topic("sim/arm_contacts", m.ArmContacts, "sim", 0.0,
                      "arm-vs-scene contacts (fingers on the grasped brick aside), on change and with sim/bricks at 1 Hz")
-WALL_GOAL = Topic("planner/wall_goal", m.WallGoal, "any", 0.0, "build the wall a specification describes")
-WALL_CANCEL = Topic("planner/wall_cancel", m.GoalCancel, "any", 0.0, "cancel the running wall goal; the arm stops at rest")
+WALL_GOAL = Topic("planner/wall_goal", m.WallGoal, "planner", 0.0,
+                  "each BuildWall goal the planner accepted (planner/build_wall), for the record")
 WALL_STATUS = Topic("planner/wall_status", m.WallStatus, "planner", 0.0,
-                    "wall goal feedback (brick i of N, phase) and result (every brick's outcome)")
-WALL: tuple[Topic, ...] = (BRICKS, ARM_CONTACTS, WALL_GOAL, WALL_CANCEL, WALL_STATUS)
+                    "every BuildWall goal's feedback (brick i of N, phase) and result (every brick's outcome), "
+                    "and each refused goal with the reason")
+WALL: tuple[Topic, ...] = (BRICKS, ARM_CONTACTS, WALL_GOAL, WALL_STATUS)
 
 # What ROS 2 viewers expect (robot_state_publisher's topics): on the bus while the state publisher runs.
 ROBOT_DESCRIPTION = Topic("robot_description", m.String, "state_publisher", 0.0,

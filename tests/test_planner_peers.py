@@ -17,10 +17,11 @@ import tomli_w
 
 from services.planner.__main__ import PlannerShell
 from shared import config as config_mod
-from shared import topics
+from shared import nodes, topics
+from shared.actions import Action
 from shared.bus import Bus, Latest
-from shared.messages import (BrickOutcome, Header, JointState, JointTrajectory, JointTrajectoryPoint, MotionGoal,
-                             MotionStatus, Time, TrajectoryStatus, WallGoal, WallStatus)
+from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory,
+                             JointTrajectoryPoint, MotionStatus, MoveGoal, Time, TrajectoryStatus, WallStatus)
 from shared.wall import load_spec
 from tests.conftest import wait_until
 
@@ -51,10 +52,24 @@ class FakeBus:
         self.sent: dict[str, list[Any]] = defaultdict(list)
         self.subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
         self.watchers: list[Callable[[str, bool], None]] = []
+        self.servers: dict[str, Callable[[Any, Callable[[Any], None]], None]] = {}
         self.on_put: Callable[[topics.Topic, Any], None] | None = None   # a peer reacting to what is sent
 
     def publisher(self, topic: topics.Topic) -> FakePublisher:
         return FakePublisher(self, topic)
+
+    latched_publisher = publisher
+
+    def serve(self, service: topics.Topic, handler: Callable[[Any, Callable[[Any], None]], None]) -> None:
+        self.servers[service.key] = handler
+
+    def send_goal(self, action: Action, goal: Any, name: str) -> str:
+        """Send a goal as an action client would; returns its id (from `name`). The planner must accept it."""
+        uuid = UUID(np.frombuffer(name.encode().ljust(16, b"\0"), np.uint8).copy())
+        replies: list[Any] = []
+        self.servers[action.send_goal.key](action.type.send_goal_request(uuid, goal), replies.append)
+        assert replies and replies[0].accepted, f"goal {name} refused"
+        return uuid.hex
 
     def subscribe(self, topic: topics.Topic, callback: Callable[[Any], None]) -> None:
         self.subs[topic.key].append(callback)
@@ -139,11 +154,11 @@ def answer(bus: FakeBus, traj: JointTrajectory, state: int, message: str) -> Non
 
 def test_a_motion_goal_pauses_for_a_lost_controller_and_resumes_where_the_arm_is(planner):
     shell, bus, q0 = planner
-    bus.deliver(topics.GOAL, MotionGoal(goal_id="m1", joint_names=["shoulder_yaw"],
-                                        waypoints=[JointTrajectoryPoint(np.array([0.6]))]))
+    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.6]))]),
+                       "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
     bus.peer("controller", False)
-    paused = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if "paused" in s.message],
+    paused = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if "paused" in s.message],
                         WAIT_S, "the pause to be published")[0]
     assert paused.state == MotionStatus.ACTIVE, paused
     assert paused.message == "paused at segment 0: controller left the bus; waiting up to 20 s for it to return", paused.message
@@ -164,10 +179,10 @@ def test_a_motion_goal_pauses_for_a_lost_controller_and_resumes_where_the_arm_is
     np.testing.assert_allclose(again.points[0].positions, q_mid, atol=1e-9)
     np.testing.assert_allclose(again.points[-1].positions[0], 0.6, atol=1e-9)
     answer(bus, again, TrajectoryStatus.SUCCEEDED, "reached the last point")
-    done = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if s.state == MotionStatus.SUCCEEDED],
+    done = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if s.state == MotionStatus.SUCCEEDED],
                       WAIT_S, "the goal to succeed")[0]
     assert done.message == "1 segment(s) done", done.message
-    assert not [s for s in statuses(bus, topics.GOAL_STATUS, "m1") if s.state == MotionStatus.ABORTED]
+    assert not [s for s in statuses(bus, topics.GOAL_STATUS, m1) if s.state == MotionStatus.ABORTED]
 
 
 def one_brick_wall() -> str:
@@ -179,23 +194,23 @@ def one_brick_wall() -> str:
 @pytest.mark.timeout(120)
 def test_a_wall_goal_is_aborted_at_once_with_the_peer_named_and_the_next_goal_is_taken(planner):
     shell, bus, _ = planner
-    bus.deliver(topics.WALL_GOAL, WallGoal(goal_id="w1", spec_toml=one_brick_wall()))
+    w1 = bus.send_goal(nodes.BUILD_WALL, BuildWallGoal(spec_toml=one_brick_wall()), "w1")
     wait_until(lambda: bus.published(topics.TRAJECTORY), 60, "the wall's first move")
     bus.peer("sim", False)
-    result = wait_until(lambda: [s for s in statuses(bus, topics.WALL_STATUS, "w1") if s.state != WallStatus.ACTIVE
+    result = wait_until(lambda: [s for s in statuses(bus, topics.WALL_STATUS, w1) if s.state != WallStatus.ACTIVE
                                  and s.state != WallStatus.ACCEPTED], WAIT_S, "the wall goal's result")[0]
     assert result.state == WallStatus.ABORTED, result
     assert result.message.startswith("brick 1 of 1 (approach): sim left the bus; a wall goal does not wait for a lost "
                                      "peer"), result.message
     assert (result.brick, result.brick_count, result.phase) == (0, 1, "approach")
     assert [b.outcome for b in result.bricks] == [BrickOutcome.PENDING]
-    assert not [s for s in statuses(bus, topics.WALL_STATUS, "w1") if "paused" in s.message]
+    assert not [s for s in statuses(bus, topics.WALL_STATUS, w1) if "paused" in s.message]
     # the peer is back: the planner is free and takes a goal without a restart
     bus.peer("sim", True)
     wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free")
     n = len(bus.published(topics.TRAJECTORY))
-    bus.deliver(topics.GOAL, MotionGoal(goal_id="m2", named_sequence="demo"))
-    wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.ACTIVE],
+    m2 = bus.send_goal(nodes.MOVE, MoveGoal(named_sequence="demo"), "m2")
+    wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m2) if s.state == MotionStatus.ACTIVE],
                WAIT_S, "the next goal to run")
     wait_until(lambda: len(bus.published(topics.TRAJECTORY)) > n, WAIT_S, "its first trajectory")
 
@@ -207,20 +222,90 @@ def test_a_goal_sent_the_moment_the_last_one_ends_is_taken(planner):
     assert (WallStatus.SUCCEEDED, WallStatus.ABORTED, WallStatus.REJECTED, WallStatus.CANCELED) == \
         (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
 
+    ids = {"m1": "", "m2": ""}
+
     def next_goal_on_result(topic: topics.Topic, msg: Any) -> None:
-        if topic.key == topics.GOAL_STATUS.key and msg.goal_id == "m1" and msg.state == MotionStatus.SUCCEEDED:
-            bus.deliver(topics.GOAL, MotionGoal(goal_id="m2", joint_names=["shoulder_yaw"],
-                                                waypoints=[JointTrajectoryPoint(np.array([0.0]))]))
+        if topic.key == topics.GOAL_STATUS.key and msg.goal_id == ids["m1"] and msg.state == MotionStatus.SUCCEEDED:
+            ids["m2"] = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"],
+                                                           waypoints=[JointTrajectoryPoint(np.array([0.0]))]), "m2")
 
     bus.on_put = next_goal_on_result
-    bus.deliver(topics.GOAL, MotionGoal(goal_id="m1", joint_names=["shoulder_yaw"],
-                                        waypoints=[JointTrajectoryPoint(np.array([0.3]))]))
+    ids["m1"] = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"],
+                                                   waypoints=[JointTrajectoryPoint(np.array([0.3]))]), "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "m1's trajectory")[0]
     answer(bus, first, TrajectoryStatus.SUCCEEDED, "reached the last point")
-    active = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.ACTIVE],
+    active = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, ids["m2"]) if s.state == MotionStatus.ACTIVE],
                         WAIT_S, "m2 to run")
-    assert not [s for s in statuses(bus, topics.GOAL_STATUS, "m2") if s.state == MotionStatus.REJECTED], active
+    assert not [s for s in statuses(bus, topics.GOAL_STATUS, ids["m2"]) if s.state == MotionStatus.REJECTED], active
     second = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "m2's trajectory")[0]
     assert shell.busy.is_set(), "m2 runs: the planner is busy with it"
     answer(bus, second, TrajectoryStatus.SUCCEEDED, "reached the last point")
     wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free after m2")
+
+
+def call(bus: FakeBus, service: topics.Topic, request: Any) -> list[Any]:
+    """Call one of the planner's services; the replies it sent (a get_result may answer later)."""
+    replies: list[Any] = []
+    bus.servers[service.key](request, replies.append)
+    return replies
+
+
+def test_goals_are_refused_with_the_reason_on_the_record_topic(planner):
+    shell, bus, _ = planner
+
+    def refused(goal: MoveGoal, name: str) -> str:
+        uuid = UUID(np.frombuffer(name.encode().ljust(16, b"\0"), np.uint8).copy())
+        (reply,) = call(bus, nodes.MOVE.send_goal, nodes.MOVE.type.send_goal_request(uuid, goal))
+        assert not reply.accepted, name
+        (st,) = statuses(bus, topics.GOAL_STATUS, uuid.hex)
+        assert st.state == MotionStatus.REJECTED
+        return st.message
+
+    assert refused(MoveGoal(profile="bogus", named_sequence="demo"), "p") == \
+        "unknown profile 'bogus'; known: ('time', 'minjerk', 'energy')"
+    assert "unknown sequence 'nope'" in refused(MoveGoal(named_sequence="nope"), "s")
+    assert "elbow_pitch" in refused(MoveGoal(joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))]),
+                                    "far")
+    bus.send_goal(nodes.MOVE, MoveGoal(named_sequence="demo"), "runs")
+    assert refused(MoveGoal(named_sequence="demo"), "second") == \
+        "another goal is running; cancel it or wait for its result"
+    assert "wall" in refused_wall(bus, "not = 'a wall'").lower()
+
+
+def refused_wall(bus: FakeBus, spec: str) -> str:
+    uuid = UUID(np.frombuffer(b"wall".ljust(16, b"\0"), np.uint8).copy())
+    (reply,) = call(bus, nodes.BUILD_WALL.send_goal,
+                    nodes.BUILD_WALL.type.send_goal_request(uuid, BuildWallGoal(spec_toml=spec)))
+    assert not reply.accepted
+    (st,) = statuses(bus, topics.WALL_STATUS, uuid.hex)
+    assert st.state == WallStatus.REJECTED
+    return st.message
+
+
+def test_a_canceled_move_goal_brakes_to_rest_and_ends_canceled(planner):
+    from shared.messages import CancelGoalRequest, GoalInfo, GoalStatus
+
+    shell, bus, q0 = planner
+    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.8]))]),
+                       "m1")
+    uuid = UUID(np.frombuffer(bytes.fromhex(m1), np.uint8).copy())
+    owed = call(bus, nodes.MOVE.get_result, nodes.MOVE.type.get_result_request(uuid))
+    assert owed == [], "no result while it runs"
+    wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")
+    (resp,) = call(bus, nodes.MOVE.cancel_goal, CancelGoalRequest(GoalInfo(uuid)))
+    assert resp.return_code == resp.ERROR_NONE and [g.goal_id.hex for g in resp.goals_canceling] == [m1]
+    brake = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "a stop trajectory")[0]
+    np.testing.assert_allclose(brake.points[0].positions, q0, atol=1e-9)   # from where the arm is measured
+    np.testing.assert_allclose(brake.points[-1].velocities, 0.0, atol=1e-9)
+    answer(bus, brake, TrajectoryStatus.SUCCEEDED, "at rest")
+    done = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if s.state == MotionStatus.CANCELED],
+                      WAIT_S, "the goal to end canceled")[0]
+    assert done.message == "canceled by request during segment 0 to waypoint 0; the arm is at rest", done.message
+    (result,) = owed   # the reply owed since the goal ran is sent when it ends
+    assert result == call(bus, nodes.MOVE.get_result, nodes.MOVE.type.get_result_request(uuid))[0]
+    assert result.status == GoalStatus.STATUS_CANCELED and result.result.status.state == MotionStatus.CANCELED
+    # the action's status topic went accepted -> executing -> canceling -> canceled
+    states = [a.status_list[0].status for a in bus.published(nodes.MOVE.status) if a.status_list]
+    assert states[0] == GoalStatus.STATUS_ACCEPTED and states[-1] == GoalStatus.STATUS_CANCELED
+    assert GoalStatus.STATUS_CANCELING in states and GoalStatus.STATUS_EXECUTING in states
+    wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free")

@@ -9,53 +9,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
-import time
 from pathlib import Path
 
 from shared import config as config_mod
-from shared import topics
-from shared.bus import Bus
-from shared.messages import MotionGoal, MotionStatus
+from shared.goal_client import send_goal
+from shared.messages import MoveGoal, MotionStatus
 from tools.analysis import summarize_run
 from tools.launch import Launcher, run_goal
-
-FINAL = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
-
-
-def send_goal(bus: Bus, goal: MotionGoal, timeout_s: float) -> tuple[MotionStatus | None, float]:
-    """Publish a goal once the planner is up; wait for its result. Returns (final status, wall seconds)."""
-    """Publish a goal and wait for its result. Returns (final status, wall seconds).
-
-    The goal is repeated every 0.5 s until the planner says anything about it (it takes each goal
-    id once), so it is not lost to a planner that is still finding its peers; and it is sent again
-    when the planner that had it goes away (a restarted planner knows nothing of it).
-    """
-    status = bus.latest(topics.GOAL_STATUS)
-    pub = bus.publisher(topics.GOAL)
-    lost = threading.Event()
-    bus.watch_services(lambda name, alive: lost.set() if name == "planner" and not alive else None)
-    t0 = time.monotonic()
-    heard_by = t0 + bus.cfg.wait_timeout_s
-    heard, next_send, seen = False, t0, 0
-    while time.monotonic() - t0 < timeout_s:
-        now = time.monotonic()
-        if lost.is_set():
-            lost.clear()
-            heard, heard_by = False, now + bus.cfg.wait_timeout_s
-        if not heard:
-            if now > heard_by:
-                raise TimeoutError("no planner answered the goal; start it (just planner) or check bus.connect")
-            if now >= next_send:
-                pub.put(goal)
-                next_send = now + 0.5
-        st, seen = status.wait_newer(seen, 0.05)
-        if st is not None and st.goal_id == goal.goal_id:
-            heard = True
-            if st.state in FINAL:
-                return st, time.monotonic() - t0
-    return None, time.monotonic() - t0
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason demo", description=__doc__)
@@ -70,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     except config_mod.ConfigError as exc:
         print(f"mason demo: {exc}", file=sys.stderr)
         return 2
-    goal = MotionGoal(goal_id=f"demo-{int(time.time())}", profile=args.profile, named_sequence=args.sequence)
+    goal = MoveGoal(profile=args.profile, named_sequence=args.sequence)
     run = run_goal(launcher, "demo", lambda bus: send_goal(bus, goal, timeout_s=300.0))
     if run.failed():
         print(f"mason demo: {run.failed()}")

@@ -17,7 +17,7 @@ field first differs. Exit code 0 when every compared topic is identical, 1 when 
 
 `--resim` re-runs a recorded lockstep session: the launch file and URDF attached to A on a fresh
 private bus (tools.variants), every service of the demo (tools.launch), and A's planner goals sent
-again one after the other, each after the previous one's result (tools.demo.send_goal). Lockstep
+again one after the other, each after the previous one's result (shared.goal_client). Lockstep
 makes the simulated run independent of wall-clock timing, so with the same code the joint-state
 streams are bit-identical; the new recording is kept next to A as `<A>.resim.mcap`.
 """
@@ -337,7 +337,7 @@ def resim(path: str | Path, out: str | Path | None = None, *, echo: bool = False
     """Run the recorded session again; returns the new recording and each goal's final state."""
     from shared import config as config_mod
     from shared.bus import Bus
-    from tools.demo import send_goal
+    from shared.goal_client import send_goal
     from tools.launch import Launcher
     from tools.variants import write_variant
 
@@ -367,8 +367,9 @@ def resim(path: str | Path, out: str | Path | None = None, *, echo: bool = False
         try:
             launcher.start()
             with Bus(launcher.cfg.bus, "resim") as bus:
-                for goal in session.goals:
-                    st, _ = send_goal(bus, goal, timeout_s=goal_timeout_s)
+                for goal in session.goals:   # each as the Move goal it was
+                    st, _ = send_goal(bus, messages.MoveGoal(goal.profile, goal.joint_names, goal.waypoints,
+                                                             goal.named_sequence), timeout_s=goal_timeout_s)
                     finals[goal.goal_id] = None if st is None else st.state
         finally:
             codes = launcher.stop()

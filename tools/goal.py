@@ -8,16 +8,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import numpy as np
 
 from shared import config as config_mod
 from shared.bus import Bus
-from shared.messages import JointTrajectoryPoint, MotionGoal, MotionStatus
-from tools.demo import send_goal
-
-STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
+from shared.goal_client import STATE_NAMES, send_goal
+from shared.messages import JointTrajectoryPoint, MotionStatus, MoveGoal
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     except config_mod.ConfigError as exc:
         print(f"mason goal: {exc}", file=sys.stderr)
         return 2
-    goal = MotionGoal(goal_id=f"goal-{int(time.time() * 1000)}", profile=args.profile)
+    goal = MoveGoal(profile=args.profile)
     if args.sequence:
         goal.named_sequence = args.sequence
     else:
@@ -54,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     if st is None:
         print(f"mason goal: no result within {args.timeout:.0f} s", file=sys.stderr)
         return 1
-    print(f"{goal.goal_id}: {STATE_NAMES[st.state]} after {wall:.2f} s: {st.message}")
+    print(f"{st.goal_id}: {STATE_NAMES[st.state]} after {wall:.2f} s: {st.message}")
     return 0 if st.state == MotionStatus.SUCCEEDED else 1
 
 

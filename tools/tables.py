@@ -38,18 +38,22 @@ def action_table() -> str:
     lines = [_row("action", "type", "served by", "used by", "what"), _row(*["---"] * 5)]
     for n in nodes.NODES:
         for a in n.actions:
-            users = ", ".join(u.name for u in nodes.NODES if a in u.action_clients) or "-"
-            lines.append(_row(f"`/{a.key}`", f"`{a.type.name}`", n.name, users + ", any ROS 2 action client", a.doc))
+            users = [u.name for u in nodes.NODES if a in u.action_clients] + (["tools"] if a in nodes.TOOLS_CALL else [])
+            users = ", ".join(users + ["any ROS 2 action client"])
+            lines.append(_row(f"`/{a.key}`", f"`{a.type.name}`", n.name, users, a.doc))
     return "\n".join(lines)
 
 
 def publish_table() -> str:
-    lines = [_row("identity", "may put on"), _row("---", "---")]
+    lines = [_row("identity", "may put on", "may call"), _row("---", "---", "---")]
     for identity, allowed in security.PUBLISH.items():
-        if allowed:
-            lines.append(_row(f"`{identity}`", ", ".join(f"`/{t.key}`" for t in allowed)))
+        calls = [a for a in nodes.TOOLS_CALL] if identity == security.TOOLS else list(
+            nodes.BY_NAME[identity].action_clients if identity in nodes.BY_NAME else ())
+        if allowed or calls:
+            lines.append(_row(f"`{identity}`", ", ".join(f"`/{t.key}`" for t in allowed),
+                              ", ".join(f"`/{a.key}`" for a in calls) or "-"))
     lines.append(_row(", ".join(f"`{i}`" for i, a in security.PUBLISH.items() if not a) + ", any other name the CA signed",
-                      "nothing"))
+                      "nothing", "nothing"))
     return "\n".join(lines)
 
 

@@ -34,14 +34,13 @@ import numpy as np
 from shared import config as config_mod
 from shared import topics
 from shared.config import ROOT, Config
-from shared.messages import BrickOutcome, JointState, Time, WallGoal, WallStatus
+from shared.goal_client import FINAL, STATE_NAMES, send_goal
+from shared.messages import BrickOutcome, BuildWallGoal, JointState, Time, WallStatus
 from shared.wall import WallPlan, WallSpec, WallSpecError, load_spec, slot_pose
 
 DEFAULT_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 DROP_M = 0.010               # a brick this far from every place (and slot) is not where it should be
 SLOT_M = 0.005
-FINAL = (WallStatus.SUCCEEDED, WallStatus.ABORTED, WallStatus.REJECTED, WallStatus.CANCELED)
-STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
 OUTCOME_NAMES = {BrickOutcome.PENDING: "pending", BrickOutcome.PLACED: "placed", BrickOutcome.FAILED: "failed"}
 
 
@@ -319,33 +318,15 @@ def from_recording(path: str | Path, plan: WallPlan, status: WallStatus | None =
 
 # --- over the bus --------------------------------------------------------------------------------------
 
-def send_wall_goal(bus, goal: WallGoal, timeout_s: float, echo: bool = True) -> tuple[WallStatus | None, float]:
-    """Publish a wall goal (repeated until the planner speaks of it) and wait for its result, printing
-    the feedback. Returns (final status, wall seconds)."""
-    status = bus.latest(topics.WALL_STATUS)
-    pub = bus.publisher(topics.WALL_GOAL)
-    t0 = time.monotonic()
-    heard_by = t0 + bus.cfg.wait_timeout_s
-    heard, next_send, seen = False, t0, 0
-    while time.monotonic() - t0 < timeout_s:
-        now = time.monotonic()
-        if not heard:
-            if now > heard_by:
-                raise TimeoutError("no planner answered the wall goal; start it (just planner) or check bus.connect")
-            if now >= next_send:
-                pub.put(goal)
-                next_send = now + 0.5
-        before = seen
-        st, seen = status.wait_newer(seen, 0.05)
-        if st is not None and seen != before and st.goal_id == goal.goal_id:
-            heard = True
-            if echo and st.state == WallStatus.ACTIVE and st.phase == "approach":
-                print(f"[wall      ] t = {st.header.stamp.ns * 1e-9:7.2f} s  {st.message}", flush=True)
-            elif echo and st.state == WallStatus.ACCEPTED:
-                print(f"[wall      ] accepted: {st.message}", flush=True)
-            if st.state in FINAL:
-                return st, time.monotonic() - t0
-    return None, time.monotonic() - t0
+def send_wall_goal(bus, goal: BuildWallGoal, timeout_s: float, echo: bool = True) -> tuple[WallStatus | None, float]:
+    """Send a wall goal and wait for its result, printing the feedback. Returns (final status, wall seconds)."""
+    def show(st: WallStatus) -> None:
+        if echo and st.state == WallStatus.ACTIVE and st.phase == "approach":
+            print(f"[wall      ] t = {st.header.stamp.ns * 1e-9:7.2f} s  {st.message}", flush=True)
+        elif echo and st.state == WallStatus.ACCEPTED:
+            print(f"[wall      ] accepted: {st.message}", flush=True)
+
+    return send_goal(bus, goal, timeout_s, show)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -398,7 +379,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
     launcher = Launcher(args.config, echo=not args.quiet)
-    goal = WallGoal(goal_id=f"wall-{int(time.time())}", profile=args.profile, spec_toml=spec.source)
+    goal = BuildWallGoal(profile=args.profile, spec_toml=spec.source)
     run = run_goal(launcher, "wall", lambda bus: send_wall_goal(bus, goal, args.timeout))
     if run.failed():
         print(f"mason wall: {run.failed()}")

@@ -1,5 +1,6 @@
-# A goal for the planner: go through the waypoints in order, or through a named sequence of poses.
+# A Move goal the planner accepted, for the record: its id and what it asked for.
 std_msgs/Header header
+# the action goal's UUID, as 32 hex digits
 string goal_id
 # time | minjerk | energy
 string profile

@@ -1,4 +1,5 @@
-# Feedback and result of a planner goal.
+# A Move goal's progress: the action's feedback and result, and on planner/status for the record,
+# where a refused goal's reason appears too (REJECTED: the action protocol carries no reason).
 uint8 ACCEPTED=0
 uint8 ACTIVE=1
 uint8 SUCCEEDED=2

@@ -1,5 +1,6 @@
-# A goal for the planner: build the wall a specification describes (shared/wall.py, TOML text).
+# A BuildWall goal the planner accepted, for the record: its id and the specification (TOML text).
 std_msgs/Header header
+# the action goal's UUID, as 32 hex digits
 string goal_id
 # time | minjerk | energy: the profile of every free-space segment
 string profile

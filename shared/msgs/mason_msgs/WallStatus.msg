@@ -1,5 +1,6 @@
 # Feedback and result of a wall goal: ACTIVE with the brick and phase under way, then SUCCEEDED,
-# ABORTED or CANCELED with every brick's outcome (REJECTED when the spec cannot be built).
+# ABORTED or CANCELED with every brick's outcome. The BuildWall action's feedback and result, and on
+# planner/wall_status for the record, with REJECTED and the reason for a refused goal.
 uint8 ACCEPTED=0
 uint8 ACTIVE=1
 uint8 SUCCEEDED=2
