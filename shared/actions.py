@@ -14,6 +14,7 @@ are its bus shells.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import threading
@@ -48,23 +49,23 @@ class Action:
         return Topic(f"{self.key}/_action/{entity}", cls, self.server, 0.0, f"{self.doc}: {entity}", qos=qos,
                      ros_type=ros_type)
 
-    @property
+    @functools.cached_property
     def send_goal(self) -> Topic:
         return self._part("send_goal", self.type.send_goal_request, f"{self.type.name}_SendGoal")
 
-    @property
+    @functools.cached_property
     def get_result(self) -> Topic:
         return self._part("get_result", self.type.get_result_request, f"{self.type.name}_GetResult")
 
-    @property
+    @functools.cached_property
     def cancel_goal(self) -> Topic:
         return self._part("cancel_goal", m.CancelGoalRequest, "action_msgs/srv/CancelGoal")
 
-    @property
+    @functools.cached_property
     def feedback(self) -> Topic:
         return self._part("feedback", self.type.feedback_message, qos=FEEDBACK_QOS)
 
-    @property
+    @functools.cached_property
     def status(self) -> Topic:
         return self._part("status", m.GoalStatusArray, qos=rmw.LATCHED_QOS)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,8 @@ import pytest
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
-from shared.messages import EStop, JointTrajectoryPoint, MotionGoal, MotionStatus
+from shared.goal_client import send_goal
+from shared.messages import EStop, JointTrajectoryPoint, MotionStatus, MoveGoal
 from tests.conftest import wait_until
 from tools.launch import Launcher
 
@@ -24,10 +26,8 @@ class Watch:
     def __init__(self, bus: Bus):
         self.lock = threading.Lock()
         self.states: list = []
-        self.status: list = []
         self.diag: list = []
         bus.subscribe(topics.JOINT_STATES, lambda m: self._add(self.states, (time.monotonic(), m)))
-        bus.subscribe(topics.GOAL_STATUS, lambda m: self._add(self.status, m))
         bus.subscribe(topics.DIAGNOSTICS, lambda m: self._add(self.diag, m))
 
     def _add(self, where: list, item: object) -> None:
@@ -38,10 +38,6 @@ class Watch:
         with self.lock:
             return float(np.max(np.abs(self.states[-1][1].velocity[:5]))) if self.states else 0.0
 
-    def goal(self, goal_id: str) -> list:
-        with self.lock:
-            return [s for s in self.status if s.goal_id == goal_id]
-
     def sim_diag(self) -> dict[str, str]:
         with self.lock:
             for d in reversed(self.diag):
@@ -51,9 +47,8 @@ class Watch:
         return {}
 
 
-def goal(goal_id: str) -> MotionGoal:
-    return MotionGoal(goal_id=goal_id, profile="minjerk", joint_names=list(FAR),
-                      waypoints=[JointTrajectoryPoint(np.array(list(FAR.values())))])
+def goal() -> MoveGoal:
+    return MoveGoal(profile="minjerk", joint_names=list(FAR), waypoints=[JointTrajectoryPoint(np.array(list(FAR.values())))])
 
 
 @pytest.fixture
@@ -70,20 +65,24 @@ def realtime_system(make_config):
         launcher.stop()
 
 
-def send(bus: Bus, g: MotionGoal) -> None:
-    bus.publisher(topics.GOAL).put(g)
+def send(bus: Bus, g: MoveGoal, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Send a goal over the Move action without waiting; `result` gets its final status."""
+    out: dict[str, Any] = {}
+    threading.Thread(target=lambda: out.update(result=send_goal(bus, g, timeout_s)[0]), daemon=True).start()
+    return out
 
 
 def test_estop_stops_the_arm_latches_and_resets(realtime_system):
     launcher, bus, w = realtime_system
     wait_until(lambda: w.states, 20, "joint states")
-    send(bus, goal("g1"))
+    g1 = send(bus, goal())
     wait_until(lambda: w.speed() > 0.2, 20, "the arm to move")
     estop = bus.publisher(topics.ESTOP)
     t0 = time.monotonic()
     estop.put(EStop(engaged=True, source="test", reason="hand in the cell"))
-    aborted = wait_until(lambda: [s for s in w.goal("g1") if s.state == MotionStatus.ABORTED], 10, "the goal to abort")
-    assert "e-stop" in aborted[0].message and "hand in the cell" in aborted[0].message
+    aborted = wait_until(lambda: g1.get("result"), 10, "the goal to end")
+    assert aborted.state == MotionStatus.ABORTED, aborted
+    assert "e-stop" in aborted.message and "hand in the cell" in aborted.message
     wait_until(lambda: w.speed() < 0.05, 3.0, "the arm to stop")
     stop_s = time.monotonic() - t0
     wait_until(lambda: w.sim_diag().get("estop") == "engaged", 5, "sim diagnostics to report the e-stop")
@@ -91,8 +90,8 @@ def test_estop_stops_the_arm_latches_and_resets(realtime_system):
     # latched: the arm stays put and a new goal is refused
     with w.lock:
         q_held = w.states[-1][1].position.copy()
-    send(bus, goal("g2"))
-    rej = wait_until(lambda: w.goal("g2"), 10, "an answer to the second goal")[0]
+    g2 = send(bus, goal())
+    rej = wait_until(lambda: g2.get("result"), 10, "an answer to the second goal")
     assert rej.state == MotionStatus.REJECTED and "e-stop" in rej.message
     time.sleep(0.3)   # a stretch of holding, to measure drift over
     with w.lock:
@@ -101,10 +100,9 @@ def test_estop_stops_the_arm_latches_and_resets(realtime_system):
     # reset: the system works again without a restart
     estop.put(EStop(engaged=False, source="test", reason="clear"))
     wait_until(lambda: w.sim_diag().get("estop") == "off", 5, "the reset to reach the sim")
-    send(bus, goal("g3"))
-    done = wait_until(lambda: [s for s in w.goal("g3") if s.state in (MotionStatus.SUCCEEDED, MotionStatus.ABORTED,
-                                                                          MotionStatus.REJECTED)], 60, "g3 result")
-    assert done[0].state == MotionStatus.SUCCEEDED, done[0].message
+    g3 = send(bus, goal())
+    done = wait_until(lambda: g3.get("result"), 60, "g3 result")
+    assert done.state == MotionStatus.SUCCEEDED, done.message
     assert stop_s < 3.0
     print(f"e-stop: goal aborted and arm below 0.05 rad/s {stop_s * 1e3:.0f} ms after the e-stop; "
           f"drift while latched {drift * 1e3:.1f} mrad")
@@ -113,13 +111,13 @@ def test_estop_stops_the_arm_latches_and_resets(realtime_system):
 def test_killed_controller_makes_the_sim_hold_and_the_planner_abort(realtime_system):
     launcher, bus, w = realtime_system
     wait_until(lambda: w.states, 20, "joint states")
-    send(bus, goal("k1"))
+    k1 = send(bus, goal())
     wait_until(lambda: w.speed() > 0.2, 20, "the arm to move")
     t_kill = time.monotonic()
     launcher.procs["controller"].popen.send_signal(signal.SIGKILL)
-    aborted = wait_until(lambda: [s for s in w.goal("k1") if s.state == MotionStatus.ABORTED], 10, "the goal to abort")
+    aborted = wait_until(lambda: k1.get("result"), 10, "the goal to end")
     detect_s = time.monotonic() - t_kill
-    assert "controller left the bus" in aborted[0].message
+    assert aborted.state == MotionStatus.ABORTED and "controller left the bus" in aborted.message, aborted
     wait_until(lambda: w.sim_diag().get("controller") == "absent", 5, "the sim to notice")
     wait_until(lambda: w.speed() < 0.05, 3.0, "the arm to hold")
     assert detect_s < 5.0, detect_s

@@ -1,29 +1,32 @@
 """Fuzzing a live, recorded, real-time run: ≥ 10,000 seeded hostile payloads on every topic the
-services subscribe to, while the arm follows a goal. No service may crash, the arm must stay within
-its limits, and the recording must hold every payload sent."""
+services subscribe to, and as many hostile goals sent to the planner's Move action, while the arm
+follows a goal. No service may crash, the arm must stay within its limits, the recording must hold
+every payload sent, and no hostile goal may be accepted."""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import Counter
+from typing import Any
 
 import numpy as np
 import pytest
 
 from shared import config as config_mod
 from shared import messages as m
-from shared import topics
+from shared import nodes, rmw, topics
 from shared.bus import Bus
 from shared.robot import RobotModel
 from tests.conftest import wait_until
 from tools.analysis import iter_messages
-from tools.demo import send_goal
+from shared.goal_client import send_goal
 from tools.launch import Launcher
 
 PER_TOPIC = 10_000
 # every topic some service subscribes to, except the e-stop (a valid engaged e-stop is obeyed,
 # which is correct but would end the run being measured; it has its own fault tests)
-FUZZED = (topics.COMMAND, topics.JOINT_STATES, topics.TRAJECTORY, topics.GOAL, topics.CONTROLLER_STATUS)
+FUZZED = (topics.COMMAND, topics.JOINT_STATES, topics.TRAJECTORY, topics.CONTROLLER_STATUS)
 NAMES = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll", "gripper"]
 NASTY = np.array([np.nan, np.inf, -np.inf, 1e308, -1e308, 0.0, 7.0, -7.0])
 
@@ -50,10 +53,25 @@ def valid_like(rng: np.random.Generator, topic: topics.Topic) -> m.Message:
         pts = [m.JointTrajectoryPoint(arr(rng, len(names)), arr(rng, len(names)), arr(rng, len(names)),
                                       np.zeros(0), m.Duration(int(rng.integers(-2, 5)), 0)) for _ in range(int(rng.integers(0, 4)))]
         return m.JointTrajectory(m.Header(stamp), names, pts)
-    if topic is topics.GOAL:
-        return m.MotionGoal(m.Header(stamp), f"fuzz-{rng.integers(1 << 30)}", str(rng.choice(["time", "minjerk", "bogus"])),
-                            names, [m.JointTrajectoryPoint(arr(rng, len(names)))], str(rng.choice(["", "demo", "nope"])))
+    if topic == nodes.MOVE.send_goal:
+        return nodes.MOVE.type.send_goal_request(m.UUID(rng.integers(0, 256, 16).astype(np.uint8)), hostile_goal(rng))
     return m.TrajectoryStatus(m.Header(stamp), stamp, int(rng.integers(0, 8)), float(rng.choice(NASTY)), "fuzz")
+
+
+def hostile_goal(rng: np.random.Generator) -> m.MoveGoal:
+    """A well-formed Move goal the planner must refuse, whether or not another goal runs."""
+    q = rng.uniform(-1, 1, len(NAMES) - 1)
+    kind = int(rng.integers(0, 5))
+    if kind == 0:
+        q[int(rng.integers(0, len(q)))] = rng.choice(NASTY[:5])      # NaN, +-inf, +-1e308
+    elif kind == 1:
+        q[int(rng.integers(0, len(q)))] = rng.choice([-7.0, 7.0])    # beyond every limit
+    goal = m.MoveGoal("bogus" if kind == 2 else "time", NAMES[:-1], [m.JointTrajectoryPoint(q)])
+    if kind == 3:
+        goal.named_sequence, goal.joint_names, goal.waypoints = "nope", [], []
+    elif kind == 4:
+        goal.joint_names = [f"j{i}" for i in range(len(q))]
+    return goal
 
 
 def payloads(rng: np.random.Generator, topic: topics.Topic, count: int) -> list[bytes]:
@@ -100,7 +118,8 @@ def test_fuzz_every_subscribed_topic_during_a_live_run(make_config):
             bus.subscribe(topics.DIAGNOSTICS, lambda d: diags.extend(
                 (time.monotonic(), str(sorted((kv.key, kv.value) for kv in s.values if kv.key.startswith("dropped"))))
                 for s in d.status if s.name == "controller"))
-            bus.publisher(topics.GOAL).put(m.MotionGoal(goal_id="under-fuzz", named_sequence="loop"))
+            under = threading.Thread(target=send_goal, args=(bus, m.MoveGoal(named_sequence="loop"), 180), daemon=True)
+            under.start()
             for topic in FUZZED:
                 pub = bus.publisher(topic)
                 data = payloads(rng, topic, PER_TOPIC)
@@ -112,8 +131,13 @@ def test_fuzz_every_subscribed_topic_during_a_live_run(make_config):
             # (Well-formed but false states from a rogue publisher can mislead the controller and the
             # planner — keeping such publishers out is access control's job — so the goal's outcome
             # is not asserted, only that it gets one.)
+            answers = fuzz_goals(bus, rng, PER_TOPIC)
             wait_until(lambda: quiet(diags), 120, "the flood to be worked off")
-            st, _ = send_goal(bus, m.MotionGoal(goal_id="after-fuzz", named_sequence="loop"), 180)
+            wait_until(lambda: answers["replies"] >= answers["decodable"], 60, "an answer to every hostile goal")
+            assert answers["accepted"] == 0, answers
+            print(f"hostile Move goals: {answers}")
+            under.join(180)
+            st, _ = send_goal(bus, m.MoveGoal(named_sequence="loop"), 180)
             assert st is not None, "the planner no longer answers goals"
             states = bus.latest(topics.JOINT_STATES)
             wait_until(lambda: states.count > 100, 10, "the sim to keep publishing")
@@ -151,6 +175,36 @@ def test_fuzz_every_subscribed_topic_during_a_live_run(make_config):
     assert drops.get("sim") and drops.get("controller"), f"drops not reported on diagnostics: {drops}"
     print(f"fuzzed {sum(sum(c.values()) for c in sent.values())} payloads on {len(sent)} topics; every one recorded; "
           f"worst limit excursion {worst * 1e3:.1f} mrad; drops reported: {drops}")
+
+
+def fuzz_goals(bus: Bus, rng: np.random.Generator, count: int) -> dict[str, int]:
+    """Send `count` hostile payloads to the Move action's send_goal service as raw queries, most with
+    rmw_zenoh's attachment (a request without one is dropped unanswered, as rmw_zenoh's servers do);
+    counts the replies and how many said accepted."""
+    service = nodes.MOVE.send_goal
+    key, gid = bus.key(service), bytes(rng.integers(0, 256, 16).astype(np.uint8))
+    out = {"sent": 0, "decodable": 0, "replies": 0, "accepted": 0}
+    lock = threading.Lock()
+
+    def on_reply(reply: Any) -> None:
+        if reply.ok is None:
+            return
+        accepted = nodes.MOVE.type.send_goal_response.decode(reply.ok.payload.to_bytes()).accepted
+        with lock:
+            out["replies"] += 1
+            out["accepted"] += int(accepted)
+
+    for k, data in enumerate(payloads(rng, service, count)):
+        with_attachment = rng.random() < 0.9
+        try:
+            service.type.decode(data)
+            out["decodable"] += int(with_attachment)
+        except m.DecodeError:
+            pass
+        bus.session.get(key, on_reply, payload=data, timeout=30.0,
+                        attachment=rmw.attachment(k + 1, time.time_ns(), gid) if with_attachment else None)
+        out["sent"] += 1
+    return out
 
 
 def quiet(diags: list[tuple[float, str]]) -> bool:

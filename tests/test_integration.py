@@ -13,9 +13,9 @@ from mcap_ros2.decoder import DecoderFactory
 
 from shared import topics
 from shared.bus import Bus
-from shared.messages import MotionGoal, MotionStatus
+from shared.messages import MotionStatus, MoveGoal
 from tools.analysis import iter_messages, summarize_run
-from tools.demo import send_goal
+from shared.goal_client import send_goal
 from tools.launch import Launcher
 from tests.conftest import write_config
 
@@ -28,7 +28,7 @@ def run_session(config: Path, sequence: str, profile: str = "time") -> tuple[Mot
     try:
         launcher.start()
         with Bus(launcher.cfg.bus, "test") as bus:
-            st, _ = send_goal(bus, MotionGoal(goal_id="it", profile=profile, named_sequence=sequence), 240)
+            st, _ = send_goal(bus, MoveGoal(profile=profile, named_sequence=sequence), 240)
     finally:
         codes = launcher.stop()
     assert all(c == 0 for c in codes.values()), codes
@@ -152,7 +152,7 @@ def test_services_started_one_by_one_in_any_order(make_config, services):
     cfg = config_mod.load(cfg_path)
     started = [services(n, cfg_path) for n in ("planner", "controller", "sim", "recorder", "router")]
     with Bus(cfg.bus, "test") as bus:
-        st, _ = send_goal(bus, MotionGoal(goal_id="by-hand", named_sequence="s"), 120)
+        st, _ = send_goal(bus, MoveGoal(named_sequence="s"), 120)
     assert st is not None and st.state == MotionStatus.SUCCEEDED, st
     for s in started:
         code, _ = s.interrupt()

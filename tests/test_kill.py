@@ -15,11 +15,11 @@ import pytest
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
-from shared.messages import MotionGoal, MotionStatus
+from shared.messages import MotionStatus, MoveGoal
 from tests.conftest import wait_until
 from tools.analysis import iter_messages
 from tools.mcapinfo import summarize
-from tools.demo import send_goal
+from shared.goal_client import send_goal
 from tools.launch import Launcher
 
 # how each victim's death is noticed: (who notices, what it logs)
@@ -48,7 +48,7 @@ def test_each_service_killed_in_turn_and_the_run_completes(make_config):
         with Bus(cfg.bus, "operator") as bus:
             states = bus.latest(topics.JOINT_STATES)
             runner = threading.Thread(target=lambda: results.append(
-                send_goal(bus, MotionGoal(goal_id="long-run", named_sequence="long"), 400)))
+                send_goal(bus, MoveGoal(named_sequence="long"), 400)))
             runner.start()
             for victim in ("controller", "sim", "planner"):
                 wait_until(lambda: states.value is not None and np.max(np.abs(states.value.velocity[:5])) > 0.2,

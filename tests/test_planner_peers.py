@@ -266,14 +266,15 @@ def test_goals_are_refused_with_the_reason_on_the_record_topic(planner):
     assert "unknown sequence 'nope'" in refused(MoveGoal(named_sequence="nope"), "s")
     assert "elbow_pitch" in refused(MoveGoal(joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))]),
                                     "far")
+    assert "wall goal" in refused_wall(bus, "not = 'a wall'", "w"), "the spec's fault, named"
     bus.send_goal(nodes.MOVE, MoveGoal(named_sequence="demo"), "runs")
-    assert refused(MoveGoal(named_sequence="demo"), "second") == \
-        "another goal is running; cancel it or wait for its result"
-    assert "wall" in refused_wall(bus, "not = 'a wall'").lower()
+    busy = "another goal is running; cancel it or wait for its result"
+    assert refused(MoveGoal(named_sequence="nope"), "second") == busy   # the first reason, whatever it asks
+    assert refused_wall(bus, one_brick_wall(), "w2") == busy
 
 
-def refused_wall(bus: FakeBus, spec: str) -> str:
-    uuid = UUID(np.frombuffer(b"wall".ljust(16, b"\0"), np.uint8).copy())
+def refused_wall(bus: FakeBus, spec: str, name: str) -> str:
+    uuid = UUID(np.frombuffer(name.encode().ljust(16, b"\0"), np.uint8).copy())
     (reply,) = call(bus, nodes.BUILD_WALL.send_goal,
                     nodes.BUILD_WALL.type.send_goal_request(uuid, BuildWallGoal(spec_toml=spec)))
     assert not reply.accepted

@@ -4,6 +4,7 @@ re-simulated bit-identically from its own recording, and compared with `mason di
 from __future__ import annotations
 
 import io
+import re
 import subprocess
 import sys
 import threading
@@ -21,7 +22,7 @@ from shared.bus import Bus
 from shared.config import ROOT
 from tests.conftest import wait_until, write_config
 from tools import diff, play
-from tools.demo import send_goal
+from shared.goal_client import send_goal
 from tools.launch import Launcher
 
 ONE_MOVE = {"planner": {"sequences": {"one": ["above_pick"]}}}
@@ -35,7 +36,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     try:
         launcher.start()
         with Bus(launcher.cfg.bus, "test") as bus:
-            st, _ = send_goal(bus, m.MotionGoal(goal_id="one-move", named_sequence="one"), 120)
+            st, _ = send_goal(bus, m.MoveGoal(named_sequence="one"), 120)
     finally:
         codes = launcher.stop()
     assert all(c == 0 for c in codes.values()), codes
@@ -56,7 +57,8 @@ def test_resim_is_bit_identical(session: Path, tmp_path: Path, capsys: pytest.Ca
     out = tmp_path / "resim.mcap"
     assert diff.main(["--resim", str(session), "-o", str(out)]) == 0, capsys.readouterr()
     text = capsys.readouterr().out
-    assert "goal one-move: SUCCEEDED (recorded: SUCCEEDED)" in text and text.rstrip().endswith("identical")
+    assert re.search(r"^goal [0-9a-f]{32}: SUCCEEDED \(recorded: SUCCEEDED\)$", text, re.M), text   # the recorded goal's id
+    assert text.rstrip().endswith("identical")
     (js,) = diff.diff(session, out, ["joint_states"])
     assert js.identical and js.compared > 500, js
     a, b = dict(distinct_states(session)), dict(distinct_states(out))

@@ -3,7 +3,8 @@
 The client here is written with plain zenoh-python and nothing but rmw_zenoh's published wire format
 (docs/design.md of ros2/rmw_zenoh): it does not import mason's bus, wire or message modules. It finds
 mason's nodes and topics from the graph tokens, as `ros2 node list` and `ros2 topic list -t` do,
-decodes /joint_states with rosbags' CDR codec, and publishes a goal that mason's planner carries out.
+decodes /joint_states with rosbags' CDR codec, sends goals to mason's actions (the controller's
+FollowJointTrajectory, the planner's Move), and publishes topics that mason's nodes subscribe to.
 """
 
 from __future__ import annotations
@@ -118,7 +119,7 @@ def test_ros2_node_list_and_topic_list_show_mason(ros: zenoh.Session) -> None:
     assert topics["/clock"] == {"rosgraph_msgs/msg/Clock"}
     assert topics["/diagnostics"] == {"diagnostic_msgs/msg/DiagnosticArray"}
     assert topics["/controller/command"] == {"mason_msgs/msg/JointCommand"}
-    assert topics["/planner/goal"] == {"mason_msgs/msg/MotionGoal"}
+    assert topics["/planner/goal"] == {"mason_msgs/msg/MotionGoal"}   # accepted goals, for the record
     assert topics["/robot_description"] == {"std_msgs/msg/String"} and topics["/tf"] == {"tf2_msgs/msg/TFMessage"}
     # ros2 topic info -v /joint_states: one publisher (the sim), reliable keep-all; its subscribers
     pubs, subs = endpoints(tokens, "MP", "/joint_states"), endpoints(tokens, "MS", "/joint_states")
@@ -158,44 +159,13 @@ def test_joint_states_decode_with_rosbags_and_carry_rmw_zenohs_attachment(ros: z
     assert {p[2] for p in parsed} == {16} and len({p[3] for p in parsed}) == 1
     assert abs(parsed[-1][1] - time.time_ns()) < 30e9, "source timestamps are ns since the epoch"
     # the GID is the XXH3-128 of the publisher's graph token, as rmw_zenoh derives it
-    (token,) = [t for t in graph(ros) if t[5] == "MP" and name(t[9]) == "/joint_states"]
+    (token,) = endpoints(graph_when(ros, "sim", "/joint_states"), "MP", "/joint_states")
     assert parsed[0][3] == xxhash.xxh3_128_intdigest("/".join(token).encode()).to_bytes(16, "little")
-
-
-def test_a_goal_published_by_a_ros2_node_is_carried_out(ros: zenoh.Session) -> None:
-    store = get_typestore(Stores.ROS2_JAZZY)
-    for t in ("MotionGoal", "MotionStatus"):
-        store.register(get_types_from_msg((MSGS / "mason_msgs" / f"{t}.msg").read_text(), f"mason_msgs/msg/{t}"))
-    tokens = graph_when(ros, "planner", "/planner/status", "/planner/goal")
-    # the types' hashes as the planner's own endpoint tokens give them
-    (goal_sub,) = [t for t in endpoints(tokens, "MS", "/planner/goal") if t[8] == "planner"]
-    (status_pub,) = endpoints(tokens, "MP", "/planner/status")
-    results: list[Any] = []
-    arrived = threading.Event()
-
-    def on_status(s: zenoh.Sample) -> None:
-        st = store.deserialize_cdr(s.payload.to_bytes(), "mason_msgs/msg/MotionStatus")
-        if st.goal_id == "from-ros" and st.state >= 2:
-            results.append(st)
-            arrived.set()
-
-    sub = ros.declare_subscriber(f"{DOMAIN}/planner/status/{status_pub[10]}/{status_pub[11]}", on_status)
-    pub = ros.declare_publisher(f"{DOMAIN}/planner/goal/{goal_sub[10]}/{goal_sub[11]}")
-    wait_until(lambda: pub.matching_status.matching, 10, "the planner's subscription")
-    T = store.types
-    goal = T["mason_msgs/msg/MotionGoal"](
-        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
-        goal_id="from-ros", profile="time", joint_names=[], waypoints=[], named_sequence="nod")
-    gid = bytes(range(16))
-    pub.put(bytes(store.serialize_cdr(goal, "mason_msgs/msg/MotionGoal")),
-            attachment=struct.pack("<qqB16s", 1, time.time_ns(), 16, gid))
-    assert arrived.wait(120), "no result for the goal"
-    sub.undeclare()
-    assert results[0].state == 2, results[0].message   # SUCCEEDED
 
 
 # control_msgs 5.x (Jazzy): the hashes of the action's services and feedback, as rosidl makes them
 FJT = "control_msgs/action/FollowJointTrajectory"
+MOVE = "mason_msgs/action/Move"
 FJT_HASHES = {"send_goal": "RIHS01_b13789dddc325a7a962825c45e28c77d37237ec129dd0c34dc5994562938c57f",
               "get_result": "RIHS01_e3ceb38e3e1867c8dc0f46014df26e90eb93422f27e9e97f936e07f94be4bc8b",
               "cancel_goal": "RIHS01_573d8b0a534451d7bc2ac8c5ffde8ac14b8593b7001175d0cd6516dcbeb8689a",
@@ -205,32 +175,48 @@ UPSTREAM = ROOT / "tests" / "upstream_interfaces"
 ACTION_ENTITIES = tuple(f"/controller/follow_joint_trajectory/_action/{e}" for e in FJT_HASHES)
 
 
+def register_action(store: Any, action: str, text: str) -> None:
+    """Teach rosbags' codec an action's parts and the messages rosidl wraps them in."""
+    goal, result, feedback = text.split("\n---\n")
+    uuid = "unique_identifier_msgs/UUID goal_id\n"
+    types: dict[str, Any] = {}
+    for suffix, part in (("_Goal", goal), ("_Result", result), ("_Feedback", feedback),
+                         ("_SendGoal_Request", uuid + f"{action}_Goal goal"),
+                         ("_SendGoal_Response", "bool accepted\nbuiltin_interfaces/Time stamp"),
+                         ("_GetResult_Request", uuid), ("_GetResult_Response", f"int8 status\n{action}_Result result"),
+                         ("_FeedbackMessage", uuid + f"{action}_Feedback feedback")):
+        types |= get_types_from_msg(part, action + suffix)
+    store.register(types)
+
+
 def action_typestore() -> Any:
     """rosbags' codec taught FollowJointTrajectory's parts from the upstream definitions."""
     store = get_typestore(Stores.ROS2_JAZZY)
     types: dict[str, Any] = {}
     for name in ("JointTolerance", "JointComponentTolerance"):
         types |= get_types_from_msg((UPSTREAM / "control_msgs" / "msg" / f"{name}.msg").read_text(), f"control_msgs/msg/{name}")
+    store.register(types)
     text = (UPSTREAM / "control_msgs/action/FollowJointTrajectory.jazzy.action").read_text()
     # rosbags would look for the action's own package types under control_msgs/action/
-    text = re.sub(r"^(Joint\w*Tolerance)", r"control_msgs/msg/\1", text, flags=re.MULTILINE)
-    goal, result, feedback = text.split("\n---\n")
-    uuid = "unique_identifier_msgs/UUID goal_id\n"
-    for suffix, text in (("_Goal", goal), ("_Result", result), ("_Feedback", feedback),
-                         ("_SendGoal_Request", uuid + f"{FJT}_Goal goal"),
-                         ("_SendGoal_Response", "bool accepted\nbuiltin_interfaces/Time stamp"),
-                         ("_GetResult_Request", uuid), ("_GetResult_Response", f"int8 status\n{FJT}_Result result"),
-                         ("_FeedbackMessage", uuid + f"{FJT}_Feedback feedback")):
-        types |= get_types_from_msg(text, FJT + suffix)
-    store.register(types)
+    register_action(store, FJT, re.sub(r"^(Joint\w*Tolerance)", r"control_msgs/msg/\1", text, flags=re.MULTILINE))
+    return store
+
+
+def move_typestore() -> Any:
+    """rosbags' codec taught mason's Move action from the .action and .msg files a ROS 2 workspace
+    would build mason_msgs from."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg((MSGS / "mason_msgs" / "MotionStatus.msg").read_text(), "mason_msgs/msg/MotionStatus"))
+    text = (MSGS / "mason_msgs" / "Move.action").read_text()
+    register_action(store, MOVE, re.sub(r"^MotionStatus", "mason_msgs/msg/MotionStatus", text, flags=re.MULTILINE))
     return store
 
 
 class RosActionClient:
-    """A FollowJointTrajectory client from the wire format: queries with rmw_zenoh's attachment."""
+    """An action client from the wire format: queries with rmw_zenoh's attachment."""
 
-    def __init__(self, session: zenoh.Session, tokens: list[list[str]], action: str):
-        self.session, self.store, self.sn = session, action_typestore(), 0
+    def __init__(self, session: zenoh.Session, tokens: list[list[str]], action: str, store: Any = None):
+        self.session, self.store, self.sn = session, store or action_typestore(), 0
         self.keys = {}
         for t in tokens:
             if t[5] in ("SS", "MP") and name(t[9]).startswith(action + "/_action/"):
@@ -338,6 +324,42 @@ def test_a_goal_outside_the_limits_is_refused_with_the_reason(ros: zenoh.Session
     why = wait_until(lambda: [s for s in statuses if s.goal_id == uuid.hex()], 10, "the refusal on /controller/status")[0]
     sub.undeclare()
     assert why.state == 4 and "elbow_pitch" in why.message and why.error_code == -1, why
+
+
+def test_a_move_goal_from_a_ros2_action_client_is_carried_out_and_a_bad_one_refused(ros: zenoh.Session) -> None:
+    import numpy as np
+    entities = [f"/planner/move/_action/{e}" for e in FJT_HASHES]
+    tokens = graph_when(ros, "planner", "/planner/status", *entities)
+    client = RosActionClient(ros, tokens, "/planner/move", move_typestore())
+    assert client.keys["send_goal"][1][10] == "mason_msgs::action::dds_::Move_SendGoal_"
+    T = client.store.types
+    (status_pub,) = endpoints(tokens, "MP", "/planner/status")
+    record: list[Any] = []
+    sub = ros.declare_subscriber(f"{DOMAIN}/planner/status/{status_pub[10]}/{status_pub[11]}", lambda s: record.append(
+        client.store.deserialize_cdr(s.payload.to_bytes(), "mason_msgs/msg/MotionStatus")))
+    feedback: list[Any] = []
+    fb_sub = ros.declare_subscriber(client.keys["feedback"][0], lambda s: feedback.append(
+        client.store.deserialize_cdr(s.payload.to_bytes(), f"{MOVE}_FeedbackMessage")))
+
+    def request(uuid: bytes, sequence: str) -> Any:
+        return T[f"{MOVE}_SendGoal_Request"](
+            goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uuid, np.uint8).copy()),
+            goal=T[f"{MOVE}_Goal"](profile="time", joint_names=[], waypoints=[], named_sequence=sequence))
+
+    bad = bytes(range(200, 216))
+    assert not client.call("send_goal", request(bad, "nope"), f"{MOVE}_SendGoal_Request", f"{MOVE}_SendGoal_Response").accepted
+    why = wait_until(lambda: [s for s in record if s.goal_id == bad.hex()], 10, "the refusal on /planner/status")[0]
+    assert why.state == 4 and "unknown sequence 'nope'" in why.message, why   # REJECTED, with the reason
+    uuid = bytes(range(32, 48))
+    assert client.call("send_goal", request(uuid, "nod"), f"{MOVE}_SendGoal_Request", f"{MOVE}_SendGoal_Response").accepted
+    get = T[f"{MOVE}_GetResult_Request"](goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uuid, np.uint8).copy()))
+    result = client.call("get_result", get, f"{MOVE}_GetResult_Request", f"{MOVE}_GetResult_Response", 120.0)
+    sub.undeclare()
+    fb_sub.undeclare()
+    assert result.status == 4, result   # action_msgs' SUCCEEDED
+    assert result.result.status.state == 2 and result.result.status.goal_id == uuid.hex(), result.result
+    ours = [f.feedback.status for f in feedback if bytes(f.goal_id.uuid) == uuid]
+    assert [s.state for s in ours][:2] == [0, 1] and ours[-1].segment_count == 2, ours   # ACCEPTED, ACTIVE ...
 
 
 def test_a_trajectory_outside_a_goal_is_refused_and_counted(ros: zenoh.Session) -> None:

@@ -24,10 +24,10 @@ from shared import config as config_mod
 from shared import nodes, rmw, security, topics
 from shared.bus import Bus, tls_files, zenoh_config
 from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfig
-from shared.messages import Header, JointCommand, JointState, MotionGoal, MotionStatus
+from shared.messages import Header, JointCommand, JointState, MotionStatus, MoveGoal
 from tests.conftest import Service, wait_until
 from tools import certs as certs_mod
-from tools.demo import send_goal
+from shared.goal_client import send_goal
 from tools.launch import Launcher, run_goal
 from tools.mcapinfo import summarize
 from tools.variants import free_port, write_variant
@@ -244,13 +244,18 @@ def test_each_identity_puts_only_on_its_own_topics(acl_router):
     assert outside == [], f"puts outside the namespace passed: {outside}"
 
 
-def test_only_the_planner_sends_the_controller_goals_and_only_the_controller_serves_them(acl_router):
-    """The FollowJointTrajectory services: a query from `tools` or `stranger` never reaches the
-    controller's queryable, the planner's does; a queryable `tools` declares on the same key
-    is never asked."""
+@pytest.mark.parametrize("action, server, callers", [
+    (nodes.FOLLOW_JOINT_TRAJECTORY, "controller", {"planner"}),
+    (nodes.MOVE, "planner", {security.TOOLS}),
+    (nodes.BUILD_WALL, "planner", {security.TOOLS}),
+], ids=["follow_joint_trajectory", "move", "build_wall"])
+def test_an_actions_goals_come_only_from_its_clients_and_reach_only_its_server(acl_router, action, server, callers):
+    """An action's send_goal service: only the table's clients' queries reach the server's
+    queryable (the planner's for the controller's FollowJointTrajectory, the tools' for the
+    planner's Move and BuildWall); a queryable another identity declares on the same key is never asked."""
     cfg = acl_router
-    key = rmw.data_key(cfg.domain_id, f"{cfg.namespace}/{nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.key}",
-                       nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.type_name, nodes.FOLLOW_JOINT_TRAJECTORY.send_goal.type_hash)
+    key = rmw.data_key(cfg.domain_id, f"{cfg.namespace}/{action.send_goal.key}", action.send_goal.type_name,
+                       action.send_goal.type_hash)
     asked: list[tuple[str, str]] = []
 
     def serve(who: str) -> Any:
@@ -261,22 +266,23 @@ def test_only_the_planner_sends_the_controller_goals_and_only_the_controller_ser
 
     names = ("controller", "planner", security.TOOLS, security.STRANGER)
     sessions = {i: zenoh.open(zenoh_config(cfg, identity=i)) for i in names}
-    # a second session under the tools' certificate poses as the server (in the caller's own
-    # session a queryable would answer without the router ever seeing the query)
-    sessions["fake server"] = zenoh.open(zenoh_config(cfg, identity=security.TOOLS))
+    # a second session poses as the server (in the caller's own session a queryable would answer
+    # without the router ever seeing the query)
+    sessions["fake server"] = zenoh.open(zenoh_config(cfg, identity=security.STRANGER))
+    probe = next(iter(callers))
     try:
-        qs = [sessions["controller"].declare_queryable(key, serve("controller"), complete=True),
-              sessions["fake server"].declare_queryable(key, serve("tools"), complete=True)]
-        wait_until(lambda: [r for r in sessions["planner"].get(key, payload=b"probe", timeout=1.0) if r.ok is not None],
-                   WAIT_S, "the controller's queryable to reach the planner")
+        qs = [sessions[server].declare_queryable(key, serve(server), complete=True),
+              sessions["fake server"].declare_queryable(key, serve("stranger"), complete=True)]
+        wait_until(lambda: [r for r in sessions[probe].get(key, payload=b"probe", timeout=1.0) if r.ok is not None],
+                   WAIT_S, f"the {server}'s queryable to reach the {probe}")
         asked.clear()
         answered = {}
-        for caller in ("planner", security.TOOLS, security.STRANGER):
+        for caller in (n for n in names if n != server):
             replies = list(sessions[caller].get(key, payload=caller.encode(), timeout=1.5,
                                                 target=zenoh.QueryTarget.ALL))
             answered[caller] = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
-        assert answered == {"planner": [b"controller"], security.TOOLS: [], security.STRANGER: []}, answered
-        assert asked == [("controller", "planner")], asked
+        assert answered == {c: [server.encode()] if c in callers else [] for c in names if c != server}, answered
+        assert sorted(asked) == sorted((server, c) for c in callers), asked
         del qs
     finally:
         for sess in sessions.values():
@@ -318,7 +324,7 @@ def test_the_secure_launch_runs_the_motion_demo_and_records_it_all(tmp_path, cer
     path = secure_variant(tmp_path, cert_dir, {"planner": {"sequences": {"short": ["above_pick", "home"]}}})
     launcher = Launcher(path, echo=False)
     assert launcher.cfg.bus.connect[0].startswith("tls/") and launcher.cfg.bus.mode == "client"
-    goal = MotionGoal(goal_id="secure-demo", named_sequence="short")
+    goal = MoveGoal(named_sequence="short")
     run = run_goal(launcher, "demo", lambda bus: send_goal(bus, goal, timeout_s=120.0))
     assert run.failed() is None, run.failed()
     assert run.result.state == MotionStatus.SUCCEEDED, run.result.message
@@ -478,7 +484,8 @@ def test_the_acl_table_gives_the_control_path_to_one_identity_each():
     assert putters(key(bus, topics.COMMAND)) == {"controller"}
     assert putters(key(bus, topics.TRAJECTORY)) == {"planner"}
     assert putters(key(bus, topics.JOINT_STATES)) == {"sim", "servo_bridge"}
-    assert putters(key(bus, topics.GOAL)) == putters(key(bus, topics.ESTOP)) == {security.TOOLS}
+    assert putters(key(bus, topics.ESTOP)) == {security.TOOLS}
+    assert putters(key(bus, topics.GOAL)) == putters(key(bus, topics.WALL_GOAL)) == {"planner"}   # records
     assert not any(security.PUBLISH[i] for i in (security.STRANGER, "router"))
     # every topic someone publishes has a publisher in the table, and the row of a service's own
     # topics (topics.py `publisher`) includes that service

@@ -17,8 +17,9 @@ from shared import nodes, topics
 from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import ROOT
+from shared.goal_client import GoalClient
 from shared.messages import (FollowJointTrajectoryResult, GoalStatus, Header, JointState, JointTrajectoryPoint,
-                             MotionGoal, MotionStatus, Time)
+                             MotionStatus, MoveGoal, Time)
 from tests.conftest import wait_until
 
 EXIT_BOUND_S = 5.0
@@ -125,9 +126,11 @@ def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
         planner.wait_output("ready")
         names = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll", "gripper"]
         bus.publisher(topics.JOINT_STATES).put(joint_state(names, np.zeros(6), 5_000_000))
-        goal = MotionGoal(goal_id="g", profile="time", joint_names=["shoulder_yaw"],
-                          waypoints=[JointTrajectoryPoint(np.array([0.5]))])
-        bus.publisher(topics.GOAL).put(goal)
+        goal = MoveGoal(profile="time", joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.5]))])
+        client = GoalClient(bus, nodes.MOVE)
+        results: list[Any] = []
+        sender = threading.Thread(target=lambda: results.append(client.run(goal, 30)[0]))
+        sender.start()
         traj = wait_until(lambda: c[topics.TRAJECTORY.key], 20, "a trajectory")[0]
         assert traj.joint_names == names
         assert traj.header.stamp.ns >= 5_000_000
@@ -138,12 +141,13 @@ def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
         (goal_id, sent) = wait_until(lambda: accepted, 10, "the goal at the controller's action")[0]
         np.testing.assert_allclose(sent.trajectory.points[-1].positions, traj.points[-1].positions)
         server.finish(goal_id, GoalStatus.STATUS_SUCCEEDED, FollowJointTrajectoryResult(0, "done"))
-        wait_until(lambda: c[topics.GOAL_STATUS.key][-1].state == MotionStatus.SUCCEEDED, 10, "goal success")
-        # a goal outside the limits is rejected with the joint named
-        bad = MotionGoal(goal_id="bad", joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))])
-        bus.publisher(topics.GOAL).put(bad)
-        rej = wait_until(lambda: [s for s in c[topics.GOAL_STATUS.key] if s.goal_id == "bad"], 10, "rejection")[0]
-        assert rej.state == MotionStatus.REJECTED and "elbow_pitch" in rej.message
+        sender.join(15)
+        assert results and results[0].state == MotionStatus.SUCCEEDED, results   # the action's result
+        assert c[topics.GOAL_STATUS.key][-1] == results[0]                       # and its record
+        # a goal outside the limits is refused, with the joint named
+        bad = MoveGoal(joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))])
+        rej, _ = client.run(bad, 10)
+        assert rej.state == MotionStatus.REJECTED and "elbow_pitch" in rej.message, rej
         code, took = planner.interrupt()
     assert code == 0 and took < EXIT_BOUND_S, planner.output
 

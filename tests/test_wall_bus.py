@@ -15,11 +15,12 @@ import pytest
 import rerun as rr
 import tomli_w
 
-from shared import topics
+from shared import nodes, topics
 from shared.bus import Bus
 from shared.config import ROOT
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
-from shared.messages import GoalCancel, MotionGoal, MotionStatus, WallGoal, WallStatus
+from shared.goal_client import GoalClient
+from shared.messages import BuildWallGoal, MotionStatus, MoveGoal, WallStatus
 from shared.robot import RobotModel
 from shared.wall import load_spec, parse_spec, plan_wall
 from tests.conftest import wait_until
@@ -51,49 +52,47 @@ def test_a_short_wall_over_the_bus(tmp_path: Path):
         launcher.start()
         with Bus(launcher.cfg.bus, "test") as bus:
             status = bus.latest(topics.WALL_STATUS)
-            motion = bus.latest(topics.GOAL_STATUS)
             states = bus.latest(topics.JOINT_STATES)
+            walls, moves = GoalClient(bus, nodes.BUILD_WALL), GoalClient(bus, nodes.MOVE)
             result: dict[str, WallStatus] = {}
             # a wall out of reach is refused with the reason before anything moves
-            far, _ = send_wall_goal(bus, WallGoal(goal_id="wall-far", spec_toml=wall_text(1, 2, origin=[0.36, 0.0])), 60,
-                                    echo=False)
+            far, _ = walls.run(BuildWallGoal(spec_toml=wall_text(1, 2, origin=[0.36, 0.0])), 60)
             assert far is not None and far.state == WallStatus.REJECTED, far
             assert "course 0 brick 0 (full): place (approach): the arm cannot take the tool-down pose" in far.message, far.message
             assert states.value is None or float(np.max(np.abs(states.value.velocity))) == 0.0
 
             def run_goal() -> None:
-                st, _ = send_wall_goal(bus, WallGoal(goal_id="wall-a", spec_toml=spec.source), 200, echo=False)
+                st, _ = send_wall_goal(bus, BuildWallGoal(spec_toml=spec.source), 200, echo=False)
                 if st is not None:
                     result["a"] = st
 
             worker = threading.Thread(target=run_goal)
             worker.start()
-            wait_until(lambda: status.value is not None and status.value.goal_id == "wall-a"
-                       and status.value.state == WallStatus.ACTIVE, 60, "wall-a to be under way")
+            wait_until(lambda: status.value is not None and status.value.state == WallStatus.ACTIVE, 60,
+                       "wall-a to be under way")
+            a_id = status.value.goal_id
             # a second goal of either kind while it runs is refused, not queued or mixed in
-            bus.publisher(topics.WALL_GOAL).put(WallGoal(goal_id="wall-b", spec_toml=spec.source))
-            bus.publisher(topics.GOAL).put(MotionGoal(goal_id="motion-b", named_sequence="demo"))
-            refused = wait_until(lambda: status.value if status.value and status.value.goal_id == "wall-b" else None,
-                                 20, "wall-b to be answered")
-            assert refused.state == WallStatus.REJECTED and "another goal is running" in refused.message
-            m = wait_until(lambda: motion.value if motion.value and motion.value.goal_id == "motion-b" else None,
-                           20, "motion-b to be answered")
-            assert m.state == MotionStatus.REJECTED, m.message
+            refused, _ = walls.run(BuildWallGoal(spec_toml=spec.source), 20)
+            assert refused.state == WallStatus.REJECTED and "another goal is running" in refused.message, refused
+            m, _ = moves.run(MoveGoal(named_sequence="demo"), 20)
+            assert m.state == MotionStatus.REJECTED and "another goal is running" in m.message, m
             worker.join(200)
             a = result.get("a")
             assert a is not None and a.state == WallStatus.SUCCEEDED, a.message if a else "no result"
+            assert a.goal_id == a_id
             end_a_ns = max(b.end.ns for b in a.bricks)
 
             # a later goal, cancelled while it carries its brick: it ends CANCELED, the arm at rest
-            pub = bus.publisher(topics.WALL_GOAL)
-            pub.put(WallGoal(goal_id="wall-c", spec_toml=later))
-            wait_until(lambda: status.value is not None and status.value.goal_id == "wall-c"
+            later_result: list[WallStatus | None] = []
+            worker = threading.Thread(target=lambda: later_result.append(walls.run(BuildWallGoal(spec_toml=later), 120)[0]))
+            worker.start()
+            wait_until(lambda: status.value is not None and status.value.goal_id != a_id
                        and status.value.phase == "transfer", 90, "wall-c to carry its brick")
-            bus.publisher(topics.WALL_CANCEL).put(GoalCancel(goal_id="wall-c", reason="test"))
-            c = wait_until(lambda: status.value if status.value and status.value.goal_id == "wall-c"
-                           and status.value.state in (WallStatus.CANCELED, WallStatus.ABORTED, WallStatus.SUCCEEDED) else None,
-                           60, "wall-c to end")
-            assert c.state == WallStatus.CANCELED and "canceled: test" in c.message, c.message
+            assert walls.cancel(), "the planner would not cancel the running goal"
+            worker.join(60)
+            c = later_result[0] if later_result else None
+            assert c is not None and c.state == WallStatus.CANCELED, c
+            assert "canceled by request during brick 1 of 1 (transfer)" in c.message, c.message
             js = states.value
             said = "\n".join(ln for name in ("planner", "controller") for ln in launcher.procs[name].lines[-15:])
             assert float(np.max(np.abs(js.velocity))) < 0.05, f"arm still moving after the cancel: {js.velocity}\n{said}"

@@ -78,15 +78,22 @@ class PlannerShell:
         return Time(js.header.stamp.sec, js.header.stamp.nanosec) if js is not None else Time()
 
     # --- goals in ---
+    def unavailable(self) -> str | None:
+        """Why no goal can be taken now, whatever it asks (the same rules for both kinds)."""
+        if self.estop:
+            return f"refused: {self.estop}"
+        if self.busy.is_set():
+            return "another goal is running; cancel it or wait for its result"
+        if self.states.value is None:
+            return "no joint states (is the sim or the servo bridge running?)"
+        return None
+
     def reserve(self, job: Job) -> str | None:
-        """Take `job` as the one goal that runs, or say why not (the same rules for both kinds)."""
+        """Take `job` as the one goal that runs, or say why not."""
         with self.lock:
-            if self.estop:
-                return f"refused: {self.estop}"
-            if self.busy.is_set():
-                return "another goal is running; cancel it or wait for its result"
-            if self.states.value is None:
-                return "no joint states (is the sim or the servo bridge running?)"
+            reason = self.unavailable()
+            if reason is not None:
+                return reason
             self.busy.set()
             self.current = job.id
             self.abort_reason = self.peer_lost = self.cancel_reason = ""
@@ -99,14 +106,15 @@ class PlannerShell:
         self.jobs.put(job)
 
     def on_goal(self, uuid: UUID, goal: MoveGoal) -> str | None:
+        reason = self.unavailable()
+        if reason is not None:
+            return reason
         if goal.profile and goal.profile not in PROFILES:
             return f"unknown profile {goal.profile!r}; known: {PROFILES}"
-        js = self.states.value
-        if js is not None:   # without one reserve() refuses it
-            try:
-                self.waypoints(goal, self.position(js))
-            except PlanningError as exc:
-                return str(exc)
+        try:
+            self.waypoints(goal, self.position(self.states.value))
+        except PlanningError as exc:
+            return str(exc)
         return self.reserve(Job(uuid, goal, self.move, self.execute))
 
     def on_cancel(self, uuid: UUID) -> None:

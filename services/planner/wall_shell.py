@@ -79,6 +79,9 @@ class WallShell:
     def on_goal(self, uuid: UUID, goal: BuildWallGoal) -> str | None:
         """Everything that can be checked before the arm moves; None to accept."""
         shell = self.shell
+        reason = shell.unavailable()
+        if reason is not None:
+            return reason
         try:
             if goal.profile and goal.profile not in PROFILES:
                 raise WallSpecError(f"unknown profile {goal.profile!r}; known: {PROFILES}")
