@@ -44,10 +44,14 @@ class Action:
     type: m.ActionMessages
     server: str        # the node that serves it
     doc: str
+    # the feedback message of another version of the type, published beside this one's:
+    # (its class, where its definition comes from)
+    other_feedback: tuple[type, Any] | None = None
 
-    def _part(self, entity: str, cls: type, ros_type: str = "", qos: rmw.Qos = SERVICE_QOS) -> Topic:
+    def _part(self, entity: str, cls: type, ros_type: str = "", qos: rmw.Qos = SERVICE_QOS,
+              library: Any = None) -> Topic:
         return Topic(f"{self.key}/_action/{entity}", cls, self.server, 0.0, f"{self.doc}: {entity}", qos=qos,
-                     ros_type=ros_type)
+                     ros_type=ros_type, library=library)
 
     @functools.cached_property
     def send_goal(self) -> Topic:
@@ -66,12 +70,25 @@ class Action:
         return self._part("feedback", self.type.feedback_message, qos=FEEDBACK_QOS)
 
     @functools.cached_property
+    def feedbacks(self) -> tuple[Topic, ...]:
+        """The feedback topic, and the other version's beside it (same name, another type hash)."""
+        if self.other_feedback is None:
+            return (self.feedback,)
+        cls, library = self.other_feedback
+        return self.feedback, self._part("feedback", cls, qos=FEEDBACK_QOS, library=library)
+
+    @functools.cached_property
     def status(self) -> Topic:
         return self._part("status", m.GoalStatusArray, qos=rmw.LATCHED_QOS)
 
     @property
     def services(self) -> tuple[Topic, Topic, Topic]:
         return self.send_goal, self.get_result, self.cancel_goal
+
+    @property
+    def published(self) -> tuple[Topic, ...]:
+        """What its server puts on: the feedback (each version's) and the status."""
+        return (*self.feedbacks, self.status)
 
 
 # --- the protocol, pure ------------------------------------------------------------------------------
@@ -170,6 +187,7 @@ class ActionServer:
         self.lock = threading.Lock()
         self.pub_status = bus.latched_publisher(action.status)
         self.pub_feedback = bus.publisher(action.feedback)
+        self.pub_other_feedback = bus.publisher(action.feedbacks[1]) if len(action.feedbacks) > 1 else None
         bus.serve(action.send_goal, self._send_goal)
         bus.serve(action.get_result, self._get_result)
         bus.serve(action.cancel_goal, self._cancel_goal)
@@ -221,8 +239,11 @@ class ActionServer:
         if changed:
             self._publish_status()
 
-    def feedback(self, goal_id: m.UUID, feedback: Any) -> None:
+    def feedback(self, goal_id: m.UUID, feedback: Any, other: Any = None) -> None:
+        """Publish a goal's feedback; `other` is the same in the other version's type, if it has one."""
         self.pub_feedback.put(self.action.type.feedback_message(goal_id, feedback))
+        if self.pub_other_feedback is not None and other is not None:
+            self.pub_other_feedback.put(self.pub_other_feedback.topic.type(goal_id, other))
 
     def finish(self, goal_id: m.UUID, status: int, result: Any) -> None:
         with self.lock:

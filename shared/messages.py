@@ -334,7 +334,7 @@ def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
 
 
 
-def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
+def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tuple[Encoder, Decoder]:
     """Generate straight-line encode/decode functions for one type.
 
     Nested messages are inlined and runs of same-sized primitives are packed with one struct
@@ -374,7 +374,7 @@ def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
                 i += len(group)
                 continue
             if "/" in f.type and not f.is_sequence and not f.array_size:
-                sub = _REGISTRY[f.type]
+                sub = nested.get(f.type) or _REGISTRY[f.type]
                 values.append(emit(sub, sub._msg_fields, f"{path}.{f.name}"))
             else:
                 ns[f"_e{k}"], ns[f"_d{k}"] = _field_codec(f)
@@ -394,11 +394,14 @@ def _compile(cls: type, fields: list[MsgField]) -> tuple[Encoder, Decoder]:
     return ns["enc_body"], ns["dec_body"]
 
 
-def message(msgtype: str) -> Callable[[type], type]:
-    """Bind a dataclass to its .msg definition and give it `encode()` and `decode()`."""
+def message(msgtype: str, library: rosidl.Library | None = None,
+            nested: dict[str, type] | None = None) -> Callable[[type], type]:
+    """Bind a dataclass to its .msg definition and give it `encode()` and `decode()`. With `library`,
+    the definition is another version's of a type this module knows (it is then not registered,
+    and `nested` names the classes of that version's nested types)."""
 
     def bind(cls: type) -> type:
-        fields, constants = fields_of(msgtype)
+        fields, constants = _from_struct((library or rosidl.LIBRARY).struct(rosidl.full_name(msgtype)))
         names = [f.name for f in dataclasses.fields(cls)]
         if names != [f.name for f in fields]:
             raise TypeError(f"{cls.__name__} fields {names} do not match {msgtype}.msg {[f.name for f in fields]}")
@@ -406,11 +409,12 @@ def message(msgtype: str) -> Callable[[type], type]:
             if getattr(cls, k, None) != v:
                 raise TypeError(f"{cls.__name__}.{k} must equal the .msg constant {v}")
         cls._msg_fields = fields
-        enc_body, dec_body = _compile(cls, fields)
+        enc_body, dec_body = _compile(cls, fields, nested or {})
         cls._enc_body = staticmethod(enc_body)
         cls._dec_body = staticmethod(dec_body)
         cls.__msgtype__ = msgtype
-        _REGISTRY[msgtype] = cls
+        if library is None:
+            _REGISTRY[msgtype] = cls
         return cls
 
     return bind
@@ -804,6 +808,40 @@ def action_messages(name: str, goal: type, result: type, feedback: type) -> Acti
 
 FOLLOW_JOINT_TRAJECTORY = action_messages("control_msgs/action/FollowJointTrajectory", FollowJointTrajectoryGoal,
                                           FollowJointTrajectoryResult, FollowJointTrajectoryFeedback)
+
+# control_msgs 6.3 and later (Kilted, Rolling): the feedback also says which point of the trajectory
+# is in use, so its type hash differs and a Kilted client subscribes to another key; the controller
+# publishes both (shared/actions.py). Goal, result and the services are the same in both versions.
+CONTROL_MSGS_6 = rosidl.Library([rosidl.MSG_ROOT.with_name("msgs_control_msgs_6"), rosidl.MSG_ROOT])
+
+
+@message("control_msgs/action/FollowJointTrajectory_Feedback", CONTROL_MSGS_6)
+@dataclass(slots=True)
+class FollowJointTrajectoryFeedback6(Message):
+    header: Header = field(default_factory=Header)
+    joint_names: list[str] = field(default_factory=list)
+    desired: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    actual: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    error: JointTrajectoryPoint = field(default_factory=JointTrajectoryPoint)
+    index: int = 0                      # the point of trajectory.points in use
+    multi_dof_joint_names: list[str] = field(default_factory=list)
+    multi_dof_desired: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+    multi_dof_actual: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+    multi_dof_error: MultiDOFJointTrajectoryPoint = field(default_factory=MultiDOFJointTrajectoryPoint)
+    multi_dof_index: int = 0
+
+    @classmethod
+    def of(cls, fb: FollowJointTrajectoryFeedback, index: int) -> "FollowJointTrajectoryFeedback6":
+        return cls(fb.header, fb.joint_names, fb.desired, fb.actual, fb.error, index, fb.multi_dof_joint_names,
+                   fb.multi_dof_desired, fb.multi_dof_actual, fb.multi_dof_error, 0)
+
+
+@message("control_msgs/action/FollowJointTrajectory_FeedbackMessage", CONTROL_MSGS_6,
+         {"control_msgs/action/FollowJointTrajectory_Feedback": FollowJointTrajectoryFeedback6})
+@dataclass(slots=True)
+class FollowJointTrajectoryFeedbackMessage6(Message):
+    goal_id: UUID = field(default_factory=UUID)
+    feedback: FollowJointTrajectoryFeedback6 = field(default_factory=FollowJointTrajectoryFeedback6)
 
 
 @message("mason_msgs/JointCommand")

@@ -20,8 +20,10 @@ from shared.actions import Action
 from shared.topics import Topic
 
 # what joint_trajectory_controller serves, so MoveIt 2's simple controller manager drives the arm
+# (and the feedback of control_msgs 6.3 and later too, for Kilted's and Rolling's clients)
 FOLLOW_JOINT_TRAJECTORY = Action("controller/follow_joint_trajectory", m.FOLLOW_JOINT_TRAJECTORY, "controller",
-                                 "a joint trajectory to follow, with path and goal tolerances")
+                                 "a joint trajectory to follow, with path and goal tolerances",
+                                 (m.FollowJointTrajectoryFeedbackMessage6, m.CONTROL_MSGS_6))
 # the planner's goals: one runs at a time, so a goal sent while another runs is refused
 MOVE = Action("planner/move", m.MOVE, "planner", "go through joint waypoints or a named pose sequence")
 BUILD_WALL = Action("planner/build_wall", m.BUILD_WALL, "planner", "build the wall a specification describes")

@@ -75,7 +75,7 @@ def _served(identity: str) -> tuple[list[Topic], list[Topic], list[Topic]]:
     if node is None:
         calls = nodes.TOOLS_CALL if identity == TOOLS else ()
         return list(PUBLISH[identity]), [], [s for a in calls for s in a.services]
-    puts = list(PUBLISH[identity]) + [t for a in node.actions for t in (a.feedback, a.status)]
+    puts = list(PUBLISH[identity]) + [t for a in node.actions for t in a.published]
     return puts, [s for a in node.actions for s in a.services], [s for a in node.action_clients for s in a.services]
 
 

@@ -30,6 +30,8 @@ class Topic:
     # a service's (or an action part's) ROS 2 type, whose hash is in its key; `type` is then the
     # class of what is sent (the request)
     ros_type: str = ""
+    # where the type's definition comes from, when it is not shared/msgs (another version of it)
+    library: rosidl.Library | None = None
 
     @property
     def msgtype(self) -> str:
@@ -42,7 +44,7 @@ class Topic:
 
     @property
     def type_hash(self) -> str:
-        return rosidl.LIBRARY.type_hash(self.type_name)
+        return (self.library or rosidl.LIBRARY).type_hash(self.type_name)
 
 
 JOINT_STATES = Topic("joint_states", m.JointState, "sim", 1000.0,

@@ -189,14 +189,15 @@ def register_action(store: Any, action: str, text: str) -> None:
     store.register(types)
 
 
-def action_typestore() -> Any:
-    """rosbags' codec taught FollowJointTrajectory's parts from the upstream definitions."""
+def action_typestore(version: str = "FollowJointTrajectory.jazzy.action") -> Any:
+    """rosbags' codec taught FollowJointTrajectory's parts from an upstream definition (Jazzy's, or
+    control_msgs 6.3's: `FollowJointTrajectory.action`)."""
     store = get_typestore(Stores.ROS2_JAZZY)
     types: dict[str, Any] = {}
     for name in ("JointTolerance", "JointComponentTolerance"):
         types |= get_types_from_msg((UPSTREAM / "control_msgs" / "msg" / f"{name}.msg").read_text(), f"control_msgs/msg/{name}")
     store.register(types)
-    text = (UPSTREAM / "control_msgs/action/FollowJointTrajectory.jazzy.action").read_text()
+    text = (UPSTREAM / "control_msgs" / "action" / version).read_text()
     # rosbags would look for the action's own package types under control_msgs/action/
     register_action(store, FJT, re.sub(r"^(Joint\w*Tolerance)", r"control_msgs/msg/\1", text, flags=re.MULTILINE))
     return store
@@ -217,10 +218,16 @@ class RosActionClient:
 
     def __init__(self, session: zenoh.Session, tokens: list[list[str]], action: str, store: Any = None):
         self.session, self.store, self.sn = session, store or action_typestore(), 0
-        self.keys = {}
+        self.keys, self.others = {}, {}
         for t in tokens:
             if t[5] in ("SS", "MP") and name(t[9]).startswith(action + "/_action/"):
-                self.keys[name(t[9]).rsplit("/", 1)[1]] = (f"{DOMAIN}/{name(t[9])[1:]}/{t[10]}/{t[11]}", t)
+                entity = name(t[9]).rsplit("/", 1)[1]
+                key = (f"{DOMAIN}/{name(t[9])[1:]}/{t[10]}/{t[11]}", t)
+                # a second feedback publisher: another version's type (control_msgs 6.3's for FJT)
+                if entity == "feedback" and t[11] != FJT_HASHES["feedback"] and action.endswith("trajectory"):
+                    self.others[entity] = key
+                else:
+                    self.keys[entity] = key
         self.gid = bytes(16 * [7])
 
     def call(self, entity: str, request: Any, typename: str, reply_type: str, timeout_s: float = 10.0) -> Any:
@@ -279,6 +286,11 @@ def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
     feedback: list[Any] = []
     fb_sub = ros.declare_subscriber(client.keys["feedback"][0], lambda s: feedback.append(
         client.store.deserialize_cdr(s.payload.to_bytes(), f"{FJT}_FeedbackMessage")))
+    # what a Kilted or Rolling client (control_msgs >= 6.3) subscribes to: the feedback with its index
+    newer_store = action_typestore("FollowJointTrajectory.action")
+    newer: list[Any] = []
+    newer_sub = ros.declare_subscriber(client.others["feedback"][0], lambda s: newer.append(
+        newer_store.deserialize_cdr(s.payload.to_bytes(), f"{FJT}_FeedbackMessage")))
     uuid = bytes(range(16))
     resp = client.call("send_goal", client.goal(uuid, [q0.tolist(), q1.tolist()], [0.0, 1.0], names),
                        f"{FJT}_SendGoal_Request", f"{FJT}_SendGoal_Response")
@@ -288,9 +300,14 @@ def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
     result = client.call("get_result", request, f"{FJT}_GetResult_Request", f"{FJT}_GetResult_Response", 60.0)
     assert result.status == 4 and result.result.error_code == 0, result   # SUCCEEDED, SUCCESSFUL
     fb_sub.undeclare()
+    newer_sub.undeclare()
     ours = [f for f in feedback if bytes(f.goal_id.uuid) == uuid]
     assert len(ours) >= 10 and list(ours[-1].feedback.joint_names) == names
     assert abs(ours[-1].feedback.desired.positions[0] - q1[0]) < 0.05
+    indexed = [f.feedback for f in newer if bytes(f.goal_id.uuid) == uuid]
+    assert len(indexed) == len(ours) and [f.actual.positions[0] for f in indexed] == \
+        [f.feedback.actual.positions[0] for f in ours]
+    assert {f.index for f in indexed} == {1}, "both points given: the arm heads for the second one throughout"
     assert abs(joint_state_now(ros).position[0] - q1[0]) < 0.03, "the arm went where the goal said"
     # a late joiner gets the goal's state from the transient-local status topic
     late: list[Any] = []

@@ -15,6 +15,8 @@ import zenoh
 import zenoh.ext
 
 from shared import messages, nodes, rmw, rosidl, topics
+from shared import messages as m
+from shared.config import ROOT
 from shared.rosidl import InterfaceError, Library
 
 UPSTREAM = Library([Path(__file__).parent / "upstream_interfaces"])
@@ -227,6 +229,17 @@ def test_follow_joint_trajectory_hashes_reproduce_jazzys(tmp_path: Path) -> None
             JAZZY_FOLLOW_JOINT_TRAJECTORY[suffix], suffix
     newer = UPSTREAM.type_hash("control_msgs/action/FollowJointTrajectory_FeedbackMessage")
     assert newer != JAZZY_FOLLOW_JOINT_TRAJECTORY["_FeedbackMessage"]
+    # ... and the controller publishes that feedback too, from an unchanged copy of the newer file
+    copy = ROOT / "shared" / "msgs_control_msgs_6" / "control_msgs" / "FollowJointTrajectory.action"
+    assert copy.read_bytes() == (Path(__file__).parent / "upstream_interfaces" / "control_msgs" / "action" /
+                                 "FollowJointTrajectory.action").read_bytes()
+    jazzy_fb, newer_fb = nodes.FOLLOW_JOINT_TRAJECTORY.feedbacks
+    assert (jazzy_fb.key, jazzy_fb.type_hash) == ("controller/follow_joint_trajectory/_action/feedback",
+                                                  JAZZY_FOLLOW_JOINT_TRAJECTORY["_FeedbackMessage"])
+    assert (newer_fb.key, newer_fb.type_name, newer_fb.type_hash) == (jazzy_fb.key, jazzy_fb.type_name, newer)
+    fb = m.FollowJointTrajectoryFeedback6.of(m.FollowJointTrajectoryFeedback(joint_names=["a"]), 3)
+    assert m.FollowJointTrajectoryFeedbackMessage6.decode(
+        m.FollowJointTrajectoryFeedbackMessage6(m.UUID(), fb).encode()).feedback.index == 3
 
 
 @pytest.mark.parametrize("name, expected", [

@@ -37,8 +37,8 @@ from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import Config
 from shared.messages import (UUID, DiagnosticArray, DiagnosticStatus, EStop, FollowJointTrajectoryFeedback,
-                             FollowJointTrajectoryGoal, FollowJointTrajectoryResult, GoalStatus, Header, JointState,
-                             JointTrajectory, KeyValue, Time, TrajectoryStatus)
+                             FollowJointTrajectoryFeedback6, FollowJointTrajectoryGoal, FollowJointTrajectoryResult,
+                             GoalStatus, Header, JointState, JointTrajectory, KeyValue, Time, TrajectoryStatus)
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")
@@ -211,8 +211,8 @@ class ControllerShell:
             self.pub_state.put(out.state)
             if out.tag:
                 s = out.state
-                self.action.feedback(goal_id_of(out.tag), FollowJointTrajectoryFeedback(
-                    s.header, s.joint_names, s.desired, s.actual, s.error))
+                fb = FollowJointTrajectoryFeedback(s.header, s.joint_names, s.desired, s.actual, s.error)
+                self.action.feedback(goal_id_of(out.tag), fb, FollowJointTrajectoryFeedback6.of(fb, out.point))
         if out.status is not None:
             level = logging.INFO if out.status.state != TrajectoryStatus.ABORTED else logging.WARNING
             log.log(level, "trajectory %s: %s", STATE_NAMES[out.status.state], out.status.message)

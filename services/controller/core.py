@@ -45,6 +45,10 @@ class TrajectorySampler:
         self._h = h[:, 0].tolist()
         self._coef = np.stack([q[:-1], qd[:-1] * h, qdd[:-1] * h * h, q[1:], qd[1:] * h, qdd[1:] * h * h], axis=1)
 
+    def point_at(self, t: float) -> int:
+        """The point the trajectory heads for at `t`: the end of the segment `t` is in."""
+        return min(bisect_right(self._t, t), len(self._t) - 1)
+
     def sample(self, t: float) -> Sample:
         # before the first point and after the last: hold it at rest; at a knot: its values exactly
         if t < self.t_s[0]:
@@ -183,6 +187,7 @@ class _Running:
     goal_vel: np.ndarray
     goal_time_s: float
     checks_path: bool = False      # any finite path tolerance: checked every step while it runs
+    added_points: int = 0          # points put before the goal's own (a first point from the measured state)
 
 
 @dataclass
@@ -191,6 +196,7 @@ class ControlOutput:
     state: ControllerState | None       # published every `state_every` steps
     status: TrajectoryStatus | None     # published when the state of the trajectory changes
     tag: str = ""                       # the goal the running trajectory belongs to
+    point: int = 0                      # with `state`: the goal's trajectory point it heads for
 
 
 class JointController:
@@ -297,9 +303,10 @@ class JointController:
             return self._event(tag, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp,
                                                      TrajectoryStatus.REJECTED, 0.0, reason, "", code))
 
+        added = 0
         if start is not None and traj.points and traj.points[0].time_from_start.s > 0:
             try:
-                traj = from_start(traj, start)
+                traj, added = from_start(traj, start), 1
             except TrajectoryError as exc:
                 return refuse(str(exc), FollowJointTrajectoryResult.INVALID_JOINTS)
 
@@ -323,7 +330,7 @@ class JointController:
         run = _Running(sampler, traj.header.stamp, tag, path_pos, path_vel,
                        filled(tol.goal_position, self.settle_tol), filled(tol.goal_velocity, self.settle_vel),
                        self.settle_timeout_s if tol.goal_time_s is None else tol.goal_time_s,
-                       bool(np.isfinite(path_pos).any() or np.isfinite(path_vel).any()))
+                       bool(np.isfinite(path_pos).any() or np.isfinite(path_vel).any()), added)
         if self._pending is not None:
             old = self._pending[1]
             self._event(old.tag, TrajectoryStatus(Header(), old.stamp, TrajectoryStatus.ABORTED, 0.0,
@@ -466,4 +473,8 @@ class JointController:
                                  JointTrajectoryPoint(ref.q - q, ref.qd - v),
                                  tau, saturated)
         self.steps += 1
-        return ControlOutput(cmd, cs, status, self._traj.tag if self._traj is not None else "")
+        if self._traj is None:
+            return ControlOutput(cmd, cs, status)
+        run = self._traj
+        point = max(run.sampler.point_at((t_ns - self._t0_ns) * 1e-9) - run.added_points, 0) if cs is not None else 0
+        return ControlOutput(cmd, cs, status, run.tag, point)

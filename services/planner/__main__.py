@@ -84,8 +84,6 @@ class PlannerShell:
             return f"refused: {self.estop}"
         if self.busy.is_set():
             return "another goal is running; cancel it or wait for its result"
-        if self.states.value is None:
-            return "no joint states (is the sim or the servo bridge running?)"
         return None
 
     def reserve(self, job: Job) -> str | None:
@@ -111,8 +109,11 @@ class PlannerShell:
             return reason
         if goal.profile and goal.profile not in PROFILES:
             return f"unknown profile {goal.profile!r}; known: {PROFILES}"
+        # checked from where the arm is; before the first joint state (a goal sent the moment
+        # everything started) from the middle of the limits, and again once it runs
+        js = self.states.value
         try:
-            self.waypoints(goal, self.position(self.states.value))
+            self.waypoints(goal, self.position(js) if js is not None else (self.model.lower + self.model.upper) / 2)
         except PlanningError as exc:
             return str(exc)
         return self.reserve(Job(uuid, goal, self.move, self.execute))
@@ -151,8 +152,13 @@ class PlannerShell:
         return np.array([js.position[js.name.index(n)] for n in self.model.joint_names])
 
     def measured(self) -> np.ndarray:
-        return self.position(self.bus.wait_for(self.states, "joint states (is the sim or the servo bridge running?)",
-                                               stop=self.stop))
+        """Where the arm is; PlanningError when no joint state comes within bus.wait_timeout_s."""
+        try:
+            js = self.bus.wait_for(self.states, "joint states (is the sim or the servo bridge running?)",
+                                   stop=self.stop)
+        except TimeoutError as exc:
+            raise PlanningError(str(exc)) from None
+        return self.position(js)
 
     def stamp(self, traj: JointTrajectory) -> None:
         """Stamp a trajectory with the arm's time, later than every one sent before."""
@@ -227,8 +233,8 @@ class PlannerShell:
         goal: MoveGoal = job.goal
         self.move.pub_goal.put(MotionGoal(Header(self.now()), job.id, goal.profile, goal.joint_names, goal.waypoints,
                                           goal.named_sequence))
-        start = self.measured()
         try:
+            start = self.measured()
             wps = self.waypoints(goal, start)
         except PlanningError as exc:
             self.status(job, MotionStatus.ABORTED, str(exc))
