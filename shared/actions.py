@@ -305,10 +305,12 @@ class ActionClient:
         if on_feedback is not None:
             bus.subscribe(action.feedback, lambda fb: on_feedback(fb.goal_id, fb.feedback))
 
-    def send(self, goal: Any, timeout_s: float) -> GoalHandle:
+    def send(self, goal: Any, timeout_s: float, server_wait_s: float | None = None) -> GoalHandle:
+        """Send a goal: the server's answer within `timeout_s` (a server answers at once), after
+        waiting up to `server_wait_s` (default `timeout_s`) for a server to be there."""
         uuid = m.UUID(bytearray(os.urandom(16)))
         resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal), self.action.type.send_goal_response,
-                                          timeout_s)
+                                          timeout_s, server_wait_s=server_wait_s)
         return GoalHandle(uuid, resp.accepted, resp.stamp)
 
     def result(self, handle: GoalHandle, timeout_s: float,

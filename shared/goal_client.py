@@ -26,6 +26,8 @@ FINAL = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, Mo
 STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
 RECORD = {nodes.MOVE.key: topics.GOAL_STATUS, nodes.BUILD_WALL.key: topics.WALL_STATUS}
 STATUS_WAIT_S = 2.0   # for a refusal's reason on the record topic
+SERVER_LOSS_GRACE_S = 2.0
+ANSWER_S = 10.0       # for the planner to take or refuse a goal, once it is there (it answers at once)
 
 
 class GoalClient:
@@ -57,7 +59,7 @@ class GoalClient:
         while True:
             self.server_lost.clear()
             try:
-                handle = self.client.send(goal, wait_s)
+                handle = self.client.send(goal, min(ANSWER_S, wait_s), server_wait_s=wait_s)
             except TimeoutError:
                 raise TimeoutError(f"no planner answered on {self.bus.name(self.action.key)} within {wait_s:.0f} s; "
                                    f"start it (just planner) or check bus.connect") from None
@@ -70,18 +72,19 @@ class GoalClient:
             self.handle = handle
             try:
                 _, result = self.client.result(handle, max(deadline - time.monotonic(), 0.1), self.server_lost.is_set)
-            except InterruptedError:
-                if self.action is not nodes.MOVE or time.monotonic() > deadline:
+                return result.status, time.monotonic() - t0
+            except (InterruptedError, TimeoutError):
+                # a planner killed mid-goal ends the result's query before its graph token goes
+                self.server_lost.wait(SERVER_LOSS_GRACE_S if time.monotonic() < deadline else 0.0)
+                if not self.server_lost.is_set():   # no result in time: the goal must not run on
+                    self.cancel()
                     return None, time.monotonic() - t0
-                log.warning("the planner left during goal %s; sending it again once a planner is back", gid)
-                wait_s = max(deadline - time.monotonic(), 0.1)
-                continue
-            except TimeoutError:
-                self.cancel()
-                return None, time.monotonic() - t0
             finally:
                 self.handle = None
-            return result.status, time.monotonic() - t0
+            if self.action is not nodes.MOVE or time.monotonic() > deadline:
+                return None, time.monotonic() - t0
+            log.warning("the planner left during goal %s; sending it again once a planner is back", gid)
+            wait_s = max(deadline - time.monotonic(), 0.1)
 
     def cancel(self, timeout_s: float = 5.0) -> bool:
         """Ask the planner to cancel the running goal (the arm stops at rest); True if it will."""

@@ -87,12 +87,14 @@ def services(tmp_path: Path) -> Iterator[Callable[..., Service]]:
         s.kill()
 
 
-def wait_until(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
+def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, context: Callable[[], str] | None = None) -> Any:
+    """pred()'s first truthy value; on timeout an AssertionError naming `what` (and `context()`: what
+    the processes said, for instance)."""
     deadline = time.monotonic() + timeout_s
     while True:
         v = pred()
         if v:
             return v
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}" + (context() if context else ""))
         time.sleep(0.01)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pytest
@@ -75,10 +75,17 @@ def hostile_goal(rng: np.random.Generator) -> m.MoveGoal:
 
 
 def payloads(rng: np.random.Generator, topic: topics.Topic, count: int) -> list[bytes]:
+    return [data for data, _ in mutated(rng, topic, count)]
+
+
+def mutated(rng: np.random.Generator, topic: topics.Topic, count: int) -> list[tuple[bytes, int]]:
+    """(payload, kind): kind 0 is a well-formed message with hostile contents, the rest its mutations."""
     other = [t for t in topics.ALL if t is not topic]
     out = []
+    kinds = []
     for _ in range(count):
-        kind = rng.integers(0, 6)
+        kind = int(rng.integers(0, 6))
+        kinds.append(kind)
         good = valid_like(rng, topic).encode()
         if kind == 0:
             out.append(good)
@@ -100,7 +107,7 @@ def payloads(rng: np.random.Generator, topic: topics.Topic, count: int) -> list[
                 at = 4 + 4 * int(rng.integers(0, (len(b) - 8) // 4))
                 b[at:at + 4] = int(rng.integers(1 << 20, 1 << 32)).to_bytes(4, "little")
             out.append(bytes(b))
-    return out
+    return list(zip(out, kinds))
 
 
 @pytest.mark.timeout(600)
@@ -180,28 +187,32 @@ def test_fuzz_every_subscribed_topic_during_a_live_run(make_config):
 def fuzz_goals(bus: Bus, rng: np.random.Generator, count: int) -> dict[str, int]:
     """Send `count` hostile payloads to the Move action's send_goal service as raw queries, most with
     rmw_zenoh's attachment (a request without one is dropped unanswered, as rmw_zenoh's servers do);
-    counts the replies and how many said accepted."""
+    counts the replies, and the goals accepted: of the hostile goals themselves ("accepted"), which
+    must be none, and of their mutations ("mutants accepted"; a flipped bit can make a goal valid,
+    an out-of-limit 7.0 rad a tiny 7e-308)."""
     service = nodes.MOVE.send_goal
     key, gid = bus.key(service), bytes(rng.integers(0, 256, 16).astype(np.uint8))
-    out = {"sent": 0, "decodable": 0, "replies": 0, "accepted": 0}
+    out = {"sent": 0, "decodable": 0, "replies": 0, "accepted": 0, "mutants accepted": 0}
     lock = threading.Lock()
 
-    def on_reply(reply: Any) -> None:
-        if reply.ok is None:
-            return
-        accepted = nodes.MOVE.type.send_goal_response.decode(reply.ok.payload.to_bytes()).accepted
-        with lock:
-            out["replies"] += 1
-            out["accepted"] += int(accepted)
+    def on_reply(kind: int) -> Callable[[Any], None]:
+        def count(reply: Any) -> None:
+            if reply.ok is None:
+                return
+            accepted = nodes.MOVE.type.send_goal_response.decode(reply.ok.payload.to_bytes()).accepted
+            with lock:
+                out["replies"] += 1
+                out["accepted" if kind == 0 else "mutants accepted"] += int(accepted)
+        return count
 
-    for k, data in enumerate(payloads(rng, service, count)):
+    for k, (data, kind) in enumerate(mutated(rng, service, count)):
         with_attachment = rng.random() < 0.9
         try:
             service.type.decode(data)
             out["decodable"] += int(with_attachment)
         except m.DecodeError:
             pass
-        bus.session.get(key, on_reply, payload=data, timeout=30.0,
+        bus.session.get(key, on_reply(kind), payload=data, timeout=30.0,
                         attachment=rmw.attachment(k + 1, time.time_ns(), gid) if with_attachment else None)
         out["sent"] += 1
     return out

@@ -51,8 +51,10 @@ def test_each_service_killed_in_turn_and_the_run_completes(make_config):
                 send_goal(bus, MoveGoal(named_sequence="long"), 400)))
             runner.start()
             for victim in ("controller", "sim", "planner"):
+                said = lambda: "\n".join(ln for name in ("planner", "controller") for ln in launcher.procs[name].lines[-12:])  # noqa: E731
                 wait_until(lambda: states.value is not None and np.max(np.abs(states.value.velocity[:5])) > 0.2,
-                           60, f"the arm moving before {victim} is killed")
+                           60, f"the arm moving before {victim} is killed", lambda: f"; result {results}; the planner and "
+                           f"the controller said:\n{said()}")
                 proc = launcher.procs[victim]
                 t_kill = time.time()
                 os.kill(proc.popen.pid, signal.SIGKILL)
@@ -63,7 +65,8 @@ def test_each_service_killed_in_turn_and_the_run_completes(make_config):
                                                    None), 10, f"{watcher} to notice {victim}")
                     detections[victim] = line_time(line) - t_kill
                 wait_until(lambda: launcher.procs[victim] is not proc and
-                           any(" ready: " in ln for ln in launcher.procs[victim].lines), 60, f"{victim} restarted")
+                           any(" ready: " in ln for ln in launcher.procs[victim].lines), 60, f"{victim} restarted",
+                           lambda: f"; it said:\n" + "\n".join(launcher.procs[victim].lines[-20:]))
             runner.join(400)
     finally:
         codes = launcher.stop()

@@ -109,7 +109,7 @@ def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pyte
                            env=RERUN_ENV, timeout=60)
     assert check.returncode == 0, check.stdout + check.stderr
 
-    assert recover.main([str(out), "-o", str(tmp_path / "again.mcap")]) == 0
+    assert recover.main([str(out), "-o", str(tmp_path / "again.mcap")]) == (1 if result.dropped_bytes else 0)
     text = capsys.readouterr().out
     assert f"recovered {sum(result.messages.values())} messages" in text and "/joint_states" in text
     assert f"{kept}" in text
@@ -152,17 +152,87 @@ def test_recover_keeps_every_whole_chunk_before_a_cut(flushed_file, tmp_path: Pa
         assert got == list(range(kept)), f"cut at byte {cut}"
 
 
-def test_recover_stops_at_a_corrupt_chunk(flushed_file, tmp_path: Path) -> None:
+def _chunk_starts(boundaries: list[tuple[int, int]]) -> list[int]:
+    """Where each chunk record starts: after the magic, the header and the attachment for the first,
+    after the previous chunk's message index for the others (one channel, 16 bytes a message)."""
+    starts, prev_n = [], 0
+    for k, (end, n) in enumerate(boundaries):
+        if k:
+            starts.append(boundaries[k - 1][0] + 9 + 2 + 4 + 16 * (boundaries[k - 1][1] - prev_n))
+            prev_n = boundaries[k - 1][1]
+    return starts   # of the second chunk on
+
+
+@pytest.mark.parametrize("which", ["first", "middle", "last"])
+def test_recover_skips_a_corrupt_chunk_and_keeps_every_good_one(which: str, flushed_file, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     data, boundaries = flushed_file
-    second_end, kept_before = boundaries[1]
-    third_start = second_end + 9 + 2 + 4 + 16 * 37   # after the second chunk's message index
+    sizes = [n - (boundaries[k - 1][1] if k else 0) for k, (_, n) in enumerate(boundaries)]
+    starts = [None] + _chunk_starts(boundaries)
+    k = {"first": 1, "middle": len(boundaries) // 2, "last": len(boundaries) - 1}[which]   # not the header's chunk
     bad = bytearray(data)
-    bad[third_start + 200] ^= 0xFF                # inside its compressed records
+    bad[starts[k] + 200] ^= 0xFF                # inside its compressed records
     src = tmp_path / "corrupt.mcap"
     src.write_bytes(bytes(bad))
     result = recover.recover(src)
-    assert result.messages["/joint_states"] == kept_before
-    assert result.problem is not None and f"corrupt chunk record at offset {third_start}" in result.problem
+    lost = set(range(boundaries[k - 1][1], boundaries[k][1]))
+    assert result.messages["/joint_states"] == 400 - sizes[k], result.problem
+    (chunk,) = result.lost
+    assert chunk.offset == starts[k] and f"corrupt chunk record at offset {starts[k]}" in chunk.reason
+    assert chunk.messages == sizes[k] and (chunk.start_ns, chunk.end_ns) == (10**18 + min(lost), 10**18 + max(lost))
+    with result.output.open("rb") as f:
+        got = [int(m.JointState.decode(x.data).position[0]) for _, _, x in make_reader(f).iter_messages()]
+    assert got == [i for i in range(400) if i not in lost], "every message of every good chunk, in order"
+    assert recover.main([str(src), "-o", str(tmp_path / "again.mcap")]) == recover.EXIT_LOST   # something was lost
+    text = capsys.readouterr().out
+    assert f"lost a chunk (log time {(10**18 + min(lost)) * 1e-9:.3f}-{(10**18 + max(lost)) * 1e-9:.3f} s; " \
+           f"{sizes[k]} on /joint_states)" in text, text
+    assert f"lost {sizes[k]} messages in 1 corrupt chunk(s)" in text
+
+
+def test_recover_keeps_the_good_chunks_of_a_complete_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A finished recording with one corrupt chunk in the middle: everything but that chunk is kept
+    (it used to stop there and drop the rest, with exit code 0)."""
+    buf = io.BytesIO()
+    rec = McapRecorder(buf, chunk_size_bytes=1 << 20)
+    for k in range(300):
+        rec.write(topics.JOINT_STATES.key, joint_state(k).encode(), 10**18 + k)
+        if k % 50 == 49:
+            rec.flush()
+    rec.finish()
+    data = bytearray(buf.getvalue())
+    with io.BytesIO(bytes(data)) as f:
+        chunks = [c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes]
+    data[chunks[3] + 300] ^= 0x55
+    src = tmp_path / "finished.mcap"
+    src.write_bytes(bytes(data))
+    assert recover.main([str(src)]) == recover.EXIT_LOST
+    assert "lost 50 messages in 1 corrupt chunk(s)" in capsys.readouterr().out
+    with src.with_name("finished.recovered.mcap").open("rb") as f:
+        got = [int(m.JointState.decode(x.data).position[0]) for _, _, x in make_reader(f).iter_messages()]
+    assert got == list(range(150)) + list(range(200, 300))
+
+
+def test_recover_on_a_full_disk_leaves_nothing_behind(flushed_file, tmp_path: Path, monkeypatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    data, _ = flushed_file
+    src = tmp_path / "cut.mcap"
+    src.write_bytes(data[: len(data) - 100])
+    real = recover.McapWriter.add_message
+    written = [0]
+
+    def fill_up(self, *args, **kwargs):   # the disk fills after a few messages
+        written[0] += 1
+        if written[0] > 50:
+            raise OSError(28, "No space left on device")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(recover.McapWriter, "add_message", fill_up)
+    assert recover.main([str(src)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"recover: error: cannot write {tmp_path / 'cut.recovered.mcap'}: No space left on device")
+    assert "MB free in" in err and len(err.splitlines()) == 1, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut.mcap"], "no partial output left behind"
 
 
 def test_recover_a_complete_file_says_so(flushed_file, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -85,6 +85,12 @@ def topic_list(tokens: list[list[str]]) -> dict[str, set[str]]:
     return out
 
 
+def action_list(tokens: list[list[str]]) -> dict[str, str]:
+    """What `ros2 action list -t` shows: each action by its send_goal server, the type from its type's name."""
+    return {name(t[9]).removesuffix("/_action/send_goal"): ros_type(t[10]).removesuffix("_SendGoal")
+            for t in tokens if t[5] == "SS" and name(t[9]).endswith("/_action/send_goal")}
+
+
 def endpoints(tokens: list[list[str]], kind: str, topic: str) -> list[list[str]]:
     return [t for t in tokens if t[5] == kind and name(t[9]) == topic]
 
@@ -114,7 +120,11 @@ def test_ros2_node_list_and_topic_list_show_mason(ros: zenoh.Session) -> None:
                         <= set(node_list(t)) and t, 15, "mason's nodes in the graph")
     topics = topic_list(tokens)
     listing = "\n".join(f"{n} [{', '.join(sorted(ts))}]" for n, ts in sorted(topics.items()))
-    print("ros2 node list:\n" + "\n".join(node_list(tokens)) + "\n\nros2 topic list -t:\n" + listing)
+    actions = action_list(tokens)
+    print("ros2 node list:\n" + "\n".join(node_list(tokens)) + "\n\nros2 topic list -t:\n" + listing
+          + "\n\nros2 action list -t:\n" + "\n".join(f"{a} [{t}]" for a, t in sorted(actions.items())))
+    assert actions == {"/controller/follow_joint_trajectory": "control_msgs/action/FollowJointTrajectory",
+                       "/planner/move": "mason_msgs/action/Move", "/planner/build_wall": "mason_msgs/action/BuildWall"}
     assert topics["/joint_states"] == {"sensor_msgs/msg/JointState"}
     assert topics["/clock"] == {"rosgraph_msgs/msg/Clock"}
     assert topics["/diagnostics"] == {"diagnostic_msgs/msg/DiagnosticArray"}

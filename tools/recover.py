@@ -6,14 +6,19 @@
 A recorder killed with -9 (or a power cut) leaves a file that ends after its last flushed chunk,
 or inside a chunk it was writing, with no summary and no footer, which seeking readers (Foxglove,
 `mason info`, `mason replay`) refuse. This reads the records in order, as a streaming reader does,
-keeps every record up to the first one that is truncated or corrupt (a chunk counts only whole:
-its length present, its CRC right, its compression intact), and writes them to OUT (default:
-`<file>.recovered.mcap` next to it) with a fresh summary, footer, `rosbag2` metadata and a
-`mason.recovery` metadata record saying what was kept and why the rest was dropped. It prints how
-many messages it kept on which topics. Given the directory of a split recording, it does this for
-every part without a footer (the one being written when the recorder died) that has no recovered
-copy yet; the tools then read `<part>.recovered.mcap` in its place. A file that is not MCAP, or
-holds no complete message, gives one error line naming it and exit code 2.
+keeps every chunk that is whole (its length present, its CRC right, its compression intact) and
+skips a corrupt one, as `mcap recover` does, up to the first record that is truncated or cannot be
+framed, and writes them to OUT (default: `<file>.recovered.mcap` next to it) with a fresh summary,
+footer, `rosbag2` metadata and a `mason.recovery` metadata record saying what was kept and what was
+lost. A complete file with a corrupt chunk is recovered too. It prints how many messages it kept on
+which topics and, for each lost chunk, its time range and how many messages on which topics it held
+(from the chunk's message index). Given the directory of a split recording, it does this for every
+part without a footer (the one being written when the recorder died) that has no recovered copy
+yet; the tools then read `<part>.recovered.mcap` in its place.
+
+Exit code 0 when nothing was lost, 1 when something was (a corrupt chunk, an unfinished tail), 2
+when a file is not MCAP, holds no complete message or the output cannot be written (one error line
+naming it; a half-written output is removed, and the error says where there is room).
 """
 
 from __future__ import annotations
@@ -21,8 +26,10 @@ from __future__ import annotations
 import argparse
 import io
 import os
+import shutil
 import struct
 import sys
+import tempfile
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -30,8 +37,8 @@ from pathlib import Path
 from typing import IO, Iterator, Sequence
 
 from mcap.data_stream import ReadDataStream
-from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, Metadata,
-                          Schema)
+from mcap.records import (Attachment, Channel, Chunk, DataEnd, Footer, Header, McapRecord, Message, MessageIndex,
+                          Metadata, Schema)
 from mcap.stream_reader import breakup_chunk
 
 from services.recorder.core import RAW_ENCODING, ROSBAG2_METADATA, rosbag2_metadata
@@ -46,6 +53,24 @@ _READERS = {0x01: Header.read, 0x02: Footer.read, 0x03: Schema.read, 0x04: Chann
             0x09: Attachment.read, 0x0C: Metadata.read, 0x0F: DataEnd.read}
 
 
+EXIT_LOST = 1
+
+
+@dataclass
+class LostChunk:
+    """A chunk skipped for being corrupt, with what its header and message index say it held."""
+
+    offset: int
+    reason: str
+    start_ns: int | None = None                                    # its messages' log times, if readable
+    end_ns: int | None = None
+    per_channel: Counter[int] = field(default_factory=Counter)    # channel id -> messages (its message index)
+
+    @property
+    def messages(self) -> int:
+        return sum(self.per_channel.values())
+
+
 @dataclass
 class Scan:
     """What a sequential read of the file found; filled while `records()` runs."""
@@ -56,6 +81,7 @@ class Scan:
     problem: str | None = None     # why reading stopped before a footer; None for a complete file
     complete: bool = False         # reached the footer
     header: Header | None = None
+    lost: list[LostChunk] = field(default_factory=list)   # corrupt chunks skipped on the way
 
 
 def _name(opcode: int) -> str:
@@ -65,7 +91,9 @@ def _name(opcode: int) -> str:
 def scan_records(f: IO[bytes], scan: Scan) -> Iterator[McapRecord]:
     """Top-level records in file order, chunks opened into their schemas, channels and messages.
 
-    Stops at the first record that is not whole or does not parse, and says why in `scan.problem`.
+    A chunk that is whole but corrupt is skipped and noted in `scan.lost` (with what its message
+    index says it held); reading stops at the first record that is not whole or cannot be parsed
+    otherwise, and says why in `scan.problem`.
     Records after the data section (summary) are skipped: they repeat what was already read.
     """
     head = f.read(len(MAGIC))
@@ -73,6 +101,7 @@ def scan_records(f: IO[bytes], scan: Scan) -> Iterator[McapRecord]:
         raise BadInput(f"{scan.path}: not an MCAP file (no MCAP magic at the start)")
     offset = scan.good_end = len(MAGIC)
     in_summary = False
+    last_chunk = -1   # offset of the last chunk record: its message index records follow it
     while True:
         prefix = f.read(9)
         if not prefix:
@@ -89,20 +118,30 @@ def scan_records(f: IO[bytes], scan: Scan) -> Iterator[McapRecord]:
         content = f.read(length)
         where = f"{_name(opcode)} record at offset {offset}"
         records: list[McapRecord] = []
-        try:
-            if opcode in _READERS:
-                rec = _READERS[opcode](ReadDataStream(io.BytesIO(content)))
-                if opcode == 0x06:
-                    records = breakup_chunk(rec, validate_crc=True)   # whole, or not at all
-                elif opcode == 0x09 and zlib.crc32(content[:-4]) != struct.unpack("<I", content[-4:])[0]:
-                    raise ValueError("attachment CRC mismatch")
-                else:
+        if opcode == 0x06:   # a chunk is kept whole or skipped whole: the records after it are framed still
+            lost = _read_chunk(content, offset, records)
+            if lost is not None:
+                scan.lost.append(lost)
+        elif opcode == 0x07 and scan.lost and scan.lost[-1].offset == last_chunk:
+            try:   # the index of a skipped chunk: what it held
+                index = MessageIndex.read(ReadDataStream(io.BytesIO(content)))
+                scan.lost[-1].per_channel[index.channel_id] += len(index.records)
+            except READ_ERRORS:
+                pass
+        else:
+            try:
+                if opcode in _READERS:
+                    rec = _READERS[opcode](ReadDataStream(io.BytesIO(content)))
+                    if opcode == 0x09 and zlib.crc32(content[:-4]) != struct.unpack("<I", content[-4:])[0]:
+                        raise ValueError("attachment CRC mismatch")
                     records = [rec]
-            elif opcode == 0x05:
-                records = [Message.read(ReadDataStream(io.BytesIO(content)), length)]
-        except READ_ERRORS as exc:
-            scan.problem = f"corrupt {where}: {describe_error(exc)}"
-            return
+                elif opcode == 0x05:
+                    records = [Message.read(ReadDataStream(io.BytesIO(content)), length)]
+            except READ_ERRORS as exc:
+                scan.problem = f"corrupt {where}: {describe_error(exc)}"
+                return
+        if opcode == 0x06:
+            last_chunk = offset
         if opcode == 0x01:
             scan.header = records[0]   # type: ignore[assignment]
         elif scan.header is None:
@@ -119,6 +158,20 @@ def scan_records(f: IO[bytes], scan: Scan) -> Iterator[McapRecord]:
             yield from records
 
 
+def _read_chunk(content: bytes, offset: int, records: list[McapRecord]) -> LostChunk | None:
+    """Append a chunk's records to `records`, or say why it is lost."""
+    try:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(content)))
+    except READ_ERRORS as exc:
+        return LostChunk(offset, f"corrupt chunk record at offset {offset}: {describe_error(exc)}")
+    try:
+        records.extend(breakup_chunk(chunk, validate_crc=True))
+    except READ_ERRORS as exc:
+        return LostChunk(offset, f"corrupt chunk record at offset {offset}: {describe_error(exc)}",
+                         chunk.message_start_time, chunk.message_end_time)
+    return None
+
+
 @dataclass
 class Recovered:
     """What `recover` kept."""
@@ -131,10 +184,16 @@ class Recovered:
     dropped_bytes: int = 0
     problem: str | None = None
     complete: bool = False
+    lost: list[LostChunk] = field(default_factory=list)
+    channel_topics: dict[int, str] = field(default_factory=dict)   # to name what the lost chunks held
 
     @property
     def message_count(self) -> int:
         return sum(self.messages.values())
+
+    @property
+    def lost_anything(self) -> bool:
+        return bool(self.lost or self.dropped_bytes)
 
 
 def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> Recovered:
@@ -159,23 +218,46 @@ def recover(path: str | Path, out: str | Path | None = None, *, force: bool = Fa
         kept = sum(1 for r in scan_records(f, scan) if isinstance(r, Message))
         if scan.header is None:
             raise BadInput(f"{src}: not a readable MCAP file: {scan.problem}")
-        if scan.complete and not force:
+        if scan.complete and not scan.lost and not force:
             result.output, result.complete = None, True
             result.messages[""] = kept
             return result
         if kept == 0:
-            raise BadInput(f"{src}: no complete message to recover ({scan.problem})")
+            why = scan.problem or "; ".join(lost.reason for lost in scan.lost)
+            raise BadInput(f"{src}: no complete message to recover ({why})")
         f.seek(0)
         scan = Scan(src, size)
         tmp = dst.with_name(dst.name + ".part")
-        with tmp.open("wb") as out_f:
-            _rewrite(scan_records(f, scan), scan, out_f, result)
-            out_f.flush()
-            os.fsync(out_f.fileno())
-        tmp.replace(dst)   # never leave a half-written OUT under the final name
-    result.problem, result.complete = scan.problem, scan.complete
-    result.dropped_bytes = size - scan.good_end
+        try:
+            with tmp.open("wb") as out_f:
+                _rewrite(scan_records(f, scan), scan, out_f, result)
+                out_f.flush()
+                os.fsync(out_f.fileno())
+            tmp.replace(dst)   # never leave a half-written OUT under the final name
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise BadInput(f"cannot write {dst}: {exc.strerror or exc}{_room_elsewhere(dst, size)}") from None
+    result.problem, result.complete, result.lost = scan.problem, scan.complete, scan.lost
+    result.dropped_bytes = 0 if scan.complete else size - scan.good_end   # (after a footer: the closing magic)
     return result
+
+
+def _room_elsewhere(dst: Path, needed: int) -> str:
+    """Where a recovered copy of `needed` bytes would fit, for the error message."""
+    here = dst.parent
+    try:
+        free = shutil.disk_usage(here).free
+    except OSError:
+        return ""
+    text = f" ({free / 1e6:.1f} MB free in {here}, about {needed / 1e6:.1f} MB needed)"
+    for d in (Path(tempfile.gettempdir()), Path.home(), Path.cwd()):
+        try:
+            if d.resolve() != here.resolve() and os.stat(d).st_dev != os.stat(here).st_dev \
+                    and shutil.disk_usage(d).free > 2 * needed:
+                return text + f"; {d} has room: -o {d / dst.name}"
+        except OSError:
+            continue
+    return text
 
 
 def _rewrite(records: Iterator[McapRecord], scan: Scan, out: IO[bytes], result: Recovered) -> None:
@@ -194,6 +276,7 @@ def _rewrite(records: Iterator[McapRecord], scan: Scan, out: IO[bytes], result: 
                 writer.add_schema(rec.id, rec.name, rec.encoding, rec.data)
         elif isinstance(rec, Channel):
             if rec.id not in channels:
+                result.channel_topics[rec.id] = rec.topic
                 if rec.schema_id and rec.schema_id not in schemas:
                     continue   # its schema was lost: its messages cannot be decoded either
                 channels[rec.id] = rec
@@ -224,7 +307,10 @@ def _rewrite(records: Iterator[McapRecord], scan: Scan, out: IO[bytes], result: 
     writer.add_metadata("mason.recovery", {
         "source": str(scan.path), "kept_messages": str(st.message_count),
         "kept_bytes": str(scan.good_end), "dropped_bytes": str(scan.size - scan.good_end),
-        "reason": scan.problem or "complete file rewritten"})
+        "lost_chunks": str(len(scan.lost)), "lost_messages": str(sum(lost.messages for lost in scan.lost)),
+        "lost_ranges_ns": " ".join(f"{lost.start_ns}-{lost.end_ns}" for lost in scan.lost),
+        "reason": "; ".join([lost.reason for lost in scan.lost] + [scan.problem or ""]).strip("; ")
+                  or "complete file rewritten"})
     result.metadata.append("mason.recovery")
     writer.finish()
 
@@ -253,10 +339,18 @@ def report(r: Recovered) -> str:
     lines += [f"  {t:<{width}}  {n:>9}" for t, n in sorted(r.messages.items())]
     if r.attachments:
         lines.append(f"attachments: {', '.join(r.attachments)}")
+    for lost in r.lost:
+        held = ", ".join(f"{n} on {r.channel_topics.get(c, f'channel {c}')}" for c, n in sorted(lost.per_channel.items()))
+        when = (f"log time {lost.start_ns * 1e-9:.3f}-{lost.end_ns * 1e-9:.3f} s" if lost.start_ns is not None
+                else "time range unreadable")
+        lines.append(f"lost a chunk ({when}; {held or 'its message count unknown: no message index'}): {lost.reason}")
+    if r.lost:
+        lines.append(f"lost {sum(lost.messages for lost in r.lost)} messages in {len(r.lost)} corrupt chunk(s); "
+                     f"every other chunk kept")
     if r.problem and r.dropped_bytes:
         lines.append(f"dropped the last {r.dropped_bytes} bytes: {r.problem}")
     elif r.problem:
-        lines.append(f"nothing dropped: {r.problem}")
+        lines.append(f"nothing dropped at the end: {r.problem}")
     return "\n".join(lines)
 
 
@@ -283,7 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         complete = len(results) - len(done)
         print(f"{args.file}: recovered {len(done)} part(s); {complete} part(s) were complete already"
               if done else f"{args.file}: every part is complete (or recovered already): nothing to recover")
-        return 0
+        return EXIT_LOST if any(r.lost_anything for r in done) else 0
     try:
         result = recover(args.file, args.output, force=args.force)
     except BadInput as exc:
@@ -293,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"recover: error: cannot write {args.output or 'the output'}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(report(result))
-    return 0
+    return EXIT_LOST if result.lost_anything else 0
 
 
 if __name__ == "__main__":

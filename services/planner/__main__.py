@@ -45,6 +45,7 @@ log = logging.getLogger("mason.planner")
 READS = nodes.PLANNER.subscribes
 WRITES = nodes.PLANNER.publishes
 PEERS = ("controller", "sim", "servo_bridge")   # what a goal needs on the bus
+PEER_LOSS_GRACE_S = 2.0
 
 
 class PlannerShell:
@@ -176,7 +177,14 @@ class PlannerShell:
         """Send `traj` as a goal to the controller and wait for its result; None when the goal stops
         (a cancel, an e-stop, a peer lost, the planner stopping: the controller's goal is canceled)
         or no result came."""
-        return self.follower.follow(traj, timeout_s, lambda: bool(self.stopping()))
+        result = self.follower.follow(traj, timeout_s, lambda: bool(self.stopping()))
+        if result is None and not self.stopping():
+            # a controller killed mid-goal ends the goal's query before its graph token goes: give
+            # the token's loss the moment it takes, so the goal pauses for it instead of aborting
+            deadline = time.monotonic() + PEER_LOSS_GRACE_S
+            while not self.stopping() and time.monotonic() < deadline:
+                time.sleep(0.02)
+        return result
 
     def brake(self) -> None:
         """Bring the arm to rest from where it is, as fast as the limits allow (a cancel)."""
