@@ -20,9 +20,9 @@ motion *ARGS:
 test *ARGS:
     {{py}} -m pytest {{ARGS}}
 
-# start the services of a launch file; Ctrl-C stops them with the recording finished
-up config=config:
-    {{py}} -m tools.launch --config {{config}}
+# start the services of a launch file (default shared/config/demo.toml; --secure: secure mode, certificates made on first use); Ctrl-C stops them with the recording finished
+up *ARGS:
+    {{py}} -m tools.launch {{ARGS}}
 
 # one service in this terminal (start the router first when starting them one by one)
 router config=config:

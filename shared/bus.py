@@ -281,21 +281,31 @@ class ServiceClient:
                 continue
             if reply.ok is not None:
                 return response_type.decode(reply.ok.payload.to_bytes())
-            raise ValueError(f"{self.service.key}: the server replied with an error: {reply.err.payload.to_string()}")
+            error = reply.err.payload.to_string()
+            if error == "Timeout":   # zenoh's own answer to a query nobody answered in time
+                break
+            raise ValueError(f"{self.service.key}: the server replied with an error: {error}")
         raise TimeoutError(f"no reply from {self.bus.name(self.service.key)} within {timeout_s:.0f} s; "
                            f"is its server running?")
+
+
+class BusUnreachable(ConnectionError):
+    """No router (nor any peer) answered at the configured endpoints."""
 
 
 class Bus:
     """One service's Zenoh session as one ROS 2 node: typed pub/sub on the topic table, graph
     tokens, waiting for other nodes, drop counters."""
 
-    def __init__(self, cfg: BusConfig, service: str, *, announce: bool = True, identity: str | None = None):
+    def __init__(self, cfg: BusConfig, service: str, *, announce: bool = True, identity: str | None = None,
+                 reach_router: bool = False):
         self.cfg = cfg
         self.service = service
         # secure mode: the certificate this session presents (a service's own, else the tools')
         self.identity = identity or security.identity_for(service)
         self.session = zenoh.open(zenoh_config(cfg, identity=self.identity))
+        if reach_router:
+            self._reach_router()
         self.zid = str(self.session.info.zid())
         self.dropped: Counter[str] = Counter()   # "topic: reason" -> count of rejected messages
         self._subs: list[Any] = []
@@ -313,6 +323,27 @@ class Bus:
             if missing:
                 log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
 
+    @classmethod
+    def for_tool(cls, cfg: BusConfig, name: str) -> "Bus":
+        """A tool's session: one line and exit code 1 within bus.connect_timeout_s when the router
+        cannot be reached (a service instead keeps trying: its router may be starting)."""
+        try:
+            return cls(cfg, name, reach_router=True)
+        except BusUnreachable as exc:
+            raise SystemExit(f"mason {name}: {exc}") from None
+
+    def _reach_router(self) -> None:
+        if not self.cfg.connect:
+            return
+        deadline = time.monotonic() + self.cfg.connect_timeout_s
+        while not (list(self.session.info.routers_zid()) or list(self.session.info.peers_zid())):
+            if time.monotonic() > deadline:
+                self.session.close()
+                raise BusUnreachable(f"cannot reach the router at {', '.join(self.cfg.connect)} within "
+                                     f"{self.cfg.connect_timeout_s:g} s (bus.connect_timeout_s); is it running "
+                                     f"(`just up`, or `mason router`)?")
+            time.sleep(0.02)
+
     def _entity(self, kind: str, topic: Topic | None = None, **endpoint: Any) -> rmw.Entity:
         """This node, or one of its endpoints: a topic of the table, or a name, type and hash given."""
         eid = self.node_id if kind == rmw.NODE else next(self._ids)
@@ -328,6 +359,12 @@ class Bus:
         listening before others talk (the recorder) announces only once its subscribers are declared."""
         if self._token is None:
             self._token = self.session.liveliness().declare_token(self._entity(rmw.NODE).token())
+
+    def withdraw(self) -> None:
+        """Take this node's token back: to the others it is gone (the recorder, once it cannot write)."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
 
     def _declare_endpoint(self, kind: str, topic: Topic) -> rmw.Entity:
         entity = self._entity(kind, topic)

@@ -89,6 +89,7 @@ class BusConfig:
     namespace: str = ""                                        # "" (the root) or "/a/b"
     multicast_scouting: bool = False                           # off: loopback-only default needs no multicast
     wait_timeout_s: float = 30.0                               # how long a service waits for its peers
+    connect_timeout_s: float = 3.0                             # how long a tool tries to reach the router
     # a put blocks while a peer's queue is full (nothing is dropped); a peer that reads nothing for
     # this long loses its link, and everyone notices its liveliness token go. zenoh's own 5 s cut
     # links when a flood kept a normally scheduled peer off the CPU behind the real-time services.
@@ -103,6 +104,8 @@ class BusConfig:
     tls: TlsConfig = field(default_factory=TlsConfig)          # secure mode; off: plain TCP on loopback
 
     def check(self) -> None:
+        if not self.connect_timeout_s > 0:
+            raise ConfigError(f"bus.connect_timeout_s must be > 0 s, not {self.connect_timeout_s}")
         if not self.block_timeout_s > 0:
             raise ConfigError(f"bus.block_timeout_s must be > 0 s, not {self.block_timeout_s}")
         if not self.loop_queue_messages >= 1:
@@ -281,6 +284,10 @@ RECORDER_MIN_SPLIT_DURATION_S = 1.0        # rosbag2's unit for --max-bag-durati
 
 @dataclass
 class RecorderConfig:
+    # recording as an interlock: the planner moves the arm only while the recorder records (it
+    # pauses a running goal at rest while the recorder is gone or cannot write, and refuses new
+    # ones); every shipped launch file sets it
+    required: bool = False
     directory: str = "recordings"        # relative to the project root, or absolute
     key_filter: str = "**"               # relative key expression of what is recorded
     # more interface definitions for topics of other ROS 2 nodes, e.g. a workspace's install/share

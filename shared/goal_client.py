@@ -42,7 +42,14 @@ class GoalClient:
         self.handle: GoalHandle | None = None    # of the goal running now
         self.answered_at = 0.0                    # time.monotonic() when the planner last took or refused a goal
         self.server_lost = threading.Event()
-        bus.watch_services(lambda name, alive: self.server_lost.set() if name == action.server and not alive else None)
+        self.server_here = threading.Event()      # the planner's node is in the graph
+        bus.watch_services(self._on_node)
+
+    def _on_node(self, name: str, alive: bool) -> None:
+        if name == self.action.server:
+            (self.server_here.set if alive else self.server_here.clear)()
+            if not alive:
+                self.server_lost.set()
 
     def _feedback(self, goal_id: Any, feedback: Any) -> None:
         h = self.handle
@@ -55,12 +62,17 @@ class GoalClient:
         `timeout_s` (the goal is then canceled). TimeoutError when no planner is there to send it to."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
-        wait_s = self.bus.cfg.wait_timeout_s
+        wait_s = min(self.bus.cfg.wait_timeout_s, timeout_s)
+        resending = False
         while True:
             self.server_lost.clear()
             try:
+                if resending and not self.server_here.wait(max(deadline - time.monotonic(), 0.0)):
+                    return None, time.monotonic() - t0   # no planner came back in time
                 handle = self.client.send(goal, min(ANSWER_S, wait_s), server_wait_s=wait_s)
             except TimeoutError:
+                if resending and time.monotonic() < deadline:
+                    continue   # the route still led to the planner that died: ask the new one again
                 raise TimeoutError(f"no planner answered on {self.bus.name(self.action.key)} within {wait_s:.0f} s; "
                                    f"start it (just planner) or check bus.connect") from None
             gid = handle.goal_id.hex
@@ -84,7 +96,7 @@ class GoalClient:
             if self.action is not nodes.MOVE or time.monotonic() > deadline:
                 return None, time.monotonic() - t0
             log.warning("the planner left during goal %s; sending it again once a planner is back", gid)
-            wait_s = max(deadline - time.monotonic(), 0.1)
+            resending = True
 
     def cancel(self, timeout_s: float = 5.0) -> bool:
         """Ask the planner to cancel the running goal (the arm stops at rest); True if it will."""

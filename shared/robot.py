@@ -36,6 +36,12 @@ def urdf_joints(urdf_path: Path) -> list[UrdfJoint]:
     return out
 
 
+
+def readable(x: float) -> str:
+    """A joint value for a person: 4 decimals, or 4 significant digits when that would be a wall of
+    digits (a goal of -1e308 rad)."""
+    return f"{x:.4f}" if abs(x) < 1e6 else f"{x:.4g}"
+
 class RobotModel:
     """Kinematics and dynamics of the actuated joints; vectors are ordered as `joint_names`."""
 
@@ -91,7 +97,7 @@ class RobotModel:
 
     def limit_violations(self, q: np.ndarray, tol: float = 1e-9) -> list[str]:
         """One readable line per joint outside its position limits."""
-        return [f"{n} {q[i]:.4f} is outside [{self.lower[i]:.4f}, {self.upper[i]:.4f}]"
+        return [f"{n} {readable(q[i])} is outside [{self.lower[i]:.4f}, {self.upper[i]:.4f}]"
                 for i, n in enumerate(self.joint_names)
                 if not self.lower[i] - tol <= q[i] <= self.upper[i] + tol]
 

@@ -55,7 +55,8 @@ def goal() -> MoveGoal:
 def realtime_system(make_config):
     cfg_path = make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []},
                             "planner": {"max_velocity": 0.8, "peer_wait_s": 1.0},
-                            "launch": {"services": ["router", "sim", "controller", "planner"]}})
+                            "launch": {"services": ["router", "sim", "controller", "planner"]},
+                            "recorder": {"required": False}})   # what is tested here needs no recording
     launcher = Launcher(cfg_path, echo=False)
     launcher.start()
     try:

@@ -133,7 +133,7 @@ def planner():
         Header(Time.from_ns(t_ns)), list(names), np.asarray(q, float), np.zeros(len(names)), np.zeros(len(names))))
     q0 = np.array([cfg.robot.initial_position.get(n, 0.0) for n in names])
     bus.state(q0, 1_000_000)
-    for peer in ("controller", "sim"):
+    for peer in ("controller", "sim", "recorder"):
         bus.peer(peer, True)
     worker = threading.Thread(target=shell.run, daemon=True)
     worker.start()
@@ -310,3 +310,45 @@ def test_a_canceled_move_goal_brakes_to_rest_and_ends_canceled(planner):
     assert states[0] == GoalStatus.STATUS_ACCEPTED and states[-1] == GoalStatus.STATUS_CANCELED
     assert GoalStatus.STATUS_CANCELING in states and GoalStatus.STATUS_EXECUTING in states
     wait_until(lambda: not shell.busy.is_set(), WAIT_S, "the planner to be free")
+
+
+def test_a_move_goal_brakes_and_pauses_while_the_recorder_is_gone_and_goes_on_when_it_is_back(planner):
+    """recorder.required (every shipped launch file): no motion goes unrecorded."""
+    shell, bus, q0 = planner
+    assert shell.cfg.recorder.required
+    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.6]))]),
+                       "m1")
+    first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
+    bus.peer("recorder", False)   # killed, or it could not write and withdrew its node token
+    brake = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "a stop trajectory")[0]
+    np.testing.assert_allclose(brake.points[-1].velocities, 0.0, atol=1e-9)   # to rest, not a halt
+    assert brake.header.stamp.ns > first.header.stamp.ns
+    answer(bus, brake, TrajectoryStatus.SUCCEEDED, "at rest")
+    paused = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if "paused" in s.message],
+                        WAIT_S, "the pause to be published")[0]
+    assert paused.state == MotionStatus.ACTIVE and paused.message.startswith(
+        "paused at segment 0: the recorder is not recording (recorder.required: nothing moves unrecorded)"), paused
+    # a new goal meanwhile is refused, naming the cause
+    uuid = UUID(np.frombuffer(b"m2".ljust(16, b"\0"), np.uint8).copy())
+    (reply,) = call(bus, nodes.MOVE.send_goal, nodes.MOVE.type.send_goal_request(uuid, MoveGoal(named_sequence="demo")))
+    assert not reply.accepted
+    assert len(bus.published(topics.TRAJECTORY)) == 2, "nothing is sent while the recorder is away"
+    bus.peer("recorder", True)
+    stamps = iter(range(2_000_000, 10**12, 1_000_000))
+    resumed = wait_until(lambda: (bus.state(q0, next(stamps)), bus.published(topics.TRAJECTORY)[2:])[1], WAIT_S,
+                         "the re-planned segment")[0]
+    np.testing.assert_allclose(resumed.points[-1].positions[0], 0.6, atol=1e-9)
+    answer(bus, resumed, TrajectoryStatus.SUCCEEDED, "reached the last point")
+    wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if s.state == MotionStatus.SUCCEEDED],
+               WAIT_S, "the goal to succeed")
+
+
+def test_no_goal_is_taken_while_the_recorder_is_gone(planner):
+    shell, bus, _ = planner
+    bus.peer("recorder", False)
+    uuid = UUID(np.frombuffer(b"early".ljust(16, b"\0"), np.uint8).copy())
+    (reply,) = call(bus, nodes.MOVE.send_goal, nodes.MOVE.type.send_goal_request(uuid, MoveGoal(named_sequence="demo")))
+    assert not reply.accepted
+    (st,) = statuses(bus, topics.GOAL_STATUS, uuid.hex)
+    assert st.message == "refused: the recorder is not recording (recorder.required: nothing moves unrecorded)"
+    assert not bus.published(topics.TRAJECTORY)

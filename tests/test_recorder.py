@@ -254,6 +254,57 @@ class FakeBus:
 
     def announce(self) -> None:
         self.announced_after = list(self.subscribed)
+        self.withdrawn_at: float | None = None
+
+    def withdraw(self) -> None:
+        self.withdrawn_at = time.monotonic()
+
+
+def test_a_recorder_that_cannot_write_leaves_the_graph_at_once_and_says_why(tmp_path: Path, monkeypatch) -> None:
+    """A full disk: the recorder takes its node token back within a fraction of a second (the
+    planner, with recorder.required, then brings the arm to rest), says why on diagnostics, and
+    exits with an error for the launcher to restart it."""
+    cfg = Config()
+    cfg.source = "[run]\nname = 'full'\n"
+    cfg.args = Namespace(output=str(tmp_path / "full.mcap"))  # type: ignore[attr-defined]
+    bus, stop = FakeBus(), threading.Event()
+    real = McapRecorder.write
+    calls = [0]
+
+    def fill_up(self: McapRecorder, *args: Any, **kwargs: Any) -> Any:
+        calls[0] += 1
+        if calls[0] > 20:
+            raise OSError(28, "No space left on device")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(McapRecorder, "write", fill_up)
+    exits: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            shell.run(cfg, bus, stop)
+        except SystemExit as exc:
+            exits.append(exc)
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    deadline = time.monotonic() + 10
+    while bus.announced_after is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    js = messages.JointState(messages.Header(messages.Time(1, 500)), ["a"], np.ones(1), np.zeros(1), np.zeros(1))
+    for _ in range(40):
+        bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))
+    sent = time.monotonic()
+    worker.join(10)
+    try:
+        assert not worker.is_alive(), "the recorder went on after it could not write"
+        assert bus.withdrawn_at is not None and bus.withdrawn_at - sent < 1.0, "its node token stayed"
+        assert exits and exits[0].code == shell.service.EXIT_ERROR
+        diag = bus.publishers[topics.DIAGNOSTICS.key].sent[-1].status[0]
+        assert diag.level == messages.DiagnosticStatus.ERROR and "No space left on device" in diag.message, diag
+    finally:
+        stop.set()
+        worker.join(10)
 
 
 def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:

@@ -47,7 +47,8 @@ def joint_state(names: list[str], q: np.ndarray, stamp_ns: int) -> JointState:
 
 @pytest.fixture
 def realtime_config(make_config):
-    return make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []}})
+    # services alone, without a recorder (the planner's interlock on it is tested in test_planner_peers)
+    return make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []}, "recorder": {"required": False}})
 
 
 def test_router_starts_and_stops(make_config, services):

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mason estop: {exc}", file=sys.stderr)
         return 2
     cfg.bus.await_services = []   # an e-stop never waits for the recorder
-    with Bus(cfg.bus, "estop") as bus:
+    with Bus.for_tool(cfg.bus, "estop") as bus:
         pub = bus.publisher(topics.ESTOP)
         msg = EStop(engaged=not args.reset, source=f"mason estop ({getpass.getuser()})", reason=args.reason)
         deadline = time.monotonic() + DISCOVERY_S

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 
@@ -42,14 +43,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError:
             print(f"mason goal: --joints takes NAME=RAD pairs, not {args.joints}", file=sys.stderr)
             return 2
-    with Bus(cfg.bus, "goal") as bus:
+    # --timeout bounds the whole wait: for the router, the recorder, the planner and the result
+    deadline = time.monotonic() + args.timeout
+    cfg.bus.wait_timeout_s = min(cfg.bus.wait_timeout_s, args.timeout)
+    cfg.bus.connect_timeout_s = min(cfg.bus.connect_timeout_s, args.timeout)
+    with Bus.for_tool(cfg.bus, "goal") as bus:
         try:
-            st, wall = send_goal(bus, goal, args.timeout)
+            st, wall = send_goal(bus, goal, max(deadline - time.monotonic(), 0.1))
         except TimeoutError as exc:
             print(f"mason goal: {exc}", file=sys.stderr)
             return 1
     if st is None:
-        print(f"mason goal: no result within {args.timeout:.0f} s", file=sys.stderr)
+        print(f"mason goal: no result within {args.timeout:g} s", file=sys.stderr)
         return 1
     print(f"{st.goal_id}: {STATE_NAMES[st.state]} after {wall:.2f} s: {st.message}")
     return 0 if st.state == MotionStatus.SUCCEEDED else 1

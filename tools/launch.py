@@ -243,16 +243,52 @@ def run_goal(launcher: Launcher, who: str, send: "Callable[[object], tuple[objec
     return Session(result, wall_s, launcher.recording_path, codes)
 
 
+SECURE_CONFIG = config_mod.ROOT / "shared" / "config" / "secure.toml"
+
+
+def ensure_certificates(config: str | Path) -> list[Path]:
+    """The certificates a secure launch file names, made (tools/certs.py) where any is missing;
+    ConfigError when the file is not in secure mode. Returns the files written."""
+    import tomllib
+
+    from tools import certs
+
+    try:
+        tls = tomllib.loads(Path(config).read_text()).get("bus", {}).get("tls", {})
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise config_mod.ConfigError(f"{config}: {exc}") from None
+    if not tls.get("enabled", False):
+        raise config_mod.ConfigError(f"{config}: --secure needs a launch file with bus.tls.enabled = true "
+                                     f"(shared/config/secure.toml is one)")
+    paths = config_mod.TlsConfig(**{k: v for k, v in tls.items() if k in ("ca", "certs")})
+    d = paths.certs_path
+    needed = [paths.ca_path] + [d / f"{i}.{ext}" for i in certs.IDENTITIES for ext in ("pem", "key")]
+    if all(p.is_file() for p in needed):
+        return []
+    return certs.generate(d)
+
+
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
     p = argparse.ArgumentParser(prog="mason up", description="Start the services of a launch file; Ctrl-C stops them all.")
-    p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), help="launch file (default: %(default)s)")
+    p.add_argument("config_file", nargs="?", metavar="CONFIG", help="launch file (the same as --config)")
+    p.add_argument("--config", default=None, help=f"launch file (default: {config_mod.DEFAULT_CONFIG.relative_to(ROOT)}, "
+                                                  f"with --secure {SECURE_CONFIG.relative_to(ROOT)})")
+    p.add_argument("--secure", action="store_true",
+                   help="secure mode: TLS, a certificate per service, the router's access control (README: Safety); "
+                        "the certificates are made on first use")
     p.add_argument("--only", nargs="*", help="start only these services")
     args = p.parse_args(argv)
+    config = args.config or args.config_file or (SECURE_CONFIG if args.secure else config_mod.DEFAULT_CONFIG)
     try:
-        launcher = Launcher(args.config, services=args.only)
-    except config_mod.ConfigError as exc:
+        if args.secure:
+            made = ensure_certificates(config)
+            if made:
+                print(f"[launch    ] secure mode: made {len(made)} certificate and key files in "
+                      f"{made[-1].parent} (first use)", flush=True)
+        launcher = Launcher(config, services=args.only)
+    except (config_mod.ConfigError, RuntimeError) as exc:
         print(f"mason up: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()

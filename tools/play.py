@@ -171,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     stop = threading.Event()
     service.stop_on_signals(stop)
-    with Bus(cfg.bus, "play") as bus:
+    with Bus.for_tool(cfg.bus, "play") as bus:
         pubs = {}
         for k in keys:
             topic = topics.lookup(k) or topics.Topic(k, bytes, "play", 0.0, "raw payload from a recording")

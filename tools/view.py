@@ -152,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stream.log("run/launch.toml", rr.TextDocument(cfg.source), static=True)
     view = LiveView(stream, cfg.robot.urdf_path, cfg.robot.tool_frame)
     inbox: deque[tuple[str, bytes]] = deque()
-    with Bus(cfg.bus, "view") as bus:
+    with Bus.for_tool(cfg.bus, "view") as bus:
         for key in (*SERIES_KEYS, *EVENT_KEYS, GAPS_KEY):
             bus.subscribe_raw(key, lambda s, k=key: inbox.append((k, s.payload.to_bytes())))
         log.info("ready: %s; Ctrl-C stops", where)

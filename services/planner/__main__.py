@@ -32,7 +32,7 @@ import numpy as np
 from services.planner.bricklaying import brake_trajectory
 from services.planner.core import PROFILES, Limits, PlanningError, plan_segment, resolve_waypoints
 from services.planner.goals import FINAL_STATES, STATE_NAMES, GoalChannel, Job
-from services.planner.wall_shell import WallShell
+from services.planner.wall_shell import RECORDER_GONE, WallShell
 from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
@@ -44,7 +44,7 @@ from shared.robot import RobotModel
 log = logging.getLogger("mason.planner")
 READS = nodes.PLANNER.subscribes
 WRITES = nodes.PLANNER.publishes
-PEERS = ("controller", "sim", "servo_bridge")   # what a goal needs on the bus
+PEERS = ("controller", "sim", "servo_bridge", "recorder")   # what a goal may need on the bus
 PEER_LOSS_GRACE_S = 2.0
 
 
@@ -85,7 +85,13 @@ class PlannerShell:
             return f"refused: {self.estop}"
         if self.busy.is_set():
             return "another goal is running; cancel it or wait for its result"
+        if self.cfg.recorder.required and not self.recording():
+            return f"refused: {RECORDER_GONE}"
         return None
+
+    def recording(self) -> bool:
+        with self.peers_lock:
+            return "recorder" in self.alive
 
     def reserve(self, job: Job) -> str | None:
         """Take `job` as the one goal that runs, or say why not."""
@@ -136,8 +142,9 @@ class PlannerShell:
             return
         with self.peers_lock:
             (self.alive.add if alive else self.alive.discard)(name)
-            if not alive and self.busy.is_set():
-                self.peer_lost = f"{name} left the bus"
+            if not alive and self.busy.is_set() and (name != "recorder" or self.cfg.recorder.required):
+                # (a recorder that cannot write withdraws its node token, so it is gone too)
+                self.peer_lost = RECORDER_GONE if name == "recorder" else f"{name} left the bus"
 
     def finishing(self, goal_id: str, state: int) -> None:
         """Free the worker before the running goal's final status goes out: a sender that answers a
@@ -187,7 +194,8 @@ class PlannerShell:
         return result
 
     def brake(self) -> None:
-        """Bring the arm to rest from where it is, as fast as the limits allow (a cancel)."""
+        """Bring the arm to rest from where it is, as fast as the limits allow (a cancel, the
+        recorder gone)."""
         js = self.states.value
         if js is None:
             return
@@ -198,11 +206,12 @@ class PlannerShell:
             log.warning("cancel: no stop trajectory (%s); the controller holds its last setpoint", exc)
             return
         self.stamp(traj)
-        saved, self.cancel_reason = self.cancel_reason, ""
+        why = (self.cancel_reason, self.peer_lost)
+        self.cancel_reason = self.peer_lost = ""   # what it brakes for must not stop the brake
         try:
             self.follow(traj, self.cfg.bus.wait_timeout_s)
         finally:
-            self.cancel_reason = saved
+            self.cancel_reason, self.peer_lost = self.cancel_reason or why[0], self.peer_lost or why[1]
 
     # --- Move goals ---
     def waypoints(self, goal: MoveGoal, start: np.ndarray) -> list[tuple[str, np.ndarray]]:
@@ -235,7 +244,8 @@ class PlannerShell:
 
     def peers_back(self) -> bool:
         with self.peers_lock:
-            return "controller" in self.alive and bool({"sim", "servo_bridge"} & self.alive)
+            return "controller" in self.alive and bool({"sim", "servo_bridge"} & self.alive) and (
+                "recorder" in self.alive or not self.cfg.recorder.required)
 
     def execute(self, job: Job) -> None:
         goal: MoveGoal = job.goal
@@ -270,6 +280,8 @@ class PlannerShell:
                 return
             if self.peer_lost and not self.abort_reason:
                 reason = self.peer_lost
+                if reason == RECORDER_GONE:
+                    self.brake()   # the controller is there: the arm comes to rest, not to a halt
                 if not self.wait_for_peers(job, i, len(wps)):
                     why = self.cancel_reason or self.abort_reason or (
                         f"{reason}, and it did not return within {self.cfg.planner.peer_wait_s:.0f} s")

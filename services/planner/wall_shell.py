@@ -41,6 +41,8 @@ from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointSta
                              TrajectoryStatus, Transform, Vector3, WallGoal, WallStatus)
 from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
 
+RECORDER_GONE = "the recorder is not recording (recorder.required: nothing moves unrecorded)"
+
 if TYPE_CHECKING:
     from services.planner.__main__ import PlannerShell
 
@@ -148,6 +150,8 @@ class WallShell:
                     self.status(job, WallStatus.CANCELED, f"{why} during {where}; the arm is at rest", move.brick, n,
                                 move.phase, outcomes(plan, builder.records, planning))
                 else:
+                    if why == RECORDER_GONE:
+                        shell.brake()
                     if why == shell.peer_lost:
                         why += "; a wall goal does not wait for a lost peer (the scene may have changed)"
                     self.status(job, WallStatus.ABORTED, f"{where}: {why}", move.brick, n, move.phase,

@@ -57,6 +57,7 @@ log = logging.getLogger("mason.recorder")
 READS = nodes.RECORDER.subscribes
 WRITES = nodes.RECORDER.publishes
 DIAGNOSTICS_PERIOD_S = 1.0
+FAILURE_CHECK_S = 0.05   # how soon a failed write takes the recorder out of the graph
 PACKAGES = ("eclipse-zenoh", "mujoco", "pin", "ruckig", "mcap", "numpy", "scipy")
 POLL_S = 0.005      # how often the writer thread looks for new samples
 MAX_GAP_LOGS = 20   # log lines for gaps; every gap is in the file regardless
@@ -516,9 +517,17 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         split_note = f", split every {policy.describe()} into {path / part_name(path.name, 0)}, ..." \
             if policy.enabled else ""
         log.info("recording to %s (flushed every %.2f s%s)", path, cfg.recorder.flush_interval_s, split_note)
-        while not stop.wait(DIAGNOSTICS_PERIOD_S):
+        next_diag = time.monotonic()
+        while not stop.wait(FAILURE_CHECK_S):
             current = parts.current if parts is not None and parts.current is not None else path
-            pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
+            if failed:   # at once: with recorder.required the planner brings the arm to rest
+                bus.withdraw()
+                pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
+                log.error("not recording (%s): left the ROS graph, so nothing moves unrecorded", failed[0])
+                break
+            if time.monotonic() >= next_diag:
+                next_diag += DIAGNOSTICS_PERIOD_S
+                pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
 
         inbox.close()   # what came before this is written; what comes after is not recorded
         writer.join()
