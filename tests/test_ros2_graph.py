@@ -481,8 +481,11 @@ def test_estop_says_which_nodes_heard_it(system: Launcher) -> None:
     assert "reset (heard by " in run.stdout and "/sim" in run.stdout and "/controller" in run.stdout, run.stdout
 
 
-def test_estop_with_nothing_running_says_so(tmp_path: Path) -> None:
+def test_estop_with_nothing_running_says_so(tmp_path: Path, services: Any) -> None:
+    """A router and no node: the e-stop reached nobody (without a router it says it cannot reach
+    one: tests/test_tools_without_a_bus.py)."""
     cfg = write_config(tmp_path, {"bus": {"wait_timeout_s": 2.0}})
+    services("router", cfg).wait_output("router listening")
     run = subprocess.run([sys.executable, "-m", "tools.estop", "--config", str(cfg)],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 1 and "nothing on the bus subscribes" in run.stdout and "sim" in run.stdout, run.stdout
