@@ -308,6 +308,10 @@ class RecorderConfig:
     # lets it fill, the recorder stops reading the bus and the publishers wait (they block, nothing
     # is dropped; bus.block_timeout_s bounds the wait) rather than the recorder running out of memory
     max_queue_bytes: int = 256 << 20
+    # free space the recorder keeps on its disk: below 4x this it warns on diagnostics; below it it
+    # stops cleanly while it still can (the file finished whole) and leaves the ROS graph, which
+    # with `required` brings the arm to rest
+    min_free_bytes: int = 64 << 20
 
     @property
     def msg_roots(self) -> list[Path]:

@@ -307,6 +307,57 @@ def test_a_recorder_that_cannot_write_leaves_the_graph_at_once_and_says_why(tmp_
         worker.join(10)
 
 
+def test_a_recorder_short_of_disk_warns_then_stops_cleanly(tmp_path: Path, monkeypatch) -> None:
+    """Free space falling: a warning on diagnostics below 4 x recorder.min_free_bytes, then, below it,
+    the file finished whole while there is room for its summary, the node token taken back and an
+    exit with an error."""
+    cfg = Config()
+    cfg.source = "[run]\nname = 'low'\n"
+    cfg.recorder.min_free_bytes = 100 << 20
+    out = tmp_path / "low.mcap"
+    cfg.args = Namespace(output=str(out))  # type: ignore[attr-defined]
+    free = [1 << 40]
+    monkeypatch.setattr(shell, "free_bytes", lambda _d: free[0])
+    bus, stop = FakeBus(), threading.Event()
+    exits: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            shell.run(cfg, bus, stop)
+        except SystemExit as exc:
+            exits.append(exc)
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    deadline = time.monotonic() + 10
+    while bus.announced_after is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    js = messages.JointState(messages.Header(messages.Time(1, 500)), ["a"], np.ones(1), np.zeros(1), np.zeros(1))
+    for _ in range(30):
+        bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))
+    free[0] = 300 << 20   # under 4 x 100 MB: a warning, still recording
+    diags = bus.publishers[topics.DIAGNOSTICS.key].sent
+    deadline = time.monotonic() + 10
+    while not any(d.status[0].level == messages.DiagnosticStatus.WARN for d in diags) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    warn = next(d.status[0] for d in diags if d.status[0].level == messages.DiagnosticStatus.WARN)
+    assert warn.message.startswith("disk nearly full: 315 MB free; the recording stops at 105 MB"), warn.message
+    assert bus.withdrawn_at is None and worker.is_alive()
+    free[0] = 90 << 20
+    worker.join(10)
+    try:
+        assert not worker.is_alive() and exits and exits[0].code == shell.service.EXIT_ERROR
+        assert bus.withdrawn_at is not None, "still in the graph with no room to record"
+        last = diags[-1].status[0]
+        assert last.level == messages.DiagnosticStatus.ERROR and last.message.startswith("stopped: only 94 MB free"), last
+        with out.open("rb") as f:   # finished whole: a summary, every message in it
+            reader = make_reader(f)
+            assert reader.get_summary().statistics.message_count >= 30
+    finally:
+        stop.set()
+        worker.join(10)
+
+
 def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     cfg = Config()
     cfg.source = "[run]\nname = 'shell'\n"

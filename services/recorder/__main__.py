@@ -32,6 +32,7 @@ import dataclasses
 import logging
 import os
 import platform
+import shutil
 import socket
 import sys
 import threading
@@ -58,6 +59,18 @@ READS = nodes.RECORDER.subscribes
 WRITES = nodes.RECORDER.publishes
 DIAGNOSTICS_PERIOD_S = 1.0
 FAILURE_CHECK_S = 0.05   # how soon a failed write takes the recorder out of the graph
+DISK_CHECK_S = 0.25      # how often it looks at the free space
+
+
+class DiskLow(OSError):
+    """Less free space than recorder.min_free_bytes: the recorder stops while it can finish the file."""
+
+
+def free_bytes(directory: Path) -> int | None:
+    try:
+        return shutil.disk_usage(directory).free
+    except OSError:
+        return None
 PACKAGES = ("eclipse-zenoh", "mujoco", "pin", "ruckig", "mcap", "numpy", "scipy")
 POLL_S = 0.005      # how often the writer thread looks for new samples
 MAX_GAP_LOGS = 20   # log lines for gaps; every gap is in the file regardless
@@ -369,7 +382,7 @@ def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[Ba
 
 
 def diagnostics(rec: McapRecorder | SplitRecorder, inbox: Inbox, stats: ShellStats, failed: list[BaseException],
-                path: Path) -> DiagnosticArray:
+                path: Path, free: int | None = None, min_free: int = 0) -> DiagnosticArray:
     """The recorder's health: what it wrote, what it still holds, and the gaps it saw."""
     counts = rec.counts.copy()   # one C-level copy: the writer thread adds keys meanwhile
     values = {"messages_written": sum(counts.values()), "messages_queued": len(inbox),
@@ -378,8 +391,14 @@ def diagnostics(rec: McapRecorder | SplitRecorder, inbox: Inbox, stats: ShellSta
               "gaps": len(rec.gaps.gaps), "messages_missed": rec.gaps.missed, "file": str(path)}
     values |= {f"written {k}": n for k, n in sorted(counts.items())}
     values |= {f"last write ns {k}": t for k, t in sorted(stats.last_write_ns.copy().items())}
+    if free is not None:
+        values["free_bytes"] = free
     if failed:
-        level, state = DiagnosticStatus.ERROR, f"writing failed: {failed[0]}"
+        level, state = DiagnosticStatus.ERROR, (f"stopped: {failed[0]}" if isinstance(failed[0], DiskLow)
+                                                else f"writing failed: {failed[0]}")
+    elif free is not None and free < 4 * min_free:
+        level, state = DiagnosticStatus.WARN, (f"disk nearly full: {free / 1e6:.0f} MB free; the recording stops "
+                                               f"at {min_free / 1e6:.0f} MB (recorder.min_free_bytes)")
     elif inbox.bytes >= inbox.max_bytes:
         level, state = DiagnosticStatus.WARN, (f"queue full ({inbox.max_bytes} bytes): the bus waits for the disk")
     elif rec.gaps.gaps:
@@ -517,17 +536,29 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         split_note = f", split every {policy.describe()} into {path / part_name(path.name, 0)}, ..." \
             if policy.enabled else ""
         log.info("recording to %s (flushed every %.2f s%s)", path, cfg.recorder.flush_interval_s, split_note)
-        next_diag = time.monotonic()
+        next_diag = next_disk = time.monotonic()
+        disk = path if path.is_dir() else path.parent
+        min_free, free, warned = cfg.recorder.min_free_bytes, free_bytes(disk), False
         while not stop.wait(FAILURE_CHECK_S):
             current = parts.current if parts is not None and parts.current is not None else path
+            if time.monotonic() >= next_disk:
+                next_disk += DISK_CHECK_S
+                free = free_bytes(disk)
+                if free is not None and free < min_free and not failed:
+                    failed.append(DiskLow(f"only {free / 1e6:.0f} MB free in {disk} (recorder.min_free_bytes "
+                                          f"{min_free / 1e6:.0f} MB); free some space and start the recorder again"))
+                elif free is not None and free < 4 * min_free and not warned:
+                    warned = True
+                    log.warning("disk nearly full: %.0f MB free in %s; the recording stops at %.0f MB", free / 1e6,
+                                disk, min_free / 1e6)
             if failed:   # at once: with recorder.required the planner brings the arm to rest
                 bus.withdraw()
-                pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
+                pub_diag.put(diagnostics(rec, inbox, stats, failed, current, free, min_free))
                 log.error("not recording (%s): left the ROS graph, so nothing moves unrecorded", failed[0])
                 break
             if time.monotonic() >= next_diag:
                 next_diag += DIAGNOSTICS_PERIOD_S
-                pub_diag.put(diagnostics(rec, inbox, stats, failed, current))
+                pub_diag.put(diagnostics(rec, inbox, stats, failed, current, free, min_free))
 
         inbox.close()   # what came before this is written; what comes after is not recorded
         writer.join()
@@ -555,6 +586,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                     len(rec.gaps.gaps), rec.gaps.missed, GAPS_TOPIC)
     in_parts = f" ({len(rec.parts)} parts)" if isinstance(rec, SplitRecorder) else ""
     log.info("wrote %d messages on %d topics to %s%s", rec.message_count, topics_n, path, in_parts)
+    if failed and isinstance(failed[0], DiskLow) and len(failed) == 1:
+        log.error("stopped the recording %s early, finished whole: %s", path, failed[0])
+        raise SystemExit(service.EXIT_ERROR)
     if failed:
         log.error("the recording %s is incomplete: %s", path, failed[0])
         raise SystemExit(service.EXIT_ERROR)
