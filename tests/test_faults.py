@@ -123,3 +123,34 @@ def test_killed_controller_makes_the_sim_hold_and_the_planner_abort(realtime_sys
     wait_until(lambda: w.speed() < 0.05, 3.0, "the arm to hold")
     assert detect_s < 5.0, detect_s
     print(f"controller killed: planner aborted the goal {detect_s * 1e3:.0f} ms later")
+
+
+def test_a_stopped_controller_blames_itself_and_the_sim_brakes_to_rest(realtime_system):
+    """SIGSTOP of the controller at speed: the sim's commands go stale and it brakes the arm to rest
+    and holds it there (no swing, no ringing); on SIGCONT the controller says it was itself the one
+    not running, not that the sim's states stopped."""
+    launcher, bus, w = realtime_system
+    wait_until(lambda: w.states, 20, "joint states")
+    send(bus, goal())
+    wait_until(lambda: w.speed() > 0.4, 20, "the arm to move fast")
+    ctl = launcher.procs["controller"]
+    t_stop = time.monotonic()
+    ctl.popen.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(1.5)
+    finally:
+        ctl.popen.send_signal(signal.SIGCONT)
+    with w.lock:
+        during = [(t - t_stop, js) for t, js in w.states if t_stop <= t <= t_stop + 1.5]
+    speeds = np.array([np.max(np.abs(js.velocity[:5])) for _, js in during])
+    times = np.array([t for t, _ in during])
+    moving = times[speeds > 0.05]
+    rest_s = float(moving[-1]) if len(moving) else 0.0
+    late = np.array([js.position[:5] for t, js in during if t > 1.0])
+    drift_mrad = 1e3 * float(np.max(np.ptp(late, axis=0))) if len(late) else 0.0
+    assert rest_s < 0.8, f"still moving {rest_s:.2f} s after the controller stopped (the hold begins after 50 ms)"
+    assert drift_mrad < 5.0, f"the held arm moved {drift_mrad:.1f} mrad in its last half second"
+    said = wait_until(lambda: [ln for ln in ctl.lines if "did not run for" in ln], 10, "the controller's account")
+    assert "the controller itself did not run for" in said[0] and "joint states stopped" not in "\n".join(ctl.lines), said
+    print(f"controller stopped 1.5 s at {speeds[0]:.2f} rad/s: at rest after {rest_s:.2f} s, drift {drift_mrad:.1f} mrad "
+          f"while held; it said: {said[0].split('] ')[-1]}")

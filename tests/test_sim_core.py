@@ -177,38 +177,72 @@ def test_position_mode_velocity_feeds_the_damping() -> None:
     assert sim.state().effort[0] == 0.0
 
 
-def test_hold_keeps_the_arm_near_where_it_was(robot: RobotModel) -> None:
+def test_hold_brakes_the_arm_to_rest_and_keeps_it_there(robot: RobotModel) -> None:
     sim = make_sim()
     goal = pose("above_place", sim.position.copy())
     for _ in range(300):                   # move part of the way, then stop commanding
         sim.apply(position_cmd(goal))
         sim.step()
-    q_hold = sim.position.copy()
     assert np.abs(sim.velocity).max() > 0.1, "the arm should still be moving when the hold starts"
+    efforts = []
     for k in range(1500):
         sim.hold()
         sim.step()
-        if k == 0:
-            first = sim.state().effort.copy()
-    q = sim.position.copy()
-    droop = np.abs(robot.gravity(q) / sim.servo_kp)
-    # it stops close to where the hold began (overshoot from the motion, plus the gravity droop)
-    assert np.all(np.abs(q - q_hold) < droop + 0.05), f"held {q_hold.tolist()} drifted to {q.tolist()}"
-    assert np.abs(sim.velocity).max() < 0.05, sim.velocity.tolist()
-    # the hold target is fixed at the start: the servo pulls back toward it, it does not follow the arm
-    sim.hold()
-    tau = sim.state().effort
-    expected = np.clip(sim.servo_kp * (q_hold - q) - sim.servo_kd * sim.velocity, -sim.effort_max, sim.effort_max)
-    np.testing.assert_allclose(tau, expected, atol=1e-12)
-    assert np.all(np.abs(first) <= sim.effort_max)
-    # a new command ends the hold; the next hold starts from the new position
+        efforts.append(sim.state().effort.copy())
+    brake = sim._hold
+    q_end, v_end = brake.at(sim.time_ns)
+    assert np.all(v_end == 0.0), "the braking reference ends at rest"
+    # at rest where it braked to: gravity is taken out, so no droop below it
+    assert np.abs(sim.velocity).max() < 0.01, sim.velocity.tolist()
+    assert np.abs(sim.position - q_end).max() < 0.01, (sim.position - q_end).tolist()
+    assert np.all(np.abs(np.array(efforts)) <= sim.effort_max + 1e-12), "within the effort limits throughout"
+    # a new command ends the hold; the next hold brakes from the state then
     sim.apply(effort_cmd(np.zeros(6)))
+    assert sim._hold is None
     for _ in range(50):
         sim.step()
-    q2 = sim.position.copy()
     sim.hold()
-    expected = np.clip(sim.servo_kp * (q2 - sim.position) - sim.servo_kd * sim.velocity, -sim.effort_max, sim.effort_max)
-    np.testing.assert_allclose(sim.state().effort, expected, atol=1e-12)
+    np.testing.assert_allclose(sim._hold.q0, sim.position)
+    np.testing.assert_allclose(sim._hold.v0, sim.velocity)
+
+
+@pytest.mark.parametrize("joint", ["shoulder_yaw", "shoulder_pitch", "elbow_pitch"])
+def test_a_hold_at_full_speed_stops_without_ringing(joint: str) -> None:
+    """The safe stop from ~2 rad/s (the AX-12A's no-load speed is 6.2): how fast it comes to rest,
+    how far the joint goes past where it ends, and how often its velocity changes sign on the way.
+    Holding the position the hold began at instead (what the sim did) overshoots it by 43-71 mrad and
+    rings for 1.8-3.0 s with 21-23 velocity reversals."""
+    sim = make_sim()
+    j = NAMES.index(joint)
+    v_cmd = np.zeros(6)
+    v_cmd[j] = 2.2
+    for _ in range(3000):   # at speed, as fast as the position loop takes it
+        q = sim.position.copy()
+        q[j] += 0.2
+        sim.apply(position_cmd(q, v_cmd))
+        sim.step()
+        if abs(sim.velocity[j]) >= 2.0:
+            break
+    v0 = sim.velocity[j]
+    assert abs(v0) >= 2.0
+    qs, vs = [], []
+    for _ in range(3000):
+        sim.hold()
+        sim.step()
+        qs.append(sim.position.copy())
+        vs.append(sim.velocity.copy())
+    q, v = np.array(qs)[:, j], np.array(vs)[:, j]
+    moving = np.flatnonzero(np.abs(v) > 0.01)
+    rest_s = (moving[-1] + 1) * 1e-3 if len(moving) else 0.0
+    overshoot_mrad = 1e3 * np.max((q - q[-1]) * np.sign(v0))
+    reversals = int(np.sum(np.diff(np.sign(v[np.abs(v) > 1e-3])) != 0))
+    print(f"{joint}: from {v0:.2f} rad/s at rest after {rest_s:.3f} s, {overshoot_mrad:.1f} mrad past where it "
+          f"stopped, {reversals} reversals; peak {np.max(np.abs(v)):.2f} rad/s")
+    assert np.max(np.abs(v)) <= abs(v0) * 1.02, "the hold never speeds the joint up"
+    assert rest_s < 0.5, f"still moving {rest_s:.2f} s after the hold began"
+    assert overshoot_mrad < 35.0, overshoot_mrad
+    assert reversals <= 10, reversals
+    assert np.all(np.abs(np.array(vs)[-100:]) < 0.01), "every joint at rest at the end"
 
 
 def bad_commands() -> list[tuple[str, JointCommand, str]]:
@@ -257,13 +291,13 @@ def test_refused_command_does_not_end_a_hold() -> None:
         sim.apply(effort_cmd([0.3, 0.5, 0.0, 0.0, 0.0, 0.0]))
         sim.step()
     sim.hold()
-    q_hold = sim._hold_q.copy()
+    brake = sim._hold
     with pytest.raises(CommandError):
         sim.apply(effort_cmd(np.full(6, np.nan)))
     for _ in range(10):
         sim.step()
         sim.hold()
-    np.testing.assert_array_equal(sim._hold_q, q_hold)
+    assert sim._hold is brake, "the stop under way goes on"
 
 
 def run_sequence(seed: int) -> list[bytes]:

@@ -42,6 +42,7 @@ from shared.messages import (UUID, DiagnosticArray, DiagnosticStatus, EStop, Fol
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")
+BEAT_S = 0.05
 STATE_NAMES = ("idle", "executing", "succeeded", "aborted", "rejected", "canceled")
 
 
@@ -76,6 +77,7 @@ class ControllerShell:
         self.last_cmd_bytes = b""
         self.states_seen = 0
         self.last_state_mono = time.monotonic()
+        self.last_beat = time.monotonic()   # the main thread's, every BEAT_S: when it is old too, we were stopped
         self.realtime = cfg.run.time_mode == "realtime"
         self.abort_after_silence_s = cfg.controller.abort_after_silence_s
 
@@ -185,7 +187,12 @@ class ControllerShell:
             if self.realtime and silence > self.abort_after_silence_s and self.states_seen:
                 # A cut link or a stalled sim: the states that arrive now may be old and the arm has
                 # been holding. Drop the trajectory; the planner re-plans from where the arm is.
-                self._abort(f"joint states stopped for {silence * 1e3:.0f} ms")
+                # If the main thread's beat was as silent, this process was the one not running.
+                if now - self.last_beat > 0.5 * silence:
+                    self._abort(f"the controller itself did not run for {silence * 1e3:.0f} ms (stopped or "
+                                f"starved of CPU); the sim held meanwhile")
+                else:
+                    self._abort(f"joint states stopped for {silence * 1e3:.0f} ms")
             self.latest = js
             self.states_seen += 1
             if js.header.stamp.ns == self.answered_ns:
@@ -238,8 +245,12 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     service.settle_heap()   # the model and the shell too
     service.ready(bus, log, "law %s, gains %s, joints %s", cfg.controller.law, cfg.controller.gains,
                   shell.ctl.model.joint_names)
-    while not stop.wait(1.0):
-        shell.diagnostics()
+    next_diag = time.monotonic() + 1.0
+    while not stop.wait(BEAT_S):
+        shell.last_beat = now = time.monotonic()
+        if now >= next_diag:
+            next_diag = now + 1.0
+            shell.diagnostics()
     # Let the in-flight callback finish before the session closes.
     with shell.lock:
         time.sleep(0)

@@ -8,6 +8,8 @@ services/sim/bricks.py), stepped with the arm.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from pathlib import Path
 
 import mujoco
@@ -43,6 +45,30 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
     return out
 
 
+BRAKE_EFFORT_SHARE = 0.5   # of a joint's effort limit spent on braking it in a safe stop (the rest: gravity, reactions)
+
+
+@dataclass(frozen=True)
+class Brake:
+    """A stop at constant deceleration per joint from (q0, v0) at t0 to rest, then held: the
+    reference the servos follow in a safe stop."""
+    q0: np.ndarray
+    v0: np.ndarray
+    decel: np.ndarray
+    t0_ns: int
+    lower: np.ndarray
+    upper: np.ndarray
+    damping: np.ndarray   # N m s/rad (N s/m): critical for each joint's inertia and the servo's stiffness
+
+    def at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        t = (t_ns - self.t0_ns) * 1e-9
+        stop_s = np.abs(self.v0) / self.decel
+        s = np.minimum(t, stop_s)
+        a = -np.sign(self.v0) * self.decel
+        q = np.clip(self.q0 + self.v0 * s + 0.5 * a * s * s, self.lower, self.upper)
+        return q, np.where(t < stop_s, self.v0 + a * s, 0.0)
+
+
 class CommandError(ValueError):
     """A command the sim refuses; the previous command (or a hold) stays in force."""
 
@@ -73,7 +99,7 @@ class Simulator:
         self.servo_kd = servo_damping
         self.step_count = 0
         self.effort = np.zeros(len(self.joint_names))   # what was really applied, after saturation
-        self._hold_q: np.ndarray | None = None
+        self._hold: Brake | None = None     # the safe stop under way, from when the hold began
         self._tau_cmd = np.zeros(len(self.joint_names))                   # effort mode: N m or N
         self._goal: tuple[np.ndarray, np.ndarray] | None = None           # position mode: (q, qd)
         self._effort_step = -1       # the step whose starting state self.effort was worked out for
@@ -134,7 +160,7 @@ class Simulator:
     def apply(self, cmd: JointCommand) -> None:
         """Take a checked command; it stays in force, re-evaluated every step, until the next one."""
         self.check(cmd)
-        self._hold_q = None
+        self._hold = None
         if cmd.mode == JointCommand.MODE_EFFORT:
             self._tau_cmd, self._goal = cmd.effort.copy(), None
         else:
@@ -143,19 +169,42 @@ class Simulator:
         self._update_effort()
 
     def hold(self) -> None:
-        """Safe state: hold the position the arm had when the hold began, within the effort limits."""
-        if self._hold_q is None:
-            self._hold_q = self.position.copy()
-        self._goal = (self._hold_q, np.zeros(len(self.joint_names)))
+        """Safe state: brake every joint to rest from how it moves when the hold begins, within the
+        effort limits, then hold there. (Holding the position the hold began at instead makes an
+        arm at speed overshoot it and swing back, ringing for seconds.)"""
+        if self._hold is None:
+            inertia = self._inertia()
+            self._hold = Brake(self.position.copy(), self.velocity.copy(),
+                               BRAKE_EFFORT_SHARE * self.effort_max / inertia, self.time_ns, self.lower, self.upper,
+                               2.0 * np.sqrt(self.servo_kp * inertia))
         self._update_effort()
+
+    def _inertia(self) -> np.ndarray:
+        """Each actuated joint's own inertia where the arm is (kg m^2, kg): the diagonal of M(q)."""
+        full = np.zeros((self.model.nv, self.model.nv))
+        try:
+            mujoco.mj_fullM(self.model, self.data, full)       # MuJoCo 4: (model, data, out)
+        except TypeError:
+            mujoco.mj_fullM(self.model, full, self.data.qM)    # MuJoCo 3
+        return np.maximum(full[self._vadr, self._vadr], 1e-9)
 
     def _update_effort(self) -> None:
         """The torques for the coming step. The servo's loop and its motor run continuously, so this
         is recomputed from the current state at every step, not only when a command arrives."""
+        if self._hold is not None:
+            self._goal = self._hold.at(self.time_ns)
         if self._goal is not None:
             # the AX-12A's own position loop, modelled as PD on the joint
             q_goal, v_goal = self._goal
-            tau = self.servo_kp * (q_goal - self.position) + self.servo_kd * (v_goal - self.velocity)
+            if self._hold is None:
+                tau = self.servo_kp * (q_goal - self.position) + self.servo_kd * (v_goal - self.velocity)
+            else:
+                # a safe stop: critically damped about the braking reference, gravity taken out (the
+                # servo bridge, which knows the model, holds the real arm the same way), so the arm
+                # comes to rest where it brakes to instead of sagging and ringing about it
+                h = self._hold
+                tau = (self.servo_kp * (q_goal - self.position) + h.damping * (v_goal - self.velocity)
+                       + self.data.qfrc_bias[self._vadr])
         else:
             tau = self._tau_cmd
         self.effort = servo_torque(tau, self.velocity, self.position, self.effort_max, self.velocity_max,
