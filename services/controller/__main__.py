@@ -78,6 +78,7 @@ class ControllerShell:
         self.states_seen = 0
         self.last_state_mono = time.monotonic()
         self.last_beat = time.monotonic()   # the main thread's, every BEAT_S: when it is old too, we were stopped
+        self.stalled = (0.0, 0.0)           # (when, how long) the main thread last found itself not run
         self.realtime = cfg.run.time_mode == "realtime"
         self.abort_after_silence_s = cfg.controller.abort_after_silence_s
 
@@ -187,8 +188,10 @@ class ControllerShell:
             if self.realtime and silence > self.abort_after_silence_s and self.states_seen:
                 # A cut link or a stalled sim: the states that arrive now may be old and the arm has
                 # been holding. Drop the trajectory; the planner re-plans from where the arm is.
-                # If the main thread's beat was as silent, this process was the one not running.
-                if now - self.last_beat > 0.5 * silence:
+                # If the main thread's beat was as silent (still, or as it found when it woke
+                # first), this process was the one not running.
+                stalled_at, stalled_s = self.stalled
+                if now - self.last_beat > 0.5 * silence or (now - stalled_at < silence and stalled_s > 0.5 * silence):
                     self._abort(f"the controller itself did not run for {silence * 1e3:.0f} ms (stopped or "
                                 f"starved of CPU); the sim held meanwhile")
                 else:
@@ -247,7 +250,10 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                   shell.ctl.model.joint_names)
     next_diag = time.monotonic() + 1.0
     while not stop.wait(BEAT_S):
-        shell.last_beat = now = time.monotonic()
+        now = time.monotonic()
+        if now - shell.last_beat > 10 * BEAT_S:
+            shell.stalled = (now, now - shell.last_beat)
+        shell.last_beat = now
         if now >= next_diag:
             next_diag = now + 1.0
             shell.diagnostics()
