@@ -69,7 +69,14 @@ def realtime_system(make_config):
 def send(bus: Bus, g: MoveGoal, timeout_s: float = 120.0) -> dict[str, Any]:
     """Send a goal over the Move action without waiting; `result` gets its final status."""
     out: dict[str, Any] = {}
-    threading.Thread(target=lambda: out.update(result=send_goal(bus, g, timeout_s)[0]), daemon=True).start()
+
+    def run() -> None:
+        try:
+            out["result"] = send_goal(bus, g, timeout_s)[0]
+        except Exception as exc:   # the test ended and closed the bus under a goal still running
+            out["error"] = exc
+
+    threading.Thread(target=run, daemon=True).start()
     return out
 
 
