@@ -8,7 +8,6 @@ from bench._stats import row, time_per_call_us
 from services.controller.__main__ import make_controller
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
-from shared.messages import JointState
 
 
 def samples() -> dict[str, object]:

@@ -368,6 +368,9 @@ class ServoBridgeConfig:
     # would drop the arm (docs/hardware.md)
     hold_stiffness_nm_per_rad: float = 8.0
     hold_damping_nm_s_per_rad: float = 0.25
+    # a hold (stale commands, a safe stop) first brakes each joint to rest at this deceleration
+    # (rad/s^2 of the servo's horn), then holds it there, rather than pulling it back to where it was
+    hold_decel_rad_s2: float = 10.0
 
     @property
     def servo_map_path(self) -> Path:
@@ -384,6 +387,8 @@ class ServoBridgeConfig:
             raise ConfigError(f"servo_bridge.max_missed_replies must be >= 1, not {self.max_missed_replies}")
         if self.operating_mode not in ("position", "current"):
             raise ConfigError(f"servo_bridge.operating_mode must be 'position' or 'current', not {self.operating_mode!r}")
+        if not self.hold_decel_rad_s2 > 0:
+            raise ConfigError(f"servo_bridge.hold_decel_rad_s2 must be > 0, not {self.hold_decel_rad_s2}")
         for n in ("hold_stiffness_nm_per_rad", "hold_damping_nm_s_per_rad"):
             if not getattr(self, n) >= 0:
                 raise ConfigError(f"servo_bridge.{n} must be >= 0, not {getattr(self, n)}")

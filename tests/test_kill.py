@@ -66,7 +66,7 @@ def test_each_service_killed_in_turn_and_the_run_completes(make_config):
                     detections[victim] = line_time(line) - t_kill
                 wait_until(lambda: launcher.procs[victim] is not proc and
                            any(" ready: " in ln for ln in launcher.procs[victim].lines), 60, f"{victim} restarted",
-                           lambda: f"; it said:\n" + "\n".join(launcher.procs[victim].lines[-20:]))
+                           lambda: "; it said:\n" + "\n".join(launcher.procs[victim].lines[-20:]))
             runner.join(400)
     finally:
         codes = launcher.stop()

@@ -3,7 +3,6 @@ re-simulated bit-identically from its own recording, and compared with `mason di
 
 from __future__ import annotations
 
-import io
 import re
 import subprocess
 import sys

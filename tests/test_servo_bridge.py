@@ -266,6 +266,32 @@ def all_at(q: list[float], **errors: int) -> dict[int, Status]:
     return {i: read_status(i, c, errors.get(f"id{i}", 0)) for i, c in g.position_counts.items()}
 
 
+def test_core_hold_brakes_a_moving_joint_to_rest_instead_of_pulling_it_back() -> None:
+    """Commands go stale while the yaw turns at 1.5 rad/s: the goals run on ahead of where the hold
+    began, slower each cycle, to where 10 rad/s^2 stops it (v0^2 / 2a = 112 mrad on), and stay
+    there; the old hold sent the arm straight back to where it was when the commands stopped."""
+    core = BridgeCore(SMAP, command_timeout_s=0.1, hold_decel_rad_s2=10.0)
+    start = [0.1, 0.0, 0.2, 0.0, 0.0, 0.01]
+    statuses = all_at(start)
+    moving = units.rad_s_to_ax_speed(1.5)
+    c1 = statuses[1].params
+    statuses[1] = Status(1, 0, c1[:2] + moving.to_bytes(2, "little") + c1[4:])
+    core.update(statuses, {})
+    v0 = core.joint_readings().velocity[0]
+    assert abs(abs(v0) - 1.5) < 0.02, v0
+    core.accept(position_cmd(start), 0.0)
+    core.goals(0.05)
+    sent = [core.goals(0.2 + 0.01 * k) for k in range(40)]   # stale from 0.1 s on: the hold
+    assert core.holding and core.hold_events == 1
+    q = np.array([g.q_sent[0] for g in sent])
+    speed = np.array([units.ax_moving_speed_to_rad_s(g.speed_units[1]) for g in sent])
+    stop = start[0] + np.sign(v0) * v0 ** 2 / (2 * 10.0)
+    assert np.all(np.diff(q) * np.sign(v0) >= -1e-9), "the goals never go back"
+    assert abs(q[-1] - stop) < units.AX_RAD_PER_COUNT, (q[-1], stop)
+    assert speed[0] > speed[5] > speed[10] and speed[-1] < 0.1, speed   # slower each cycle, to a creep
+    np.testing.assert_allclose(q[-5:], q[-1])
+
+
 def test_core_refuses_bad_commands_with_reasons() -> None:
     core = BridgeCore(SMAP)
     bad = [

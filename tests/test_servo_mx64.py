@@ -354,7 +354,7 @@ def test_stale_commands_hold_the_arm_with_current(rig: Rig) -> None:
     stale_s = rig.core.command_t_s + 0.2 - time.monotonic()    # the clock the bridge sees: commands 0.2 s old
     rig.cycle(now_s=time.monotonic() + stale_s)
     assert rig.core.holding and rig.core.hold_events == 1     # the command was fresh until now
-    q_hold = rig.core._hold_q.copy()
+    q_hold = rig.core._brake.end.copy()   # where the hold brakes it to
     t_end = time.monotonic() + 1.0
     while time.monotonic() < t_end:           # a second of the real clock: the servos move by it
         rig.cycle(now_s=time.monotonic() + stale_s)

@@ -10,7 +10,7 @@ import pytest
 
 from services.sim.core import CommandError, Simulator
 from shared.config import load
-from shared.messages import Header, JointCommand, Time
+from shared.messages import Header, JointCommand
 from shared.robot import RobotModel
 
 CFG = load()
@@ -190,7 +190,7 @@ def test_hold_brakes_the_arm_to_rest_and_keeps_it_there(robot: RobotModel) -> No
         sim.step()
         efforts.append(sim.state().effort.copy())
     brake = sim._hold
-    q_end, v_end = brake.at(sim.time_ns)
+    q_end, v_end = brake.at(sim.time_ns * 1e-9)
     assert np.all(v_end == 0.0), "the braking reference ends at rest"
     # at rest where it braked to: gravity is taken out, so no droop below it
     assert np.abs(sim.velocity).max() < 0.01, sim.velocity.tolist()

@@ -17,7 +17,6 @@ A missing, foreign, truncated or corrupt file gives one error line naming it and
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import sys
 import threading

@@ -849,7 +849,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
             text = "\n".join(f"[{name}]\n" + "\n".join(f"{k} = {v}" for k, v in kv.items())
                              for name, kv in rec.metadata.items())
             if rec.parts:   # the metadata above is the first part's
-                text += f"\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
+                text += "\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
             from tools.replay_wall import log_wall

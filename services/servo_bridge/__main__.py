@@ -73,7 +73,8 @@ class BridgeShell:
         self.core = BridgeCore(self.smap, command_timeout_s=self.sb.command_timeout_s,
                                max_missed_replies=self.sb.max_missed_replies, mode=self.sb.operating_mode,
                                hold_stiffness_nm_per_rad=self.sb.hold_stiffness_nm_per_rad,
-                               hold_damping_nm_s_per_rad=self.sb.hold_damping_nm_s_per_rad)
+                               hold_damping_nm_s_per_rad=self.sb.hold_damping_nm_s_per_rad,
+                               hold_decel_rad_s2=self.sb.hold_decel_rad_s2)
         # the loop never waits on the bus: a stalled link must not stop the reads and the watchdog
         self.pub_state = bus.loop_publisher(topics.JOINT_STATES)
         self.pub_diag = bus.loop_publisher(topics.DIAGNOSTICS)

@@ -35,6 +35,7 @@ from services.servo_bridge import units
 from services.servo_bridge.dxl import DynamixelBus, NoReply
 from services.servo_bridge.models import AX12A_MODEL, MxModel
 from services.servo_bridge.packets import Status
+from shared.brake import Brake
 from services.servo_bridge.servo_map import (Goals, JointReadings, ServoMap, ServoReading, joint_readings,
                                              pair_disagreements, safe_goals)
 from services.servo_bridge.tables import MX_CURRENT_MODE
@@ -49,6 +50,7 @@ PAIR_DEBOUNCE_CYCLES = 3     # one glitched reading must not stop the arm; three
 # damping by this / period), which keeps kp dt^2 / J and kd dt / J -- what decides a sampled PD's
 # stability on an inertia J -- where they were, however slow a busy machine makes the loop.
 HOLD_DESIGN_PERIOD_S = 0.005
+HOLD_CREEP_RAD_S = 0.05   # the speed a held servo goes to its goal at once the brake is done
 TEMPERATURE_WARN_MARGIN_C = 5.0
 MODES = ("position", "current")
 
@@ -107,7 +109,8 @@ class BridgeCore:
 
     def __init__(self, smap: ServoMap, *, command_timeout_s: float = 0.1, max_missed_replies: int = 3,
                  temperature_limit_c: float | None = None, mode: str | None = None,
-                 hold_stiffness_nm_per_rad: float = 8.0, hold_damping_nm_s_per_rad: float = 0.25):
+                 hold_stiffness_nm_per_rad: float = 8.0, hold_damping_nm_s_per_rad: float = 0.25,
+                 hold_decel_rad_s2: float = 10.0):
         self.smap = smap
         self.model = smap.servo_model
         self.mode = mode if mode is not None else self.model.modes[0]
@@ -127,6 +130,9 @@ class BridgeCore:
         s2 = np.array([jm.servo_rad_per_joint_unit ** 2 for jm in smap.joints])
         self.hold_kp = hold_stiffness_nm_per_rad * s2
         self.hold_kd = hold_damping_nm_s_per_rad * s2
+        self.hold_decel = hold_decel_rad_s2 / np.sqrt(s2)   # per joint, in its own units
+        self._lower = np.array([jm.lower for jm in smap.joints])
+        self._upper = np.array([jm.upper for jm in smap.joints])
         self.servos: dict[int, ServoStatus] = {i: ServoStatus() for i in smap.servo_ids}
         self._readings: dict[int, ServoReading] = {}    # the newest reading per servo
         self.command: JointCommand | None = None
@@ -140,7 +146,7 @@ class BridgeCore:
         self.torque_off_ids: set[int] = set()       # servos the safe stop switched off
         self.holding = True
         self.hold_events = 0
-        self._hold_q: np.ndarray | None = None
+        self._brake: Brake | None = None           # the hold under way: to rest, then held there
         self._pair_bad: Counter[str] = Counter()
         self.last_goals: Goals | None = None
         self._live_ids = list(smap.servo_ids)       # the goal packet's servos: all but those switched off
@@ -234,7 +240,7 @@ class BridgeCore:
             return []       # already latched; servos repeat their error byte in every reply
         f = Fault(kind, ident, message)
         if not self.faults:
-            self._hold_q = self._measured_q()
+            self._brake = self._brake_from(None, self._last_goals_s or 0.0)
         self.faults.append(f)
         if kind != "silent":
             # the faulty servo lets go (its alarm shutdown has usually done so already) and gets no
@@ -260,6 +266,11 @@ class BridgeCore:
             raise BridgeError(f"no position known for {missing}: cannot hold them")
         return q
 
+    def _brake_from(self, r: JointReadings | None, now_s: float) -> Brake:
+        r = r or self.joint_readings()
+        v = np.where(np.isfinite(r.velocity), r.velocity, 0.0)
+        return Brake(self._measured_q(r), v, self.hold_decel, now_s, self._lower, self._upper)
+
     @property
     def stopped(self) -> bool:
         return bool(self.faults)
@@ -277,17 +288,19 @@ class BridgeCore:
             k = min(1.0, HOLD_DESIGN_PERIOD_S / self.period_s) if self.period_s > 0 else 1.0
             kp, kd = self.hold_kp * (k * k), self.hold_kd * k
         if self.stopped or not fresh:
-            if not self.holding or self._hold_q is None:
+            if not self.holding or self._brake is None:
                 self.holding = True
                 self.hold_events += 1
-                if self._hold_q is None or not self.stopped:
-                    self._hold_q = self._measured_q(r)
+                if self._brake is None or not self.stopped:
+                    self._brake = self._brake_from(r, now_s)
+            q_ref, v_ref = self._brake.at(now_s)
             if r is None:
-                g = safe_goals(self.smap, self._hold_q, None)
+                # the servo's own loop follows the braking goal at its speed (0 would be its maximum)
+                g = safe_goals(self.smap, q_ref, np.maximum(np.abs(v_ref), HOLD_CREEP_RAD_S))
             else:
-                q = np.where(np.isfinite(r.position), r.position, self._hold_q)
+                q = np.where(np.isfinite(r.position), r.position, q_ref)
                 v = np.where(np.isfinite(r.velocity), r.velocity, 0.0)
-                tau = kp * (self._hold_q - q) - kd * v
+                tau = kp * (q_ref - q) + kd * (v_ref - v)
                 g = safe_goals(self.smap, tau=tau, q_measured=q, v_measured=v, wall=(kp, kd))
         else:
             assert cmd is not None

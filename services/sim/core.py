@@ -8,7 +8,6 @@ services/sim/bricks.py), stepped with the arm.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import mujoco
 import numpy as np
 
 from services.sim.bricks import BrickWorld
+from shared.brake import Brake
 from shared.messages import Header, JointCommand, JointState, Time
 from shared.robot import urdf_joints
 from shared.scene import Payload, build_model
@@ -46,27 +46,6 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
 
 
 BRAKE_EFFORT_SHARE = 0.5   # of a joint's effort limit spent on braking it in a safe stop (the rest: gravity, reactions)
-
-
-@dataclass(frozen=True)
-class Brake:
-    """A stop at constant deceleration per joint from (q0, v0) at t0 to rest, then held: the
-    reference the servos follow in a safe stop."""
-    q0: np.ndarray
-    v0: np.ndarray
-    decel: np.ndarray
-    t0_ns: int
-    lower: np.ndarray
-    upper: np.ndarray
-    damping: np.ndarray   # N m s/rad (N s/m): critical for each joint's inertia and the servo's stiffness
-
-    def at(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        t = (t_ns - self.t0_ns) * 1e-9
-        stop_s = np.abs(self.v0) / self.decel
-        s = np.minimum(t, stop_s)
-        a = -np.sign(self.v0) * self.decel
-        q = np.clip(self.q0 + self.v0 * s + 0.5 * a * s * s, self.lower, self.upper)
-        return q, np.where(t < stop_s, self.v0 + a * s, 0.0)
 
 
 class CommandError(ValueError):
@@ -100,6 +79,7 @@ class Simulator:
         self.step_count = 0
         self.effort = np.zeros(len(self.joint_names))   # what was really applied, after saturation
         self._hold: Brake | None = None     # the safe stop under way, from when the hold began
+        self._hold_damping = np.zeros(0)
         self._tau_cmd = np.zeros(len(self.joint_names))                   # effort mode: N m or N
         self._goal: tuple[np.ndarray, np.ndarray] | None = None           # position mode: (q, qd)
         self._effort_step = -1       # the step whose starting state self.effort was worked out for
@@ -175,8 +155,10 @@ class Simulator:
         if self._hold is None:
             inertia = self._inertia()
             self._hold = Brake(self.position.copy(), self.velocity.copy(),
-                               BRAKE_EFFORT_SHARE * self.effort_max / inertia, self.time_ns, self.lower, self.upper,
-                               2.0 * np.sqrt(self.servo_kp * inertia))
+                               BRAKE_EFFORT_SHARE * self.effort_max / inertia, self.time_ns * 1e-9, self.lower,
+                               self.upper)
+            # critical damping for each joint's inertia and the servo's stiffness
+            self._hold_damping = 2.0 * np.sqrt(self.servo_kp * inertia)
         self._update_effort()
 
     def _inertia(self) -> np.ndarray:
@@ -192,7 +174,7 @@ class Simulator:
         """The torques for the coming step. The servo's loop and its motor run continuously, so this
         is recomputed from the current state at every step, not only when a command arrives."""
         if self._hold is not None:
-            self._goal = self._hold.at(self.time_ns)
+            self._goal = self._hold.at(self.time_ns * 1e-9)
         if self._goal is not None:
             # the AX-12A's own position loop, modelled as PD on the joint
             q_goal, v_goal = self._goal
@@ -202,8 +184,7 @@ class Simulator:
                 # a safe stop: critically damped about the braking reference, gravity taken out (the
                 # servo bridge, which knows the model, holds the real arm the same way), so the arm
                 # comes to rest where it brakes to instead of sagging and ringing about it
-                h = self._hold
-                tau = (self.servo_kp * (q_goal - self.position) + h.damping * (v_goal - self.velocity)
+                tau = (self.servo_kp * (q_goal - self.position) + self._hold_damping * (v_goal - self.velocity)
                        + self.data.qfrc_bias[self._vadr])
         else:
             tau = self._tau_cmd
