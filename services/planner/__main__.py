@@ -32,7 +32,7 @@ import numpy as np
 from services.planner.bricklaying import brake_trajectory
 from services.planner.core import PROFILES, Limits, PlanningError, plan_segment, resolve_waypoints
 from services.planner.goals import FINAL_STATES, STATE_NAMES, GoalChannel, Job
-from services.planner.wall_shell import RECORDER_GONE, WallShell
+from services.planner.wall_shell import RECORDER_GONE, RECORDER_NEWS_S, WallShell
 from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
@@ -67,6 +67,7 @@ class PlannerShell:
         self.cancel_reason = ""    # a cancel of the running goal: it stops at rest
         self.peer_lost = ""        # set when a peer the goal needs leaves; the goal pauses on it
         self.alive: set[str] = set()
+        self.recorder_here = threading.Event()
         self.peers_lock = threading.Lock()
         self.move = GoalChannel(self, nodes.MOVE, topics.GOAL, topics.GOAL_STATUS, self.on_goal)
         bus.subscribe(topics.ESTOP, self.on_estop)
@@ -79,19 +80,17 @@ class PlannerShell:
         return Time(js.header.stamp.sec, js.header.stamp.nanosec) if js is not None else Time()
 
     # --- goals in ---
-    def unavailable(self) -> str | None:
-        """Why no goal can be taken now, whatever it asks (the same rules for both kinds)."""
+    def unavailable(self, wait_s: float = 0.0) -> str | None:
+        """Why no goal can be taken now, whatever it asks (the same rules for both kinds); `wait_s`
+        gives news of the recorder a moment (a goal sent as the recorder comes up can reach the
+        planner just before the recorder's token does)."""
         if self.estop:
             return f"refused: {self.estop}"
         if self.busy.is_set():
             return "another goal is running; cancel it or wait for its result"
-        if self.cfg.recorder.required and not self.recording():
+        if self.cfg.recorder.required and not self.recorder_here.wait(wait_s):
             return f"refused: {RECORDER_GONE}"
         return None
-
-    def recording(self) -> bool:
-        with self.peers_lock:
-            return "recorder" in self.alive
 
     def reserve(self, job: Job) -> str | None:
         """Take `job` as the one goal that runs, or say why not."""
@@ -111,7 +110,7 @@ class PlannerShell:
         self.jobs.put(job)
 
     def on_goal(self, uuid: UUID, goal: MoveGoal) -> str | None:
-        reason = self.unavailable()
+        reason = self.unavailable(RECORDER_NEWS_S)
         if reason is not None:
             return reason
         if goal.profile and goal.profile not in PROFILES:
@@ -142,6 +141,8 @@ class PlannerShell:
             return
         with self.peers_lock:
             (self.alive.add if alive else self.alive.discard)(name)
+            if name == "recorder":
+                (self.recorder_here.set if alive else self.recorder_here.clear)()
             if not alive and self.busy.is_set() and (name != "recorder" or self.cfg.recorder.required):
                 # (a recorder that cannot write withdraws its node token, so it is gone too)
                 self.peer_lost = RECORDER_GONE if name == "recorder" else f"{name} left the bus"

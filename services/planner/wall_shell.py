@@ -42,6 +42,7 @@ from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointSta
 from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
 
 RECORDER_GONE = "the recorder is not recording (recorder.required: nothing moves unrecorded)"
+RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder (PlannerShell.unavailable)
 
 if TYPE_CHECKING:
     from services.planner.__main__ import PlannerShell
@@ -81,7 +82,7 @@ class WallShell:
     def on_goal(self, uuid: UUID, goal: BuildWallGoal) -> str | None:
         """Everything that can be checked before the arm moves; None to accept."""
         shell = self.shell
-        reason = shell.unavailable()
+        reason = shell.unavailable(RECORDER_NEWS_S)
         if reason is not None:
             return reason
         try:
