@@ -16,7 +16,9 @@ Move goal pauses (ACTIVE, "paused at segment i: <peer> left the bus; waiting up 
 return"): once they are back, within `planner.peer_wait_s`, the interrupted segment is re-planned
 from where the arm is and the goal goes on; otherwise it is aborted with the reason. A Move goal
 holds no state but the arm's position, which the planner measures again, so resuming it is safe;
-a wall goal is aborted at once (wall_shell.py says why).
+a wall goal is aborted at once (wall_shell.py says why). With `recorder.required` the recorder is
+such a peer too (nothing moves unrecorded): while it is gone the goal first brakes to rest, and new
+goals are refused.
 """
 
 from __future__ import annotations
