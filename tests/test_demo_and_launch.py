@@ -60,6 +60,32 @@ def test_launcher_reports_and_restarts_a_killed_service(make_config):
     assert codes == {"sim": 0, "router": 0}
 
 
+def test_a_restarted_recorders_file_names_the_one_it_follows(make_config):
+    """kill -9 of the recorder: the launcher restarts it into a new file whose metadata names the
+    killed one's, and keeps both as the run's recordings."""
+    from tools.mcapinfo import summarize
+    from tools.recover import recover
+
+    cfg = make_config({"launch": {"services": ["router", "recorder", "sim"], "restart": "on-failure"},
+                       "bus": {"await_services": []}})
+    launcher = Launcher(cfg, echo=False)
+    try:
+        launcher.start()
+        first = launcher.recording_path
+        victim = launcher.procs["recorder"].popen.pid
+        os.kill(victim, signal.SIGKILL)
+        wait_until(lambda: len(launcher.recordings) == 2 and launcher.alive("recorder")
+                   and launcher.procs["recorder"].popen.pid != victim, 30, "the recorder restarted")
+        time.sleep(1.0)
+    finally:
+        codes = launcher.stop()
+    assert codes["recorder"] == 0, codes
+    second = launcher.recording_path
+    assert launcher.recordings == [first, second] and first != second
+    assert summarize(second)["metadata"]["mason"]["follows"] == str(first)
+    assert "follows" not in summarize(recover(first).output)["metadata"]["mason"]
+
+
 def test_launcher_stops_when_a_service_fails_to_start(make_config, tmp_path):
     cfg = make_config({"robot": {"urdf": str(tmp_path / "missing.urdf")}, "launch": {"services": ["router", "sim"]},
                        "bus": {"await_services": []}})

@@ -60,7 +60,8 @@ class Launcher:
         self.echo = echo
         self.procs: dict[str, Proc] = {}
         self.stopping = False
-        self.recording_path: Path | None = None
+        self.recording_path: Path | None = None   # the recording being written (the newest)
+        self.recordings: list[Path] = []           # every file of the run, a restarted recorder's too
         self.failures: list[str] = []
         self._lock = threading.Lock()
         self._watch = threading.Thread(target=self._watchdog, daemon=True)
@@ -85,6 +86,8 @@ class Launcher:
                 # to its deadlines (a busy-wait at that priority would keep the bridge off its core)
                 cmd += ["--realtime-priority", str(min(99, run.realtime_priority + 1))]
             return cmd + extra
+        if name == "recorder" and self.recordings:   # a restart: its file names the one it follows
+            extra = [*extra, "--follows", str(self.recordings[-1])]
         return [sys.executable, "-m", f"services.{name}", "--config", self.config_path, *extra]
 
     def _spawn(self, name: str) -> Proc:
@@ -104,6 +107,7 @@ class Launcher:
             m = re.search(r"recording to (\S+)", line)
             if m:
                 self.recording_path = Path(m.group(1))
+                self.recordings.append(self.recording_path)
             self._say(proc.name, line)
 
     def _wait_ready(self, proc: Proc, timeout_s: float) -> None:
@@ -306,7 +310,10 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     codes = launcher.stop()
     print(f"[launch    ] stopped: {codes}", flush=True)
-    if launcher.recording_path:
+    if len(launcher.recordings) > 1:
+        print(f"[launch    ] recordings of this run (the recorder was restarted): "
+              f"{', '.join(str(p) for p in launcher.recordings)}", flush=True)
+    elif launcher.recording_path:
         print(f"[launch    ] recording: {launcher.recording_path}", flush=True)
     return 0 if all(c in (0, None) for c in codes.values()) else 1
 

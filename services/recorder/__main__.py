@@ -435,6 +435,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     failed: list[BaseException] = []
     syncer = Syncer()
     meta = run_metadata(cfg)
+    follows = getattr(args, "follows", None)
+    if follows:   # a restarted recorder: the file the run went on from (the time between is unrecorded)
+        meta["follows"] = follows
     custom = {f"mason.{k}": meta[k] for k in ("project_version", "run_name", "seed")}
     parts: PartFiles | None = None
     # the topics of the ROS graph it records: the table's, and others' whose types it has definitions of
@@ -595,6 +598,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--follows", metavar="PATH", default=None,
+                   help="the recording of the same run this one goes on from (the launcher gives it to a "
+                        "restarted recorder); written to the file's mason metadata")
     p.add_argument("--output", metavar="PATH", default=None,
                    help="MCAP file to write (default: <recorder.directory>/<run.name>-<YYYYmmdd-HHMMSS>.mcap); "
                         "when splitting, the directory of the parts (PATH without .mcap)")
