@@ -260,6 +260,24 @@ class FakeBus:
         self.withdrawn_at = time.monotonic()
 
 
+def start_recorder(cfg: Config, bus: "FakeBus", stop: threading.Event) -> tuple[threading.Thread, list[BaseException]]:
+    """The recorder's shell in a thread, once it listens; the SystemExit it ends with, if any."""
+    exits: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            shell.run(cfg, bus, stop)
+        except SystemExit as exc:
+            exits.append(exc)
+
+    worker = threading.Thread(target=run)
+    worker.start()
+    deadline = time.monotonic() + 10
+    while bus.announced_after is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return worker, exits
+
+
 def test_a_recorder_that_cannot_write_leaves_the_graph_at_once_and_says_why(tmp_path: Path, monkeypatch) -> None:
     """A full disk: the recorder takes its node token back within a fraction of a second (the
     planner, with recorder.required, then brings the arm to rest), says why on diagnostics, and
@@ -278,19 +296,7 @@ def test_a_recorder_that_cannot_write_leaves_the_graph_at_once_and_says_why(tmp_
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(McapRecorder, "write", fill_up)
-    exits: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            shell.run(cfg, bus, stop)
-        except SystemExit as exc:
-            exits.append(exc)
-
-    worker = threading.Thread(target=run)
-    worker.start()
-    deadline = time.monotonic() + 10
-    while bus.announced_after is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    worker, exits = start_recorder(cfg, bus, stop)
     js = messages.JointState(messages.Header(messages.Time(1, 500)), ["a"], np.ones(1), np.zeros(1), np.zeros(1))
     for _ in range(40):
         bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))
@@ -319,19 +325,7 @@ def test_a_recorder_short_of_disk_warns_then_stops_cleanly(tmp_path: Path, monke
     free = [1 << 40]
     monkeypatch.setattr(shell, "free_bytes", lambda _d: free[0])
     bus, stop = FakeBus(), threading.Event()
-    exits: list[BaseException] = []
-
-    def run() -> None:
-        try:
-            shell.run(cfg, bus, stop)
-        except SystemExit as exc:
-            exits.append(exc)
-
-    worker = threading.Thread(target=run)
-    worker.start()
-    deadline = time.monotonic() + 10
-    while bus.announced_after is None and time.monotonic() < deadline:
-        time.sleep(0.01)
+    worker, exits = start_recorder(cfg, bus, stop)
     js = messages.JointState(messages.Header(messages.Time(1, 500)), ["a"], np.ones(1), np.zeros(1), np.zeros(1))
     for _ in range(30):
         bus.callbacks[0](FakeSample(_key("", topics.JOINT_STATES), js.encode()))

@@ -33,8 +33,8 @@ import numpy as np
 
 from services.planner.bricklaying import brake_trajectory
 from services.planner.core import PROFILES, Limits, PlanningError, plan_segment, resolve_waypoints
-from services.planner.goals import FINAL_STATES, STATE_NAMES, GoalChannel, Job
-from services.planner.wall_shell import RECORDER_GONE, RECORDER_NEWS_S, WallShell
+from services.planner.goals import FINAL_STATES, RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
+from services.planner.wall_shell import WallShell
 from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
@@ -248,7 +248,7 @@ class PlannerShell:
     def peers_back(self) -> bool:
         with self.peers_lock:
             return "controller" in self.alive and bool({"sim", "servo_bridge"} & self.alive) and (
-                "recorder" in self.alive or not self.cfg.recorder.required)
+                self.recorder_here.is_set() or not self.cfg.recorder.required)
 
     def execute(self, job: Job) -> None:
         goal: MoveGoal = job.goal

@@ -7,15 +7,17 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
 from shared.actions import Action, ActionServer
+from shared.goal_client import FINAL as FINAL_STATES   # the statuses' names and final states, as clients read them
+from shared.goal_client import STATE_NAMES
 from shared.messages import UUID, GoalStatus, Header, MotionStatus
 from shared.topics import Topic
 
 if TYPE_CHECKING:
     from services.planner.__main__ import PlannerShell
 
-STATE_NAMES = ("accepted", "active", "succeeded", "aborted", "rejected", "canceled")
-# the same numbers in MotionStatus and WallStatus
-FINAL_STATES = (MotionStatus.SUCCEEDED, MotionStatus.ABORTED, MotionStatus.REJECTED, MotionStatus.CANCELED)
+__all__ = ["FINAL_STATES", "STATE_NAMES", "RECORDER_GONE", "RECORDER_NEWS_S", "GoalChannel", "Job"]
+RECORDER_GONE = "the recorder is not recording (recorder.required: nothing moves unrecorded)"
+RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder before it is refused (PlannerShell.unavailable)
 ACTION_STATUS = {MotionStatus.SUCCEEDED: GoalStatus.STATUS_SUCCEEDED, MotionStatus.ABORTED: GoalStatus.STATUS_ABORTED,
                  MotionStatus.CANCELED: GoalStatus.STATUS_CANCELED}
 

@@ -34,15 +34,13 @@ import numpy as np
 from services.planner.bricklaying import (BrickRecord, MoveResult, PlanningScene, WallBuilder, WallResult,
                                           check_lines, seed_planner)
 from services.planner.core import PROFILES, PlanningError
-from services.planner.goals import STATE_NAMES, GoalChannel, Job
+from services.planner.goals import RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
 from shared import nodes, topics
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
 from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory, Quaternion, Time,
                              TrajectoryStatus, Transform, Vector3, WallGoal, WallStatus)
 from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
 
-RECORDER_GONE = "the recorder is not recording (recorder.required: nothing moves unrecorded)"
-RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder (PlannerShell.unavailable)
 
 if TYPE_CHECKING:
     from services.planner.__main__ import PlannerShell
