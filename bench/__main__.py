@@ -74,11 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="*", help="module names to run")
     p.add_argument("--out", default=str(BENCH / "results.json"))
     p.add_argument("--doc", default=str(ROOT / "docs" / "benchmarks.md"))
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="the soak's length in seconds (default 600; e.g. `just soak --duration 3600`)")
     p.add_argument("--merge", action="store_true",
                    help="with --only: replace those modules' rows in the existing --out and keep the others")
     args = p.parse_args(argv)
     if args.merge and not args.only:
         p.error("--merge needs --only: the modules whose rows are measured again")
+    if args.duration is not None and (args.duration <= 0 or args.quick):
+        p.error("--duration: a number of seconds above 0, without --quick")
     found = sorted(f.stem for f in BENCH.glob("*.py") if not f.stem.startswith("_"))
     every = [n for n in ORDER if n in found] + [n for n in found if n not in ORDER]
     names = every
@@ -92,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"bench: {name} ...", flush=True)
         t0 = time.perf_counter()
         try:
-            got = importlib.import_module(f"bench.{name}").run(args.quick)
+            extra = {"duration_s": args.duration} if name == "soak" and args.duration else {}
+            got = importlib.import_module(f"bench.{name}").run(args.quick, **extra)
         except Exception:
             traceback.print_exc()
             failed.append(name)

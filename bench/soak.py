@@ -307,8 +307,8 @@ def _fmt_ticks(t: dict[str, float]) -> str:
     return f"{t['late_ticks']:.0f} of {t['ticks']:.0f} ticks > 0.5 ms late, max period {t['period_max_us']:.0f} µs"
 
 
-def run(quick: bool) -> list[dict]:
-    duration_s, sample_s, bare_s = (10.0, 0.5, 2.0) if quick else (600.0, 5.0, 10.0)
+def run(quick: bool, duration_s: float = 600.0) -> list[dict]:
+    duration_s, sample_s, bare_s = (10.0, 0.5, 2.0) if quick else (duration_s, 5.0, 10.0)
     priority = config_mod.load().run.realtime_priority
     bare = [machine_ticks(bare_s, priority)]
     r = soak(duration_s, sample_s)

@@ -60,6 +60,16 @@ def test_launcher_reports_and_restarts_a_killed_service(make_config):
     assert codes == {"sim": 0, "router": 0}
 
 
+def recorded_messages(path: Path) -> int:
+    """Messages a streaming read of a file being written finds so far."""
+    from mcap.records import Message
+
+    from tools.recover import Scan, scan_records
+
+    with path.open("rb") as f:
+        return sum(isinstance(r, Message) for r in scan_records(f, Scan(path, path.stat().st_size)))
+
+
 def test_a_restarted_recorders_file_names_the_one_it_follows(make_config):
     """kill -9 of the recorder: the launcher restarts it into a new file whose metadata names the
     killed one's, and keeps both as the run's recordings."""
@@ -72,6 +82,8 @@ def test_a_restarted_recorders_file_names_the_one_it_follows(make_config):
     try:
         launcher.start()
         first = launcher.recording_path
+        # killed once something is on disk: a file killed before its first flush holds nothing to recover
+        wait_until(lambda: recorded_messages(first) > 0, 20, "a first flushed chunk")
         victim = launcher.procs["recorder"].popen.pid
         os.kill(victim, signal.SIGKILL)
         wait_until(lambda: len(launcher.recordings) == 2 and launcher.alive("recorder")
