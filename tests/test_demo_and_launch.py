@@ -70,20 +70,22 @@ def recorded_messages(path: Path) -> int:
         return sum(isinstance(r, Message) for r in scan_records(f, Scan(path, path.stat().st_size)))
 
 
-def test_a_restarted_recorders_file_names_the_one_it_follows(make_config):
-    """kill -9 of the recorder: the launcher restarts it into a new file whose metadata names the
-    killed one's, and keeps both as the run's recordings."""
-    from tools.mcapinfo import summarize
-    from tools.recover import recover
+def test_a_restarted_recorder_goes_on_with_the_run_and_the_tools_take_it_as_one(make_config):
+    """kill -9 of the recorder while the sim streams in real time: the launcher restarts it into
+    the run's next file (same run id, naming the killed one's file and why), recovers the killed
+    file at stop, and `mason info` of either file shows one run whose every joint state the sim
+    published is in a file or counted in the outage between them."""
+    from tools.mcapinfo import format_summary, recording_files, summarize, summarize_recording
 
-    cfg = make_config({"launch": {"services": ["router", "recorder", "sim"], "restart": "on-failure"},
+    cfg = make_config({"run": {"time_mode": "realtime"},
+                       "launch": {"services": ["router", "recorder", "sim"], "restart": "on-failure"},
                        "bus": {"await_services": []}})
     launcher = Launcher(cfg, echo=False)
     try:
         launcher.start()
         first = launcher.recording_path
-        # killed once something is on disk: a file killed before its first flush holds nothing to recover
-        wait_until(lambda: recorded_messages(first) > 0, 20, "a first flushed chunk")
+        # killed once joint states are on disk (the first flush may hold only diagnostics)
+        wait_until(lambda: recorded_messages(first) > 50, 20, "joint states flushed")
         victim = launcher.procs["recorder"].popen.pid
         os.kill(victim, signal.SIGKILL)
         wait_until(lambda: len(launcher.recordings) == 2 and launcher.alive("recorder")
@@ -93,9 +95,55 @@ def test_a_restarted_recorders_file_names_the_one_it_follows(make_config):
         codes = launcher.stop()
     assert codes["recorder"] == 0, codes
     second = launcher.recording_path
-    assert launcher.recordings == [first, second] and first != second
-    assert summarize(second)["metadata"]["mason"]["follows"] == str(first)
-    assert "follows" not in summarize(recover(first).output)["metadata"]["mason"]
+    assert launcher.recordings == [first, second] and second == first.with_name(first.stem + ".1.mcap")
+    recovered = launcher.recovered[first]
+    assert recovered == first.with_name(first.stem + ".recovered.mcap") and recovered.is_file()
+    a, b = summarize(recovered)["metadata"]["mason"], summarize(second)["metadata"]["mason"]
+    assert a["run_id"] == b["run_id"] == launcher.run_id and "follows" not in a
+    assert b["follows"] == str(first) and b["follows_reason"] == "killed by SIGKILL"
+
+    for given in (first, second, recovered):
+        files = recording_files([given])
+        assert files.paths == [recovered, second] and files.run_id == launcher.run_id
+    info = summarize_recording(recording_files([second]))
+    (outage,) = info["outages"]
+    assert outage["reason"] == "killed by SIGKILL" and outage["away_s"] > 0.2, outage
+    js = info["topics"]["/joint_states"]
+    missed = outage["missed"]["/joint_states"]
+    assert missed > 0   # the sim went on while no recorder listened
+    # every joint state the sim numbered from the first recorded to the last is in one of the files
+    # or counted in the outage (no gap inside either file either)
+    assert js["missed"] == 0
+    total = summarize(recovered)["topics"]["/joint_states"]["count"] + summarize(second)["topics"]["/joint_states"]["count"]
+    assert js["count"] == total
+    last = summarize(second)["topics"]["/joint_states"]["last_sequence"]
+    firsts = summarize(recovered)["topics"]["/joint_states"]["first_sequence"]
+    assert total + missed == last - firsts + 1
+    text = format_summary(info)
+    assert f"2 files of run {launcher.run_id}" in text and "recorder away (1 time(s)" in text
+    assert f"killed by SIGKILL; messages missed: " in text and f"/joint_states {missed}" in text
+
+
+def test_a_service_that_keeps_dying_at_once_is_restarted_ever_later(make_config):
+    """A service that dies within seconds of each start (a full disk, a missing device) is not
+    restarted in a tight loop: each quick exit in a row doubles the wait, and the launcher says so."""
+    cfg = make_config({"launch": {"services": ["router"], "restart": "on-failure"}, "bus": {"await_services": []}})
+    launcher = Launcher(cfg, echo=False)
+    said: list[str] = []
+    launcher._say = lambda name, line: said.append(line)  # type: ignore[method-assign]
+    try:
+        launcher.start()
+        for _ in range(3):
+            pid = launcher.procs["router"].popen.pid
+            os.kill(pid, signal.SIGKILL)
+            wait_until(lambda: launcher.alive("router") and launcher.procs["router"].popen.pid != pid, 30,
+                       "the router restarted")
+    finally:
+        launcher.stop()
+    text = "\n".join(said)
+    assert text.count("router exited with code -9 (killed by SIGKILL)") == 3, text
+    assert [float(d) for d in re.findall(r"restarting it in ([\d.]+) s", text)] == [0.5, 1.0, 2.0], text
+    assert launcher.procs["router"].restarts == 3
 
 
 def test_launcher_stops_when_a_service_fails_to_start(make_config, tmp_path):

@@ -352,6 +352,26 @@ def test_a_recorder_short_of_disk_warns_then_stops_cleanly(tmp_path: Path, monke
         worker.join(10)
 
 
+def test_a_recorder_started_short_of_disk_writes_no_file(tmp_path: Path, monkeypatch,
+                                                         caplog: pytest.LogCaptureFixture) -> None:
+    """Restarted onto a full disk, the recorder refuses at once, naming the free space, and leaves
+    no near-empty file behind for each try (the launcher retries it ever later)."""
+    cfg = Config()
+    cfg.source = "[run]\nname = 'full'\n"
+    cfg.recorder.min_free_bytes = 100 << 20
+    out = tmp_path / "new" / "full.mcap"
+    cfg.args = Namespace(output=str(out))  # type: ignore[attr-defined]
+    seen: list[Path] = []
+    monkeypatch.setattr(shell, "free_bytes", lambda d: seen.append(d) or 20 << 20)
+    bus = FakeBus()
+    with pytest.raises(SystemExit) as exc:
+        shell.run(cfg, bus, threading.Event())
+    assert exc.value.code == shell.service.EXIT_ERROR
+    assert seen == [tmp_path]   # the nearest directory that exists: its own is not made
+    assert not out.parent.exists() and bus.announced_after is None
+    assert f"cannot record to {out}: only 21 MB free (recorder.min_free_bytes 105 MB)" in caplog.text
+
+
 def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     cfg = Config()
     cfg.source = "[run]\nname = 'shell'\n"

@@ -4,7 +4,8 @@
     mason diff --resim A.mcap [--topics KEY ...]     # default topic: joint_states
 
 A or B may be the directory of a split recording (services/recorder/split.py): its parts are
-compared as one run. Two parts of one split recording are refused (that compares a run with
+compared as one run; so are the files of a run a restarted recorder went on writing (any one of
+them names the run), the time the recorder was away counted as lost like a recorded gap. Two parts of one split recording are refused (that compares a run with
 itself piece by piece): pass the directory and another recording.
 
 Messages are matched by their stamp (the MCAP publish time): lockstep repeats a message while it
@@ -99,13 +100,15 @@ def read_streams(recording: str | Path | RecordingFiles, keys: set[str] | None) 
     streams: dict[str, Stream] = {}
     types: dict[str, str | None] = {}
     gap_ends: dict[str, set[int]] = {}
-    for path in _files(recording).paths:
-        _read_part_streams(path, keys, streams, types, gap_ends)
+    files = _files(recording)
+    for i, path in enumerate(files.paths):
+        # each later file of a run begins after the recorder was away: what it missed is lost, as in a gap
+        _read_part_streams(path, keys, streams, types, gap_ends, after_outage=files.run_id is not None and i > 0)
     return Streams(streams, types, gap_ends)
 
 
 def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Stream], types: dict[str, str | None],
-                       gap_ends: dict[str, set[int]]) -> None:
+                       gap_ends: dict[str, set[int]], after_outage: bool = False) -> None:
     with open_mcap(path) as reader:
         summary = reader.get_summary()
         assert summary is not None
@@ -119,6 +122,7 @@ def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Str
             streams.setdefault(ch.topic, {})
         here = {ch.topic for ch in summary.channels.values()} & set(streams)
         wanted = [*here, GAPS_TOPIC] if here else []
+        resumed: set[str] = set()
         for _schema, channel, msg in reader.iter_messages(topics=wanted, log_time_order=True):
             if channel.topic == GAPS_TOPIC:
                 try:
@@ -128,6 +132,9 @@ def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Str
                 except messages.DecodeError:
                     pass
                 continue
+            if after_outage and channel.topic not in resumed:
+                resumed.add(channel.topic)
+                gap_ends.setdefault(channel.topic, set()).add(msg.publish_time)
             same = streams[channel.topic].setdefault(msg.publish_time, [])
             if msg.data not in same:
                 same.append(bytes(msg.data))
@@ -265,7 +272,7 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
                    else "identical" if td.identical else f"{len(td.fields)} field(s) differ" if td.fields
                    else "different stamps")
         if td.lost_a or td.lost_b:
-            verdict += f" (recorder gaps: {td.lost_a} lost in A, {td.lost_b} in B)"
+            verdict += f" (lost by the recorder in gaps or while it was away: {td.lost_a} in A, {td.lost_b} in B)"
         rows.append((td.topic, str(td.compared), str(td.only_a), str(td.only_b), _s(td.first_divergence_ns), verdict))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:

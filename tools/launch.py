@@ -24,6 +24,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -33,6 +34,20 @@ from shared import nodes, service
 from shared.config import ROOT, Config
 
 STOP_TIMEOUT_S = 15.0
+QUICK_EXIT_S = 10.0        # a service that dies sooner after its start is restarted later each time
+RESTART_DELAYS_S = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)   # by how many quick exits in a row
+
+
+def exit_reason(code: int, lines: list[str]) -> str:
+    """Why a process ended, in words: its signal, or its code and its last error line."""
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    errors = [ln for ln in lines if " ERROR " in ln]
+    last = errors[-1].split(" ERROR ", 1)[1].strip() if errors else ""
+    return f"exited with code {code}" + (f": {last}" if last else "")
 
 
 @dataclass
@@ -41,6 +56,8 @@ class Proc:
     popen: subprocess.Popen[str]
     lines: list[str] = field(default_factory=list)
     restarts: int = 0
+    quick_exits: int = 0     # exits in a row, each within QUICK_EXIT_S of its start
+    started: float = field(default_factory=time.monotonic)
 
 
 class Launcher:
@@ -62,6 +79,10 @@ class Launcher:
         self.stopping = False
         self.recording_path: Path | None = None   # the recording being written (the newest)
         self.recordings: list[Path] = []           # every file of the run, a restarted recorder's too
+        self.recovered: dict[Path, Path] = {}       # a killed recorder's file -> its recovered copy (at stop)
+        self.run_id = uuid.uuid4().hex              # in the mason metadata of every file of the run
+        self._recorder_left = ""                    # why the last recorder ended, for its successor's file
+        self._pending: dict[str, tuple[float, Proc]] = {}   # restarts waiting out their delay
         self.failures: list[str] = []
         self._lock = threading.Lock()
         self._watch = threading.Thread(target=self._watchdog, daemon=True)
@@ -86,8 +107,13 @@ class Launcher:
                 # to its deadlines (a busy-wait at that priority would keep the bridge off its core)
                 cmd += ["--realtime-priority", str(min(99, run.realtime_priority + 1))]
             return cmd + extra
-        if name == "recorder" and self.recordings:   # a restart: its file names the one it follows
-            extra = [*extra, "--follows", str(self.recordings[-1])]
+        if name == "recorder":
+            extra = [*extra, "--run-id", self.run_id]
+            if self.recordings:   # a restart: the run's next file, naming the one it follows and why
+                from services.recorder.core import segment_path
+
+                extra += ["--output", str(segment_path(self.recordings[0], len(self.recordings))),
+                          "--follows", str(self.recordings[-1]), "--follows-reason", self._recorder_left]
         return [sys.executable, "-m", f"services.{name}", "--config", self.config_path, *extra]
 
     def _spawn(self, name: str) -> Proc:
@@ -166,20 +192,36 @@ class Launcher:
         while not self.stopping:
             for name, proc in list(self.procs.items()):
                 code = proc.popen.poll()
-                if code is None or self.stopping:
+                if code is None or self.stopping or name in self._pending:
                     continue
                 with self._lock:
                     if self.stopping or self.procs.get(name) is not proc:
                         continue
-                    self._say("launch", f"{name} exited with code {code}")
+                    why = exit_reason(code, proc.lines)
+                    self._say("launch", f"{name} exited with code {code}" + (f" ({why})" if code < 0 else ""))
                     self.failures.append(f"{name} exited with code {code}")
+                    if name == "recorder":
+                        self._recorder_left = why
                     if self.cfg.launch.restart == "on-failure" and code != 0:
-                        new = self._spawn(name)
-                        new.restarts = proc.restarts + 1
-                        self.procs[name] = new
-                        self._say("launch", f"restarted {name} (restart {new.restarts})")
+                        # one that keeps dying at once (a full disk, a missing device) is retried ever later
+                        quick = time.monotonic() - proc.started < QUICK_EXIT_S
+                        proc.quick_exits = proc.quick_exits + 1 if quick else 0
+                        delay = RESTART_DELAYS_S[min(proc.quick_exits, len(RESTART_DELAYS_S) - 1)]
+                        self._pending[name] = (time.monotonic() + delay, proc)
+                        if delay:
+                            self._say("launch", f"{name} exited {proc.quick_exits} time(s) in a row within "
+                                                f"{QUICK_EXIT_S:.0f} s of starting: restarting it in {delay:.1f} s")
                     else:
                         del self.procs[name]
+            for name, (due, proc) in list(self._pending.items()):
+                with self._lock:
+                    if self.stopping or time.monotonic() < due:
+                        continue
+                    del self._pending[name]
+                    new = self._spawn(name)
+                    new.restarts, new.quick_exits = proc.restarts + 1, proc.quick_exits
+                    self.procs[name] = new
+                    self._say("launch", f"restarted {name} (restart {new.restarts})")
             time.sleep(0.05)
 
     def alive(self, name: str) -> bool:
@@ -205,7 +247,28 @@ class Launcher:
         if self._graph is not None:
             self._graph.close()
             self._graph = None
+        self._recover_killed()
         return codes
+
+    def _recover_killed(self) -> None:
+        """A killed recorder's file ends without its summary: rewrite it whole beside it (its
+        `.recovered.mcap`), so that every tool reads the run's files as one."""
+        from tools.mcapinfo import BadInput
+        from tools.recover import recover, recover_directory
+
+        for path in self.recordings:
+            try:
+                if path.is_dir():
+                    done = [(r.source, r.output) for r in recover_directory(path) if r.output is not None]
+                else:
+                    r = recover(path, keep_empty=True)
+                    done = [(r.source, r.output)] if r.output is not None else []
+            except BadInput as exc:
+                self._say("launch", f"could not recover {path}: {exc}")
+                continue
+            for source, output in done:
+                self.recovered[source] = output
+                self._say("launch", f"{source} was left unfinished: recovered into {output}")
 
     def __enter__(self) -> "Launcher":
         return self.start()
@@ -311,8 +374,9 @@ def main(argv: list[str] | None = None) -> int:
     codes = launcher.stop()
     print(f"[launch    ] stopped: {codes}", flush=True)
     if len(launcher.recordings) > 1:
-        print(f"[launch    ] recordings of this run (the recorder was restarted): "
-              f"{', '.join(str(p) for p in launcher.recordings)}", flush=True)
+        files = [str(launcher.recovered.get(p, p)) for p in launcher.recordings]
+        print(f"[launch    ] recordings of this run (the recorder was restarted; the tools read them as one "
+              f"run): {', '.join(files)}", flush=True)
     elif launcher.recording_path:
         print(f"[launch    ] recording: {launcher.recording_path}", flush=True)
     return 0 if all(c in (0, None) for c in codes.values()) else 1

@@ -32,7 +32,8 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader, make_reader
 from mcap.records import ChunkIndex
 
-from services.recorder.core import GAPS_TOPIC, PEERS_TOPIC, ROSBAG2_METADATA, Gap, peer_events
+from services.recorder.core import (_SN_MOD, GAPS_TOPIC, PEERS_TOPIC, RECORDER_TOPICS, RECOVERED_SUFFIX,
+                                    ROSBAG2_METADATA, Gap, Outage, peer_events, segment_of, segment_path)
 from services.recorder.split import SPLIT_END_METADATA, SPLIT_METADATA
 from shared.messages import DecodeError, DiagnosticArray
 
@@ -160,6 +161,7 @@ class RecordingFiles:
     name: str                        # stem for outputs: the file's, or the split recording's
     parts: list[Part] | None = None  # None: a file not read as a split recording
     directory: Path | None = None    # the directory given, if one was
+    run_id: str | None = None        # the files of one run a restarted recorder went on writing
 
     @property
     def split(self) -> bool:
@@ -173,6 +175,8 @@ class RecordingFiles:
 
     def completeness(self) -> str:
         """What of the split recording these parts are, in words."""
+        if self.run_id is not None:
+            return f"{len(self.paths)} files of run {self.run_id}: the recorder was restarted {len(self.paths) - 1} time(s)"
         if self.parts is None:
             return "one file"
         if self.parts[0].index != 0:
@@ -191,7 +195,8 @@ class RecordingFiles:
             return str(self.directory)
         if len(self.paths) == 1:
             return str(self.paths[0])
-        return f"{self.paths[0]} and {len(self.paths) - 1} more part(s)"
+        more = "file(s) of its run" if self.run_id is not None else "part(s)"
+        return f"{self.paths[0]} and {len(self.paths) - 1} more {more}"
 
 
 def split_part(path: Path) -> Part | None:
@@ -226,7 +231,7 @@ def recording_files(args: Sequence[str | Path]) -> RecordingFiles:
     if not paths:
         raise BadInput("no recording given")
     if len(paths) == 1 and not paths[0].is_dir():
-        return RecordingFiles(paths, paths[0].stem)
+        return run_files(paths[0]) or RecordingFiles(paths, paths[0].stem)
     if len(paths) == 1:
         d = paths[0]
         files = _directory_files(d)
@@ -252,6 +257,40 @@ def recording_files(args: Sequence[str | Path]) -> RecordingFiles:
                            f"recording: pass one recording at a time")
         parts.append(part)
     return _one_split(parts, None, whole=False)
+
+
+def mason_metadata(path: Path) -> dict[str, str]:
+    with open_mcap(path) as reader:
+        return next((dict(m.metadata) for m in reader.iter_metadata() if m.name == "mason"), {})
+
+
+def run_files(path: Path) -> RecordingFiles | None:
+    """The files of the run `path` belongs to, when a restarted recorder went on writing it
+    (services/recorder/core.py segment_path: `demo-X.mcap`, `demo-X.1.mcap`, ...; a recovered copy
+    in a killed one's place), in order and of one run id; None for a file that is the whole run."""
+    seg = segment_of(path)
+    if seg is None:
+        return None
+    root, _ = seg
+    candidates: list[tuple[Path, Path]] = []   # (the file to read, the name the recorder wrote)
+    for n in range(1 << 16):
+        p = segment_path(path.with_name(f"{root}.mcap"), n)
+        recovered = p.with_name(p.name.removesuffix(".mcap") + RECOVERED_SUFFIX)
+        if recovered.is_file() or p.is_file():
+            candidates.append((recovered if recovered.is_file() else p, p))
+        else:
+            break
+    me = path.resolve()
+    mine = [i for i, (f, p) in enumerate(candidates) if me in (f.resolve(), p.resolve())]
+    if len(candidates) < 2 or not mine:
+        return None
+    try:
+        ids = [mason_metadata(f).get("run_id") for f, _ in candidates]
+    except BadInput as exc:
+        raise BadInput(f"{path} is one of {len(candidates)} files of a run, and one cannot be read: {exc}") from None
+    run_id = ids[mine[0]]
+    files = [f for (f, _), i in zip(candidates, ids) if i == run_id and i is not None]
+    return RecordingFiles(files, root, run_id=run_id) if len(files) > 1 else None
 
 
 def _one_split(parts: list[Part], directory: Path | None, whole: bool) -> RecordingFiles:
@@ -290,13 +329,19 @@ def summarize(path: str | Path) -> dict[str, Any]:
         summary = reader.get_summary()
         assert summary is not None   # open_mcap refuses files without one
         per: dict[int, list[int]] = {cid: [0, -1, -1] for cid in summary.channels}  # count, first, last
+        # first and last MCAP sequence, and whether it only rose (one publisher's numbers: a
+        # restarted recorder's run counts what it missed on such a topic from them)
+        seq: dict[int, list[int]] = {}
         log_first, log_last = -1, -1
         gaps: list[Gap] = []
+        outages: list[Outage] = []
         peers: list[dict[str, Any]] = []
         for _schema, channel, msg in reader.iter_messages(log_time_order=False):
             if channel.topic == GAPS_TOPIC:
                 try:
-                    gaps.extend(Gap.from_message(DiagnosticArray.decode(msg.data), msg.log_time))
+                    array = DiagnosticArray.decode(msg.data)
+                    gaps.extend(Gap.from_message(array, msg.log_time))
+                    outages.extend(Outage.from_message(array, msg.log_time))
                 except DecodeError:
                     pass   # counted below like any message; not a gap record we can read
             elif channel.topic == PEERS_TOPIC:
@@ -305,6 +350,12 @@ def summarize(path: str | Path) -> dict[str, Any]:
                                "stamp_ns": msg.publish_time} for name, alive in peer_events(msg.data)]
                 except DecodeError:
                     pass
+            sq = seq.get(channel.id)
+            if sq is None:
+                seq[channel.id] = [msg.sequence, msg.sequence, 1]
+            else:
+                sq[2] &= msg.sequence > sq[1]
+                sq[1] = msg.sequence
             row = per.setdefault(channel.id, [0, -1, -1])
             row[0] += 1
             t = msg.publish_time
@@ -333,6 +384,9 @@ def summarize(path: str | Path) -> dict[str, Any]:
             "last_stamp_ns": last if count else None,
             "gaps": len(gaps_by_topic.get(ch.topic, [])),
             "missed": sum(g.missed for g in gaps_by_topic.get(ch.topic, [])),
+            "first_sequence": seq[cid][0] if cid in seq else None,
+            "last_sequence": seq[cid][1] if cid in seq else None,
+            "one_stream": bool(seq[cid][2]) if cid in seq else False,
         }
     stamped = [t for t in topics.values() if t["count"]]
     start = min((t["first_stamp_ns"] for t in stamped), default=0)
@@ -354,6 +408,7 @@ def summarize(path: str | Path) -> dict[str, Any]:
                   "received_sn": g.received_sn, "missed": g.missed, "log_time_ns": g.log_time_ns,
                   "stamp_ns": g.publish_time_ns} for g in gaps],
         "peers": sorted(peers, key=lambda e: e["log_time_ns"]),
+        "outages": [{"follows": o.follows, "reason": o.reason, "log_time_ns": o.log_time_ns} for o in outages],
     }
 
 
@@ -363,7 +418,7 @@ _PER_PART = (SPLIT_METADATA, SPLIT_END_METADATA, ROSBAG2_METADATA)   # records t
 def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
     """`summarize` of one file, or of the parts of a split recording merged into one run (counts
     added, stamps and rates over the whole, gaps of every part), with a `parts` table."""
-    if not files.split:
+    if not files.split and files.run_id is None:
         return summarize(files.paths[0])
     infos = [summarize(p) for p in files.paths]
     topics: dict[str, dict[str, Any]] = {}
@@ -378,23 +433,30 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
                 m["first_stamp_ns"] = t["first_stamp_ns"] if m["first_stamp_ns"] is None else \
                     min(m["first_stamp_ns"], t["first_stamp_ns"])
                 m["last_stamp_ns"] = max(m["last_stamp_ns"] or 0, t["last_stamp_ns"])
-    for m in topics.values():
-        span_s = (m["last_stamp_ns"] - m["first_stamp_ns"]) * 1e-9 if m["count"] else 0.0
-        m["rate_hz"] = (m["count"] - 1) / span_s if m["count"] > 1 and span_s > 0 else None
+    for name, m in topics.items():
+        # over the time each file covers: the time between files (an outage) is no time of the topic's
+        spans = [((t["count"] - 1), (t["last_stamp_ns"] - t["first_stamp_ns"]) * 1e-9)
+                 for t in (i["topics"].get(name) for i in infos) if t and t["count"] > 1]
+        span_s = sum(sp for _, sp in spans)
+        m["rate_hz"] = sum(n for n, _ in spans) / span_s if span_s > 0 else None
     topics = dict(sorted(topics.items()))
     stamped = [t for t in topics.values() if t["count"]]
     start = min((t["first_stamp_ns"] for t in stamped), default=0)
     end = max((t["last_stamp_ns"] for t in stamped), default=0)
     logs = [(i["first_log_ns"], i["last_log_ns"]) for i in infos if i["first_log_ns"] is not None]
     first = infos[0]
+    outages = run_outages(files.paths, infos) if files.run_id is not None else []
     parts = []
-    for path, info in zip(files.paths, infos):
+    for i, (path, info) in enumerate(zip(files.paths, infos)):
         ended = info["metadata"].get(SPLIT_END_METADATA, {})
+        if files.run_id is not None:   # what ended a file of a run: the recorder leaving, or the run's end
+            ended = {"reason": outages[i]["reason"], "last": "false"} if i < len(outages) else \
+                {"reason": "the end of the run", "last": "true"}
         parts.append({"file": str(path), "messages": info["message_count"], "size_bytes": info["size_bytes"],
                       "first_log_ns": info["first_log_ns"], "last_log_ns": info["last_log_ns"],
                       "ended_by": ended.get("reason", "-") if ended else "(no end record: recovered?)",
                       "last": ended.get("last") == "true"})
-    assert files.parts is not None
+    whole = {"complete": files.whole, "completeness": files.completeness()}
     return {
         "path": files.label,
         "profile": first["profile"],
@@ -410,10 +472,34 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
         "metadata": {k: v for k, v in first["metadata"].items() if k not in _PER_PART},
         "gaps": [g for i in infos for g in i["gaps"]],
         "peers": [e for i in infos for e in i["peers"]],
-        "split": {"recording_id": files.parts[0].recording_id, "parts": len(parts), "complete": files.whole,
-                  "completeness": files.completeness()},
+        **({"split": {"recording_id": files.parts[0].recording_id, "parts": len(parts), **whole}}
+           if files.parts is not None else {"run": {"run_id": files.run_id, "files": len(parts), **whole}}),
         "parts": parts,
+        "outages": outages,
     }
+
+
+def run_outages(paths: list[Path], infos: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """What went unrecorded between each two files of a run: the receipt times from the last
+    message of one to the first of the next, why (the later file's outage record), and, on each
+    topic whose numbers are one publisher's in both files, how many messages (None where they went
+    back: its publisher restarted too, and what it sent meanwhile cannot be counted)."""
+    out = []
+    for (pa, a), (pb, b) in zip(zip(paths, infos), zip(paths[1:], infos[1:])):
+        reason = b["outages"][0]["reason"] if b["outages"] else \
+            b["metadata"].get("mason", {}).get("follows_reason", "unknown")
+        missed: dict[str, int | None] = {}
+        for topic, tb in b["topics"].items():
+            ta = a["topics"].get(topic)
+            if ta is None or topic in RECORDER_TOPICS or not (ta["one_stream"] and tb["one_stream"]):
+                continue
+            d = (tb["first_sequence"] - ta["last_sequence"] - 1) % _SN_MOD
+            missed[topic] = d if d < _SN_MOD // 2 else None
+        t_a, t_b = a["last_log_ns"], b["first_log_ns"]
+        out.append({"before": str(pa), "after": str(pb), "reason": reason, "from_log_ns": t_a, "to_log_ns": t_b,
+                    "away_s": (t_b - t_a) * 1e-9 if t_a is not None and t_b is not None else None,
+                    "missed": missed})
+    return out
 
 
 def _stamp(ns: int | None) -> str:
@@ -426,12 +512,15 @@ def format_summary(info: dict[str, Any]) -> str:
              f"messages  {info['message_count']} over {info['duration_s']:.3f} s of stamps, "
              f"{info['wall_duration_s']:.3f} s of wall clock", ""]
     if "parts" in info:
-        split = info["split"]
         lines[0] = f"recording {info['path']}"
-        lines.insert(1, f"split     {split['parts']} part(s) of recording {split['recording_id']} "
-                        f"({split['completeness']})")
+        if "split" in info:
+            split = info["split"]
+            lines.insert(1, f"split     {split['parts']} part(s) of recording {split['recording_id']} "
+                            f"({split['completeness']})")
+        else:
+            lines.insert(1, f"run       {info['run']['completeness']}")
         t0 = info["first_log_ns"] or 0
-        prow = [("part", "messages", "bytes", "from s", "to s", "ended by")]
+        prow = [("part" if "split" in info else "file", "messages", "bytes", "from s", "to s", "ended by")]
         for p in info["parts"]:
             prow.append((Path(p["file"]).name, str(p["messages"]), str(p["size_bytes"]),
                          "-" if p["first_log_ns"] is None else f"{(p['first_log_ns'] - t0) * 1e-9:.3f}",
@@ -451,6 +540,15 @@ def format_summary(info: dict[str, Any]) -> str:
     for r in rows:
         lines.append("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
     lines.append("")
+    outages = info.get("outages", [])
+    if outages:
+        t0 = info["first_log_ns"] or 0
+        lines.append(f"recorder away ({len(outages)} time(s): nothing was recorded between these receipt times)")
+    for o in outages:
+        span = "?" if o["away_s"] is None else \
+            f"{(o['from_log_ns'] - t0) * 1e-9:.3f} s to {(o['to_log_ns'] - t0) * 1e-9:.3f} s ({o['away_s']:.3f} s)"
+        counted = ", ".join(f"{t} {'?' if n is None else n}" for t, n in sorted(o["missed"].items()))
+        lines.append(f"  {span}: {o['reason']}; messages missed: {counted or 'not countable'}")
     gaps = info["gaps"]
     lines.append(f"gaps ({sum(g['missed'] for g in gaps)} messages missed)" if gaps else "gaps (none)")
     for g in gaps[:MAX_GAP_LINES]:

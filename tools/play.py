@@ -159,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             verify(path)   # a damaged file fails now, before the bus, not halfway through playing
         if files.split and not files.whole:
             log.warning("%s is %s", files.label, files.completeness())
+        if files.run_id is not None:   # paced by the stamps, the time the recorder was away plays as silence
+            log.warning("%s: %s; nothing was recorded between its files", files.label, files.completeness())
         cfg = config_mod.load(args.config)
     except BadInput as exc:
         print(f"play: error: {exc}", file=sys.stderr)

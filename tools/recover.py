@@ -196,8 +196,11 @@ class Recovered:
         return bool(self.lost or self.dropped_bytes)
 
 
-def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False) -> Recovered:
-    """Rewrite `path` complete into `out`; a complete input is only rewritten with `force`."""
+def recover(path: str | Path, out: str | Path | None = None, *, force: bool = False,
+            keep_empty: bool = False) -> Recovered:
+    """Rewrite `path` complete into `out`; a complete input is only rewritten with `force`. A file
+    with no complete message is refused unless `keep_empty` (the launcher's, for a recorder killed
+    before its first flush: its metadata still ties the run's files together)."""
     src = Path(path)
     dst = Path(out) if out else src.with_name(src.stem + ".recovered.mcap")
     try:
@@ -222,7 +225,7 @@ def recover(path: str | Path, out: str | Path | None = None, *, force: bool = Fa
             result.output, result.complete = None, True
             result.messages[""] = kept
             return result
-        if kept == 0:
+        if kept == 0 and not keep_empty:
             why = scan.problem or "; ".join(lost.reason for lost in scan.lost)
             raise BadInput(f"{src}: no complete message to recover ({why})")
         f.seek(0)

@@ -47,7 +47,7 @@ from typing import IO, Any, Callable, Iterator
 
 import zenoh
 
-from services.recorder.core import GAPS_TOPIC, PEERS_KEY, McapRecorder, TopicChooser, peer_event
+from services.recorder.core import GAPS_KEY, GAPS_TOPIC, PEERS_KEY, McapRecorder, Outage, TopicChooser, peer_event
 from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
 from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
@@ -331,9 +331,10 @@ class PartFiles:
 
 
 def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[BaseException], flush_interval_s: float,
-                sync: Callable[[], None], stats: ShellStats | None = None) -> None:
+                sync: Callable[[], None], stats: ShellStats | None = None, outage: Outage | None = None) -> None:
     """Own the file: write what the bus thread left, flush on time, report gaps; return once the
-    inbox is closed and empty (the caller then finishes the file)."""
+    inbox is closed and empty (the caller then finishes the file). A restarted recorder's `outage`
+    record follows the first message, with its stamp: where the run's time resumes."""
     stats = stats or ShellStats()
     flusher = Flusher(flush_interval_s)
 
@@ -357,6 +358,10 @@ def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[Ba
             publisher, sn = source_of(info)
             try:
                 gap = rec.write(key, data, t_ns, publisher, sn)
+                if outage is not None:
+                    rec.write(GAPS_KEY, outage.to_message(rec.last_publish_ns).encode(), t_ns)
+                    log.warning("%s", outage.describe())
+                    outage = None
             except Exception as exc:  # a full disk must not kill the thread silently
                 failed.append(exc)
                 log.error("writing the recording failed: %s", exc)
@@ -430,14 +435,24 @@ def _open_output(path: Path, policy: SplitPolicy) -> tuple[Path, IO[bytes] | Non
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
     args = getattr(cfg, "args", None)
     policy = split_policy(cfg, args)
-    path, single = _open_output(output_path(cfg, getattr(args, "output", None)), policy)
+    out = output_path(cfg, getattr(args, "output", None))
+    free = free_bytes(next((d for d in (out.parent, *out.parents) if d.is_dir()), out.parent))
+    if free is not None and free < cfg.recorder.min_free_bytes:   # no file it would have to stop at once
+        log.error("cannot record to %s: only %.0f MB free (recorder.min_free_bytes %.0f MB); free some space first",
+                  out, free / 1e6, cfg.recorder.min_free_bytes / 1e6)
+        raise SystemExit(service.EXIT_ERROR)
+    path, single = _open_output(out, policy)
     inbox = Inbox(cfg.recorder.max_queue_bytes)
     failed: list[BaseException] = []
     syncer = Syncer()
     meta = run_metadata(cfg)
+    # one id for every file of the run: a restarted recorder's files (the launcher gives it) too
+    meta["run_id"] = getattr(args, "run_id", None) or uuid.uuid4().hex
     follows = getattr(args, "follows", None)
+    outage = None
     if follows:   # a restarted recorder: the file the run went on from (the time between is unrecorded)
-        meta["follows"] = follows
+        outage = Outage(follows, getattr(args, "follows_reason", None) or "unknown")
+        meta["follows"], meta["follows_reason"] = follows, outage.reason
     custom = {f"mason.{k}": meta[k] for k in ("project_version", "run_name", "seed")}
     parts: PartFiles | None = None
     # the topics of the ROS graph it records: the table's, and others' whose types it has definitions of
@@ -474,7 +489,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
             os.fsync(single.fileno())
         stats = ShellStats()
         writer = threading.Thread(target=writer_loop, name="mcap-writer", daemon=True,
-                                  args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats))
+                                  args=(rec, inbox, failed, cfg.recorder.flush_interval_s, syncer.request, stats,
+                                        outage))
         writer.start()
         chosen: dict[str, str | None] = {}   # data key -> the topic name it records on, or None
         skipped: Counter[str] = Counter()     # topic name -> messages not recorded
@@ -598,9 +614,14 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run-id", metavar="ID", default=None,
+                   help="the run this recording belongs to (default: a new one); the launcher gives every "
+                        "recorder it starts for one run the same id, in the file's mason metadata")
     p.add_argument("--follows", metavar="PATH", default=None,
                    help="the recording of the same run this one goes on from (the launcher gives it to a "
-                        "restarted recorder); written to the file's mason metadata")
+                        "restarted recorder): in the file's mason metadata, and an outage record on /recorder/gaps")
+    p.add_argument("--follows-reason", metavar="TEXT", default=None,
+                   help="with --follows: why the recorder before this one stopped (e.g. 'killed by SIGKILL')")
     p.add_argument("--output", metavar="PATH", default=None,
                    help="MCAP file to write (default: <recorder.directory>/<run.name>-<YYYYmmdd-HHMMSS>.mcap); "
                         "when splitting, the directory of the parts (PATH without .mcap)")

@@ -22,9 +22,10 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import PurePath
+from pathlib import Path, PurePath
 from typing import IO, Any
 
 from services.recorder.mcap_writer import COMPRESSIONS, McapWriter, channel_record, schema_record
@@ -121,6 +122,25 @@ def offered_qos_profiles() -> str:
     return to_yaml([qos_profile()]) + "\n"
 
 
+# --- the files of one run ----------------------------------------------------------------------
+
+RECOVERED_SUFFIX = ".recovered.mcap"     # tools.recover's copy of an unfinished file, read in its place
+_SEGMENT = re.compile(r"(?P<root>.+?)(?:\.(?P<n>[1-9]\d*))?(?:\.recovered)?\.mcap")
+
+
+def segment_path(first: Path, n: int) -> Path:
+    """Where the recorder restarted for the `n`-th time in a run writes: beside the run's first
+    file (or split directory) `demo-X.mcap`, `demo-X.1.mcap`, `demo-X.2.mcap`, ..."""
+    root = first.name.removesuffix(".mcap")
+    return first.with_name(f"{root}.mcap" if n == 0 else f"{root}.{n}.mcap")
+
+
+def segment_of(path: Path) -> tuple[str, int] | None:
+    """(root name, n) of a file named as `segment_path` names them, a recovered copy's too."""
+    m = _SEGMENT.fullmatch(path.name)
+    return (m["root"], int(m["n"] or 0)) if m else None
+
+
 # --- gaps ---------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -169,6 +189,38 @@ class Gap:
                                int(kv["received_sequence"]), log_time_ns, msg.header.stamp.ns))
             except (KeyError, ValueError):
                 continue   # a status that is not one of ours
+        return out
+
+
+@dataclass(frozen=True)
+class Outage:
+    """The recorder was away from the run: the first record of a restarted recorder's file, on
+    `/recorder/gaps` beside the sequence gaps, naming the file it follows and why the recorder left.
+    What went unrecorded is what lies between that file's last message and this one's first
+    (`mason info` counts it from the two files)."""
+
+    follows: str           # the file (or split directory) of the run written before this one
+    reason: str            # e.g. "killed by SIGKILL"
+    log_time_ns: int = 0   # receipt time of the record (read back from a file)
+
+    def describe(self) -> str:
+        return f"the recorder was away ({self.reason}): this file goes on from {self.follows}"
+
+    def to_message(self, stamp_ns: int) -> messages.DiagnosticArray:
+        """Stamped as the first message the restarted recorder heard: where the run's time resumes."""
+        values = [messages.KeyValue(k, v) for k, v in (("kind", "outage"), ("follows", self.follows),
+                                                       ("reason", self.reason))]
+        status = messages.DiagnosticStatus(messages.DiagnosticStatus.WARN, "recorder/outage", self.describe(),
+                                           "recorder", values)
+        return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [status])
+
+    @classmethod
+    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list["Outage"]:
+        out = []
+        for st in msg.status:
+            kv = {v.key: v.value for v in st.values}
+            if kv.get("kind") == "outage" and "follows" in kv:
+                out.append(cls(kv["follows"], kv.get("reason", "unknown"), log_time_ns))
         return out
 
 
