@@ -101,3 +101,7 @@ demo-hardware *ARGS:
 # the 10-minute real-time soak (memory per service, late ticks, dropped messages, the recording checked); writes bench/soak.json and docs/soak.md
 soak *ARGS:
     {{py}} -m bench --only soak --out bench/soak.json --doc docs/soak.md {{ARGS}}
+
+# faults while the arm works: the motion demo and a wall in real time under a seeded schedule of kill -9, SIGSTOP and link cuts; checks limits, goals, the recording's coverage and validity (--minutes N --seed S; --no-netns without a network-namespace host)
+chaos *ARGS:
+    {{py}} -m tools.chaos {{ARGS}}

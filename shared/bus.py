@@ -445,7 +445,17 @@ class Bus:
         expr = "/".join(p for p in (str(self.cfg.domain_id), head, name_expr) if p)
         if not name_expr.endswith("**"):
             expr += "/*/*"   # the type and hash chunks
-        self._subs.append(self.session.declare_subscriber(expr, callback))
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self.closed:   # samples still in flight as the session closes: their answers are moot
+                return
+            try:
+                callback(sample)
+            except zenoh.ZError:
+                if not self.closed:
+                    raise
+
+        self._subs.append(self.session.declare_subscriber(expr, on_sample))
 
     def latched_publisher(self, topic: Topic) -> LatchedPublisher:
         """A publisher whose last `topic.qos.depth` samples a late subscriber still gets."""

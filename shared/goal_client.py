@@ -58,8 +58,9 @@ class GoalClient:
 
     def run(self, goal: Any, timeout_s: float) -> tuple[Any | None, float]:
         """Send `goal` and wait for its end: (the final MotionStatus or WallStatus, wall seconds).
-        REJECTED with the planner's reason when it refused the goal; None when no result came within
-        `timeout_s` (the goal is then canceled). TimeoutError when no planner is there to send it to."""
+        REJECTED with the planner's reason when it refused the goal; ABORTED, saying so, when the
+        planner died under a wall goal; None when no result came within `timeout_s` (the goal is
+        then canceled). TimeoutError when no planner is there to send it to."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         wait_s = min(self.bus.cfg.wait_timeout_s, timeout_s)
@@ -93,7 +94,11 @@ class GoalClient:
                     return None, time.monotonic() - t0
             finally:
                 self.handle = None
-            if self.action is not nodes.MOVE or time.monotonic() > deadline:
+            if self.action is not nodes.MOVE:   # never sent again: it ends here, saying why
+                return self.record.type(goal_id=gid, state=MotionStatus.ABORTED, message=(
+                    "the planner left during the goal; a wall goal is not sent again (its scene may have "
+                    "changed): send it anew")), time.monotonic() - t0
+            if time.monotonic() > deadline:
                 return None, time.monotonic() - t0
             log.warning("the planner left during goal %s; sending it again once a planner is back", gid)
             resending = True

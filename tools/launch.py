@@ -62,7 +62,8 @@ class Proc:
 
 class Launcher:
     def __init__(self, config_path: str | Path, *, services: list[str] | None = None,
-                 extra_args: dict[str, list[str]] | None = None, echo: bool = True):
+                 extra_args: dict[str, list[str]] | None = None, echo: bool = True,
+                 hosts: dict[str, tuple[list[str], Path]] | None = None):
         self.config_path = str(config_path)
         self.cfg: Config = config_mod.load(config_path)
         self.services = services if services is not None else list(self.cfg.launch.services)
@@ -74,6 +75,9 @@ class Launcher:
             self.services.remove("virtual_servos")
             self.notes.append(f"servo_bridge.port {port} is a device: the real arm is used, no virtual servo chain")
         self.extra_args = extra_args or {}
+        # a service on another host: the command that runs it there (e.g. `ip netns exec NS`) and
+        # the launch file it reads there (its own bus endpoints)
+        self.hosts = hosts or {}
         self.echo = echo
         self.procs: dict[str, Proc] = {}
         self.stopping = False
@@ -114,7 +118,8 @@ class Launcher:
 
                 extra += ["--output", str(segment_path(self.recordings[0], len(self.recordings))),
                           "--follows", str(self.recordings[-1]), "--follows-reason", self._recorder_left]
-        return [sys.executable, "-m", f"services.{name}", "--config", self.config_path, *extra]
+        prefix, config = self.hosts.get(name, ([], self.config_path))
+        return [*prefix, sys.executable, "-m", f"services.{name}", "--config", str(config), *extra]
 
     def _spawn(self, name: str) -> Proc:
         cmd = self._command(name)

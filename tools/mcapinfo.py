@@ -40,6 +40,7 @@ from shared.messages import DecodeError, DiagnosticArray
 MAGIC = b"\x89MCAP0\r\n"
 EXIT_BAD_INPUT = 2
 MAX_GAP_LINES = 20
+ONE_STREAM_RATIO = 100   # a topic whose numbers go back at most once per this many messages has one publisher at a time
 # What damaged bytes make the mcap readers raise: their own errors, short reads (struct), bad
 # UTF-8 or CRC mismatches (ValueError), damaged zstd or lz4 frames (ZstdError, RuntimeError),
 # absurd lengths (OverflowError, MemoryError) and dangling ids (KeyError).
@@ -329,8 +330,8 @@ def summarize(path: str | Path) -> dict[str, Any]:
         summary = reader.get_summary()
         assert summary is not None   # open_mcap refuses files without one
         per: dict[int, list[int]] = {cid: [0, -1, -1] for cid in summary.channels}  # count, first, last
-        # first and last MCAP sequence, and whether it only rose (one publisher's numbers: a
-        # restarted recorder's run counts what it missed on such a topic from them)
+        # first and last MCAP sequence, and how often it went back: one publisher's numbers (went
+        # back only when it restarted) let a restarted recorder's run count what it missed on them
         seq: dict[int, list[int]] = {}
         log_first, log_last = -1, -1
         gaps: list[Gap] = []
@@ -352,9 +353,9 @@ def summarize(path: str | Path) -> dict[str, Any]:
                     pass
             sq = seq.get(channel.id)
             if sq is None:
-                seq[channel.id] = [msg.sequence, msg.sequence, 1]
+                seq[channel.id] = [msg.sequence, msg.sequence, 0]
             else:
-                sq[2] &= msg.sequence > sq[1]
+                sq[2] += msg.sequence <= sq[1]
                 sq[1] = msg.sequence
             row = per.setdefault(channel.id, [0, -1, -1])
             row[0] += 1
@@ -386,7 +387,8 @@ def summarize(path: str | Path) -> dict[str, Any]:
             "missed": sum(g.missed for g in gaps_by_topic.get(ch.topic, [])),
             "first_sequence": seq[cid][0] if cid in seq else None,
             "last_sequence": seq[cid][1] if cid in seq else None,
-            "one_stream": bool(seq[cid][2]) if cid in seq else False,
+            # one publisher at a time (several interleaved go back about every other message)
+            "one_stream": cid in seq and seq[cid][2] * ONE_STREAM_RATIO < count,
         }
     stamped = [t for t in topics.values() if t["count"]]
     start = min((t["first_stamp_ns"] for t in stamped), default=0)
