@@ -41,7 +41,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
-
 from shared import config as config_mod
 from shared import nodes, topics
 from shared.config import ROOT
