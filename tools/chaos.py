@@ -27,6 +27,7 @@ recording (`<run>.chaos.json`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -425,7 +426,7 @@ def run(minutes: float, seed: int, netns: bool, out_dir: Path | None = None, ech
     duration_s = minutes * 60.0
     tmp = Path(tempfile.mkdtemp(prefix="mason-chaos-")) if out_dir is None else out_dir
     host_cm: Host | None = Host(str(os.getpid() % 10000)) if netns else None
-    with (host_cm if host_cm is not None else _null()) as host:
+    with host_cm if host_cm is not None else contextlib.nullcontext() as host:
         cfg_path, sim_cfg = launch_files(tmp, host)
         cfg = config_mod.load(cfg_path)
         hosts = {"sim": (host.prefix, sim_cfg)} if host is not None and sim_cfg is not None else {}
@@ -480,14 +481,6 @@ def _settle(launcher: Any, timeout_s: float = 60.0) -> None:
     while time.monotonic() < deadline and not all(launcher.alive(n) for n in launcher.services
                                                   if n in launcher.procs):
         time.sleep(0.2)
-
-
-class _null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
 
 
 def format_report(r: Report) -> str:
