@@ -90,7 +90,8 @@ def test_a_short_chaos_run_holds(tmp_path: Path) -> None:
         netns = True
     except (OSError, subprocess.CalledProcessError):
         netns = False   # no network namespaces here: the run goes on without link cuts
-    report = chaos.run(2.0, 11, netns, out_dir=tmp_path)
+    # seed 8: kill -9 of the sim, the recorder (twice), the controller and the router, SIGSTOPs, two cuts
+    report = chaos.run(2.0, 8, netns, out_dir=tmp_path)
     made = [f for f in report.faults if f["done"] == "made"]
     assert len(made) >= 5 and {"kill", "stop"} <= {f["kind"] for f in made}, report.faults
     assert report.passed, chaos.format_report(report)
