@@ -258,22 +258,27 @@ class Launcher:
     def _recover_killed(self) -> None:
         """A killed recorder's file ends without its summary: rewrite it whole beside it (its
         `.recovered.mcap`), so that every tool reads the run's files as one."""
-        from tools.mcapinfo import BadInput
-        from tools.recover import recover, recover_directory
+        from tools.mcapinfo import BadInput, check_mcap
+        from tools.recover import recover
 
         for path in self.recordings:
-            try:
-                if path.is_dir():
-                    done = [(r.source, r.output) for r in recover_directory(path) if r.output is not None]
-                else:
-                    r = recover(path, keep_empty=True)
-                    done = [(r.source, r.output)] if r.output is not None else []
-            except BadInput as exc:
-                self._say("launch", f"could not recover {path}: {exc}")
-                continue
-            for source, output in done:
-                self.recovered[source] = output
-                self._say("launch", f"{source} was left unfinished: recovered into {output}")
+            files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
+            for f in files:
+                if f.name.endswith(".recovered.mcap") or f.with_name(f.stem + ".recovered.mcap").exists():
+                    continue
+                try:
+                    check_mcap(f)   # its closing magic is there: finished (no need to read it all)
+                    continue
+                except BadInput:
+                    pass
+                try:
+                    r = recover(f, keep_empty=True)
+                except BadInput as exc:
+                    self._say("launch", f"could not recover {f}: {exc}")
+                    continue
+                if r.output is not None:
+                    self.recovered[f] = r.output
+                    self._say("launch", f"{f} was left unfinished: recovered into {r.output}")
 
     def __enter__(self) -> "Launcher":
         return self.start()
