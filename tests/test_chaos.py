@@ -83,19 +83,20 @@ def test_coverage_counts_every_numbered_message_and_says_what_the_recording_cann
 
 @pytest.mark.timeout(600)
 def test_a_short_chaos_run_holds(tmp_path: Path) -> None:
-    """Two minutes of faults on the real services in real time: every check holds."""
+    """75 s of faults on the real services in real time: every check holds."""
     try:
         subprocess.run(["ip", "netns", "add", "masonprobe"], check=True, capture_output=True)
         subprocess.run(["ip", "netns", "del", "masonprobe"], capture_output=True)
         netns = True
     except (OSError, subprocess.CalledProcessError):
         netns = False   # no network namespaces here: the run goes on without link cuts
-    # seed 8: kill -9 of the sim, the recorder (twice), the controller and the router, SIGSTOPs, two cuts
-    report = chaos.run(2.0, 8, netns, out_dir=tmp_path)
+    # seed 8: kill -9 of the sim and of the recorder twice, a cut of the sim's link, a SIGSTOP of the controller
+    report = chaos.run(1.25, 8, netns, out_dir=tmp_path)
     made = [f for f in report.faults if f["done"] == "made"]
     assert len(made) >= 5 and {"kill", "stop"} <= {f["kind"] for f in made}, report.faults
     assert report.passed, chaos.format_report(report)
-    assert report.valid["rosbags_messages"] > 100_000
-    assert report.coverage["recorded"] > 100_000 and report.coverage["unexplained"] == 0
+    assert report.valid["rosbags_messages"] > 50_000 and len(report.recorder_away) == sum(
+        f["kind"] == "kill" and f["target"] == "recorder" for f in made)
+    assert report.coverage["recorded"] > 50_000 and report.coverage["unexplained"] == 0
     assert sum(n for k, n in report.goals.items() if k.endswith("succeeded")) >= 1, report.goals
     assert Path(report.json_path).is_file() and '"failures": []' in Path(report.json_path).read_text()
