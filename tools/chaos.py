@@ -230,7 +230,8 @@ def rerun_check(path: Path) -> tuple[bool, str]:
     rerun = Path(sys.executable).with_name("rerun")
     out = subprocess.run([str(rerun), "mcap", "check", str(path)], capture_output=True, text=True, timeout=600,
                          env={**os.environ, "CI": "1"})
-    return out.returncode == 0, (out.stdout + out.stderr).strip().splitlines()[-1:][0] if (out.stdout + out.stderr).strip() else ""
+    said = (out.stdout + out.stderr).strip().splitlines()
+    return out.returncode == 0, said[-1] if said else ""
 
 
 # --- the shell: a host, the operator, the faults ------------------------------------------------

@@ -258,13 +258,14 @@ class Launcher:
     def _recover_killed(self) -> None:
         """A killed recorder's file ends without its summary: rewrite it whole beside it (its
         `.recovered.mcap`), so that every tool reads the run's files as one."""
+        from services.recorder.core import RECOVERED_SUFFIX
         from tools.mcapinfo import BadInput, check_mcap
         from tools.recover import recover
 
         for path in self.recordings:
             files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
             for f in files:
-                if f.name.endswith(".recovered.mcap") or f.with_name(f.stem + ".recovered.mcap").exists():
+                if f.name.endswith(RECOVERED_SUFFIX) or f.with_name(f.stem + RECOVERED_SUFFIX).exists():
                     continue
                 try:
                     check_mcap(f)   # its closing magic is there: finished (no need to read it all)
