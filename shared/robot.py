@@ -54,6 +54,9 @@ class RobotModel:
         if self.model.nv != len(self.joint_names):
             raise ValueError(f"{self.urdf_path}: only 1-DOF joints are supported")
         self.nv = self.model.nv
+        # revolute (rad) vs prismatic (m) joints: errors in different units are never compared
+        self.angular = np.array([not self.model.joints[i].shortname().startswith("JointModelP")
+                                 for i in range(1, self.model.njoints) if self.model.joints[i].nv > 0])
         self._lower = np.tril_indices(self.nv, -1)   # strictly lower triangle, filled from the upper
         self.lower = self.model.lowerPositionLimit.copy()     # rad or m
         self.upper = self.model.upperPositionLimit.copy()

@@ -101,8 +101,8 @@ def test_rrd_holds_robot_plots_path_and_logs(converted: tuple[dict, Path]) -> No
     out = done.stdout
     for entity in ("/transforms/shoulder_yaw", "/transforms/gripper_mimic",   # the mimic follows its leader
                    "/phantomx_reactor/visual_geometries/base_link", "/tool/path", "/tool/position",
-                   "/position/elbow_pitch/measured", "/position/elbow_pitch/desired", "/velocity/wrist_roll/actual",
-                   "/error/shoulder_pitch/position", "/effort/gripper/command", "/logs/planner", "/logs/controller",
+                   "/position/elbow_pitch/measured", "/position/elbow_pitch/desired", "/velocity/wrist_roll/desired",
+                   "/error/position/shoulder_pitch", "/error/velocity/shoulder_pitch", "/effort/gripper/command", "/logs/planner", "/logs/controller",
                    "/logs/recorder", "/logs/diagnostics/sim",
                    "/run/launch.toml", "/run/metadata"):
         assert f"- {entity}" in out, entity

@@ -42,35 +42,25 @@ from typing import Any, Iterator, Sequence
 import numpy as np
 import pyarrow as pa
 import rerun as rr
-import rerun.blueprint as rrb
 from mcap.exceptions import McapError
 from mcap.records import ChunkIndex
 from numpy.lib.stride_tricks import sliding_window_view
 from rerun.urdf import UrdfTree
 from tqdm import tqdm
 
-from services.recorder.core import GAPS_KEY, PEERS_KEY, bus_key, msgtype_of_schema
+from services.recorder.core import bus_key, msgtype_of_schema
 from shared import topics
-from shared.messages import (DecodeError, DiagnosticStatus, MotionStatus, TrajectoryStatus, message_type, msg_text,
-                             parse_msg)
+from shared.messages import DecodeError, message_type, msg_text, parse_msg
+from tools import viewmodel as vm
 from tools.mcapinfo import (EXIT_BAD_INPUT, BadInput, RecordingFiles, chunk_read_length, decode_chunk, open_mcap,
                             recording_files)
 
 log = logging.getLogger("mason.replay")
-SIM_TIME = "sim_time"
+SIM_TIME = vm.SIM_TIME
 MAX_PATH_POINTS = 2000          # the tool path polyline: enough to look smooth, cheap to draw
 PATH_PERIOD_S = 0.01            # tool positions at <= 100 Hz of sim time: one forward kinematics each
 TRANSFORM_PERIOD_S = 0.01       # joint transforms at <= 100 Hz: the viewer plays at 60 fps anyway
 Block = tuple[np.ndarray, tuple[str, ...], np.ndarray]   # (stamps s (N,), joint names, values (N, joints))
-
-
-def _state_names(cls: type) -> dict[int, str]:
-    return {v: k for k, v in vars(cls).items() if k.isupper() and isinstance(v, int)}
-
-
-MOTION_STATES = _state_names(MotionStatus)
-TRAJECTORY_STATES = _state_names(TrajectoryStatus)
-_BAD_STATES = {"ABORTED", "REJECTED"}
 
 
 @dataclass
@@ -279,67 +269,38 @@ class Payloads:
                     yield row.tobytes()
 
 
-# what the replay draws from each stamped series topic: (names field, [(field, row pattern)])
-SERIES: dict[str, tuple[str, list[tuple[str, str]]]] = {
-    topics.JOINT_STATES.key: ("name", [("position", "position/{}/measured"), ("velocity", "velocity/{}/measured"),
-                                       ("effort", "effort/{}/measured")]),
-    topics.CONTROLLER_STATE.key: ("joint_names", [
-        ("desired.positions", "position/{}/desired"), ("desired.velocities", "velocity/{}/desired"),
-        ("actual.positions", "position/{}/actual"), ("actual.velocities", "velocity/{}/actual"),
-        ("error.positions", "error/{}/position"), ("error.velocities", "error/{}/velocity"),
-        ("effort_command", "effort/{}/command")]),
-}
+SERIES = vm.SERIES
 _STAMP = ("header.stamp.sec", "header.stamp.nanosec")
 
 
-def _add(rec: Recording, pattern: str, t_s: np.ndarray, names: tuple[str, ...], values: np.ndarray) -> None:
+def _add(rec: Recording, row: vm.Row, t_s: np.ndarray, names: tuple[str, ...], values: np.ndarray) -> None:
+    pattern = row.pattern
+    if row.scale != 1.0:
+        values = values * row.scale
     if values.ndim == 2 and values.shape[1] == len(names) and len(names) and len(t_s):
         rec.rows[pattern].append((t_s, names, values))   # empty arrays mean "not reported"
 
 
 def take_series(rec: Recording, key: str, msgtype: str, payloads: Payloads, topic: str) -> None:
     names_field, series = SERIES[key]
-    decoded = decode_columns(msgtype, payloads.blocks(), [*_STAMP, *(f for f, _ in series)])
+    decoded = decode_columns(msgtype, payloads.blocks(), [*_STAMP, *(row.field for row in series)])
     if decoded.undecodable:
         rec.undecodable[topic] += decoded.undecodable
     for first, cols in decoded.groups:
         t_s = (cols[_STAMP[0]][:, 0].astype(np.int64) * 1_000_000_000 + cols[_STAMP[1]][:, 0]) * 1e-9
         names = tuple(_get(first, names_field))
-        for f, pattern in series:
-            _add(rec, pattern, t_s, names, cols[f])
+        for row in series:
+            _add(rec, row, t_s, names, cols[row.field])
     for msg in decoded.singles:
         t_s = np.array([msg.header.stamp.ns * 1e-9])
         names = tuple(_get(msg, names_field))
-        for f, pattern in series:
-            _add(rec, pattern, t_s, names, np.asarray(_get(msg, f), float).reshape(1, -1))
+        for row in series:
+            _add(rec, row, t_s, names, np.asarray(_get(msg, row.field), float).reshape(1, -1))
 
 
 def take_event(rec: Recording, key: str, msg: Any) -> None:
-    if key == topics.GOAL_STATUS.key:
-        state = MOTION_STATES.get(msg.state, str(msg.state))
-        _text(rec, "logs/planner", msg, "WARN" if state in _BAD_STATES else "INFO",
-              f"goal {msg.goal_id or '?'}: {state}, segment {msg.segment}/{msg.segment_count}")
-    elif key == topics.CONTROLLER_STATUS.key:
-        state = TRAJECTORY_STATES.get(msg.state, str(msg.state))
-        _text(rec, "logs/controller", msg, "WARN" if state in _BAD_STATES else "INFO",
-              f"trajectory {msg.trajectory_stamp.ns * 1e-9:.3f} s: {state}, "
-              f"max position error {msg.max_position_error:.4f}")
-    elif key == topics.DIAGNOSTICS.key:
-        for st in msg.status:
-            level = DIAG_LEVELS.get(st.level, "WARN")
-            rec.logs[f"logs/diagnostics/{st.name or '?'}"].append(
-                (msg.header.stamp.ns * 1e-9, st.message or st.name, level))
-    elif key == GAPS_KEY:
-        for st in msg.status:
-            rec.logs["logs/recorder"].append((msg.header.stamp.ns * 1e-9, st.message, "WARN"))
-    elif key == PEERS_KEY:
-        for st in msg.status:
-            rec.logs["logs/recorder/peers"].append((msg.header.stamp.ns * 1e-9, f"{st.name} {st.message}",
-                                                    "INFO" if st.level == DiagnosticStatus.OK else "ERROR"))
-
-
-def _text(rec: Recording, path: str, msg: Any, level: str, text: str) -> None:
-    rec.logs[path].append((msg.header.stamp.ns * 1e-9, f"{text}: {msg.message}" if msg.message else text, level))
+    for path, t_s, text, level in vm.log_entries(key, msg):
+        rec.logs[path].append((t_s, text, level))
 
 
 def _chunk_payloads(path: Path, chunk_indexes: Sequence[ChunkIndex], wanted: dict[int, Payloads], progress: Any) -> None:
@@ -431,9 +392,7 @@ def _walk_offsets(data: bytes, wanted: AbstractSet[int]) -> dict[int, np.ndarray
 
 
 _RECORD_HEAD = struct.Struct("<BQ")
-DIAG_LEVELS = {DiagnosticStatus.OK: "DEBUG", DiagnosticStatus.WARN: "WARN", DiagnosticStatus.ERROR: "ERROR",
-               DiagnosticStatus.STALE: "WARN"}
-EVENTS = {topics.GOAL_STATUS.key, topics.CONTROLLER_STATUS.key, topics.DIAGNOSTICS.key, GAPS_KEY, PEERS_KEY}
+EVENTS = vm.EVENTS
 
 
 def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles) -> Recording:
@@ -731,28 +690,6 @@ def log_tool(stream: rr.RecordingStream, urdf: Path, tool_frame: str, base_frame
     stream.send_columns("tool/position", time_columns(t_s), rr.Points3D.columns(positions=xyz, radii=[0.006] * len(xyz)))
 
 
-def blueprint(robot: str | None, joints: list[str]) -> rrb.Blueprint:
-    def plots(kind: str, unit: str) -> rrb.Container:
-        views = [rrb.TimeSeriesView(name=f"{j} {unit}", origin=f"/{kind}/{j}") for j in joints]
-        return rrb.Grid(*views, name=kind, grid_columns=2) if views else rrb.Vertical(name=kind)
-
-    hide = [f"- /{robot}/collision_geometries/**"] if robot else []
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(name="robot", origin="/", contents=["+ /**", *hide]),
-                rrb.Tabs(rrb.TextLogView(name="status", origin="/logs"),
-                         rrb.TextDocumentView(name="launch.toml", origin="/run/launch.toml"),
-                         rrb.TextDocumentView(name="metadata", origin="/run/metadata")),
-                row_shares=[3, 1]),
-            rrb.Tabs(plots("position", "rad|m"), plots("velocity", "rad/s|m/s"),
-                     plots("error", "rad|m"), plots("effort", "N m|N")),
-            column_shares=[2, 3]),
-        rrb.TimePanel(timeline=SIM_TIME),
-        collapse_panels=False,
-    )
-
-
 def _tool_frame(launch_toml: bytes | None) -> str:
     if launch_toml:
         try:
@@ -760,12 +697,6 @@ def _tool_frame(launch_toml: bytes | None) -> str:
         except (tomllib.TOMLDecodeError, UnicodeDecodeError):
             pass
     return "tool_link"
-
-
-def urdf_joint_order(urdf: Path) -> list[str]:
-    """Movable joints of a URDF in file order: the order of the plots."""
-    root = ET.parse(urdf).getroot()
-    return [j.get("name", "") for j in root.findall("joint") if j.get("type") not in ("fixed", "floating", "planar")]
 
 
 def has_display() -> bool:
@@ -819,22 +750,25 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
 
     stream = rr.RecordingStream("mason", recording_id=uuid.uuid4())
     with tempfile.TemporaryDirectory(prefix="mason-replay-") as tmp:
-        robot, joint_order = None, []
+        robot, joint_order = None, {}
         urdf = Path(tmp) / "robot.urdf"
         if urdf_bytes:
             urdf.write_bytes(urdf_bytes)
             try:
                 robot = UrdfTree.from_file_path(urdf).name
-                joint_order = urdf_joint_order(urdf)
+                joint_order = vm.joint_kinds(urdf)
             except (ValueError, RuntimeError, ET.ParseError) as exc:
                 log.warning("%s: unusable robot.urdf attachment (%s): no 3D robot and no tool path", files.label, exc)
                 urdf_bytes = None
         else:
             log.warning("%s has no robot.urdf attachment: no 3D robot and no tool path", files.label)
         joints = [j for j in joint_order if j in joints] + [j for j in joints if j not in joint_order]
+        kinds = {j: joint_order.get(j, "revolute") for j in joints}
         rrd.parent.mkdir(parents=True, exist_ok=True)
-        stream.save(rrd, default_blueprint=blueprint(robot, joints))
+        stream.set_log_time_enabled(False)   # one timeline: sim_time (a log_time would be the conversion's)
+        stream.save(rrd, default_blueprint=vm.blueprint(robot, kinds))
         stream.send_recording_name(files.name)
+        vm.series_styles(stream, joints)
 
         if urdf_bytes:
             tree = log_robot(stream, urdf, measured)

@@ -1,27 +1,24 @@
-"""View a running system live in Rerun: subscribe to the bus and stream what the replay draws.
+"""View a running system live in Rerun: what the replay draws (tools/viewmodel.py), as it happens.
 
-    mason view [--config FILE] [--spawn | --connect URL | --serve | --save RRD] [--period S]
+    mason view [--config FILE] [--spawn | --connect URL | --serve [--bind IP] | --save RRD] [--period S]
 
-The same entities and blueprint as `mason replay` (tools/replay.py), on the `sim_time` timeline:
-the arm moved by joint_states, the tool path, desired vs actual positions and velocities,
-tracking error, efforts, and planner, controller, diagnostics and gap logs as text. It is its own
-process and never slows the control loop: the bus callbacks only append the payload to a queue;
-a worker thread decodes what arrived every `--period` (default 0.05 s) as columns (the replay's
-columnar decoder) and sends it with Rerun's columnar API, so a viewer that cannot keep up grows its
-own queue and does not hold up the sim.
-
-Sinks: `--spawn` starts a native viewer (the default where there is a display), `--connect URL`
-streams to a running one (`rerun` listens on rerun+http://127.0.0.1:9876/proxy), `--serve` serves
-the web viewer (the default without a display) and prints its address, `--save RRD` writes a file.
+The arm moved by joint_states, the tool path, the plots, the wall (planned bricks, the sim's
+bricks) and the logs, on the `sim_time` timeline. The bus callbacks only queue payloads; a worker
+decodes them every `--period` seconds as columns and sends them, so a slow viewer never holds up
+the sim. `--serve` starts Rerun's web viewer on this host (loopback unless `--bind`) and prints
+the address that opens it on this run's data.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import socket
+import subprocess
 import sys
 import threading
 import time
+import urllib.parse
 import uuid
 from collections import defaultdict, deque
 from pathlib import Path
@@ -31,36 +28,45 @@ import numpy as np
 import rerun as rr
 from rerun.urdf import UrdfTree
 
-from services.recorder.core import GAPS_KEY
+from services.recorder.core import goodbye_of
 from shared import config as config_mod
 from shared import service, topics
-from shared.messages import DiagnosticArray
+from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
 from shared.robot import RobotModel
 from tools import replay
+from tools import viewmodel as vm
+from tools.replay_wall import WallDrawer
 
 log = logging.getLogger("mason.view")
-SERIES_KEYS = (topics.JOINT_STATES.key, topics.CONTROLLER_STATE.key)
-EVENT_KEYS = (topics.GOAL_STATUS.key, topics.CONTROLLER_STATUS.key, topics.DIAGNOSTICS.key)
+WALL_KEYS = (topics.BRICKS.key, topics.WALL_GOAL.key)
 PATH_PERIOD_S = 0.02      # tool path points at <= 50 Hz of sim time: FK per point is the cost
 PATH_POINTS = 3000        # the drawn path keeps the latest this many points
+BRICKS_PERIOD_S = 0.04    # bricks drawn at up to 25 Hz of sim time, as in the replay
 
 
 class LiveView:
-    """Turns batches of raw payloads into Rerun columns; no bus and no threads of its own."""
+    """Turns batches of raw payloads into Rerun entities; no bus and no threads of its own."""
 
     def __init__(self, stream: rr.RecordingStream, urdf: Path, tool_frame: str):
         self.stream = stream
         self.tree: UrdfTree | None = None
         self.model: RobotModel | None = None
+        base = None
         try:
             stream.log_file_from_path(urdf, static=True)
             self.tree = UrdfTree.from_file_path(urdf)
             self.model = RobotModel(urdf, tool_frame)
+            base = self.tree.root_link().name
+            stream.log("tool/position", rr.CoordinateFrame(base), static=True)
         except (ValueError, RuntimeError, OSError) as exc:
             log.warning("no 3D robot or tool path from %s: %s", urdf, exc)
+        self.wall = WallDrawer(stream, base)
         self.path: deque[np.ndarray] = deque(maxlen=PATH_POINTS)
         self._last_path_t = -np.inf
+        self._last_bricks_t = -np.inf
+        self.goodbyes: set[str] = set()
         self.messages = 0
+        self.latest_s = 0.0   # the newest sim time sent to the viewer
 
     def batch(self, items: list[tuple[str, bytes]]) -> None:
         rec = replay.Recording()
@@ -70,21 +76,47 @@ class LiveView:
         self.messages += len(items)
         for key, p in payloads.items():
             topic = topics.lookup(key)
-            msgtype = topic.msgtype if topic else "diagnostic_msgs/DiagnosticArray"   # the gaps channel
-            if key in replay.SERIES:
-                replay.take_series(rec, key, msgtype, p, "/" + key)
+            if key in vm.SERIES and topic is not None:
+                replay.take_series(rec, key, topic.msgtype, p, "/" + key)
                 continue
-            cls = topic.type if topic else DiagnosticArray
             for data in p.messages():
                 try:
-                    replay.take_event(rec, key, cls.decode(data))
-                except ValueError:
+                    self._event(rec, key, topic.type if topic else DiagnosticArray, data)
+                except DecodeError:
                     continue   # a malformed message: the services count those; the view skips it
         series = {pattern: replay.per_joint(rows) for pattern, rows in rec.rows.items()}
+        measured = series.get(vm.MEASURED, {})
         if self.tree is not None:
-            replay.log_joint_transforms(self.stream, self.tree, series.get("position/{}/measured", {}))
-        self._tool(rec.rows.get("position/{}/measured", []))
+            replay.log_joint_transforms(self.stream, self.tree, measured)
+        self._tool(rec.rows.get(vm.MEASURED, []))
         replay.log_series_and_logs(self.stream, series, rec.logs)
+        for t, _ in measured.values():
+            if len(t):
+                self.latest_s = max(self.latest_s, float(t[-1]))
+
+    def _event(self, rec: replay.Recording, key: str, cls: Any, data: bytes) -> None:
+        if key == topics.BRICKS.key:
+            tf = TFMessage.decode(data)
+            t = max((tr.header.stamp.ns for tr in tf.transforms), default=0) * 1e-9
+            if t - self._last_bricks_t >= BRICKS_PERIOD_S:
+                self._last_bricks_t = t
+                self.wall.bricks(tf, self.wall.errors_mm(tf))   # live: a brick in a place shows its error now
+            return
+        if key == topics.WALL_GOAL.key:
+            self.wall.goal(WallGoal.decode(data))
+            return
+        if key == topics.DIAGNOSTICS.key and (name := goodbye_of(data)):
+            self.goodbyes.add(name)
+        replay.take_event(rec, key, cls.decode(data))
+
+    def peer(self, name: str, alive: bool) -> None:
+        """A service joined or left the bus: after its goodbye a stop, without one a crash or a cut."""
+        said = not alive and name in self.goodbyes
+        self.goodbyes.discard(name)
+        text = "joined the bus" if alive else "stopped and left the bus" if said else \
+            "left the bus without stopping (crash, kill or cut link)"
+        replay.log_series_and_logs(self.stream, {}, {"logs/bus": [(self.latest_s, f"{name} {text}",
+                                                                   "INFO" if alive or said else "ERROR")]})
 
     def _tool(self, rows: list[replay.Block]) -> None:
         if self.model is None or self.tree is None or not rows:
@@ -102,26 +134,60 @@ class LiveView:
             return
         xyz = np.array(xyz_new)
         self.path.extend(xyz)
-        frame = rr.CoordinateFrame(self.tree.root_link().name)
         self.stream.send_columns("tool/position", replay.time_columns(np.array(t_new)),
                                  rr.Points3D.columns(positions=xyz, radii=[0.006] * len(xyz)))
         self.stream.log("tool/path", rr.LineStrips3D([np.array(self.path)], radii=0.002, colors=[[255, 200, 0]]),
-                        frame, static=True)
+                        rr.CoordinateFrame(self.tree.root_link().name), static=True)
 
 
-def open_sink(stream: rr.RecordingStream, args: argparse.Namespace, blueprint: Any) -> str:
+def free_port(bind: str) -> int:
+    with socket.socket() as s:
+        s.bind((bind, 0))
+        return int(s.getsockname()[1])
+
+
+def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
+    """The address that opens the web viewer on the data: its `url` parameter names the proxy."""
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    proxy = f"rerun+http://{host}:{grpc_port}/proxy"
+    return f"http://{host}:{web_port}/?url={urllib.parse.quote(proxy, safe='')}"
+
+
+def serve_web(bind: str, web_port: int = 0, grpc_port: int = 0) -> tuple[subprocess.Popen[bytes], str, str]:
+    """Rerun's own web viewer and gRPC proxy on `bind`, as a child process; (process, proxy, page)."""
+    web_port, grpc_port = web_port or free_port(bind), grpc_port or free_port(bind)
+    exe = Path(sys.executable).with_name("rerun")
+    proc = subprocess.Popen([str(exe), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
+                             "--port", str(grpc_port), "--expect-data-soon"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 20.0
+    while True:
+        try:
+            with socket.create_connection(("127.0.0.1" if bind in ("0.0.0.0", "::") else bind, grpc_port), 0.5):
+                break
+        except OSError:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                proc.kill()
+                raise RuntimeError(f"rerun --serve-web did not listen on {bind}:{grpc_port}") from None
+            time.sleep(0.1)
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    return proc, f"rerun+http://{host}:{grpc_port}/proxy", web_viewer_url(bind, web_port, grpc_port)
+
+
+def open_sink(stream: rr.RecordingStream, args: argparse.Namespace, blueprint: Any) -> tuple[str, Any]:
+    """Connect the stream where the flags say; (what to tell the user, a child process to end or None)."""
     if args.save:
         stream.save(args.save, default_blueprint=blueprint)
-        return f"saving to {args.save}"
+        return f"saving to {args.save}", None
     if args.connect:
         stream.connect_grpc(args.connect, default_blueprint=blueprint)
-        return f"streaming to {args.connect}"
+        return f"streaming to {args.connect}", None
     if args.spawn or (not args.serve and replay.has_display()):
         stream.spawn(default_blueprint=blueprint)
-        return "streaming to a spawned viewer"
-    url = stream.serve_grpc(default_blueprint=blueprint)
-    rr.serve_web_viewer(connect_to=url, open_browser=False)
-    return f"serving the web viewer on http://localhost:9090 (data at {url})"
+        return "streaming to a spawned viewer", None
+    proc, proxy, page = serve_web(args.bind, args.web_port)
+    stream.connect_grpc(proxy, default_blueprint=blueprint)
+    return f"open {page} (the web viewer on this run; data at {proxy})", proc
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -132,6 +198,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     sink.add_argument("--serve", action="store_true", help="serve the web viewer (default without a display)")
     sink.add_argument("--save", metavar="RRD", help="write an .rrd file instead")
+    p.add_argument("--bind", default="127.0.0.1", help="with --serve: the address to listen on (default loopback only)")
+    p.add_argument("--web-port", type=int, default=9090, help="with --serve: the web viewer's HTTP port (0: any free)")
     p.add_argument("--period", type=float, default=0.05, help="seconds between batches sent to the viewer")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="view: %(message)s", stream=sys.stderr)
@@ -145,32 +213,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     service.stop_on_signals(stop)
     stream = rr.RecordingStream("mason", recording_id=uuid.uuid4())
-    joints = RobotModel(cfg.robot.urdf_path).joint_names
+    stream.set_log_time_enabled(False)   # one timeline, sim_time, as in the replay
+    kinds = vm.joint_kinds(cfg.robot.urdf_path)
     robot = UrdfTree.from_file_path(cfg.robot.urdf_path).name
-    where = open_sink(stream, args, replay.blueprint(robot, joints))
-    stream.send_recording_name(f"{cfg.run.name} (live)")
-    stream.log("run/launch.toml", rr.TextDocument(cfg.source), static=True)
-    view = LiveView(stream, cfg.robot.urdf_path, cfg.robot.tool_frame)
-    inbox: deque[tuple[str, bytes]] = deque()
-    with Bus.for_tool(cfg.bus, "view") as bus:
-        for key in (*SERIES_KEYS, *EVENT_KEYS, GAPS_KEY):
-            bus.subscribe_raw(key, lambda s, k=key: inbox.append((k, s.payload.to_bytes())))
-        log.info("ready: %s; Ctrl-C stops", where)
-        next_note = time.monotonic() + 1.0
-        while not stop.wait(args.period):
-            items = [inbox.popleft() for _ in range(len(inbox))]
-            if items:
-                view.batch(items)
-            if time.monotonic() > next_note:
-                log.info("streamed %d messages", view.messages)
-                next_note = time.monotonic() + 1.0
-        items = [inbox.popleft() for _ in range(len(inbox))]
-        if items:
-            view.batch(items)
-    stream.flush()
-    stream.disconnect()
-    log.info("stopped after %d messages", view.messages)
+    try:
+        where, child = open_sink(stream, args, vm.blueprint(robot, kinds))
+    except RuntimeError as exc:
+        print(f"view: error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        stream.send_recording_name(f"{cfg.run.name} (live)")
+        stream.log("run/launch.toml", rr.TextDocument(cfg.source), static=True)
+        vm.series_styles(stream, list(kinds))
+        view = LiveView(stream, cfg.robot.urdf_path, cfg.robot.tool_frame)
+        inbox: deque[tuple[str, bytes]] = deque()
+        peers: deque[tuple[str, bool]] = deque()
+        with Bus.for_tool(cfg.bus, "view") as bus:
+            keys = (*vm.SERIES, *(vm.EVENTS - {vm.PEERS_KEY}), *WALL_KEYS)
+            for key in dict.fromkeys(keys):
+                bus.subscribe_raw(key, lambda s, k=key: inbox.append((k, s.payload.to_bytes())))
+            bus.watch_services(lambda name, alive: peers.append((name, alive)))
+            log.info("ready: %s; Ctrl-C stops", where)
+            next_note = time.monotonic() + 1.0
+            while not stop.wait(args.period):
+                _drain(view, inbox, peers)
+                if time.monotonic() > next_note:
+                    log.info("streamed %d messages, sim time %.2f s", view.messages, view.latest_s)
+                    next_note = time.monotonic() + 1.0
+            _drain(view, inbox, peers)
+        stream.flush()
+        stream.disconnect()
+        log.info("stopped after %d messages", view.messages)
+    finally:
+        if child is not None:
+            child.terminate()
+            child.wait(10)
     return 0
+
+
+def _drain(view: LiveView, inbox: deque[tuple[str, bytes]], peers: deque[tuple[str, bool]]) -> None:
+    items = [inbox.popleft() for _ in range(len(inbox))]
+    if items:
+        view.batch(items)
+    for _ in range(len(peers)):
+        view.peer(*peers.popleft())
 
 
 if __name__ == "__main__":

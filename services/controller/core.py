@@ -361,6 +361,11 @@ class JointController:
         if not (np.all(np.isfinite(js.position)) and np.all(np.isfinite(js.velocity))):
             raise TrajectoryError("joint state is not finite")
 
+    def _arm_error(self, perr: np.ndarray) -> float:
+        """The largest error over the revolute joints, rad: a gripper's metres are not comparable."""
+        arm = perr[self.model.angular]
+        return float(np.max(arm if len(arm) else perr))
+
     def _path_violation(self, run: _Running, ref: Sample, q: np.ndarray, v: np.ndarray, t: float) -> str:
         """What breaks the running goal's path tolerances now, or empty."""
         perr, verr = np.abs(ref.q - q), np.abs(ref.qd - v)
@@ -421,11 +426,11 @@ class JointController:
                 if bad:
                     status = self._event(run.tag, TrajectoryStatus(
                         Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED,
-                        float(np.max(np.abs(ref.q - q))), bad, "", FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
+                        self._arm_error(np.abs(ref.q - q)), bad, "", FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
                     self._traj, self._rehome = None, True   # hold where the arm is
             else:
                 perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)
-                err, verr = float(np.max(perr)), float(np.max(verr_j))
+                err, verr = self._arm_error(perr), float(np.max(verr_j))
                 # at rest, not just passing through: a brake that ends on the point while the arm
                 # still turns has not stopped it, nor has a wrist whose velocity chatters through
                 # zero (stick-slip under a brick), so both bounds must hold for settle_dwell_s

@@ -47,7 +47,8 @@ from typing import IO, Any, Callable, Iterator
 
 import zenoh
 
-from services.recorder.core import GAPS_KEY, GAPS_TOPIC, PEERS_KEY, McapRecorder, Outage, TopicChooser, peer_event
+from services.recorder.core import (GAPS_KEY, GAPS_TOPIC, PEERS_KEY, McapRecorder, Outage, TopicChooser, goodbye_of,
+                                   peer_event)
 from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
 from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
@@ -509,6 +510,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
             return ok
 
         no_topic: dict[str, str] = {}   # data key not recorded -> its topic name, for the count
+        goodbyes: set[str] = set()      # services that said they stop: their leaving is no crash
 
         def on_sample(sample: zenoh.Sample) -> None:
             t_ns = time.time_ns()   # receipt time, taken first so queueing does not skew it
@@ -529,7 +531,10 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                     skipped[no_topic[key]] += 1
                 return
             att = sample.attachment
-            inbox.put((name, sample.payload.to_bytes(), t_ns, None if att is None else att.to_bytes()))
+            data = sample.payload.to_bytes()
+            if name == topics.DIAGNOSTICS.key and (leaving := goodbye_of(data)):
+                goodbyes.add(leaving)
+            inbox.put((name, data, t_ns, None if att is None else att.to_bytes()))
 
         def on_endpoint(entity: rmw.Entity, alive: bool) -> None:
             """Another node's publisher: its topic is recorded (or listed as skipped) from the start."""
@@ -547,7 +552,9 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         def on_peer(name: str, alive: bool) -> None:
             # stamped like the latest message recorded, so it sits on the run's own timeline
             if name != "recorder":
-                inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_publish_ns), time.time_ns(), None))
+                said = not alive and name in goodbyes
+                goodbyes.discard(name)   # a service started again says it again
+                inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_publish_ns, said), time.time_ns(), None))
 
         bus.watch_services(on_peer)
         bus.watch_graph(on_endpoint)

@@ -311,13 +311,27 @@ def key_msgtype(key: str) -> str | None:
     return topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key in (GAPS_KEY, PEERS_KEY) else None
 
 
-def peer_event(service: str, alive: bool, stamp_ns: int) -> bytes:
-    """A /recorder/peers message: `service`'s liveliness token appeared (OK) or went (ERROR: it
-    exited, crashed, or its link was cut for longer than zenoh's lease), stamped on the run's clock."""
-    level = messages.DiagnosticStatus.OK if alive else messages.DiagnosticStatus.ERROR
-    text = "joined the bus" if alive else "left the bus (its liveliness token went: exit, crash or cut link)"
+def peer_event(service: str, alive: bool, stamp_ns: int, said_goodbye: bool = False) -> bytes:
+    """A /recorder/peers message: `service`'s liveliness token appeared (OK), went after its goodbye
+    (OK: it stopped on purpose, shared/service.py), or went without one (ERROR: it crashed, was killed,
+    or its link was cut for longer than zenoh's lease), stamped on the run's clock."""
+    level = messages.DiagnosticStatus.OK if alive or said_goodbye else messages.DiagnosticStatus.ERROR
+    text = "joined the bus" if alive else "stopped and left the bus" if said_goodbye else \
+        "left the bus without stopping (crash, kill or cut link)"
     return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [messages.DiagnosticStatus(
         level, service, text, "", [messages.KeyValue("alive", str(alive).lower())])]).encode()
+
+
+def goodbye_of(data: bytes) -> str | None:
+    """The service a /diagnostics message says goodbye for (shared/service.py), or None."""
+    if b"stopping" not in data:   # the 1 Hz diagnostics of every service: no decode for most
+        return None
+    try:
+        msg = messages.DiagnosticArray.decode(data)
+    except messages.DecodeError:
+        return None
+    return next((st.name for st in msg.status
+                 if any(kv.key == "stopping" and kv.value == "true" for kv in st.values)), None)
 
 
 def peer_events(data: bytes) -> list[tuple[str, bool]]:

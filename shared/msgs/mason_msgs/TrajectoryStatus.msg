@@ -9,7 +9,7 @@ std_msgs/Header header
 # header.stamp of the JointTrajectory this status is about
 builtin_interfaces/Time trajectory_stamp
 uint8 state
-# largest |desired - actual| position error over the joints when the state was set
+# largest |desired - actual| position error over the revolute joints when the state was set, rad
 float64 max_position_error
 string message
 # the FollowJointTrajectory goal this trajectory came with (its UUID in hex)

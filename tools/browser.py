@@ -1,0 +1,146 @@
+"""A headless Chromium driven over the DevTools protocol: open a page, read its console, take screenshots.
+
+Used to look at Rerun's web viewer as a person would (tools/shots.py, tests/test_browser.py): Debian's
+`chromium` with software rendering (SwiftShader), no display needed. `find_chromium()` says where it
+is, or None; `tools/setup.sh` installs it where apt is available.
+"""
+
+from __future__ import annotations
+
+import base64
+import itertools
+import json
+import shutil
+import subprocess
+import tempfile
+import time
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from websockets.sync.client import connect
+
+CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
+FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu-sandbox", "--use-angle=swiftshader",
+         "--enable-unsafe-swiftshader", "--no-first-run", "--no-default-browser-check", "--mute-audio",
+         "--disable-dev-shm-usage", "--hide-scrollbars")
+
+
+def find_chromium() -> str | None:
+    for name in CANDIDATES:
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+@dataclass
+class Console:
+    """What the page said: console messages (level, text) and uncaught exceptions."""
+
+    messages: list[tuple[str, str]] = field(default_factory=list)
+    exceptions: list[str] = field(default_factory=list)
+
+    def errors(self) -> list[str]:
+        return [t for level, t in self.messages if level == "error"] + self.exceptions
+
+
+class Browser:
+    """One headless Chromium with one page; a context manager that always ends the process."""
+
+    def __init__(self, width: int = 1600, height: int = 1000, start_timeout_s: float = 30.0):
+        exe = find_chromium()
+        if exe is None:
+            raise FileNotFoundError(f"no Chromium found (tried {', '.join(CANDIDATES)}); "
+                                    "`apt-get install chromium` (tools/setup.sh does where apt is available)")
+        self._profile = tempfile.TemporaryDirectory(prefix="mason-chromium-")
+        self.proc = subprocess.Popen([exe, *FLAGS, f"--window-size={width},{height}", "--remote-debugging-port=0",
+                                      f"--user-data-dir={self._profile.name}", "about:blank"],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.console = Console()
+        self._ids = itertools.count(1)
+        try:
+            port = self._port(Path(self._profile.name) / "DevToolsActivePort", start_timeout_s)
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
+                pages = [t for t in json.load(r) if t.get("type") == "page"]
+            self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+            for domain in ("Page", "Runtime", "Log"):
+                self.call(f"{domain}.enable")
+            self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
+                      mobile=False)
+        except BaseException:
+            self.close()
+            raise
+
+    def _port(self, path: Path, timeout_s: float) -> int:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"chromium exited with code {self.proc.returncode} before it listened")
+            if path.exists() and path.read_text().strip():
+                return int(path.read_text().split()[0])
+            time.sleep(0.1)
+        raise TimeoutError(f"chromium did not open its DevTools port within {timeout_s:.0f} s")
+
+    def call(self, method: str, timeout_s: float = 60.0, **params: Any) -> dict[str, Any]:
+        """Send one DevTools command and wait for its answer, noting the events that come meanwhile."""
+        cid = next(self._ids)
+        self.ws.send(json.dumps({"id": cid, "method": method, "params": params}))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            msg = json.loads(self.ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+            if msg.get("id") == cid:
+                if "error" in msg:
+                    raise RuntimeError(f"{method}: {msg['error']}")
+                return dict(msg.get("result", {}))
+            self._event(msg)
+
+    def _event(self, msg: dict[str, Any]) -> None:
+        method, p = msg.get("method"), msg.get("params", {})
+        if method == "Runtime.consoleAPICalled":
+            text = " ".join(str(a.get("value", a.get("description", ""))) for a in p.get("args", []))
+            self.console.messages.append((p.get("type", "log"), text))
+        elif method == "Log.entryAdded":
+            e = p.get("entry", {})
+            self.console.messages.append((e.get("level", "info"), e.get("text", "")))
+        elif method == "Runtime.exceptionThrown":
+            d = p.get("exceptionDetails", {})
+            self.console.exceptions.append(d.get("exception", {}).get("description") or d.get("text", "?"))
+
+    def pump(self, seconds: float) -> None:
+        """Let the page run for `seconds`, noting its console."""
+        deadline = time.monotonic() + seconds
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                self._event(json.loads(self.ws.recv(timeout=left)))
+            except TimeoutError:
+                return
+
+    def open(self, url: str) -> None:
+        self.call("Page.navigate", url=url)
+
+    def evaluate(self, expression: str) -> Any:
+        return self.call("Runtime.evaluate", expression=expression, returnByValue=True).get("result", {}).get("value")
+
+    def screenshot(self) -> bytes:
+        return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+
+    def close(self) -> None:
+        ws = getattr(self, "ws", None)
+        if ws is not None:
+            ws.close()
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._profile.cleanup()
+
+    def __enter__(self) -> "Browser":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
