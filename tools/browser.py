@@ -8,9 +8,12 @@ is, or None; `tools/setup.sh` installs it where apt is available.
 from __future__ import annotations
 
 import base64
+import contextlib
 import itertools
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -54,17 +57,20 @@ class Browser:
         if exe is None:
             raise FileNotFoundError(f"no Chromium found (tried {', '.join(CANDIDATES)}); "
                                     "`apt-get install chromium` (tools/setup.sh does where apt is available)")
-        self._profile = tempfile.TemporaryDirectory(prefix="mason-chromium-")
+        self._profile = tempfile.TemporaryDirectory(prefix="mason-chromium-", ignore_cleanup_errors=True)
         self.proc = subprocess.Popen([exe, *FLAGS, f"--window-size={width},{height}", "--remote-debugging-port=0",
                                       f"--user-data-dir={self._profile.name}", "about:blank"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         self.console = Console()
+        self._stack = contextlib.ExitStack()
         self._ids = itertools.count(1)
         try:
             port = self._port(Path(self._profile.name) / "DevToolsActivePort", start_timeout_s)
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as r:
                 pages = [t for t in json.load(r) if t.get("type") == "page"]
-            self.ws = connect(pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+            # no keep-alive pings: a browser busy rendering in software answers them late, not never
+            self.ws = self._stack.enter_context(connect(pages[0]["webSocketDebuggerUrl"], max_size=None,
+                                                        open_timeout=10, ping_interval=None))
             for domain in ("Page", "Runtime", "Log"):
                 self.call(f"{domain}.enable")
             self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
@@ -127,16 +133,14 @@ class Browser:
         return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
 
     def close(self) -> None:
-        ws = getattr(self, "ws", None)
-        if ws is not None:
-            ws.close()
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        self._stack.close()
+        try:   # chromium's helper processes too: they share its session
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            self.proc.wait(10)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
         self._profile.cleanup()
 
     def __enter__(self) -> "Browser":

@@ -734,14 +734,23 @@ def _wall_source(files: RecordingFiles, tmp: Path) -> Path:
     return out
 
 
+def until(rec: Recording, until_s: float) -> None:
+    """Keep what happened up to `until_s` of sim time: a viewer then opens the run at that moment."""
+    rec.rows = defaultdict(list, {p: [(t[t <= until_s], n, v[t <= until_s]) for t, n, v in blocks]
+                                  for p, blocks in rec.rows.items()})
+    rec.logs = defaultdict(list, {p: [e for e in entries if e[0] <= until_s] for p, entries in rec.logs.items()})
+
+
 def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_path: str | Path | None = None, *,
-            spawn: bool = False) -> dict[str, Any]:
+            spawn: bool = False, until_s: float | None = None) -> dict[str, Any]:
     """Write the .rrd for a recording (a file, a split recording's directory, or several of its
     parts, drawn as one run); returns messages per topic, duration and what was drawn."""
     files = mcap_path if isinstance(mcap_path, RecordingFiles) else \
         recording_files([mcap_path] if isinstance(mcap_path, (str, Path)) else mcap_path)
     rrd = Path(rrd_path) if rrd_path else default_rrd(files)
     rec = read_recording(files)
+    if until_s is not None:
+        until(rec, until_s)
 
     series = {pattern: per_joint(rows) for pattern, rows in rec.rows.items()}
     measured = series.get("position/{}/measured", {})
@@ -787,7 +796,8 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
             stream.log("run/metadata", rr.TextDocument(text), static=True)
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
             from tools.replay_wall import log_wall
-            log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None)
+            log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None,
+                     until_s=until_s)
         stream.flush()
         stream.disconnect()
 
@@ -813,10 +823,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", metavar="RRD", default=None,
                    help="output .rrd (default: next to the MCAP file; in a split recording's directory)")
     p.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the result if a display exists")
+    p.add_argument("--until", type=float, default=None, metavar="S",
+                   help="only what happened up to S seconds of sim time (a viewer opens at the end)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="replay: %(message)s", stream=sys.stderr)
     try:
-        result = convert(args.file, args.out, spawn=args.spawn)
+        result = convert(args.file, args.out, spawn=args.spawn, until_s=args.until)
     except BadInput as exc:
         print(f"replay: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -141,9 +141,12 @@ class WallDrawer:
                                                   fill_mode="solid"))
 
 
-def log_wall(stream: rr.RecordingStream, mcap_path: str | Path, base_frame: str | None = None) -> int:
-    """Log the wall of a recording; returns how many brick frames were drawn."""
+def log_wall(stream: rr.RecordingStream, mcap_path: str | Path, base_frame: str | None = None,
+             until_s: float | None = None) -> int:
+    """Log the wall of a recording (up to `until_s` of sim time); returns how many brick frames were drawn."""
     frames, goal = _read(Path(mcap_path))
+    if until_s is not None:
+        frames = [tf for tf in frames if _stamp(tf) * 1e-9 <= until_s]
     if not frames:
         return 0
     frames.sort(key=_stamp)

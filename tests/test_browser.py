@@ -1,0 +1,78 @@
+"""The replay and the live view as a person sees them: Rerun's web viewer in headless Chromium.
+
+Each page is checked by tools/shots.py's measure: no viewer error in the console, and the 3-D
+view, the plots and the log each show something; the 3-D view shows the arm where it was (it
+moves between two moments), and an empty viewer fails the same check. Chromium comes from
+tools/setup.sh (apt); where it cannot be installed these tests are skipped with that reason.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.test_replay import recording  # noqa: F401  (the synthetic recording fixture)
+from tools import browser, shots
+
+pytestmark = pytest.mark.skipif(browser.find_chromium() is None,
+                                reason="no Chromium: tools/setup.sh installs it with apt-get; the browser "
+                                       "checks of the replay and the live view did NOT run")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def page():
+    with browser.Browser(shots.WIDTH, shots.HEIGHT) as b:
+        yield b
+
+
+def test_the_replay_shows_arm_plots_and_log(page: browser.Browser, recording: Path, tmp_path: Path) -> None:  # noqa: F811
+    from tools.replay import convert
+    taken = []
+    for t in (0.1, 0.3):
+        rrd = tmp_path / f"t{t}.rrd"
+        convert(recording, rrd, until_s=t)
+        with shots.WebViewer(rrd) as viewer:
+            taken.append(shots.shoot(page, viewer.url, tmp_path / f"t{t}.png"))
+    for shot in taken:
+        assert shots.problems(shot) == [], shots.problems(shot)
+    assert shots.viewer_errors(page.console) == []
+    a, b = (shots.crop(shots.pixels(s.path.read_bytes()), shots.REGIONS["3-D view"]) for s in taken)
+    moved = float((np.abs(a.astype(int) - b.astype(int)).sum(axis=2) > 30).mean())
+    assert moved > 0.001, f"the 3-D view is the same at 0.1 s and 0.3 s ({moved:.3%} changed): no arm moving"
+
+
+def test_an_empty_viewer_fails_the_check(page: browser.Browser, tmp_path: Path) -> None:
+    with shots.WebViewer() as viewer:
+        shot = shots.shoot(page, viewer.url, tmp_path / "empty.png", timeout_s=20)
+    found = shots.problems(shot)
+    assert any("3-D view" in p for p in found) and any("plots" in p for p in found), found
+
+
+def test_the_live_view_serves_the_running_arm(page: browser.Browser, make_config, services, tmp_path: Path) -> None:
+    """`mason view --serve` on a running sim: the address it prints opens the web viewer on the
+    live data (not Rerun's welcome screen), bound to loopback only."""
+    cfg_path = make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []}})
+    services("router", cfg_path).wait_output("router listening")
+    services("sim", cfg_path).wait_output("ready:")
+    view = subprocess.Popen([sys.executable, "-m", "tools.view", "--config", str(cfg_path), "--serve",
+                             "--web-port", "0"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
+    try:
+        assert view.stderr is not None
+        url = None
+        for line in view.stderr:
+            if (found := re.search(r"open (http://\S+)", line)):
+                url = found.group(1)
+                break
+        assert url is not None and url.startswith("http://127.0.0.1:") and "url=rerun%2Bhttp" in url, url
+        shot = shots.shoot(page, url, tmp_path / "live.png")
+        assert shots.problems(shot) == [], shots.problems(shot)
+        assert shots.viewer_errors(page.console) == []
+    finally:
+        view.terminate()
+        view.wait(20)

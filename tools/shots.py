@@ -1,0 +1,190 @@
+"""Screenshots of a run in Rerun's web viewer, in a real (headless) browser, and what they show.
+
+    mason shots RECORDING.mcap [--at 5 20 40] [--out DIR]
+
+For each sim time, the replay of the run up to then (a viewer opens a recording at its end) is
+served with Rerun's own web viewer on loopback and opened in headless Chromium (software
+rendering); the page is written as `<name>_t<seconds>.png` next to the recording. Each shot is
+checked as a person would look at it: the viewer loaded with no error, and the 3-D view, the plots
+and the log each show something. Exit code 1 names what is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from PIL import Image
+
+from tools import browser
+from tools.mcapinfo import BadInput
+from tools.view import free_port, web_viewer_url
+
+WIDTH, HEIGHT = 1600, 1000
+LOAD_TIMEOUT_S = 120.0  # the viewer's wasm and the recording, in software rendering on 2 busy cores
+POLL_S = 4.0
+# the viewer's notes that come from being offline or from the browser, not from the data
+OFFLINE = ("ERR_NAME_NOT_RESOLVED", "ERR_INTERNET_DISCONNECTED", "Failed to fetch", "ERR_CONNECTION_REFUSED")
+
+# where the blueprint (tools/viewmodel.py) puts each panel, as fractions of the page:
+# the 3-D view over the logs on the left 3/5, the plots on the right 2/5, a top bar and a time bar
+# (the log's region starts below its column headers, which show even when it holds nothing)
+REGIONS = {"3-D view": (0.02, 0.08, 0.58, 0.62), "log": (0.02, 0.82, 0.58, 0.95), "plots": (0.62, 0.08, 0.98, 0.95)}
+
+
+@dataclass
+class Shot:
+    path: Path
+    at_s: float
+    content: dict[str, float]   # region -> share of pixels that differ from its background
+    coloured: dict[str, float]  # region -> share of strongly coloured pixels (lines, meshes, bricks)
+
+
+def busy_share(rgb: np.ndarray) -> float:
+    """Share of pixels that are not the region's dominant (background) colour."""
+    flat = (rgb[..., 0].astype(np.int32) << 16) | (rgb[..., 1].astype(np.int32) << 8) | rgb[..., 2]
+    _, counts = np.unique(flat, return_counts=True)
+    return float(1.0 - counts.max() / flat.size) if flat.size else 0.0
+
+
+def coloured_share(rgb: np.ndarray) -> float:
+    """Share of saturated pixels: the grey of the viewer's chrome and text is not content."""
+    c = rgb.astype(np.int32)
+    return float(((c.max(axis=2) - c.min(axis=2)) > 60).mean()) if c.size else 0.0
+
+
+def pixels(png: bytes) -> np.ndarray:
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+
+def crop(img: np.ndarray, region: tuple[float, float, float, float]) -> np.ndarray:
+    h, w, _ = img.shape
+    x0, y0, x1, y1 = region
+    return img[int(y0 * h):int(y1 * h), int(x0 * w):int(x1 * w)]
+
+
+def measure(png: bytes) -> tuple[dict[str, float], dict[str, float]]:
+    img = pixels(png)
+    parts = {name: crop(img, region) for name, region in REGIONS.items()}
+    return ({n: busy_share(p) for n, p in parts.items()}, {n: coloured_share(p) for n, p in parts.items()})
+
+
+def same_panels(a: bytes, b: bytes) -> bool:
+    """The panels unchanged between two screenshots: the viewer has taken in all it was sent."""
+    ia, ib = pixels(a), pixels(b)
+    return ia.shape == ib.shape and all(np.array_equal(crop(ia, r), crop(ib, r)) for r in REGIONS.values())
+
+
+def problems(shot: Shot, min_content: float = 0.02, min_coloured: float = 0.002) -> list[str]:
+    """What a person would call missing in one shot."""
+    out = []
+    for name in REGIONS:
+        if shot.content[name] < min_content:
+            out.append(f"{shot.path.name}: the {name} is empty ({shot.content[name]:.1%} of it drawn)")
+    for name in ("3-D view", "plots"):
+        if shot.coloured[name] < min_coloured:
+            out.append(f"{shot.path.name}: the {name} shows nothing in colour ({shot.coloured[name]:.2%})")
+    return out
+
+
+def viewer_errors(console: browser.Console) -> list[str]:
+    return [e.splitlines()[0][:200] for e in console.errors() if not any(k in e for k in OFFLINE)]
+
+
+class WebViewer:
+    """Rerun's web viewer serving one .rrd (or a live proxy) on loopback, as a child process."""
+
+    def __init__(self, rrd: Path | None = None):
+        self.web_port, self.grpc_port = free_port("127.0.0.1"), free_port("127.0.0.1")
+        exe = Path(sys.executable).with_name("rerun")
+        cmd = [str(exe), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(self.web_port),
+               "--port", str(self.grpc_port)] + ([str(rrd)] if rrd else [])
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.url = web_viewer_url("127.0.0.1", self.web_port, self.grpc_port)
+        self.proxy = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+        time.sleep(1.0)
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"rerun --serve-web exited with code {self.proc.returncode}")
+
+    def close(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+    def __enter__(self) -> "WebViewer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_TIMEOUT_S) -> Shot:
+    """Open `url` and wait until the panels stop changing (or the time is up); the last screenshot."""
+    page.open(url)
+    deadline = time.monotonic() + timeout_s
+    before = b""
+    while True:
+        page.pump(POLL_S)
+        png = page.screenshot()
+        content, coloured = measure(png)
+        shot = Shot(path, 0.0, content, coloured)
+        if (not problems(shot) and before and same_panels(before, png)) or time.monotonic() > deadline:
+            path.write_bytes(png)
+            return shot
+        before = png
+
+
+def take(mcap: Path, times_s: Sequence[float], out: Path) -> tuple[list[Shot], list[str]]:
+    """Screenshots of the run in `mcap` at each sim time; (shots, viewer errors)."""
+    from tools.replay import convert
+    out.mkdir(parents=True, exist_ok=True)
+    shots = []
+    with browser.Browser(WIDTH, HEIGHT) as page, tempfile.TemporaryDirectory(prefix="mason-shots-") as tmp:
+        for t in times_s:
+            rrd = Path(tmp) / f"{mcap.stem}_t{t:g}.rrd"
+            convert(mcap, rrd, until_s=t)
+            with WebViewer(rrd) as viewer:
+                shot = shoot(page, viewer.url, out / f"{mcap.stem}_t{t:g}.png")
+            shot.at_s = t
+            shots.append(shot)
+        return shots, viewer_errors(page.console)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="mason shots", description=__doc__.splitlines()[0])
+    p.add_argument("mcap", type=Path, help="a recording (MCAP) of a run")
+    p.add_argument("--at", type=float, nargs="+", default=[5.0, 20.0, 40.0], help="sim times, s")
+    p.add_argument("--out", type=Path, default=None, help="directory of the PNGs (default: next to the recording)")
+    args = p.parse_args(argv)
+    if not args.mcap.is_file():
+        print(f"shots: error: no such file {args.mcap}", file=sys.stderr)
+        return 2
+    if browser.find_chromium() is None:
+        print("shots: error: no Chromium (apt-get install chromium; tools/setup.sh does where apt is available)",
+              file=sys.stderr)
+        return 2
+    try:
+        shots, errors = take(args.mcap, args.at, args.out or args.mcap.parent)
+    except BadInput as exc:
+        print(f"shots: error: {exc}", file=sys.stderr)
+        return 2
+    bad = [*errors, *(msg for s in shots for msg in problems(s))]
+    for s in shots:
+        print(f"{s.path}: " + ", ".join(f"{k} {v:.0%} drawn" for k, v in s.content.items()))
+    for msg in bad:
+        print(f"shots: {msg}", file=sys.stderr)
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
