@@ -300,6 +300,63 @@ REACTOR_DH = DHChain(
 )
 
 
+# --- the thesis's own DH table, and its joint angles in the URDF's ------------------------------
+
+# Table 1 as printed (cm): a_0..a_5 and d_0..d_5. With Table 2's alpha = (90, 0, 0, 90, 0) deg and no
+# theta offsets, frame 0 has z up (d_1 lifts the shoulder) and x along the arm at q_1 = 0.
+THESIS_TABLE1_A_CM = (0.0, 0.0, 14.611, 14.551, 0.0, 0.0)
+THESIS_TABLE1_D_CM = (0.0, 4.0, 3.97, 0.0, 0.0, 4.6)
+THESIS_POSITION_LIMITS_RAD = (3.14, 1.57, 1.57, 1.57, 3.14)   # thesis sec. 4.1, |q_1| .. |q_5|
+
+THESIS_DH = DHChain(
+    rows=tuple(
+        DHRow(name, THESIS_TABLE1_A_CM[i + 1] / 100, alpha, THESIS_TABLE1_D_CM[i + 1] / 100,
+              lower=-THESIS_POSITION_LIMITS_RAD[i], upper=THESIS_POSITION_LIMITS_RAD[i])
+        for i, (name, alpha) in enumerate(zip(REACTOR_DH.joint_names, (_HALF_PI, 0.0, 0.0, _HALF_PI, 0.0)))),
+)
+
+
+@dataclass(frozen=True)
+class JointMap:
+    """q_model = offset + sign * q_other, joint by joint: another convention's angles in the model's."""
+    joint_names: tuple[str, ...]
+    offset_rad: tuple[float, ...]
+    sign: tuple[int, ...]
+
+    def to_model(self, q_other: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_other, float)
+        if q.shape[-1] != len(self.joint_names):
+            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, got {q.shape}")
+        return np.asarray(self.offset_rad) + np.asarray(self.sign) * q
+
+    def from_model(self, q_model: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_model, float)
+        if q.shape[-1] != len(self.joint_names):
+            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, got {q.shape}")
+        return (q - np.asarray(self.offset_rad)) * np.asarray(self.sign)
+
+    def interval_to_model(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds [lower, upper] in the other convention as model bounds (a negative sign swaps them)."""
+        a, b = self.to_model(lower), self.to_model(upper)
+        return np.minimum(a, b), np.maximum(a, b)
+
+
+# The thesis's angles in the URDF's. Both chains have z up at the base and the arm along x at
+# q_1 = 0, so the yaw is the same. The thesis's alpha_1 = +90 deg puts its pitch axes along -y where
+# the URDF's point along +y: every pitch angle changes sign. Its zeros (no theta offsets) are the
+# upper arm's axis line (shoulder -> elbow) horizontal, the forearm in line with it and the wrist
+# link (d_5, along z_4) pointing down; the URDF's are the bicep vertical (its axis line 75.08 deg up:
+# the elbow sits 38.5 mm forward), the forearm horizontal, the gripper forward. The roll is the same
+# about the same approach axis, assuming the thesis's x_5 is the URDF tool's z (both lie in the arm's
+# plane at zero roll; the thesis does not say where its fingers are). Derivation and tests:
+# docs/kinematics.md, tests/test_kinematics.py.
+THESIS_TO_URDF = JointMap(
+    joint_names=tuple(REACTOR_DH.joint_names),
+    offset_rad=(0.0, _ELBOW_ANGLE, -_ELBOW_ANGLE, _HALF_PI, 0.0),
+    sign=(1, -1, -1, -1, 1),
+)
+
+
 # --- inverse kinematics: a yaw joint over a planar pitch chain, with a roll wrist -------------------
 
 @dataclass(frozen=True)

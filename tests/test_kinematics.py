@@ -15,7 +15,7 @@ from scipy.optimize import minimize
 
 from shared.config import load
 from shared.kinematics import (
-    REACTOR_DH, DHChain, DHRow, JointLimitError, KinematicsError, SingularTargetError, ToolTarget,
+    REACTOR_DH, THESIS_DH, THESIS_TO_URDF, DHChain, DHRow, JointLimitError, JointMap, KinematicsError, SingularTargetError, ToolTarget,
     UnreachableError, YawPitchArmIK, homogeneous, manipulability, rot_x, rot_y, rot_z, rotation_log,
     singularity, solve_dls, wrap_to_pi)
 from shared.robot import RobotModel
@@ -471,3 +471,210 @@ def test_without_limits_every_target_has_four_solutions() -> None:
             [(False, "down"), (False, "up"), (True, "down"), (True, "up")], (q.tolist(), sols)
         for s in sols:
             assert np.abs(free.fk(s.q_rad)[:3, 3] - target.position_m).max() < 1e-9 and np.all(np.abs(s.q_rad) <= math.pi)
+
+
+# --- the thesis's joint angles in the URDF's ------------------------------------------------------
+
+N_MAP = 3000
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angle between unit vectors, row by row (accurate near 0 and pi)."""
+    return np.arctan2(np.linalg.norm(np.cross(u, v), axis=-1), np.einsum("ni,ni->n", u, v))
+
+
+def _urdf_shape(robot: RobotModel, Q_arm: np.ndarray) -> dict[str, np.ndarray]:
+    """Link directions of the URDF arm through Pinocchio: the pitch axis, the in-plane directions
+    shoulder -> elbow -> wrist pitch -> tool point (lateral offsets along the pitch axis removed), the
+    tool's approach (x) and in-plane (z) axes; and the tool point."""
+    m, d = robot.model, robot.model.createData()
+    jids = [m.getJointId(n) for n in REACTOR_DH.joint_names]
+    out = {k: np.empty((len(Q_arm), 3)) for k in ("yaw", "pitch", "upper", "fore", "wrist", "approach", "tool_z", "p")}
+    for k, qa in enumerate(Q_arm):
+        q = np.zeros(robot.nv)
+        q[:5] = qa
+        pin.framesForwardKinematics(m, d, q)
+        o = [d.oMi[j] for j in jids]
+        tool = d.oMf[robot.tool_frame_id]
+        out["yaw"][k] = o[0].rotation @ [0, 0, 1]            # the URDF's axes, local: yaw 0 0 1,
+        a = o[1].rotation @ [0, 0, -1]                        # shoulder 0 0 -1
+        out["pitch"][k] = a
+        S, El, W, T = o[1].translation, o[2].translation, o[3].translation, tool.translation
+
+        out["upper"][k], out["fore"][k], out["wrist"][k] = (v - (v @ a) * a for v in (El - S, W - El, T - W))
+        out["approach"][k], out["tool_z"][k], out["p"][k] = tool.rotation[:, 0], tool.rotation[:, 2], T
+    for key in ("upper", "fore", "wrist"):
+        out[key] = _unit(out[key])
+    return out
+
+
+def _thesis_shape(Q_thesis: np.ndarray) -> dict[str, np.ndarray]:
+    """The same directions from the thesis's own DH frames (Table 1 lengths, Table 2 angles)."""
+    F = THESIS_DH.frames(Q_thesis)
+    return {"yaw": F[:, 0, :3, 2], "pitch": F[:, 1, :3, 2], "upper": F[:, 2, :3, 0], "fore": F[:, 3, :3, 0],
+            "wrist": F[:, 4, :3, 2], "approach": F[:, 4, :3, 2], "tool_z": F[:, 5, :3, 0], "p": F[:, 5, :3, 3]}
+
+
+def _shape_errors(robot: RobotModel, Q_thesis: np.ndarray, joint_map: JointMap) -> dict[str, np.ndarray]:
+    th, ur = _thesis_shape(Q_thesis), _urdf_shape(robot, joint_map.to_model(Q_thesis))
+    # the thesis's pitch axes point along -y where the URDF's point along +y (alpha_1 = +90 deg)
+    ur["pitch"] = -ur["pitch"]
+    return {k: _angle(th[k], ur[k]) for k in th if k != "p"}
+
+
+def test_thesis_angles_through_the_map_give_the_thesis_arm_shape(robot: RobotModel) -> None:
+    """The thesis's FK with its own parameters and the URDF's through THESIS_TO_URDF: the same link
+    directions at 3000 seeded configurations (every angle in [-pi, pi], limits aside), to 1e-12; the
+    tool points differ by exactly the link-length differences along those directions."""
+    rng = np.random.default_rng(SEED + 20)
+    Q = rng.uniform(-math.pi, math.pi, size=(N_MAP, 5))
+    err = _shape_errors(robot, Q, THESIS_TO_URDF)
+    for k, e in err.items():
+        assert e.max() < 1e-12, f"{k}: {e.max():.3g} rad at thesis q={Q[int(np.argmax(e))].tolist()}"
+    # positions: thesis tool point - URDF tool point = the length differences along the shared
+    # directions; the lateral offsets sit on the pitch axis (thesis d_2 at the shoulder along its
+    # z_1, the URDF's 1.75 mm at the wrist along its +y pitch axis, i.e. -z_1)
+    F = THESIS_DH.frames(Q)
+    ur = _urdf_shape(robot, THESIS_TO_URDF.to_model(Q))
+    th_rows, ur_rows = THESIS_DH.rows, REACTOR_DH.rows
+    expected = ((th_rows[0].d_m - ur_rows[0].d_m) * F[:, 0, :3, 2]
+                + (th_rows[1].a_m - ur_rows[1].a_m) * F[:, 2, :3, 0]
+                + (th_rows[2].a_m - ur_rows[2].a_m) * F[:, 3, :3, 0]
+                + (th_rows[4].d_m - ur_rows[4].d_m) * F[:, 4, :3, 2]
+                + (th_rows[1].d_m + ur_rows[3].d_m) * F[:, 1, :3, 2])
+    gap = F[:, 5, :3, 3] - ur["p"]
+    np.testing.assert_allclose(gap, expected, atol=1e-12)
+    # ... which is up to 0.19 m: the shapes agree, the sizes do not
+    assert 0.1 < np.linalg.norm(gap, axis=1).max() < 0.2
+
+
+def test_the_raw_angles_and_the_other_roll_zero_are_told_apart(robot: RobotModel) -> None:
+    """The test above can fail: the thesis's angles applied raw bend the arm elsewhere; the roll's
+    other in-plane zero (offset pi) keeps every link direction and flips only the tool's in-plane
+    axis, which is the one thing the thesis leaves open (the assumption in docs/kinematics.md)."""
+    rng = np.random.default_rng(SEED + 21)
+    Q = rng.uniform(-math.pi, math.pi, size=(200, 5))
+    raw = _shape_errors(robot, Q, JointMap(THESIS_TO_URDF.joint_names, (0.0,) * 5, (1,) * 5))
+    for k in ("upper", "fore", "wrist", "tool_z"):
+        assert np.median(raw[k]) > 0.5 and raw[k].max() > 2.5, (k, np.median(raw[k]), raw[k].max())
+    other = JointMap(THESIS_TO_URDF.joint_names, THESIS_TO_URDF.offset_rad[:4] + (math.pi,), THESIS_TO_URDF.sign)
+    err = _shape_errors(robot, Q, other)
+    assert max(err[k].max() for k in ("yaw", "pitch", "upper", "fore", "wrist", "approach")) < 1e-12
+    np.testing.assert_allclose(err["tool_z"], math.pi, atol=1e-7)
+
+
+def test_joint_map_values_and_round_trip() -> None:
+    # the offsets are the URDF's elbow geometry: atan2(0.1445, 0.0385) and the wrist's quarter turn
+    np.testing.assert_allclose(THESIS_TO_URDF.offset_rad, [0, 1.3104093, -1.3104093, math.pi / 2, 0], atol=1e-7)
+    assert THESIS_TO_URDF.sign == (1, -1, -1, -1, 1)
+    rng = np.random.default_rng(SEED + 22)
+    Q = rng.uniform(-3, 3, size=(100, 5))
+    np.testing.assert_allclose(THESIS_TO_URDF.from_model(THESIS_TO_URDF.to_model(Q)), Q, atol=1e-15)
+    lo, hi = THESIS_TO_URDF.interval_to_model(-np.ones(5), np.ones(5))
+    np.testing.assert_allclose(lo, [-1, 0.3104093, -2.3104093, math.pi / 2 - 1, -1], atol=1e-7)
+    np.testing.assert_allclose(hi, [1, 2.3104093, -0.3104093, math.pi / 2 + 1, 1], atol=1e-7)
+    with pytest.raises(ValueError, match="expected 5 angles"):
+        THESIS_TO_URDF.to_model(np.zeros(6))
+    # the thesis's zero pose in the URDF: the elbow line level, forearm in line, wrist link down
+    T = REACTOR_DH.fk(THESIS_TO_URDF.to_model(np.zeros(5)))
+    np.testing.assert_allclose(T[:3, 0], [0, 0, -1], atol=1e-15)
+
+
+# --- the thesis's Table 1 against its printed A-matrices ------------------------------------------
+
+def _printed_a_matrices(q: np.ndarray, d1: float = 3.0) -> dict[int, np.ndarray]:
+    """A_k^0 (top three rows, cm) as the thesis prints them in sec. 2.5, numbers and all; A_1^0 has
+    d_1 as a symbol, given here."""
+    c1, c2, c3, c4, c5 = np.cos(q)
+    s1, s2, s3, s4, s5 = np.sin(q)
+    c234, s234 = math.cos(q[1] + q[2] + q[3]), math.sin(q[1] + q[2] + q[3])
+    s23 = math.sin(q[1] + q[2])
+    p3 = [4 * s1 + 15 * c1 * c2 + 15 * c1 * c2 * c3 - 15 * c1 * s2 * s3,
+          15 * c2 * s1 - 4 * c1 - 15 * s1 * s2 * s3 + 15 * c2 * c3 * s1,
+          15 * s2 * c3 + 15 * s2 + 3]
+    px = (4 * s1 + 15 * c1 * c2 + 8 * c4 * (c1 * c2 * s3 + c1 * c3 * s2) + 8 * s4 * (c1 * c2 * c3 - c1 * s2 * s3)
+          + 15 * c1 * c2 * c3 - 15 * c1 * s2 * s3)
+    py = (-4 * c1 + 15 * s1 * c2 + 8 * c4 * (s1 * c2 * s3 + s1 * c3 * s2) + 8 * s4 * (s1 * s2 * s3 - s1 * c2 * s3)
+          + 15 * c1 * c2 * c3 - 15 * c1 * s2 * s3)
+    pz = 15 * s23 - 8 * c234 + 15 * s23          # "15 s_23 - 8 c_234 + 15 s_2+3"
+    return {
+        1: np.array([[c1, 0, s1, 0], [s1, 0, -c1, 0], [0, 1, 0, d1]]),
+        2: np.array([[c1 * c2, -c1 * s2, s1, 4 * s1 + 15 * c1 * c2], [c2 * s1, -s1 * s2, -c1, 15 * c2 * s1 - 4 * c1],
+                     [s2, c2, 0, 15 * s2 + 3]]),
+        3: np.array([[c1 * c2 * c3, -c1 * s2 * c3, s1, p3[0]], [c2 * c3 * s1, -s1 * s2 * c3, -c1, p3[1]],
+                     [s2 * c3, c2 * c3, 0, p3[2]]]),
+        4: np.array([[c1 * c2 * c3 * c4, s1, c1 * s2 * c3 * c4, p3[0]], [c2 * c3 * c4 * s1, -c1, s2 * c3 * c4 * s1, p3[1]],
+                     [s2 * c3 * c4, 0, -c2 * c3 * c4, p3[2]]]),
+        5: np.array([[s1 * s5 + c1 * c5 * c234, c5 * s1 - c234 * c1 * s5, c1 * s234, px],
+                     [c234 * s1, -c1, s234 * s1, py], [s234, 0, -c234, pz]]),
+    }
+
+
+def _thesis_chain_cm(d1: float, d2: float, a2: float, a3: float, d5: float) -> DHChain:
+    """Table 2's shape with the given lengths (cm, so the numbers read as the thesis prints them)."""
+    lengths = {0: (0, d1), 1: (a2, d2), 2: (a3, 0), 3: (0, 0), 4: (0, d5)}
+    return DHChain(tuple(DHRow(r.joint, lengths[i][0], r.alpha_rad, lengths[i][1]) for i, r in enumerate(THESIS_DH.rows)))
+
+
+def _mismatches(chain: DHChain, Q: np.ndarray, tol: float = 1e-9) -> set[tuple[int, int, int]]:
+    """(k, row, column) of every printed A_k^0 entry that differs from the chain's frame k somewhere in Q."""
+    bad = set()
+    for q in Q:
+        F = chain.frames(q)
+        for k, A in _printed_a_matrices(q, chain.rows[0].d_m).items():
+            for r, c in zip(*np.nonzero(np.abs(A - F[k, :3, :]) > tol)):
+                bad.add((k, int(r), int(c)))
+    return bad
+
+
+# Where the printed matrices break the DH product even with their own numbers: A_3^0's rotation
+# (c2c3 for c23) and z (15 s2c3 for 15 s23), A_4^0's first and third columns and z, A_5^0's second and
+# third rows past the approach column (A_4^0's at q_5 = 0) and P_y, P_z.
+PRINTED_TYPOS = ({(3, r, c) for r in range(3) for c in range(2)} | {(3, 2, 3)}
+                 | {(4, r, c) for r in range(3) for c in (0, 2)} | {(4, 2, 3)}
+                 | {(5, 1, 0), (5, 1, 1), (5, 2, 0), (5, 2, 1), (5, 1, 3), (5, 2, 3)})
+
+
+def test_table1_and_the_printed_a_matrices_disagree_exactly_here() -> None:
+    rng = np.random.default_rng(SEED + 23)
+    Q = rng.uniform(-math.pi, math.pi, size=(40, 5))
+    # the lengths the printed matrices use, fitted from the entries that have the DH form
+    rows_a2, rhs_a2, rows_a3, rhs_a3, rows_d5, rhs_d5 = [], [], [], [], [], []
+    for q in Q:
+        c1, c2, s1, s2 = math.cos(q[0]), math.cos(q[1]), math.sin(q[0]), math.sin(q[1])
+        c23, s234 = math.cos(q[1] + q[2]), math.sin(q[1] + q[2] + q[3])
+        A = _printed_a_matrices(q)
+        # A_2^0 position = (a2 c1c2 + d2 s1, a2 s1c2 - d2 c1, a2 s2 + d1): unknowns (d1, d2, a2)
+        rows_a2 += [[0, s1, c1 * c2], [0, -c1, s1 * c2], [1, 0, s2]]
+        rhs_a2 += list(A[2][:, 3])
+        # A_3^0 x and y add a3 c1 c23 and a3 s1 c23 to A_2^0's; A_5^0's P_x adds d5 c1 s234 to A_3^0's x
+        rows_a3 += [[c1 * c23], [s1 * c23]]
+        rhs_a3 += list(A[3][:2, 3] - A[2][:2, 3])
+        rows_d5.append([c1 * s234])
+        rhs_d5.append(A[5][0, 3] - A[3][0, 3])
+    def fit(M: list, b: list) -> tuple:
+        return np.linalg.lstsq(np.array(M, float), np.array(b), rcond=None)
+
+    (d1, d2, a2), res_a2, *_ = fit(rows_a2, rhs_a2)
+    (a3,), res_a3, *_ = fit(rows_a3, rhs_a3)
+    (d5,), res_d5, *_ = fit(rows_d5, rhs_d5)
+    assert max(res_a2[0], res_a3[0], res_d5[0]) < 1e-20            # they are exactly of that form
+    printed = {"d1": 3.0, "d2": 4.0, "a2": 15.0, "a3": 15.0, "d5": 8.0}
+    np.testing.assert_allclose([d1, d2, a2, a3, d5], list(printed.values()), atol=1e-12)
+    table1 = {"d1": THESIS_DH.rows[0].d_m * 100, "d2": THESIS_DH.rows[1].d_m * 100, "a2": THESIS_DH.rows[1].a_m * 100,
+              "a3": THESIS_DH.rows[2].a_m * 100, "d5": THESIS_DH.rows[4].d_m * 100}
+    np.testing.assert_allclose(list(table1.values()), [4.0, 3.97, 14.611, 14.551, 4.6], atol=1e-12)
+    assert all(printed[k] != table1[k] for k in printed)              # every length differs
+    # with their own numbers, the matrices break the DH product in exactly these entries ...
+    assert _mismatches(_thesis_chain_cm(**printed), Q) == PRINTED_TYPOS
+    # ... with Table 1's, also in every position entry that has a number in it
+    positions = {(k, r, 3) for k in range(2, 6) for r in range(3)}
+    assert _mismatches(_thesis_chain_cm(**table1), Q) == PRINTED_TYPOS | positions
+    # A_5^0's wrong rotation entries are A_4^0's columns: right at q_5 = 0 only
+    Q0 = Q.copy()
+    Q0[:, 4] = 0.0
+    assert {e for e in _mismatches(_thesis_chain_cm(**printed), Q0) if e[0] == 5} == {(5, 1, 3), (5, 2, 3)}
