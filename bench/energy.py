@@ -1,5 +1,5 @@
-"""Energy-optimal trajectory cost: the solve for the thesis's Table 4 move (its nearest valid
-variant) and for seeded random moves (median and p95), the planner's "energy" profile with its
+"""Energy-optimal trajectory cost: the solve for the thesis's Table 4 move (mapped into the URDF's
+joint angles, its nearest valid variant) and for seeded random moves (median and p95), the planner's "energy" profile with its
 duration search, and a check that every returned trajectory is inside every limit (2001 samples,
 RobotModel's own inverse dynamics, independent of the solver's check). Target: median < 100 ms,
 the thesis's fmincon runs being the anchor.
@@ -19,8 +19,8 @@ from shared.robot import RobotModel
 
 SEED = 2026
 TARGET_MS = 100.0
-TABLE4_Q0 = np.array([0.7071, 1.7071, 1.7071, 1.7071, 1.7071])
-TABLE4_Q1 = np.array([1.7070, 1.2217, 1.2217, 1.2217, 1.2217])
+TABLE4_Q0 = np.array(E.TABLE4_Q0_THESIS_RAD)     # the thesis's joint angles
+TABLE4_Q1 = np.array(E.TABLE4_Q1_THESIS_RAD)
 
 
 def _violations(robot: RobotModel, traj: E.EnergyTrajectory, lim: E.EnergyLimits) -> int:
@@ -47,9 +47,9 @@ def run(quick: bool) -> list[dict]:
     cfg = load()
     robot = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
     thesis = E.EnergyLimits.thesis(robot)
-    grip = robot.vector(cfg.robot.initial_position)[5:]
-    q0 = np.clip(np.r_[TABLE4_Q0, grip], thesis.lower, thesis.upper)
-    q1 = np.r_[TABLE4_Q1, grip]
+    # mapped into the URDF's angles, clamped onto the limits: the move `just energy-sweep` runs
+    move = E.thesis_move(robot, TABLE4_Q0, TABLE4_Q1, robot.vector(cfg.robot.initial_position), thesis)
+    q0, q1 = move.q0, move.q1
     E.solve(robot, q0, q1, 2.5, thesis)            # warm: the model's free-mimic copy, numpy's caches
     rows: list[dict] = []
     violations = 0

@@ -3,14 +3,18 @@
 The parameterisation meets its boundary conditions and its closed form; solved trajectories stay
 inside every limit when checked independently (RobotModel's inverse dynamics, 2001 samples) over
 seeded random moves; the analytic gradients agree with finite differences; infeasible requests say
-which constraint binds and the shortest tf, and that tf works; the thesis's Table 4 start is refused
-by joint; the profile goes through plan_segment and the controller in closed loop with the sim.
+which constraint binds and the shortest tf, and that tf works; the thesis's Table 4 move, mapped into
+the URDF's angles, is refused by joint and clamped; the sweep's trend against tf holds on a reduced
+case, and the thesis's own Table 6 coefficients give its up-and-down; the profile goes through
+plan_segment and the controller in closed loop with the sim.
 """
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import replace
+from itertools import pairwise
 
 import numpy as np
 import pinocchio as pin
@@ -26,7 +30,7 @@ from shared.robot import RobotModel
 
 CFG = load()
 SEED = 4242
-TABLE4_Q0 = np.array([0.7071, 1.7071, 1.7071, 1.7071, 1.7071])
+TABLE4_Q0 = np.array([0.7071, 1.7071, 1.7071, 1.7071, 1.7071])     # the thesis's angles
 TABLE4_Q1 = np.array([1.7070, 1.2217, 1.2217, 1.2217, 1.2217])
 FAST = E.EnergyOptions(nodes=10, kinematic_grid=8, verify_factor=10)   # small grids: tests stay quick
 
@@ -41,17 +45,22 @@ def limits(robot: RobotModel) -> Limits:
     return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
 
 
+def table4_move(robot: RobotModel) -> E.ThesisMove:
+    """Table 4's move through THESIS_TO_URDF, the gripper where the launch file starts it."""
+    return E.thesis_move(robot, TABLE4_Q0, TABLE4_Q1, robot.vector(CFG.robot.initial_position),
+                         E.EnergyLimits.thesis(robot))
+
+
 def table4(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-    """Table 4's move with the gripper where the launch file starts it."""
-    grip = robot.vector(CFG.robot.initial_position)[5:]
-    return np.r_[TABLE4_Q0, grip], np.r_[TABLE4_Q1, grip]
+    """Table 4's move in the URDF's angles, as mapped (outside the limits)."""
+    move = table4_move(robot)
+    return move.q0_mapped, move.q1_mapped
 
 
 def table4_variant(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
-    """The nearest valid start: joints 2-4 clamped onto the thesis's 1.57 rad limit."""
-    q0, q1 = table4(robot)
-    lim = E.EnergyLimits.thesis(robot)
-    return np.clip(q0, lim.lower, lim.upper), q1
+    """The nearest valid move: each joint outside the limits clamped onto them (what the sweep runs)."""
+    move = table4_move(robot)
+    return move.q0, move.q1
 
 
 def random_move(robot: RobotModel, rng: np.random.Generator, lim: E.EnergyLimits) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +142,13 @@ def test_servo_electrics(robot: RobotModel) -> None:
                          np.array([8.0, 0.0]))
     # joint 1 drives (0.5 W) and burns 8 * 0.25 = 2 W; joint 2 brakes (-1 W), returning nothing
     assert (m.positive_work_j, m.net_work_j, m.copper_loss_j, m.electrical_j) == pytest.approx((0.5, -0.5, 2.0, 2.5))
+    assert (m.mean_electrical_w, m.peak_electrical_w, m.mean_positive_w, m.peak_positive_w) == pytest.approx(
+        (2.5, 2.5, 0.5, 0.5))
+    # mean and peak differ once the power varies: 0 W, then 3 W, then 0 W over 2 s
+    t = np.array([0.0, 1.0, 2.0])
+    m = E.measure_energy(t, np.array([[0.0], [1.0], [0.0]]), np.array([[0.0], [3.0], [0.0]]), np.zeros(1))
+    assert (m.positive_work_j, m.mean_positive_w, m.peak_positive_w, m.peak_electrical_w) == pytest.approx(
+        (3.0, 1.5, 3.0, 3.0))
 
 
 # --- solving ---
@@ -229,21 +245,42 @@ def test_gradients_match_finite_differences(robot: RobotModel) -> None:
 
 
 # --- refusals ---
-def test_table4_start_is_refused_naming_joints_2_to_4(robot: RobotModel) -> None:
+def test_thesis_limits_are_mapped_into_the_urdfs_angles(robot: RobotModel) -> None:
+    lim = E.EnergyLimits.thesis(robot)
+    # |q2..q4| <= 1.57 in the thesis's angles: q_urdf = offset - q_thesis, then the URDF's own limits
+    e = math.atan2(0.1445, 0.0385)
+    np.testing.assert_allclose(lim.lower[:5], [-2.6, e - 1.57, -math.pi / 2, math.pi / 2 - 1.57, -2.6], atol=1e-12)
+    np.testing.assert_allclose(lim.upper[:5], [2.6, math.pi / 2, 1.57 - e, 1.9, 2.6], atol=1e-12)
+    np.testing.assert_array_equal(lim.lower[5:], robot.lower[5:])
+
+
+def test_table4_through_the_map_is_refused_naming_its_joints_and_clamped(robot: RobotModel) -> None:
+    move = table4_move(robot)
+    np.testing.assert_allclose(move.q0_mapped[:5], [0.7071, -0.3967, -3.0175, -0.1363, 1.7071], atol=1e-4)
+    np.testing.assert_allclose(move.q1_mapped[:5], [1.7070, 0.0887, -2.5321, 0.3491, 1.2217], atol=1e-4)
     q0, q1 = table4(robot)
     with pytest.raises(PlanningError) as info:
         E.solve(robot, q0, q1, 2.5, E.EnergyLimits.thesis(robot))
     msg = str(info.value)
+    # the start breaks the thesis's own limits on joints 2-4, wherever its angles are measured from
     assert msg.startswith("start (the thesis's limits): "), msg
-    for joint in ("shoulder_pitch", "elbow_pitch", "wrist_pitch"):
-        assert re.search(rf"{joint} 1\.7071 is outside \[-1\.5700, 1\.5700\]", msg), msg
+    for text in (r"shoulder_pitch -0\.3967 is outside \[-0\.2596, 1\.5708\]",
+                 r"elbow_pitch -3\.0175 is outside \[-1\.5708, 0\.2596\]",
+                 r"wrist_pitch -0\.1363 is outside \[0\.0008, 1\.9000\]"):
+        assert re.search(text, msg), msg
     for joint in ("shoulder_yaw", "wrist_roll", "gripper"):
         assert joint not in msg, msg
-    # against the URDF's own limits the wrist may go to 1.9 rad: only joints 2 and 3 are named
-    with pytest.raises(PlanningError) as info:
+    # against the URDF's own limits only the elbow, which the URDF cannot bend the thesis's way
+    with pytest.raises(PlanningError, match=r"^start: elbow_pitch -3\.0175 is outside \[-1\.5708, 1\.5708\]$"):
         E.solve(robot, q0, q1, 2.5)
-    assert "shoulder_pitch" in str(info.value) and "elbow_pitch" in str(info.value)
-    assert "wrist_pitch" not in str(info.value)
+    assert move.violations["target"] == ["elbow_pitch -2.5321 is outside [-1.5708, 0.2596]"]
+    # clamped: those four values, and nothing else
+    assert [c.split(":")[0] for c in move.clamped] == ["start shoulder_pitch", "start elbow_pitch", "start wrist_pitch",
+                                                       "target elbow_pitch"]
+    assert "(the thesis's q3 1.7071 -> 0.2604)" in move.clamped[1]
+    changed = np.flatnonzero(move.q0 != move.q0_mapped), np.flatnonzero(move.q1 != move.q1_mapped)
+    assert changed[0].tolist() == [1, 2, 3] and changed[1].tolist() == [2]
+    assert not E.EnergyLimits.thesis(robot).position_violations(move.q0, robot.joint_names)
 
 
 def test_too_short_a_duration_names_the_limit_and_the_shortest_tf(robot: RobotModel) -> None:
@@ -388,3 +425,59 @@ def test_a_measured_start_a_hair_outside_a_limit_is_taken_from_the_limit(robot: 
     q0[1] = robot.upper[1] + 0.01                                          # ... but not a centimetre past it
     with pytest.raises(PlanningError, match=r"start: shoulder_pitch 1\.5808 is outside \[-1\.5708, 1\.5708\]"):
         plan_segment(robot, q0, q1, limits, "energy", 0.01, duration_s=1.5)
+
+
+# --- the Table 6 sweep's conclusions, on a reduced case ---
+def test_the_sweep_trend_against_tf(robot: RobotModel) -> None:
+    """What `just energy-sweep` finds on the mapped Table 4 move, recomputed on small grids at three
+    final times: electrical energy rises with tf while its mean and peak power fall, and the positive
+    work falls. No measure has its minimum at the thesis's 2.5 s."""
+    q0, q1 = table4_variant(robot)
+    lim = E.EnergyLimits.thesis(robot)
+    tfs = (1.0, 2.5, 5.0)
+    el = [E.solve(robot, q0, q1, tf, lim, FAST).measures for tf in tfs]
+    pw = [E.solve(robot, q0, q1, tf, lim, replace(FAST, objective="positive_work")).measures for tf in tfs]
+
+    def rising(xs: list[float]) -> bool:
+        return all(a < b for a, b in pairwise(xs))
+
+    def falling(xs: list[float]) -> bool:
+        return all(a > b for a, b in pairwise(xs))
+
+    assert rising([m.electrical_j for m in el]), el
+    assert falling([m.mean_electrical_w for m in el]) and falling([m.peak_electrical_w for m in el]), el
+    assert falling([m.positive_work_j for m in pw]), pw
+    assert falling([m.mean_positive_w for m in pw]) and falling([m.peak_positive_w for m in pw]), pw
+
+
+def test_the_thesis_coefficients_give_its_up_and_down(robot: RobotModel) -> None:
+    """Table 6's own x1..x10 on the mapped move: their mean power (electrical or mechanical) has the
+    thesis's minimum at 2.5 s and rises on both sides, while their peak speed breaks the thesis's
+    2.26 rad/s at 1.5, 2, 3 and 5 s: the up-and-down is in the trajectories, not in the measure."""
+    from tools.energy_sweep import TABLE6_X, thesis_run
+    rest = robot.vector(CFG.robot.initial_position)
+    runs = {tf: thesis_run(robot, rest, tf, n=801) for tf in TABLE6_X}
+    for name in ("mean_electrical_w", "mean_positive_w"):
+        w = {tf: getattr(r.measures, name) for tf, r in runs.items()}
+        assert min(w, key=w.get) == 2.5, (name, w)
+        assert w[2.0] > w[2.5] < w[3.0] and w[1.5] > w[1.0], (name, w)
+    over = [tf for tf, r in runs.items() if r.peak_velocity_rad_s > E.THESIS_VELOCITY_LIMIT_RAD_S]
+    assert over == [1.5, 2.0, 3.0, 5.0], {tf: r.peak_velocity_rad_s for tf, r in runs.items()}
+
+
+def test_the_mapped_move_runs_in_the_sim_with_contacts_on(robot: RobotModel) -> None:
+    """The sweep's sim runs keep MuJoCo's contacts: the mapped, clamped Table 4 move touches nothing
+    at its ends, along its optimum, or while the controller follows it, and the same checks do see
+    a pose that pushes the gripper into the table."""
+    from tools.energy_sweep import contacts_along, contacts_at, run_in_sim
+    move = table4_move(robot)
+    for q in (move.q0_mapped, move.q1_mapped, move.q0, move.q1):
+        assert contacts_at(CFG, q) == [], q.tolist()
+    traj = E.solve(robot, move.q0, move.q1, 1.0, E.EnergyLimits.thesis(robot), FAST)
+    assert contacts_along(CFG, traj) == []
+    sim = run_in_sim(CFG, robot, traj, CFG.planner.sample_period_s)
+    assert sim.status == "succeeded" and sim.contact_steps == 0 and sim.contact_pairs == (), sim
+    assert sim.measures.electrical_j == pytest.approx(traj.measures.electrical_j, rel=1e-2)
+    down = np.array([0.0, 1.2, 0.3, 1.0, 0.0, 0.02])        # leaning forward, the gripper below the table top
+    hits = contacts_at(CFG, down)
+    assert robot.tool_pose(down).translation[2] < 0 and any("world" in h for h in hits), hits

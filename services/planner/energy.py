@@ -59,6 +59,7 @@ import pinocchio as pin
 from scipy.optimize import minimize
 
 from services.planner.core import Limits, PlanningError
+from shared.kinematics import THESIS_POSITION_LIMITS_RAD, THESIS_TO_URDF
 from shared.robot import RobotModel, urdf_joints
 
 OBJECTIVES = ("electrical", "positive_work", "net_work")
@@ -118,6 +119,17 @@ class EnergyMeasures:
     electrical_j: float
     copper_loss_j: float           # the I^2 R part alone (before the no-regeneration clip)
     duration_s: float
+    peak_electrical_w: float = 0.0   # max over the samples of sum_i max(tau_i qd_i + n_i R I_i^2, 0)
+    peak_positive_w: float = 0.0     # ... of sum_i max(tau_i qd_i, 0): the mechanical power put in
+
+    @property
+    def mean_electrical_w(self) -> float:
+        """Electrical energy over the duration: the supply's mean power during the move."""
+        return self.electrical_j / self.duration_s if self.duration_s > 0 else 0.0
+
+    @property
+    def mean_positive_w(self) -> float:
+        return self.positive_work_j / self.duration_s if self.duration_s > 0 else 0.0
 
     def get(self, objective: str) -> float:
         return {"electrical": self.electrical_j, "positive_work": self.positive_work_j,
@@ -136,12 +148,17 @@ def measure_energy(t_s: np.ndarray, qd: np.ndarray, tau_nm: np.ndarray, copper: 
     def integral(x: np.ndarray) -> float:
         return float(np.trapezoid(x.sum(axis=1), t_s)) if len(t_s) > 1 else 0.0
 
+    def peak(x: np.ndarray) -> float:
+        return float(x.sum(axis=1).max()) if len(t_s) else 0.0
+
     return EnergyMeasures(integral(np.maximum(p, 0)), integral(p), integral(np.maximum(p + cu, 0)), integral(cu),
-                          float(t_s[-1] - t_s[0]) if len(t_s) else 0.0)
+                          float(t_s[-1] - t_s[0]) if len(t_s) else 0.0, peak(np.maximum(p + cu, 0)),
+                          peak(np.maximum(p, 0)))
 
 
 # --- limits and options ---
-THESIS_POSITION_LIMITS_RAD = (3.14, 1.57, 1.57, 1.57, 3.14)   # thesis §4.2, joints q1..q5 (the arm)
+# thesis §4.1: |q1|, |q5| <= 3.14, |q2..q4| <= 1.57 rad in the thesis's own joint angles, which
+# THESIS_TO_URDF turns into the URDF's (shared/kinematics.py, docs/kinematics.md)
 THESIS_VELOCITY_LIMIT_RAD_S = 2.26
 
 
@@ -169,12 +186,15 @@ class EnergyLimits:
 
     @classmethod
     def thesis(cls, model: RobotModel) -> "EnergyLimits":
-        """Chapter 4's bounds on the first five joints (|q1|, |q5| <= 3.14, |q2..q4| <= 1.57 rad,
-        |qd| <= 2.26 rad/s), each intersected with the model's own; the rest as the model has them."""
+        """Chapter 4's bounds (|q1|, |q5| <= 3.14, |q2..q4| <= 1.57 rad in the thesis's joint angles,
+        |qd| <= 2.26 rad/s) on the joints THESIS_TO_URDF maps, turned into the model's angles and
+        intersected with the model's own limits; the rest as the model has them."""
         base = cls.for_model(model, THESIS_VELOCITY_LIMIT_RAD_S)
         lo, hi = base.lower.copy(), base.upper.copy()
-        for i, b in enumerate(THESIS_POSITION_LIMITS_RAD[:model.nv]):
-            lo[i], hi[i] = max(lo[i], -b), min(hi[i], b)
+        idx = [model.index[n] for n in THESIS_TO_URDF.joint_names]
+        b = np.asarray(THESIS_POSITION_LIMITS_RAD)
+        t_lo, t_hi = THESIS_TO_URDF.interval_to_model(-b, b)
+        lo[idx], hi[idx] = np.maximum(lo[idx], t_lo), np.minimum(hi[idx], t_hi)
         return replace(base, lower=lo, upper=hi, names=("thesis",))
 
     def position_violations(self, q: np.ndarray, joint_names: list[str], tol: float = 1e-9) -> list[str]:
@@ -754,6 +774,66 @@ def check_endpoints(model: RobotModel, q0: np.ndarray, q1: np.ndarray, limits: E
             raise PlanningError(f"{what}: holding it needs " + "; ".join(
                 f"{model.joint_names[j]} {abs(g[j]):.3f} N m, above its {limits.effort[j]:.3f}" for j in over)
                 + "; no duration helps")
+
+
+# --- the thesis's Table 4 move, in the model's joint angles ---
+TABLE4_Q0_THESIS_RAD = (0.7071, 1.7071, 1.7071, 1.7071, 1.7071)   # thesis Table 4, its q_1 .. q_5
+TABLE4_Q1_THESIS_RAD = (1.7070, 1.2217, 1.2217, 1.2217, 1.2217)
+
+
+@dataclass(frozen=True)
+class ThesisMove:
+    """A move given in the thesis's joint angles, as the model runs it."""
+    q0_thesis: np.ndarray            # (5,) the thesis's angles
+    q1_thesis: np.ndarray
+    q0_mapped: np.ndarray            # (nv,) through THESIS_TO_URDF; other joints from `rest`
+    q1_mapped: np.ndarray
+    q0: np.ndarray                   # the mapped poses clamped onto the limits: the move that is run
+    q1: np.ndarray
+    violations: dict[str, list[str]]  # "start" / "target": the mapped pose's joints outside the limits
+    clamped: list[str]               # what the clamp moved, in the model's and the thesis's angles
+
+
+def thesis_move(model: RobotModel, q0_thesis: np.ndarray, q1_thesis: np.ndarray, rest: np.ndarray,
+                limits: EnergyLimits) -> ThesisMove:
+    """The thesis's move through THESIS_TO_URDF, each joint outside `limits` named and clamped onto them.
+
+    `rest` is a model vector for the joints the thesis does not have (the gripper)."""
+    idx = [model.index[n] for n in THESIS_TO_URDF.joint_names]
+    mapped, clamped, violations, notes = [], [], {}, []
+    for what, qt in (("start", q0_thesis), ("target", q1_thesis)):
+        q = np.array(rest, float)
+        q[idx] = THESIS_TO_URDF.to_model(qt)
+        c = np.clip(q, limits.lower, limits.upper)
+        violations[what] = limits.position_violations(q, model.joint_names)
+        ct = THESIS_TO_URDF.from_model(c[idx])
+        for k, i in enumerate(idx):
+            if c[i] != q[i]:
+                notes.append(f"{what} {model.joint_names[i]}: {q[i]:.4f} -> {c[i]:.4f} rad "
+                             f"(the thesis's q{k + 1} {qt[k]:.4f} -> {ct[k]:.4f})")
+        mapped.append(q)
+        clamped.append(c)
+    return ThesisMove(np.asarray(q0_thesis, float), np.asarray(q1_thesis, float), mapped[0], mapped[1],
+                      clamped[0], clamped[1], violations, notes)
+
+
+def thesis_table6_samples(q0_thesis: np.ndarray, q1_thesis: np.ndarray, tf_s: float, x: np.ndarray,
+                          t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, qd, qdd) at times t_s, (N, 5) in the model's angles, of the thesis's own trajectory: Table 6's
+    free coefficients x = (x1, ..., x10) (t^7 and t^6 of joints 1..5, in the thesis's angles) with the
+    rest from the boundary conditions, mapped through THESIS_TO_URDF. Exact derivatives."""
+    x = np.asarray(x, float).reshape(5, 2)
+    q0, dq = np.asarray(q0_thesis, float), np.asarray(q1_thesis, float) - np.asarray(q0_thesis, float)
+    beta = -x[:, 0] * tf_s ** 7                          # x_t7 = -beta / tf^7, x_t6 = (3 beta - alpha) / tf^6
+    alpha = 3 * beta - x[:, 1] * tf_s ** 6
+    c = q0[:, None] * np.eye(8)[0] + dq[:, None] * _P + alpha[:, None] * _B + beta[:, None] * np.roll(_B, 1)
+    s = np.asarray(t_s, float) / tf_s
+    out = []
+    for r in range(3):
+        out.append(_PP.polyval(s, c.T).T / tf_s ** r * np.asarray(THESIS_TO_URDF.sign))
+        c = c @ _DER.T
+    out[0] = out[0] + np.asarray(THESIS_TO_URDF.offset_rad)
+    return out[0], out[1], out[2]
 
 
 @dataclass(frozen=True)
