@@ -116,7 +116,10 @@ class Figure:
         X = lambda v: x0 + (v - xlo) / (xhi - xlo) * w          # noqa: E731
         Y = lambda v: y0 + h - (v - ylo) / (yhi - ylo) * h      # noqa: E731
         d.text((x0, y0 - 22), title, fill="black", font=f)
-        for tx in nice_ticks(xlo, xhi):
+        xt = nice_ticks(xlo, xhi)
+        for tx in xt:
+            if abs(tx) < 1e-9 * (abs(xt).max() + 1e-300):
+                tx = 0.0
             d.line([(X(tx), y0), (X(tx), y0 + h)], fill=(232, 232, 232))
             label = f"{tx:g}"
             d.text((X(tx) - f.getlength(label) / 2, y0 + h + 4), label, fill="black", font=f)
@@ -143,13 +146,16 @@ class Figure:
         # the legend goes in the corner that hides the fewest data points
         lw = max(f.getlength(s.label) for s in labelled) + 34
         lh = 16 * len(labelled) + 6
-        pts = np.array([(X(a), Y(b)) for s in series for a, b in zip(s.x, s.y) if np.isfinite(a) and np.isfinite(b)])
+        # a lone marker (a series drawn without a line) counts as much as a whole line's worth of points
+        pts = np.array([(X(a), Y(b), 1.0 if s.line else 1000.0) for s in series for a, b in zip(s.x, s.y)
+                        if np.isfinite(a) and np.isfinite(b)])
         corners = [(x0 + w - lw, y0), (x0, y0), (x0 + w - lw, y0 + h - lh), (x0, y0 + h - lh)]
 
-        def hidden(c: tuple[float, float]) -> int:
+        def hidden(c: tuple[float, float]) -> float:
             if not len(pts):
-                return 0
-            return int(np.sum((pts[:, 0] >= c[0]) & (pts[:, 0] <= c[0] + lw) & (pts[:, 1] >= c[1]) & (pts[:, 1] <= c[1] + lh)))
+                return 0.0
+            inside = (pts[:, 0] >= c[0]) & (pts[:, 0] <= c[0] + lw) & (pts[:, 1] >= c[1]) & (pts[:, 1] <= c[1] + lh)
+            return float(pts[inside, 2].sum())
 
         lx, ly = min(corners, key=hidden)
         d.rectangle([lx + 2, ly + 2, lx + lw - 2, ly + lh - 2], fill="white", outline=(200, 200, 200))
