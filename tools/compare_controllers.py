@@ -199,7 +199,10 @@ def send_trajectory(bus: Bus, traj: JointTrajectory, timeout_s: float) -> tuple[
 
 def run_case(case: Case, workdir: Path, base: Path, traj: JointTrajectory, start: np.ndarray,
              joint_names: list[str], gains: tuple[np.ndarray, np.ndarray] | None = None) -> Path:
-    """One launch; returns its recording. `gains`: (Kp, Kd) to run with (default: the case's preset)."""
+    """One launch; returns its recording. `gains`: (Kp, Kd) to run with, case_gains' (default: the case's
+    preset, which a tuned case does not run with)."""
+    if gains is None and case.tuning:
+        raise ValueError(f"{case.label}: pass its gains (case_gains)")
     kp, kd = gains if gains is not None else gain_preset(case.gains, len(joint_names))
     path = write_variant(workdir / case.slug, case_overrides(case, start, joint_names, kp, kd), base=base)
     session = run_goal(Launcher(path, echo=False), "compare", lambda bus: send_trajectory(bus, traj, 300.0))
@@ -219,6 +222,8 @@ def loop_run(case: Case, workdir: Path, base: Path, traj: JointTrajectory, start
     """The case in this process: the sim's and the controller's cores built from the same launch file
     as run_case's, stepped in lockstep for `window_s`, sampled as the services publish (joint states
     every step, controller state every controller.state_every steps, diagnostics once a second)."""
+    if gains is None and case.tuning:
+        raise ValueError(f"{case.label}: pass its gains (case_gains)")
     cfg0 = config_mod.load(base)
     names = RobotModel(cfg0.robot.urdf_path, cfg0.robot.tool_frame, cfg0.robot.armature).joint_names
     kp, kd = gains if gains is not None else gain_preset(case.gains, len(names))
@@ -498,7 +503,7 @@ def times(a: float, b: float) -> str:
         return "not comparable"
     r = a / b
     if abs(r - 1.0) <= SAME_REL:
-        return f"about the same ({r:.3f} times)"
+        return f"about the same, {r:.3f} times"
     return f"{r:.2f} times larger" if r > 1 else f"{1 / r:.2f} times smaller"
 
 
