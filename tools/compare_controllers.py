@@ -612,7 +612,7 @@ def jerk_finding(m1: Metrics, m2: Metrics) -> str:
     return (f"- {head} The thesis (section 6.1): with Kp2 \"the manipulator has a faster response but exhibits "
             f"jerkier motion\". RMS jerk of the arm joints' motion {m2.jerk_rad_s3:.2f} against "
             f"{m1.jerk_rad_s3:.2f} rad/s^3 ({times(m2.jerk_rad_s3, m1.jerk_rad_s3)}){ref}. RMS jerk of the "
-            f"tracking error, the part the gains shape (and all of what the thesis's error-system figures show): "
+            f"tracking error, the part the gains shape: "
             f"{m2.error_jerk_rad_s3:.3f} against {m1.error_jerk_rad_s3:.3f} rad/s^3 "
             f"({times(m2.error_jerk_rad_s3, m1.error_jerk_rad_s3)}). RMS rate of the applied torque "
             f"{m2.torque_rate_nm_s:.4f} against {m1.torque_rate_nm_s:.4f} N m/s "
@@ -774,7 +774,7 @@ def tuning_table(tunings: dict[Case, PDTuning], names: list[str], robot: RobotMo
          "(K = s^2 M_bar Kp, D = s M_bar Kd: the same damping ratio). The laws take the gains in their own units: "
          "Kp = K / M0, Kd = D / M0 with M0 = diag M(q_home).", "",
          ("| law | joint | M0 (kg m^2) | M_bar (kg m^2) | s | omega_n (rad/s) | K (N m/rad) | D (N m s/rad) | "
-         "Kp (1/s^2) | Kd (1/s) | max |g| (N m) | static error (mrad) |"),
+         "Kp (1/s^2) | Kd (1/s) | largest gravity torque (N m) | static error (mrad) |"),
          "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     kp2 = gain_preset("kp2", robot.nv)[0]
     for law, t in seen.items():
