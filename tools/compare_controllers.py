@@ -1,5 +1,5 @@
-"""The thesis's chapter 6 experiment, over the bus: one trajectory under every control law and gain preset,
-with and without a payload the controller's model does not know.
+"""The thesis's chapter 6 experiment, over the bus (or in process): one trajectory under every control law and
+gain preset, with and without a payload the controller's model does not know.
 
     python -m tools.compare_controllers [--out docs/control] [--quick] [--jobs 2] [--window-s 8]
                                         [--keep DIR] [--reuse DIR] [--in-process]
