@@ -132,9 +132,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     sink.add_argument("--serve", action="store_true", help="serve the web viewer (default without a display)")
     sink.add_argument("--save", metavar="RRD", help="write an .rrd file instead")
+    sink.add_argument("--foxglove", action="store_true", help="serve Foxglove's WebSocket protocol instead (docs/foxglove.md)")
+    p.add_argument("--host", default="127.0.0.1", help="with --foxglove: the address to listen on (loopback by default)")
+    p.add_argument("--port", type=int, default=8765, help="with --foxglove: the port (0: any free one)")
     p.add_argument("--period", type=float, default=0.05, help="seconds between batches sent to the viewer")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="view: %(message)s", stream=sys.stderr)
+    if args.foxglove:
+        from tools import foxglove_live
+        return foxglove_live.main(args.config, args.host, args.port)
     try:
         cfg = config_mod.load(args.config)
     except config_mod.ConfigError as exc:

@@ -1,0 +1,173 @@
+"""The running system live in Foxglove: every recorded topic as a channel of the Foxglove SDK's WebSocket server.
+
+    mason view --foxglove [--config FILE] [--host 127.0.0.1] [--port 8765]
+
+Each topic the recorder records (its row of the table of services, shared/nodes.py) is offered as a
+channel named as in a recording (`/joint_states`), with the ros2msg schema the recorder writes
+(`shared.messages.schema_text`) and message encoding `cdr`: the bus carries CDR already, so
+payloads are forwarded as they arrive, never decoded. /robot_description (the URDF), /tf and
+/tf_static are the state publisher's (the arm, and the bricks the sim reports on /sim/bricks):
+Foxglove's 3D panel shows the robot from them. Foxglove connects to ws://127.0.0.1:8765.
+
+Time is the run's clock, as foxglove_bridge gives it with use_sim_time: a message is sent at its
+own stamp, one without a stamp at the latest stamp seen, and the server broadcasts that clock
+(the `time` capability), so panels line up in lockstep and in real time alike. Transient-local
+topics (robot_description, tf_static) are fetched from their publisher's cache when the view
+starts, kept, and sent again to each client that subscribes later. The bus callback only hands the
+bytes to the SDK, which queues them per client and drops the oldest for one that cannot keep up,
+so a slow viewer never holds up the bus.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from services.recorder.core import channel_topic, stamp_kind
+from shared import config as config_mod
+from shared import messages, nodes, service, topics
+from shared.topics import Topic
+
+log = logging.getLogger("mason.view.foxglove")
+SCHEMA_ENCODING = "ros2msg"
+MESSAGE_ENCODING = "cdr"
+DEFAULT_PORT = 8765            # the Foxglove app's default connection, ws://localhost:8765
+TIME_PERIOD_S = 0.05           # how often the server's clock is sent to the clients
+NOTE_PERIOD_S = 5.0            # how often the count of forwarded messages is logged
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    """One Foxglove channel: a topic of the table as a recording names and describes it."""
+    key: str            # the bus name relative to the namespace, `joint_states`
+    topic: str          # the channel's topic, `/joint_states`
+    schema_name: str    # `sensor_msgs/msg/JointState`
+    schema: str         # its ros2msg text, as the recorder writes it
+    latched: bool       # transient local: kept and sent again to a client that subscribes later
+    stamp: str          # where the stamp is (recorder.core.stamp_kind): "first", "first item" or ""
+
+
+def channel_specs(table: Iterable[Topic] = nodes.RECORDER.subscribes) -> tuple[ChannelSpec, ...]:
+    """The channels of the topics the recorder records, in the table's order."""
+    return tuple(ChannelSpec(t.key, channel_topic(t.key), t.type_name, messages.schema_text(t.msgtype),
+                             t.qos.durability == "transient_local", stamp_kind(t.msgtype)) for t in table)
+
+
+class RunClock:
+    """The run's time from the messages' stamps: each stamped message moves it to its stamp, and an
+    unstamped one (or one stamped zero, "not set") is sent at the latest stamp seen."""
+
+    def __init__(self) -> None:
+        self.now_ns = 0
+
+    def log_time_ns(self, spec: ChannelSpec, data: bytes) -> int:
+        if spec.stamp:
+            stamp = messages.stamp_ns_of(data, spec.stamp == "first item")
+            if stamp is not None and stamp > 0:
+                self.now_ns = max(self.now_ns, stamp)
+                return stamp
+        return self.now_ns
+
+
+class Forwarder:
+    """What the shell does with a payload, without the SDK's server: time it, keep the latest one of
+    a latched topic, and pass it on to `send(key, data, log_time_ns)`."""
+
+    def __init__(self, specs: Iterable[ChannelSpec], send: Callable[[str, bytes, int], None]):
+        self.specs = {s.key: s for s in specs}
+        self.by_topic = {s.topic: s for s in self.specs.values()}
+        self.send = send
+        self.clock = RunClock()
+        self.latched: dict[str, tuple[bytes, int]] = {}
+        self.forwarded = 0
+        self._lock = threading.Lock()   # bus callbacks of several topics run on several threads
+
+    def payload(self, key: str, data: bytes) -> None:
+        spec = self.specs[key]
+        with self._lock:
+            t_ns = self.clock.log_time_ns(spec, data)
+            if spec.latched:
+                self.latched[key] = (data, t_ns)
+            self.forwarded += 1
+        self.send(key, data, t_ns)
+
+    def subscribed(self, topic: str) -> None:
+        """A client subscribed to `topic`: a latched topic's kept message goes out again."""
+        spec = self.by_topic.get(topic)
+        kept = self.latched.get(spec.key) if spec is not None else None
+        if kept is not None:
+            self.send(spec.key, *kept)
+
+
+def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -> int:
+    """The shell: the SDK's server, one channel per spec, the bus subscriptions, the clock's broadcast."""
+    import foxglove
+    import zenoh
+    from foxglove.websocket import Capability, ServerListener
+
+    from shared.bus import Bus
+
+    specs = channel_specs()
+    ctx = foxglove.Context()
+    channels = {s.key: foxglove.Channel(s.topic, schema=foxglove.Schema(name=s.schema_name, encoding=SCHEMA_ENCODING,
+                                                                           data=s.schema.encode()),
+                                        message_encoding=MESSAGE_ENCODING, context=ctx) for s in specs}
+    fwd = Forwarder(specs, lambda key, data, t_ns: channels[key].log(data, log_time=t_ns))
+
+    class Listener(ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            fwd.subscribed(channel.topic)
+
+    try:
+        server = foxglove.start_server(name=f"mason {cfg.run.name}", host=host, port=port, context=ctx,
+                                       server_listener=Listener(), capabilities=[Capability.Time])
+    except RuntimeError as exc:   # the port is taken, or the host is not an address of this machine
+        print(f"view: error: cannot serve Foxglove on {host}:{port}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with Bus.for_tool(cfg.bus, "foxglove_view") as bus:
+            subs = []
+            for s in specs:
+                def on_sample(sample: zenoh.Sample, s: ChannelSpec = s) -> None:
+                    if s.latched or channels[s.key].has_sinks():   # nobody watching: nothing to do
+                        fwd.payload(s.key, sample.payload.to_bytes())
+                if s.latched:
+                    # the publisher's cache: what it sent before this view started
+                    subs.append(zenoh.ext.declare_advanced_subscriber(
+                        bus.session, bus.key(topics.BY_KEY[s.key]), on_sample,
+                        history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
+                else:
+                    bus.subscribe_raw(s.key, on_sample)
+            log.info("ready: Foxglove WebSocket server on ws://%s:%d, %d channels; Ctrl-C stops",
+                     host, server.port, len(specs))
+            sent_ns, next_note = -1, time.monotonic() + NOTE_PERIOD_S
+            while not stop.wait(TIME_PERIOD_S):
+                if fwd.clock.now_ns != sent_ns:
+                    sent_ns = fwd.clock.now_ns
+                    server.broadcast_time(sent_ns)
+                if time.monotonic() > next_note:
+                    log.info("forwarded %d messages", fwd.forwarded)
+                    next_note = time.monotonic() + NOTE_PERIOD_S
+            for sub in subs:
+                sub.undeclare()
+    finally:
+        server.stop()
+    log.info("stopped after %d messages", fwd.forwarded)
+    return 0
+
+
+def main(config: str, host: str, port: int) -> int:
+    """`mason view --foxglove`: load the launch file, serve until SIGINT or SIGTERM."""
+    try:
+        cfg = config_mod.load(config)
+    except config_mod.ConfigError as exc:
+        print(f"view: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    service.stop_on_signals(stop)
+    return serve(cfg, host, port, stop)
