@@ -9,11 +9,13 @@ import io
 import json
 import math
 import re
+import signal
 import struct
 import subprocess
 import sys
 import threading
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 
 import pytest
 import websockets
@@ -101,11 +103,14 @@ def test_a_latched_topic_is_sent_again_to_a_client_that_subscribes_later():
     assert fwd.forwarded == 2
 
 
-async def watch(port: int, wanted: set[str], timeout_s: float) -> tuple[str, dict, dict[str, dict], dict]:
+async def watch(port: int, wanted: set[str], enough: Callable[[dict[str, list[tuple[int, bytes]]]], bool],
+                timeout_s: float) -> tuple[str, dict, dict[str, dict], dict]:
     """Connect, take serverInfo and the advertised channels, subscribe to `wanted`, and gather
-    binary frames until each wanted topic sent one and the server's clock arrived."""
+    binary frames (per topic: timestamp, payload) until `enough` of them and the server's clock arrived."""
+    # close_timeout: the server answers our close frame by dropping the connection, with no close frame
+    # of its own (code 1006); with data in flight websockets waited its default 10 s for one
     async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, proxy=None,
-                                  max_size=None) as ws:
+                                  max_size=None, close_timeout=0.5) as ws:
         info = json.loads(await asyncio.wait_for(ws.recv(), timeout_s))
         channels: dict[str, dict] = {}
         while len(channels) < len(nodes.RECORDER.subscribes):
@@ -119,7 +124,7 @@ async def watch(port: int, wanted: set[str], timeout_s: float) -> tuple[str, dic
         times: list[int] = []
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
-        while not (all(got.values()) and times and len(got["/joint_states"]) >= 5):
+        while not (times and enough(got)):
             frame = await asyncio.wait_for(ws.recv(), max(0.1, deadline - loop.time()))
             if isinstance(frame, str):
                 continue
@@ -131,14 +136,23 @@ async def watch(port: int, wanted: set[str], timeout_s: float) -> tuple[str, dic
         return ws.subprotocol, info, channels, {"messages": got, "times": times}
 
 
+def enough(got: dict[str, list[tuple[int, bytes]]]) -> bool:
+    # a brick's transform on /tf is the only one whose parent is `world` (the URDF's root is on
+    # /tf_static): a byte test to stop on, the assertions decode
+    return (all(got.values()) and len(got["/joint_states"]) >= 5
+            and any(b"world\x00" in data for _, data in got["/tf"]))
+
+
 @pytest.mark.timeout(90)
 def test_a_live_system_in_a_foxglove_client(make_config, services):
+    # real time (the clock runs without a controller), a wall scene (the sim reports its bricks)
     cfg_path = make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []},
-                            "recorder": {"required": False}})
+                            "recorder": {"required": False}, "sim": {"wall": "shared/config/wall.toml"}})
     cfg = config_mod.load(cfg_path)
     services("router", cfg_path).wait_output("router listening")
-    services("sim", cfg_path).wait_output("ready:")
-    services("state_publisher", cfg_path).wait_output("ready:")
+    started = [services("sim", cfg_path), services("state_publisher", cfg_path)]
+    for s in started:
+        s.wait_output("ready:", 30)
     # started last: /robot_description and /tf_static come from the state publisher's cache
     view = subprocess.Popen([sys.executable, "-m", "tools.view", "--foxglove", "--config", str(cfg_path), "--port", "0"],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -152,10 +166,10 @@ def test_a_live_system_in_a_foxglove_client(make_config, services):
             return int(m[1]) if m else None
 
         ws_port = wait_until(port, 30, "the view's ready line", lambda: "".join(lines))
-        wanted = {"/joint_states", "/tf", "/tf_static", "/robot_description"}
-        subprotocol, info, channels, seen = asyncio.run(watch(ws_port, wanted, 20))
+        wanted = {"/joint_states", "/tf", "/tf_static", "/robot_description", "/sim/bricks"}
+        subprotocol, info, channels, seen = asyncio.run(watch(ws_port, wanted, enough, 20))
     finally:
-        view.send_signal(2)
+        view.send_signal(signal.SIGINT)
         try:
             code = view.wait(10)
         except subprocess.TimeoutExpired:
@@ -190,9 +204,19 @@ def test_a_live_system_in_a_foxglove_client(make_config, services):
         assert t_ns == js.header.stamp.sec * 10**9 + js.header.stamp.nanosec   # the run's clock
     stamps = [t for t, _ in msgs["/joint_states"]]
     assert stamps[-1] > stamps[0] > 0   # real time: the clock runs
-    tf = decode("/tf", msgs["/tf"][0][1])
-    assert tf.transforms and {x.child_frame_id for x in tf.transforms} <= links
-    assert {x.header.frame_id for x in tf.transforms} <= links
+    brick_frames = {x.child_frame_id for _, data in msgs["/sim/bricks"] for x in decode("/sim/bricks", data).transforms}
+    assert brick_frames and not brick_frames & links
+    arm_frames, brick_frames_on_tf = set(), set()
+    for _, data in msgs["/tf"]:
+        for x in decode("/tf", data).transforms:
+            if x.header.frame_id == "world":
+                brick_frames_on_tf.add(x.child_frame_id)
+                assert all(math.isfinite(v) for v in (x.transform.translation.x, x.transform.translation.y,
+                                                      x.transform.translation.z))
+            else:
+                assert x.header.frame_id in links and x.child_frame_id in links
+                arm_frames.add(x.child_frame_id)
+    assert arm_frames and brick_frames_on_tf and brick_frames_on_tf <= brick_frames
     static = decode("/tf_static", msgs["/tf_static"][0][1])
     assert {x.child_frame_id for x in static.transforms} <= links
     assert decode("/robot_description", msgs["/robot_description"][0][1]).data == urdf

@@ -136,13 +136,13 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
                 def on_sample(sample: zenoh.Sample, s: ChannelSpec = s) -> None:
                     if s.latched or channels[s.key].has_sinks():   # nobody watching: nothing to do
                         fwd.payload(s.key, sample.payload.to_bytes())
-                if s.latched:
-                    # the publisher's cache: what it sent before this view started
+                # the table's type only (its hash is in the key): the bytes must fit the schema
+                key = bus.key(topics.BY_KEY[s.key])
+                if s.latched:   # with the publisher's cache: what it sent before this view started
                     subs.append(zenoh.ext.declare_advanced_subscriber(
-                        bus.session, bus.key(topics.BY_KEY[s.key]), on_sample,
-                        history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
+                        bus.session, key, on_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
                 else:
-                    bus.subscribe_raw(s.key, on_sample)
+                    subs.append(bus.session.declare_subscriber(key, on_sample))
             log.info("ready: Foxglove WebSocket server on ws://%s:%d, %d channels; Ctrl-C stops",
                      host, server.port, len(specs))
             sent_ns, next_note = -1, time.monotonic() + NOTE_PERIOD_S
