@@ -36,7 +36,7 @@ from shared.messages import (
     TransformStamped,
 )
 from tests.conftest import wait_until
-from tools.foxglove_live import ChannelSpec, Forwarder, RunClock, channel_specs
+from tools.foxglove_live import Forwarder, RunClock, channel_specs
 
 OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02   # server binary opcodes of the v1 spec
 # the spec's own name and the one the SDK's server answers to since 0.x (the same protocol,
@@ -90,8 +90,7 @@ def test_the_clock_follows_the_stamps_and_unstamped_messages_take_the_latest():
 
 def test_a_latched_topic_is_sent_again_to_a_client_that_subscribes_later():
     sent: list[tuple[str, bytes, int]] = []
-    specs = [ChannelSpec("robot_description", "/robot_description", "std_msgs/msg/String", "string data\n", True, ""),
-             *(s for s in channel_specs() if s.key == "joint_states")]
+    specs = [s for s in channel_specs() if s.key in ("robot_description", "joint_states")]
     fwd = Forwarder(specs, lambda k, d, t: sent.append((k, d, t)))
     fwd.payload("joint_states", joint_state(7))
     fwd.payload("robot_description", b"urdf")
@@ -101,6 +100,23 @@ def test_a_latched_topic_is_sent_again_to_a_client_that_subscribes_later():
     assert sent == [("joint_states", joint_state(7), 7), ("robot_description", b"urdf", 7),
                     ("robot_description", b"urdf", 7)]
     assert fwd.forwarded == 2
+
+
+def test_the_bus_is_listened_to_for_watched_channels_the_latched_ones_and_the_clock():
+    fwd = Forwarder(channel_specs(), lambda k, d, t: None)
+    always = {k for k in fwd.specs if fwd.always(k)}
+    assert always == {"clock", "robot_description", "tf_static"}
+    # the first client of a channel starts the bus subscription, the last one leaving ends it
+    assert fwd.subscribed("/joint_states") == "joint_states"
+    assert fwd.subscribed("/joint_states") is None
+    assert fwd.unsubscribed("/joint_states") is None
+    assert fwd.unsubscribed("/joint_states") == "joint_states"
+    assert fwd.unsubscribed("/joint_states") is None   # an extra one (a client leaving twice) is ignored
+    assert fwd.subscribed("/joint_states") == "joint_states"
+    # the always-listened ones are never started or ended by clients
+    for topic in ("/clock", "/robot_description", "/tf_static"):
+        assert fwd.subscribed(topic) is None and fwd.unsubscribed(topic) is None
+    assert fwd.subscribed("/no_such_topic") is None and fwd.unsubscribed("/no_such_topic") is None
 
 
 async def watch(port: int, wanted: set[str], enough: Callable[[dict[str, list[tuple[int, bytes]]]], bool],

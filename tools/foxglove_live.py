@@ -13,9 +13,10 @@ Time is the run's clock, as foxglove_bridge gives it with use_sim_time: a messag
 own stamp, one without a stamp at the latest stamp seen, and the server broadcasts that clock
 (the `time` capability), so panels line up in lockstep and in real time alike. Transient-local
 topics (robot_description, tf_static) are fetched from their publisher's cache when the view
-starts, kept, and sent again to each client that subscribes later. The bus callback only hands the
-bytes to the SDK, which queues them per client and drops the oldest for one that cannot keep up,
-so a slow viewer never holds up the bus.
+starts, kept, and sent again to each client that subscribes later. The view listens on the bus
+only to the channels some client subscribed to, besides those and /clock. The bus callback only
+hands the bytes to the SDK, which queues them per client and drops the oldest for one that cannot
+keep up, so a slow viewer never holds up the bus.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import logging
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -75,8 +77,10 @@ class RunClock:
 
 
 class Forwarder:
-    """What the shell does with a payload, without the SDK's server: time it, keep the latest one of
-    a latched topic, and pass it on to `send(key, data, log_time_ns)`."""
+    """What the shell does with payloads and subscriptions, without the SDK's server or the bus:
+    times each payload, keeps the latest one of a latched topic, passes it to `send(key, data,
+    log_time_ns)`, and counts the clients of each channel, so the shell listens on the bus only to
+    what someone watches (as foxglove_bridge does), besides the latched topics and the clock."""
 
     def __init__(self, specs: Iterable[ChannelSpec], send: Callable[[str, bytes, int], None]):
         self.specs = {s.key: s for s in specs}
@@ -84,8 +88,14 @@ class Forwarder:
         self.send = send
         self.clock = RunClock()
         self.latched: dict[str, tuple[bytes, int]] = {}
+        self.clients: Counter[str] = Counter()   # key -> subscribed clients
         self.forwarded = 0
         self._lock = threading.Lock()   # bus callbacks of several topics run on several threads
+
+    def always(self, key: str) -> bool:
+        """Listened to from the start: a latched topic's message must be there for a later client,
+        and the clock must run whatever is watched."""
+        return self.specs[key].latched or key == topics.CLOCK.key
 
     def payload(self, key: str, data: bytes) -> None:
         spec = self.specs[key]
@@ -96,12 +106,32 @@ class Forwarder:
             self.forwarded += 1
         self.send(key, data, t_ns)
 
-    def subscribed(self, topic: str) -> None:
-        """A client subscribed to `topic`: a latched topic's kept message goes out again."""
+    def subscribed(self, topic: str) -> str | None:
+        """A client subscribed to `topic`: a latched topic's kept message goes out again. Returns
+        the key to start listening to (its first client), else None."""
         spec = self.by_topic.get(topic)
-        kept = self.latched.get(spec.key) if spec is not None else None
+        if spec is None:
+            return None
+        with self._lock:
+            self.clients[spec.key] += 1
+            first = self.clients[spec.key] == 1
+            kept = self.latched.get(spec.key)
         if kept is not None:
             self.send(spec.key, *kept)
+        return spec.key if first and not self.always(spec.key) else None
+
+    def unsubscribed(self, topic: str) -> str | None:
+        """A client unsubscribed from `topic` (or left). Returns the key to stop listening to (its
+        last client gone), else None."""
+        spec = self.by_topic.get(topic)
+        if spec is None:
+            return None
+        with self._lock:
+            if self.clients[spec.key] == 0:
+                return None
+            self.clients[spec.key] -= 1
+            last = self.clients[spec.key] == 0
+        return spec.key if last and not self.always(spec.key) else None
 
 
 def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -> int:
@@ -119,9 +149,41 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
                                         message_encoding=MESSAGE_ENCODING, context=ctx) for s in specs}
     fwd = Forwarder(specs, lambda key, data, t_ns: channels[key].log(data, log_time=t_ns))
 
+    bus: Bus | None = None
+    subs: dict[str, Any] = {}        # key -> its zenoh subscriber
+    subs_lock = threading.Lock()     # the SDK's callbacks and the main thread declare and undeclare
+
+    def on_sample(sample: zenoh.Sample, key: str) -> None:
+        fwd.payload(key, sample.payload.to_bytes())
+
+    def listen(key: str) -> None:
+        with subs_lock:
+            if bus is None or key in subs:
+                return
+            # the table's type only (its hash is in the key): the bytes must fit the schema
+            expr, cb = bus.key(topics.BY_KEY[key]), lambda sample, k=key: on_sample(sample, k)
+            if fwd.specs[key].latched:   # with the publisher's cache: what it sent before this view started
+                subs[key] = zenoh.ext.declare_advanced_subscriber(
+                    bus.session, expr, cb, history=zenoh.ext.HistoryConfig(detect_late_publishers=True))
+            else:
+                subs[key] = bus.session.declare_subscriber(expr, cb)
+
+    def stop_listening(key: str) -> None:
+        with subs_lock:
+            sub = subs.pop(key, None)
+        if sub is not None:
+            sub.undeclare()
+
     class Listener(ServerListener):
         def on_subscribe(self, client: Any, channel: Any) -> None:
-            fwd.subscribed(channel.topic)
+            key = fwd.subscribed(channel.topic)
+            if key is not None:
+                listen(key)
+
+        def on_unsubscribe(self, client: Any, channel: Any) -> None:
+            key = fwd.unsubscribed(channel.topic)
+            if key is not None:
+                stop_listening(key)
 
     try:
         server = foxglove.start_server(name=f"mason {cfg.run.name}", host=host, port=port, context=ctx,
@@ -131,18 +193,9 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
         return 2
     try:
         with Bus.for_tool(cfg.bus, "foxglove_view") as bus:
-            subs = []
             for s in specs:
-                def on_sample(sample: zenoh.Sample, s: ChannelSpec = s) -> None:
-                    if s.latched or channels[s.key].has_sinks():   # nobody watching: nothing to do
-                        fwd.payload(s.key, sample.payload.to_bytes())
-                # the table's type only (its hash is in the key): the bytes must fit the schema
-                key = bus.key(topics.BY_KEY[s.key])
-                if s.latched:   # with the publisher's cache: what it sent before this view started
-                    subs.append(zenoh.ext.declare_advanced_subscriber(
-                        bus.session, key, on_sample, history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
-                else:
-                    subs.append(bus.session.declare_subscriber(key, on_sample))
+                if fwd.always(s.key) or fwd.clients[s.key]:   # a client may have come before the bus
+                    listen(s.key)
             log.info("ready: Foxglove WebSocket server on ws://%s:%d, %d channels; Ctrl-C stops",
                      host, server.port, len(specs))
             sent_ns, next_note = -1, time.monotonic() + NOTE_PERIOD_S
@@ -153,8 +206,9 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
                 if time.monotonic() > next_note:
                     log.info("forwarded %d messages", fwd.forwarded)
                     next_note = time.monotonic() + NOTE_PERIOD_S
-            for sub in subs:
-                sub.undeclare()
+            server.stop()   # no client's callback after this, while the bus is still open
+            for key in list(subs):
+                stop_listening(key)
     finally:
         server.stop()
     log.info("stopped after %d messages", fwd.forwarded)
