@@ -10,6 +10,7 @@ import json
 import math
 import re
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -36,7 +37,7 @@ from shared.messages import (
     TransformStamped,
 )
 from tests.conftest import wait_until
-from tools.foxglove_live import Forwarder, RunClock, channel_specs
+from tools.foxglove_live import Forwarder, RunClock, channel_specs, serve
 
 OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02   # server binary opcodes of the v1 spec
 # the spec's own name and the one the SDK's server answers to since 0.x (the same protocol,
@@ -117,6 +118,19 @@ def test_the_bus_is_listened_to_for_watched_channels_the_latched_ones_and_the_cl
     for topic in ("/clock", "/robot_description", "/tf_static"):
         assert fwd.subscribed(topic) is None and fwd.unsubscribed(topic) is None
     assert fwd.subscribed("/no_such_topic") is None and fwd.unsubscribed("/no_such_topic") is None
+
+
+def test_a_port_it_cannot_serve_on_is_refused_with_the_reason(capsys):
+    cfg = config_mod.load(config_mod.DEFAULT_CONFIG)
+    assert serve(cfg, "127.0.0.1", 70000, threading.Event()) == 2
+    assert "--port 70000 is not a TCP port" in capsys.readouterr().err
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert serve(cfg, "127.0.0.1", port, threading.Event()) == 2
+    err = capsys.readouterr().err
+    assert f"cannot serve Foxglove on 127.0.0.1:{port}" in err and "Address already in use" in err
 
 
 async def watch(port: int, wanted: set[str], enough: Callable[[dict[str, list[tuple[int, bytes]]]], bool],

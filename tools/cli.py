@@ -9,7 +9,7 @@
   mason recover  rewrite an unfinished recording (recorder killed, power cut) into a complete one
   mason play     re-publish a recording's topics on the bus at a speed factor, like ros2 bag play
   mason diff     compare two recordings per topic and field (--resim: re-run one and compare)
-  mason view     stream the running system live to a Rerun viewer (spawn, connect, serve or save)
+  mason view     stream the running system live to a Rerun viewer (spawn, connect, serve or save) or Foxglove
   mason estop    engage the emergency stop (--reset releases it)
   mason calibrate  read the servos at a known pose and work out the servo map's offsets
   mason <service>  run one service in this terminal: router or a node of shared/nodes.py ({nodes})

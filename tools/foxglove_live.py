@@ -142,6 +142,9 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
 
     from shared.bus import Bus
 
+    if not 0 <= port <= 65535:
+        print(f"view: error: --port {port} is not a TCP port (0-65535; 0 takes a free one)", file=sys.stderr)
+        return 2
     specs = channel_specs()
     ctx = foxglove.Context()
     channels = {s.key: foxglove.Channel(s.topic, schema=foxglove.Schema(name=s.schema_name, encoding=SCHEMA_ENCODING,
