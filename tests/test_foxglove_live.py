@@ -155,7 +155,9 @@ async def watch(port: int, wanted: set[str], enough: Callable[[dict[str, list[tu
         loop = asyncio.get_running_loop()
         deadline = loop.time() + timeout_s
         while not (times and enough(got)):
-            frame = await asyncio.wait_for(ws.recv(), max(0.1, deadline - loop.time()))
+            left_s = deadline - loop.time()
+            assert left_s > 0, f"not enough within {timeout_s} s: {({t: len(v) for t, v in got.items()})}, {len(times)} times"
+            frame = await asyncio.wait_for(ws.recv(), left_s)
             if isinstance(frame, str):
                 continue
             if frame[0] == OP_MESSAGE_DATA:
@@ -167,10 +169,11 @@ async def watch(port: int, wanted: set[str], enough: Callable[[dict[str, list[tu
 
 
 def enough(got: dict[str, list[tuple[int, bytes]]]) -> bool:
-    # a brick's transform on /tf is the only one whose parent is `world` (the URDF's root is on
-    # /tf_static): a byte test to stop on, the assertions decode
-    return (all(got.values()) and len(got["/joint_states"]) >= 5
-            and any(b"world\x00" in data for _, data in got["/tf"]))
+    # the bricks' transforms on /tf are the only ones whose parent is `world` (the URDF's root is on
+    # /tf_static), and the arm's come in messages of their own: a byte test to stop on, the
+    # assertions decode
+    on_tf = {b"world\x00" in data for _, data in got["/tf"]}
+    return all(got.values()) and len(got["/joint_states"]) >= 5 and on_tf == {True, False}
 
 
 @pytest.mark.timeout(90)

@@ -38,7 +38,6 @@ from shared.topics import Topic
 log = logging.getLogger("mason.view.foxglove")
 SCHEMA_ENCODING = "ros2msg"
 MESSAGE_ENCODING = "cdr"
-DEFAULT_PORT = 8765            # the Foxglove app's default connection, ws://localhost:8765
 TIME_PERIOD_S = 0.05           # how often the server's clock is sent to the clients
 NOTE_PERIOD_S = 5.0            # how often the count of forwarded messages is logged
 
