@@ -194,7 +194,7 @@ def serve(cfg: config_mod.Config, host: str, port: int, stop: threading.Event) -
         print(f"view: error: cannot serve Foxglove on {host}:{port}: {exc}", file=sys.stderr)
         return 2
     try:
-        with Bus.for_tool(cfg.bus, "foxglove_view") as bus:
+        with Bus.for_tool(cfg.bus, "view") as bus:
             for s in specs:
                 if fwd.always(s.key) or fwd.clients[s.key]:   # a client may have come before the bus
                     listen(s.key)
