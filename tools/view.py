@@ -1,6 +1,6 @@
 """View a running system live in Rerun: what the replay draws (tools/viewmodel.py), as it happens.
 
-    mason view [--config FILE] [--spawn | --connect URL | --serve [--bind IP] | --save RRD] [--period S]
+    mason view [--config FILE] [--spawn | --connect URL | --serve [--bind IP] | --save RRD | --foxglove] [--period S]
 
 The arm moved by joint_states, the tool path, the plots, the wall (planned bricks, the sim's
 bricks) and the logs, on the `sim_time` timeline. The bus callbacks only queue payloads; a worker
@@ -198,11 +198,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     sink.add_argument("--connect", metavar="URL", help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     sink.add_argument("--serve", action="store_true", help="serve the web viewer (default without a display)")
     sink.add_argument("--save", metavar="RRD", help="write an .rrd file instead")
-    p.add_argument("--bind", default="127.0.0.1", help="with --serve: the address to listen on (default loopback only)")
+    sink.add_argument("--foxglove", action="store_true", help="serve Foxglove's WebSocket protocol instead (docs/foxglove.md)")
+    p.add_argument("--bind", default="127.0.0.1", help="with --serve or --foxglove: the address to listen on "
+                   "(default loopback only)")
     p.add_argument("--web-port", type=int, default=9090, help="with --serve: the web viewer's HTTP port (0: any free)")
+    p.add_argument("--port", type=int, default=8765, help="with --foxglove: the WebSocket port (0: any free)")
     p.add_argument("--period", type=float, default=0.05, help="seconds between batches sent to the viewer")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="view: %(message)s", stream=sys.stderr)
+    if args.foxglove:
+        from tools import foxglove_live
+        return foxglove_live.main(args.config, args.bind, args.port)
     try:
         cfg = config_mod.load(args.config)
     except config_mod.ConfigError as exc:
