@@ -1,6 +1,6 @@
 """The running system live in Foxglove: every recorded topic as a channel of the Foxglove SDK's WebSocket server.
 
-    mason view --foxglove [--config FILE] [--host 127.0.0.1] [--port 8765]
+    mason view --foxglove [--config FILE] [--bind 127.0.0.1] [--port 8765]
 
 Each topic the recorder records (its row of the table of services, shared/nodes.py) is offered as a
 channel named as in a recording (`/joint_states`), with the ros2msg schema the recorder writes
