@@ -78,6 +78,10 @@ diff A *ARGS:
 wall *ARGS:
     {{py}} -m tools.wall {{ARGS}}
 
+# screenshots of a recording in Rerun's web viewer (headless Chromium) at sim times, checked, next to it: `just shots FILE --at 5 20 40`
+shots FILE *ARGS:
+    {{py}} -m tools.shots {{FILE}} {{ARGS}}
+
 # the running system live in Rerun (a viewer where there is a display, else the web viewer)
 view *ARGS:
     {{py}} -m tools.view --config {{config}} {{ARGS}}

@@ -9,6 +9,7 @@
   mason recover  rewrite an unfinished recording (recorder killed, power cut) into a complete one
   mason play     re-publish a recording's topics on the bus at a speed factor, like ros2 bag play
   mason diff     compare two recordings per topic and field (--resim: re-run one and compare)
+  mason shots    screenshots of a recording in Rerun's web viewer at chosen sim times, checked
   mason view     stream the running system live to a Rerun viewer (spawn, connect, serve or save) or Foxglove
   mason estop    engage the emergency stop (--reset releases it)
   mason calibrate  read the servos at a known pose and work out the servo map's offsets
@@ -25,7 +26,7 @@ from shared import nodes
 COMMANDS = {
     "up": "tools.launch", "demo": "tools.demo", "goal": "tools.goal", "replay": "tools.replay",
     "info": "tools.mcapinfo", "estop": "tools.estop", "wall": "tools.wall",
-    "recover": "tools.recover", "play": "tools.play", "diff": "tools.diff", "view": "tools.view",
+    "recover": "tools.recover", "play": "tools.play", "diff": "tools.diff", "view": "tools.view", "shots": "tools.shots",
     "calibrate": "tools.calibrate_servos", "router": "services.router.__main__",
 } | {n.name: f"{n.module}.__main__" for n in nodes.NODES}   # every service of the table
 
