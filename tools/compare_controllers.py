@@ -55,7 +55,7 @@ from shared.messages import (
 )
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
-from tools.energy_sweep import COLORS, Figure, Series
+from tools.plot import COLORS, Figure, Series
 from tools.launch import Launcher, run_goal
 from tools.variants import write_variant
 

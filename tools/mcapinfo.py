@@ -587,13 +587,23 @@ def format_summary(info: dict[str, Any]) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m tools.mcapinfo", description=__doc__.splitlines()[0])
     p.add_argument("file", nargs="+", help="MCAP recording, the directory of a split recording, or several of its parts")
+    p.add_argument("--no-png", action="store_true", help="do not write the one-page summary PNG next to the recording")
     args = p.parse_args(argv)
     try:
-        info = summarize_recording(recording_files(args.file))
+        files = recording_files(args.file)
+        info = summarize_recording(files)
     except BadInput as exc:
         print(f"mcapinfo: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(format_summary(info))
+    if not args.no_png:
+        from tools.summary import summary_path, wall_report_of, write_summary
+        out = summary_path(files)
+        try:
+            write_summary(args.file, out, wall_report_of(out.with_suffix(".json")))
+            print(f"\nsummary   {out}")
+        except OSError as exc:
+            print(f"mcapinfo: note: no summary PNG ({exc})", file=sys.stderr)
     return 0
 
 

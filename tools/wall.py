@@ -392,6 +392,9 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     report.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
     out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
     out.write_text(json.dumps(report.to_json(), indent=2, allow_nan=True))
+    from tools.summary import write_summary
+    png = write_summary(mcap, Path(mcap).with_suffix(".png"), report.to_json(), title=f"{Path(mcap).stem}: "
+                        f"{report.placed}/{report.total} bricks, {report.bricks_per_hour:.0f} bricks/h")
     rrd = None
     if not args.no_rrd:
         from tools.replay import convert
@@ -401,6 +404,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     print(report.table())
     print(f"simulated {report.time_s:.2f} s of bricklaying; the run took {wall_s:.1f} s of wall time ({cfg.run.time_mode})")
     print(f"report:    {out}")
+    print(f"summary:   {png}")
     print(f"recording: {mcap}")
     if rrd:
         print(f"rerun:     {rrd}   (open with: rerun {rrd})")
