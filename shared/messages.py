@@ -1034,7 +1034,7 @@ BUILD_WALL = action_messages("mason_msgs/action/BuildWall", BuildWallGoal, Build
 def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | None:
     """The stamp of an encoded message whose first field is a Header or a Time, without decoding it;
     with `first_item`, of the first element of a leading sequence of such (a TFMessage's first
-    transform). Used by the recorder for MCAP publish_time; None when the payload is too short or
+    transform). Used by the recorder and the recording tools for a message's own time; None when the payload is too short or
     the sequence is empty."""
     offset = 4
     if first_item:

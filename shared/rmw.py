@@ -242,13 +242,13 @@ class Attachment:
     gid: bytes
 
 
-def attachment_source(data: bytes) -> tuple[int, bytes] | None:
-    """(sequence number, GID) of an attachment, or None for one in another format: the recorder's
-    per-message path, without building an Attachment."""
+def attachment_source(data: bytes) -> tuple[int, int, bytes] | None:
+    """(sequence number, source timestamp ns, GID) of an attachment, or None for one in another
+    format: the recorder's per-message path, without building an Attachment."""
     if len(data) != ATTACHMENT_BYTES:
         return None
-    sn, _, n, gid = _ATTACHMENT.unpack(data)
-    return (sn, gid) if n == GID_BYTES else None
+    sn, ts, n, gid = _ATTACHMENT.unpack(data)
+    return (sn, ts, gid) if n == GID_BYTES else None
 
 
 def parse_attachment(data: bytes) -> Attachment:

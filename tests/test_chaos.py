@@ -49,7 +49,7 @@ def _write(path: Path, numbers: list[tuple[int, str | None]], *, chaos_at: int |
             t_ns = WALL0_NS + i * 1_000_000
             rec.write(topics.JOINT_STATES.key, _state(i, 0.010 if i == over_at else 0.0), t_ns, publisher, sn)
             if i == 0 and follows is not None:
-                rec.write(GAPS_KEY, follows.to_message(rec.last_publish_ns).encode(), t_ns)
+                rec.write(GAPS_KEY, follows.to_message(rec.last_stamp_ns).encode(), t_ns)
             if i == chaos_at:
                 st = m.DiagnosticStatus(m.DiagnosticStatus.WARN, "chaos", "SIGSTOP recorder for 1.0 s", "chaos",
                                         [m.KeyValue("duration_s", "1.0")])

@@ -43,7 +43,7 @@ def write(path: Path, run_id: str, ks: range, follows: Outage | None = None) -> 
             t_ns = WALL0_NS + k * 1_000_000
             rec.write(topics.JOINT_STATES.key, joint_state(k), t_ns, "zid/1", k)
             if i == 0 and follows is not None:   # as the recorder does: after the first message, its stamp
-                rec.write(GAPS_KEY, follows.to_message(rec.last_publish_ns).encode(), t_ns)
+                rec.write(GAPS_KEY, follows.to_message(rec.last_stamp_ns).encode(), t_ns)
             if k % 10 == 0:
                 rec.write(topics.CLOCK.key, m.Clock(m.Time.from_ns(k * 1_000_000)).encode(), t_ns + 1)
         rec.finish()

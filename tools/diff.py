@@ -8,9 +8,12 @@ compared as one run; so are the files of a run a restarted recorder went on writ
 them names the run), the time the recorder was away counted as lost like a recorded gap. Two parts of one split recording are refused (that compares a run with
 itself piece by piece): pass the directory and another recording.
 
-Messages are matched by their stamp (the MCAP publish time): lockstep repeats a message while it
-waits, so identical repeats of one stamp count once, and different messages sharing a stamp are
-matched in order. A stamp one file lacks where its recorder logged a gap in that publisher's
+Messages are matched by their header stamp (simulated time in lockstep; the MCAP times are wall
+clock, receipt and send, and differ from run to run): lockstep repeats a message while it waits, so
+identical repeats of one stamp count once, and different messages sharing a stamp are matched in
+order (a stamped type's message without a stamp, an empty TFMessage, goes with its topic's previous
+stamp). A topic whose type has no header stamp is compared in receipt order, message k with message
+k, its divergences named by the message's index (`#k`). A stamp one file lacks where its recorder logged a gap in that publisher's
 sequence numbers (/recorder/gaps) is counted as lost by that recorder, not as a difference. For every topic the table gives how many stamps were compared, how many only one
 file has, the first divergence (stamp), and per field the largest absolute difference (numbers and
 number arrays) or the count of differing values (strings, names, flags), with the stamp where that
@@ -39,7 +42,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from services.recorder.core import GAPS_TOPIC, RECORDER_TOPICS, Gap, bus_key, channel_topic, msgtype_of_schema
+from services.recorder.core import (GAPS_TOPIC, RECORDER_TOPICS, Gap, bus_key, channel_topic, message_stamp_ns,
+                                    msgtype_of_schema, schema_stamp_kind)
 from shared import messages
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
 
@@ -68,6 +72,7 @@ class TopicDiff:
     first_divergence_ns: int | None = None
     fields: dict[str, FieldDiff] = field(default_factory=dict)
     missing_in: str = ""          # "A" or "B" when the topic is in one file only
+    in_order: bool = False        # no header stamps: matched by index, and "stamps" are message indices
 
     @property
     def identical(self) -> bool:
@@ -80,7 +85,7 @@ class TopicDiff:
             self.first_divergence_ns = stamp_ns
 
 
-Stream = dict[int, list[bytes]]   # stamp ns -> distinct payloads in receipt order
+Stream = dict[int, list[bytes]]   # header stamp ns (or index, in order) -> distinct payloads in receipt order
 
 
 @dataclass
@@ -88,6 +93,7 @@ class Streams:
     by_topic: dict[str, Stream]
     types: dict[str, str | None]          # shared.messages type per topic (None: raw)
     gap_ends: dict[str, set[int]]         # per topic: stamps of the messages right after a recorded gap
+    in_order: set[str] = field(default_factory=set)   # topics without header stamps: keyed by index
 
 
 def _files(recording: str | Path | RecordingFiles) -> RecordingFiles:
@@ -97,21 +103,22 @@ def _files(recording: str | Path | RecordingFiles) -> RecordingFiles:
 def read_streams(recording: str | Path | RecordingFiles, keys: set[str] | None) -> Streams:
     """Per channel topic: its messages grouped by stamp, its type, and where its recorder saw gaps;
     over every part of a split recording."""
-    streams: dict[str, Stream] = {}
-    types: dict[str, str | None] = {}
-    gap_ends: dict[str, set[int]] = {}
+    out = Streams({}, {}, {})
+    cursor: dict[str, int] = {}   # per topic: the last stamp, or for one in order the next index
     files = _files(recording)
     for i, path in enumerate(files.paths):
         # each later file of a run begins after the recorder was away: what it missed is lost, as in a gap
-        _read_part_streams(path, keys, streams, types, gap_ends, after_outage=files.run_id is not None and i > 0)
-    return Streams(streams, types, gap_ends)
+        _read_part_streams(path, keys, out, cursor, after_outage=files.run_id is not None and i > 0)
+    return out
 
 
-def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Stream], types: dict[str, str | None],
-                       gap_ends: dict[str, set[int]], after_outage: bool = False) -> None:
+def _read_part_streams(path: Path, keys: set[str] | None, out: Streams, cursor: dict[str, int],
+                       after_outage: bool = False) -> None:
+    streams, types, gap_ends = out.by_topic, out.types, out.gap_ends
     with open_mcap(path) as reader:
         summary = reader.get_summary()
         assert summary is not None
+        kinds: dict[str, str] = {}
         for ch in summary.channels.values():
             if ch.topic in RECORDER_TOPICS or (keys is not None and bus_key(ch.topic) not in keys):
                 continue
@@ -120,6 +127,9 @@ def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Str
             name = msgtype_of_schema(schema.name) if known else None
             types.setdefault(ch.topic, name if name is not None and _registered(name) else None)
             streams.setdefault(ch.topic, {})
+            kinds[ch.topic] = schema_stamp_kind(schema.name, schema.encoding, schema.data) if known else ""
+            if not kinds[ch.topic]:
+                out.in_order.add(ch.topic)
         here = {ch.topic for ch in summary.channels.values()} & set(streams)
         wanted = [*here, GAPS_TOPIC] if here else []
         resumed: set[str] = set()
@@ -128,14 +138,21 @@ def _read_part_streams(path: Path, keys: set[str] | None, streams: dict[str, Str
                 try:
                     for g in Gap.from_message(messages.DiagnosticArray.decode(msg.data), msg.log_time):
                         if g.missed:
-                            gap_ends.setdefault(g.topic, set()).add(g.publish_time_ns)
+                            gap_ends.setdefault(g.topic, set()).add(g.stamp_ns)
                 except messages.DecodeError:
                     pass
                 continue
-            if after_outage and channel.topic not in resumed:
-                resumed.add(channel.topic)
-                gap_ends.setdefault(channel.topic, set()).add(msg.publish_time)
-            same = streams[channel.topic].setdefault(msg.publish_time, [])
+            topic = channel.topic
+            if topic in out.in_order:
+                key = cursor[topic] = cursor.get(topic, -1) + 1
+                streams[topic][key] = [bytes(msg.data)]
+                continue
+            stamp = message_stamp_ns(kinds[topic], msg.data)
+            key = cursor[topic] = stamp if stamp is not None else cursor.get(topic, 0)
+            if after_outage and topic not in resumed:
+                resumed.add(topic)
+                gap_ends.setdefault(topic, set()).add(key)
+            same = streams[topic].setdefault(key, [])
             if msg.data not in same:
                 same.append(bytes(msg.data))
 
@@ -236,7 +253,7 @@ def diff(path_a: str | Path | RecordingFiles, path_b: str | Path | RecordingFile
             raise BadInput(f"topic(s) {absent} are in neither {fa.label} nor {fb.label}")
     out = []
     for topic in sorted(set(sa) | set(sb)):
-        td = TopicDiff(topic)
+        td = TopicDiff(topic, in_order=topic in ra.in_order or topic in rb.in_order)
         out.append(td)
         if topic not in sb or topic not in sa:
             td.missing_in = "B" if topic not in sb else "A"
@@ -260,20 +277,22 @@ def diff(path_a: str | Path | RecordingFiles, path_b: str | Path | RecordingFile
     return out
 
 
-def _s(ns: int | None) -> str:
-    return "-" if ns is None else f"{ns * 1e-9:.6f}"
+def _s(ns: int | None, in_order: bool = False) -> str:
+    """A header stamp in seconds, or for a topic compared in order the message's index."""
+    return "-" if ns is None else f"#{ns}" if in_order else f"{ns * 1e-9:.6f} s"
 
 
 def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
     lines = [f"A = {name_a}", f"B = {name_b}", ""]
-    rows = [("topic", "compared", "only A", "only B", "first divergence s", "verdict")]
+    rows = [("topic", "compared", "only A", "only B", "first divergence", "verdict")]
     for td in result:
         verdict = (f"only in {'A' if td.missing_in == 'B' else 'B'}" if td.missing_in
                    else "identical" if td.identical else f"{len(td.fields)} field(s) differ" if td.fields
-                   else "different stamps")
+                   else "different message counts" if td.in_order else "different stamps")
         if td.lost_a or td.lost_b:
             verdict += f" (lost by the recorder in gaps or while it was away: {td.lost_a} in A, {td.lost_b} in B)"
-        rows.append((td.topic, str(td.compared), str(td.only_a), str(td.only_b), _s(td.first_divergence_ns), verdict))
+        rows.append((td.topic, str(td.compared), str(td.only_a), str(td.only_b),
+                     _s(td.first_divergence_ns, td.in_order), verdict))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         lines.append("  ".join(c.ljust(w) if i in (0, 5) else c.rjust(w)
@@ -284,7 +303,7 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
         for td in detail:
             for fd in sorted(td.fields.values(), key=lambda f: (f.first_stamp_ns or 0, f.name)):
                 size = f"{fd.max_abs:.6g}" if fd.max_abs else f"{fd.mismatches} differ"
-                lines.append(f"  {td.topic:<24} {fd.name:<30} {size:>14}   first at {_s(fd.first_stamp_ns)} s, "
+                lines.append(f"  {td.topic:<24} {fd.name:<30} {size:>14}   first at {_s(fd.first_stamp_ns, td.in_order)}, "
                              f"in {fd.mismatches} message(s)")
     verdict = all(td.identical for td in result)
     lines += ["", "identical" if verdict else "different"]

@@ -5,8 +5,11 @@ attachments; metadata.
     python -m tools.mcapinfo recordings/demo-20250101-120000/          # a split recording, as one
     python -m tools.mcapinfo recordings/demo-…/demo-…_001.mcap recordings/demo-…/demo-…_002.mcap
 
-Rates and stamps come from the messages' publish times, which the recorder sets to each message's
-header stamp (simulated time in lockstep mode); `wall_duration_s` is the span of receipt times.
+Two clocks, kept apart: the run's simulated time is the messages' header stamps (a TFMessage's first
+transform's), read from the payloads; wall-clock time is the MCAP log time (receipt; publish time is
+the send time, on the same clock). `sim_duration_s` is the span of header stamps and
+`wall_duration_s` that of receipt times. A topic whose every message is stamped gets its rate per
+second of sim time (`rate_clock` "sim"), any other per second of wall clock ("wall").
 Gaps are the recorder's `/recorder/gaps` diagnostics: messages a publisher sent (its sequence
 numbers say so) that never reached the recorder.
 A split recording (services/recorder/split.py), given as its directory or as several of its parts,
@@ -33,7 +36,8 @@ from mcap.reader import SeekingReader, make_reader
 from mcap.records import ChunkIndex
 
 from services.recorder.core import (_SN_MOD, GAPS_TOPIC, PEERS_TOPIC, RECORDER_TOPICS, RECOVERED_SUFFIX,
-                                    ROSBAG2_METADATA, Gap, Outage, peer_events, segment_of, segment_path)
+                                    ROSBAG2_METADATA, Gap, Outage, message_stamp_ns, peer_events, schema_stamp_kind,
+                                    segment_of, segment_path)
 from services.recorder.split import SPLIT_END_METADATA, SPLIT_METADATA
 from shared.messages import DecodeError, DiagnosticArray
 
@@ -329,7 +333,10 @@ def summarize(path: str | Path) -> dict[str, Any]:
         header = reader.get_header()
         summary = reader.get_summary()
         assert summary is not None   # open_mcap refuses files without one
-        per: dict[int, list[int]] = {cid: [0, -1, -1] for cid in summary.channels}  # count, first, last
+        # count, first and last header stamp, stamped messages, first and last receipt
+        per: dict[int, list[int]] = {cid: [0, -1, -1, 0, -1, -1] for cid in summary.channels}
+        kinds = {cid: schema_stamp_kind(s.name, s.encoding, s.data) if (s := summary.schemas.get(ch.schema_id)) else ""
+                 for cid, ch in summary.channels.items()}
         # first and last MCAP sequence, and how often it went back: one publisher's numbers (went
         # back only when it restarted) let a restarted recorder's run count what it missed on them
         seq: dict[int, list[int]] = {}
@@ -348,7 +355,7 @@ def summarize(path: str | Path) -> dict[str, Any]:
             elif channel.topic == PEERS_TOPIC:
                 try:
                     peers += [{"service": name, "alive": alive, "log_time_ns": msg.log_time,
-                               "stamp_ns": msg.publish_time} for name, alive in peer_events(msg.data)]
+                               "stamp_ns": message_stamp_ns("first", msg.data)} for name, alive in peer_events(msg.data)]
                 except DecodeError:
                     pass
             sq = seq.get(channel.id)
@@ -357,11 +364,15 @@ def summarize(path: str | Path) -> dict[str, Any]:
             else:
                 sq[2] += msg.sequence <= sq[1]
                 sq[1] = msg.sequence
-            row = per.setdefault(channel.id, [0, -1, -1])
+            row = per.setdefault(channel.id, [0, -1, -1, 0, -1, -1])
             row[0] += 1
-            t = msg.publish_time
-            row[1] = t if row[1] < 0 else min(row[1], t)
-            row[2] = max(row[2], t)
+            t = message_stamp_ns(kinds.get(channel.id, ""), msg.data)
+            if t is not None:
+                row[1] = t if row[1] < 0 else min(row[1], t)
+                row[2] = max(row[2], t)
+                row[3] += 1
+            row[4] = msg.log_time if row[4] < 0 else min(row[4], msg.log_time)
+            row[5] = max(row[5], msg.log_time)
             log_first = msg.log_time if log_first < 0 else min(log_first, msg.log_time)
             log_last = max(log_last, msg.log_time)
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
@@ -372,17 +383,22 @@ def summarize(path: str | Path) -> dict[str, Any]:
     for g in gaps:
         gaps_by_topic.setdefault(g.topic, []).append(g)
     topics: dict[str, dict[str, Any]] = {}
-    for cid, (count, first, last) in sorted(per.items(), key=lambda kv: summary.channels[kv[0]].topic):
+    for cid, (count, first, last, stamped, log_a, log_b) in sorted(per.items(),
+                                                                  key=lambda kv: summary.channels[kv[0]].topic):
         ch = summary.channels[cid]
         schema = summary.schemas.get(ch.schema_id)
-        span_s = (last - first) * 1e-9
+        clock, span_s = ("sim", (last - first) * 1e-9) if count and stamped == count else ("wall", (log_b - log_a) * 1e-9)
         topics[ch.topic] = {
             "type": schema.name if schema else "",
             "encoding": ch.message_encoding,
             "count": count,
+            "stamped": stamped,                 # messages with a header stamp
             "rate_hz": (count - 1) / span_s if count > 1 and span_s > 0 else None,
-            "first_stamp_ns": first if count else None,
-            "last_stamp_ns": last if count else None,
+            "rate_clock": clock,                # what rate_hz counts per second of: "sim" or "wall"
+            "first_stamp_ns": first if stamped else None,
+            "last_stamp_ns": last if stamped else None,
+            "first_log_ns": log_a if count else None,
+            "last_log_ns": log_b if count else None,
             "gaps": len(gaps_by_topic.get(ch.topic, [])),
             "missed": sum(g.missed for g in gaps_by_topic.get(ch.topic, [])),
             "first_sequence": seq[cid][0] if cid in seq else None,
@@ -390,15 +406,12 @@ def summarize(path: str | Path) -> dict[str, Any]:
             # one publisher at a time (several interleaved go back about every other message)
             "one_stream": cid in seq and seq[cid][2] * ONE_STREAM_RATIO < count,
         }
-    stamped = [t for t in topics.values() if t["count"]]
-    start = min((t["first_stamp_ns"] for t in stamped), default=0)
-    end = max((t["last_stamp_ns"] for t in stamped), default=0)
     return {
         "path": str(path),
         "profile": header.profile,
         "library": header.library,
         "message_count": sum(t["count"] for t in topics.values()),
-        "duration_s": (end - start) * 1e-9,
+        **_sim_span(topics),
         "wall_duration_s": (log_last - log_first) * 1e-9 if log_first >= 0 else 0.0,
         "first_log_ns": log_first if log_first >= 0 else None,
         "last_log_ns": log_last if log_last >= 0 else None,
@@ -408,10 +421,19 @@ def summarize(path: str | Path) -> dict[str, Any]:
         "metadata": metadata,
         "gaps": [{"topic": g.topic, "publisher": g.publisher, "expected_sn": g.expected_sn,
                   "received_sn": g.received_sn, "missed": g.missed, "log_time_ns": g.log_time_ns,
-                  "stamp_ns": g.publish_time_ns} for g in gaps],
+                  "stamp_ns": g.stamp_ns} for g in gaps],
         "peers": sorted(peers, key=lambda e: e["log_time_ns"]),
         "outages": [{"follows": o.follows, "reason": o.reason, "log_time_ns": o.log_time_ns} for o in outages],
     }
+
+
+def _sim_span(topics: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The span of the topics' header stamps: the run's simulated time (None without any stamp)."""
+    firsts = [t["first_stamp_ns"] for t in topics.values() if t["first_stamp_ns"] is not None]
+    lasts = [t["last_stamp_ns"] for t in topics.values() if t["last_stamp_ns"] is not None]
+    first, last = min(firsts, default=None), max(lasts, default=None)
+    return {"sim_duration_s": (last - first) * 1e-9 if first is not None and last is not None else None,
+            "first_stamp_ns": first, "last_stamp_ns": last}
 
 
 _PER_PART = (SPLIT_METADATA, SPLIT_END_METADATA, ROSBAG2_METADATA)   # records that differ from part to part
@@ -426,25 +448,23 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
     topics: dict[str, dict[str, Any]] = {}
     for info in infos:
         for name, t in info["topics"].items():
-            m = topics.setdefault(name, {**t, "count": 0, "first_stamp_ns": None, "last_stamp_ns": None,
-                                         "gaps": 0, "missed": 0})
-            m["count"] += t["count"]
-            m["gaps"] += t["gaps"]
-            m["missed"] += t["missed"]
-            if t["count"]:
-                m["first_stamp_ns"] = t["first_stamp_ns"] if m["first_stamp_ns"] is None else \
-                    min(m["first_stamp_ns"], t["first_stamp_ns"])
-                m["last_stamp_ns"] = max(m["last_stamp_ns"] or 0, t["last_stamp_ns"])
+            m = topics.setdefault(name, {**t, "count": 0, "stamped": 0, "first_stamp_ns": None, "last_stamp_ns": None,
+                                         "first_log_ns": None, "last_log_ns": None, "gaps": 0, "missed": 0})
+            for k in ("count", "stamped", "gaps", "missed"):
+                m[k] += t[k]
+            for k, pick in (("first_stamp_ns", min), ("last_stamp_ns", max), ("first_log_ns", min),
+                            ("last_log_ns", max)):
+                if t[k] is not None:
+                    m[k] = t[k] if m[k] is None else pick(m[k], t[k])
     for name, m in topics.items():
         # over the time each file covers: the time between files (an outage) is no time of the topic's
-        spans = [((t["count"] - 1), (t["last_stamp_ns"] - t["first_stamp_ns"]) * 1e-9)
-                 for t in (i["topics"].get(name) for i in infos) if t and t["count"] > 1]
+        m["rate_clock"] = "sim" if m["count"] and m["stamped"] == m["count"] else "wall"
+        first, last = ("first_stamp_ns", "last_stamp_ns") if m["rate_clock"] == "sim" else ("first_log_ns", "last_log_ns")
+        spans = [((t["count"] - 1), (t[last] - t[first]) * 1e-9)
+                 for t in (i["topics"].get(name) for i in infos) if t and t["count"] > 1 and t[first] is not None]
         span_s = sum(sp for _, sp in spans)
         m["rate_hz"] = sum(n for n, _ in spans) / span_s if span_s > 0 else None
     topics = dict(sorted(topics.items()))
-    stamped = [t for t in topics.values() if t["count"]]
-    start = min((t["first_stamp_ns"] for t in stamped), default=0)
-    end = max((t["last_stamp_ns"] for t in stamped), default=0)
     logs = [(i["first_log_ns"], i["last_log_ns"]) for i in infos if i["first_log_ns"] is not None]
     first = infos[0]
     outages = run_outages(files.paths, infos) if files.run_id is not None else []
@@ -464,7 +484,7 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
         "profile": first["profile"],
         "library": first["library"],
         "message_count": sum(t["count"] for t in topics.values()),
-        "duration_s": (end - start) * 1e-9,
+        **_sim_span(topics),
         "wall_duration_s": (max(b for _, b in logs) - min(a for a, _ in logs)) * 1e-9 if logs else 0.0,
         "first_log_ns": min((a for a, _ in logs), default=None),
         "last_log_ns": max((b for _, b in logs), default=None),
@@ -508,11 +528,16 @@ def _stamp(ns: int | None) -> str:
     return "-" if ns is None else f"{ns * 1e-9:.3f}"
 
 
+def _span(s: float | None) -> str:
+    return "- s (no stamped message)" if s is None else f"{s:.3f} s"
+
+
 def format_summary(info: dict[str, Any]) -> str:
     lines = [f"file      {info['path']}",
              f"profile   {info['profile'] or '-'} (written by {info['library'] or '?'})",
-             f"messages  {info['message_count']} over {info['duration_s']:.3f} s of stamps, "
-             f"{info['wall_duration_s']:.3f} s of wall clock", ""]
+             f"messages  {info['message_count']} over {_span(info['sim_duration_s'])} of sim time (header stamps "
+             f"{_stamp(info['first_stamp_ns'])} to {_stamp(info['last_stamp_ns'])} s), "
+             f"{info['wall_duration_s']:.3f} s of wall clock (receipt)", ""]
     if "parts" in info:
         lines[0] = f"recording {info['path']}"
         if "split" in info:
@@ -532,15 +557,17 @@ def format_summary(info: dict[str, Any]) -> str:
             lines.insert(-1, "  ".join(c.ljust(w) if i in (0, 5) else c.rjust(w)
                                        for i, (c, w) in enumerate(zip(r, pw))).rstrip())
         lines.insert(-1, "(from/to: receipt times after the first message)")
-    rows = [("topic", "type", "count", "rate Hz", "first s", "last s", "missed")]
+    rows = [("topic", "type", "count", "rate Hz", "per", "first stamp s", "last stamp s", "missed")]
     for name, t in info["topics"].items():
         rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.1f}"
         missed = f"{t['missed']} in {t['gaps']} gap(s)" if t["gaps"] else "-"
-        rows.append((name, t["type"] or f"({t['encoding']})", str(t["count"]), rate,
+        rows.append((name, t["type"] or f"({t['encoding']})", str(t["count"]), rate, t["rate_clock"],
                      _stamp(t["first_stamp_ns"]), _stamp(t["last_stamp_ns"]), missed))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         lines.append("  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    lines.append("(rate per second of sim time (header stamps) for a topic whose every message is stamped, "
+                 "else per second of wall clock (receipt); first/last: header stamps)")
     lines.append("")
     outages = info.get("outages", [])
     if outages:

@@ -3,10 +3,16 @@
     mason play recordings/demo-….mcap --topics joint_states [--rate 2] [--loop] [--config FILE]
     mason play recordings/long-…/            # a split recording: its parts in order, as one run
 
-Messages go out in the order the recorder received them, paced by their recorded publish times
-(the message stamps: simulated time for a lockstep run) divided by `--rate`; `--rate 0` sends as
-fast as the bus takes them: the player's publishers block rather than drop, like every publisher
-on the bus, so that is as fast as possible without loss. `--clock log` paces by receipt times instead. Before the first
+Messages go out in the order the recorder received them, paced by one clock divided by `--rate`
+(`--rate 0` sends as fast as the bus takes them: the player's publishers block rather than drop,
+like every publisher on the bus, so that is as fast as possible without loss):
+  --clock stamp    (default) the header stamps, the run's own time (simulated time for a lockstep
+                   run, which may have run faster or slower than the wall clock); a message without
+                   one (a type without a header, an empty TFMessage) is placed by its receipt time
+                   after the latest stamped message received before it
+  --clock publish  the send times (MCAP publish time: the publisher's clock as it sent)
+  --clock log      the receipt times (MCAP log time), as `ros2 bag play` paces
+Before the first
 message it checks every chunk of every file (a damaged file fails before anything is sent), then
 waits (at most `bus.wait_timeout_s`) until every selected topic has a subscriber (any: a running
 recorder counts), so nothing is played into the void. The bus is the one of `--config` (default: the demo's); the
@@ -26,13 +32,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
-from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic
+from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic, message_stamp_ns, schema_stamp_kind
 from shared import config as config_mod
 from shared import service, topics
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, verify
 
 log = logging.getLogger("mason.play")
-CLOCKS = ("publish", "log")
+CLOCKS = ("stamp", "publish", "log")
 
 
 class Pacer:
@@ -85,18 +91,54 @@ def recorded_keys(source: Source) -> list[str]:
     return sorted(keys)
 
 
+class StampClock:
+    """The run's time of each message in receipt order, in ns after the first message: a stamped
+    message's header stamp since the first stamp; a message without one (a type without a header,
+    an empty TFMessage) its receipt time after the latest stamped message before it (before any,
+    after the first message), so a headerless topic never jumps to another clock."""
+
+    def __init__(self) -> None:
+        self._first_log_ns: int | None = None
+        self._origin_ns: int | None = None          # stamp that is time 0
+        self._last: tuple[int, int] | None = None   # (time, receipt) of the latest stamped message
+
+    def time_ns(self, stamp_ns: int | None, log_ns: int) -> int:
+        if self._first_log_ns is None:
+            self._first_log_ns = log_ns
+        if stamp_ns is not None:
+            if self._origin_ns is None:   # the first stamp comes as long after the start as it was received
+                self._origin_ns = stamp_ns - (log_ns - self._first_log_ns)
+            self._last = (stamp_ns - self._origin_ns, log_ns)
+            return self._last[0]
+        if self._last is None:
+            return log_ns - self._first_log_ns
+        return self._last[0] + max(0, log_ns - self._last[1])
+
+
 def frames(source: Source, keys: list[str], clock: str) -> Iterator[tuple[str, bytes, int]]:
-    """(key, payload, time ns) in receipt order, for the selected keys; the parts of a split
-    recording one after the other (each part holds the messages received after the last one's)."""
+    """(key, payload, time ns on `clock`) in receipt order, for the selected keys; the parts of a
+    split recording one after the other (each part holds the messages received after the last one's)."""
+    run = StampClock()
     for path in _paths(source):
+        kinds: dict[int, str] = {}   # channel id -> where its type's stamp is
         with open_mcap(path) as reader:
-            for _schema, channel, msg in reader.iter_messages(topics=[channel_topic(k) for k in keys],
-                                                              log_time_order=True):
-                yield bus_key(channel.topic), msg.data, msg.publish_time if clock == "publish" else msg.log_time
+            for schema, channel, msg in reader.iter_messages(topics=[channel_topic(k) for k in keys],
+                                                             log_time_order=True):
+                if clock == "publish":
+                    t_ns = msg.publish_time
+                elif clock == "log":
+                    t_ns = msg.log_time
+                else:
+                    kind = kinds.get(channel.id)
+                    if kind is None:
+                        kind = kinds[channel.id] = schema_stamp_kind(schema.name, schema.encoding, schema.data) \
+                            if schema else ""
+                    t_ns = run.time_ns(message_stamp_ns(kind, msg.data), msg.log_time)
+                yield bus_key(channel.topic), msg.data, t_ns
 
 
 def play(path: Source, keys: list[str], send: Callable[[str, bytes], None], *, rate: float = 1.0,
-         loops: int | None = 1, clock: str = "publish", stop: threading.Event | None = None,
+         loops: int | None = 1, clock: str = "stamp", stop: threading.Event | None = None,
          sleep: Callable[[float], None] = time.sleep, now: Callable[[], float] = time.perf_counter) -> Played:
     """Send the selected messages of `path` through `send(key, payload)`, `loops` times (None: until
     `stop`). The clock functions are parameters so the pacing is tested without waiting."""
@@ -143,8 +185,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--topics", nargs="+", metavar="KEY", help="keys to play, e.g. joint_states (default: all)")
     p.add_argument("--rate", type=float, default=1.0, help="speed factor; 0 = as fast as possible (default: 1)")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
-    p.add_argument("--clock", choices=CLOCKS, default="publish",
-                   help="pace by publish times (the stamps, default) or log times (receipt)")
+    p.add_argument("--clock", choices=CLOCKS, default="stamp",
+                   help="pace by the header stamps (the run's own time, default), the publish times (sent) "
+                        "or the log times (received)")
     p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG), help="launch file whose bus to play on")
     p.add_argument("--no-wait", action="store_true", help="do not wait for subscribers before playing")
     args = p.parse_args(argv)

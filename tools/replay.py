@@ -449,9 +449,6 @@ def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles
     if files.split:
         rec.parts = [p.name for p in files.paths]
     for (topic, key, msgtype), items in payloads.items():
-        if items.first_ns is not None and items.last_ns is not None:
-            rec.stamp(items.first_ns)   # the span of the drawn messages' stamps: the run's sim time
-            rec.stamp(items.last_ns)
         try:
             cls = message_type(msgtype)
         except KeyError:
@@ -465,6 +462,12 @@ def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles
                 take_event(rec, key, cls.decode(data))
             except DecodeError:
                 rec.undecodable[topic] += 1
+    # the span of the drawn messages' header stamps, as decoded: the run's sim time
+    times = [t for blocks in rec.rows.values() for t, _, _ in blocks if len(t)]
+    times += [np.array([e[0] for e in entries]) for entries in rec.logs.values() if entries]
+    if times:
+        rec.stamp(round(min(float(t.min()) for t in times) * 1e9))
+        rec.stamp(round(max(float(t.max()) for t in times) * 1e9))
     return rec
 
 
@@ -495,7 +498,6 @@ def _read_part(path: Path, rec: Recording, payloads: dict[tuple[str, str, str], 
         else:   # an unchunked file: the general reader
             for _schema, channel, msg in reader.iter_messages(log_time_order=False):
                 rec.counts[channel.topic] += 1
-                rec.stamp(msg.publish_time)
                 if channel.id in drawn:
                     drawn[channel.id].add_bytes(msg.data, msg.publish_time)
 

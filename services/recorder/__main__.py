@@ -129,17 +129,18 @@ def split_policy(cfg: Config, args: Any) -> SplitPolicy:
 _GID_HEX: dict[bytes, str] = {}   # a publisher's GID -> its name in the recording, worked out once
 
 
-def source_of(attachment: bytes | None) -> tuple[str | None, int | None]:
-    """(publisher GID in hex, sequence number) of a sample's rmw_zenoh attachment; (None, None)
-    without one or with one in another format (recorded all the same, without gap detection)."""
+def source_of(attachment: bytes | None) -> tuple[str | None, int | None, int | None]:
+    """(publisher GID in hex, sequence number, send time ns) of a sample's rmw_zenoh attachment;
+    (None, None, None) without one or with one in another format (recorded all the same, without
+    gap detection, its receipt time standing in for the send time)."""
     src = rmw.attachment_source(attachment) if attachment is not None else None
     if src is None:
-        return None, None
-    sn, gid = src
+        return None, None, None
+    sn, sent_ns, gid = src
     name = _GID_HEX.get(gid)
     if name is None:
         name = _GID_HEX[gid] = gid.hex()
-    return name, sn
+    return name, sn, sent_ns
 
 
 class Flusher:
@@ -355,11 +356,11 @@ def writer_loop(rec: McapRecorder | SplitRecorder, inbox: Inbox, failed: list[Ba
             batch_keys.add(key)
             if failed:
                 continue   # keep draining so memory does not grow after a write error
-            publisher, sn = source_of(info)
+            publisher, sn, sent_ns = source_of(info)
             try:
-                gap = rec.write(key, data, t_ns, publisher, sn)
+                gap = rec.write(key, data, t_ns, publisher, sn, sent_ns)
                 if outage is not None:
-                    rec.write(GAPS_KEY, outage.to_message(rec.last_publish_ns).encode(), t_ns)
+                    rec.write(GAPS_KEY, outage.to_message(rec.last_stamp_ns).encode(), t_ns)
                     log.warning("%s", outage.describe())
                     outage = None
             except Exception as exc:  # a full disk must not kill the thread silently
@@ -410,7 +411,7 @@ def diagnostics(rec: McapRecorder | SplitRecorder, inbox: Inbox, stats: ShellSta
         level, state = DiagnosticStatus.WARN, f"recording; {rec.gaps.missed} message(s) missed in gaps"
     else:
         level, state = DiagnosticStatus.OK, "recording"
-    return DiagnosticArray(Header(Time.from_ns(rec.last_publish_ns)), [DiagnosticStatus(
+    return DiagnosticArray(Header(Time.from_ns(rec.last_stamp_ns)), [DiagnosticStatus(
         level, "recorder", state, "", [KeyValue(k, str(v)) for k, v in values.items()])])
 
 
@@ -547,7 +548,7 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
         def on_peer(name: str, alive: bool) -> None:
             # stamped like the latest message recorded, so it sits on the run's own timeline
             if name != "recorder":
-                inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_publish_ns), time.time_ns(), None))
+                inbox.put((PEERS_KEY, peer_event(name, alive, rec.last_stamp_ns), time.time_ns(), None))
 
         bus.watch_services(on_peer)
         bus.watch_graph(on_endpoint)

@@ -7,11 +7,13 @@ file as they read a rosbag2 recording. Channel topics are ROS-style absolute nam
 Keys the table does not know are kept anyway, raw, on a channel whose schema is the empty-encoding
 `mason/raw` (rosbag2 wants a schema record for every channel). docs/recording.md lists every field.
 
-Times: `log_time` is when the recorder received the message (the caller's clock); `publish_time` is
-the message's own header stamp, which in lockstep mode is simulated time, so the two tell apart
-"when it happened" from "when it was heard". The MCAP `sequence` is the publisher's own sequence
-number when the sample carries one (rmw_zenoh's attachment: every ROS 2 publisher's and mason's do),
-else a per-topic count.
+Times: one clock per file, rosbag2's: `log_time` is when the recorder received the message and
+`publish_time` when its publisher sent it (the source timestamp of rmw_zenoh's attachment, which
+every ROS 2 publisher and mason's fill from the system clock as they put), both ns since the epoch;
+a sample without an attachment, and what the recorder writes itself, gets its receipt time for
+both. Simulated time is in the messages: their header stamps (`message_stamp_ns`), which every tool
+reads for "when in the run". The MCAP `sequence` is the publisher's own sequence number when the
+sample carries one, else a per-topic count.
 
 Gaps: `GapDetector` follows each publisher's sequence numbers per topic; a jump is written into the
 file at once as a diagnostic_msgs/DiagnosticArray on `/recorder/gaps` (so it survives a crash, and
@@ -71,8 +73,53 @@ def msgtype_of_schema(schema_name: str) -> str:
 
 def stamp_kind(msgtype: str) -> str:
     """Where `stamp_ns_of` finds a type's stamp: "first" (a Header or Time first), "first item"
-    (a TFMessage's first transform), or "" (none: the receipt time stands in)."""
+    (a TFMessage's first transform), or "" (none)."""
     return rosidl.LIBRARY.stamp_kind(rosidl.full_name(msgtype))
+
+
+class _SchemaLibrary(rosidl.Library):
+    """The types of one ros2msg schema as rosbag2 lays it out (the type's text, then each type it
+    uses after a line of `=` and `MSG: pkg/Type`): a file's own definitions, whatever wrote them."""
+
+    def __init__(self, name: str, text: str):
+        super().__init__(())
+        self.texts = {name: ""}
+        current = name
+        for line in text.splitlines():
+            if re.fullmatch(r"=+\s*", line) and len(line.strip()) >= 3:
+                current = ""
+            elif not current and line.startswith("MSG:"):
+                current = rosidl.full_name(line[4:].strip())
+                self.texts[current] = ""
+            elif current:
+                self.texts[current] += line + "\n"
+
+    def struct(self, name: str) -> rosidl.Struct:
+        if name not in self.texts:
+            raise rosidl.InterfaceError(f"the schema does not define {name}")
+        return rosidl.parse_struct(self.texts[name], name)
+
+
+@functools.lru_cache(maxsize=256)
+def schema_stamp_kind(schema_name: str, encoding: str, data: bytes) -> str:
+    """`stamp_kind` of a channel's type from the file's own schema record (types from another
+    node's definitions too); "" for a raw channel or a schema that does not parse."""
+    if encoding != "ros2msg":
+        return ""
+    try:
+        name = rosidl.full_name(msgtype_of_schema(schema_name))
+        return _SchemaLibrary(name, data.decode()).stamp_kind(name)
+    except (rosidl.InterfaceError, UnicodeDecodeError, ValueError):
+        return ""
+
+
+def message_stamp_ns(kind: str, data: bytes | memoryview) -> int | None:
+    """A message's own time, its header stamp (simulated time in lockstep): None for a type without
+    one (`kind` ""), an empty TFMessage, a payload too short, or a stamp before the epoch."""
+    if not kind:
+        return None
+    stamp = messages.stamp_ns_of(data, kind == "first item")
+    return stamp if stamp is not None and stamp >= 0 else None
 
 
 # --- YAML for rosbag2 (no YAML package needed: the shapes are fixed) ----------------------------
@@ -152,7 +199,7 @@ class Gap:
     expected_sn: int
     received_sn: int
     log_time_ns: int       # receipt time of the message after the gap
-    publish_time_ns: int
+    stamp_ns: int          # its header stamp (or, without one, the run's latest): where in the run
 
     @property
     def missed(self) -> int:
@@ -177,7 +224,7 @@ class Gap:
             ("received_sequence", self.received_sn), ("missed", self.missed), ("kind", self.kind))]
         status = messages.DiagnosticStatus(messages.DiagnosticStatus.WARN, "recorder/gaps", self.describe(),
                                            self.publisher, values)
-        return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(self.publish_time_ns)), [status])
+        return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(self.stamp_ns)), [status])
 
     @classmethod
     def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list["Gap"]:
@@ -232,12 +279,12 @@ class GapDetector:
         self._next: dict[tuple[str, str], int] = {}
         self.gaps: list[Gap] = []
 
-    def check(self, topic: str, publisher: str, sn: int, log_time_ns: int, publish_time_ns: int) -> Gap | None:
+    def check(self, topic: str, publisher: str, sn: int, log_time_ns: int, stamp_ns: int) -> Gap | None:
         k = (publisher, topic)
         expected = self._next.get(k)
         gap = None
         if expected is not None and sn != expected:
-            gap = Gap(topic, publisher, expected, sn, log_time_ns, publish_time_ns)
+            gap = Gap(topic, publisher, expected, sn, log_time_ns, stamp_ns)
             self.gaps.append(gap)
             if not gap.missed:
                 return gap   # keep expecting the later number: an old message does not rewind the stream
@@ -414,7 +461,7 @@ class McapRecorder:
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int = 1 << 20, compression: str = "zstd",
                  file_name: str = "", custom_metadata: dict[str, str] | None = None,
-                 gaps: GapDetector | None = None, totals: Counter[str] | None = None, last_publish_ns: int = 0,
+                 gaps: GapDetector | None = None, totals: Counter[str] | None = None, last_stamp_ns: int = 0,
                  foreign: dict[str, ForeignType] | None = None):
         """`gaps` and `totals` carry over from the previous part of a split recording: each
         publisher's next sequence number, and the messages per key so far (the MCAP sequence of
@@ -431,7 +478,7 @@ class McapRecorder:
         self.unknown: Counter[str] = Counter()      # keys not in the topic table, written raw
         self.gaps = GapDetector() if gaps is None else gaps
         self.foreign = {} if foreign is None else foreign
-        self.last_publish_ns = last_publish_ns      # stamp of the latest stamped message: "now" in the run
+        self.last_stamp_ns = last_stamp_ns          # header stamp of the latest stamped message: "now" in the run
         self.file_name = file_name or "recording.mcap"
         self.custom_metadata = dict(custom_metadata or {})
         self.finished = False
@@ -505,20 +552,24 @@ class McapRecorder:
         return found
 
     def write(self, topic_key: str, data: bytes, log_time_ns: int, publisher: str | None = None,
-              sequence: int | None = None) -> Gap | None:
-        """Write one message; with the publisher's id and sequence number, returns the gap it revealed."""
+              sequence: int | None = None, publish_time_ns: int | None = None) -> Gap | None:
+        """Write one message received at `log_time_ns` and sent at `publish_time_ns` (the
+        attachment's source timestamp; None: the receipt time, as rosbag2 does without one); with
+        the publisher's id and sequence number, returns the gap it revealed."""
         ch = self._channel(topic_key)
-        publish_ns = log_time_ns
         if ch.stamp:
-            stamp = messages.stamp_ns_of(data, ch.stamp == "first item")
-            if stamp is not None and stamp >= 0:   # MCAP times are unsigned
-                publish_ns = self.last_publish_ns = stamp
+            stamp = message_stamp_ns(ch.stamp, data)
+            if stamp is not None:
+                self.last_stamp_ns = stamp
+        if publish_time_ns is None or publish_time_ns < 0:   # MCAP times are unsigned
+            publish_time_ns = log_time_ns
         gap = None
         if sequence is None:
             sequence = self.totals[topic_key]
         elif publisher is not None:
-            gap = self.gaps.check(ch.topic, publisher, sequence, log_time_ns, publish_ns)
-        self._writer.add_message(ch.id, sequence, log_time_ns, publish_ns, data)
+            # placed in the run by the header stamp of the message after it (this one, or the latest before it)
+            gap = self.gaps.check(ch.topic, publisher, sequence, log_time_ns, self.last_stamp_ns)
+        self._writer.add_message(ch.id, sequence, log_time_ns, publish_time_ns, data)
         self.counts[topic_key] += 1
         if self.totals is not self.counts:
             self.totals[topic_key] += 1

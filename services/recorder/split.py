@@ -109,7 +109,7 @@ class SplitRecorder:
         self.finished = False
         self.index = 0
         self._stream = sink.open(part_name(stem, 0))
-        self._part = self._new_part(0, previous="", last_publish_ns=0)
+        self._part = self._new_part(0, previous="", last_stamp_ns=0)
 
     # --- what the shell reads --------------------------------------------------------------------
 
@@ -127,8 +127,8 @@ class SplitRecorder:
         return self._part.buffered_messages
 
     @property
-    def last_publish_ns(self) -> int:
-        return self._part.last_publish_ns
+    def last_stamp_ns(self) -> int:
+        return self._part.last_stamp_ns
 
     @property
     def unknown(self) -> Counter[str]:
@@ -141,11 +141,11 @@ class SplitRecorder:
 
     # --- writing -------------------------------------------------------------------------------
 
-    def _new_part(self, index: int, previous: str, last_publish_ns: int) -> McapRecorder:
+    def _new_part(self, index: int, previous: str, last_stamp_ns: int) -> McapRecorder:
         name = part_name(self.stem, index)
         part = McapRecorder(self._stream, chunk_size_bytes=self._chunk_size_bytes, compression=self._compression,
                             file_name=name, custom_metadata=self.custom_metadata, gaps=self.gaps,
-                            totals=self.counts, last_publish_ns=last_publish_ns, foreign=self.foreign)
+                            totals=self.counts, last_stamp_ns=last_stamp_ns, foreign=self.foreign)
         part.add_metadata(SPLIT_METADATA, {
             "recording_id": self.recording_id, "stem": self.stem, "part": str(index), "previous": previous,
             "split_size_bytes": str(self.policy.size_bytes), "split_duration_s": f"{self.policy.duration_s:g}"})
@@ -193,11 +193,11 @@ class SplitRecorder:
         return None
 
     def write(self, topic_key: str, data: bytes, log_time_ns: int, publisher: str | None = None,
-              sequence: int | None = None) -> Gap | None:
+              sequence: int | None = None, publish_time_ns: int | None = None) -> Gap | None:
         reason = self.due(topic_key, len(data), log_time_ns, publisher is not None and sequence is not None)
         if reason is not None:
             self.split(reason)
-        gap = self._part.write(topic_key, data, log_time_ns, publisher, sequence)
+        gap = self._part.write(topic_key, data, log_time_ns, publisher, sequence, publish_time_ns)
         if gap is not None:
             self._room = -1   # its diagnostic took some of the room
         if self._deadline_ns is None:
@@ -230,7 +230,7 @@ class SplitRecorder:
         self._close_part(next_name, reason)
         self.index += 1
         self._stream = self.sink.open(next_name)
-        self._part = self._new_part(self.index, previous=old.file_name, last_publish_ns=old.last_publish_ns)
+        self._part = self._new_part(self.index, previous=old.file_name, last_stamp_ns=old.last_stamp_ns)
         self.sink.close(old_stream)
         self.sink.write_index(to_yaml({"rosbag2_bagfile_information": self.bag_metadata()}) + "\n")
 
