@@ -1034,8 +1034,8 @@ BUILD_WALL = action_messages("mason_msgs/action/BuildWall", BuildWallGoal, Build
 def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | None:
     """The stamp of an encoded message whose first field is a Header or a Time, without decoding it;
     with `first_item`, of the first element of a leading sequence of such (a TFMessage's first
-    transform). Used by the recorder and the recording tools for a message's own time; None when the payload is too short or
-    the sequence is empty."""
+    transform). The recorder and the recording tools read a message's own time with it; None when
+    the payload is too short or the sequence is empty."""
     offset = 4
     if first_item:
         if len(data) < 8 or struct.unpack_from("<I", data, 4)[0] == 0:

@@ -29,7 +29,8 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from services.recorder import __main__ as shell
 from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
-                                    msgtype_of_schema, peer_events, ros_type_name, stamp_kind)
+                                    message_stamp_ns, msgtype_of_schema, peer_events, ros_type_name,
+                                    schema_stamp_kind, stamp_kind)
 from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
 
@@ -92,6 +93,7 @@ def read_back(data: bytes) -> tuple[Any, Any, list[tuple[Any, Any, Any]], list[A
 
 
 Recorded = tuple[bytes, dict[str, list[Any]], McapRecorder]   # file, messages sent per key, the writer
+SEND_TO_RECEIPT_NS = 250_000   # how long each message of the fixture took from its publisher to the recorder
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +108,7 @@ def recorded() -> Recorded:
         for topic in topics.ALL:
             msg = fill(topic.msgtype, rng)
             sent.setdefault(topic.key, []).append(msg)
-            rec.write(topic.key, msg.encode(), 10**18 + i)
+            rec.write(topic.key, msg.encode(), 10**18 + i, publish_time_ns=10**18 + i - SEND_TO_RECEIPT_NS)
     rec.write("vendor/blob", b"\x01\x02\x03", 10**18)
     rec.finish()
     return buf.getvalue(), sent, rec
@@ -143,9 +145,8 @@ def test_schemas_channels_profile_and_times(recorded: Recorded) -> None:
         assert summary.schemas[ch.schema_id].data.decode() == topic.type.schema()
     assert len(summary.schemas) == len(topics.ALL) + 1   # one per type, registered once; + the raw one
     for schema, channel, m in msgs:
-        if schema is not None and schema.encoding:
-            assert m.publish_time == messages.stamp_ns_of(m.data)
-            assert m.log_time >= 10**18
+        if schema is not None and schema.encoding:   # one clock: sent, then received; sim time stays in the header
+            assert m.publish_time == m.log_time - SEND_TO_RECEIPT_NS and m.log_time >= 10**18
     assert rec.counts == {**{k: len(v) for k, v in sent.items()}, "vendor/blob": 1}
     assert summary.statistics.message_count == rec.message_count
 
@@ -171,17 +172,22 @@ def test_attachments_and_metadata(recorded: Recorded) -> None:
     assert [m.name for m in metadata] == ["mason", "rosbag2"]
 
 
-def test_publish_time_falls_back_to_log_time() -> None:
+def test_publish_time_is_the_send_time_else_the_receipt_time() -> None:
+    """rosbag2's convention: log time the receipt, publish time the send (the receipt without
+    one); the header stamp is never either: it stays in the message."""
     assert all(stamp_kind(t.msgtype) == "first" for t in topics.ALL)
     assert stamp_kind("tf2_msgs/TFMessage") == "first item" and stamp_kind("std_msgs/String") == ""
     buf = io.BytesIO()
     rec = McapRecorder(buf, compression="none")
-    rec.write(topics.JOINT_STATES.key, b"\x00\x01\x00\x00", 42)   # too short to hold a stamp
-    stamped = messages.JointState(messages.Header(messages.Time(-1, 0))).encode()
-    rec.write(topics.JOINT_STATES.key, stamped, 43)                # before the epoch: not an MCAP time
+    stamped = messages.JointState(messages.Header(messages.Time(3, 0))).encode()
+    rec.write(topics.JOINT_STATES.key, stamped, 50, publish_time_ns=41)
+    rec.write(topics.JOINT_STATES.key, stamped, 51)                        # no attachment: no send time
+    rec.write(topics.JOINT_STATES.key, stamped, 52, publish_time_ns=-5)   # before the epoch: not an MCAP time
+    rec.write(topics.JOINT_STATES.key, b"\x00\x01\x00\x00", 53, publish_time_ns=44)   # too short for a stamp
     rec.finish()
     _, _, msgs, _, _ = read_back(buf.getvalue())
-    assert [(m.publish_time, m.log_time) for _, _, m in msgs] == [(42, 42), (43, 43)]
+    assert [(m.publish_time, m.log_time) for _, _, m in msgs] == [(41, 50), (51, 51), (52, 52), (44, 53)]
+    assert rec.last_stamp_ns == 3 * 10**9   # the run's "now": the latest header stamp
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])
@@ -193,7 +199,7 @@ def test_other_compressions(compression: str) -> None:
     rec.finish()
     rec.finish()
     _, _, msgs, _, _ = read_back(buf.getvalue())
-    assert messages.Clock.decode(msgs[0][2].data) == msg and msgs[0][2].publish_time == 5_000_000_006
+    assert messages.Clock.decode(msgs[0][2].data) == msg and msgs[0][2].publish_time == msgs[0][2].log_time == 7
 
 
 def test_bad_compression_is_refused() -> None:
@@ -534,7 +540,8 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     assert re.search(rf"wrote \d+ messages on \d+ topics to {re.escape(str(out))}", rest), rest
     _, _, msgs, _, _ = read_back(out.read_bytes())
     clock = [m for _, c, m in msgs if c.topic == "/clock"]
-    assert [m.publish_time for m in clock] == [i * 1_000_000_000 for i in range(20)]
+    assert [messages.stamp_ns_of(m.data) for m in clock] == [i * 1_000_000_000 for i in range(20)]
+    assert all(m.publish_time == m.log_time for m in clock), "no attachment: no send time, the receipt stands in"
     assert [m.sequence for m in clock] == list(range(20)), "no attachment: the recorder counts per topic"
 
 
@@ -574,6 +581,69 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     assert mcapinfo.main([str(out)]) == 0
     text = capsys.readouterr().out
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
+
+
+def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """mason's publishers on the bus, a stamped topic (joint states, sim time at half the wall
+    clock's pace) and /sim/bricks (TFMessage: empty ones have no stamp): every message's publish
+    and log times are the system clock's, sent then received; `mason info` gives the header stamps'
+    span as sim time and the receipts' as wall time, and play paces the bricks on the run's time."""
+    from shared.bus import Publisher
+    from tools import mcapinfo, play
+    port, prefix = _free_port(), f"recclk{os.getpid()}"
+    out = tmp_path / "clock.mcap"
+    proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
+    n, step_ns = 20, 10_000_000
+    try:
+        with _client(port) as session:
+            js = Publisher(session, _key(prefix, topics.JOINT_STATES), topics.JOINT_STATES)
+            bricks = Publisher(session, _key(prefix, topics.BRICKS), topics.BRICKS)
+            while not (js.matched() and bricks.matched()):
+                time.sleep(0.02)
+            t_start = time.time_ns()
+            for k in range(n):
+                stamp = messages.Time.from_ns(k * step_ns)
+                js.put(messages.JointState(messages.Header(stamp)))
+                if k % 5 == 2:   # the first two empty, as before any brick is in play
+                    tf = [messages.TransformStamped(messages.Header(stamp, "world"), "brick_0")] if k > 10 else []
+                    bricks.put(messages.TFMessage(tf))
+                time.sleep(2 * step_ns * 1e-9)
+            _wait_written(session, prefix, "sim/bricks", 4)
+            _wait_written(session, prefix, "joint_states", n)
+        rest = _stop_recorder(proc)
+        t_end = time.time_ns()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    _, _, msgs, _, _ = read_back(out.read_bytes())
+    assert {c.topic for _, c, _ in msgs} >= {"/joint_states", "/sim/bricks", "/diagnostics"}, rest
+    for _, c, m in msgs:   # one clock: the system's, each message sent before it was received
+        assert t_start - 5 * 10**9 < m.publish_time <= m.log_time + 50_000_000 and m.log_time < t_end, c.topic
+        assert m.log_time - m.publish_time < 5 * 10**9, c.topic
+    info = mcapinfo.summarize(out)
+    assert (info["first_stamp_ns"], info["last_stamp_ns"]) == (0, (n - 1) * step_ns)   # the recorder's own stamps lie within
+    assert info["sim_duration_s"] == pytest.approx((n - 1) * step_ns * 1e-9)
+    assert 2 * (n - 1) * step_ns * 1e-9 * 0.9 < info["wall_duration_s"] < (t_end - t_start) * 1e-9
+    j, b = info["topics"]["/joint_states"], info["topics"]["/sim/bricks"]
+    assert (j["rate_clock"], j["stamped"]) == ("sim", n) and j["rate_hz"] == pytest.approx(1e9 / step_ns)
+    assert (b["rate_clock"], b["stamped"], b["count"]) == ("wall", 2, 4)   # two empty ones: per wall second
+    assert (b["first_stamp_ns"], b["last_stamp_ns"]) == (12 * step_ns, 17 * step_ns)
+    assert 1e9 / (2 * step_ns) / 5 * 0.5 < b["rate_hz"] < 1e9 / (2 * step_ns) / 5 * 1.2   # one in 5 wall steps
+    assert mcapinfo.main([str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"messages  {info['message_count']} over {(n - 1) * step_ns * 1e-9:.3f} s of sim time" in text
+    # played on the run's time: each brick goes out at its iteration's sim time, the empty ones too
+    clock, sent = [0.0], []
+
+    def sleep(s: float) -> None:
+        clock[0] += s
+
+    play.play(out, ["joint_states", "sim/bricks"], lambda k, d: sent.append((k, clock[0])), sleep=sleep,
+              now=lambda: clock[0])
+    at = [t for k, t in sent if k == "sim/bricks"]
+    assert len(at) == 4 and clock[0] == pytest.approx((n - 1) * step_ns * 1e-9, abs=0.005)
+    for t, k in zip(at, (2, 7, 12, 17)):
+        assert t == pytest.approx(k * step_ns * 1e-9, abs=0.03)
 
 
 def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -699,7 +769,9 @@ def test_gap_records_round_trip_through_the_file() -> None:
     arr = messages.DiagnosticArray.decode(m.data)
     assert arr.status[0].level == messages.DiagnosticStatus.WARN and "4 message(s) missed" in arr.status[0].message
     assert Gap.from_message(arr, m.log_time) == [Gap("/clock", "pub/3", 3, 7, 10**18 + 7, 7 * 10**9)]
-    assert m.publish_time == 7 * 10**9   # at the stamp of the message after the gap: lines up in a replay
+    # stamped as the message after the gap, so it lines up with the data in a replay; written by
+    # the recorder itself, so sent when received
+    assert arr.header.stamp.ns == 7 * 10**9 and m.publish_time == m.log_time == 10**18 + 7
 
 
 # --- crash safety, pure --------------------------------------------------------------------------
@@ -852,7 +924,7 @@ def test_a_full_inbox_holds_the_bus_back_and_loses_nothing() -> None:
         def __init__(self) -> None:
             self.seen: list[int] = []
 
-        def write(self, key: str, data: bytes, t_ns: int, publisher: Any, sn: Any) -> None:
+        def write(self, key: str, data: bytes, t_ns: int, publisher: Any, sn: Any, sent_ns: Any) -> None:
             peak[0] = max(peak[0], inbox.bytes)
             self.seen.append(t_ns)
             time.sleep(0.0002)                        # 50 MB/s: slower than the puts
@@ -880,14 +952,22 @@ def test_a_full_inbox_holds_the_bus_back_and_loses_nothing() -> None:
 
 
 def test_a_tf_message_is_on_the_clock_of_its_first_transform() -> None:
-    """/tf and /sim/bricks carry their stamps inside: the first transform's is the publish time (sim
-    time in lockstep); an empty one falls back to the receipt time."""
+    """/tf and /sim/bricks carry their stamps inside: the first transform's is the message's sim
+    time (a gap after it is placed there); an empty one has none. The MCAP times are the send and
+    receipt times either way: one clock for every topic."""
     buf = io.BytesIO()
     rec = McapRecorder(buf, compression="none")
     stamp = messages.Time(12, 345)
     tf = messages.TFMessage([messages.TransformStamped(messages.Header(stamp, "world"), "brick_0")])
-    rec.write(topics.BRICKS.key, tf.encode(), 10**18)
-    rec.write(topics.BRICKS.key, messages.TFMessage([]).encode(), 10**18 + 1)
+    rec.write(topics.BRICKS.key, tf.encode(), 10**18, "p/1", 1, 10**18 - 9)
+    assert rec.last_stamp_ns == stamp.ns
+    rec.write(topics.BRICKS.key, messages.TFMessage([]).encode(), 10**18 + 1, "p/1", 3, 10**18 - 8)
     rec.finish()
     _, _, msgs, _, _ = read_back(buf.getvalue())
-    assert [m.publish_time for _, _, m in msgs] == [stamp.ns, 10**18 + 1]
+    assert [(c.topic, m.publish_time, m.log_time) for _, c, m in msgs] == [
+        ("/sim/bricks", 10**18 - 9, 10**18), ("/sim/bricks", 10**18 - 8, 10**18 + 1),
+        (GAPS_TOPIC, 10**18 + 1, 10**18 + 1)]
+    kind = schema_stamp_kind(msgs[0][0].name, msgs[0][0].encoding, msgs[0][0].data)
+    assert [message_stamp_ns(kind, m.data) for _, _, m in msgs[:2]] == [stamp.ns, None]
+    # the gap after the empty one is placed at the latest sim time the recorder had seen
+    assert messages.DiagnosticArray.decode(msgs[2][2].data).header.stamp.ns == stamp.ns
