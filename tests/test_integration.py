@@ -82,7 +82,8 @@ def test_recording_passes_independent_readers(short_runs):
                 t = decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec
                 assert t >= last_stamp.get(channel.topic, 0), "joint-state stamps go backwards"
                 last_stamp[channel.topic] = t
-                assert msg.publish_time == t
+                # one clock, the system's: sent (the attachment's timestamp), then received; sim time is the stamp
+                assert 0 <= msg.log_time - msg.publish_time < 5 * 10**9
         names = {a.name for a in reader.iter_attachments()}
     assert {"robot.urdf", "launch.toml"} <= names
     assert summary is not None and summary.statistics is not None

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.recorder.core import McapRecorder, bus_key
+from services.recorder.core import McapRecorder, bus_key, message_stamp_ns, schema_stamp_kind
 from shared import config as config_mod
 from shared import messages as m
 from shared import topics
 from shared.bus import Bus
 from shared.config import ROOT
 from tests.conftest import wait_until, write_config
-from tools import diff, play
+from tools import diff, mcapinfo, play
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 
@@ -45,11 +45,17 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def distinct_states(path: Path) -> list[tuple[int, bytes]]:
+    """(header stamp, payload) of every distinct joint state."""
     out: dict[int, bytes] = {}
     with path.open("rb") as f:
         for _, channel, msg in make_reader(f).iter_messages(topics=["/joint_states"]):
-            assert out.setdefault(msg.publish_time, msg.data) == msg.data, f"two states stamped {msg.publish_time}"
+            t = m.stamp_ns_of(msg.data)
+            assert t is not None and out.setdefault(t, msg.data) == msg.data, f"two states stamped {t}"
     return sorted(out.items())
+
+
+def _stamp(schema, data: bytes) -> int | None:
+    return message_stamp_ns(schema_stamp_kind(schema.name, schema.encoding, schema.data) if schema else "", data)
 
 
 def test_resim_is_bit_identical(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -77,14 +83,15 @@ def _rewrite(src: Path, dst: Path, change) -> None:
     core sees a dropped one as a gap, as it would live."""
     with src.open("rb") as f, dst.open("wb") as out:
         rec = McapRecorder(out)
-        for _, channel, msg in make_reader(f).iter_messages(log_time_order=True):
+        for schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
             key = bus_key(channel.topic)
             if key == "recorder/gaps":
                 continue
-            data = change(key, msg.publish_time, msg.data)
+            data = change(key, _stamp(schema, msg.data), msg.data)
             if data is not None:
                 numbered = key == topics.JOINT_STATES.key
-                rec.write(key, data, msg.log_time, "sim/1" if numbered else None, msg.sequence if numbered else None)
+                rec.write(key, data, msg.log_time, "sim/1" if numbered else None, msg.sequence if numbered else None,
+                          msg.publish_time)
         rec.finish()
 
 
@@ -94,8 +101,8 @@ def test_diff_names_the_field_and_the_first_divergence(session: Path, tmp_path: 
     t_bad = states[len(states) // 2][0]
     delta = 1e-6
 
-    def nudge(key: str, stamp: int, data: bytes) -> bytes:
-        if key != topics.JOINT_STATES.key or stamp < t_bad:
+    def nudge(key: str, stamp: int | None, data: bytes) -> bytes:
+        if key != topics.JOINT_STATES.key or stamp is None or stamp < t_bad:
             return data
         js = m.JointState.decode(data)
         js.position[2] += delta
@@ -132,9 +139,9 @@ def test_diff_tells_a_recording_gap_from_a_difference(session: Path, tmp_path: P
     silent = tmp_path / "silent.mcap"
     with session.open("rb") as f, silent.open("wb") as out:
         rec = McapRecorder(out)
-        for _, channel, msg in make_reader(f).iter_messages(log_time_order=True):
-            if not (channel.topic == "/joint_states" and msg.publish_time == t_gone):
-                rec.write(bus_key(channel.topic), msg.data, msg.log_time)
+        for schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
+            if not (channel.topic == "/joint_states" and _stamp(schema, msg.data) == t_gone):
+                rec.write(bus_key(channel.topic), msg.data, msg.log_time, publish_time_ns=msg.publish_time)
         rec.finish()
     (js,) = diff.diff(session, silent, ["joint_states"])
     assert not js.identical and js.only_a == 1 and js.first_divergence_ns == t_gone
@@ -216,6 +223,53 @@ def test_play_selects_paces_and_loops(tmp_path: Path) -> None:
     stop = threading.Event()
     stop.set()
     assert play.play(path, ["clock"], lambda k, d: None, loops=None, stop=stop).interrupted
+
+
+def _paced(path: Path, keys: list[str], clock: str) -> list[tuple[str, float]]:
+    """(key, seconds after the start) of each message `play` sends, on a clock that only moves when it sleeps."""
+    now, sent = [0.0], []
+
+    def sleep(s: float) -> None:
+        now[0] += s
+
+    play.play(path, keys, lambda k, d: sent.append((k, now[0])), clock=clock, sleep=sleep, now=lambda: now[0])
+    return sent
+
+
+def test_play_and_info_on_a_headerless_topic(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A lockstep run's shape: joint states stamped every 10 ms of sim time but received every 20 ms
+    of wall clock, and empty TFMessages (no stamp) on /sim/bricks between them. Each clock paces
+    every topic on one timeline; `mason info` keeps the sim and the wall spans apart."""
+    t0, n = 1_797_831_170 * 10**9, 50   # wall clock: ns since the epoch
+    path = tmp_path / "bricks.mcap"
+    with path.open("wb") as f:
+        rec = McapRecorder(f)
+        for k in range(n):
+            sent_ns = t0 + k * 20_000_000
+            rec.write(topics.JOINT_STATES.key, m.JointState(m.Header(m.Time.from_ns(k * 10_000_000))).encode(),
+                      sent_ns + 1_000_000, "sim/1", k + 1, sent_ns)
+            if k % 10 == 5:
+                rec.write(topics.BRICKS.key, m.TFMessage([]).encode(), sent_ns + 3_000_000, "sim/2", k // 10 + 1,
+                          sent_ns + 2_000_000)
+        rec.finish()
+    bricks = [5, 15, 25, 35, 45]
+    on = {c: [t for key, t in _paced(path, ["joint_states", "sim/bricks"], c) if key == "sim/bricks"]
+          for c in play.CLOCKS}
+    # the run's time: the state before it (k * 10 ms) and the 2 ms its receipt came after that state's
+    assert on["stamp"] == pytest.approx([k * 0.010 + 0.002 for k in bricks])
+    assert on["log"] == pytest.approx([k * 0.020 + 0.002 for k in bricks])       # receipts since the first
+    assert on["publish"] == pytest.approx([k * 0.020 + 0.002 for k in bricks])   # sends since the first
+    alone = [t for _, t in _paced(path, ["sim/bricks"], "stamp")]   # no stamp at all: the receipts' spacing
+    assert alone == pytest.approx([(k - 5) * 0.020 for k in bricks])
+    info = mcapinfo.summarize(path)
+    assert info["sim_duration_s"] == pytest.approx((n - 1) * 0.010) and info["first_stamp_ns"] == 0
+    assert info["wall_duration_s"] == pytest.approx((n - 1) * 0.020)
+    js, b = info["topics"]["/joint_states"], info["topics"]["/sim/bricks"]
+    assert (js["rate_clock"], js["rate_hz"]) == ("sim", pytest.approx(100.0))
+    assert (b["rate_clock"], b["rate_hz"], b["first_stamp_ns"]) == ("wall", pytest.approx(5.0), None)
+    assert mcapinfo.main([str(path)]) == 0
+    text = capsys.readouterr().out
+    assert f"messages  {n + 5} over 0.490 s of sim time (header stamps 0.000 to 0.490 s), 0.980 s of wall clock" in text
 
 
 def test_play_refuses_unknown_topics(session: Path, capsys: pytest.CaptureFixture[str]) -> None:

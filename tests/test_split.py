@@ -161,7 +161,7 @@ def test_split_by_duration_and_a_gap_at_the_boundary() -> None:
     assert len(gaps) == 1, gaps
     part_index, (gap,) = gaps[0]
     assert part_index == 2 and (gap.expected_sn, gap.received_sn, gap.missed) == (2000, 2007, 7)
-    assert gap.publish_time_ns == 2000 * 1_000_000 and len(rec.gaps.gaps) == 1
+    assert gap.stamp_ns == 2000 * 1_000_000 and len(rec.gaps.gaps) == 1   # the header stamp after it
 
 
 def test_rosbag2_metadata_lists_the_parts_so_far() -> None:
