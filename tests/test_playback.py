@@ -120,7 +120,11 @@ def test_diff_names_the_field_and_the_first_divergence(session: Path, tmp_path: 
     assert result["/controller/command"].identical
     assert diff.main([str(session), str(b), "--topics", "joint_states"]) == 1
     text = capsys.readouterr().out
-    assert f"first at {t_bad * 1e-9:.6f} s" in text and "position" in text and text.rstrip().endswith("different")
+    assert f"first at {t_bad * 1e-9:.6f} s" in text and "position" in text and "different" in text
+    trace = js.fields["position"].trace   # what the plot draws: every difference from t_bad on
+    assert trace[0][0] == t_bad and [d for _, d in trace] == pytest.approx([delta] * len(trace), rel=1e-6)
+    png = session.with_suffix(".diff.png")
+    assert f"plot: {png}" in text and png.stat().st_size > 0
     same = tmp_path / "same.mcap"
     _rewrite(session, same, lambda k, t, d: d)
     assert diff.main([str(session), str(same)]) == 0, capsys.readouterr().out

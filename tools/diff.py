@@ -48,6 +48,8 @@ from shared import messages
 from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
 
 EXIT_DIFFERENT = 1
+MAX_TRACE = 20_000     # differences kept per field for the plot: 20 s of a 1 kHz stream
+PLOT_FIELDS = 6        # the fields with the largest differences get a panel each
 RESIM_TOPICS = ["joint_states"]
 RESIM_SERVICES = ["router", "recorder", "sim", "controller", "planner"]
 PAYLOAD = "(payload)"   # the field name of raw channels, compared as bytes
@@ -59,6 +61,7 @@ class FieldDiff:
     max_abs: float = 0.0          # numbers; inf when the lengths differ
     mismatches: int = 0           # messages where this field differs at all
     first_stamp_ns: int | None = None
+    trace: list[tuple[int, float]] = field(default_factory=list)   # (stamp, |A - B|), the first MAX_TRACE, for the plot
 
 
 @dataclass
@@ -237,6 +240,8 @@ def _note(td: TopicDiff, name: str, stamp_ns: int, d: float | None) -> None:
     fd.mismatches += 1
     if d is not None:
         fd.max_abs = max(fd.max_abs, d)
+        if len(fd.trace) < MAX_TRACE:
+            fd.trace.append((stamp_ns, d))
     if fd.first_stamp_ns is None or stamp_ns < fd.first_stamp_ns:
         fd.first_stamp_ns = stamp_ns
 
@@ -308,6 +313,26 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
     verdict = all(td.identical for td in result)
     lines += ["", "identical" if verdict else "different"]
     return "\n".join(lines)
+
+
+def plot_diff(result: list[TopicDiff], out: str | Path, title: str) -> Path | None:
+    """|A - B| over stamps for the numeric fields that differ most; None when nothing numeric differs."""
+    from tools.plot import COLORS, Figure, Series
+    fields = sorted(((td, fd) for td in result for fd in td.fields.values() if fd.trace and math.isfinite(fd.max_abs)),
+                    key=lambda tf: -tf[1].max_abs)[:PLOT_FIELDS]
+    if not fields:
+        return None
+    fig = Figure(2, (len(fields) + 1) // 2, title)
+    for k, (td, fd) in enumerate(fields):
+        t = np.array([s for s, _ in fd.trace], float) * (1.0 if td.in_order else 1e-9)
+        d = np.array([v for _, v in fd.trace])
+        fig.panel(k % 2, k // 2, f"{td.topic} {fd.name}: |A - B| (max {fd.max_abs:.3g})",
+                  "message index" if td.in_order else "stamp (s)", "|A - B|",
+                  [Series("", t, d, COLORS[k % len(COLORS)], markers=len(t) < 50),
+                   Series("", t[:1], np.zeros(1), COLORS[0], line=False)])   # the axis from 0
+    out = Path(out)
+    fig.save(out)
+    return out
 
 
 # --- re-simulation ----------------------------------------------------------------------------------
@@ -434,6 +459,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--resim", action="store_true", help="re-run A's lockstep session and compare with it")
     p.add_argument("-o", "--output", metavar="MCAP", help="with --resim: where the new recording goes")
     p.add_argument("--verbose", action="store_true", help="with --resim: echo the services' logs")
+    p.add_argument("--png", metavar="FILE", help="where the plot of the differences goes (default: <A>.diff.png)")
+    p.add_argument("--no-png", action="store_true", help="no plot of the differences")
     args = p.parse_args(argv)
     if args.resim == (args.b is not None):
         p.error("give two recordings, or one with --resim")
@@ -446,9 +473,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"goal {gid}: {_state_name(state)} (recorded: {_state_name(recorded.get(gid))})")
             result = diff(args.a, b, args.topics or RESIM_TOPICS)
             print(format_diff(result, args.a, str(b)))
+            other = str(b)
         else:
             result = diff(args.a, args.b, args.topics)
             print(format_diff(result, args.a, args.b))
+            other = args.b
+        if not args.no_png:
+            out = Path(args.png) if args.png else Path(args.a).with_suffix(".diff.png")
+            png = plot_diff(result, out, f"A = {Path(args.a).name}, B = {Path(other).name}: where they differ")
+            if png is not None:
+                print(f"plot: {png}")
     except BadInput as exc:
         print(f"diff: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -52,6 +52,8 @@ class Figure:
         ys = np.concatenate([s.y for s in series]) if series else np.zeros(1)
         xlo, xhi = float(np.nanmin(xs)), float(np.nanmax(xs))
         ylo, yhi = float(np.nanmin(ys)), float(np.nanmax(ys))
+        if yhi - ylo <= 1e-9 * max(abs(ylo), abs(yhi)):   # one value up to rounding: a flat line, not noise
+            ylo = yhi
         pad = 0.06 * (yhi - ylo) if yhi > ylo else max(abs(yhi) * 0.1, 1e-3)
         ylo, yhi = ylo - pad, yhi + pad
         if xhi <= xlo:
