@@ -39,6 +39,8 @@ def test_the_replay_shows_arm_plots_and_log(page: browser.Browser, recording: Pa
         convert(recording, rrd, until_s=t)
         with shots.WebViewer(rrd) as viewer:
             taken.append(shots.shoot(page, viewer.url, tmp_path / f"t{t}.png"))
+            # the viewer opens a recording at its end: its own time cursor says where that is
+            assert shots.viewer_time_s(page) == pytest.approx(t, abs=2e-3)
     for shot in taken:
         assert shots.problems(shot) == [], shots.problems(shot)
     assert shots.viewer_errors(page.console) == []

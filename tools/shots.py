@@ -26,6 +26,7 @@ from PIL import Image
 
 from tools import browser
 from tools.mcapinfo import BadInput
+from tools.viewmodel import SIM_TIME
 from tools.view import free_port, web_viewer_url
 
 WIDTH, HEIGHT = 1600, 1000
@@ -97,6 +98,68 @@ def problems(shot: Shot, min_content: float = 0.02, min_coloured: float = 0.002)
 
 def viewer_errors(console: browser.Console) -> list[str]:
     return [e.splitlines()[0][:200] for e in console.errors() if not any(k in e for k in OFFLINE)]
+
+
+# --- the viewer's own state ----------------------------------------------------------------------
+# The web viewer's handle (`window._handle`, set by the page `rerun --serve-web` hosts) reports its
+# state as protobuf bytes. Only one thing is read from them: the time cursor of the active
+# recording, field 3 (the active recording) > 2 (its timeline: 1 > 1 the name, 3 > 2 the time, ns).
+# tests/test_browser.py checks this reading against a recording cut at a known time.
+
+def _varint(b: bytes, i: int) -> tuple[int, int]:
+    x = shift = 0
+    while True:
+        c = b[i]
+        i += 1
+        x |= (c & 0x7F) << shift
+        shift += 7
+        if c < 0x80:
+            return x, i
+
+
+def protobuf_fields(b: bytes) -> dict[int, list[int | bytes]]:
+    """One protobuf message's fields: varints as ints, length-delimited ones as bytes."""
+    out: dict[int, list[int | bytes]] = {}
+    i = 0
+    while i < len(b):
+        key, i = _varint(b, i)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, i = _varint(b, i)
+        elif wire == 2:
+            n, i = _varint(b, i)
+            value, i = b[i:i + n], i + n
+        elif wire in (1, 5):
+            n = 8 if wire == 1 else 4
+            value, i = b[i:i + n], i + n
+        else:
+            raise ValueError(f"protobuf wire type {wire} at byte {i}")
+        out.setdefault(number, []).append(value)
+    return out
+
+
+def _field(b: bytes, *path: int) -> int | bytes | None:
+    for number in path:
+        values = protobuf_fields(b).get(number) if isinstance(b, bytes) else None
+        if not values:
+            return None
+        b = values[0]
+    return b
+
+
+def viewer_time_s(page: browser.Browser, timeline: str = SIM_TIME) -> float | None:
+    """Where the viewer's time cursor is on `timeline` (s), or None when it shows no recording on it."""
+    state = page.evaluate("window._handle ? Array.from(window._handle.viewer_state()) : null")
+    if not state:
+        return None
+    try:
+        active = _field(bytes(state), 3, 2)
+        if not isinstance(active, bytes) or _field(active, 1, 1) != timeline.encode():
+            return None
+        t = _field(active, 3, 2)
+    except (ValueError, IndexError):
+        return None
+    return t * 1e-9 if isinstance(t, int) else None
 
 
 class WebViewer:
