@@ -105,3 +105,7 @@ soak *ARGS:
 # faults while the arm works: the motion demo and a wall in real time under a seeded schedule of kill -9, SIGSTOP and link cuts; checks limits, goals, the recording's coverage and validity (--minutes N --seed S; --no-netns without a network-namespace host)
 chaos *ARGS:
     {{py}} -m tools.chaos {{ARGS}}
+
+# the controller's model against a different arm: the sim's masses, inertias, friction, armature, backlash, an unknown brick, torque limit, delay and encoder grid perturbed; the chapter-6 move, the planner's energy and the wall; writes docs/robustness.md, docs/robustness/*.png, bench/robustness.json (--quick: two cases, short)
+robustness *ARGS:
+    {{py}} -m tools.robustness {{ARGS}}

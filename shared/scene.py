@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import mujoco
 
@@ -184,8 +184,12 @@ def add_wall(spec: mujoco.MjSpec, wall: "WallSpec") -> None:
                           rgba=[0.72, 0.3, 0.18, 1] if kind == "full" else [0.8, 0.45, 0.25, 1])
 
 
-def build_model(urdf_path: str | Path, **kw: object) -> mujoco.MjModel:
+def build_model(urdf_path: str | Path, edit: "Callable[[mujoco.MjSpec], None] | None" = None,
+                **kw: object) -> mujoco.MjModel:
+    """The compiled scene; `edit` changes the spec before it is compiled (services/sim/perturb.py)."""
     spec = build_spec(urdf_path, **kw)  # type: ignore[arg-type]
+    if edit is not None:
+        edit(spec)
     model = spec.compile()
     # Actuators saturate at the joint effort limits (MuJoCo reads URDF effort into actfrcrange).
     for i in range(model.nu):

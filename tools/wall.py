@@ -28,6 +28,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from shared.config import ROOT, Config
 from shared.goal_client import FINAL, STATE_NAMES, send_goal
 from shared.messages import BrickOutcome, BuildWallGoal, JointState, Time, WallStatus
 from shared.wall import WallPlan, WallSpec, WallSpecError, load_spec, slot_pose
+
+if TYPE_CHECKING:
+    from services.sim.perturb import Perturbation
 
 DEFAULT_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 DROP_M = 0.010               # a brick this far from every place (and slot) is not where it should be
@@ -191,10 +195,11 @@ class InProcessRun:
 
 
 def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_bricks: int | None = None,
-                     sim_setup: "callable | None" = None) -> InProcessRun:
+                     sim_setup: "callable | None" = None, perturbation: "Perturbation | None" = None) -> InProcessRun:
     """Sim, controller and planner cores stepped in lockstep in this process, as the bus would: the
     planner's moves go to the controller, the controller's commands to the sim, one per step.
-    `max_bricks` builds only the first bricks of the wall (quick runs)."""
+    `max_bricks` builds only the first bricks of the wall (quick runs); `perturbation` makes the sim's
+    arm unlike the controller's model (services/sim/perturb.py, tools/robustness.py)."""
     from services.controller.__main__ import make_controller
     from services.planner.bricklaying import MoveResult, PlanningScene, WallBuilder, check_lines, seed_planner
     from services.planner.core import Limits
@@ -211,7 +216,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     sim = Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=s.table,
                     servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
                     servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
-                    armature=cfg.robot.armature, wall=spec)
+                    armature=cfg.robot.armature, wall=spec, perturbation=perturbation)
     if sim_setup is not None:
         sim_setup(sim)
     ctl = make_controller(cfg)

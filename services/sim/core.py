@@ -15,10 +15,11 @@ import mujoco
 import numpy as np
 
 from services.sim.bricks import BrickWorld
+from services.sim.perturb import PLAY_SUFFIX, MeasurementPath, Perturbation, apply_to_model, edit_spec
 from shared.brake import Brake
 from shared.messages import Header, JointCommand, JointState, Time
 from shared.robot import urdf_joints
-from shared.scene import Payload, build_model
+from shared.scene import BRICK_PREFIX, Payload, build_model
 from shared.wall import WallSpec
 
 _clip = np._core.umath.clip   # the ufunc under np.clip, without its Python-level argument handling
@@ -57,17 +58,32 @@ class Simulator:
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002,
                  servo_damping: float = 0.1, initial_position: dict[str, float] | None = None,
                  armature: dict[str, float] | None = None, wall: WallSpec | None = None,
-                 payload: Payload | None = None):
-        # `payload`: a mass the arm holds that only the sim knows (shared.scene.Payload)
-        self.model = build_model(urdf_path, table=table, timestep_s=physics_dt_s, armature=armature, wall=wall,
-                                 payload=payload)
-        self.data = mujoco.MjData(self.model)
+                 payload: Payload | None = None, perturbation: Perturbation | None = None):
+        # `payload`: a mass the arm holds that only the sim knows (shared.scene.Payload);
+        # `perturbation`: the arm made unlike the controller's model (services/sim/perturb.py)
         actuated = [j for j in urdf_joints(Path(urdf_path)) if j.mimic_of is None]
         self.joint_names = [j.name for j in actuated]
+        p = None if perturbation is None or perturbation.nominal else perturbation
+        if p is not None:
+            p.check(physics_dt_s)
+        self.perturbation = p
+        arm = [j.name for j in actuated if j.type in ("revolute", "continuous")]
+        self.model = build_model(urdf_path, table=table, timestep_s=physics_dt_s, armature=armature, wall=wall,
+                                 payload=payload, edit=None if p is None else (lambda spec: edit_spec(spec, p, arm)))
         jids = [self.model.joint(n).id for n in self.joint_names]
         self._qadr = np.array([self.model.jnt_qposadr[j] for j in jids])
         self._vadr = np.array([self.model.jnt_dofadr[j] for j in jids])
         self._act = np.array([self.model.actuator(n).id for n in self.joint_names])
+        self._play: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (joint index, qpos adr, dof adr)
+        self._meter: MeasurementPath | None = None
+        if p is not None:
+            bricks = [b for b in range(self.model.nbody) if self.model.body(b).name.startswith(BRICK_PREFIX)]
+            apply_to_model(self.model, p, arm, list(self._act), bricks)
+            if p.backlash_rad > 0:
+                pj = [self.model.joint(n + PLAY_SUFFIX).id for n in arm]
+                self._play = (np.array([self.joint_names.index(n) for n in arm]),
+                              self.model.jnt_qposadr[pj].copy(), self.model.jnt_dofadr[pj].copy())
+        self.data = mujoco.MjData(self.model)
         self.effort_max = self.model.actuator_ctrlrange[self._act, 1].copy()   # N m or N
         self.lower = self.model.jnt_range[jids, 0].copy()
         self.upper = self.model.jnt_range[jids, 1].copy()
@@ -99,6 +115,10 @@ class Simulator:
             self.data.qpos[fa] = self.model.qpos0[fa] + np.polyval(self.model.eq_data[e, 4::-1], x)
         mujoco.mj_forward(self.model, self.data)
         self.bricks = BrickWorld(self.model, self.data, wall) if wall is not None else None
+        if p is not None and (p.delay_s > 0 or p.quantise):
+            revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
+            self._meter = MeasurementPath(int(round(p.delay_s / physics_dt_s)), p.quantise, revolute)
+            self._meter.push(self.position, self.velocity, self.effort)
 
     @property
     def time_ns(self) -> int:
@@ -106,13 +126,34 @@ class Simulator:
 
     @property
     def position(self) -> np.ndarray:
-        return self.data.qpos[self._qadr]
+        """Where each joint's output is (with gear play: the motor's angle plus the play's)."""
+        q = self.data.qpos[self._qadr]
+        if self._play is not None:
+            q[self._play[0]] += self.data.qpos[self._play[1]]
+        return q
 
     @property
     def velocity(self) -> np.ndarray:
+        v = self.data.qvel[self._vadr]
+        if self._play is not None:
+            v[self._play[0]] += self.data.qvel[self._play[2]]
+        return v
+
+    @property
+    def motor_position(self) -> np.ndarray:
+        """The motor side of each joint (equal to `position` without gear play)."""
+        return self.data.qpos[self._qadr]
+
+    @property
+    def motor_velocity(self) -> np.ndarray:
         return self.data.qvel[self._vadr]
 
     def state(self) -> JointState:
+        """What the encoders report: the true state, or (perturbed) what the measurement path delivers,
+        stamped now."""
+        if self._meter is not None:
+            q, v, e = self._meter.read()
+            return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names), q, v, e)
         # position and velocity are fresh arrays already (fancy indexing copies)
         return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names),
                           self.position, self.velocity, self.effort.copy())
@@ -200,3 +241,5 @@ class Simulator:
         self.step_count += 1
         if self.bricks is not None:
             self.bricks.after_step(self.time_ns)
+        if self._meter is not None:
+            self._meter.push(self.position, self.velocity, self.effort)

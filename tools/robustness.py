@@ -1,0 +1,559 @@
+"""How the control laws and the wall fare when the sim's arm is not the controller's model.
+
+    python -m tools.robustness [--out docs/robustness] [--json bench/robustness.json] [--quick]
+
+Every case perturbs the sim only (services/sim/perturb.py: link masses and inertias, Coulomb and
+viscous friction, motor armature, gear backlash, an unknown brick, the servo's torque limit, a
+delayed and quantised measurement path); the controller keeps the nominal URDF. Three tasks, each
+in-process and in lockstep (no bus), for the laws ctc, pd_gravity and adaptive:
+
+  move    the chapter-6 experiment of tools/compare_controllers.py (`experiment`: home -> above_pick,
+          time-optimal, held to 8 s, the arm starting 0.05 rad off on every arm joint), kp2 gains;
+          tracking error is desired - true output position (not what the controller measured)
+  energy  the planner's energy-optimal move (services/planner/energy.py) home -> above_pick in 2 s,
+          from rest on the trajectory: its predicted electrical energy against the one measured from
+          the torques the perturbed sim applied and the motors' speeds
+  wall    the default wall (shared/config/wall.toml) built by tools/wall.py's in-process cores, the
+          bricklaying launch file's gains; bricks placed, placement error (mm, deg)
+
+Writes --out/../robustness.md (the report), PNG figures in --out, and the figures as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from services.controller.core import JointController
+from services.planner import energy as E
+from services.planner.core import Limits
+from services.sim.core import Simulator
+from services.sim.perturb import AX12A_RAD_PER_COUNT, Perturbation
+from shared import config as config_mod
+from shared.config import ROOT, Config
+from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
+from shared.robot import RobotModel
+from shared.wall import load_spec, plan_wall
+from tools.compare_controllers import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, TO_POSE, experiment
+from tools.energy_sweep import COLORS, Figure, Series
+
+LAWS = ("ctc", "pd_gravity", "adaptive")
+# the chapter-6 comparison's gains (the thesis's Kp2/Kd2), and the bricklaying launch file's stiff ones
+MOVE_GAINS = ("kp2", "stiff")
+MOVE_WINDOW_S = 8.0
+ENERGY_TF_S = 2.0
+WALL_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
+MOVE_LAUNCH = ROOT / "shared" / "config" / "demo.toml"
+WALL_TOLERANCE_MM = 2.0
+WALL_TOLERANCE_DEG = 1.0
+STATE_EVERY = 1
+
+
+@dataclass(frozen=True)
+class Case:
+    """One perturbation; `brick_kg` is the unknown brick: a payload at the tool on the move (which
+    holds nothing otherwise), the real mass of every brick on the wall."""
+    slug: str
+    label: str
+    why: str
+    perturbation: Perturbation
+    brick_kg: float | None = None
+
+    def for_move(self) -> Perturbation:
+        return replace(self.perturbation, payload_kg=self.brick_kg or 0.0)
+
+    def for_wall(self) -> Perturbation:
+        return replace(self.perturbation, brick_mass_kg=self.brick_kg)
+
+
+def cases(payload_limit_kg: float) -> list[Case]:
+    """The single perturbations, then the default combination (the last)."""
+    deg = math.radians
+    return [
+        Case("nominal", "nominal", "the sim is the controller's model", Perturbation()),
+        Case("mass_up", "link masses +30 %", "every arm link 30 % heavier (mass and inertia)", Perturbation(mass_scale=1.3)),
+        Case("mass_down", "link masses -30 %", "every arm link 30 % lighter", Perturbation(mass_scale=0.7)),
+        Case("inertia_up", "link inertias +30 %", "rotational inertia alone, mass and centre of mass kept",
+             Perturbation(inertia_scale=1.3)),
+        Case("friction", "friction 0.05 N m + 0.02 N m s/rad",
+             "Coulomb (dof_frictionloss) and viscous (dof_damping) friction on every arm joint, "
+             "about 3 % of the stall torque", Perturbation(friction_nm=0.05, damping_nm_s_per_rad=0.02)),
+        Case("armature", "armature x2", "reflected rotor inertia twice the launch file's estimate",
+             Perturbation(armature_scale=2.0)),
+        Case("backlash", "backlash 1 deg", "1 deg of play in every arm joint's gear train",
+             Perturbation(backlash_rad=deg(1.0))),
+        Case("brick_100g", "unknown brick 100 g", "4 x the wall's 25 g brick, unknown to the controller",
+             Perturbation(), 0.1),
+        Case("brick_limit", f"unknown brick {payload_limit_kg * 1e3:.0f} g (payload limit)",
+             "the heaviest brick the wall planner's torque budget allows", Perturbation(), round(payload_limit_kg, 3)),
+        Case("torque", "torque limit 83 %", "the servos' stall torque at a 10 V supply instead of 12 V "
+             "(torque goes with voltage): 1.25 N m a servo", Perturbation(effort_scale=10.0 / 12.0)),
+        Case("delay_1ms", "delay 1 ms", "joint states reach the controller 1 ms late", Perturbation(delay_s=0.001)),
+        Case("delay_2ms", "delay 2 ms", "2 ms late (eight AX-12A read one by one, return delay 0)",
+             Perturbation(delay_s=0.002)),
+        Case("quantise", "AX-12A encoder", f"positions on the 0.293 deg grid ({AX12A_RAD_PER_COUNT * 1e3:.2f} mrad), "
+             "speeds on the 0.111 rpm unit", Perturbation(quantise=True)),
+        DEFAULT,
+    ]
+
+
+DEFAULT = Case(
+    "default", "default set",
+    "a realistic combination: link masses bicep +15 %, forearm -10 %, wrist links +20 %, gripper guide +25 % "
+    "(screws, cables, horns the URDF lacks), inertias +15 %, friction 0.03 N m + 0.01 N m s/rad, armature "
+    "x1.5, backlash 0.5 deg, a 50 g brick (twice the spec's), stall torque at 11.1 V (a 3S LiPo: 92.5 %), "
+    "1 ms delay, the AX-12A encoder grid",
+    Perturbation(link_mass_scale=(("bicep_link", 1.15), ("forearm_link", 0.9), ("wrist_1_link", 1.2),
+                                  ("wrist_2_link", 1.2), ("gripper_guide_link", 1.25)),
+                 inertia_scale=1.15, friction_nm=0.03, damping_nm_s_per_rad=0.01, armature_scale=1.5,
+                 backlash_rad=math.radians(0.5), effort_scale=11.1 / 12.0, delay_s=0.001, quantise=True),
+    0.05)
+
+
+DEFAULT_NO_BACKLASH = Case("default_no_backlash", "default set without backlash", "the default set, backlash 0",
+                           replace(DEFAULT.perturbation, backlash_rad=0.0), DEFAULT.brick_kg)
+EXTRA = [DEFAULT_NO_BACKLASH,
+         Case("backlash_0.25deg", "backlash 0.25 deg", "a quarter degree of play", Perturbation(backlash_rad=math.radians(0.25))),
+         Case("backlash_0.1deg", "backlash 0.1 deg", "a tenth of a degree", Perturbation(backlash_rad=math.radians(0.1)))]
+# what might fix a broken wall: (case, law, (kp, kd) factors on the arm joints or None)
+FIX_PROBES = [("default", "ctc", (4.0, 2.0)), ("default", "adaptive", (4.0, 2.0)),
+              ("default_no_backlash", "ctc", None), ("default_no_backlash", "ctc", (4.0, 2.0)),
+              ("default_no_backlash", "adaptive", (4.0, 2.0)),
+              ("backlash_0.25deg", "ctc", None), ("backlash_0.1deg", "ctc", None)]
+
+
+def law_config(cfg: Config, law: str, gains: str | None = None) -> Config:
+    c = replace(cfg.controller, law=law, **({"gains": gains} if gains else {}))
+    return replace(cfg, controller=c)
+
+
+def make_ctl(cfg: Config, robot: RobotModel) -> JointController:
+    c = cfg.controller
+    return JointController(robot, c.law, c.gains, c.kp or None, c.kd or None, state_every=STATE_EVERY,
+                           settle_tolerance_rad=c.settle_tolerance_rad, settle_timeout_s=0.2,
+                           settle_velocity_rad_s=c.settle_velocity_rad_s, settle_dwell_s=c.settle_dwell_s,
+                           config=c)
+
+
+def make_sim(cfg: Config, start: np.ndarray, joint_names: list[str], p: Perturbation) -> Simulator:
+    s = cfg.sim
+    return Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=False,
+                     servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
+                     servo_damping=s.servo_damping, initial_position=dict(zip(joint_names, map(float, start))),
+                     armature=cfg.robot.armature, perturbation=p)
+
+
+# --- the move ---
+@dataclass
+class MoveResult:
+    law: str
+    gains: str
+    case: str
+    rms_mrad: float              # over all arm joints and the window
+    max_mrad: float
+    final_mrad: float            # largest arm-joint error at the end
+    settling_s: float | None     # every arm joint within SETTLE_BAND_RAD to the end; None: never
+    peak_torque_nm: float
+    saturated_steps: int
+    status: str
+    estimate_kg: float | None
+    t_s: list[float] = dataclasses.field(default_factory=list, repr=False)       # for the figure (every 10 ms)
+    err_mrad: list[float] = dataclasses.field(default_factory=list, repr=False)
+
+
+def gains_config(cfg: Config, wall_cfg: Config, law: str, gains: str) -> Config:
+    """`gains` "stiff": the wall's custom gains (shared/config/bricklaying.toml); else a preset name."""
+    if gains == "stiff":
+        c = replace(cfg.controller, law=law, gains="custom", kp=list(wall_cfg.controller.kp), kd=list(wall_cfg.controller.kd))
+        return replace(cfg, controller=c)
+    return law_config(cfg, law, gains)
+
+
+def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.ndarray, law: str,
+             p: Perturbation, window_s: float, case: str, gains: str = "kp2") -> MoveResult:
+    """The chapter-6 move in lockstep: the sim's true output against the controller's reference;
+    `cfg` has the law and gains already (gains_config)."""
+    lc = cfg
+    sim = make_sim(lc, start, robot.joint_names, p)
+    ctl = make_ctl(lc, robot)
+    if ctl.submit(traj) is not None:
+        raise RuntimeError(f"{law}: the controller refused the chapter-6 trajectory")
+    n = int(round(window_s / (sim.dt_ns * 1e-9)))
+    err = np.zeros((n, ARM_JOINTS))
+    t = np.zeros(n)
+    peak = 0.0
+    status = "executing"
+    for k in range(n):
+        js = sim.state()
+        truth = sim.position
+        out = ctl.update(js)
+        desired = out.state.desired.positions
+        err[k] = (desired - truth)[:ARM_JOINTS]
+        t[k] = sim.time_ns * 1e-9
+        if out.status is not None and out.status.state in (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED):
+            status = "succeeded" if out.status.state == TrajectoryStatus.SUCCEEDED else "aborted"
+        sim.apply(out.command)
+        sim.step()
+        peak = max(peak, float(np.abs(sim.effort[:ARM_JOINTS]).max()))
+    big = np.abs(err).max(axis=1)
+    above = np.flatnonzero(big >= SETTLE_BAND_RAD)
+    settling = 0.0 if not len(above) else (float(t[above[-1] + 1]) if above[-1] + 1 < n else None)
+    diag = ctl.law_diagnostics()
+    est = float(diag["payload_mass_kg"]) if "payload_mass_kg" in diag else None
+    every = 10
+    return MoveResult(law, gains, case, float(np.sqrt(np.mean(err ** 2))) * 1e3, float(big.max()) * 1e3, float(big[-1]) * 1e3,
+                      settling, peak, ctl.saturated_steps, status, est, t[::every].round(4).tolist(),
+                      (big[::every] * 1e3).round(5).tolist())
+
+
+# --- the planner's energy, predicted and measured ---
+@dataclass
+class EnergyResult:
+    law: str
+    case: str
+    predicted_j: float           # electrical, the planner's (services/planner/energy.py)
+    measured_j: float            # electrical, from the perturbed sim's applied torques and motor speeds
+    predicted_work_j: float      # positive mechanical work
+    measured_work_j: float
+    max_error_mrad: float
+
+    @property
+    def ratio(self) -> float:
+        return self.measured_j / self.predicted_j
+
+
+def energy_move(cfg: Config, robot: RobotModel) -> E.EnergyTrajectory:
+    lim = Limits.for_model(robot, cfg.planner.max_velocity, cfg.planner.max_acceleration, cfg.planner.max_jerk)
+    q0 = robot.vector(cfg.planner.poses[FROM_POSE], default=robot.vector(cfg.robot.initial_position))
+    q1 = robot.vector(cfg.planner.poses[TO_POSE], default=q0)
+    return E.plan(robot, q0, q1, E.EnergyLimits.for_model(robot, lim=lim), E.PROFILE_OPTIONS, ENERGY_TF_S)
+
+
+def run_energy(cfg: Config, robot: RobotModel, et: E.EnergyTrajectory, law: str, p: Perturbation, case: str) -> EnergyResult:
+    """Follow the energy-optimal move from rest on it; measure over [0, tf] as the planner predicts.
+    `cfg` has the law and gains already (gains_config)."""
+    lc = cfg
+    sim = make_sim(lc, et.q0, robot.joint_names, p)
+    ctl = make_ctl(lc, robot)
+    period = cfg.planner.sample_period_s
+    times = np.minimum(np.arange(int(math.ceil(et.tf_s / period - 1e-9)) + 1) * period, et.tf_s)
+    q, v, a = et.sample(times)
+    msg = JointTrajectory(Header(Time.from_ns(0)), list(robot.joint_names),
+                          [JointTrajectoryPoint(q[k], v[k], a[k], np.zeros(0), Duration.from_s(float(x)))
+                           for k, x in enumerate(times)])
+    if ctl.submit(msg) is not None:
+        raise RuntimeError(f"{law}: the controller refused the energy-optimal trajectory")
+    n = int(round(et.tf_s / (sim.dt_ns * 1e-9)))
+    t_s, qd, tau = np.zeros(n + 1), np.zeros((n + 1, robot.nv)), np.zeros((n + 1, robot.nv))
+    worst = 0.0
+    for k in range(n + 1):
+        out = ctl.update(sim.state())
+        worst = max(worst, float(np.abs((out.state.desired.positions - sim.position)[:ARM_JOINTS]).max()))
+        sim.apply(out.command)
+        # the torque that acts over the coming step, at the motor's speed (with backlash the motor
+        # turns through the gap while the link does not)
+        t_s[k], qd[k], tau[k] = sim.time_ns * 1e-9, sim.motor_velocity, sim.effort
+        sim.step()
+    copper = E.ServoElectrics().copper_coefficient(E.servo_counts(robot))
+    m = E.measure_energy(t_s, qd, tau, copper)
+    return EnergyResult(law, case, et.measures.electrical_j, m.electrical_j, et.measures.positive_work_j,
+                        m.positive_work_j, worst * 1e3)
+
+
+# --- the wall ---
+@dataclass
+class WallResult:
+    law: str
+    case: str
+    variant: str                 # "" or what was changed to try a fix (gains)
+    placed: int
+    total: int
+    state: str
+    mean_error_mm: float
+    max_error_mm: float
+    max_yaw_deg: float
+    collisions: int
+    drops: int
+    regrasps: int
+    energy_j: float
+    time_s: float
+    errors_mm: list[float]
+    message: str
+
+    @property
+    def held(self) -> bool:
+        return (self.placed == self.total and self.max_error_mm <= WALL_TOLERANCE_MM
+                and self.max_yaw_deg <= WALL_TOLERANCE_DEG)
+
+
+def run_wall(cfg: Config, law: str, p: Perturbation, case: str, max_bricks: int | None,
+             gain_scale: tuple[float, float] | None = None) -> WallResult:
+    """The wall in-process (tools/wall.py); `gain_scale` (kp, kd factors) tries stiffer gains."""
+    from tools.wall import build_in_process
+
+    spec = load_spec(cfg.sim.wall)
+    lc = law_config(cfg, law)
+    variant = ""
+    if gain_scale is not None:
+        kp = [x * gain_scale[0] for x in lc.controller.kp[:ARM_JOINTS]] + list(lc.controller.kp[ARM_JOINTS:])
+        kd = [x * gain_scale[1] for x in lc.controller.kd[:ARM_JOINTS]] + list(lc.controller.kd[ARM_JOINTS:])
+        lc = replace(lc, controller=replace(lc.controller, kp=kp, kd=kd))
+        variant = f"arm kp x{gain_scale[0]:g}, kd x{gain_scale[1]:g} ({kp[0]:g} / s^2, {kd[0]:g} / s)"
+    run = build_in_process(lc, spec, max_bricks=max_bricks, perturbation=p)
+    r = run.report
+    return WallResult(law, case, variant, r.placed, r.total, r.state, r.mean_error_mm, r.max_error_mm, r.max_yaw_error_deg,
+                      r.collisions, r.drops, r.regrasps, r.energy_j, r.time_s,
+                      [b.error_mm for b in r.bricks], r.message)
+
+
+# --- figures ---
+def plot_moves(path: Path, moves: list[MoveResult], case_list: list[Case]) -> None:
+    fig = Figure(len(LAWS), len(MOVE_GAINS), "chapter-6 move: largest arm-joint error (reference - true output), "
+                 "log10 rad", panel_px=(560, 380))
+    shown = ("nominal", "mass_up", "friction", "backlash", "brick_100g", "quantise", "delay_2ms", "default")
+    for col, law in enumerate(LAWS):
+        for row, gains in enumerate(MOVE_GAINS):
+            series = []
+            for k, slug in enumerate(shown):
+                m = next((m for m in moves if (m.law, m.case, m.gains) == (law, slug, gains)), None)
+                if m is not None:
+                    y = np.log10(np.maximum(np.array(m.err_mrad) * 1e-3, 1e-6))
+                    series.append(Series(slug, np.array(m.t_s), y, COLORS[k] if slug != "default" else (0, 0, 0)))
+            fig.panel(col, row, f"{law}, {gains} gains", "t (s)", "log10 rad", series)
+    fig.save(path)
+
+
+def plot_energy(path: Path, energies: list[EnergyResult], case_list: list[Case]) -> None:
+    fig = Figure(1, 1, f"energy-optimal move {FROM_POSE} -> {TO_POSE} in {ENERGY_TF_S:g} s: measured / predicted "
+                       "electrical energy", panel_px=(900, 420))
+    x = np.arange(len(case_list))
+    series = []
+    for k, law in enumerate(LAWS):
+        y = np.array([next((e.ratio for e in energies if e.law == law and e.case == c.slug), np.nan) for c in case_list])
+        series.append(Series(law, x + 0.1 * (k - 1), y, COLORS[k], markers=True, line=False))
+    series.append(Series("", np.array([x[0] - 0.5, x[-1] + 0.5]), np.ones(2), (160, 160, 160)))
+    fig.panel(0, 0, "case: " + ", ".join(f"{i} {c.slug}" for i, c in enumerate(case_list)), "case", "ratio", series)
+    fig.save(path)
+
+
+def plot_walls(path: Path, walls: list[WallResult], case_list: list[Case]) -> None:
+    fig = Figure(1, 1, "wall: placement error per brick (mm), each case", panel_px=(900, 420))
+    series = []
+    for k, w in enumerate(walls):
+        y = np.array([e if math.isfinite(e) else np.nan for e in w.errors_mm])
+        series.append(Series(f"{w.case} {w.law}", np.arange(len(y)), y, COLORS[k % len(COLORS)], markers=True))
+    series.append(Series(f"{WALL_TOLERANCE_MM:g} mm", np.array([0, max(len(w.errors_mm) for w in walls) - 1]),
+                         np.full(2, WALL_TOLERANCE_MM), (0, 0, 0)))
+    fig.panel(0, 0, "", "brick (plan order)", "mm", series)
+    fig.save(path)
+
+
+# --- the report ---
+def fmt(x: float | None, d: int = 2, none: str = "—") -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return none
+    return f"{x:.{d}f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="mason robustness", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "robustness"), help="where the PNG figures go")
+    ap.add_argument("--doc", default=str(ROOT / "docs" / "robustness.md"), help="the report")
+    ap.add_argument("--json", default=str(ROOT / "bench" / "robustness.json"), help="the figures as JSON")
+    ap.add_argument("--quick", action="store_true", help="nominal and default only, 1.5 s move, 2 bricks")
+    args = ap.parse_args(argv)
+    try:
+        move_cfg, wall_cfg = config_mod.load(str(MOVE_LAUNCH)), config_mod.load(str(WALL_LAUNCH))
+    except config_mod.ConfigError as exc:
+        print(f"mason robustness: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    robot = RobotModel(move_cfg.robot.urdf_path, move_cfg.robot.tool_frame, move_cfg.robot.armature)
+    wall_robot = RobotModel(wall_cfg.robot.urdf_path, wall_cfg.robot.tool_frame, wall_cfg.robot.armature)
+    limit_kg = plan_wall(load_spec(wall_cfg.sim.wall), wall_robot, YawPitchArmIK(REACTOR_DH)).payload_limit_kg
+    all_cases = cases(limit_kg)
+    if args.quick:
+        all_cases = [all_cases[0], all_cases[-1]]
+    window_s = 1.5 if args.quick else MOVE_WINDOW_S
+    traj, start = experiment(move_cfg, robot, window_s)
+    et = energy_move(move_cfg, robot)
+    moves: list[MoveResult] = []
+    energies: list[EnergyResult] = []
+    for c in all_cases:
+        for law in LAWS:
+            for gains in MOVE_GAINS:
+                t1 = time.perf_counter()
+                lc = gains_config(move_cfg, wall_cfg, law, gains)
+                moves.append(run_move(lc, robot, traj, start, law, c.for_move(), window_s, c.slug, gains))
+                m = moves[-1]
+                print(f"  move   {c.slug:<12} {law:<10} {gains:<5} rms {m.rms_mrad:8.3f} mrad  max {m.max_mrad:7.2f}  "
+                      f"settle {fmt(m.settling_s)}  {time.perf_counter() - t1:5.1f} s", flush=True)
+            # the planner's moves run under the wall's stiff gains
+            energies.append(run_energy(gains_config(move_cfg, wall_cfg, law, "stiff"), robot, et, law, c.for_move(), c.slug))
+            e = energies[-1]
+            print(f"  energy {c.slug:<12} {law:<10} {e.measured_j:.4f} / {e.predicted_j:.4f} J", flush=True)
+    walls: list[WallResult] = []
+    for c in all_cases:
+        for law in LAWS:
+            t1 = time.perf_counter()
+            walls.append(run_wall(wall_cfg, law, c.for_wall(), c.slug, 2 if args.quick else None))
+            w = walls[-1]
+            print(f"  wall   {c.slug:<12} {law:<10} {w.placed}/{w.total} max {w.max_error_mm:.2f} mm "
+                  f"{w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}  {time.perf_counter() - t1:5.1f} s", flush=True)
+    for slug, law, scale in FIX_PROBES:
+        c = next((c for c in all_cases + EXTRA if c.slug == slug), None)
+        if c is None:
+            continue
+        walls.append(run_wall(wall_cfg, law, c.for_wall(), c.slug, 2 if args.quick else None, scale))
+        w = walls[-1]
+        print(f"  fix    {c.slug:<12} {law:<10} {w.variant or 'as configured'}: {w.placed}/{w.total} "
+              f"max {w.max_error_mm:.2f} mm {w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}", flush=True)
+    elapsed = time.perf_counter() - t0
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_moves(out / "move_error.png", moves, all_cases)
+    plot_energy(out / "energy.png", energies, all_cases)
+    plot_walls(out / "wall_error.png", walls, all_cases)
+    doc = Path(args.doc)
+    doc.write_text(report(all_cases, moves, energies, walls, limit_kg, elapsed, args.quick, doc, out))
+    data = {"generated_by": "just robustness" + (" --quick" if args.quick else ""), "elapsed_s": round(elapsed, 1),
+            "payload_limit_kg": limit_kg, "default": DEFAULT.label, "default_why": DEFAULT.why,
+            "cases": [{"slug": c.slug, "label": c.label, "why": c.why, "brick_kg": c.brick_kg,
+                       "perturbation": {k: v for k, v in c.perturbation.changed().items()}} for c in all_cases],
+            "move": [{k: v for k, v in dataclasses.asdict(m).items() if k not in ("t_s", "err_mrad")} for m in moves],
+            "energy": [dict(dataclasses.asdict(e), ratio=e.ratio) for e in energies],
+            "wall": [dict(dataclasses.asdict(w), held=w.held) for w in walls]}
+    Path(args.json).write_text(json.dumps(data, indent=1, allow_nan=True))
+    print(f"wrote {doc}, {args.json} and 3 figures in {out} ({elapsed:.0f} s)")
+    return 0
+
+
+def report(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
+           limit_kg: float, elapsed_s: float, quick: bool, doc: Path, figs: Path) -> str:
+    rel = figs.relative_to(doc.parent) if figs.is_relative_to(doc.parent) else figs
+    by_case = {c.slug: c for c in case_list}
+    L = ["# Robustness: the controller's model against a different arm", "",
+         f"Generated by `just robustness`{' --quick' if quick else ''} (tools/robustness.py) in {elapsed_s:.0f} s. "
+         "Each case perturbs the **sim's** MuJoCo model and measurement path only "
+         "(`services/sim/perturb.py`); the controller and the planner keep the nominal URDF. Every run is the "
+         "sim and controller cores in lockstep in one process (the wall: `tools/wall.py`'s in-process build).", "",
+         "## The perturbations", "", "| case | what | physics |", "|---|---|---|"]
+    for c in case_list:
+        phys = c.perturbation.describe()
+        if c.brick_kg:
+            phys = (phys + "; " if phys != "nominal" else "") + f"brick {c.brick_kg * 1e3:g} g"
+        L.append(f"| {c.slug} | {c.label}: {c.why} | {phys} |")
+    L += ["", f"The payload limit ({limit_kg * 1e3:.0f} g) is the wall planner's: the heaviest brick whose weight "
+          "needs at most half of each servo's stall torque at the wall's poses (shared/wall.py). On the move the "
+          "brick is a payload at the tool frame; on the wall it is the real mass of every brick (the spec says 25 g).",
+          "", "## The table", "",
+          f"Move: the chapter-6 experiment ({FROM_POSE} -> {TO_POSE}, {MOVE_GAINS}, 0.05 rad initial error, "
+          f"{MOVE_WINDOW_S if not quick else 1.5:g} s window); error = reference - true output position over the five "
+          f"arm joints; settling: every arm joint within {SETTLE_BAND_RAD * 1e3:g} mrad to the end of the window. "
+          f"Wall: the default wall; placement error = brick centre against the spec, 3-D, and yaw; it holds when every "
+          f"brick is placed within {WALL_TOLERANCE_MM:g} mm and {WALL_TOLERANCE_DEG:g} deg.", "",
+          "| case | law | " + " | ".join(f"{g}: RMS / max / end (mrad), settling (s)" for g in MOVE_GAINS) +
+          " | bricks placed | placement max (mm) | mean (mm) | yaw max (deg) | wall |",
+          "|---|---|" + "---:|" * len(MOVE_GAINS) + "---:|---:|---:|---:|---|"]
+    window = MOVE_WINDOW_S if not quick else 1.5
+    for c in case_list:
+        for law in LAWS:
+            ms = [next((m for m in moves if (m.case, m.law, m.gains) == (c.slug, law, g)), None) for g in MOVE_GAINS]
+            w = next((w for w in walls if (w.case, w.law, w.variant) == (c.slug, law, "")), None)
+            move = [("—" if m is None else f"{m.rms_mrad:.2f} / {m.max_mrad:.1f} / {m.final_mrad:.2f}, "
+                     f"{fmt(m.settling_s, 2, f'> {window:g}')}") for m in ms]
+            L.append(f"| {c.slug} | {law} | " + " | ".join(move) + " | " + " | ".join(wall_cells(w)) + " |")
+    probes = [w for w in walls if w.variant or w.case not in by_case]
+    if probes:
+        L += ["", "Trying fixes on the wall:", "", "| case | law | change | bricks placed | placement max (mm) | "
+              "mean (mm) | yaw max (deg) | wall |", "|---|---|---|---:|---:|---:|---:|---|"]
+        for w in probes:
+            L.append(f"| {w.case} | {w.law} | {w.variant or 'as configured'} | " + " | ".join(wall_cells(w)) + " |")
+    L += ["", "## Energy: the planner's prediction against the perturbed arm", "",
+          f"The energy-optimal move {FROM_POSE} -> {TO_POSE} in {ENERGY_TF_S:g} s (services/planner/energy.py, "
+          "the planner's `energy` profile), followed from rest on the trajectory. Predicted: the planner's electrical "
+          "energy (mechanical work the servos cannot recover plus copper losses, AX-12A constants) and positive "
+          "mechanical work, on its own model. Measured: the same measures from the torques the perturbed sim applied "
+          "(after its saturation) and the motors' speeds, over [0, tf].", "",
+          "| case | law | predicted electrical (J) | measured (J) | measured / predicted | predicted work (J) | "
+          "measured work (J) | max error (mrad) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for e in energies:
+        L.append(f"| {e.case} | {e.law} | {e.predicted_j:.4f} | {e.measured_j:.4f} | {e.ratio:.4f} | "
+                 f"{e.predicted_work_j:.4f} | {e.measured_work_j:.4f} | {e.max_error_mrad:.2f} |")
+    L += ["", "## What it shows", ""]
+    L += findings(case_list, moves, energies, walls, by_case)
+    L += ["", "## Figures", "", f"![move error]({rel}/move_error.png)", "", f"![energy]({rel}/energy.png)", "",
+          f"![wall error]({rel}/wall_error.png)", "",
+          "## The model of each perturbation", "",
+          "- **Masses, inertias, friction, damping, armature, torque limit**: MuJoCo model parameters "
+          "(`body_mass`, `body_inertia`, `dof_frictionloss`, `dof_damping`, `dof_armature`, `actuator_ctrlrange`), "
+          "changed after compiling, then `mj_setConst`. Friction and damping act on the five arm joints.",
+          "- **Backlash**: a second hinge in series with each arm joint, on the same axis, free within +-b/2 with the "
+          "servo end stops' 5 ms constraint time constant; the motor joint keeps the armature, so when the torque "
+          "reverses the motor turns through the gap while the link coasts. The encoder reads the link (the "
+          "AX-12A's potentiometer is on the output shaft).",
+          "- **Delay**: the controller receives the joint state of d physics steps ago, stamped now (its clock runs "
+          "on; the arm's state is old).",
+          f"- **Quantisation**: positions rounded to the AX-12A's {AX12A_RAD_PER_COUNT * 1e3:.3f} mrad count, speeds to "
+          "its 0.111 rpm unit, as the servo bridge converts registers (services/servo_bridge/units.py).",
+          "- **Torque limit**: the sim's servo model (services/sim/core.py `servo_torque`) saturates at the scaled "
+          "limit; the controller still believes the URDF's 1.5 N m a servo.", ""]
+    return "\n".join(L)
+
+
+def wall_cells(w: WallResult | None) -> list[str]:
+    if w is None:
+        return ["—"] * 5
+    verdict = "held" if w.held else f"**broken** ({w.state}; collisions {w.collisions}, drops {w.drops})"
+    return [f"{w.placed}/{w.total}", fmt(w.max_error_mm), fmt(w.mean_error_mm), fmt(w.max_yaw_deg, 3), verdict]
+
+
+def findings(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
+             by_case: dict[str, Case]) -> list[str]:
+    L: list[str] = []
+    label = {c.slug: c.label for c in case_list + EXTRA}
+    wall_by = {(w.case, w.law): w for w in walls if not w.variant}
+    move_by = {(m.case, m.law, m.gains): m for m in moves}
+    d = [wall_by.get(("default", law)) for law in LAWS]
+    if any(w is not None for w in d):
+        held = [f"{law}: {w.placed}/{w.total} placed, max {fmt(w.max_error_mm)} mm, {fmt(w.max_yaw_deg, 3)} deg "
+                f"({'held' if w.held else 'broken'})" for law, w in zip(LAWS, d) if w is not None]
+        L.append("- **The default set on the wall**: " + "; ".join(held) + ".")
+    ok = sorted({w.case for w in walls if w.held and not w.variant and w.case != "nominal"})
+    if ok:
+        L.append("- **The wall holds** (every brick within the tolerance, for at least one law) under: " +
+                 ", ".join(f"{label.get(k, k)} ({', '.join(w.law for w in walls if w.case == k and w.held and not w.variant)})"
+                           for k in ok) + ".")
+    for w in walls:
+        if not w.held:
+            L.append(f"- **{label.get(w.case, w.case)}, {w.law}{', ' + w.variant if w.variant else ''}: the wall breaks** "
+                     f"({w.placed}/{w.total} placed, max error {fmt(w.max_error_mm)} mm, yaw {fmt(w.max_yaw_deg, 3)} deg, "
+                     f"collisions {w.collisions}, drops {w.drops}): {w.message}.")
+    for gains in MOVE_GAINS:
+        for law in LAWS:
+            n = move_by.get(("nominal", law, gains))
+            if n is None:
+                continue
+            worst = sorted((m for m in moves if (m.law, m.gains) == (law, gains) and m.case != "nominal"),
+                           key=lambda m: -m.rms_mrad)[:3]
+            L.append(f"- **{law}, {gains} gains, on the move**: nominal RMS {n.rms_mrad:.2f} mrad; the largest under " +
+                     ", ".join(f"{label[m.case]} ({m.rms_mrad:.1f} mrad, x{m.rms_mrad / n.rms_mrad:.1f})" for m in worst) + ".")
+    for law in LAWS:
+        en = [e for e in energies if e.law == law]
+        if en:
+            L.append(f"- **Energy, {law}**: measured / predicted " + ", ".join(f"{e.case} {e.ratio:.3f}" for e in en) + ".")
+    return L
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
