@@ -25,6 +25,7 @@ import argparse
 import dataclasses
 import json
 import math
+import re
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -33,15 +34,17 @@ from pathlib import Path
 import numpy as np
 
 from services.controller.core import JointController
+from services.controller.laws import ComputedTorque, Sample
 from services.planner import energy as E
 from services.planner.core import Limits
 from services.sim.core import Simulator
 from services.sim.perturb import AX12A_RAD_PER_COUNT, Perturbation
 from shared import config as config_mod
-from shared.config import ROOT, Config
+from shared.config import ROOT, Config, ControllerConfig
+from shared.gains import gains as gain_preset
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
-from shared.robot import RobotModel
+from shared.robot import RobotModel, urdf_joints
 from shared.wall import load_spec, plan_wall
 from tools.compare_controllers import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, TO_POSE, experiment
 from tools.energy_sweep import COLORS, Figure, Series
@@ -124,15 +127,69 @@ DEFAULT_NO_BACKLASH = Case("default_no_backlash", "default set without backlash"
 EXTRA = [DEFAULT_NO_BACKLASH,
          Case("backlash_0.25deg", "backlash 0.25 deg", "a quarter degree of play", Perturbation(backlash_rad=math.radians(0.25))),
          Case("backlash_0.1deg", "backlash 0.1 deg", "a tenth of a degree", Perturbation(backlash_rad=math.radians(0.1)))]
-# what might fix a broken wall: (case, law, (kp, kd) factors on the arm joints or None)
-FIX_PROBES = [("default", "ctc", (4.0, 2.0)), ("default", "adaptive", (4.0, 2.0)),
-              ("default_no_backlash", "ctc", None), ("default_no_backlash", "ctc", (4.0, 2.0)),
-              ("default_no_backlash", "adaptive", (4.0, 2.0)),
-              ("backlash_0.25deg", "ctc", None), ("backlash_0.1deg", "ctc", None)]
+
+
+@dataclass(frozen=True)
+class Change:
+    """A change to the wall's controller, to try a fix: arm-joint gain factors, the goal's velocity tolerance."""
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
+    settle_velocity_rad_s: float | None = None
+
+    def describe(self, kp: float, kd: float) -> str:
+        parts = []
+        if (self.kp_scale, self.kd_scale) != (1.0, 1.0):
+            parts.append(f"arm kp x{self.kp_scale:g}, kd x{self.kd_scale:g} ({kp:g} / s^2, {kd:g} / s)")
+        if self.settle_velocity_rad_s is not None:
+            parts.append(f"goal velocity tolerance {self.settle_velocity_rad_s:g} rad/s")
+        return "; ".join(parts) or "as configured"
+
+
+STIFFER = Change(4.0, 2.0)
+# what might fix a broken wall: (case, law, change); ctc_i is IntegralComputedTorque
+FIX_PROBES = [("mass_up", "ctc_i", Change()), ("mass_up", "ctc", STIFFER), ("mass_down", "ctc_i", Change()),
+              ("friction", "ctc_i", Change()), ("friction", "ctc", STIFFER), ("brick_100g", "ctc_i", Change()),
+              ("backlash", "ctc", Change(settle_velocity_rad_s=1.0)),
+              ("backlash_0.25deg", "ctc", Change()), ("backlash_0.1deg", "ctc", Change()),
+              ("default_no_backlash", "ctc", STIFFER),
+              ("default", "ctc", STIFFER), ("default", "ctc_i", Change(settle_velocity_rad_s=1.0)),
+              ("default", "ctc", Change(4.0, 2.0, 1.0)), ("default", "adaptive", Change(4.0, 2.0, 1.0))]
+
+
+class IntegralComputedTorque(ComputedTorque):
+    """Computed torque with integral action on the arm's revolute joints, the textbook answer to a
+    wrong model: a = qdd_d + Kd e' + Kp e + Ki integral(e), the integral clamped (anti-windup).
+    A user law (controller.law = "tools.robustness:IntegralComputedTorque"), tried here as a fix;
+    controller.params: ki (1/s^3; with the stiff gains s^3 + 40 s^2 + 400 s + ki is stable below
+    16000) and integral_max_rad_s."""
+
+    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None):
+        super().__init__(model, kp, kd, config)
+        self.ki = float(self.config.params.get("ki", 4000.0))
+        self.limit = float(self.config.params.get("integral_max_rad_s", 0.02))
+        kinds = {j.name: j.type for j in urdf_joints(model.urdf_path)}
+        self.mask = np.array([kinds[n] in ("revolute", "continuous") for n in model.joint_names])
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral = np.zeros(self.model.nv)
+        self._last_ns: int | None = None
+
+    def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
+        dt = 0.0 if self._last_ns is None else max(ref.stamp_ns - self._last_ns, 0) * 1e-9
+        self._last_ns = ref.stamp_ns
+        self.integral[self.mask] = np.clip(self.integral[self.mask] + (ref.q - q_rad)[self.mask] * dt,
+                                           -self.limit, self.limit)
+        a = ref.qdd + self.kd * (ref.qd - v_rad_s) + self.kp * (ref.q - q_rad) + self.ki * self.integral
+        return self.model.inverse_dynamics(q_rad, v_rad_s, a)
+
+
+INTEGRAL_LAW = "tools.robustness:IntegralComputedTorque"
+LAW_NAMES = {"ctc_i": INTEGRAL_LAW}
 
 
 def law_config(cfg: Config, law: str, gains: str | None = None) -> Config:
-    c = replace(cfg.controller, law=law, **({"gains": gains} if gains else {}))
+    c = replace(cfg.controller, law=LAW_NAMES.get(law, law), **({"gains": gains} if gains else {}))
     return replace(cfg, controller=c)
 
 
@@ -296,18 +353,20 @@ class WallResult:
 
 
 def run_wall(cfg: Config, law: str, p: Perturbation, case: str, max_bricks: int | None,
-             gain_scale: tuple[float, float] | None = None) -> WallResult:
-    """The wall in-process (tools/wall.py); `gain_scale` (kp, kd factors) tries stiffer gains."""
+             change: Change | None = None) -> WallResult:
+    """The wall in-process (tools/wall.py); `change` alters the controller to try a fix."""
     from tools.wall import build_in_process
 
     spec = load_spec(cfg.sim.wall)
     lc = law_config(cfg, law)
     variant = ""
-    if gain_scale is not None:
-        kp = [x * gain_scale[0] for x in lc.controller.kp[:ARM_JOINTS]] + list(lc.controller.kp[ARM_JOINTS:])
-        kd = [x * gain_scale[1] for x in lc.controller.kd[:ARM_JOINTS]] + list(lc.controller.kd[ARM_JOINTS:])
-        lc = replace(lc, controller=replace(lc.controller, kp=kp, kd=kd))
-        variant = f"arm kp x{gain_scale[0]:g}, kd x{gain_scale[1]:g} ({kp[0]:g} / s^2, {kd[0]:g} / s)"
+    if change is not None:
+        c = lc.controller
+        kp = [x * change.kp_scale for x in c.kp[:ARM_JOINTS]] + list(c.kp[ARM_JOINTS:])
+        kd = [x * change.kd_scale for x in c.kd[:ARM_JOINTS]] + list(c.kd[ARM_JOINTS:])
+        lc = replace(lc, controller=replace(c, kp=kp, kd=kd, settle_velocity_rad_s=change.settle_velocity_rad_s or
+                                            c.settle_velocity_rad_s))
+        variant = change.describe(kp[0], kd[0])
     run = build_in_process(lc, spec, max_bricks=max_bricks, perturbation=p)
     r = run.report
     return WallResult(law, case, variant, r.placed, r.total, r.state, r.mean_error_mm, r.max_error_mm, r.max_yaw_error_deg,
@@ -346,14 +405,28 @@ def plot_energy(path: Path, energies: list[EnergyResult], case_list: list[Case])
 
 
 def plot_walls(path: Path, walls: list[WallResult], case_list: list[Case]) -> None:
-    fig = Figure(1, 1, "wall: placement error per brick (mm), each case", panel_px=(900, 420))
-    series = []
-    for k, w in enumerate(walls):
-        y = np.array([e if math.isfinite(e) else np.nan for e in w.errors_mm])
-        series.append(Series(f"{w.case} {w.law}", np.arange(len(y)), y, COLORS[k % len(COLORS)], markers=True))
-    series.append(Series(f"{WALL_TOLERANCE_MM:g} mm", np.array([0, max(len(w.errors_mm) for w in walls) - 1]),
-                         np.full(2, WALL_TOLERANCE_MM), (0, 0, 0)))
-    fig.panel(0, 0, "", "brick (plan order)", "mm", series)
+    """Max placement error and max yaw error per case and law (a wall not built to the end: left out)."""
+    fig = Figure(1, 2, f"wall: largest placement error (mm, top) and yaw error (deg, bottom); limits "
+                       f"{WALL_TOLERANCE_MM:g} mm, {WALL_TOLERANCE_DEG:g} deg; only walls with every brick placed",
+                 panel_px=(1100, 360))
+    slugs = [c.slug for c in case_list]
+    probes = sorted({(w.case, w.law, w.variant) for w in walls if w.variant}, key=lambda k: [x for x in k])
+    x_of = {**{(c, law, ""): float(i) for i, c in enumerate(slugs) for law in LAWS + ("ctc_i",)},
+            **{k: float(len(slugs) + i) for i, k in enumerate(probes)}}
+    n = len(slugs) + len(probes)
+    for row, (attr, limit, unit) in enumerate((("max_error_mm", WALL_TOLERANCE_MM, "mm"),
+                                               ("max_yaw_deg", WALL_TOLERANCE_DEG, "deg"))):
+        series = []
+        for k, law in enumerate(LAWS + ("ctc_i",)):
+            pts = [(x_of[(w.case, w.law, w.variant)], getattr(w, attr)) for w in walls
+                   if w.law == law and w.placed == w.total and (w.case, w.law, w.variant) in x_of]
+            if pts:
+                x, y = np.array(pts).T
+                series.append(Series(law, x, y, COLORS[k], markers=True, line=False))
+        series.append(Series("", np.array([-0.5, n - 0.5]), np.full(2, limit), (0, 0, 0)))
+        title = (f"x = 0 ... {len(slugs) - 1}: the perturbations, {len(slugs)} ... {n - 1}: the fixes tried, "
+                 "numbered as in the report")
+        fig.panel(0, row, title, "case", unit, series)
     fig.save(path)
 
 
@@ -410,11 +483,11 @@ def main(argv: list[str] | None = None) -> int:
             w = walls[-1]
             print(f"  wall   {c.slug:<12} {law:<10} {w.placed}/{w.total} max {w.max_error_mm:.2f} mm "
                   f"{w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}  {time.perf_counter() - t1:5.1f} s", flush=True)
-    for slug, law, scale in FIX_PROBES:
+    for slug, law, change in FIX_PROBES:
         c = next((c for c in all_cases + EXTRA if c.slug == slug), None)
-        if c is None:
+        if c is None or (args.quick and slug != "default"):
             continue
-        walls.append(run_wall(wall_cfg, law, c.for_wall(), c.slug, 2 if args.quick else None, scale))
+        walls.append(run_wall(wall_cfg, law, c.for_wall(), c.slug, 2 if args.quick else None, change))
         w = walls[-1]
         print(f"  fix    {c.slug:<12} {law:<10} {w.variant or 'as configured'}: {w.placed}/{w.total} "
               f"max {w.max_error_mm:.2f} mm {w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}", flush=True)
@@ -425,7 +498,8 @@ def main(argv: list[str] | None = None) -> int:
     plot_energy(out / "energy.png", energies, all_cases)
     plot_walls(out / "wall_error.png", walls, all_cases)
     doc = Path(args.doc)
-    doc.write_text(report(all_cases, moves, energies, walls, limit_kg, elapsed, args.quick, doc, out))
+    doc.write_text(report(all_cases, moves, energies, walls, limit_kg, elapsed, args.quick, doc, out,
+                          error_stiffness(robot, move_cfg, wall_cfg), robot.joint_names[:ARM_JOINTS]))
     data = {"generated_by": "just robustness" + (" --quick" if args.quick else ""), "elapsed_s": round(elapsed, 1),
             "payload_limit_kg": limit_kg, "default": DEFAULT.label, "default_why": DEFAULT.why,
             "cases": [{"slug": c.slug, "label": c.label, "why": c.why, "brick_kg": c.brick_kg,
@@ -438,76 +512,114 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def probe_keys(walls: list[WallResult]) -> list[tuple[str, str, str]]:
+    """The fixes tried, in the order the figure and the report number them."""
+    return sorted({(w.case, w.law, w.variant) for w in walls if w.variant})
+
+
+def error_stiffness(robot: RobotModel, cfg: Config, wall_cfg: Config) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """diag M(q), computed torque's error stiffness diag M(q) Kp (N m/rad) with the wall's gains, and
+    |g(q)|, at the move's goal pose: how far an unmodelled torque pushes each joint off (dtau / (M Kp))."""
+    q = robot.vector(cfg.planner.poses[TO_POSE], default=robot.vector(cfg.robot.initial_position))
+    m = np.diag(robot.mass_matrix(q))[:ARM_JOINTS]
+    return m, m * np.array(wall_cfg.controller.kp[:ARM_JOINTS]), np.abs(robot.gravity(q)[:ARM_JOINTS])
+
+
 def report(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
-           limit_kg: float, elapsed_s: float, quick: bool, doc: Path, figs: Path) -> str:
+           limit_kg: float, elapsed_s: float, quick: bool, doc: Path, figs: Path,
+           stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str]) -> str:
     rel = figs.relative_to(doc.parent) if figs.is_relative_to(doc.parent) else figs
-    by_case = {c.slug: c for c in case_list}
+    window = MOVE_WINDOW_S if not quick else 1.5
     L = ["# Robustness: the controller's model against a different arm", "",
-         f"Generated by `just robustness`{' --quick' if quick else ''} (tools/robustness.py) in {elapsed_s:.0f} s. "
-         "Each case perturbs the **sim's** MuJoCo model and measurement path only "
-         "(`services/sim/perturb.py`); the controller and the planner keep the nominal URDF. Every run is the "
-         "sim and controller cores in lockstep in one process (the wall: `tools/wall.py`'s in-process build).", "",
-         "## The perturbations", "", "| case | what | physics |", "|---|---|---|"]
-    for c in case_list:
+         (f"Generated by `just robustness`{' --quick' if quick else ''} (tools/robustness.py) in {elapsed_s:.0f} s "
+          "of wall time on a shared 2-core machine. Each case perturbs the **sim's** MuJoCo model and measurement "
+          "path only (`services/sim/perturb.py`); the controller and the planner keep the nominal URDF. Every run "
+          "is the sim and controller cores in lockstep in one process (the wall: `tools/wall.py`'s in-process "
+          "build, the same cores as `just wall --in-process`). The figures are in `bench/robustness.json`."), "",
+         "## The perturbations", "", "| # | case | what | physics (services/sim/perturb.py fields) |",
+         "|---:|---|---|---|"]
+    for i, c in enumerate(case_list):
         phys = c.perturbation.describe()
         if c.brick_kg:
             phys = (phys + "; " if phys != "nominal" else "") + f"brick {c.brick_kg * 1e3:g} g"
-        L.append(f"| {c.slug} | {c.label}: {c.why} | {phys} |")
-    L += ["", f"The payload limit ({limit_kg * 1e3:.0f} g) is the wall planner's: the heaviest brick whose weight "
-          "needs at most half of each servo's stall torque at the wall's poses (shared/wall.py). On the move the "
-          "brick is a payload at the tool frame; on the wall it is the real mass of every brick (the spec says 25 g).",
-          "", "## The table", "",
-          f"Move: the chapter-6 experiment ({FROM_POSE} -> {TO_POSE}, {MOVE_GAINS}, 0.05 rad initial error, "
-          f"{MOVE_WINDOW_S if not quick else 1.5:g} s window); error = reference - true output position over the five "
-          f"arm joints; settling: every arm joint within {SETTLE_BAND_RAD * 1e3:g} mrad to the end of the window. "
-          f"Wall: the default wall; placement error = brick centre against the spec, 3-D, and yaw; it holds when every "
-          f"brick is placed within {WALL_TOLERANCE_MM:g} mm and {WALL_TOLERANCE_DEG:g} deg.", "",
-          "| case | law | " + " | ".join(f"{g}: RMS / max / end (mrad), settling (s)" for g in MOVE_GAINS) +
+        L.append(f"| {i} | {c.slug} | {c.label}: {c.why} | {phys} |")
+    L += ["", (f"**The default set** (`tools/robustness.py` `DEFAULT`) is the last row: {DEFAULT.why}. "
+               f"The payload limit ({limit_kg * 1e3:.0f} g) is the wall planner's: the heaviest brick whose weight "
+               "needs at most half of each servo's stall torque at the wall's poses (shared/wall.py). On the move "
+               "the brick is a payload at the tool frame; on the wall it is the real mass of every brick (the spec "
+               "says 25 g, and the planner and controller plan with that)."),
+          "", "## Results", "",
+          (f"**Move**: the chapter-6 experiment of `tools/compare_controllers.py` ({FROM_POSE} -> {TO_POSE}, "
+           f"time-optimal, held to {window:g} s, 0.05 rad initial error on every arm joint), with the thesis's "
+           "kp2 gains and with the wall's stiff gains (Kp 400 / s^2, Kd 40 / s); error = reference - **true** "
+           "output position over the five arm joints (not what the controller measured); RMS / max / at the end "
+           f"of the window, mrad; settling: every arm joint within {SETTLE_BAND_RAD * 1e3:g} mrad to the end. "
+           "**Wall**: the default wall (shared/config/wall.toml, 9 bricks) with the bricklaying launch file's "
+           "gains; placement error = each brick's centre against the spec (3-D) and its yaw; the wall "
+           f"**holds** when every brick is placed within {WALL_TOLERANCE_MM:g} mm and {WALL_TOLERANCE_DEG:g} deg."), "",
+          "| case | law | " + " | ".join(f"move, {g}: RMS / max / end, settling (s)" for g in MOVE_GAINS) +
           " | bricks placed | placement max (mm) | mean (mm) | yaw max (deg) | wall |",
-          "|---|---|" + "---:|" * len(MOVE_GAINS) + "---:|---:|---:|---:|---|"]
-    window = MOVE_WINDOW_S if not quick else 1.5
+          "|---|---|" + "---|" * len(MOVE_GAINS) + "---:|---:|---:|---:|---|"]
     for c in case_list:
         for law in LAWS:
             ms = [next((m for m in moves if (m.case, m.law, m.gains) == (c.slug, law, g)), None) for g in MOVE_GAINS]
             w = next((w for w in walls if (w.case, w.law, w.variant) == (c.slug, law, "")), None)
-            move = [("—" if m is None else f"{m.rms_mrad:.2f} / {m.max_mrad:.1f} / {m.final_mrad:.2f}, "
+            move = [("—" if m is None else f"{m.rms_mrad:.1f} / {m.max_mrad:.0f} / {m.final_mrad:.1f}, "
                      f"{fmt(m.settling_s, 2, f'> {window:g}')}") for m in ms]
             L.append(f"| {c.slug} | {law} | " + " | ".join(move) + " | " + " | ".join(wall_cells(w)) + " |")
-    probes = [w for w in walls if w.variant or w.case not in by_case]
-    if probes:
-        L += ["", "Trying fixes on the wall:", "", "| case | law | change | bricks placed | placement max (mm) | "
-              "mean (mm) | yaw max (deg) | wall |", "|---|---|---|---:|---:|---:|---:|---|"]
-        for w in probes:
-            L.append(f"| {w.case} | {w.law} | {w.variant or 'as configured'} | " + " | ".join(wall_cells(w)) + " |")
+    keys = probe_keys(walls)
+    if keys:
+        L += ["", ("**Fixes tried on the wall** (ctc_i: computed torque with integral action on the arm joints, "
+                   "`IntegralComputedTorque` in tools/robustness.py, run as a user law, Ki 4000 / s^3):"), "",
+              "| # | case | law | change | bricks placed | placement max (mm) | mean (mm) | yaw max (deg) | wall |",
+              "|---:|---|---|---|---:|---:|---:|---:|---|"]
+        for i, k in enumerate(keys):
+            w = next(w for w in walls if (w.case, w.law, w.variant) == k)
+            L.append(f"| {len(case_list) + i} | {w.case} | {w.law} | {w.variant} | " + " | ".join(wall_cells(w)) + " |")
     L += ["", "## Energy: the planner's prediction against the perturbed arm", "",
-          f"The energy-optimal move {FROM_POSE} -> {TO_POSE} in {ENERGY_TF_S:g} s (services/planner/energy.py, "
-          "the planner's `energy` profile), followed from rest on the trajectory. Predicted: the planner's electrical "
-          "energy (mechanical work the servos cannot recover plus copper losses, AX-12A constants) and positive "
-          "mechanical work, on its own model. Measured: the same measures from the torques the perturbed sim applied "
-          "(after its saturation) and the motors' speeds, over [0, tf].", "",
+          (f"The energy-optimal move {FROM_POSE} -> {TO_POSE} in {ENERGY_TF_S:g} s (services/planner/energy.py, "
+           "the planner's `energy` profile), followed from rest on the trajectory under the wall's stiff gains. "
+           "Predicted: the planner's electrical energy (the work the servos cannot recover plus copper losses, "
+           "AX-12A constants) and positive mechanical work, on its own model. Measured: the same measures "
+           "(`measure_energy`) from the torques the perturbed sim applied (after its saturation) at the motors' "
+           "speeds, over [0, tf]."), "",
           "| case | law | predicted electrical (J) | measured (J) | measured / predicted | predicted work (J) | "
           "measured work (J) | max error (mrad) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
     for e in energies:
         L.append(f"| {e.case} | {e.law} | {e.predicted_j:.4f} | {e.measured_j:.4f} | {e.ratio:.4f} | "
                  f"{e.predicted_work_j:.4f} | {e.measured_work_j:.4f} | {e.max_error_mrad:.2f} |")
     L += ["", "## What it shows", ""]
-    L += findings(case_list, moves, energies, walls, by_case)
-    L += ["", "## Figures", "", f"![move error]({rel}/move_error.png)", "", f"![energy]({rel}/energy.png)", "",
+    L += findings(case_list, moves, energies, walls, stiffness, joint_names)
+    L += ["", "## Figures", "",
+          "Each law's largest arm-joint error on the move, under a selection of the perturbations:", "",
+          f"![move error]({rel}/move_error.png)", "",
+          "The planner's energy against the perturbed sim's, per case (x: the case's number above):", "",
+          f"![energy]({rel}/energy.png)", "",
+          "The wall's largest placement and yaw errors (x: the numbers of the two tables above):", "",
           f"![wall error]({rel}/wall_error.png)", "",
-          "## The model of each perturbation", "",
-          "- **Masses, inertias, friction, damping, armature, torque limit**: MuJoCo model parameters "
-          "(`body_mass`, `body_inertia`, `dof_frictionloss`, `dof_damping`, `dof_armature`, `actuator_ctrlrange`), "
-          "changed after compiling, then `mj_setConst`. Friction and damping act on the five arm joints.",
-          "- **Backlash**: a second hinge in series with each arm joint, on the same axis, free within +-b/2 with the "
-          "servo end stops' 5 ms constraint time constant; the motor joint keeps the armature, so when the torque "
-          "reverses the motor turns through the gap while the link coasts. The encoder reads the link (the "
-          "AX-12A's potentiometer is on the output shaft).",
-          "- **Delay**: the controller receives the joint state of d physics steps ago, stamped now (its clock runs "
-          "on; the arm's state is old).",
-          f"- **Quantisation**: positions rounded to the AX-12A's {AX12A_RAD_PER_COUNT * 1e3:.3f} mrad count, speeds to "
-          "its 0.111 rpm unit, as the servo bridge converts registers (services/servo_bridge/units.py).",
-          "- **Torque limit**: the sim's servo model (services/sim/core.py `servo_torque`) saturates at the scaled "
-          "limit; the controller still believes the URDF's 1.5 N m a servo.", ""]
+          "## How each perturbation is modelled", "",
+          ("- **Masses, inertias, friction, damping, armature, torque limit**: MuJoCo model parameters "
+           "(`body_mass`, `body_inertia`, `dof_frictionloss`, `dof_damping`, `dof_armature`, `actuator_ctrlrange`), "
+           "set after compiling, then `mj_setConst`. Friction and damping act on the five arm joints; the torque "
+           "limit on every servo (the gripper too)."),
+          ("- **Backlash**: a second hinge in series with each arm joint, on the same axis and anchor, free within "
+           "+-b/2 between stops as stiff as the servo's end stops (5 ms constraint time constant); the motor joint "
+           "keeps the armature, so when the torque reverses the motor turns through the gap while the link coasts. "
+           "The encoder reads the link (the AX-12A's potentiometer is on the output shaft); `Simulator.position` "
+           "is the link, `motor_position` the motor."),
+          ("- **An unknown brick**: on the move a point-like box of that mass at the tool frame "
+           "(`shared.scene.Payload`); on the wall every brick body's mass and inertia, scaled to that mass."),
+          ("- **Delay**: the controller receives the joint state of d physics steps ago, stamped now (its clock "
+           "runs on; the arm's state is old)."),
+          (f"- **Quantisation**: positions rounded to the AX-12A's count ({AX12A_RAD_PER_COUNT * 1e3:.3f} mrad, "
+           "300 deg over counts 0 ... 1023, as services/servo_bridge/units.py converts them), speeds to its "
+           "0.111 rpm unit."),
+          "",
+          ("Without a perturbation (or with the neutral one) the Simulator builds and steps exactly as before: "
+           "tests/test_perturb.py checks bit-identical states, and that each perturbation changes the physics it "
+           "names (gravity torque by the mass factor, the friction torque a joint must overcome, the terminal "
+           "speed tau / d, M(q)'s armature, the saturated torque, the gap the motor turns through, the encoder "
+           "grid, the delay in steps) and that a bad one is refused naming its field."), ""]
     return "\n".join(L)
 
 
@@ -518,40 +630,112 @@ def wall_cells(w: WallResult | None) -> list[str]:
     return [f"{w.placed}/{w.total}", fmt(w.max_error_mm), fmt(w.mean_error_mm), fmt(w.max_yaw_deg, 3), verdict]
 
 
+def wall_gains_kp(case_list: list[Case]) -> list[float]:
+    return list(config_mod.load(str(WALL_LAUNCH)).controller.kp[:ARM_JOINTS])
+
+
+def why_broken(w: WallResult) -> str:
+    """The wall's abort in the terms of the analysis: a steady error, a joint that never rests, a lost grip."""
+    m = re.search(r"error ([0-9.]+) rad, ([0-9.]+) rad/s still above the goal tolerance \(([0-9.]+) rad, ([0-9.]+) rad/s",
+                  w.message)
+    if "is empty" in w.message or w.drops:
+        return "the brick slips out of the gripper on the way (the dispenser is emptied by regrasps)"
+    if m:
+        err, verr, tol, vtol = (float(x) for x in m.groups())
+        if err >= tol:
+            return f"a steady error of {err * 1e3:.0f} mrad at the end of a move, above the {tol * 1e3:.0f} mrad goal tolerance"
+        if verr >= vtol:
+            return (f"a joint that never comes to rest: {verr:.3f} rad/s at the end of a move (goal tolerance "
+                    f"{vtol:g} rad/s) while the position error is only {err * 1e3:.1f} mrad")
+    if w.placed == w.total:
+        return f"placed, but off by up to {fmt(w.max_error_mm)} mm / {fmt(w.max_yaw_deg, 2)} deg"
+    return w.message
+
+
 def findings(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
-             by_case: dict[str, Case]) -> list[str]:
+             stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str]) -> list[str]:
     L: list[str] = []
     label = {c.slug: c.label for c in case_list + EXTRA}
-    wall_by = {(w.case, w.law): w for w in walls if not w.variant}
+    main = {(w.case, w.law): w for w in walls if not w.variant}
+    probes = {(w.case, w.law, w.variant): w for w in walls if w.variant}
     move_by = {(m.case, m.law, m.gains): m for m in moves}
-    d = [wall_by.get(("default", law)) for law in LAWS]
-    if any(w is not None for w in d):
-        held = [f"{law}: {w.placed}/{w.total} placed, max {fmt(w.max_error_mm)} mm, {fmt(w.max_yaw_deg, 3)} deg "
-                f"({'held' if w.held else 'broken'})" for law, w in zip(LAWS, d) if w is not None]
-        L.append("- **The default set on the wall**: " + "; ".join(held) + ".")
-    ok = sorted({w.case for w in walls if w.held and not w.variant and w.case != "nominal"})
-    if ok:
-        L.append("- **The wall holds** (every brick within the tolerance, for at least one law) under: " +
-                 ", ".join(f"{label.get(k, k)} ({', '.join(w.law for w in walls if w.case == k and w.held and not w.variant)})"
-                           for k in ok) + ".")
-    for w in walls:
-        if not w.held:
-            L.append(f"- **{label.get(w.case, w.case)}, {w.law}{', ' + w.variant if w.variant else ''}: the wall breaks** "
-                     f"({w.placed}/{w.total} placed, max error {fmt(w.max_error_mm)} mm, yaw {fmt(w.max_yaw_deg, 3)} deg, "
-                     f"collisions {w.collisions}, drops {w.drops}): {w.message}.")
+    d = [(law, main.get(("default", law))) for law in LAWS]
+    if any(w is not None for _, w in d):
+        L.append("- **The default set on the wall**: " + "; ".join(
+            f"{law} {w.placed}/{w.total} placed, " + ("**holds**, max " + f"{fmt(w.max_error_mm)} mm, "
+                                                         f"{fmt(w.max_yaw_deg, 2)} deg" if w.held else
+                                                         "**breaks**: " + why_broken(w))
+            for law, w in d if w is not None) + ".")
+    held = [c.slug for c in case_list if c.slug != "nominal" and any(
+        main.get((c.slug, law)) is not None and main[(c.slug, law)].held for law in LAWS)]
+    if held:
+        L.append("- **The wall holds under** " + ", ".join(
+            f"{label[k]} ({', '.join(law for law in LAWS if main.get((k, law)) is not None and main[(k, law)].held)})"
+            for k in held) + ".")
+    broken = [c.slug for c in case_list if c.slug not in ("nominal", "default") and any(
+        main.get((c.slug, law)) is not None and not main[(c.slug, law)].held for law in LAWS)]
+    for k in broken:
+        ws = [(law, main[(k, law)]) for law in LAWS if main.get((k, law)) is not None and not main[(k, law)].held]
+        L.append(f"- **{label[k]} breaks the wall** for " + "; ".join(f"{law} ({w.placed}/{w.total} placed: "
+                                                                      f"{why_broken(w)})" for law, w in ws) + ".")
+    m_diag, k_err, grav = stiffness
+    softer = np.array(wall_gains_kp(case_list)) / gain_preset("kp2", ARM_JOINTS)[0][:ARM_JOINTS]
+    L.append("- **Why a model error breaks the wall: computed torque's error stiffness is M(q) Kp, and M is small "
+             "at the wrist.** With the wall's Kp = 400 / s^2, at the move's goal pose, diag M(q) = " +
+             ", ".join(f"{n} {x * 1e3:.2f}" for n, x in zip(joint_names, m_diag)) + " g m^2 and the restoring "
+             "torque per radian of error is " + ", ".join(f"{n} {x:.2f}" for n, x in zip(joint_names, k_err)) +
+             " N m/rad. An unmodelled torque dtau leaves a steady error dtau / (M Kp): 0.05 N m of Coulomb friction "
+             "is " + ", ".join(f"{n} {0.05 / x * 1e3:.0f}" for n, x in zip(joint_names, k_err)) + " mrad, and a "
+             f"30 % error of the shoulder's gravity load ({grav[1]:.2f} N m there) is "
+             f"{0.3 * grav[1] / k_err[1] * 1e3:.0f} mrad: the wrist's friction error and the shoulder's gravity error are above the "
+             "20 mrad goal tolerance the controller checks before the planner moves on, and above the 10 mrad that "
+             "a 2 mm placement allows at 0.2 m of reach. The thesis's kp2 gains are "
+             f"{softer.min():.0f}-{softer.max():.0f} times softer still, which is why every model "
+             "error on the move with kp2 costs hundreds of mrad. Neither ctc nor pd_gravity has anything that "
+             "grows against a steady error; the adaptive law's only unknown is a payload at the tool, which can "
+             "stand in for some of a link-mass error at one pose but not for friction.")
+    for (case, law, variant), w in sorted(probes.items()):
+        L.append(f"- Fix tried, **{label.get(case, case)}** with {law}, {variant}: {w.placed}/{w.total} placed, " +
+                 (f"**holds** (max {fmt(w.max_error_mm)} mm, {fmt(w.max_yaw_deg, 2)} deg)" if w.held else
+                  f"still broken: {why_broken(w)}") + ".")
+    L.append("- **Backlash** decouples the link from the motor inside the gap. The arm's shoulder and elbow are "
+             "loaded by gravity and rest against one side; the yaw, the wrist pitch near vertical and the wrist "
+             "roll carry almost no load, and under a stiff effort-mode loop the motor, whose only inertia is its "
+             "armature, crosses the gap back and forth: a limit cycle whose speed, not its amplitude (at most the "
+             "gap), fails the goal's 0.03 rad/s velocity check. With that check relaxed the same arm places the "
+             "bricks (table above). What would fix it on the real arm: a controller that judges rest on a filtered "
+             "or motor-side speed and drops its derivative gain inside the gap (or a backlash inverse), or "
+             "preloaded (anti-backlash) gearing; and the AX-12A in its own position mode closes its loop on the "
+             "same potentiometer, so it sees the same gap.")
+    if ("brick_limit", "ctc") in main:
+        L.append("- **A brick at the planner's payload limit is not a torque problem but a grip problem**: the "
+                 "squeeze is about 1.05 N (the gripper's gain times its 3 mm closing target, below its 1.5 N effort "
+                 "limit), and two rubber pads (friction 1.2) hold 2 x 1.2 x 1.05 N = 2.5 N, about 0.26 kg at rest "
+                 "and less while the arm accelerates. The payload limit the wall planner checks "
+                 "(half of each servo's stall torque) should also bound the brick by the grip: m <= 2 mu F / g.")
     for gains in MOVE_GAINS:
+        parts = []
         for law in LAWS:
             n = move_by.get(("nominal", law, gains))
-            if n is None:
-                continue
-            worst = sorted((m for m in moves if (m.law, m.gains) == (law, gains) and m.case != "nominal"),
-                           key=lambda m: -m.rms_mrad)[:3]
-            L.append(f"- **{law}, {gains} gains, on the move**: nominal RMS {n.rms_mrad:.2f} mrad; the largest under " +
-                     ", ".join(f"{label[m.case]} ({m.rms_mrad:.1f} mrad, x{m.rms_mrad / n.rms_mrad:.1f})" for m in worst) + ".")
+            dm = move_by.get(("default", law, gains))
+            if n is not None and dm is not None:
+                parts.append(f"{law} {n.rms_mrad:.1f} -> {dm.rms_mrad:.1f} mrad RMS (end {n.final_mrad:.1f} -> "
+                             f"{dm.final_mrad:.1f})")
+        if parts:
+            L.append(f"- **The move, {gains} gains, nominal -> default set**: " + "; ".join(parts) + ".")
     for law in LAWS:
         en = [e for e in energies if e.law == law]
         if en:
-            L.append(f"- **Energy, {law}**: measured / predicted " + ", ".join(f"{e.case} {e.ratio:.3f}" for e in en) + ".")
+            lo, hi = min(en, key=lambda e: e.ratio), max(en, key=lambda e: e.ratio)
+            nom = next((e for e in en if e.case == "nominal"), None)
+            L.append(f"- **Energy, {law}**: measured / predicted {nom.ratio:.4f} nominal (the prediction is the sim's "
+                     f"own model), from {lo.ratio:.2f} ({label[lo.case]}) to {hi.ratio:.2f} ({label[hi.case]}); "
+                     f"the default set {next((e.ratio for e in en if e.case == 'default'), float('nan')):.2f}." if nom
+                     else f"- **Energy, {law}**: see the table.")
+    L.append("- **What the energy figures mean**: the planner's electrical energy is dominated by copper losses, "
+             "which go with the square of the torque, so a heavier arm or brick costs more than its weight ratio "
+             "(the prediction is a lower bound only for an arm at least as heavy as the model); friction can "
+             "lower it on a move that goes down, since it brakes for free what the motors would brake with current.")
     return L
 
 
