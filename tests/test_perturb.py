@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from services.sim.core import Simulator
-from services.sim.perturb import AX12A_RAD_PER_COUNT, PLAY_SUFFIX, Perturbation, PerturbationError
+from services.sim.perturb import (
+    AX12A_RAD_PER_COUNT,
+    PLAY_SUFFIX,
+    Perturbation,
+    PerturbationError,
+)
 from shared.config import ROOT
 from shared.messages import Header, JointCommand, Time
 from shared.scene import PAYLOAD_BODY
@@ -35,7 +40,7 @@ def effort(s: Simulator, tau: list[float]) -> None:
 
 def run(s: Simulator, tau: list[float], seconds: float) -> None:
     effort(s, tau)
-    for _ in range(int(round(seconds / (s.dt_ns * 1e-9)))):
+    for _ in range(round(seconds / (s.dt_ns * 1e-9))):
         s.step()
 
 

@@ -230,7 +230,7 @@ class MoveResult:
 def gains_config(cfg: Config, wall_cfg: Config, law: str, gains: str) -> Config:
     """`gains` "stiff": the wall's custom gains (shared/config/bricklaying.toml); else a preset name."""
     if gains == "stiff":
-        c = replace(cfg.controller, law=law, gains="custom", kp=list(wall_cfg.controller.kp), kd=list(wall_cfg.controller.kd))
+        c = replace(cfg.controller, law=LAW_NAMES.get(law, law), gains="custom", kp=list(wall_cfg.controller.kp), kd=list(wall_cfg.controller.kd))
         return replace(cfg, controller=c)
     return law_config(cfg, law, gains)
 
@@ -400,7 +400,8 @@ def plot_energy(path: Path, energies: list[EnergyResult], case_list: list[Case])
         y = np.array([next((e.ratio for e in energies if e.law == law and e.case == c.slug), np.nan) for c in case_list])
         series.append(Series(law, x + 0.1 * (k - 1), y, COLORS[k], markers=True, line=False))
     series.append(Series("", np.array([x[0] - 0.5, x[-1] + 0.5]), np.ones(2), (160, 160, 160)))
-    fig.panel(0, 0, "case: " + ", ".join(f"{i} {c.slug}" for i, c in enumerate(case_list)), "case", "ratio", series)
+    fig.panel(0, 0, f"x = 0 ... {len(case_list) - 1}: the perturbations, numbered as in the report "
+                    f"(0 nominal, {len(case_list) - 1} the default set)", "case", "ratio", series)
     fig.save(path)
 
 

@@ -15,8 +15,9 @@ as its transmission is not modelled):
   friction_nm                   dof_frictionloss: Coulomb friction, a joint does not move under less
   damping_nm_s_per_rad          dof_damping: viscous friction, tau = -d qd
   armature_scale                dof_armature: the reflected rotor inertia, against the controller's
-  effort_scale                  actuator_ctrlrange: the torque the servo really has (the sim's servo
-                                model saturates at it; the controller still believes the URDF's)
+  effort_scale                  actuator_ctrlrange of every servo, the gripper's too: the torque it
+                                really has (the sim's servo model saturates at it; the controller
+                                still believes the URDF's)
   backlash_rad                  a second hinge in series with each arm joint, free within
                                 +-backlash/2 with hard stops: the motor (with its armature) turns
                                 through the gap before the link feels torque again; the encoder (the
