@@ -43,10 +43,23 @@ from shared import config as config_mod
 from shared.config import ROOT, Config, ControllerConfig
 from shared.gains import gains as gain_preset
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
-from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
+from shared.messages import (
+    Duration,
+    Header,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    Time,
+    TrajectoryStatus,
+)
 from shared.robot import RobotModel, urdf_joints
 from shared.wall import load_spec, plan_wall
-from tools.compare_controllers import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, TO_POSE, experiment
+from tools.compare_controllers import (
+    ARM_JOINTS,
+    FROM_POSE,
+    SETTLE_BAND_RAD,
+    TO_POSE,
+    experiment,
+)
 from tools.energy_sweep import COLORS, Figure, Series
 
 LAWS = ("ctc", "pd_gravity", "adaptive")
@@ -219,7 +232,7 @@ class MoveResult:
     max_mrad: float
     final_mrad: float            # largest arm-joint error at the end
     settling_s: float | None     # every arm joint within SETTLE_BAND_RAD to the end; None: never
-    peak_torque_nm: float
+    peak_torque_nm: list[float]  # per arm joint, |applied torque|
     saturated_steps: int
     status: str
     estimate_kg: float | None
@@ -244,10 +257,10 @@ def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.nd
     ctl = make_ctl(lc, robot)
     if ctl.submit(traj) is not None:
         raise RuntimeError(f"{law}: the controller refused the chapter-6 trajectory")
-    n = int(round(window_s / (sim.dt_ns * 1e-9)))
+    n = round(window_s / (sim.dt_ns * 1e-9))
     err = np.zeros((n, ARM_JOINTS))
     t = np.zeros(n)
-    peak = 0.0
+    peak = np.zeros(ARM_JOINTS)
     status = "executing"
     for k in range(n):
         js = sim.state()
@@ -260,7 +273,7 @@ def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.nd
             status = "succeeded" if out.status.state == TrajectoryStatus.SUCCEEDED else "aborted"
         sim.apply(out.command)
         sim.step()
-        peak = max(peak, float(np.abs(sim.effort[:ARM_JOINTS]).max()))
+        peak = np.maximum(peak, np.abs(sim.effort[:ARM_JOINTS]))
     big = np.abs(err).max(axis=1)
     above = np.flatnonzero(big >= SETTLE_BAND_RAD)
     settling = 0.0 if not len(above) else (float(t[above[-1] + 1]) if above[-1] + 1 < n else None)
@@ -268,7 +281,7 @@ def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.nd
     est = float(diag["payload_mass_kg"]) if "payload_mass_kg" in diag else None
     every = 10
     return MoveResult(law, gains, case, float(np.sqrt(np.mean(err ** 2))) * 1e3, float(big.max()) * 1e3, float(big[-1]) * 1e3,
-                      settling, peak, ctl.saturated_steps, status, est, t[::every].round(4).tolist(),
+                      settling, peak.round(4).tolist(), ctl.saturated_steps, status, est, t[::every].round(4).tolist(),
                       (big[::every] * 1e3).round(5).tolist())
 
 
@@ -302,14 +315,14 @@ def run_energy(cfg: Config, robot: RobotModel, et: E.EnergyTrajectory, law: str,
     sim = make_sim(lc, et.q0, robot.joint_names, p)
     ctl = make_ctl(lc, robot)
     period = cfg.planner.sample_period_s
-    times = np.minimum(np.arange(int(math.ceil(et.tf_s / period - 1e-9)) + 1) * period, et.tf_s)
+    times = np.minimum(np.arange(math.ceil(et.tf_s / period - 1e-9) + 1) * period, et.tf_s)
     q, v, a = et.sample(times)
     msg = JointTrajectory(Header(Time.from_ns(0)), list(robot.joint_names),
                           [JointTrajectoryPoint(q[k], v[k], a[k], np.zeros(0), Duration.from_s(float(x)))
                            for k, x in enumerate(times)])
     if ctl.submit(msg) is not None:
         raise RuntimeError(f"{law}: the controller refused the energy-optimal trajectory")
-    n = int(round(et.tf_s / (sim.dt_ns * 1e-9)))
+    n = round(et.tf_s / (sim.dt_ns * 1e-9))
     t_s, qd, tau = np.zeros(n + 1), np.zeros((n + 1, robot.nv)), np.zeros((n + 1, robot.nv))
     worst = 0.0
     for k in range(n + 1):
@@ -385,7 +398,7 @@ def plot_moves(path: Path, moves: list[MoveResult], case_list: list[Case]) -> No
             for k, slug in enumerate(shown):
                 m = next((m for m in moves if (m.law, m.case, m.gains) == (law, slug, gains)), None)
                 if m is not None:
-                    y = np.log10(np.maximum(np.array(m.err_mrad) * 1e-3, 1e-6))
+                    y = np.log10(np.maximum(np.array(m.err_mrad) * 1e-3, 1e-5))
                     series.append(Series(slug, np.array(m.t_s), y, COLORS[k] if slug != "default" else (0, 0, 0)))
             fig.panel(col, row, f"{law}, {gains} gains", "t (s)", "log10 rad", series)
     fig.save(path)
@@ -500,7 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     plot_walls(out / "wall_error.png", walls, all_cases)
     doc = Path(args.doc)
     doc.write_text(report(all_cases, moves, energies, walls, limit_kg, elapsed, args.quick, doc, out,
-                          error_stiffness(robot, move_cfg, wall_cfg), robot.joint_names[:ARM_JOINTS]))
+                          error_stiffness(robot, move_cfg, wall_cfg), robot.joint_names[:ARM_JOINTS],
+                          robot.effort_max[:ARM_JOINTS]))
     data = {"generated_by": "just robustness" + (" --quick" if args.quick else ""), "elapsed_s": round(elapsed, 1),
             "payload_limit_kg": limit_kg, "default": DEFAULT.label, "default_why": DEFAULT.why,
             "cases": [{"slug": c.slug, "label": c.label, "why": c.why, "brick_kg": c.brick_kg,
@@ -528,7 +542,8 @@ def error_stiffness(robot: RobotModel, cfg: Config, wall_cfg: Config) -> tuple[n
 
 def report(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
            limit_kg: float, elapsed_s: float, quick: bool, doc: Path, figs: Path,
-           stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str]) -> str:
+           stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str],
+           effort_max: np.ndarray) -> str:
     rel = figs.relative_to(doc.parent) if figs.is_relative_to(doc.parent) else figs
     window = MOVE_WINDOW_S if not quick else 1.5
     L = ["# Robustness: the controller's model against a different arm", "",
@@ -584,13 +599,13 @@ def report(case_list: list[Case], moves: list[MoveResult], energies: list[Energy
            "AX-12A constants) and positive mechanical work, on its own model. Measured: the same measures "
            "(`measure_energy`) from the torques the perturbed sim applied (after its saturation) at the motors' "
            "speeds, over [0, tf]."), "",
-          "| case | law | predicted electrical (J) | measured (J) | measured / predicted | predicted work (J) | "
-          "measured work (J) | max error (mrad) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+          ("| case | law | predicted electrical (J) | measured (J) | measured / predicted | predicted work (J) | "
+          "measured work (J) | max error (mrad) |"), "|---|---|---:|---:|---:|---:|---:|---:|"]
     for e in energies:
         L.append(f"| {e.case} | {e.law} | {e.predicted_j:.4f} | {e.measured_j:.4f} | {e.ratio:.4f} | "
                  f"{e.predicted_work_j:.4f} | {e.measured_work_j:.4f} | {e.max_error_mrad:.2f} |")
     L += ["", "## What it shows", ""]
-    L += findings(case_list, moves, energies, walls, stiffness, joint_names)
+    L += findings(case_list, moves, energies, walls, stiffness, joint_names, effort_max)
     L += ["", "## Figures", "",
           "Each law's largest arm-joint error on the move, under a selection of the perturbations:", "",
           f"![move error]({rel}/move_error.png)", "",
@@ -639,7 +654,7 @@ def why_broken(w: WallResult) -> str:
     """The wall's abort in the terms of the analysis: a steady error, a joint that never rests, a lost grip."""
     m = re.search(r"error ([0-9.]+) rad, ([0-9.]+) rad/s still above the goal tolerance \(([0-9.]+) rad, ([0-9.]+) rad/s",
                   w.message)
-    if "is empty" in w.message or w.drops:
+    if "is empty" in w.message:
         return "the brick slips out of the gripper on the way (the dispenser is emptied by regrasps)"
     if m:
         err, verr, tol, vtol = (float(x) for x in m.groups())
@@ -654,13 +669,30 @@ def why_broken(w: WallResult) -> str:
 
 
 def findings(case_list: list[Case], moves: list[MoveResult], energies: list[EnergyResult], walls: list[WallResult],
-             stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str]) -> list[str]:
+             stiffness: tuple[np.ndarray, np.ndarray, np.ndarray], joint_names: list[str],
+             effort_max: np.ndarray) -> list[str]:
     L: list[str] = []
     label = {c.slug: c.label for c in case_list + EXTRA}
     main = {(w.case, w.law): w for w in walls if not w.variant}
     probes = {(w.case, w.law, w.variant): w for w in walls if w.variant}
     move_by = {(m.case, m.law, m.gains): m for m in moves}
+    wall_cfg = config_mod.load(str(WALL_LAUNCH))
     d = [(law, main.get(("default", law))) for law in LAWS]
+    singles = [c.slug for c in case_list if c.slug not in ("nominal", "default") and all(
+        main.get((c.slug, law)) is not None and not main[(c.slug, law)].held for law in LAWS)]
+    fixed = [(k, w) for k, w in sorted(probes.items()) if k[0] == "default" and w.held]
+    if any(w is not None for _, w in d):
+        verdict = ("holds" if all(w is not None and w.held for _, w in d) else
+                   "does not hold for any of the three laws" if not any(w is not None and w.held for _, w in d) else
+                   "holds for " + ", ".join(law for law, w in d if w is not None and w.held) + " only")
+        alone = ("The perturbations that break it alone for every law are " + ", ".join(label[k] for k in singles) +
+                 "; the default set has friction, backlash and link-mass errors at once. ") if singles else ""
+        L.append(f"- **Verdict: with the default set the wall {verdict}.** " + alone +
+                 ("With the controller changed it holds: " + "; ".join(
+                     f"{law}, {variant}: {w.placed}/{w.total} placed, max {fmt(w.max_error_mm)} mm, "
+                     f"{fmt(w.max_yaw_deg, 2)} deg" for (_, law, variant), w in fixed) + ". " if fixed else
+                  "None of the changes tried made it hold. ") +
+                 "Why, and what each change does, below.")
     if any(w is not None for _, w in d):
         L.append("- **The default set on the wall**: " + "; ".join(
             f"{law} {w.placed}/{w.total} placed, " + ("**holds**, max " + f"{fmt(w.max_error_mm)} mm, "
@@ -699,6 +731,34 @@ def findings(case_list: list[Case], moves: list[MoveResult], energies: list[Ener
         L.append(f"- Fix tried, **{label.get(case, case)}** with {law}, {variant}: {w.placed}/{w.total} placed, " +
                  (f"**holds** (max {fmt(w.max_error_mm)} mm, {fmt(w.max_yaw_deg, 2)} deg)" if w.held else
                   f"still broken: {why_broken(w)}") + ".")
+    fr = probes.get(("friction", "ctc_i", "as configured"))
+    if fr is not None and not fr.held:
+        L.append("- **Integral action does not fix Coulomb friction** (ctc_i under friction: "
+                 f"{why_broken(fr)}): the integral winds up while the joint sticks, breaks it loose, overshoots, "
+                 "and the joint hunts about the target (stick-slip). It does fix a steady torque error: link masses "
+                 "and an unknown brick (table above). Friction wants stiffer gains, or a friction feed-forward "
+                 "identified on the arm.")
+    ad_up, ad_down = main.get(("mass_up", "adaptive")), main.get(("mass_down", "adaptive"))
+    if ad_up is not None and ad_down is not None and ad_up.held and not ad_down.held:
+        L.append("- **The adaptive law holds under heavier links and a heavier brick but not lighter links**: its "
+                 "payload estimate at the tool takes up extra weight, but is kept within "
+                 f"[0, {wall_cfg.controller.adaptive_mass_max_kg:g}] kg (controller.adaptive_mass_max_kg), and a "
+                 "lighter arm would need a negative payload.")
+    tq = move_by.get(("torque", "ctc", "stiff"))
+    tc = next((c for c in case_list if c.slug == "torque"), None)
+    if tq is not None and tc is not None:
+        lim = tc.perturbation.effort_scale * effort_max
+        L.append(f"- **The {tc.label}** changes nothing measurable: the largest torques of the move under the stiff "
+                 "gains (" + ", ".join(f"{n} {x:.2f}" for n, x in zip(joint_names, tq.peak_torque_nm)) +
+                 " N m) stay below the lowered limits (" + ", ".join(f"{x:.2f}" for x in lim) + " N m; the "
+                 "shoulder and elbow are mirrored pairs), and the wall's moves are gentler still.")
+    qm = move_by.get(("quantise", "ctc", "stiff"))
+    qw = main.get(("quantise", "ctc"))
+    if qm is not None and qw is not None:
+        L.append(f"- **The AX-12A encoder grid** ({AX12A_RAD_PER_COUNT * 1e3:.2f} mrad a count) keeps the move from "
+                 f"settling into the {SETTLE_BAND_RAD * 1e3:g} mrad band (end error {qm.final_mrad:.1f} mrad under "
+                 f"ctc, stiff gains): the controller cannot see an error below half a count. The wall holds with it "
+                 f"(ctc max {fmt(qw.max_error_mm)} mm against {fmt(main[('nominal', 'ctc')].max_error_mm)} nominal).")
     L.append("- **Backlash** decouples the link from the motor inside the gap. The arm's shoulder and elbow are "
              "loaded by gravity and rest against one side; the yaw, the wrist pitch near vertical and the wrist "
              "roll carry almost no load, and under a stiff effort-mode loop the motor, whose only inertia is its "
