@@ -14,9 +14,10 @@ friction, and the contact model is set up for holding things (see `add_wall`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import mujoco
 
@@ -184,7 +185,7 @@ def add_wall(spec: mujoco.MjSpec, wall: "WallSpec") -> None:
                           rgba=[0.72, 0.3, 0.18, 1] if kind == "full" else [0.8, 0.45, 0.25, 1])
 
 
-def build_model(urdf_path: str | Path, edit: "Callable[[mujoco.MjSpec], None] | None" = None,
+def build_model(urdf_path: str | Path, edit: Callable[[mujoco.MjSpec], None] | None = None,
                 **kw: object) -> mujoco.MjModel:
     """The compiled scene; `edit` changes the spec before it is compiled (services/sim/perturb.py)."""
     spec = build_spec(urdf_path, **kw)  # type: ignore[arg-type]

@@ -751,7 +751,7 @@ def findings(case_list: list[Case], moves: list[MoveResult], energies: list[Ener
         L.append(f"- **The {tc.label}** changes nothing measurable: the largest torques of the move under the stiff "
                  "gains (" + ", ".join(f"{n} {x:.2f}" for n, x in zip(joint_names, tq.peak_torque_nm)) +
                  " N m) stay below the lowered limits (" + ", ".join(f"{x:.2f}" for x in lim) + " N m; the "
-                 "shoulder and elbow are mirrored pairs), and the wall's moves are gentler still.")
+                 "shoulder and elbow are mirrored pairs).")
     qm = move_by.get(("quantise", "ctc", "stiff"))
     qw = main.get(("quantise", "ctc"))
     if qm is not None and qw is not None:

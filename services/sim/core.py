@@ -8,14 +8,19 @@ services/sim/bricks.py), stepped with the arm.
 
 from __future__ import annotations
 
-
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from services.sim.bricks import BrickWorld
-from services.sim.perturb import PLAY_SUFFIX, MeasurementPath, Perturbation, apply_to_model, edit_spec
+from services.sim.perturb import (
+    PLAY_SUFFIX,
+    MeasurementPath,
+    Perturbation,
+    apply_to_model,
+    edit_spec,
+)
 from shared.brake import Brake
 from shared.messages import Header, JointCommand, JointState, Time
 from shared.robot import urdf_joints
@@ -117,7 +122,7 @@ class Simulator:
         self.bricks = BrickWorld(self.model, self.data, wall) if wall is not None else None
         if p is not None and (p.delay_s > 0 or p.quantise):
             revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
-            self._meter = MeasurementPath(int(round(p.delay_s / physics_dt_s)), p.quantise, revolute)
+            self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
             self._meter.push(self.position, self.velocity, self.effort)
 
     @property
