@@ -23,7 +23,7 @@ from pathlib import Path
 BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 ORDER = ["messages", "controller", "bus", "loop", "kinematics", "energy", "servo_bus"]
-LONG = {"soak"}   # minutes long: a full `just bench` leaves them out unless named with --only (`just soak`)
+LONG = {"soak", "viewer"}   # minutes long: a full `just bench` leaves them out unless named with --only (`just soak`)
 
 
 def machine() -> dict[str, str]:

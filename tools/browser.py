@@ -22,8 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import rerun_cli
 from websockets.sync.client import connect
 
+RERUN_BIN = Path(rerun_cli.__file__).parent / "rerun"   # the viewer binary itself, not its Python wrapper
 CANDIDATES = ("chromium", "chromium-browser", "google-chrome")
 FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu-sandbox", "--use-angle=swiftshader",
          "--enable-unsafe-swiftshader", "--no-first-run", "--no-default-browser-check", "--mute-audio",
@@ -36,6 +38,19 @@ def find_chromium() -> str | None:
         if path:
             return path
     return None
+
+
+def end_group(proc: subprocess.Popen) -> None:
+    """End a child started with start_new_session and every process of its group (SIGTERM, then SIGKILL)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(10)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    with contextlib.suppress(ProcessLookupError):   # the group outlives its leader: a wrapper's child
+        os.killpg(proc.pid, signal.SIGKILL)
 
 
 @dataclass
@@ -126,21 +141,27 @@ class Browser:
     def open(self, url: str) -> None:
         self.call("Page.navigate", url=url)
 
-    def evaluate(self, expression: str) -> Any:
-        return self.call("Runtime.evaluate", expression=expression, returnByValue=True).get("result", {}).get("value")
+    def evaluate(self, expression: str, timeout_s: float = 60.0) -> Any:
+        """The value of a JavaScript expression (a promise's, once it settles)."""
+        return self.call("Runtime.evaluate", timeout_s, expression=expression, returnByValue=True,
+                         awaitPromise=True).get("result", {}).get("value")
 
-    def screenshot(self) -> bytes:
-        return base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+    def frame_rate(self, seconds: float = 3.0) -> float:
+        """Frames the page draws per second now (animation frames counted over `seconds`)."""
+        ms = int(seconds * 1000)
+        return float(self.evaluate(
+            "new Promise(done => { let n = 0; const t0 = performance.now(); const tick = () => { n++; "
+            f"if (performance.now() - t0 < {ms}) requestAnimationFrame(tick); "
+            "else done(n * 1000 / (performance.now() - t0)); }; requestAnimationFrame(tick); })",
+            timeout_s=seconds + 60) or 0.0)
+
+    def screenshot(self, timeout_s: float = 180.0) -> bytes:
+        """The page as a PNG; a page busy drawing in software may take long to give a frame."""
+        return base64.b64decode(self.call("Page.captureScreenshot", timeout_s, format="png")["data"])
 
     def close(self) -> None:
         self._stack.close()
-        try:   # chromium's helper processes too: they share its session
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            self.proc.wait(10)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+        end_group(self.proc)   # chromium's helper processes too: they share its session
         self._profile.cleanup()
 
     def __enter__(self) -> "Browser":

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -25,6 +25,7 @@ import numpy as np
 from PIL import Image
 
 from tools import browser
+from tools.browser import RERUN_BIN, end_group
 from tools.mcapinfo import BadInput
 from tools.viewmodel import SIM_TIME
 from tools.view import free_port, web_viewer_url
@@ -47,6 +48,7 @@ class Shot:
     at_s: float
     content: dict[str, float]   # region -> share of pixels that differ from its background
     coloured: dict[str, float]  # region -> share of strongly coloured pixels (lines, meshes, bricks)
+    errors: list[str] = field(default_factory=list)   # what the viewer reported while it loaded
 
 
 def busy_share(rgb: np.ndarray) -> float:
@@ -86,7 +88,7 @@ def same_panels(a: bytes, b: bytes) -> bool:
 
 def problems(shot: Shot, min_content: float = 0.02, min_coloured: float = 0.002) -> list[str]:
     """What a person would call missing in one shot."""
-    out = []
+    out = [f"{shot.path.name}: the viewer says: {e}" for e in shot.errors]
     for name in REGIONS:
         if shot.content[name] < min_content:
             out.append(f"{shot.path.name}: the {name} is empty ({shot.content[name]:.1%} of it drawn)")
@@ -167,10 +169,10 @@ class WebViewer:
 
     def __init__(self, rrd: Path | None = None):
         self.web_port, self.grpc_port = free_port("127.0.0.1"), free_port("127.0.0.1")
-        exe = Path(sys.executable).with_name("rerun")
+        exe = RERUN_BIN
         cmd = [str(exe), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(self.web_port),
                "--port", str(self.grpc_port)] + ([str(rrd)] if rrd else [])
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         self.url = web_viewer_url("127.0.0.1", self.web_port, self.grpc_port)
         self.proxy = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
         time.sleep(1.0)
@@ -178,11 +180,7 @@ class WebViewer:
             raise RuntimeError(f"rerun --serve-web exited with code {self.proc.returncode}")
 
     def close(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+        end_group(self.proc)
 
     def __enter__(self) -> "WebViewer":
         return self
@@ -191,8 +189,10 @@ class WebViewer:
         self.close()
 
 
-def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_TIMEOUT_S) -> Shot:
-    """Open `url` and wait until the panels stop changing (or the time is up); the last screenshot."""
+def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_TIMEOUT_S, settle: bool = True) -> Shot:
+    """Open `url` and wait until every panel shows something and, with `settle`, stops changing (a
+    recording taken in whole; a live view never settles), or the time is up; the last screenshot."""
+    page.console = browser.Console()   # what this page says, not what the one before it said when it left
     page.open(url)
     deadline = time.monotonic() + timeout_s
     before = b""
@@ -201,14 +201,16 @@ def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_T
         png = page.screenshot()
         content, coloured = measure(png)
         shot = Shot(path, 0.0, content, coloured)
-        if (not problems(shot) and before and same_panels(before, png)) or time.monotonic() > deadline:
+        if (not problems(shot) and (not settle or (before and same_panels(before, png)))) \
+                or time.monotonic() > deadline:
             path.write_bytes(png)
+            shot.errors = viewer_errors(page.console)
             return shot
         before = png
 
 
-def take(mcap: Path, times_s: Sequence[float], out: Path) -> tuple[list[Shot], list[str]]:
-    """Screenshots of the run in `mcap` at each sim time; (shots, viewer errors)."""
+def take(mcap: Path, times_s: Sequence[float], out: Path) -> list[Shot]:
+    """Screenshots of the run in `mcap` at each sim time, each with what is wrong with it."""
     from tools.replay import convert
     out.mkdir(parents=True, exist_ok=True)
     shots = []
@@ -218,9 +220,10 @@ def take(mcap: Path, times_s: Sequence[float], out: Path) -> tuple[list[Shot], l
             convert(mcap, rrd, until_s=t)
             with WebViewer(rrd) as viewer:
                 shot = shoot(page, viewer.url, out / f"{mcap.stem}_t{t:g}.png")
+                page.open("about:blank")   # leave before the server goes, or the page reports the cut
             shot.at_s = t
             shots.append(shot)
-        return shots, viewer_errors(page.console)
+        return shots
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -237,11 +240,11 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        shots, errors = take(args.mcap, args.at, args.out or args.mcap.parent)
+        shots = take(args.mcap, args.at, args.out or args.mcap.parent)
     except BadInput as exc:
         print(f"shots: error: {exc}", file=sys.stderr)
         return 2
-    bad = [*errors, *(msg for s in shots for msg in problems(s))]
+    bad = [msg for s in shots for msg in problems(s)]
     for s in shots:
         print(f"{s.path}: " + ", ".join(f"{k} {v:.0%} drawn" for k, v in s.content.items()))
     for msg in bad:

@@ -34,6 +34,7 @@ from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
 from shared.robot import RobotModel
 from tools import replay
+from tools.browser import RERUN_BIN, end_group
 from tools import viewmodel as vm
 from tools.replay_wall import WallDrawer
 
@@ -42,6 +43,8 @@ WALL_KEYS = (topics.BRICKS.key, topics.WALL_GOAL.key)
 PATH_PERIOD_S = 0.02      # tool path points at <= 50 Hz of sim time: FK per point is the cost
 PATH_POINTS = 3000        # the drawn path keeps the latest this many points
 BRICKS_PERIOD_S = 0.04    # bricks drawn at up to 25 Hz of sim time, as in the replay
+PLOT_PERIOD_S = 0.04      # plots and the arm live at <= 25 Hz of sim time (the replay has every sample)
+PATH_EVERY_S = 1.0        # the whole tool path again at most once a second of wall time
 
 
 class LiveView:
@@ -64,6 +67,7 @@ class LiveView:
         self.path: deque[np.ndarray] = deque(maxlen=PATH_POINTS)
         self._last_path_t = -np.inf
         self._last_bricks_t = -np.inf
+        self._path_sent = -np.inf
         self.goodbyes: set[str] = set()
         self.messages = 0
         self.latest_s = 0.0   # the newest sim time sent to the viewer
@@ -86,13 +90,22 @@ class LiveView:
                     continue   # a malformed message: the services count those; the view skips it
         series = {pattern: replay.per_joint(rows) for pattern, rows in rec.rows.items()}
         measured = series.get(vm.MEASURED, {})
+        plotted = {pattern: self._thin(by_joint) for pattern, by_joint in series.items()}
         if self.tree is not None:
-            replay.log_joint_transforms(self.stream, self.tree, measured)
+            replay.log_joint_transforms(self.stream, self.tree, plotted.get(vm.MEASURED, {}))
         self._tool(rec.rows.get(vm.MEASURED, []))
-        replay.log_series_and_logs(self.stream, series, rec.logs)
+        replay.log_series_and_logs(self.stream, plotted, rec.logs)
         for t, _ in measured.values():
             if len(t):
                 self.latest_s = max(self.latest_s, float(t[-1]))
+
+    def _thin(self, by_joint: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """At most one sample per PLOT_PERIOD_S: a browser drawing in software cannot take 1 kHz per series."""
+        out = {}
+        for name, (t, v) in by_joint.items():
+            keep = replay.decimate(t, PLOT_PERIOD_S)
+            out[name] = (t[keep], v[keep])
+        return out
 
     def _event(self, rec: replay.Recording, key: str, cls: Any, data: bytes) -> None:
         if key == topics.BRICKS.key:
@@ -136,8 +149,10 @@ class LiveView:
         self.path.extend(xyz)
         self.stream.send_columns("tool/position", replay.time_columns(np.array(t_new)),
                                  rr.Points3D.columns(positions=xyz, radii=[0.006] * len(xyz)))
-        self.stream.log("tool/path", rr.LineStrips3D([np.array(self.path)], radii=0.002, colors=[[255, 200, 0]]),
-                        rr.CoordinateFrame(self.tree.root_link().name), static=True)
+        if time.monotonic() - self._path_sent >= PATH_EVERY_S:   # static: each one replaces the last whole
+            self._path_sent = time.monotonic()
+            self.stream.log("tool/path", rr.LineStrips3D([np.array(self.path)], radii=0.002, colors=[[255, 200, 0]]),
+                            rr.CoordinateFrame(self.tree.root_link().name), static=True)
 
 
 def free_port(bind: str) -> int:
@@ -156,10 +171,10 @@ def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
 def serve_web(bind: str, web_port: int = 0, grpc_port: int = 0) -> tuple[subprocess.Popen[bytes], str, str]:
     """Rerun's own web viewer and gRPC proxy on `bind`, as a child process; (process, proxy, page)."""
     web_port, grpc_port = web_port or free_port(bind), grpc_port or free_port(bind)
-    exe = Path(sys.executable).with_name("rerun")
+    exe = RERUN_BIN
     proc = subprocess.Popen([str(exe), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
                              "--port", str(grpc_port), "--expect-data-soon"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.monotonic() + 20.0
     while True:
         try:
@@ -167,7 +182,7 @@ def serve_web(bind: str, web_port: int = 0, grpc_port: int = 0) -> tuple[subproc
                 break
         except OSError:
             if proc.poll() is not None or time.monotonic() > deadline:
-                proc.kill()
+                end_group(proc)
                 raise RuntimeError(f"rerun --serve-web did not listen on {bind}:{grpc_port}") from None
             time.sleep(0.1)
     host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
@@ -223,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     kinds = vm.joint_kinds(cfg.robot.urdf_path)
     robot = UrdfTree.from_file_path(cfg.robot.urdf_path).name
     try:
-        where, child = open_sink(stream, args, vm.blueprint(robot, kinds))
+        where, child = open_sink(stream, args, vm.blueprint(robot, kinds, live=True))
     except RuntimeError as exc:
         print(f"view: error: {exc}", file=sys.stderr)
         return 1
@@ -252,8 +267,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("stopped after %d messages", view.messages)
     finally:
         if child is not None:
-            child.terminate()
-            child.wait(10)
+            end_group(child)
     return 0
 
 

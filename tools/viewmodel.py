@@ -70,8 +70,9 @@ PLOTS: dict[str, tuple[str, str, str]] = {
 
 
 def joint_kinds(urdf: Path) -> dict[str, str]:
-    """Movable joint name -> URDF type, in file order (the order of the plots)."""
-    return {j.name: j.type for j in urdf_joints(urdf)}
+    """Movable joint name -> URDF type, in file order (the order of the plots); a mimic joint follows
+    its leader and has no plots of its own."""
+    return {j.name: j.type for j in urdf_joints(urdf) if j.mimic_of is None}
 
 
 def unit(tab: str, kind: str) -> str:
@@ -89,8 +90,9 @@ def series_styles(stream: rr.RecordingStream, joints: list[str]) -> None:
                            static=True)
 
 
-def blueprint(robot: str | None, kinds: dict[str, str]) -> rrb.Blueprint:
-    """The 3-D view large on the left over the logs, one tab per quantity of per-joint plots."""
+def blueprint(robot: str | None, kinds: dict[str, str], live: bool = False) -> rrb.Blueprint:
+    """The 3-D view large on the left over the logs, one tab per quantity of per-joint plots; live,
+    the time cursor follows the newest data (playing would crawl at the frame rate of a slow renderer)."""
     def plots(tab: str) -> rrb.Container:
         origin = PLOTS[tab][0]
         views = [rrb.TimeSeriesView(name=f"{j} ({unit(tab, kind)})", origin=origin.format(j))
@@ -110,7 +112,7 @@ def blueprint(robot: str | None, kinds: dict[str, str]) -> rrb.Blueprint:
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=SIM_TIME, state="collapsed"),
+        rrb.TimePanel(timeline=SIM_TIME, state="collapsed", play_state="following" if live else None),
         collapse_panels=False,
     )
 
