@@ -2,12 +2,13 @@
 
 Each page is checked by tools/shots.py's measure: no viewer error in the console, and the 3-D
 view, the plots and the log each show something; the 3-D view shows the arm where it was (it
-moves between two moments), and an empty viewer fails the same check. Chromium comes from
+moves between two moments), and an empty page fails the same check. Chromium comes from
 tools/setup.sh (apt); where it cannot be installed these tests are skipped with that reason.
 """
 
 from __future__ import annotations
 
+import io
 import re
 import signal
 import subprocess
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image, ImageDraw
 
 from tests.test_replay import recording  # noqa: F401  (the synthetic recording fixture)
 from tools import browser, shots
@@ -50,11 +52,19 @@ def test_the_replay_shows_arm_plots_and_log(page: browser.Browser, recording: Pa
     assert moved > 0.001, f"the 3-D view is the same at 0.1 s and 0.3 s ({moved:.3%} changed): no arm moving"
 
 
-def test_an_empty_viewer_fails_the_check(page: browser.Browser, tmp_path: Path) -> None:
-    with shots.WebViewer() as viewer:
-        shot = shots.shoot(page, viewer.url, tmp_path / "empty.png", timeout_s=20)
-    found = shots.problems(shot)
-    assert any("3-D view" in p for p in found) and any("plots" in p for p in found), found
+def test_an_empty_page_fails_the_check(tmp_path: Path) -> None:
+    """What the check calls empty: a blank page, and grey chrome with no coloured drawing in it."""
+    blank = Image.new("RGB", (shots.WIDTH, shots.HEIGHT), (250, 250, 250))
+    chrome = blank.copy()
+    ImageDraw.Draw(chrome).rectangle([0, 0, shots.WIDTH, 40], fill=(40, 40, 40))
+    for x in range(100, 900, 40):   # grey text-like marks in the 3-D view: drawn, but nothing in colour
+        ImageDraw.Draw(chrome).line([(x, 120), (x + 20, 500)], fill=(90, 90, 90), width=3)
+    for name, img in (("blank", blank), ("chrome", chrome)):
+        buf = io.BytesIO()
+        img.save(buf, "PNG")
+        content, coloured = shots.measure(buf.getvalue())
+        found = shots.problems(shots.Shot(tmp_path / f"{name}.png", 0.0, content, coloured))
+        assert any("3-D view" in p for p in found) and any("plots" in p for p in found), (name, found)
 
 
 def test_the_live_view_serves_the_running_arm(page: browser.Browser, make_config, services, tmp_path: Path) -> None:

@@ -32,7 +32,7 @@ from tools.view import free_port, web_viewer_url
 
 WIDTH, HEIGHT = 1600, 1000
 LOAD_TIMEOUT_S = 120.0  # the viewer's wasm and the recording, in software rendering on 2 busy cores
-POLL_S = 4.0
+POLL_S = 2.5
 # the viewer's notes that come from being offline or from the browser, not from the data
 OFFLINE = ("ERR_NAME_NOT_RESOLVED", "ERR_INTERNET_DISCONNECTED", "Failed to fetch", "ERR_CONNECTION_REFUSED")
 
@@ -192,7 +192,9 @@ class WebViewer:
 def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_TIMEOUT_S, settle: bool = True) -> Shot:
     """Open `url` and wait until every panel shows something and, with `settle`, stops changing (a
     recording taken in whole; a live view never settles), or the time is up; the last screenshot."""
-    page.console = browser.Console()   # what this page says, not what the one before it said when it left
+    page.open("about:blank")   # the page before says goodbye (a closed stream is an error) ...
+    page.pump(1.0)
+    page.console = browser.Console()   # ... and is not counted against this one
     page.open(url)
     deadline = time.monotonic() + timeout_s
     before = b""
