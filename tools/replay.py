@@ -3,18 +3,9 @@
     python -m tools.replay recordings/demo-20250101-120000.mcap [--out demo.rrd] [--spawn]
     python -m tools.replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
 
-Everything time-varying is on the `sim_time` timeline: the message stamps, in seconds.
-  /<robot>/...        the arm from the recording's own URDF attachment, moved by joint_states
-                      (one Transform3D entity per joint under /transforms; mimic joints follow their leader)
-  /tool/path          the tool frame's path (forward kinematics over the URDF's joints), /tool/position the point
-  /position/<joint>/  measured (joint_states), desired and actual (controller/state), rad or m
-  /velocity/<joint>/  the same for velocities, rad/s or m/s
-  /error/<joint>/     controller tracking error (desired - actual) of position and velocity
-  /effort/<joint>/    measured effort and the controller's effort command, N m or N
-  /logs/planner, /logs/controller   planner/status and controller/status as text logs
-  /logs/diagnostics/<service>       every service's diagnostics (OK as DEBUG, WARN, ERROR)
-  /logs/recorder      gaps the recorder found in publishers' sequence numbers (/recorder/gaps)
-  /run/...            the launch file and the recorder's metadata records
+What goes where (entities, units, colours, log levels) is tools/viewmodel.py's, shared with the
+live view; docs/viewing.md lists it. Everything time-varying is on the `sim_time` timeline (the
+header stamps); the wall is tools/replay_wall.py's; `/run/...` holds the launch file and metadata.
 The stamped 1 kHz series are decoded as columns (see "columnar decoding" below) and sent with
 Rerun's columnar API, so a recording converts at many times real time.
 A missing, foreign, truncated or corrupt file gives one error line naming it and exit code 2.
