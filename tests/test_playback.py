@@ -341,3 +341,20 @@ def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> Non
             counts[conn.topic] = counts.get(conn.topic, 0) + 1
         assert sum(counts.values()) == bag.message_count
     assert counts["/joint_states"] > 500 and {"/planner/goal", "/controller/command", "/diagnostics"} <= set(counts)
+
+
+def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
+    """The launcher stopped every service with SIGINT: each said goodbye first (shared/service.py),
+    so the recorder notes its leaving as a stop (OK), and the replay logs it as INFO, not ERROR."""
+    from services.recorder.core import PEERS_TOPIC
+    from tools.viewmodel import log_entries
+    left = []
+    with session.open("rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=[PEERS_TOPIC]):
+            peers = m.DiagnosticArray.decode(msg.data)
+            for st in peers.status:
+                if {kv.key: kv.value for kv in st.values}.get("alive") == "false":
+                    left.append((st.name, st.level, st.message))
+                    assert [e[3] for e in log_entries("recorder/peers", peers)] == ["INFO"]
+    assert {name for name, _, _ in left} >= {"planner", "controller", "sim"}, left
+    assert all(level == m.DiagnosticStatus.OK and message == "stopped and left the bus" for _, level, message in left), left

@@ -971,3 +971,16 @@ def test_a_tf_message_is_on_the_clock_of_its_first_transform() -> None:
     assert [message_stamp_ns(kind, m.data) for _, _, m in msgs[:2]] == [stamp.ns, None]
     # the gap after the empty one is placed at the latest sim time the recorder had seen
     assert messages.DiagnosticArray.decode(msgs[2][2].data).header.stamp.ns == stamp.ns
+
+
+def test_a_goodbye_makes_a_leave_a_stop() -> None:
+    from services.recorder.core import goodbye_of, peer_event
+    bye = messages.DiagnosticArray(status=[messages.DiagnosticStatus(
+        messages.DiagnosticStatus.OK, "planner", "stopping", "", [messages.KeyValue("stopping", "true")])]).encode()
+    plain = messages.DiagnosticArray(status=[messages.DiagnosticStatus(
+        messages.DiagnosticStatus.OK, "planner", "stopping soon", "", [])]).encode()
+    assert goodbye_of(bye) == "planner" and goodbye_of(plain) is None and goodbye_of(b"stopping\x00garbage") is None
+    crash = messages.DiagnosticArray.decode(peer_event("sim", False, 5, said_goodbye=False)).status[0]
+    stop = messages.DiagnosticArray.decode(peer_event("sim", False, 5, said_goodbye=True)).status[0]
+    assert crash.level == messages.DiagnosticStatus.ERROR and "without stopping" in crash.message
+    assert stop.level == messages.DiagnosticStatus.OK and stop.message == "stopped and left the bus"

@@ -312,3 +312,28 @@ def test_bad_input_from_the_command_line(tmp_path: Path) -> None:
                           cwd=ROOT, env=RERUN_ENV)
     assert done.returncode == 2
     assert done.stderr.strip() == f"replay: error: {bad}: not an MCAP file (no MCAP magic at the start)"
+
+
+def test_one_timeline_sim_time(recording: Path, tmp_path: Path) -> None:
+    """No stray log_time of the conversion in a wall replay (only the blueprint's chunks carry one),
+    so the viewer's recording panel gives the run's length: bricks are logged on sim_time alone."""
+    wall = tmp_path / "wall.mcap"
+    with recording.open("rb") as src, wall.open("wb") as f:
+        rec = McapRecorder(f)
+        rec.attach("robot.urdf", "application/xml", URDF.read_bytes(), 0)
+        for _schema, channel, msg in make_reader(src).iter_messages(topics=["/joint_states"]):
+            rec.write(topics.JOINT_STATES.key, msg.data, msg.log_time)
+        for k in range(10):   # one brick sliding into place, stamped on the run's clock
+            tf = m.TransformStamped(stamp(k * 40_000_000), "brick_full_0")
+            tf.header.frame_id = "world"
+            tf.transform.translation.x = 0.2 + 0.001 * k
+            rec.write(topics.BRICKS.key, m.TFMessage([tf]).encode(), 1_700_000_000 * 10**9 + k * 40_000_000)
+        rec.finish()
+    rrd = tmp_path / "wall.rrd"
+    replay.convert(wall, rrd)
+    done = subprocess.run([str(RERUN), "rrd", "stats", str(rrd)], capture_output=True, text=True, env=RERUN_ENV)
+    assert done.returncode == 0, done.stderr
+    assert "/wall/bricks" in done.stdout
+    section = done.stdout.split("Num chunks per index", 1)[1].split("\n\n", 1)[0]
+    counts = {k.strip(): int(v) for k, v in (line.split(":") for line in section.splitlines() if ":" in line)}
+    assert counts["sim_time"] > 0 and counts.get("log_time", 0) == counts.get("blueprint", 0), counts
