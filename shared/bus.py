@@ -34,7 +34,8 @@ import zenoh.ext
 
 from shared import rmw, security
 from shared.config import BusConfig, ConfigError
-from shared.topics import Topic
+from shared.messages import DiagnosticArray, DiagnosticStatus, KeyValue
+from shared.topics import DIAGNOSTICS, Topic
 
 log = logging.getLogger("mason.bus")
 T = TypeVar("T")
@@ -291,6 +292,9 @@ class ServiceClient:
 
 class BusUnreachable(ConnectionError):
     """No router (nor any peer) answered at the configured endpoints."""
+
+
+GOODBYE_S = 0.05   # for the goodbye to reach the others before the node's token goes
 
 
 class Bus:
@@ -590,9 +594,24 @@ class Bus:
                     pass
         return out
 
-    def close(self) -> None:
+    def goodbye(self) -> None:
+        """Say on /diagnostics that this node leaves on purpose, so the recorder and the viewers tell
+        its leaving the graph from a crash: a status of its own (the node's keeps its last figures),
+        with the node as hardware_id; unstamped, as the bus knows no run clock."""
+        try:
+            self.publisher(DIAGNOSTICS).put(DiagnosticArray(status=[DiagnosticStatus(
+                DiagnosticStatus.OK, f"{self.service}/lifecycle", "stopping", self.service,
+                [KeyValue("stopping", "true")])]))
+            time.sleep(GOODBYE_S)
+        except zenoh.ZError:
+            pass   # the session is gone already: nobody to tell
+
+    def close(self, goodbye: bool = True) -> None:
+        """Leave the bus; `goodbye` (an orderly close of a node in the graph) says so first."""
         if self._sender is not None:   # what the loop queued still goes out, unless the bus is stuck
             self._sender.close(timeout_s=2.0)
+        if goodbye and self._token is not None and not self.closed:
+            self.goodbye()
         self.closed = True
         for s in self._subs:
             s.undeclare()
@@ -607,8 +626,9 @@ class Bus:
     def __enter__(self) -> "Bus":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        # an exception is no orderly leave, but the InterruptedError of a wait cut short by a stop is
+        self.close(goodbye=exc_type is None or issubclass(exc_type, InterruptedError))
 
 
 def run_router(cfg: BusConfig, stop: threading.Event) -> None:

@@ -15,7 +15,6 @@ import os
 import signal
 import sys
 import threading
-import time
 from typing import Callable, Sequence
 
 import zenoh
@@ -23,8 +22,7 @@ import zenoh
 from shared import config as config_mod
 from shared.bus import Bus
 from shared.config import Config, ConfigError
-from shared.messages import DiagnosticArray, DiagnosticStatus, KeyValue
-from shared.topics import DIAGNOSTICS, Topic
+from shared.topics import Topic
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG = 0, 1, 2
 
@@ -107,20 +105,6 @@ def ready(bus: Bus, log: logging.Logger, fmt: str, *args: object) -> None:
     bus.announce()
 
 
-GOODBYE_S = 0.05   # for the goodbye to reach the others before the node token goes
-
-
-def goodbye(bus: Bus, name: str) -> None:
-    """Say on /diagnostics that this service stops on purpose, so the recorder and the replay tell
-    its leaving the bus from a crash. Unstamped: the shell's clock is not known out here."""
-    try:
-        bus.publisher(DIAGNOSTICS).put(DiagnosticArray(status=[DiagnosticStatus(
-            DiagnosticStatus.OK, name, "stopping", "", [KeyValue("stopping", "true")])]))
-        time.sleep(GOODBYE_S)
-    except zenoh.ZError:
-        pass   # the bus is gone already: nobody to tell
-
-
 def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], run: RunFn,
          argv: Sequence[str] | None = None,
          extra: Callable[[argparse.ArgumentParser], None] | None = None, *, on_loop: bool = False) -> int:
@@ -141,11 +125,7 @@ def main(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Topic], r
             log.info("started (ROS 2 node %s/%s, domain %d, time mode %s)", cfg.bus.namespace, name,
                      cfg.bus.domain_id, cfg.run.time_mode)
             settle_heap()
-            try:
-                run(cfg, bus, stop)
-            finally:
-                if stop.is_set():
-                    goodbye(bus, name)
+            run(cfg, bus, stop)
     except (TimeoutError, InterruptedError) as exc:
         if stop.is_set():
             log.info("stopped")

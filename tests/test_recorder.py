@@ -976,7 +976,8 @@ def test_a_tf_message_is_on_the_clock_of_its_first_transform() -> None:
 def test_a_goodbye_makes_a_leave_a_stop() -> None:
     from services.recorder.core import goodbye_of, peer_event
     bye = messages.DiagnosticArray(status=[messages.DiagnosticStatus(
-        messages.DiagnosticStatus.OK, "planner", "stopping", "", [messages.KeyValue("stopping", "true")])]).encode()
+        messages.DiagnosticStatus.OK, "planner/lifecycle", "stopping", "planner",
+        [messages.KeyValue("stopping", "true")])]).encode()
     plain = messages.DiagnosticArray(status=[messages.DiagnosticStatus(
         messages.DiagnosticStatus.OK, "planner", "stopping soon", "", [])]).encode()
     assert goodbye_of(bye) == "planner" and goodbye_of(plain) is None and goodbye_of(b"stopping\x00garbage") is None

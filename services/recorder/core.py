@@ -377,7 +377,7 @@ def goodbye_of(data: bytes) -> str | None:
         msg = messages.DiagnosticArray.decode(data)
     except messages.DecodeError:
         return None
-    return next((st.name for st in msg.status
+    return next((st.hardware_id or st.name.split("/")[0] for st in msg.status
                  if any(kv.key == "stopping" and kv.value == "true" for kv in st.values)), None)
 
 
