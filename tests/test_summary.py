@@ -41,3 +41,20 @@ def test_info_writes_the_summary_next_to_the_recording(recording: Path, tmp_path
     assert mcapinfo.main([str(copy)]) == 0
     assert (tmp_path / "run.png").is_file() and "summary" in capsys.readouterr().out
     assert mcapinfo.main([str(copy), "--no-png"]) == 0
+
+
+def test_a_montage_tiles_the_3d_views_with_their_captions(tmp_path: Path) -> None:
+    from tools import shots
+    taken = []
+    for k, rgb in enumerate(((200, 30, 30), (30, 200, 30), (30, 30, 200))):
+        path = tmp_path / f"s{k}.png"
+        Image.new("RGB", (shots.WIDTH, shots.HEIGHT), rgb).save(path)
+        taken.append(shots.Shot(path, float(k), {}, {}))
+    out = shots.montage(taken, tmp_path / "m.png", ["grasp", "carry", "place"])
+    img = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    w, h = shots.crop(shots.pixels(taken[0].path.read_bytes()), shots.REGIONS["3-D view"]).shape[1::-1]
+    assert img.shape[:2] == (2 * (h + 28), 2 * w)
+    for k, rgb in enumerate(((200, 30, 30), (30, 200, 30), (30, 30, 200))):   # each view in its tile
+        x, y = (k % 2) * w + w // 2, (k // 2) * (h + 28) + 28 + h // 2
+        assert tuple(img[y, x]) == rgb
+    assert shots.main([str(tmp_path / "none.mcap"), "--at", "1", "2", "--labels", "one"]) == 2   # before any work

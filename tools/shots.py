@@ -228,12 +228,35 @@ def take(mcap: Path, times_s: Sequence[float], out: Path) -> list[Shot]:
         return shots
 
 
+def montage(shots: Sequence[Shot], out: Path, labels: Sequence[str] | None = None, cols: int = 2) -> Path:
+    """The 3-D views of several shots side by side, each labelled (its sim time by default)."""
+    from PIL import ImageDraw, ImageFont
+    views = [Image.fromarray(crop(pixels(s.path.read_bytes()), REGIONS["3-D view"])) for s in shots]
+    w, h = views[0].size
+    rows = (len(views) + cols - 1) // cols
+    page = Image.new("RGB", (cols * w, rows * (h + 28)), "white")
+    draw, font = ImageDraw.Draw(page), ImageFont.load_default(size=18)
+    for k, (view, shot) in enumerate(zip(views, shots)):
+        x, y = (k % cols) * w, (k // cols) * (h + 28)
+        page.paste(view, (x, y + 28))
+        text = labels[k] if labels else f"t = {shot.at_s:g} s"
+        draw.text((x + 8, y + 4), text, fill="black", font=font)
+    page.save(out)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason shots", description=__doc__.splitlines()[0])
     p.add_argument("mcap", type=Path, help="a recording (MCAP) of a run")
     p.add_argument("--at", type=float, nargs="+", default=[5.0, 20.0, 40.0], help="sim times, s")
     p.add_argument("--out", type=Path, default=None, help="directory of the PNGs (default: next to the recording)")
+    p.add_argument("--montage", type=Path, default=None, metavar="PNG",
+                   help="also the shots' 3-D views side by side in one image")
+    p.add_argument("--labels", nargs="+", default=None, help="with --montage: a caption per time")
     args = p.parse_args(argv)
+    if args.labels and len(args.labels) != len(args.at):
+        print(f"shots: error: {len(args.labels)} labels for {len(args.at)} times (--at)", file=sys.stderr)
+        return 2
     if not args.mcap.is_file():
         print(f"shots: error: no such file {args.mcap}", file=sys.stderr)
         return 2
@@ -247,6 +270,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"shots: error: {exc}", file=sys.stderr)
         return 2
     bad = [msg for s in shots for msg in problems(s)]
+    if args.montage:
+        print(f"montage: {montage(shots, args.montage, args.labels)}")
     for s in shots:
         print(f"{s.path}: " + ", ".join(f"{k} {v:.0%} drawn" for k, v in s.content.items()))
     for msg in bad:
