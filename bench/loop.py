@@ -166,6 +166,9 @@ def _is_number(s: str) -> bool:
         return False
 
 
+MIN_LATE_FOR_RATIO = 5   # late ticks of the bare tick below which a ratio to it means nothing
+
+
 def run(quick: bool) -> list[dict]:
     rows = []
     rates = [in_process(0.5 if quick else 3.0) for _ in range(1 if quick else 3)]
@@ -198,9 +201,14 @@ def run(quick: bool) -> list[dict]:
     rows.append(row("real-time 1 kHz: state-to-command latency p99", rt.get("latency_p99_us", float("nan")), "µs",
                     note="goal ≤ 1000 µs"))
     rows.append(row("real-time 1 kHz: state-to-command latency max", rt.get("latency_max_us", float("nan")), "µs"))
+    # a ratio to the bare tick only where its late ticks are enough to divide by (0 or 1 late tick is luck)
+    meaningful = bare["late_ticks"] >= MIN_LATE_FOR_RATIO
     rows.append(row("real-time 1 kHz: late ticks", 100 * rt.get("late_fraction", float("nan")), "%", None,
-                    "the machine's own tick", rt.get("late_fraction", float("nan")) / max(bare["late_fraction"], 1e-9),
-                    note=f"{rt.get('late_ticks', 0):.0f} of {rt.get('ticks', 0):.0f} ticks started > 0.5 ms late; goal ≤ 0.5 %"))
+                    "the machine's own tick" if meaningful else None,
+                    rt.get("late_fraction", float("nan")) / bare["late_fraction"] if meaningful else None,
+                    note=f"{rt.get('late_ticks', 0):.0f} of {rt.get('ticks', 0):.0f} ticks started > 0.5 ms late; goal ≤ 0.5 %"
+                         + ("" if meaningful else f"; no ratio: the machine's own tick had {bare['late_ticks']:.0f} "
+                                                  f"late (fewer than {MIN_LATE_FOR_RATIO})")))
     rows.append(row("real-time 1 kHz: period jitter (std)", rt.get("period_jitter_us", float("nan")), "µs",
                     note=f"max period {rt.get('period_max_us', float('nan')):.0f} µs"))
     return rows
