@@ -21,23 +21,9 @@ from pathlib import Path
 
 from bench._stats import row
 from tools import browser, shots
+from tools.variants import write_variant
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _config(tmp: Path) -> Path:
-    import tomli_w
-    import tomllib
-
-    from shared import config as config_mod
-    cfg = tomllib.loads(Path(config_mod.DEFAULT_CONFIG).read_text())
-    port = shots.free_port("127.0.0.1")
-    cfg["run"]["time_mode"] = "realtime"
-    cfg["bus"].update(connect=[f"tcp/127.0.0.1:{port}"], router_listen=[f"tcp/127.0.0.1:{port}"],
-                      namespace=f"/viewer{port}", await_services=[])
-    path = tmp / "viewer.toml"
-    path.write_bytes(tomli_w.dumps(cfg).encode())
-    return path
 
 
 def run(quick: bool, duration_s: float = 90.0) -> list[dict]:
@@ -46,7 +32,7 @@ def run(quick: bool, duration_s: float = 90.0) -> list[dict]:
     duration_s = 20.0 if quick else duration_s
     procs: list[subprocess.Popen] = []
     with tempfile.TemporaryDirectory(prefix="mason-bench-viewer-") as tmp:
-        cfg = _config(Path(tmp))
+        cfg = write_variant(Path(tmp), {"run": {"time_mode": "realtime"}, "bus": {"await_services": []}})
         log = Path(tmp) / "view.log"
         try:
             for module in ("services.router", "services.sim"):

@@ -32,9 +32,8 @@ from typing import Any, Callable, Generic, Iterable, TypeVar
 import zenoh
 import zenoh.ext
 
-from shared import rmw, security
+from shared import nodes, rmw, security
 from shared.config import BusConfig, ConfigError
-from shared.messages import DiagnosticArray, DiagnosticStatus, KeyValue
 from shared.topics import DIAGNOSTICS, Topic
 
 log = logging.getLogger("mason.bus")
@@ -595,13 +594,9 @@ class Bus:
         return out
 
     def goodbye(self) -> None:
-        """Say on /diagnostics that this node leaves on purpose, so the recorder and the viewers tell
-        its leaving the graph from a crash: a status of its own (the node's keeps its last figures),
-        with the node as hardware_id; unstamped, as the bus knows no run clock."""
+        """Say on /diagnostics that this node leaves on purpose (shared/nodes.py `goodbye`)."""
         try:
-            self.publisher(DIAGNOSTICS).put(DiagnosticArray(status=[DiagnosticStatus(
-                DiagnosticStatus.OK, f"{self.service}/lifecycle", "stopping", self.service,
-                [KeyValue("stopping", "true")])]))
+            self.publisher(DIAGNOSTICS).put(nodes.goodbye(self.service))
             time.sleep(GOODBYE_S)
         except zenoh.ZError:
             pass   # the session is gone already: nobody to tell

@@ -75,3 +75,23 @@ def node(name: str) -> Node:
         return BY_NAME[name]
     except KeyError:
         raise KeyError(f"no service named {name!r}; known: {sorted(BY_NAME)}") from None
+
+
+# --- leaving on purpose -------------------------------------------------------------------------
+# A node that closes its session in order says so first on /diagnostics (shared/bus.py Bus.close),
+# so the recorder and the viewers tell its leaving the graph from a crash. It is a status of its
+# own, `<node>/lifecycle`, so the node's own status keeps its last figures; unstamped, as the bus
+# knows no run clock.
+GOODBYE_KEY = "stopping"
+
+
+def goodbye(node: str) -> m.DiagnosticArray:
+    return m.DiagnosticArray(status=[m.DiagnosticStatus(m.DiagnosticStatus.OK, f"{node}/lifecycle", "stopping", node,
+                                                        [m.KeyValue(GOODBYE_KEY, "true")])])
+
+
+def goodbye_of(status: m.DiagnosticStatus) -> str | None:
+    """The node a diagnostic status says goodbye for, or None."""
+    if any(kv.key == GOODBYE_KEY and kv.value == "true" for kv in status.values):
+        return status.hardware_id or status.name.split("/")[0]
+    return None

@@ -37,6 +37,7 @@ from services.controller.core import JointController
 from services.controller.laws import ComputedTorque, Sample
 from services.planner import energy as E
 from services.planner.core import Limits
+from services.sim.__main__ import make_sim as service_sim
 from services.sim.core import Simulator
 from services.sim.perturb import AX12A_RAD_PER_COUNT, Perturbation
 from shared import config as config_mod
@@ -60,7 +61,7 @@ from tools.compare_controllers import (
     TO_POSE,
     experiment,
 )
-from tools.energy_sweep import COLORS, Figure, Series
+from tools.plot import COLORS, Figure, Series
 
 LAWS = ("ctc", "pd_gravity", "adaptive")
 # the chapter-6 comparison's gains (the thesis's Kp2/Kd2), and the bricklaying launch file's stiff ones
@@ -215,11 +216,11 @@ def make_ctl(cfg: Config, robot: RobotModel) -> JointController:
 
 
 def make_sim(cfg: Config, start: np.ndarray, joint_names: list[str], p: Perturbation) -> Simulator:
-    s = cfg.sim
-    return Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=False,
-                     servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
-                     servo_damping=s.servo_damping, initial_position=dict(zip(joint_names, map(float, start))),
-                     armature=cfg.robot.armature, perturbation=p)
+    """The sim service's own, started at `start`, with no table, no wall and no payload of the file's
+    (the move's unknown brick is the perturbation's)."""
+    sim_cfg = replace(cfg.sim, table=False, wall="", payload_kg=0.0)
+    robot = replace(cfg.robot, initial_position=dict(zip(joint_names, map(float, start))))
+    return service_sim(replace(cfg, sim=sim_cfg, robot=robot), perturbation=p)
 
 
 # --- the move ---

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import subprocess
 import sys
 import tempfile
 import time
@@ -25,10 +24,9 @@ import numpy as np
 from PIL import Image
 
 from tools import browser
-from tools.browser import RERUN_BIN, end_group
 from tools.mcapinfo import BadInput
 from tools.viewmodel import SIM_TIME
-from tools.view import free_port, web_viewer_url
+from tools.view import WebViewer
 
 WIDTH, HEIGHT = 1600, 1000
 LOAD_TIMEOUT_S = 120.0  # the viewer's wasm and the recording, in software rendering on 2 busy cores
@@ -162,31 +160,6 @@ def viewer_time_s(page: browser.Browser, timeline: str = SIM_TIME) -> float | No
     except (ValueError, IndexError):
         return None
     return t * 1e-9 if isinstance(t, int) else None
-
-
-class WebViewer:
-    """Rerun's web viewer serving one .rrd (or a live proxy) on loopback, as a child process."""
-
-    def __init__(self, rrd: Path | None = None):
-        self.web_port, self.grpc_port = free_port("127.0.0.1"), free_port("127.0.0.1")
-        exe = RERUN_BIN
-        cmd = [str(exe), "--serve-web", "--bind", "127.0.0.1", "--web-viewer-port", str(self.web_port),
-               "--port", str(self.grpc_port)] + ([str(rrd)] if rrd else [])
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        self.url = web_viewer_url("127.0.0.1", self.web_port, self.grpc_port)
-        self.proxy = f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
-        time.sleep(1.0)
-        if self.proc.poll() is not None:
-            raise RuntimeError(f"rerun --serve-web exited with code {self.proc.returncode}")
-
-    def close(self) -> None:
-        end_group(self.proc)
-
-    def __enter__(self) -> "WebViewer":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_TIMEOUT_S, settle: bool = True) -> Shot:

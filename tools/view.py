@@ -28,7 +28,7 @@ import numpy as np
 import rerun as rr
 from rerun.urdf import UrdfTree
 
-from services.recorder.core import goodbye_of
+from services.recorder.core import goodbye_of, peer_event
 from shared import config as config_mod
 from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
@@ -37,6 +37,7 @@ from tools import replay
 from tools.browser import RERUN_BIN, end_group
 from tools import viewmodel as vm
 from tools.replay_wall import WallDrawer
+from tools.variants import free_port
 
 log = logging.getLogger("mason.view")
 WALL_KEYS = (topics.BRICKS.key, topics.WALL_GOAL.key)
@@ -126,10 +127,11 @@ class LiveView:
         """A service joined or left the bus: after its goodbye a stop, without one a crash or a cut."""
         said = not alive and name in self.goodbyes
         self.goodbyes.discard(name)
-        text = "joined the bus" if alive else "stopped and left the bus" if said else \
-            "left the bus without stopping (crash, kill or cut link)"
-        replay.log_series_and_logs(self.stream, {}, {"logs/bus": [(self.latest_s, f"{name} {text}",
-                                                                   "INFO" if alive or said else "ERROR")]})
+        event = DiagnosticArray.decode(peer_event(name, alive, round(self.latest_s * 1e9), said))   # the recorder's words
+        logs: dict[str, list[tuple[float, str, str]]] = defaultdict(list)
+        for path, t, text, level in vm.log_entries(vm.PEERS_KEY, event):
+            logs[path].append((t, text, level))
+        replay.log_series_and_logs(self.stream, {}, logs)
 
     def _tool(self, rows: list[replay.Block]) -> None:
         if self.model is None or self.tree is None or not rows:
@@ -155,42 +157,45 @@ class LiveView:
                             rr.CoordinateFrame(self.tree.root_link().name), static=True)
 
 
-def free_port(bind: str) -> int:
-    with socket.socket() as s:
-        s.bind((bind, 0))
-        return int(s.getsockname()[1])
+class WebViewer:
+    """Rerun's own web viewer and gRPC proxy on `bind`, as a child process, serving an .rrd or (none
+    given) whatever a stream sends it; `url` opens the viewer on that data."""
 
+    def __init__(self, rrd: Path | None = None, bind: str = "127.0.0.1", web_port: int = 0,
+                 timeout_s: float = 20.0):
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind   # where this machine reaches it
+        self.web_port, self.grpc_port = web_port or free_port(), free_port()
+        self.proxy = f"rerun+http://{host}:{self.grpc_port}/proxy"
+        self.url = f"http://{host}:{self.web_port}/?url={urllib.parse.quote(self.proxy, safe='')}"
+        self.proc = subprocess.Popen(
+            [str(RERUN_BIN), "--serve-web", "--bind", bind, "--web-viewer-port", str(self.web_port),
+             "--port", str(self.grpc_port), *([str(rrd)] if rrd else ["--expect-data-soon"])],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + timeout_s
+        while True:   # both listening: the data and the page
+            try:
+                for port in (self.grpc_port, self.web_port):
+                    with socket.create_connection((host, port), 0.5):
+                        pass
+                return
+            except OSError:
+                if self.proc.poll() is not None or time.monotonic() > deadline:
+                    end_group(self.proc)
+                    raise RuntimeError(f"rerun --serve-web did not listen on {bind}:{self.grpc_port}") from None
+                time.sleep(0.1)
 
-def web_viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
-    """The address that opens the web viewer on the data: its `url` parameter names the proxy."""
-    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
-    proxy = f"rerun+http://{host}:{grpc_port}/proxy"
-    return f"http://{host}:{web_port}/?url={urllib.parse.quote(proxy, safe='')}"
+    def close(self) -> None:
+        end_group(self.proc)
 
+    def __enter__(self) -> WebViewer:
+        return self
 
-def serve_web(bind: str, web_port: int = 0, grpc_port: int = 0) -> tuple[subprocess.Popen[bytes], str, str]:
-    """Rerun's own web viewer and gRPC proxy on `bind`, as a child process; (process, proxy, page)."""
-    web_port, grpc_port = web_port or free_port(bind), grpc_port or free_port(bind)
-    exe = RERUN_BIN
-    proc = subprocess.Popen([str(exe), "--serve-web", "--bind", bind, "--web-viewer-port", str(web_port),
-                             "--port", str(grpc_port), "--expect-data-soon"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 20.0
-    while True:
-        try:
-            with socket.create_connection(("127.0.0.1" if bind in ("0.0.0.0", "::") else bind, grpc_port), 0.5):
-                break
-        except OSError:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                end_group(proc)
-                raise RuntimeError(f"rerun --serve-web did not listen on {bind}:{grpc_port}") from None
-            time.sleep(0.1)
-    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
-    return proc, f"rerun+http://{host}:{grpc_port}/proxy", web_viewer_url(bind, web_port, grpc_port)
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def open_sink(stream: rr.RecordingStream, args: argparse.Namespace, blueprint: Any) -> tuple[str, Any]:
-    """Connect the stream where the flags say; (what to tell the user, a child process to end or None)."""
+    """Connect the stream where the flags say; (what to tell the user, the web viewer to close or None)."""
     if args.save:
         stream.save(args.save, default_blueprint=blueprint)
         return f"saving to {args.save}", None
@@ -200,9 +205,9 @@ def open_sink(stream: rr.RecordingStream, args: argparse.Namespace, blueprint: A
     if args.spawn or (not args.serve and replay.has_display()):
         stream.spawn(default_blueprint=blueprint)
         return "streaming to a spawned viewer", None
-    proc, proxy, page = serve_web(args.bind, args.web_port)
-    stream.connect_grpc(proxy, default_blueprint=blueprint)
-    return f"open {page} (the web viewer on this run; data at {proxy})", proc
+    web = WebViewer(bind=args.bind, web_port=args.web_port)
+    stream.connect_grpc(web.proxy, default_blueprint=blueprint)
+    return f"open {web.url} (the web viewer on this run; data at {web.proxy})", web
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -267,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("stopped after %d messages", view.messages)
     finally:
         if child is not None:
-            end_group(child)
+            child.close()
     return 0
 
 

@@ -17,12 +17,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from services.recorder.core import GAPS_KEY, PEERS_KEY
-from shared import topics
+from shared import nodes, topics
 from shared.messages import DiagnosticStatus, MotionStatus, TrajectoryStatus, WallStatus
 from shared.robot import urdf_joints
 
 SIM_TIME = "sim_time"
-STOPPING = "stopping"            # a service's last diagnostic before it leaves the bus on purpose
 
 # role -> (legend name, RGB): the same in every plot
 ROLES: dict[str, tuple[str, tuple[int, int, int]]] = {
@@ -161,15 +160,10 @@ def log_entries(key: str, msg: Any) -> list[LogEntry]:
         return [("logs/sim/contacts", t, f"arm contact: {', '.join(msg.pairs) or '?'} ({msg.steps} steps)", "WARN")]
     if key == topics.DIAGNOSTICS.key:
         return [(f"logs/diagnostics/{st.name or '?'}", t, st.message or st.name, DIAG_LEVELS.get(st.level, "WARN"))
-                for st in msg.status if not is_stopping(st)]
+                for st in msg.status if nodes.goodbye_of(st) is None]   # goodbyes: the peers' log says them
     if key == GAPS_KEY:
         return [("logs/recorder", t, st.message, "WARN") for st in msg.status]
     if key == PEERS_KEY:
         return [("logs/recorder/peers", t, f"{st.name} {st.message}",
                  "INFO" if st.level == DiagnosticStatus.OK else "ERROR") for st in msg.status]
     return []
-
-
-def is_stopping(status: Any) -> bool:
-    """A service's goodbye (shared/service.py): the recorder marks its leave as a clean stop."""
-    return any(kv.key == STOPPING and kv.value == "true" for kv in status.values)

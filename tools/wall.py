@@ -204,7 +204,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     from services.planner.bricklaying import MoveResult, PlanningScene, WallBuilder, check_lines, seed_planner
     from services.planner.core import Limits
     from services.planner.wall_shell import outcomes as to_outcomes
-    from services.sim.core import Simulator
+    from services.sim.__main__ import make_sim
     from shared.kinematics import REACTOR_DH, YawPitchArmIK
     from shared.messages import TrajectoryStatus
     from shared.robot import RobotModel
@@ -212,11 +212,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
 
     t_wall = time.perf_counter()
     seed_planner(cfg.run.seed)
-    s = cfg.sim
-    sim = Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=s.table,
-                    servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
-                    servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
-                    armature=cfg.robot.armature, wall=spec, perturbation=perturbation)
+    sim = make_sim(cfg, spec, perturbation)   # the sim service's own, payload and all
     if sim_setup is not None:
         sim_setup(sim)
     ctl = make_controller(cfg)

@@ -31,7 +31,7 @@ from pathlib import Path, PurePath
 from typing import IO, Any
 
 from services.recorder.mcap_writer import COMPRESSIONS, McapWriter, channel_record, schema_record
-from shared import messages, rosidl, topics
+from shared import messages, nodes, rosidl, topics
 
 PROFILE = "ros2"
 LIBRARY = "mason-recorder"
@@ -360,7 +360,7 @@ def key_msgtype(key: str) -> str | None:
 
 def peer_event(service: str, alive: bool, stamp_ns: int, said_goodbye: bool = False) -> bytes:
     """A /recorder/peers message: `service`'s liveliness token appeared (OK), went after its goodbye
-    (OK: it stopped on purpose, shared/service.py), or went without one (ERROR: it crashed, was killed,
+    (OK: it stopped on purpose, shared/nodes.py), or went without one (ERROR: it crashed, was killed,
     or its link was cut for longer than zenoh's lease), stamped on the run's clock."""
     level = messages.DiagnosticStatus.OK if alive or said_goodbye else messages.DiagnosticStatus.ERROR
     text = "joined the bus" if alive else "stopped and left the bus" if said_goodbye else \
@@ -370,15 +370,14 @@ def peer_event(service: str, alive: bool, stamp_ns: int, said_goodbye: bool = Fa
 
 
 def goodbye_of(data: bytes) -> str | None:
-    """The service a /diagnostics message says goodbye for (shared/service.py), or None."""
-    if b"stopping" not in data:   # the 1 Hz diagnostics of every service: no decode for most
+    """The node a /diagnostics payload says goodbye for (shared/nodes.py), or None."""
+    if nodes.GOODBYE_KEY.encode() not in data:   # the 1 Hz diagnostics of every service: no decode for most
         return None
     try:
         msg = messages.DiagnosticArray.decode(data)
     except messages.DecodeError:
         return None
-    return next((st.hardware_id or st.name.split("/")[0] for st in msg.status
-                 if any(kv.key == "stopping" and kv.value == "true" for kv in st.values)), None)
+    return next((n for st in msg.status if (n := nodes.goodbye_of(st))), None)
 
 
 def peer_events(data: bytes) -> list[tuple[str, bool]]:

@@ -27,11 +27,12 @@ import threading
 import time
 
 from services.sim.core import CommandError, Simulator
+from services.sim.perturb import Perturbation
 from shared import nodes, service, topics
 from shared.bus import Bus, Latest
 from shared.config import Config
 from shared.scene import Payload
-from shared.wall import load_spec
+from shared.wall import WallSpec, load_spec
 from shared.timing import LoopStats
 from shared.messages import (Clock, DiagnosticArray, DiagnosticStatus, EStop, Header, JointCommand, KeyValue,
                              Time)
@@ -42,14 +43,18 @@ WRITES = nodes.SIM.publishes
 REPUBLISH_S = 0.1   # lockstep: while waiting, repeat the state so late joiners see it
 
 
-def make_sim(cfg: Config) -> Simulator:
+def make_sim(cfg: Config, wall: WallSpec | None = None, perturbation: Perturbation | None = None) -> Simulator:
+    """The sim a launch file describes; `wall` in place of the file's sim.wall, `perturbation` to make
+    its arm unlike the controller's model (tools/robustness.py)."""
     s = cfg.sim
-    wall = load_spec(s.wall) if s.wall else None
+    if wall is None and s.wall:
+        wall = load_spec(s.wall)
     return Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=s.table,
                      servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
                      servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
                      armature=cfg.robot.armature, wall=wall,
-                     payload=Payload(cfg.robot.tool_frame, s.payload_kg, tuple(s.payload_com_m)) if s.payload_kg > 0 else None)
+                     payload=Payload(cfg.robot.tool_frame, s.payload_kg, tuple(s.payload_com_m)) if s.payload_kg > 0 else None,
+                     perturbation=perturbation)
 
 
 class SimShell:

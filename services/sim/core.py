@@ -132,17 +132,17 @@ class Simulator:
     @property
     def position(self) -> np.ndarray:
         """Where each joint's output is (with gear play: the motor's angle plus the play's)."""
-        q = self.data.qpos[self._qadr]
-        if self._play is not None:
-            q[self._play[0]] += self.data.qpos[self._play[1]]
-        return q
+        return self._output(self.data.qpos, self._qadr, 1)
 
     @property
     def velocity(self) -> np.ndarray:
-        v = self.data.qvel[self._vadr]
+        return self._output(self.data.qvel, self._vadr, 2)
+
+    def _output(self, values: np.ndarray, adr: np.ndarray, play_adr: int) -> np.ndarray:
+        out = values[adr]   # a fresh array: fancy indexing copies
         if self._play is not None:
-            v[self._play[0]] += self.data.qvel[self._play[2]]
-        return v
+            out[self._play[0]] += values[self._play[play_adr]]
+        return out
 
     @property
     def motor_position(self) -> np.ndarray:
@@ -156,12 +156,9 @@ class Simulator:
     def state(self) -> JointState:
         """What the encoders report: the true state, or (perturbed) what the measurement path delivers,
         stamped now."""
-        if self._meter is not None:
-            q, v, e = self._meter.read()
-            return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names), q, v, e)
         # position and velocity are fresh arrays already (fancy indexing copies)
-        return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names),
-                          self.position, self.velocity, self.effort.copy())
+        q, v, e = self._meter.read() if self._meter is not None else (self.position, self.velocity, self.effort.copy())
+        return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names), q, v, e)
 
     def check(self, cmd: JointCommand) -> None:
         """Raise CommandError unless `cmd` names every actuated joint, in order, with finite values."""
