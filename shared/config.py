@@ -6,25 +6,22 @@ values are refused on load with the file, the key and what was expected.
 
 from __future__ import annotations
 
-import dataclasses
 import os
-import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from shared import rmw
+from shared import rmw, toml_config
+from shared.laws import LAWS, law_of
+# ConfigError is raised by every check here; it is defined with the loader, and imported from here
+from shared.toml_config import NOT_IN_FILE, keyed
+from shared.toml_config import ConfigError as ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 # rmw_zenoh takes any uint; ROS 2 documents 0-232 (rmw's RMW_DEFAULT_DOMAIN_ID aside)
 MAX_DOMAIN_ID = 232
 DEFAULT_CONFIG = ROOT / "shared" / "config" / "demo.toml"
-
-
-class ConfigError(ValueError):
-    """A configuration file that cannot be used as it is."""
+S = TypeVar("S")
 
 
 @dataclass
@@ -184,13 +181,9 @@ class SimConfig:
             raise ConfigError(f"sim.bricks_period_s {self.bricks_period_s} must be within (0, 1] s")
 
 
-# the laws services/controller/laws.py registers by name (tests check the two agree)
-BUILTIN_LAWS = ("ctc", "pd", "pd_gravity", "adaptive")
-
-
 @dataclass
 class ControllerConfig:
-    # ctc | pd | pd_gravity | adaptive (services/controller/laws.py), or a user's class:
+    # a built-in law (shared/laws.py: ctc, pd, pd_gravity, adaptive), or a user's class:
     # "package.module:Class" or "path/to/file.py:Class" (relative to the project root; docs/control.md)
     law: str = "ctc"
     gains: str = "kp2"                   # preset name from shared.gains, or "custom"
@@ -210,48 +203,45 @@ class ControllerConfig:
     # realtime: states that stop arriving for this long (wall clock) abort the trajectory, since the
     # arm has been holding and what arrives next may be old; the planner re-plans from the arm
     abort_after_silence_s: float = 0.25
-    # law = "adaptive": Slotine-Li, estimating a payload held at robot.tool_frame (docs/control.md).
-    # 1/s per joint, s = q~' + Lambda q~; empty: Kp/Kd of the gains, so its PD part equals pd's
-    adaptive_lambda: list[float] = field(default_factory=list)
-    # kg^2/(N m): how fast the payload mass estimate follows the errors (1.0: a 50 g brick is learnt
-    # to within 10 % in about 2.5 s with the kp2 gains; docs/control.md)
-    adaptive_gamma_mass: float = 1.0
-    # kg^2 m^2/(N m): the same for its first moment m c; 0 keeps the centre of mass at adaptive_com_m
-    adaptive_gamma_com: float = 0.0
-    adaptive_mass_max_kg: float = 0.2    # the mass estimate is kept within [0, this] (projection)
-    # m, the payload's nominal centre of mass in robot.tool_frame (0: between the finger pads)
-    adaptive_com_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    adaptive_com_bound_m: float = 0.05   # with adaptive_gamma_com > 0: c is kept within this of adaptive_com_m, per axis
+    # [controller.law_settings.<law>]: each built-in law's own settings (shared/laws.py), for any
+    # law, not only the one selected (a study switches laws on one configuration); missing: defaults
+    law_settings: dict[str, object] = field(default_factory=dict, metadata=keyed({n: w.settings for n, w in LAWS.items()}))
     # free numbers for a user's law (law = "module:Class"), handed to it untouched
     params: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.law_settings) - set(LAWS))
+        if unknown:
+            raise ConfigError(f"controller.law_settings: unknown law(s) {unknown}; known: {sorted(LAWS)}")
+        for name, law in LAWS.items():
+            given = self.law_settings.setdefault(name, law.settings())
+            if type(given) is not law.settings:
+                raise ConfigError(f"controller.law_settings.{name} must be a {law.settings.__name__}, "
+                                  f"not a {type(given).__name__}")
+
+    def settings(self, kind: type[S]) -> S:
+        """The settings of the law whose settings type is `kind`: `settings(AdaptiveSettings).gamma_mass`."""
+        found = self.law_settings[law_of(kind).name]
+        assert isinstance(found, kind)   # __post_init__ keeps every entry of its law's type
+        return found
 
     def check(self) -> None:
         if self.output not in ("effort", "position"):
             raise ConfigError(f"controller.output must be 'effort' or 'position', not {self.output!r}")
-        if self.law not in BUILTIN_LAWS and ":" not in self.law:
-            raise ConfigError(f"controller.law must be one of {', '.join(BUILTIN_LAWS)} or a user's class as "
+        if self.law not in LAWS and ":" not in self.law:
+            raise ConfigError(f"controller.law must be one of {', '.join(LAWS)} or a user's class as "
                               f"'package.module:Class' or 'path/to/file.py:Class', not {self.law!r}")
         target = self.law.rpartition(":")[0]
         if ":" in self.law and target.endswith(".py"):
             path = Path(target) if Path(target).is_absolute() else ROOT / target
             if not path.is_file():
                 raise ConfigError(f"controller.law {self.law!r}: file {path} does not exist")
-        for name in ("adaptive_gamma_mass", "adaptive_gamma_com", "adaptive_com_bound_m"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"controller.{name} must be >= 0, not {getattr(self, name)}")
         for name in ("settle_tolerance_rad", "settle_velocity_rad_s", "settle_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"controller.{name} must be > 0, not {getattr(self, name)}")
         if not 0 <= self.settle_dwell_s < self.settle_timeout_s:
             raise ConfigError(f"controller.settle_dwell_s must be >= 0 and below settle_timeout_s "
                               f"({self.settle_timeout_s} s), not {self.settle_dwell_s}")
-        if not self.adaptive_mass_max_kg > 0:
-            raise ConfigError(f"controller.adaptive_mass_max_kg must be > 0, not {self.adaptive_mass_max_kg}")
-        bad = [x for x in self.adaptive_lambda if not x > 0]
-        if bad:
-            raise ConfigError(f"controller.adaptive_lambda must be > 0 for every joint, not {bad}")
-        if len(self.adaptive_com_m) != 3:
-            raise ConfigError(f"controller.adaptive_com_m must be [x, y, z] in m, not {self.adaptive_com_m}")
         if self.state_every < 1:
             raise ConfigError("controller.state_every must be >= 1")
 
@@ -434,71 +424,14 @@ class Config:
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     servo_bridge: ServoBridgeConfig = field(default_factory=ServoBridgeConfig)
     state_publisher: StatePublisherConfig = field(default_factory=StatePublisherConfig)
-    source: str = ""                     # the TOML text this was loaded from (recorded as attachment)
-    path: str = ""
-
-
-def _coerce(value: Any, typ: Any, where: str) -> Any:
-    origin = typing.get_origin(typ)
-    if dataclasses.is_dataclass(typ):
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table")
-        return _build(typ, value, where)
-    if origin is list:
-        if not isinstance(value, list):
-            raise ConfigError(f"{where} must be a list, not {value!r}")
-        (item,) = typing.get_args(typ)
-        return [_coerce(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where} must be a table, not {value!r}")
-        _, item = typing.get_args(typ)
-        return {k: _coerce(v, item, f"{where}.{k}") for k, v in value.items()}
-    if typ is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where} must be a number, not {value!r}")
-        return float(value)
-    if typ is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where} must be an integer, not {value!r}")
-        return value
-    if typ in (str, bool):
-        if not isinstance(value, typ):
-            raise ConfigError(f"{where} must be a {typ.__name__}, not {value!r}")
-        return value
-    if isinstance(typ, types.UnionType):
-        raise ConfigError(f"{where}: unsupported union type")
-    return value
-
-
-def _build(cls: type, data: dict[str, Any], where: str) -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.name not in ("source", "path")}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(names)}")
-    obj = cls(**{k: _coerce(v, hints[k], f"{where}.{k}" if where else k) for k, v in data.items()})
-    check = getattr(obj, "check", None)
-    if check:
-        check()
-    return obj
+    source: str = field(default="", metadata=NOT_IN_FILE)   # the TOML text loaded (recorded as attachment)
+    path: str = field(default="", metadata=NOT_IN_FILE)
 
 
 def load(path: str | Path | None = None) -> Config:
     """Read and validate a launch file; ConfigError says what is wrong and where."""
     p = Path(path) if path else DEFAULT_CONFIG
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read config {p}: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    try:
-        cfg = _build(Config, data, "")
-    except ConfigError as exc:
-        raise ConfigError(f"{p}: {exc}") from None
+    cfg, text = toml_config.load(Config, p, "config")
     env = os.environ.get("ROS_DOMAIN_ID", "").strip()
     if env:
         if not env.isdigit() or int(env) > MAX_DOMAIN_ID:

@@ -34,14 +34,15 @@ Grasping across the 20 mm width leaves the gripper 10 mm per finger, a third of 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-from shared.config import ROOT, ConfigError, _build
+from shared import toml_config
+from shared.config import ROOT, ConfigError
 from shared.kinematics import KinematicsError, ToolTarget, YawPitchArmIK, wrap_to_pi
 from shared.robot import RobotModel
 
@@ -201,8 +202,8 @@ class WallSpec:
     wall: LayoutConfig = field(default_factory=LayoutConfig)
     feeder: FeederConfig = field(default_factory=FeederConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
-    source: str = ""                     # the TOML text this was read from (sent with a wall goal)
-    path: str = ""
+    source: str = field(default="", metadata=toml_config.NOT_IN_FILE)   # the TOML text read (sent with a wall goal)
+    path: str = field(default="", metadata=toml_config.NOT_IN_FILE)
 
     def check(self) -> None:
         b, m = self.brick, self.motion
@@ -225,14 +226,11 @@ def _check_xy(v: list[float], where: str) -> None:
 
 def parse_spec(text: str, source: str = "<wall spec>") -> WallSpec:
     """A wall spec from TOML text; WallSpecError says which key is wrong and why."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise WallSpecError(f"{source}: not valid TOML: {exc}") from None
-    try:
-        spec = _build(WallSpec, data, "")
-    except ConfigError as exc:
-        raise WallSpecError(f"{source}: {exc}") from None
+    return _spec(text, toml_config.parse(text, source, WallSpecError), source)
+
+
+def _spec(text: str, data: dict[str, Any], source: str) -> WallSpec:
+    spec = toml_config.build_file(WallSpec, data, source, WallSpecError)
     spec.source, spec.path = text, source
     return spec
 
@@ -241,11 +239,8 @@ def load_spec(path: str | Path | None = None) -> WallSpec:
     p = Path(path) if path else DEFAULT_WALL
     if not p.is_absolute() and not p.exists():
         p = ROOT / p
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise WallSpecError(f"cannot read wall spec {p}: {exc.strerror}") from None
-    return parse_spec(text, str(p))
+    text, data = toml_config.read(p, "wall spec", WallSpecError)
+    return _spec(text, data, str(p))
 
 
 # --- the layout: where every brick goes ----------------------------------------------------------

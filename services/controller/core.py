@@ -1,8 +1,8 @@
 """Joint-space control: trajectory sampling and the follow-a-trajectory state machine.
 
 Pure core: state and trajectory messages in, command and status messages out; no bus, no clock.
-The control law (ctc, pd, pd_gravity, adaptive or a user's class) comes from
-services/controller/laws.py by name. Torques saturate at the joints' effort limits; saturation is
+The control law (a built-in one of shared/laws.py or a user's class) is built by
+services/controller/laws.py from its name. Torques saturate at the joints' effort limits; saturation is
 reported per joint.
 """
 
@@ -14,9 +14,10 @@ from typing import Sequence
 
 import numpy as np
 
-from services.controller.laws import LAWS, ControlLawLike, Sample, make_law
+from services.controller.laws import ControlLawLike, Sample, make_law
 from shared.config import ControllerConfig
 from shared.gains import gains as gain_preset
+from shared.laws import LAWS
 from shared.messages import (ControllerState, FollowJointTrajectoryGoal, FollowJointTrajectoryResult, Header,
                              JointCommand, JointState, JointTolerance, JointTrajectory, JointTrajectoryPoint, Time,
                              TrajectoryStatus)
@@ -211,7 +212,7 @@ class JointController:
                  pause_when_idle: bool = False, resume_gap_s: float = 0.05, config: ControllerConfig | None = None,
                  output: str = "effort"):
         """`law` is a name `make_law` resolves (ConfigError when it cannot); `config` carries the law's own
-        settings (the adaptive gains, a user law's params)."""
+        settings (`law_settings` of the built-in laws, a user law's `params`)."""
         self.model, self.law = model, law
         if output not in ("effort", "position"):
             raise ValueError(f"controller output must be 'effort' or 'position', not {output!r}")

@@ -1,8 +1,10 @@
-"""Control laws: the torque for one joint state and one reference point, and the registry by name.
+"""Control laws: the torque for one joint state and one reference point, and building a law by name.
 
 Pure: arrays in, torques out; no bus, no clock (a law that needs time reads the state's stamp from
-the reference). Every law is built as `Law(model, kp, kd, config)` and offers `torque(q_rad, v_rad_s,
-ref) -> tau_nm`; `reset()` and `diagnostics()` are optional. Torques are returned unsaturated: the
+the reference). The built-in laws are named, with their settings types, in shared/laws.py (the one
+table); each is built here as `Law(model, kp, kd, config, settings)`, its settings taken from the
+configuration's `[controller.law_settings.<law>]`. Every law offers `torque(q_rad, v_rad_s, ref) ->
+tau_nm`; `reset()` and `diagnostics()` are optional. Torques are returned unsaturated: the
 controller clips them at the effort limits and reports the saturation.
 
 Built in (tau in N m, gains as in shared.gains, e = q_d - q):
@@ -11,8 +13,9 @@ Built in (tau in N m, gains as in shared.gains, e = q_d - q):
   pd_gravity  tau = M0 (Kp e + Kd e') + g(q)
   adaptive    Slotine-Li with the payload at the tool frame as the unknown (AdaptiveComputedTorque)
 
-`controller.law` may also name a user's class, "package.module:Class" or "path/to/file.py:Class"
-(docs/control.md shows one); `make_law` resolves either and says precisely what is missing.
+`controller.law` may also name a user's class, "package.module:Class" or "path/to/file.py:Class",
+built as `Class(model, kp, kd, config)` (docs/control.md shows one); `make_law` resolves either and
+says precisely what is missing.
 """
 
 from __future__ import annotations
@@ -25,12 +28,13 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
 
-from shared.config import ROOT, ControllerConfig, ConfigError
+from shared.config import ROOT, ConfigError, ControllerConfig
+from shared.laws import LAWS, AdaptiveSettings, section
 from shared.robot import RobotModel
 
 
@@ -53,10 +57,13 @@ class ControlLawLike(Protocol):
 class ControlLaw:
     """Base class of the built-in laws (a user's law may subclass it for the defaults)."""
 
-    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None):
+    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None,
+                 settings: Any = None) -> None:
+        """`settings`: the law's own (shared/laws.py); a user's law built with four arguments has none."""
         self.model = model
         self.kp, self.kd = np.asarray(kp, float), np.asarray(kd, float)   # 1/s^2, 1/s per joint
         self.config = config if config is not None else ControllerConfig()
+        self.settings = settings
 
     def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
         """Unsaturated joint torques (N m, or N for prismatic joints) in the model's joint order."""
@@ -90,8 +97,9 @@ class ComputedTorque(ControlLaw):
 class PD(ControlLaw):
     """Independent joint PD, no model terms: gravity shows as a steady error."""
 
-    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None):
-        super().__init__(model, kp, kd, config)
+    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None,
+                 settings: Any = None) -> None:
+        super().__init__(model, kp, kd, config, settings)
         self.m0 = home_inertia(model)
 
     def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
@@ -125,8 +133,8 @@ class AdaptiveComputedTorque(ControlLaw):
         theta^'      = -Gamma Y^T s,   projected onto the bounds below
 
     M, C, g are the known arm. Y theta is the payload's share of the same expression, linear in its
-    inertial parameters: theta = (m) with the centre of mass held at `adaptive_com_m`, or, with
-    `adaptive_gamma_com > 0`, theta = (m, m c_x, m c_y, m c_z). Both treat the payload as a point
+    inertial parameters: theta = (m) with the centre of mass held at `com_m`, or, with
+    `gamma_com > 0`, theta = (m, m c_x, m c_y, m c_z). Both treat the payload as a point
     mass: in the second, its inertia about the frame origin is taken at the nominal centre of mass
     (for a 50 g brick the neglected part is ~1e-6 kg m^2, beside ~1e-3 of servo armature). As always
     with adaptive control, the tracking error converges whatever the motion; the estimate converges
@@ -148,19 +156,23 @@ class AdaptiveComputedTorque(ControlLaw):
     about theta), and a gap longer than `resume_gap_s` is not integrated across.
     """
 
-    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None):
+    def __init__(self, model: RobotModel, kp: np.ndarray, kd: np.ndarray, config: ControllerConfig | None = None,
+                 settings: AdaptiveSettings | None = None) -> None:
+        """Without `settings`, those of the configuration's [controller.law_settings.adaptive]."""
         super().__init__(model, kp, kd, config)
-        c = self.config
+        c: AdaptiveSettings = settings if settings is not None else self.config.settings(AdaptiveSettings)
+        self.settings = c
         n, names = model.nv, model.joint_names
-        if c.adaptive_lambda:
-            lam = np.array(c.adaptive_lambda, float)
+        key = f"{section('adaptive')}.lambda_per_s"
+        if c.lambda_per_s:
+            lam = np.array(c.lambda_per_s, float)
             if len(lam) != n:
-                raise ConfigError(f"controller.adaptive_lambda has {len(lam)} values for the model's {n} joints {names}")
-            where = "controller.adaptive_lambda"
+                raise ConfigError(f"{key} has {len(lam)} values for the model's {n} joints {names}")
+            where = key
         else:
             with np.errstate(divide="ignore", invalid="ignore"):
                 lam = self.kp / self.kd
-            where = "Kp/Kd of the gains (set controller.adaptive_lambda)"
+            where = f"Kp/Kd of the gains (set {key})"
         bad = [f"{names[i]} {lam[i]:g}" for i in range(n) if not (np.isfinite(lam[i]) and lam[i] > 0)]
         if bad:
             raise ConfigError(f"adaptive law: Lambda from {where} must be finite and > 0 for every joint: {bad}")
@@ -174,23 +186,23 @@ class AdaptiveComputedTorque(ControlLaw):
         self.frame_id = model.tool_frame_id
         frame = model.model.frames[self.frame_id]
         self.parent_joint, self.frame_placement = frame.parentJoint, frame.placement
-        com0 = np.array(c.adaptive_com_m, float)
+        com0 = np.array(c.com_m, float)
         unit = point_mass_parameters(com0)
-        self.estimate_com = c.adaptive_gamma_com > 0
-        mass_max, r = c.adaptive_mass_max_kg, c.adaptive_com_bound_m
+        self.estimate_com = c.gamma_com > 0
+        mass_max, r = c.mass_max_kg, c.com_bound_m
         if self.estimate_com:
             # pi = B theta: mass column with the inertia of the nominal point, then m c directly
             self.basis = np.zeros((10, 4))
             self.basis[:, 0] = unit
             self.basis[1:4, 0] = 0.0
             self.basis[1:4, 1:4] = np.eye(3)
-            self.gamma = np.array([c.adaptive_gamma_mass] + [c.adaptive_gamma_com] * 3)
+            self.gamma = np.array([c.gamma_mass] + [c.gamma_com] * 3)
         else:
             self.basis = unit[:, None]
-            self.gamma = np.array([c.adaptive_gamma_mass])
+            self.gamma = np.array([c.gamma_mass])
         self.mass_max_kg, self.com0_m, self.com_bound_m = mass_max, com0, r
         self.theta = np.zeros(len(self.gamma))   # no payload until the errors say otherwise
-        self.max_dt_ns = int(c.resume_gap_s * 1e9)
+        self.max_dt_ns = int(self.config.resume_gap_s * 1e9)
         self._rate = np.zeros_like(self.theta)
         self._last_ns: int | None = None
         self._zero = np.zeros(n)
@@ -206,12 +218,12 @@ class AdaptiveComputedTorque(ControlLaw):
     def payload_com_m(self) -> np.ndarray:
         """The estimated centre of mass in the tool frame (the nominal one while m is ~0)."""
         if not self.estimate_com or self.theta[0] < 1e-6:
-            return np.array(self.config.adaptive_com_m, float)
+            return np.array(self.settings.com_m, float)
         return self.theta[1:4] / self.theta[0]
 
     def project(self) -> None:
-        """Keep the estimate physical: m in [0, adaptive_mass_max_kg] and, when the centre of mass is
-        estimated, m c in [m (c0 - r), m (c0 + r)] (c within adaptive_com_bound_m of the nominal c0).
+        """Keep the estimate physical: m in [0, mass_max_kg] and, when the centre of mass is estimated,
+        m c in [m (c0 - r), m (c0 + r)] (c within com_bound_m of the nominal c0).
         For the mass alone this is the Euclidean projection, which never moves the estimate away from
         any admissible value, so the Lyapunov argument survives it."""
         th = self.theta
@@ -266,14 +278,6 @@ class AdaptiveComputedTorque(ControlLaw):
         return out
 
 
-LAWS: dict[str, type[ControlLaw]] = {
-    "ctc": ComputedTorque,
-    "pd": PD,
-    "pd_gravity": PDGravity,
-    "adaptive": AdaptiveComputedTorque,
-}
-
-
 def _import_file(spec: str, target: str) -> ModuleType:
     path = Path(target)
     if not path.is_absolute():
@@ -314,7 +318,7 @@ def load_law_class(spec: str) -> type:
     """The class a "package.module:Class" or "path/to/file.py:Class" spec names, checked for `torque`."""
     target, sep, cls_name = spec.rpartition(":")
     if not sep or not target or not cls_name:
-        raise ConfigError(f"controller.law {spec!r} is neither a built-in law {sorted(LAWS)} nor "
+        raise ConfigError(f"controller.law {spec!r} is neither a built-in law {sorted(LAWS)} (shared/laws.py) nor "
                           f"'package.module:Class' or 'path/to/file.py:Class'")
     is_file = target.endswith(".py") or "/" in target or "\\" in target
     module = _import_file(spec, target) if is_file else _import_module(spec, target)
@@ -333,12 +337,19 @@ def load_law_class(spec: str) -> type:
 
 def make_law(spec: str, model: RobotModel, kp: np.ndarray, kd: np.ndarray,
              config: ControllerConfig | None = None) -> ControlLawLike:
-    """The law `spec` names (a built-in name or a user's class), built for this model and these gains."""
-    cls = LAWS.get(spec) or load_law_class(spec)
+    """The law `spec` names (a built-in name or a user's class), built for this model and these gains;
+    a built-in law gets its settings from `config.law_settings`, a user's from `config.params`."""
+    config = config if config is not None else ControllerConfig()
+    builtin = LAWS.get(spec)
+    cls = load_law_class(builtin.implementation if builtin is not None else spec)
     try:
-        law = cls(model, kp, kd, config if config is not None else ControllerConfig())
+        if builtin is not None:
+            law = cls(model, kp, kd, config, config.law_settings[spec])
+        else:
+            law = cls(model, kp, kd, config)
     except ConfigError:
         raise
     except TypeError as exc:
         raise ConfigError(f"controller.law {spec!r}: {cls.__name__} must take (model, kp, kd, config): {exc}") from exc
+    assert isinstance(law, ControlLawLike)   # load_law_class checked for torque()
     return law

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,9 +31,10 @@ from services.servo_bridge import units
 # ServoReading is defined with the models (their decoders make it); servo-map users find it here too
 from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReading  # noqa: F401
 from services.servo_bridge.tables import AX12A
+from shared import toml_config
 
 
-class ServoMapError(ValueError):
+class ServoMapError(toml_config.ConfigError):
     """A servo map that cannot drive the arm; the message names the servo, the key and the limit."""
 
 
@@ -131,8 +131,32 @@ class ServoMap:
 
 # --- loading ------------------------------------------------------------------------------------
 
-_TOP_KEYS = {"model", "protocol", "mirror_sum", "pair_tolerance_rad", "return_delay_us", "torque_limit", "servo"}
-_SERVO_KEYS = {"id", "joint", "offset", "direction", "min", "max", "mirror_of", "stroke_m", "torque_limit"}
+@dataclass
+class _ServoEntry:
+    """One [[servo]] table as written; which keys a servo needs depends on its kind (checked in build)."""
+
+    id: int
+    joint: str
+    offset: int | None = None          # counts at joint value 0 (revolute primaries)
+    direction: int | None = None       # +1 or -1 (primaries)
+    min: int | None = None             # counts (primaries); a mirror's range follows from its partner's
+    max: int | None = None
+    mirror_of: int | None = None       # the primary's ID, for the second servo of a pair
+    stroke_m: float | None = None      # the gripper's travel over min..max (prismatic primaries)
+    torque_limit: float | None = None  # fraction of the maximum; default the map's
+
+
+@dataclass
+class _MapFile:
+    """A servo map file as written (see load)."""
+
+    model: str = AX12A.model
+    protocol: int | None = None        # default: the model's
+    mirror_sum: int | None = None      # default: the model's first
+    pair_tolerance_rad: float = 0.1
+    return_delay_us: int = 0
+    torque_limit: float = 1.0          # every servo's, unless it sets its own
+    servo: list[_ServoEntry] = field(default_factory=list)
 
 
 def urdf_limits(urdf_path: str | Path) -> dict[str, JointLimit]:
@@ -151,152 +175,137 @@ def urdf_limits(urdf_path: str | Path) -> dict[str, JointLimit]:
     return out
 
 
-def _int(d: Mapping[str, Any], key: str, where: str) -> int:
-    v = d.get(key)
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ServoMapError(f"{where}: {key} must be an integer, not {v!r}")
-    return v
+def _given(value: int | None, key: str, where: str) -> int:
+    if value is None:
+        raise ServoMapError(f"{where}: {key} is missing")
+    return value
 
 
-def _num(d: Mapping[str, Any], key: str, where: str, default: float | None = None) -> float:
-    v = d.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ServoMapError(f"{where}: {key} must be a finite number, not {v!r}")
-    return float(v)
+def _finite(value: float, key: str, where: str) -> float:
+    if not math.isfinite(value):
+        raise ServoMapError(f"{where}: {key} must be a finite number, not {value!r}")
+    return value
 
 
 def load(path: str | Path, urdf: Mapping[str, JointLimit] | str | Path | None = None) -> ServoMap:
     """Read and check a servo map. With `urdf` (a path or `urdf_limits()`), the map must cover exactly
     the URDF's actuated joints, their kinds must agree, and the URDF limits narrow the servo ranges."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ServoMapError(f"cannot read servo map {p}: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ServoMapError(f"{p}: not valid TOML: {exc}") from None
+    text, data = toml_config.read(p, "servo map", ServoMapError)
     limits = urdf_limits(urdf) if isinstance(urdf, (str, Path)) else urdf
     try:
         smap = build(data, limits)
     except ServoMapError as exc:
         raise ServoMapError(f"{p}: {exc}") from None
-    return ServoMap(smap.model, smap.protocol, smap.mirror_sum, smap.pair_tolerance_rad, smap.return_delay_us,
-                    smap.joints, text)
+    return dataclasses.replace(smap, source=text)
 
 
 def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None) -> ServoMap:
     """A ServoMap from parsed TOML (see load)."""
-    unknown = sorted(set(data) - _TOP_KEYS)
-    if unknown:
-        raise ServoMapError(f"unknown key(s) {unknown}; known: {sorted(_TOP_KEYS)}")
-    model = data.get("model", AX12A.model)
+    f = toml_config.build(_MapFile, data, "", ServoMapError)
+    model = f.model
     if model not in MODELS:
         raise ServoMapError(f"model {model!r} is not supported; the bridge drives {' and '.join(MODELS)} chains")
     smodel = MODELS[model]
-    protocol = _int(data, "protocol", "top level") if "protocol" in data else smodel.table.protocol
+    protocol = f.protocol if f.protocol is not None else smodel.table.protocol
     if protocol != smodel.table.protocol:
         raise ServoMapError(f"protocol {protocol} does not match the {model}'s protocol {smodel.table.protocol}")
     max_count = smodel.max_count
-    mirror_sum = _int(data, "mirror_sum", "top level") if "mirror_sum" in data else smodel.mirror_sums[0]
+    mirror_sum = f.mirror_sum if f.mirror_sum is not None else smodel.mirror_sums[0]
     if mirror_sum not in smodel.mirror_sums:
         a, b = smodel.mirror_sums
         why = " (dynamixel_motor) or 1024 (Trossen firmware)" if model == AX12A.model else f" or {b} for the {model}"
         raise ServoMapError(f"mirror_sum {mirror_sum} must be {a}{why}")
-    tol = _num(data, "pair_tolerance_rad", "top level", 0.1)
+    tol = _finite(f.pair_tolerance_rad, "pair_tolerance_rad", "top level")
     if not tol > 0:
         raise ServoMapError(f"pair_tolerance_rad {tol} must be > 0")
-    delay_us = _int(data, "return_delay_us", "top level") if "return_delay_us" in data else 0
+    delay_us = f.return_delay_us
     if not 0 <= delay_us <= 508 or delay_us % 2:
         raise ServoMapError(f"return_delay_us {delay_us} must be even and within 0..508 (2 us per register unit)")
-    default_torque = _num(data, "torque_limit", "top level", 1.0)
-    servos = data.get("servo")
-    if not isinstance(servos, list) or not servos:
+    default_torque = _finite(f.torque_limit, "torque_limit", "top level")
+    if not f.servo:
         raise ServoMapError("no [[servo]] entries")
 
-    specs: dict[int, dict[str, Any]] = {}
-    for i, s in enumerate(servos):
-        where = f"servo[{i}]"
-        if not isinstance(s, dict):
-            raise ServoMapError(f"{where} must be a table")
-        bad = sorted(set(s) - _SERVO_KEYS)
-        if bad:
-            raise ServoMapError(f"{where}: unknown key(s) {bad}; known: {sorted(_SERVO_KEYS)}")
-        ident = _int(s, "id", where)
+    specs: dict[int, _ServoEntry] = {}
+    for s in f.servo:
+        ident = s.id
         where = f"servo ID {ident}"
         if not 0 <= ident <= 253:
             raise ServoMapError(f"{where}: id must be within 0..253")
         if ident in specs:
             raise ServoMapError(f"{where}: the ID is used twice")
-        if not isinstance(s.get("joint"), str) or not s["joint"]:
+        if not s.joint:
             raise ServoMapError(f"{where}: joint must be a joint name")
-        torque = _num(s, "torque_limit", where, default_torque)
+        torque = _finite(s.torque_limit if s.torque_limit is not None else default_torque, "torque_limit", where)
         if not 0 < torque <= 1:
             raise ServoMapError(f"{where}: torque_limit {torque} must be within (0, 1]")
-        specs[ident] = dict(s, torque_limit=torque)
+        specs[ident] = dataclasses.replace(s, torque_limit=torque)
 
     joints: dict[str, JointMap] = {}
-    mirrors = {i: s for i, s in specs.items() if "mirror_of" in s}
+    mirrors = {i: s for i, s in specs.items() if s.mirror_of is not None}
     for ident, s in specs.items():
-        if "mirror_of" in s:
+        if s.mirror_of is not None:
             continue
-        where = f"servo ID {ident} ({s['joint']})"
-        if s["joint"] in joints:
-            raise ServoMapError(f"{where}: joint already driven by servo ID {joints[s['joint']].primary.id}; "
+        where = f"servo ID {ident} ({s.joint})"
+        torque = float(s.torque_limit or 0.0)
+        if s.joint in joints:
+            raise ServoMapError(f"{where}: joint already driven by servo ID {joints[s.joint].primary.id}; "
                                 "a second servo on a joint must be its mirror (mirror_of)")
-        lo, hi = _int(s, "min", where), _int(s, "max", where)
+        lo, hi = _given(s.min, "min", where), _given(s.max, "max", where)
         if not 0 <= lo < hi <= max_count:
             raise ServoMapError(f"{where}: min {lo} and max {hi} must satisfy 0 <= min < max <= {max_count}")
-        direction = _int(s, "direction", where)
+        direction = _given(s.direction, "direction", where)
         if direction not in (1, -1):
             raise ServoMapError(f"{where}: direction must be 1 or -1, not {direction}")
-        kind = urdf[s["joint"]].kind if urdf is not None and s["joint"] in urdf else (
-            "prismatic" if "stroke_m" in s else "revolute")
+        kind = urdf[s.joint].kind if urdf is not None and s.joint in urdf else (
+            "prismatic" if s.stroke_m is not None else "revolute")
         if kind == "prismatic":
-            if "offset" in s:
+            if s.offset is not None:
                 raise ServoMapError(f"{where}: a prismatic joint takes stroke_m, not offset (0 m sits at min or max by direction)")
-            stroke = _num(s, "stroke_m", where)
+            if s.stroke_m is None:
+                raise ServoMapError(f"{where}: stroke_m is missing")
+            stroke = _finite(s.stroke_m, "stroke_m", where)
             if not stroke > 0:
                 raise ServoMapError(f"{where}: stroke_m {stroke} must be > 0")
             per_count = stroke / (hi - lo)
             offset = float(lo if direction > 0 else hi)
         else:
-            if "stroke_m" in s:
-                raise ServoMapError(f"{where}: stroke_m is for prismatic joints; {s['joint']} is revolute")
-            offset = float(_int(s, "offset", where))
+            if s.stroke_m is not None:
+                raise ServoMapError(f"{where}: stroke_m is for prismatic joints; {s.joint} is revolute")
+            offset = float(_given(s.offset, "offset", where))
             if not lo <= offset <= hi:
                 raise ServoMapError(f"{where}: offset {offset:.0f} is outside min..max {lo}..{hi}")
             per_count = smodel.rad_per_count
-        spec = ServoSpec(ident, s["joint"], lo, hi, None, s["torque_limit"], _current_limit(smodel, s["torque_limit"]))
-        jm = JointMap(s["joint"], kind, spec, None, offset, direction, per_count, 0.0, 0.0, smodel.rad_per_count)
+        spec = ServoSpec(ident, s.joint, lo, hi, None, torque, _current_limit(smodel, torque))
+        jm = JointMap(s.joint, kind, spec, None, offset, direction, per_count, 0.0, 0.0, smodel.rad_per_count)
         a, b = jm.to_value(lo), jm.to_value(hi)
         lower, upper = min(a, b), max(a, b)
-        if urdf is not None and s["joint"] in urdf:
-            lim = urdf[s["joint"]]
+        if urdf is not None and s.joint in urdf:
+            lim = urdf[s.joint]
             lower, upper = max(lower, lim.lower), min(upper, lim.upper)
             if not lower < upper:
                 raise ServoMapError(f"{where}: servo range {min(a, b):.3f}..{max(a, b):.3f} does not overlap "
                                     f"the URDF limits {lim.lower:.3f}..{lim.upper:.3f}")
-        joints[s["joint"]] = dataclasses.replace(jm, lower=lower, upper=upper)
+        joints[s.joint] = dataclasses.replace(jm, lower=lower, upper=upper)
 
     for ident, s in mirrors.items():
-        where = f"servo ID {ident} ({s['joint']})"
-        partner = _int(s, "mirror_of", where)
+        where = f"servo ID {ident} ({s.joint})"
+        partner = _given(s.mirror_of, "mirror_of", where)
+        torque = float(s.torque_limit or 0.0)
         for key in ("offset", "direction", "min", "max", "stroke_m"):
-            if key in s:
+            if getattr(s, key) is not None:
                 raise ServoMapError(f"{where}: a mirrored servo takes {key} from its partner; remove it")
-        if partner not in specs or "mirror_of" in specs[partner]:
+        if partner not in specs or specs[partner].mirror_of is not None:
             raise ServoMapError(f"{where}: mirror_of {partner} must name a servo that is not itself a mirror")
-        jm = joints[specs[partner]["joint"]]
-        if jm.name != s["joint"]:
-            raise ServoMapError(f"{where}: its partner ID {partner} drives {jm.name}, not {s['joint']}")
+        jm = joints[specs[partner].joint]
+        if jm.name != s.joint:
+            raise ServoMapError(f"{where}: its partner ID {partner} drives {jm.name}, not {s.joint}")
         if jm.mirror is not None:
             raise ServoMapError(f"{where}: {jm.name} already has mirror ID {jm.mirror.id}; a pair is two servos")
         lo, hi = mirror_sum - jm.primary.max_counts, mirror_sum - jm.primary.min_counts
         if lo < 0 or hi > max_count:
             raise ServoMapError(f"{where}: mirrored range {lo}..{hi} leaves 0..{max_count}; narrow ID {partner}'s min/max")
-        spec = ServoSpec(ident, jm.name, lo, hi, partner, s["torque_limit"], _current_limit(smodel, s["torque_limit"]))
+        spec = ServoSpec(ident, jm.name, lo, hi, partner, torque, _current_limit(smodel, torque))
         joints[jm.name] = dataclasses.replace(jm, mirror=spec)
 
     for name, jm in joints.items():
