@@ -9,10 +9,11 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 from shared import rmw, toml_config
 from shared.laws import LAWS, law_of
+
 # ConfigError is raised by every check here; it is defined with the loader, and imported from here
 from shared.toml_config import NOT_IN_FILE, keyed
 from shared.toml_config import ConfigError as ConfigError
@@ -205,7 +206,8 @@ class ControllerConfig:
     abort_after_silence_s: float = 0.25
     # [controller.law_settings.<law>]: each built-in law's own settings (shared/laws.py), for any
     # law, not only the one selected (a study switches laws on one configuration); missing: defaults
-    law_settings: dict[str, object] = field(default_factory=dict, metadata=keyed({n: w.settings for n, w in LAWS.items()}))
+    law_settings: dict[str, object] = field(default_factory=dict,
+                                            metadata=keyed({n: w.settings for n, w in LAWS.items()}))
     # free numbers for a user's law (law = "module:Class"), handed to it untouched
     params: dict[str, float] = field(default_factory=dict)
 
@@ -261,7 +263,8 @@ class PlannerConfig:
         for name, seq in self.sequences.items():
             missing = [p for p in seq if p not in self.poses]
             if missing:
-                raise ConfigError(f"planner.sequences.{name} names unknown poses {missing}; known: {sorted(self.poses)}")
+                raise ConfigError(f"planner.sequences.{name} names unknown poses {missing}; "
+                                  f"known: {sorted(self.poses)}")
         for v, n in ((self.max_velocity, "max_velocity"), (self.max_acceleration, "max_acceleration"),
                      (self.max_jerk, "max_jerk"), (self.sample_period_s, "sample_period_s")):
             if not v > 0:
@@ -330,7 +333,8 @@ class RecorderConfig:
                               f"recorder.chunk_size_bytes {self.chunk_size_bytes}: a part must hold a whole chunk; "
                               f"lower chunk_size_bytes or raise split_size_bytes")
         if self.max_queue_bytes < 1 << 20:
-            raise ConfigError(f"recorder.max_queue_bytes must be at least 1 MiB ({1 << 20}), not {self.max_queue_bytes}")
+            raise ConfigError(f"recorder.max_queue_bytes must be at least 1 MiB ({1 << 20}), "
+                              f"not {self.max_queue_bytes}")
         if self.split_duration_s and not RECORDER_MIN_SPLIT_DURATION_S <= self.split_duration_s < float("inf"):
             raise ConfigError(f"recorder.split_duration_s must be 0 (never split) or at least "
                               f"{RECORDER_MIN_SPLIT_DURATION_S:g} s, not {self.split_duration_s}")
@@ -376,7 +380,8 @@ class ServoBridgeConfig:
         if self.max_missed_replies < 1:
             raise ConfigError(f"servo_bridge.max_missed_replies must be >= 1, not {self.max_missed_replies}")
         if self.operating_mode not in ("position", "current"):
-            raise ConfigError(f"servo_bridge.operating_mode must be 'position' or 'current', not {self.operating_mode!r}")
+            raise ConfigError(f"servo_bridge.operating_mode must be 'position' or 'current', "
+                              f"not {self.operating_mode!r}")
         if not self.hold_decel_rad_s2 > 0:
             raise ConfigError(f"servo_bridge.hold_decel_rad_s2 must be > 0, not {self.hold_decel_rad_s2}")
         for n in ("hold_stiffness_nm_per_rad", "hold_damping_nm_s_per_rad"):
@@ -405,7 +410,7 @@ class LaunchConfig:
     def check(self) -> None:
         # servo_bridge: the arm instead of the sim; virtual_servos: tools/virtual_servos.py serving the
         # servo chain on a pty at servo_bridge.port (left out by the launcher when that port is a /dev device)
-        from shared import nodes   # the table of services (it needs no configuration: no cycle)
+        from shared import nodes  # the table of services (it needs no configuration: no cycle)
         known = {"router", "virtual_servos"} | set(nodes.BY_NAME)
         bad = [s for s in self.services if s not in known]
         if bad:

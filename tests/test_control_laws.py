@@ -14,12 +14,21 @@ import pytest
 
 from services.controller.__main__ import make_controller
 from services.controller.core import JointController
-from services.controller.laws import (LAWS, AdaptiveComputedTorque, ControlLaw, PD, PDGravity, Sample,
-                                      home_inertia, load_law_class, make_law)
+from services.controller.laws import (
+    PD,
+    AdaptiveComputedTorque,
+    ControlLaw,
+    PDGravity,
+    Sample,
+    home_inertia,
+    load_law_class,
+    make_law,
+)
 from services.planner.core import Limits, plan_segment
 from services.sim.core import Simulator
-from shared.config import BUILTIN_LAWS, DEFAULT_CONFIG, ROOT, ConfigError, ControllerConfig, load
+from shared.config import DEFAULT_CONFIG, ROOT, ConfigError, ControllerConfig, load
 from shared.gains import gains as gain_preset
+from shared.laws import LAWS, AdaptiveSettings
 from shared.messages import Duration, JointTrajectoryPoint, Time
 from shared.robot import RobotModel
 from shared.scene import Payload
@@ -39,9 +48,17 @@ def kp2(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return gain_preset("kp2", robot.nv)
 
 
-def test_the_registry_is_what_the_configuration_accepts() -> None:
-    assert tuple(LAWS) == BUILTIN_LAWS
-    assert JointController.LAWS == BUILTIN_LAWS
+def test_every_law_in_the_table_is_built_with_its_own_settings(robot: RobotModel, kp2) -> None:
+    """Each entry of shared/laws.py names a class the controller builds by the law's name, handing it
+    that law's settings from the configuration; every law has its own settings type."""
+    assert JointController.LAWS == tuple(LAWS)
+    assert len({law.settings for law in LAWS.values()}) == len(LAWS)
+    cc = ControllerConfig()
+    for name, entry in LAWS.items():
+        law = make_law(name, robot, *kp2, cc)
+        assert f"{type(law).__module__}:{type(law).__name__}" == entry.implementation
+        assert isinstance(law, ControlLaw) and law.settings is cc.law_settings[name], name
+        assert type(law.settings) is entry.settings and cc.settings(entry.settings) is law.settings, name
 
 
 def test_pd_laws_keep_their_numbers(robot: RobotModel, kp2) -> None:
@@ -88,8 +105,8 @@ def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: Robo
     """With theta at the true payload, tau = M q_r'' + C(q, q') q_r' + g - K_D s of the arm plus payload,
     M, C, g taken from Pinocchio directly (crba, computeCoriolisMatrix, gravity)."""
     com = np.array([0.01, 0.0, -0.005])
-    cc = ControllerConfig(law="adaptive", adaptive_gamma_com=0.5 if estimate_com else 0.0, adaptive_com_m=com.tolist())
-    law = AdaptiveComputedTorque(robot, *kp2, cc)
+    settings = AdaptiveSettings(gamma_com=0.5 if estimate_com else 0.0, com_m=com.tolist())
+    law = AdaptiveComputedTorque(robot, *kp2, settings=settings)
     mass = 0.07
     law.theta[:] = [mass, *(mass * com)] if estimate_com else [mass]
     full, full_data = with_payload(robot, mass, com)
@@ -181,10 +198,10 @@ def test_adaptive_tracks_the_payload_far_better_than_ctc(payload_runs) -> None:
     assert last_ad < 0.005 and last_ctc > 0.1, (last_ad, last_ctc)
 
 
-def law_at_rest(robot: RobotModel, kp2, **cfg: float) -> tuple[AdaptiveComputedTorque, np.ndarray, Sample]:
+def law_at_rest(robot: RobotModel, kp2, **settings: float) -> tuple[AdaptiveComputedTorque, np.ndarray, Sample]:
     """An adaptive law and a state below its reference in the arm's outstretched pose, arranged so that
     the mass estimate rises (the arm sags as if it held something)."""
-    law = AdaptiveComputedTorque(robot, *kp2, ControllerConfig(law="adaptive", **cfg))
+    law = AdaptiveComputedTorque(robot, *kp2, settings=AdaptiveSettings(**settings))
     q = robot.vector(CFG.planner.poses["above_pick"])
     offset = np.r_[0.0, 0.01, 0.01, 0.01, 0.0, 0.0]
     law.torque(q, np.zeros(robot.nv), Sample(q + offset, np.zeros(robot.nv), np.zeros(robot.nv)))
@@ -233,7 +250,7 @@ def test_a_saturated_step_does_not_adapt(robot: RobotModel, kp2) -> None:
 
 
 def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2) -> None:
-    law, q, ref = law_at_rest(robot, kp2, adaptive_mass_max_kg=0.1)
+    law, q, ref = law_at_rest(robot, kp2, mass_max_kg=0.1)
     law._last_ns, law._rate[:] = 0, 1e3        # a huge push up for 1 ms
     ref.stamp_ns = 1_000_000
     law.torque(q, np.zeros(robot.nv), ref)
@@ -242,8 +259,7 @@ def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2) -> None:
     ref.stamp_ns = 2_000_000
     law.torque(q, np.zeros(robot.nv), ref)
     assert law.theta[0] == 0.0
-    com = AdaptiveComputedTorque(robot, *kp2, ControllerConfig(law="adaptive", adaptive_gamma_com=1.0,
-                                                               adaptive_com_bound_m=0.02))
+    com = AdaptiveComputedTorque(robot, *kp2, settings=AdaptiveSettings(gamma_com=1.0, com_bound_m=0.02))
     com.theta[:] = [0.05, 1.0, -1.0, 0.0]
     com.project()
     np.testing.assert_allclose(com.theta, [0.05, 0.001, -0.001, 0.0])
@@ -251,15 +267,20 @@ def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2) -> None:
 
 
 def test_adaptive_gains_are_checked(robot: RobotModel, kp2) -> None:
-    with pytest.raises(ConfigError, match=r"controller\.adaptive_lambda has 3 values for the model's 6 joints"):
-        AdaptiveComputedTorque(robot, *kp2, ControllerConfig(adaptive_lambda=[1.0, 2.0, 3.0]))
+    with pytest.raises(ConfigError, match=r"controller\.law_settings\.adaptive\.lambda_per_s has 3 values for the "
+                                          r"model's 6 joints"):
+        AdaptiveComputedTorque(robot, *kp2, settings=AdaptiveSettings(lambda_per_s=[1.0, 2.0, 3.0]))
     kp, kd = kp2
     kd = kd.copy()
     kd[3] = 0.0
-    with pytest.raises(ConfigError, match=r"Lambda from Kp/Kd .* for every joint: \['wrist_pitch inf'\]"):
+    with pytest.raises(ConfigError, match=r"Lambda from Kp/Kd of the gains \(set controller\.law_settings\.adaptive\."
+                                          r"lambda_per_s\) .* for every joint: \['wrist_pitch inf'\]"):
         AdaptiveComputedTorque(robot, kp, kd, ControllerConfig())
-    law = AdaptiveComputedTorque(robot, *kp2, ControllerConfig(adaptive_lambda=[2.0] * 6))
-    np.testing.assert_array_equal(law.lam, np.full(6, 2.0))
+    # the law's settings come from the configuration's [controller.law_settings.adaptive] ...
+    cc = ControllerConfig(law_settings={"adaptive": AdaptiveSettings(lambda_per_s=[2.0] * 6)})
+    np.testing.assert_array_equal(AdaptiveComputedTorque(robot, *kp2, cc).lam, np.full(6, 2.0))
+    np.testing.assert_array_equal(make_law("adaptive", robot, *kp2, cc).lam, np.full(6, 2.0))
+    # ... and default to Kp/Kd
     np.testing.assert_allclose(AdaptiveComputedTorque(robot, *kp2).lam, kp2[0] / kp2[1])
 
 
@@ -269,21 +290,65 @@ def edited(old: str, new: str) -> str:
     return text.replace(old, new)
 
 
-@pytest.mark.parametrize(("line", "key"), [
-    ("adaptive_gamma_mass = -1.0", "controller.adaptive_gamma_mass must be >= 0"),
-    ("adaptive_gamma_com = -0.1", "controller.adaptive_gamma_com must be >= 0"),
-    ("adaptive_mass_max_kg = 0.0", "controller.adaptive_mass_max_kg must be > 0"),
-    ("adaptive_lambda = [1.0, -2.0]", r"controller.adaptive_lambda must be > 0 for every joint, not \[-2.0\]"),
-    ("adaptive_com_m = [0.0, 0.0]", r"controller.adaptive_com_m must be \[x, y, z\]"),
+SECTION = "controller.law_settings.adaptive"
+
+
+@pytest.mark.parametrize(("lines", "key"), [
+    (f"[{SECTION}]\ngamma_mass = -1.0", rf"{SECTION}.gamma_mass must be finite and >= 0, not -1.0"),
+    (f"[{SECTION}]\ngamma_com = -0.1", rf"{SECTION}.gamma_com must be finite and >= 0, not -0.1"),
+    (f"[{SECTION}]\ncom_bound_m = inf", rf"{SECTION}.com_bound_m must be finite and >= 0, not inf"),
+    (f"[{SECTION}]\nmass_max_kg = 0.0", rf"{SECTION}.mass_max_kg must be finite and > 0, not 0.0"),
+    (f"[{SECTION}]\nlambda_per_s = [1.0, -2.0]", rf"{SECTION}.lambda_per_s must be finite and > 0 for every joint, "
+                                                  r"not \[-2.0\]"),
+    (f"[{SECTION}]\ncom_m = [0.0, 0.0]", rf"{SECTION}.com_m must be \[x, y, z\] in m, not \[0.0, 0.0\]"),
+    (f"[{SECTION}]\ngamma_mass = \"fast\"", rf"{SECTION}.gamma_mass must be a number, not 'fast'"),
+    (f"[{SECTION}]\ncom_m = 0.0", rf"{SECTION}.com_m must be a list, not 0.0"),
+    (f"[{SECTION}]\ngama_mass = 1.0", rf"{SECTION}: unknown key\(s\) \['gama_mass'\]; known: \['com_bound_m', "
+                                       r"'com_m', 'gamma_com', 'gamma_mass', 'lambda_per_s', 'mass_max_kg'\]"),
+    ("[controller.law_settings.ctc]\nkp = 1.0", r"controller.law_settings.ctc: unknown key\(s\) \['kp'\]; "
+                                                r"this section takes no keys"),
+    ("[controller.law_settings.adaptve]\ngamma_mass = 1.0",
+     r"controller.law_settings: unknown key\(s\) \['adaptve'\]; known: \['adaptive', 'ctc', 'pd', 'pd_gravity'\]"),
+    ("[controller]\nlaw_settings = 3", r"controller.law_settings must be a table, not 3"),
     ('law = "lqr"', "controller.law must be one of ctc, pd, pd_gravity, adaptive or a user's class"),
     ('law = "docs/examples/nope.py:Nope"', r"controller.law 'docs/examples/nope.py:Nope': file .*nope.py does not exist"),
 ])
-def test_bad_adaptive_and_plugin_settings_are_refused_on_load(tmp_path: Path, line: str, key: str) -> None:
-    text = edited('law = "ctc"\n', (line if line.startswith("law") else f'law = "adaptive"\n{line}') + "\n")
+def test_bad_law_settings_are_refused_on_load(tmp_path: Path, lines: str, key: str) -> None:
+    """Each message names the section, the key, the value and what is expected."""
+    if lines.startswith("law"):
+        text = edited('law = "ctc"\n', lines + "\n")
+    elif lines.startswith("[controller]"):
+        text = edited('[controller]\nlaw = "ctc"\n', f'{lines}\nlaw = "ctc"\n')
+    else:
+        text = edited('law = "ctc"\n', 'law = "adaptive"\n') + f"\n{lines}\n"
     path = tmp_path / "launch.toml"
     path.write_text(text)
-    with pytest.raises(ConfigError, match=key):
+    with pytest.raises(ConfigError, match=key) as info:
         load(path)
+    assert str(info.value).startswith(f"{path}: "), info.value
+
+
+def test_law_settings_are_read_into_the_laws_own_type(tmp_path: Path, robot: RobotModel, kp2) -> None:
+    path = tmp_path / "launch.toml"
+    path.write_text(edited('law = "ctc"\n', 'law = "adaptive"\n')
+                    + f"\n[{SECTION}]\ngamma_mass = 2\ngamma_com = 0.5\ncom_m = [0.01, 0, -0.005]\n")
+    cfg = load(path)
+    s = cfg.controller.settings(AdaptiveSettings)
+    assert s == AdaptiveSettings(gamma_mass=2.0, gamma_com=0.5, com_m=[0.01, 0.0, -0.005])
+    assert isinstance(s.gamma_mass, float) and all(isinstance(x, float) for x in s.com_m)
+    law = make_controller(cfg).control_law
+    assert isinstance(law, AdaptiveComputedTorque)
+    np.testing.assert_array_equal(law.gamma, [2.0, 0.5, 0.5, 0.5])
+    np.testing.assert_array_equal(law.com0_m, [0.01, 0.0, -0.005])
+    # the other laws keep their defaults; so does a configuration without the section
+    assert load(DEFAULT_CONFIG).controller.law_settings == ControllerConfig().law_settings
+
+
+def test_law_settings_given_in_python_are_checked() -> None:
+    with pytest.raises(ConfigError, match=r"controller.law_settings: unknown law\(s\) \['lqr'\]"):
+        ControllerConfig(law_settings={"lqr": AdaptiveSettings()})
+    with pytest.raises(ConfigError, match="controller.law_settings.ctc must be a CtcSettings, not a AdaptiveSettings"):
+        ControllerConfig(law_settings={"ctc": AdaptiveSettings()})
 
 
 def test_sim_payload_is_checked(tmp_path: Path) -> None:
@@ -372,7 +437,8 @@ def test_a_law_from_a_package(robot: RobotModel, kp2, user_package: Path) -> Non
     ("userlaws_{seed}.broken:Law", r"importing userlaws_{seed}.broken failed: RuntimeError: calibration file missing"),
     ("docs/examples/missing.py:PidGravity", r"file .*docs/examples/missing.py does not exist"),
     ("docs/examples/my_controller.py:PIDGravity", r"docs/examples/my_controller.py has no 'PIDGravity'; classes defined there: \['PidGravity'\]"),
-    ("lqr", r"'lqr' is neither a built-in law \['adaptive', 'ctc', 'pd', 'pd_gravity'\] nor 'package.module:Class'"),
+    ("lqr", r"'lqr' is neither a built-in law \['adaptive', 'ctc', 'pd', 'pd_gravity'\] \(shared/laws.py\) nor "
+            r"'package.module:Class'"),
     (":Law", r"is neither a built-in law"),
 ])
 def test_user_law_errors_say_what_is_missing(robot: RobotModel, kp2, user_package: Path, spec: str, message: str) -> None:

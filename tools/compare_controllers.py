@@ -46,6 +46,7 @@ from shared.bus import Bus
 from shared.config import ROOT
 from shared.follow import TrajectoryFollower
 from shared.gains import gains as gain_preset
+from shared.laws import AdaptiveSettings
 from shared.messages import (
     Duration,
     JointTrajectory,
@@ -675,7 +676,8 @@ def report(runs: list[RunData], ms: dict[Case, Metrics], window_s: float, wall_s
          "thesis's Kp1/Kd1 and Kp2/Kd2 (`shared/gains.py`). pd and pd_gravity \"untuned\" scale Kp2 by "
          "diag M(q_home) as the laws do; \"tuned\" run with gains matched to computed torque's closed loop "
          "(below). The adaptive law is Slotine-Li with the same gains (K_D = M0 Kd, Lambda = Kp/Kd) and "
-         f"Gamma = {cfg.controller.adaptive_gamma_mass:g} kg^2/(N m) on the payload mass (docs/control.md). "
+         f"Gamma = {cfg.controller.settings(AdaptiveSettings).gamma_mass:g} kg^2/(N m) on the payload mass "
+         "(docs/control.md). "
          "Errors are desired - actual, from `controller/state` (100 Hz); torques and energy from "
          "`joint_states` (1 kHz, the torque the sim applied). Energy is the positive mechanical work "
          "sum_i integral max(tau_i q_i', 0) dt (servos do not recover braking energy)."), ""]

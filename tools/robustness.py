@@ -44,6 +44,7 @@ from shared import config as config_mod
 from shared.config import ROOT, Config, ControllerConfig
 from shared.gains import gains as gain_preset
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.laws import AdaptiveSettings
 from shared.messages import (
     Duration,
     Header,
@@ -743,7 +744,8 @@ def findings(case_list: list[Case], moves: list[MoveResult], energies: list[Ener
     if ad_up is not None and ad_down is not None and ad_up.held and not ad_down.held:
         L.append("- **The adaptive law holds under heavier links and a heavier brick but not lighter links**: its "
                  "payload estimate at the tool takes up extra weight, but is kept within "
-                 f"[0, {wall_cfg.controller.adaptive_mass_max_kg:g}] kg (controller.adaptive_mass_max_kg), and a "
+                 f"[0, {wall_cfg.controller.settings(AdaptiveSettings).mass_max_kg:g}] kg "
+                 "(controller.law_settings.adaptive.mass_max_kg), and a "
                  "lighter arm would need a negative payload.")
     tq = move_by.get(("torque", "ctc", "stiff"))
     tc = next((c for c in case_list if c.slug == "torque"), None)

@@ -259,8 +259,9 @@ class AdaptiveComputedTorque(ControlLaw):
         v_r = ref.qd - self.lam * q_err
         a_r = ref.qdd - self.lam * v_err
         a2 = 2.0 * a_r
-        tau_p, phi_p = self._pass(self.pin_model, self.data, q_rad, v_rad_s + v_r, a2)          # 2 M a_r + h(v + w) + g
-        tau_m, phi_m = self._pass(self.pin_model_3g, self.data_3g, q_rad, v_rad_s - v_r, -a2)   # -2 M a_r + h(v - w) - 3 g
+        # 2 M a_r + h(v + w) + g, then -2 M a_r + h(v - w) - 3 g
+        tau_p, phi_p = self._pass(self.pin_model, self.data, q_rad, v_rad_s + v_r, a2)
+        tau_m, phi_m = self._pass(self.pin_model_3g, self.data_3g, q_rad, v_rad_s - v_r, -a2)
         jac = pin.computeFrameJacobian(self.pin_model, self.data, q_rad, self.frame_id, pin.LOCAL)
         self.regressor = jac.T @ (0.25 * (phi_p - phi_m) @ self.basis)
         tau = 0.25 * (tau_p - tau_m) + self.regressor @ self.theta - self.k_d * s

@@ -21,13 +21,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from services.servo_bridge import units
+
 # ServoReading is defined with the models (their decoders make it); servo-map users find it here too
 from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReading  # noqa: F401
 from services.servo_bridge.tables import AX12A
@@ -261,7 +263,8 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             "prismatic" if s.stroke_m is not None else "revolute")
         if kind == "prismatic":
             if s.offset is not None:
-                raise ServoMapError(f"{where}: a prismatic joint takes stroke_m, not offset (0 m sits at min or max by direction)")
+                raise ServoMapError(f"{where}: a prismatic joint takes stroke_m, not offset "
+                                    "(0 m sits at min or max by direction)")
             if s.stroke_m is None:
                 raise ServoMapError(f"{where}: stroke_m is missing")
             stroke = _finite(s.stroke_m, "stroke_m", where)
@@ -278,13 +281,14 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             per_count = smodel.rad_per_count
         spec = ServoSpec(ident, s.joint, lo, hi, None, torque, _current_limit(smodel, torque))
         jm = JointMap(s.joint, kind, spec, None, offset, direction, per_count, 0.0, 0.0, smodel.rad_per_count)
-        a, b = jm.to_value(lo), jm.to_value(hi)
-        lower, upper = min(a, b), max(a, b)
+        end_lo, end_hi = jm.to_value(lo), jm.to_value(hi)
+        lower, upper = min(end_lo, end_hi), max(end_lo, end_hi)
         if urdf is not None and s.joint in urdf:
             lim = urdf[s.joint]
+            servo_range = f"{lower:.3f}..{upper:.3f}"
             lower, upper = max(lower, lim.lower), min(upper, lim.upper)
             if not lower < upper:
-                raise ServoMapError(f"{where}: servo range {min(a, b):.3f}..{max(a, b):.3f} does not overlap "
+                raise ServoMapError(f"{where}: servo range {servo_range} does not overlap "
                                     f"the URDF limits {lim.lower:.3f}..{lim.upper:.3f}")
         joints[s.joint] = dataclasses.replace(jm, lower=lower, upper=upper)
 
@@ -304,7 +308,8 @@ def build(data: Mapping[str, Any], urdf: Mapping[str, JointLimit] | None = None)
             raise ServoMapError(f"{where}: {jm.name} already has mirror ID {jm.mirror.id}; a pair is two servos")
         lo, hi = mirror_sum - jm.primary.max_counts, mirror_sum - jm.primary.min_counts
         if lo < 0 or hi > max_count:
-            raise ServoMapError(f"{where}: mirrored range {lo}..{hi} leaves 0..{max_count}; narrow ID {partner}'s min/max")
+            raise ServoMapError(f"{where}: mirrored range {lo}..{hi} leaves 0..{max_count}; "
+                                f"narrow ID {partner}'s min/max")
         spec = ServoSpec(ident, jm.name, lo, hi, partner, torque, _current_limit(smodel, torque))
         joints[jm.name] = dataclasses.replace(jm, mirror=spec)
 
@@ -372,7 +377,8 @@ def safe_goals(smap: ServoMap, q: Sequence[float] | None = None, v: Sequence[flo
     assert q is not None
     n = len(smap.joints)
     if len(q) != n or (v is not None and len(v) != n):
-        raise ValueError(f"{len(q)} positions / {None if v is None else len(v)} speeds for {n} joints {smap.joint_names}")
+        raise ValueError(f"{len(q)} positions / {None if v is None else len(v)} speeds "
+                         f"for {n} joints {smap.joint_names}")
     counts: dict[int, int] = {}
     speeds: dict[int, int] = {}
     sent = np.empty(n)
