@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
 
+from services.servo_bridge import servo_map
+from shared import toml_config
 from shared.config import DEFAULT_CONFIG, ROOT, Config, ConfigError, load
+from shared.laws import LAWS
+from shared.wall import WallSpecError, load_spec
 
 DEMO_TEXT = DEFAULT_CONFIG.read_text()
 
@@ -160,7 +166,8 @@ def test_missing_urdf_path(tmp_path: Path) -> None:
     gone = tmp_path / "robots" / "missing.urdf"
     msg = load_error(write(tmp_path, edited('urdf = "shared/robots/phantomx_reactor.urdf"', f'urdf = "{gone}"')))
     assert "robot.urdf" in msg and str(gone) in msg and "does not exist" in msg, msg
-    rel = load_error(write(tmp_path, edited('urdf = "shared/robots/phantomx_reactor.urdf"', 'urdf = "shared/robots/nope.urdf"')))
+    rel = load_error(write(tmp_path, edited('urdf = "shared/robots/phantomx_reactor.urdf"',
+                                            'urdf = "shared/robots/nope.urdf"')))
     assert "robot.urdf" in rel and str(ROOT / "shared/robots/nope.urdf") in rel, rel
 
 
@@ -171,7 +178,8 @@ def test_absolute_urdf_path_is_used(tmp_path: Path) -> None:
     assert cfg.robot.urdf_path == copy
 
 
-def test_ros_domain_id_from_the_environment_takes_the_domains_place(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ros_domain_id_from_the_environment_takes_the_domains_place(tmp_path: Path,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     path = write(tmp_path, edited("domain_id = 0", "domain_id = 3"))
     assert load(path).bus.domain_id == 3
     monkeypatch.setenv("ROS_DOMAIN_ID", "42")
@@ -180,3 +188,84 @@ def test_ros_domain_id_from_the_environment_takes_the_domains_place(tmp_path: Pa
         monkeypatch.setenv("ROS_DOMAIN_ID", bad)
         msg = load_error(path)
         assert "ROS_DOMAIN_ID" in msg and repr(bad) in msg, msg
+
+
+# --- the one TOML loader (shared/toml_config.py) ------------------------------------------------
+
+@dataclass
+class _Inner:
+    count: int
+    label: str = "x"
+
+
+@dataclass
+class _Outer:
+    scale: float = 1.0
+    limit: int | None = None
+    inner: _Inner = field(default_factory=lambda: _Inner(1))
+    items: list[_Inner] = field(default_factory=list)
+    by_kind: dict[str, object] = field(default_factory=dict, metadata=toml_config.keyed({"a": _Inner}))
+    text: str = field(default="", metadata=toml_config.NOT_IN_FILE)
+
+
+@pytest.mark.parametrize(("data", "message"), [
+    ({"scal": 2.0}, "top level: unknown key(s) ['scal']; known: ['by_kind', 'inner', 'items', 'limit', 'scale']"),
+    ({"text": "set"}, "top level: unknown key(s) ['text']; known: ['by_kind', 'inner', 'items', 'limit', 'scale']"),
+    ({"inner": {"label": "y"}}, "inner: missing key(s) ['count']"),
+    ({"inner": {"count": 1, "colour": 2}}, "inner: unknown key(s) ['colour']; known: ['count', 'label']"),
+    ({"inner": {"count": 1.5}}, "inner.count must be an integer, not 1.5"),
+    ({"inner": 3}, "inner must be a table"),
+    ({"scale": "big"}, "scale must be a number, not 'big'"),
+    ({"limit": 2.5}, "limit must be an integer, not 2.5"),
+    ({"items": [{"count": 1}, {"count": "two"}]}, "items[1].count must be an integer, not 'two'"),
+    ({"by_kind": {"b": {"count": 1}}}, "by_kind: unknown key(s) ['b']; known: ['a']"),
+    ({"by_kind": {"a": {"cont": 1}}}, "by_kind.a: unknown key(s) ['cont']; known: ['count', 'label']"),
+])
+def test_the_loader_names_the_section_the_key_and_what_is_expected(data: dict[str, object], message: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        toml_config.build(_Outer, data, "")
+    assert str(info.value) == message
+
+
+def test_the_loader_builds_typed_values_and_raises_the_callers_error() -> None:
+    built = toml_config.build(_Outer, {"scale": 2, "limit": 3, "items": [{"count": 4}], "by_kind": {"a": {"count": 5}}},
+                              "")
+    assert built == _Outer(2.0, 3, _Inner(1), [_Inner(4)], {"a": _Inner(5)})
+    assert isinstance(built.scale, float)
+
+    class MapError(ConfigError):
+        pass
+
+    with pytest.raises(MapError, match=r"^f.toml: inner: missing key\(s\) \['count'\]$"):
+        toml_config.build_file(_Outer, {"inner": {}}, "f.toml", MapError)
+
+
+@pytest.mark.parametrize("misspelt", [True, False])
+def test_a_misspelt_key_in_a_law_section_names_the_laws_known_keys(tmp_path: Path, misspelt: bool) -> None:
+    """Every law of the one table: [controller.law_settings.<law>] takes exactly its settings' fields."""
+    for name, law in LAWS.items():
+        keys = sorted(f.name for f in dataclasses.fields(law.settings))
+        wrong = (keys[0][:-1] + "x") if keys and misspelt else "no_such_key"
+        msg = load_error(write(tmp_path, DEMO_TEXT + f"\n[controller.law_settings.{name}]\n{wrong} = 1.0\n"))
+        known = f"known: {keys}" if keys else "this section takes no keys"
+        assert f"controller.law_settings.{name}: unknown key(s) ['{wrong}']; {known}" in msg, msg
+
+
+def test_the_three_files_report_errors_alike(tmp_path: Path) -> None:
+    """Launch file, wall spec and servo map share the loader: a missing file, a TOML error with its
+    line, an unknown key with the known ones, each raised as the file's own error type."""
+    loaders = [(load, ConfigError, "config", "[run]\nnme = 'x'\n", "run: unknown key(s) ['nme']"),
+               (load_spec, WallSpecError, "wall spec", "[brick]\nmass = 1\n", "brick: unknown key(s) ['mass']"),
+               (servo_map.load, servo_map.ServoMapError, "servo map", "modle = 'AX-12A'\n",
+                "top level: unknown key(s) ['modle']")]
+    for read, error, what, text, unknown in loaders:
+        missing = tmp_path / "missing.toml"
+        with pytest.raises(error, match=f"cannot read {what} {re.escape(str(missing))}: No such file"):
+            read(missing)
+        bad = write(tmp_path, "[a]\nb = 1\nc = \n", f"bad-{what}.toml")
+        with pytest.raises(error, match=rf"{re.escape(str(bad))}: not valid TOML: .*line 3"):
+            read(bad)
+        odd = write(tmp_path, text, f"odd-{what}.toml")
+        with pytest.raises(error) as info:
+            read(odd)
+        assert str(info.value).startswith(f"{odd}: {unknown}; known: ["), info.value

@@ -4,6 +4,7 @@ configuration (the worked example in docs/examples, a package, and every way a n
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import textwrap
 from pathlib import Path
@@ -61,6 +62,26 @@ def test_every_law_in_the_table_is_built_with_its_own_settings(robot: RobotModel
         assert type(law.settings) is entry.settings and cc.settings(entry.settings) is law.settings, name
 
 
+def test_every_law_has_documented_settings_and_working_defaults(tmp_path: Path, robot: RobotModel) -> None:
+    """Each law of the table: a settings dataclass whose every key docs/control.md's table of laws names
+    in the law's row, and defaults that load from an empty section and give a finite torque."""
+    rows = {line.split("|")[1].strip(): line for line in (ROOT / "docs/control.md").read_text().splitlines()
+            if line.startswith("| `")}
+    q = robot.vector(CFG.planner.poses["above_pick"])
+    zero = np.zeros(robot.nv)
+    path = tmp_path / "launch.toml"
+    for name, entry in LAWS.items():
+        assert dataclasses.is_dataclass(entry.settings) and entry.summary, name
+        row = rows[f"`{name}`"]
+        keys = [f.name for f in dataclasses.fields(entry.settings)]
+        assert all(f"`{k}`" in row for k in keys) and (keys or row.rstrip().endswith("| none |")), (name, keys, row)
+        path.write_text(edited('law = "ctc"\n', f'law = "{name}"\n') + f"\n[controller.law_settings.{name}]\n")
+        cfg = load(path)
+        assert cfg.controller.law_settings[name] == entry.settings(), name
+        tau = make_controller(cfg).control_law.torque(q, zero, Sample(q + 0.01, zero, zero))
+        assert tau.shape == (robot.nv,) and np.all(np.isfinite(tau)) and np.any(tau != 0), (name, tau)
+
+
 def test_pd_laws_keep_their_numbers(robot: RobotModel, kp2) -> None:
     kp, kd = kp2
     m0 = np.diag(robot.mass_matrix(np.clip(np.zeros(robot.nv), robot.lower, robot.upper)))
@@ -101,7 +122,8 @@ def with_payload(robot: RobotModel, mass_kg: float, com_m: np.ndarray) -> tuple[
 
 
 @pytest.mark.parametrize("estimate_com", [False, True])
-def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: RobotModel, kp2, estimate_com: bool) -> None:
+def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: RobotModel, kp2,
+                                                                     estimate_com: bool) -> None:
     """With theta at the true payload, tau = M q_r'' + C(q, q') q_r' + g - K_D s of the arm plus payload,
     M, C, g taken from Pinocchio directly (crba, computeCoriolisMatrix, gravity)."""
     com = np.array([0.01, 0.0, -0.005])
@@ -123,7 +145,8 @@ def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: Robo
         M = np.triu(M) + np.triu(M, 1).T
         # computeCoriolisMatrix leaves out the mimic finger's terms in both models alike: the payload's
         # share is the difference, the arm's share comes from RobotModel.coriolis (which has them)
-        c_payload = pin.computeCoriolisMatrix(full, full_data, q, v) - pin.computeCoriolisMatrix(robot.model, arm_data, q, v)
+        c_payload = (pin.computeCoriolisMatrix(full, full_data, q, v)
+                     - pin.computeCoriolisMatrix(robot.model, arm_data, q, v))
         want = (M @ a_r + (c_payload + robot.coriolis(q, v)) @ v_r + pin.computeGeneralizedGravity(full, full_data, q)
                 - law.k_d * s)
         np.testing.assert_allclose(tau, want, atol=1e-12, err_msg=f"q={q.tolist()} v={v.tolist()}")
@@ -162,7 +185,8 @@ def payload_run(robot: RobotModel, limits: Limits, law: str, payload_kg: float, 
 
 
 @pytest.fixture(scope="module")
-def payload_runs(robot: RobotModel, limits: Limits) -> dict[tuple[str, float], tuple[np.ndarray, list[float], JointController]]:
+def payload_runs(robot: RobotModel, limits: Limits
+                 ) -> dict[tuple[str, float], tuple[np.ndarray, list[float], JointController]]:
     rng = np.random.default_rng(SEED + 2)
     masses = [0.05, round(float(rng.uniform(0.02, 0.15)), 4)]
     runs = {("adaptive", m): payload_run(robot, limits, "adaptive", m, 3.0) for m in masses}
@@ -311,7 +335,8 @@ SECTION = "controller.law_settings.adaptive"
      r"controller.law_settings: unknown key\(s\) \['adaptve'\]; known: \['adaptive', 'ctc', 'pd', 'pd_gravity'\]"),
     ("[controller]\nlaw_settings = 3", r"controller.law_settings must be a table, not 3"),
     ('law = "lqr"', "controller.law must be one of ctc, pd, pd_gravity, adaptive or a user's class"),
-    ('law = "docs/examples/nope.py:Nope"', r"controller.law 'docs/examples/nope.py:Nope': file .*nope.py does not exist"),
+    ('law = "docs/examples/nope.py:Nope"',
+     r"controller.law 'docs/examples/nope.py:Nope': file .*nope.py does not exist"),
 ])
 def test_bad_law_settings_are_refused_on_load(tmp_path: Path, lines: str, key: str) -> None:
     """Each message names the section, the key, the value and what is expected."""
@@ -430,18 +455,21 @@ def test_a_law_from_a_package(robot: RobotModel, kp2, user_package: Path) -> Non
 @pytest.mark.parametrize(("spec", "message"), [
     ("userlaws_{seed}.nope:Law", r"no module named 'userlaws_{seed}.nope' on the Python path"),
     ("nopackage_{seed}.laws:Law", r"no module named 'nopackage_{seed}' on the Python path"),
-    ("userlaws_{seed}.laws:Missing", r"userlaws_{seed}.laws has no 'Missing'; classes defined there: \['Hold', 'Inherits', 'NoTorque'\]"),
+    ("userlaws_{seed}.laws:Missing",
+     r"userlaws_{seed}.laws has no 'Missing'; classes defined there: \['Hold', 'Inherits', 'NoTorque'\]"),
     ("userlaws_{seed}.laws:NOT_A_CLASS", r"NOT_A_CLASS in userlaws_{seed}.laws is a int, not a class"),
     ("userlaws_{seed}.laws:NoTorque", r"class NoTorque has no torque\(q_rad, v_rad_s, ref\) method"),
     ("userlaws_{seed}.laws:Inherits", r"class Inherits has no torque\(q_rad, v_rad_s, ref\) method"),
     ("userlaws_{seed}.broken:Law", r"importing userlaws_{seed}.broken failed: RuntimeError: calibration file missing"),
     ("docs/examples/missing.py:PidGravity", r"file .*docs/examples/missing.py does not exist"),
-    ("docs/examples/my_controller.py:PIDGravity", r"docs/examples/my_controller.py has no 'PIDGravity'; classes defined there: \['PidGravity'\]"),
+    ("docs/examples/my_controller.py:PIDGravity",
+     r"docs/examples/my_controller.py has no 'PIDGravity'; classes defined there: \['PidGravity'\]"),
     ("lqr", r"'lqr' is neither a built-in law \['adaptive', 'ctc', 'pd', 'pd_gravity'\] \(shared/laws.py\) nor "
             r"'package.module:Class'"),
     (":Law", r"is neither a built-in law"),
 ])
-def test_user_law_errors_say_what_is_missing(robot: RobotModel, kp2, user_package: Path, spec: str, message: str) -> None:
+def test_user_law_errors_say_what_is_missing(robot: RobotModel, kp2, user_package: Path, spec: str,
+                                             message: str) -> None:
     spec, message = spec.format(seed=SEED), message.format(seed=SEED)
     with pytest.raises(ConfigError) as info:
         make_law(spec, robot, *kp2)
