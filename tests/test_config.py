@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -254,7 +255,8 @@ def test_a_misspelt_key_in_a_law_section_names_the_laws_known_keys(tmp_path: Pat
 def test_the_three_files_report_errors_alike(tmp_path: Path) -> None:
     """Launch file, wall spec and servo map share the loader: a missing file, a TOML error with its
     line, an unknown key with the known ones, each raised as the file's own error type."""
-    loaders = [(load, ConfigError, "config", "[run]\nnme = 'x'\n", "run: unknown key(s) ['nme']"),
+    loaders: list[tuple[Callable[[Path], object], type[ConfigError], str, str, str]] = [
+               (load, ConfigError, "config", "[run]\nnme = 'x'\n", "run: unknown key(s) ['nme']"),
                (load_spec, WallSpecError, "wall spec", "[brick]\nmass = 1\n", "brick: unknown key(s) ['mass']"),
                (servo_map.load, servo_map.ServoMapError, "servo map", "modle = 'AX-12A'\n",
                 "top level: unknown key(s) ['modle']")]

@@ -8,6 +8,7 @@ import dataclasses
 import re
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -49,7 +50,8 @@ def kp2(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return gain_preset("kp2", robot.nv)
 
 
-def test_every_law_in_the_table_is_built_with_its_own_settings(robot: RobotModel, kp2) -> None:
+def test_every_law_in_the_table_is_built_with_its_own_settings(robot: RobotModel,
+                                                               kp2: tuple[np.ndarray, np.ndarray]) -> None:
     """Each entry of shared/laws.py names a class the controller builds by the law's name, handing it
     that law's settings from the configuration; every law has its own settings type."""
     assert JointController.LAWS == tuple(LAWS)
@@ -122,7 +124,8 @@ def with_payload(robot: RobotModel, mass_kg: float, com_m: np.ndarray) -> tuple[
 
 
 @pytest.mark.parametrize("estimate_com", [False, True])
-def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: RobotModel, kp2,
+def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: RobotModel,
+                                                                     kp2: tuple[np.ndarray, np.ndarray],
                                                                      estimate_com: bool) -> None:
     """With theta at the true payload, tau = M q_r'' + C(q, q') q_r' + g - K_D s of the arm plus payload,
     M, C, g taken from Pinocchio directly (crba, computeCoriolisMatrix, gravity)."""
@@ -222,7 +225,8 @@ def test_adaptive_tracks_the_payload_far_better_than_ctc(payload_runs) -> None:
     assert last_ad < 0.005 and last_ctc > 0.1, (last_ad, last_ctc)
 
 
-def law_at_rest(robot: RobotModel, kp2, **settings: float) -> tuple[AdaptiveComputedTorque, np.ndarray, Sample]:
+def law_at_rest(robot: RobotModel, kp2: tuple[np.ndarray, np.ndarray],
+                **settings: Any) -> tuple[AdaptiveComputedTorque, np.ndarray, Sample]:
     """An adaptive law and a state below its reference in the arm's outstretched pose, arranged so that
     the mass estimate rises (the arm sags as if it held something)."""
     law = AdaptiveComputedTorque(robot, *kp2, settings=AdaptiveSettings(**settings))
@@ -273,7 +277,7 @@ def test_a_saturated_step_does_not_adapt(robot: RobotModel, kp2) -> None:
     assert law.theta[0] > 0.0 and law.frozen_steps == 3
 
 
-def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2) -> None:
+def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2: tuple[np.ndarray, np.ndarray]) -> None:
     law, q, ref = law_at_rest(robot, kp2, mass_max_kg=0.1)
     law._last_ns, law._rate[:] = 0, 1e3        # a huge push up for 1 ms
     ref.stamp_ns = 1_000_000
@@ -290,7 +294,7 @@ def test_projection_keeps_the_estimate_physical(robot: RobotModel, kp2) -> None:
     np.testing.assert_allclose(com.payload_com_m, [0.02, -0.02, 0.0])
 
 
-def test_adaptive_gains_are_checked(robot: RobotModel, kp2) -> None:
+def test_adaptive_gains_are_checked(robot: RobotModel, kp2: tuple[np.ndarray, np.ndarray]) -> None:
     with pytest.raises(ConfigError, match=r"controller\.law_settings\.adaptive\.lambda_per_s has 3 values for the "
                                           r"model's 6 joints"):
         AdaptiveComputedTorque(robot, *kp2, settings=AdaptiveSettings(lambda_per_s=[1.0, 2.0, 3.0]))
@@ -303,7 +307,9 @@ def test_adaptive_gains_are_checked(robot: RobotModel, kp2) -> None:
     # the law's settings come from the configuration's [controller.law_settings.adaptive] ...
     cc = ControllerConfig(law_settings={"adaptive": AdaptiveSettings(lambda_per_s=[2.0] * 6)})
     np.testing.assert_array_equal(AdaptiveComputedTorque(robot, *kp2, cc).lam, np.full(6, 2.0))
-    np.testing.assert_array_equal(make_law("adaptive", robot, *kp2, cc).lam, np.full(6, 2.0))
+    built = make_law("adaptive", robot, *kp2, cc)
+    assert isinstance(built, AdaptiveComputedTorque)
+    np.testing.assert_array_equal(built.lam, np.full(6, 2.0))
     # ... and default to Kp/Kd
     np.testing.assert_allclose(AdaptiveComputedTorque(robot, *kp2).lam, kp2[0] / kp2[1])
 
@@ -353,7 +359,7 @@ def test_bad_law_settings_are_refused_on_load(tmp_path: Path, lines: str, key: s
     assert str(info.value).startswith(f"{path}: "), info.value
 
 
-def test_law_settings_are_read_into_the_laws_own_type(tmp_path: Path, robot: RobotModel, kp2) -> None:
+def test_law_settings_are_read_into_the_laws_own_type(tmp_path: Path) -> None:
     path = tmp_path / "launch.toml"
     path.write_text(edited('law = "ctc"\n', 'law = "adaptive"\n')
                     + f"\n[{SECTION}]\ngamma_mass = 2\ngamma_com = 0.5\ncom_m = [0.01, 0, -0.005]\n")
