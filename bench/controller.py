@@ -14,9 +14,8 @@ from services.controller.__main__ import make_controller
 from services.planner.core import Limits, plan_segment
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
+from shared.laws import LAWS
 from shared.messages import Header, JointState, JointTrajectory, Time
-
-LAWS = ("ctc", "pd", "pd_gravity", "adaptive")
 
 
 def run(quick: bool) -> list[dict]:
