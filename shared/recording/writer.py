@@ -14,7 +14,7 @@ section attachments and metadata as they come and chunks (schemas and channels g
 where they are first used, so every chunk can be read by itself in order), each chunk followed by
 one Message Index per channel; on `finish()` Data End, the summary (schemas, channels, statistics,
 chunk, attachment and metadata indexes), summary offsets, Footer and magic. The caller chooses
-the ids of schemas and channels, so `tools.recover` can copy a file record for record.
+the ids of schemas and channels, so `shared.recording.recover` can copy a file record for record.
 Pure: no clocks, no threads; the caller owns the stream.
 """
 
@@ -29,45 +29,67 @@ from typing import IO
 
 import zstandard
 
+from shared.recording.layout import (
+    CHUNK_FIXED,
+    MAGIC,
+    MESSAGE,
+    MESSAGE_FIXED_SIZE,
+    MESSAGE_INDEX_ENTRY_SIZE,
+    MESSAGE_INDEX_FIXED,
+    MESSAGE_INDEX_PREFIX_SIZE,
+    OP_ATTACHMENT,
+    OP_ATTACHMENT_INDEX,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_HEADER,
+    OP_MESSAGE,
+    OP_MESSAGE_INDEX,
+    OP_METADATA,
+    OP_METADATA_INDEX,
+    OP_SCHEMA,
+    OP_STATISTICS,
+    OP_SUMMARY_OFFSET,
+    RECORD,
+    U16,
+    U32,
+    U64,
+)
+
 try:
     import lz4.frame as lz4_frame
 except ImportError:  # lz4 is optional in mcap too; zstd is the default
     lz4_frame = None
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
 COMPRESSIONS = ("zstd", "lz4", "none")
 
-_RECORD = struct.Struct("<BQ")
-_MESSAGE = struct.Struct("<BQHIQQ")   # opcode, length, channel id, sequence, log time, publish time
-_MESSAGE_FIXED = 2 + 4 + 8 + 8
-_U16, _U32, _U64 = struct.Struct("<H"), struct.Struct("<I"), struct.Struct("<Q")
 _LITTLE = sys.byteorder == "little"
-_CHUNK_OVERHEAD = 9 + 8 + 8 + 8 + 4 + 4 + 4 + 8 + 32   # chunk record header with "zstd", and frame headers
+# a chunk record's prefix and fields with the name "zstd", and the frame headers zstd or lz4 add
+_CHUNK_OVERHEAD = RECORD.size + CHUNK_FIXED.size + U32.size + len("zstd") + U64.size + 32
 
 
 def _str(s: str) -> bytes:
     b = s.encode()
-    return _U32.pack(len(b)) + b
+    return U32.pack(len(b)) + b
 
 
 def _bytes32(b: bytes) -> bytes:
-    return _U32.pack(len(b)) + b
+    return U32.pack(len(b)) + b
 
 
 def _map(d: dict[str, str]) -> bytes:
     body = b"".join(_str(k) + _str(v) for k, v in d.items())
-    return _U32.pack(len(body)) + body
+    return U32.pack(len(body)) + body
 
 
 def record(opcode: int, content: bytes) -> bytes:
-    return _RECORD.pack(opcode, len(content)) + content
+    return RECORD.pack(opcode, len(content)) + content
 
 
 def schema_record(schema_id: int, name: str, encoding: str, data: bytes) -> bytes:
-    return record(OP_SCHEMA, _U16.pack(schema_id) + _str(name) + _str(encoding) + _bytes32(data))
+    return record(OP_SCHEMA, U16.pack(schema_id) + _str(name) + _str(encoding) + _bytes32(data))
 
 
 def channel_record(channel_id: int, schema_id: int, topic: str, message_encoding: str,
@@ -106,7 +128,7 @@ class McapWriter:
         self._channels: dict[int, bytes] = {}          # id -> channel record
         self._pending_defs: list[bytes] = []           # schema/channel records not yet in a written chunk
         self._chunk = bytearray()
-        self._chunk_index: dict[int, array] = {}      # channel id -> flat (log time, offset) pairs
+        self._chunk_index: dict[int, array[int]] = {}      # channel id -> flat (log time, offset) pairs
         self._chunk_start_ns = 0
         self._chunk_end_ns = 0
         self._chunk_messages = 0
@@ -165,7 +187,7 @@ class McapWriter:
             idx = self._chunk_index[channel_id] = array("Q")
         idx.append(log_time_ns)
         idx.append(len(chunk))
-        chunk += _MESSAGE.pack(OP_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence & 0xFFFFFFFF,
+        chunk += MESSAGE.pack(OP_MESSAGE, MESSAGE_FIXED_SIZE + len(data), channel_id, sequence & 0xFFFFFFFF,
                                log_time_ns, publish_time_ns)
         chunk += data
         if self._chunk_messages == 0:
@@ -194,8 +216,8 @@ class McapWriter:
         """Written at once, outside any chunk (attachments are never chunked)."""
         self._end_chunk()
         body = struct.pack("<QQ", log_time_ns, create_time_ns) + _str(name) + _str(media_type) \
-            + _U64.pack(len(data)) + data
-        rec = record(OP_ATTACHMENT, body + _U32.pack(zlib.crc32(body)))
+            + U64.pack(len(data)) + data
+        rec = record(OP_ATTACHMENT, body + U32.pack(zlib.crc32(body)))
         offset = self._pos
         self._write(rec)
         self._attachment_count += 1
@@ -227,7 +249,8 @@ class McapWriter:
         size = self._pos + sum(len(r) for r in self._pending_defs)
         if self._chunk_messages:
             n = len(self._chunk)
-            size += n + _CHUNK_OVERHEAD + n // 1000 + 16 * self._chunk_messages + 15 * len(self._chunk_index)
+            size += n + _CHUNK_OVERHEAD + n // 1000 + MESSAGE_INDEX_ENTRY_SIZE * self._chunk_messages \
+                + MESSAGE_INDEX_PREFIX_SIZE * len(self._chunk_index)
         return size
 
     def flush_chunk(self) -> None:
@@ -246,21 +269,22 @@ class McapWriter:
             compressed, name = lz4_frame.compress(raw), "lz4"
         else:
             compressed, name = raw, ""
-        body = struct.pack("<QQQI", self._chunk_start_ns, self._chunk_end_ns, len(raw), zlib.crc32(raw)) \
-            + _str(name) + _U64.pack(len(compressed))
+        body = CHUNK_FIXED.pack(self._chunk_start_ns, self._chunk_end_ns, len(raw), zlib.crc32(raw)) \
+            + _str(name) + U64.pack(len(compressed))
         chunk_offset = self._pos
-        chunk_len = _RECORD.size + len(body) + len(compressed)
-        parts = [_RECORD.pack(OP_CHUNK, len(body) + len(compressed)), body, compressed]
+        chunk_len = RECORD.size + len(body) + len(compressed)
+        parts = [RECORD.pack(OP_CHUNK, len(body) + len(compressed)), body, compressed]
         index_offsets: dict[int, int] = {}
         at = chunk_offset + chunk_len
         for cid, pairs in self._chunk_index.items():
             if not self._chunk_sorted:
-                items = sorted(zip(pairs[0::2], pairs[1::2]))
+                items = sorted(zip(pairs[0::2], pairs[1::2], strict=True))
                 pairs = array("Q", [v for pair in items for v in pair])
             if not _LITTLE:
                 pairs.byteswap()
             payload = pairs.tobytes()
-            rec = _RECORD.pack(OP_MESSAGE_INDEX, 2 + 4 + len(payload)) + _U16.pack(cid) + _U32.pack(len(payload)) + payload
+            rec = RECORD.pack(OP_MESSAGE_INDEX, MESSAGE_INDEX_FIXED.size + len(payload)) \
+                + MESSAGE_INDEX_FIXED.pack(cid, len(payload)) + payload
             index_offsets[cid] = at
             at += len(rec)
             parts.append(rec)
@@ -268,8 +292,8 @@ class McapWriter:
         self._write(b"".join(parts))
         offsets = b"".join(struct.pack("<HQ", cid, off) for cid, off in sorted(index_offsets.items()))
         self._chunk_indexes.append(record(OP_CHUNK_INDEX, struct.pack(
-            "<QQQQ", self._chunk_start_ns, self._chunk_end_ns, chunk_offset, chunk_len) + _U32.pack(len(offsets))
-            + offsets + _U64.pack(at - chunk_offset - chunk_len) + _str(name)
+            "<QQQQ", self._chunk_start_ns, self._chunk_end_ns, chunk_offset, chunk_len) + U32.pack(len(offsets))
+            + offsets + U64.pack(at - chunk_offset - chunk_len) + _str(name)
             + struct.pack("<QQ", len(compressed), len(raw))))
         self._chunk = bytearray()
         self._chunk_index = {}
@@ -285,7 +309,7 @@ class McapWriter:
         if self._pending_defs:   # schemas/channels that never carried a message still belong in the file
             self._write(b"".join(self._pending_defs))
             self._pending_defs.clear()
-        self._write(record(OP_DATA_END, _U32.pack(0)))   # 0: data section CRC not computed
+        self._write(record(OP_DATA_END, U32.pack(0)))   # 0: data section CRC not computed
         summary_start = self._pos
         groups: list[tuple[int, bytes]] = [
             (OP_SCHEMA, b"".join(self._schemas[k] for k in sorted(self._schemas))),
@@ -299,12 +323,13 @@ class McapWriter:
         offsets = bytearray()
         for opcode, data in groups:
             if data:
-                offsets += record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", opcode, summary_start + len(summary), len(data)))
+                at = summary_start + len(summary)
+                offsets += record(OP_SUMMARY_OFFSET, struct.pack("<BQQ", opcode, at, len(data)))
                 summary += data
         summary_offset_start = summary_start + len(summary) if offsets else 0
-        footer_head = _RECORD.pack(OP_FOOTER, 8 + 8 + 4) + struct.pack("<QQ", summary_start, summary_offset_start)
+        footer_head = RECORD.pack(OP_FOOTER, 8 + 8 + 4) + struct.pack("<QQ", summary_start, summary_offset_start)
         crc = zlib.crc32(bytes(summary) + bytes(offsets) + footer_head)
-        self._write(bytes(summary) + bytes(offsets) + footer_head + _U32.pack(crc) + MAGIC)
+        self._write(bytes(summary) + bytes(offsets) + footer_head + U32.pack(crc) + MAGIC)
         self._out.flush()
         self.finished = True
 
@@ -314,4 +339,4 @@ class McapWriter:
         return record(OP_STATISTICS, struct.pack("<QHIIIIQQ", st.message_count, len(self._schemas), len(self._channels),
                                                  self._attachment_count, self._metadata_count,
                                                  len(self._chunk_indexes), st.start_ns, st.end_ns)
-                      + _U32.pack(len(counts)) + counts)
+                      + U32.pack(len(counts)) + counts)
