@@ -49,11 +49,12 @@ import zenoh
 
 from services.recorder.core import (GAPS_KEY, GAPS_TOPIC, PEERS_KEY, McapRecorder, Outage, TopicChooser, goodbye_of,
                                    peer_event)
-from services.recorder.split import BAG_METADATA_FILE, SplitPolicy, SplitRecorder, part_name
+from services.recorder.split import SplitPolicy, SplitRecorder
 from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
 from shared.config import ROOT, Config, ConfigError
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Time
+from shared.recording.split import BAG_METADATA_FILE, part_name
 
 log = logging.getLogger("mason.recorder")
 READS = nodes.RECORDER.subscribes

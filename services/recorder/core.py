@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePath
 from typing import IO, Any
 
-from services.recorder.mcap_writer import COMPRESSIONS, McapWriter, channel_record, schema_record
 from shared import messages, nodes, rosidl, topics
+from shared.recording.writer import COMPRESSIONS, McapWriter, channel_record, schema_record
 
 PROFILE = "ros2"
 LIBRARY = "mason-recorder"

@@ -3,7 +3,8 @@
 With `recorder.split_size_bytes` or `recorder.split_duration_s` set (or `--split-size`,
 `--split-duration`), a recording is a directory `<stem>/` holding `<stem>_000.mcap`,
 `<stem>_001.mcap`, ... and `metadata.yaml`: rosbag2's layout (a bag directory of `<name>_<N>.mcap`
-files and its BagMetadata), with the index zero-padded so the names sort in order.
+files and its BagMetadata), with the index zero-padded so the names sort in order; the names and the
+parts' own records are shared/recording/split.py's, which the tools read them with.
 
 Every part is a complete MCAP file on its own (summary, indexes, footer), with the schemas and
 channels of the messages in it, the attachments and metadata records of the run, and two records
@@ -28,19 +29,14 @@ from dataclasses import dataclass
 from typing import IO, Any, Protocol
 
 from services.recorder.core import GAPS_KEY, BagFile, ForeignType, Gap, GapDetector, McapRecorder, bag_metadata, to_yaml
+from shared.recording.layout import MESSAGE_HEADER_SIZE, MESSAGE_INDEX_ENTRY_SIZE, MESSAGE_INDEX_PREFIX_SIZE
+from shared.recording.split import SPLIT_END_METADATA, SPLIT_METADATA, part_name
 
-SPLIT_METADATA = "mason.split"            # written first in every part
-SPLIT_END_METADATA = "mason.split.end"    # written last in every part
-BAG_METADATA_FILE = "metadata.yaml"       # rosbag2's index of a bag directory
 # room kept in a part for the gap diagnostic a numbered message may bring with it (one
 # DiagnosticStatus naming the topic and publisher: about 500 bytes)
 GAP_RESERVE_BYTES = 1024
-_MESSAGE_BYTES = 9 + 22 + 16 + 15   # record header, fixed fields, its message index entry, an index record
-
-
-def part_name(stem: str, index: int) -> str:
-    """`demo-20250101-120000`, 2 -> `demo-20250101-120000_002.mcap`."""
-    return f"{stem}_{index:03d}.mcap"
+# a message's record, its message index entry, and the prefix of a new message index record
+_MESSAGE_BYTES = MESSAGE_HEADER_SIZE + MESSAGE_INDEX_ENTRY_SIZE + MESSAGE_INDEX_PREFIX_SIZE
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Numbers from a recording: duration, tracking error per joint, energy.
+"""Numbers from a recording: duration, tracking error per joint, energy (the demos' report).
 
 Reads only the MCAP file, so the figures are those of what was really on the bus.
 Energy is the positive mechanical work the actuators did, the integral of sum(max(tau_i qd_i, 0)) dt
@@ -10,27 +10,11 @@ from __future__ import annotations
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
-from mcap.reader import make_reader
 
-from services.recorder.core import msgtype_of_schema
 from shared import messages, topics
-
-
-def iter_messages(path: str | Path, keys: set[str] | None = None) -> Iterator[tuple[str, object, int, int]]:
-    """(relative key, decoded message, log_time_ns, publish_time_ns) for every known-typed message."""
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, msg in reader.iter_messages():
-            key = channel.topic.lstrip("/")
-            if keys is not None and key not in keys:
-                continue
-            topic = topics.lookup(key)
-            if schema is None or topic is None:
-                continue
-            yield key, messages.message_type(msgtype_of_schema(schema.name)).decode(msg.data), msg.log_time, msg.publish_time
+from shared.recording.reader import iter_messages
 
 
 @dataclass
