@@ -27,8 +27,8 @@ from shared.follow import TrajectoryFollower
 from shared.service import settle_heap
 from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
                              Time)
+from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.analysis import iter_messages
 from tools.launch import Launcher
 from tools.variants import write_variant
 

@@ -10,7 +10,7 @@ Rows:
   writer queue's peak. Zero loss is checked (every message
   in the file, no gap on /recorder/gaps). Baseline: the same publisher into a bare zenoh-python
   subscriber process that only counts.
-- replay to Rerun: `tools.replay.convert` on a synthetic demo-shaped recording (1 kHz joint states
+- replay to Rerun: `tools.lib.rerun_log.convert` on a synthetic demo-shaped recording (1 kHz joint states
   and commands, 100 Hz controller state and clock, a few diagnostics a second, chunks closed every
   0.5 s of receipt time as the recorder's flush interval does), as a multiple of the recording's
   simulated duration. The anchor is `rerun mcap convert` (Rerun's native importer) on the same
@@ -254,11 +254,11 @@ def _cli_s(mcap: Path, out: Path) -> float:
 
 
 def replay_times(mcap: Path, repeats: int, cli: bool) -> dict[str, list[float]]:
-    """Seconds per conversion of one file: ours in this process (tools.replay.convert, imports
+    """Seconds per conversion of one file: ours in this process (tools.lib.rerun_log.convert, imports
     done), ours as a command (with `cli`), and the anchor as the `rerun` command a user runs. One
     untimed run of each first (the file in the page cache, lazy set-up done); then the three
     alternate, so a busy moment of the machine falls on all of them alike."""
-    from tools.replay import convert
+    from tools.lib.rerun_log import convert
     times: dict[str, list[float]] = {"ours": [], "cli": [], "anchor": []}
     for i in range(-1, repeats):
         t0 = time.perf_counter()

@@ -59,10 +59,10 @@ from shared.bus import Bus
 from shared.config import ROOT
 from shared.goal_client import GoalClient
 from shared.messages import MotionStatus, MoveGoal
+from shared.recording.reader import iter_messages, open_mcap, verify
+from shared.recording.summary import summarize
 from shared.timing import LoopStats
-from tools.analysis import iter_messages
 from tools.launch import Launcher
-from tools.mcapinfo import open_mcap, summarize, verify
 from tools.variants import write_variant
 
 SEQUENCE = "demo"                 # the launch file's pick-and-place sequence, looped

@@ -35,7 +35,7 @@ def page():
 
 
 def test_the_replay_shows_arm_plots_and_log(page: browser.Browser, recording: Path, tmp_path: Path) -> None:  # noqa: F811
-    from tools.replay import convert
+    from tools.lib.rerun_log import convert
     taken = []
     for t in (0.1, 0.3):
         rrd = tmp_path / f"t{t}.rrd"

@@ -13,7 +13,9 @@ from services.recorder.core import GAPS_KEY, McapRecorder, Outage, segment_path
 from shared import messages as m
 from shared import topics
 from tests.test_runs import NAMES, URDF, WALL0_NS
-from tools import chaos, mcapinfo
+from shared.recording.split import recording_files
+from shared.recording.summary import summarize_recording
+from tools import chaos
 
 
 def test_the_schedule_is_the_seeds_alone_and_bounded() -> None:
@@ -66,9 +68,9 @@ def test_coverage_counts_every_numbered_message_and_says_what_the_recording_cann
     _write(first, numbers, chaos_at=290, over_at=350)
     second = segment_path(first, 1)
     _write(second, [(k, "zid/3") for k in range(170, 200)], follows=Outage(str(first), "killed by SIGKILL"))
-    files = mcapinfo.recording_files([second])
+    files = recording_files([second])
     assert files.paths == [first, second]
-    info = mcapinfo.summarize_recording(files)
+    info = summarize_recording(files)
     cov = chaos.coverage(files, info)
     assert cov.recorded == 300 + 200 + 100 + 44 + 30
     assert cov.in_marked_gaps == 100 and dict(cov.causes) == {"SIGSTOP recorder": 100}

@@ -64,7 +64,7 @@ def recorded_messages(path: Path) -> int:
     """Messages a streaming read of a file being written finds so far."""
     from mcap.records import Message
 
-    from tools.recover import Scan, scan_records
+    from shared.recording.recover import Scan, scan_records
 
     with path.open("rb") as f:
         return sum(isinstance(r, Message) for r in scan_records(f, Scan(path, path.stat().st_size)))
@@ -75,7 +75,9 @@ def test_a_restarted_recorder_goes_on_with_the_run_and_the_tools_take_it_as_one(
     the run's next file (same run id, naming the killed one's file and why), recovers the killed
     file at stop, and `mason info` of either file shows one run whose every joint state the sim
     published is in a file or counted in the outage between them."""
-    from tools.mcapinfo import format_summary, recording_files, summarize, summarize_recording
+    from shared.recording.split import recording_files
+    from shared.recording.summary import summarize, summarize_recording
+    from tools.mcapinfo import format_summary
 
     cfg = make_config({"run": {"time_mode": "realtime"},
                        "launch": {"services": ["router", "recorder", "sim"], "restart": "on-failure"},

@@ -17,9 +17,9 @@ from shared import config as config_mod
 from shared import messages as m
 from shared import nodes, rmw, topics
 from shared.bus import Bus
+from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
 from tests.conftest import wait_until
-from tools.analysis import iter_messages
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 

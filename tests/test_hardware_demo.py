@@ -19,8 +19,8 @@ from services.planner.core import Limits, plan_segment
 from shared import topics
 from shared.config import ROOT, load
 from shared.messages import Header, JointState, Time
+from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.analysis import iter_messages
 from tools.launch import Launcher
 from tools.variants import write_variant
 

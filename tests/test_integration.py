@@ -13,7 +13,8 @@ from mcap_ros2.decoder import DecoderFactory
 from shared import topics
 from shared.bus import Bus
 from shared.messages import MotionStatus, MoveGoal
-from tools.analysis import iter_messages, summarize_run
+from shared.recording.analysis import summarize_run
+from shared.recording.reader import iter_messages
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 from tests.conftest import write_config

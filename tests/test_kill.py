@@ -16,9 +16,9 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.messages import MotionStatus, MoveGoal
+from shared.recording.reader import iter_messages
+from shared.recording.summary import summarize
 from tests.conftest import wait_until
-from tools.analysis import iter_messages
-from tools.mcapinfo import summarize
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from shared.config import ROOT
-from tools.analysis import iter_messages
-from tools.mcapinfo import summarize
+from shared.recording.reader import iter_messages
+from shared.recording.summary import summarize
 from tools.variants import write_variant
 
 ID = f"{os.getpid() % 10000}"

@@ -19,6 +19,7 @@ from shared import messages as m
 from shared import topics
 from shared.bus import Bus
 from shared.config import ROOT
+from shared.recording.summary import summarize
 from tests.conftest import wait_until, write_config
 from tools import diff, mcapinfo, play
 from shared.goal_client import send_goal
@@ -265,7 +266,7 @@ def test_play_and_info_on_a_headerless_topic(tmp_path: Path, capsys: pytest.Capt
     assert on["publish"] == pytest.approx([k * 0.020 + 0.002 for k in bricks])   # sends since the first
     alone = [t for _, t in _paced(path, ["sim/bricks"], "stamp")]   # no stamp at all: the receipts' spacing
     assert alone == pytest.approx([(k - 5) * 0.020 for k in bricks])
-    info = mcapinfo.summarize(path)
+    info = summarize(path)
     assert info["sim_duration_s"] == pytest.approx((n - 1) * 0.010) and info["first_stamp_ns"] == 0
     assert info["wall_duration_s"] == pytest.approx((n - 1) * 0.020)
     js, b = info["topics"]["/joint_states"], info["topics"]["/sim/bricks"]

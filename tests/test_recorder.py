@@ -33,6 +33,7 @@ from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, Ga
                                     schema_stamp_kind, stamp_kind)
 from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
+from shared.recording.summary import summarize
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
 _NUMPY = {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
@@ -574,7 +575,7 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     _, _, msgs, _, _ = read_back(out.read_bytes())
     assert [m.sequence for _, c, m in msgs if c.topic == "/clock"] == sent   # the publisher's own numbers
     assert [m.sequence for _, c, m in msgs if c.topic == "/controller/status"] == list(range(1, 31))
-    info = mcapinfo.summarize(out)
+    info = summarize(out)
     assert [(g["topic"], g["publisher"], g["expected_sn"], g["received_sn"], g["missed"]) for g in info["gaps"]] == [
         ("/clock", raw_id, 10, 15, 5), ("/clock", raw_id, 20, 40, 20)]
     assert info["topics"]["/clock"]["missed"] == 25 and info["topics"]["/controller/status"]["gaps"] == 0
@@ -620,7 +621,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
     for _, c, m in msgs:   # one clock: the system's, each message sent before it was received
         assert t_start - 5 * 10**9 < m.publish_time <= m.log_time + 50_000_000 and m.log_time < t_end, c.topic
         assert m.log_time - m.publish_time < 5 * 10**9, c.topic
-    info = mcapinfo.summarize(out)
+    info = summarize(out)
     assert (info["first_stamp_ns"], info["last_stamp_ns"]) == (0, (n - 1) * step_ns)   # the recorder's own stamps lie within
     assert info["sim_duration_s"] == pytest.approx((n - 1) * step_ns * 1e-9)
     assert 2 * (n - 1) * step_ns * 1e-9 * 0.9 < info["wall_duration_s"] < (t_end - t_start) * 1e-9
@@ -663,7 +664,7 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
     finally:
         if proc.poll() is None:
             proc.kill()
-    info = mcapinfo.summarize(out)
+    info = summarize(out)
     assert [(e["service"], e["alive"]) for e in info["peers"]] == [("probe", True), ("probe", False)]
     assert info["topics"]["/recorder/peers"]["type"] == "diagnostic_msgs/msg/DiagnosticArray"
     assert mcapinfo.main([str(out)]) == 0

@@ -25,6 +25,10 @@ from shared import config as config_mod
 from shared import messages as m
 from shared import topics
 from shared.bus import Bus, Publisher
+from shared.recording import recover as recovery
+from shared.recording.layout import MAGIC
+from shared.recording.summary import summarize
+from shared.recording.writer import McapWriter
 from tests.conftest import wait_until
 from tools import mcapinfo, recover
 
@@ -83,20 +87,20 @@ def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pyte
 
     # the unfinished file: no footer, and the streaming reader reads it up to its last chunk
     data = out.read_bytes()
-    assert data[:8] == mcapinfo.MAGIC and data[-8:] != mcapinfo.MAGIC
+    assert data[:8] == MAGIC and data[-8:] != MAGIC
     streamed, ending = stream_messages(out)
     assert ending != "footer" and len(streamed) > 0, ending
     assert [int(js.position[0]) for js in streamed] == list(range(len(streamed)))
     assert mcapinfo.main([str(out)]) == 2
     assert "mason recover" in capsys.readouterr().err
 
-    result = recover.recover(out)
+    result = recovery.recover(out)
     assert result.output == out.with_name("killed.recovered.mcap") and not result.complete
     kept = result.messages["/joint_states"]
     assert kept == len(streamed), "recover keeps exactly what a streaming reader reads"
     due = sum(1 for t in sent_at if t <= kill_t - flush_s)   # published at least one interval before the kill
     assert kept >= due, f"kept {kept} of {k} published; {due} were published more than {flush_s} s before the kill"
-    info = mcapinfo.summarize(result.output)
+    info = summarize(result.output)
     assert info["topics"]["/joint_states"]["count"] == kept and info["gaps"] == []
     assert {a["name"] for a in info["attachments"]} == {"robot.urdf", "launch.toml"}
     assert {"mason", "rosbag2", "mason.recovery"} <= set(info["metadata"])
@@ -144,7 +148,7 @@ def test_recover_keeps_every_whole_chunk_before_a_cut(flushed_file, tmp_path: Pa
     for cut in sorted(rng.integers(first_chunk_end, len(data) + 1, 25).tolist()):
         src = tmp_path / f"cut{cut}.mcap"
         src.write_bytes(data[:cut])
-        result = recover.recover(src)
+        result = recovery.recover(src)
         kept = result.messages["/joint_states"]
         assert kept == _kept_at(boundaries, cut), f"cut at byte {cut}: {result.problem}"
         with result.output.open("rb") as f:
@@ -174,7 +178,7 @@ def test_recover_skips_a_corrupt_chunk_and_keeps_every_good_one(which: str, flus
     bad[starts[k] + 200] ^= 0xFF                # inside its compressed records
     src = tmp_path / "corrupt.mcap"
     src.write_bytes(bytes(bad))
-    result = recover.recover(src)
+    result = recovery.recover(src)
     lost = set(range(boundaries[k - 1][1], boundaries[k][1]))
     assert result.messages["/joint_states"] == 400 - sizes[k], result.problem
     (chunk,) = result.lost
@@ -218,7 +222,7 @@ def test_recover_on_a_full_disk_leaves_nothing_behind(flushed_file, tmp_path: Pa
     data, _ = flushed_file
     src = tmp_path / "cut.mcap"
     src.write_bytes(data[: len(data) - 100])
-    real = recover.McapWriter.add_message
+    real = McapWriter.add_message
     written = [0]
 
     def fill_up(self, *args, **kwargs):   # the disk fills after a few messages
@@ -227,7 +231,7 @@ def test_recover_on_a_full_disk_leaves_nothing_behind(flushed_file, tmp_path: Pa
             raise OSError(28, "No space left on device")
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(recover.McapWriter, "add_message", fill_up)
+    monkeypatch.setattr(McapWriter, "add_message", fill_up)
     assert recover.main([str(src)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"recover: error: cannot write {tmp_path / 'cut.recovered.mcap'}: No space left on device")

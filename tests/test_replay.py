@@ -21,6 +21,8 @@ from shared import topics
 from shared.robot import RobotModel
 from mcap.reader import make_reader
 
+from shared.recording.summary import summarize
+from tools.lib import rerun_log
 from tools import diff, mcapinfo, play, recover, replay
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -74,7 +76,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def converted(recording: Path) -> tuple[dict, Path]:
     rrd = recording.with_name("out.rrd")
-    return replay.convert(recording, rrd), rrd
+    return rerun_log.convert(recording, rrd), rrd
 
 
 def test_convert_summary(converted: tuple[dict, Path]) -> None:
@@ -114,13 +116,13 @@ def test_rerun_checks_the_mcap(recording: Path) -> None:
 
 
 def test_tool_path_is_forward_kinematics(recording: Path) -> None:
-    rec = replay.read_recording(recording)
+    rec = rerun_log.read_recording(recording)
     rows = rec.rows["position/{}/measured"]
     model = RobotModel(URDF)
     assert len(rows) == 1, "one layout: all joint states decoded as one block"
     t_s, names, q = rows[0]
     assert t_s[123] == pytest.approx(0.123) and names == tuple(model.joint_names)
-    np.testing.assert_allclose(replay.per_joint(rows)["elbow_pitch"][1][123], q[123, 2])
+    np.testing.assert_allclose(rerun_log.per_joint(rows)["elbow_pitch"][1][123], q[123, 2])
     assert np.linalg.norm(model.tool_pose(q[123]).translation) > 0.1
 
 
@@ -136,7 +138,7 @@ def test_cli_defaults_next_to_the_mcap(recording: Path, tmp_path: Path, monkeypa
 
 
 def test_logs_carry_levels_and_text(recording: Path) -> None:
-    rec = replay.read_recording(recording)
+    rec = rerun_log.read_recording(recording)
     assert rec.logs["logs/diagnostics/sim"] == [(0.1, "holding", "WARN")]
     (gap,) = rec.logs["logs/recorder"]
     assert gap[0] == pytest.approx(0.3) and "4 message(s) missed on /planner/status" in gap[1] and gap[2] == "WARN"
@@ -163,7 +165,7 @@ def test_columnar_decode_equals_the_codec() -> None:
     for msg in msgs:
         data = msg.encode()
         blocks.setdefault(len(data), []).append(np.frombuffer(data, np.uint8))
-    decoded = replay.decode_columns("sensor_msgs/JointState", {n: np.vstack(b) for n, b in blocks.items()},
+    decoded = rerun_log.decode_columns("sensor_msgs/JointState", {n: np.vstack(b) for n, b in blocks.items()},
                                     ["header.stamp.sec", "header.stamp.nanosec", "position", "velocity", "effort"])
     assert decoded.undecodable == 0 and len(decoded.groups) >= 4
     got = {}
@@ -189,7 +191,7 @@ def test_joint_transforms_match_rerun() -> None:
             continue
         q = rng.uniform(-2, 2, 50) * (0.01 if joint.joint_type == "prismatic" else 1.0)
         ref = joint._inner.compute_transform_columns(q.tolist(), clamp=False)
-        t, quat = replay.joint_transforms(joint, q)
+        t, quat = rerun_log.joint_transforms(joint, q)
         want = np.asarray(ref["quaternions_xyzw"])
         sign = np.sign(np.sum(want * quat, axis=1))[:, None]   # q and -q are one rotation
         np.testing.assert_allclose(t, ref["translations"], atol=1e-6, err_msg=joint.name)
@@ -201,34 +203,34 @@ def test_tool_path_kinematics_match_pinocchio() -> None:
     puts the tool where Pinocchio does, for seeded random joint vectors, mimic joints included."""
     from rerun.urdf import UrdfTree
     model = RobotModel(URDF)
-    chain = replay.joint_chain(UrdfTree.from_file_path(URDF), "tool_link")
+    chain = rerun_log.joint_chain(UrdfTree.from_file_path(URDF), "tool_link")
     rng = np.random.default_rng(12)
     q = rng.uniform(-2.0, 2.0, size=(200, model.nv))   # past the limits too: the replay shows what was measured
     q[:, model.index["gripper"]] = rng.uniform(0.0, 0.03, 200)
-    got = replay.link_positions(chain, {name: q[:, model.index[name]] for name in model.joint_names}, len(q))
+    got = rerun_log.link_positions(chain, {name: q[:, model.index[name]] for name in model.joint_names}, len(q))
     want = np.array([model.tool_pose(row).translation for row in q])
     np.testing.assert_allclose(got, want, atol=1e-12)
     with pytest.raises(ValueError, match="no link 'nope'"):
-        replay.joint_chain(UrdfTree.from_file_path(URDF), "nope")
+        rerun_log.joint_chain(UrdfTree.from_file_path(URDF), "nope")
 
 
 def test_scalars_column_is_what_rerun_builds() -> None:
     import rerun as rr
     v = np.random.default_rng(2).normal(size=97)
     (want,) = list(rr.Scalars.columns(scalars=v))
-    got = replay.scalars_column(v)
+    got = rerun_log.scalars_column(v)
     assert got.component_descriptor() == want.component_descriptor()
     assert got.as_arrow_array().equals(want.as_arrow_array())
 
 
 def test_decimate() -> None:
     t = np.arange(0, 0.1, 0.001)
-    idx = replay.decimate(t, 0.005)
+    idx = rerun_log.decimate(t, 0.005)
     assert len(idx) == 20 and idx[0] == 0 and np.all(np.diff(idx) == 5)
 
 
 def test_info_summary(recording: Path) -> None:
-    info = mcapinfo.summarize(recording)
+    info = summarize(recording)
     js = info["topics"]["/joint_states"]
     assert js["type"] == "sensor_msgs/msg/JointState" and js["count"] == N_STATES
     assert js["rate_hz"] == pytest.approx(1000.0) and js["first_stamp_ns"] == 0
@@ -330,7 +332,7 @@ def test_one_timeline_sim_time(recording: Path, tmp_path: Path) -> None:
             rec.write(topics.BRICKS.key, m.TFMessage([tf]).encode(), 1_700_000_000 * 10**9 + k * 40_000_000)
         rec.finish()
     rrd = tmp_path / "wall.rrd"
-    replay.convert(wall, rrd)
+    rerun_log.convert(wall, rrd)
     done = subprocess.run([str(RERUN), "rrd", "stats", str(rrd)], capture_output=True, text=True, env=RERUN_ENV)
     assert done.returncode == 0, done.stderr
     assert "/wall/bricks" in done.stdout

@@ -17,7 +17,11 @@ from services.recorder.core import GAPS_KEY, McapRecorder, Outage, segment_path
 from shared import messages as m
 from shared import topics
 from shared.config import ROOT
-from tools import diff, mcapinfo, play, replay
+from shared.recording.reader import BadInput
+from shared.recording.split import recording_files
+from shared.recording.summary import summarize_recording
+from tools.lib import rerun_log
+from tools import diff, mcapinfo, play
 
 NAMES = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll", "gripper"]
 WALL0_NS = 1_700_000_000 * 10**9
@@ -61,31 +65,31 @@ def run(tmp_path: Path) -> list[Path]:
 
 def test_any_file_of_a_run_names_the_whole_run_in_order(run: list[Path], tmp_path: Path) -> None:
     for given in run:
-        files = mcapinfo.recording_files([given])
+        files = recording_files([given])
         assert files.paths == run and files.run_id == "r1" and files.name == "demo-20261221-120000"
     # a recovered copy stands in for the killed file it was made from
     recovered = run[0].with_name("demo-20261221-120000.recovered.mcap")
     recovered.write_bytes(run[0].read_bytes())
-    assert mcapinfo.recording_files([run[1]]).paths == [recovered, run[1]]
+    assert recording_files([run[1]]).paths == [recovered, run[1]]
     # a file of another run under the next name is not part of this one, and a lone file is just itself
     other = write(segment_path(run[0], 2), "r2", range(0, 10))
-    assert mcapinfo.recording_files([run[0]]).paths == [recovered, run[1]]
-    assert mcapinfo.recording_files([other]).paths == [other]
+    assert recording_files([run[0]]).paths == [recovered, run[1]]
+    assert recording_files([other]).paths == [other]
     lone = write(tmp_path / "alone.mcap", "r3", range(0, 10))
-    files = mcapinfo.recording_files([lone])
+    files = recording_files([lone])
     assert files.paths == [lone] and files.run_id is None
 
 
 def test_an_unreadable_file_of_the_run_is_named(run: list[Path]) -> None:
     data = run[0].read_bytes()
     run[0].write_bytes(data[: len(data) // 2])   # killed, not yet recovered
-    with pytest.raises(mcapinfo.BadInput, match=r"one of 2 files of a run, and one cannot be read: .*"
+    with pytest.raises(BadInput, match=r"one of 2 files of a run, and one cannot be read: .*"
                                                 r"demo-20261221-120000.mcap: truncated .*mason recover"):
-        mcapinfo.recording_files([run[1]])
+        recording_files([run[1]])
 
 
 def test_info_shows_the_outage_and_counts_what_it_missed(run: list[Path]) -> None:
-    info = mcapinfo.summarize_recording(mcapinfo.recording_files([run[1]]))
+    info = summarize_recording(recording_files([run[1]]))
     (outage,) = info["outages"]
     assert outage["reason"] == "killed by SIGKILL"
     assert outage["away_s"] == pytest.approx(0.501, abs=1e-6)   # receipt times 999 ms -> 1500 ms
@@ -110,7 +114,7 @@ def test_diff_counts_the_outage_as_lost_not_as_a_difference(run: list[Path], tmp
 
 
 def test_replay_draws_the_run_and_logs_the_outage(run: list[Path]) -> None:
-    rec = replay.read_recording(run[0])
+    rec = rerun_log.read_recording(run[0])
     assert rec.counts["/joint_states"] == 2500
     ((t_s, text, level),) = rec.logs["logs/recorder"]
     assert t_s == pytest.approx(1.5) and level == "WARN"
@@ -124,7 +128,7 @@ def test_play_sends_the_run_and_waits_out_the_outage(run: list[Path]) -> None:
     def sleep(dt: float) -> None:
         clock[0] += dt
 
-    result = play.play(mcapinfo.recording_files([run[1]]), ["joint_states"], lambda k, d: sent.append(k),
+    result = play.play(recording_files([run[1]]), ["joint_states"], lambda k, d: sent.append(k),
                        sleep=sleep, now=lambda: clock[0])
     assert result.counts["joint_states"] == 2500 == len(sent)
     assert clock[0] == pytest.approx(2.999, abs=0.01)   # paced by the stamps: the outage plays as silence

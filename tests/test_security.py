@@ -25,11 +25,11 @@ from shared import nodes, rmw, security, topics
 from shared.bus import Bus, tls_files, zenoh_config
 from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfig
 from shared.messages import Header, JointCommand, JointState, MotionStatus, MoveGoal
+from shared.recording.summary import summarize
 from tests.conftest import Service, wait_until
 from tools import certs as certs_mod
 from shared.goal_client import send_goal
 from tools.launch import Launcher, run_goal
-from tools.mcapinfo import summarize
 from tools.variants import free_port, write_variant
 
 SECURE = ROOT / "shared" / "config" / "secure.toml"

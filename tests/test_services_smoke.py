@@ -168,7 +168,7 @@ def test_recorder_writes_what_it_hears(make_config, services, tmp_path):
             pub.put(joint_state(names, np.array([k, -k], float), k * 1_000_000))
     code, took = rec.interrupt()
     assert code == 0 and took < EXIT_BOUND_S, rec.output
-    from tools.analysis import iter_messages
+    from shared.recording.reader import iter_messages
     got = [m for key, m, _, _ in iter_messages(out) if key == topics.JOINT_STATES.key]
     assert len(got) == 200
     assert [m.position[0] for m in got] == list(range(200))

@@ -31,14 +31,18 @@ from ruamel.yaml import YAML
 
 from services.recorder import __main__ as shell
 from services.recorder.core import GAPS_TOPIC, Gap
-from services.recorder.split import (BAG_METADATA_FILE, SPLIT_END_METADATA, SPLIT_METADATA, SplitPolicy,
-                                     SplitRecorder, part_name)
+from services.recorder.split import SplitPolicy, SplitRecorder
 from shared import config as config_mod
 from shared import messages as m
 from shared import rmw, topics
 from shared.config import ROOT, ConfigError, RecorderConfig
+from shared.recording.layout import MAGIC
+from shared.recording.reader import BadInput
+from shared.recording.split import BAG_METADATA_FILE, SPLIT_END_METADATA, SPLIT_METADATA, part_name, recording_files
+from shared.recording.summary import summarize_recording
+from tools.lib import rerun_log
 from tests.conftest import free_port, wait_until
-from tools import diff, mcapinfo, replay
+from tools import diff, mcapinfo
 
 RERUN = ROOT / ".venv" / "bin" / "rerun"
 RERUN_ENV = {**os.environ, "CI": "1"}   # rerun's analytics stay off under CI
@@ -92,7 +96,7 @@ def record(policy: SplitPolicy, n: int, *, skip_at: int | None = None, chunk_siz
 def read_part(data: bytes) -> dict[str, Any]:
     reader = make_reader(io.BytesIO(data), validate_crcs=True)
     summary = reader.get_summary()
-    assert summary is not None and data[-8:] == mcapinfo.MAGIC, "a complete file: summary and footer"
+    assert summary is not None and data[-8:] == MAGIC, "a complete file: summary and footer"
     return {"messages": [(c.topic, msg) for _, c, msg in reader.iter_messages(log_time_order=False)],
             "metadata": {r.name: dict(r.metadata) for r in reader.iter_metadata()},
             "attachments": {a.name: bytes(a.data) for a in reader.iter_attachments()},
@@ -217,8 +221,8 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
         rec.write(topics.JOINT_STATES.key, joint_state(k, rng), T0_NS + k * 1_000_000, "zid/1", k)
     directory = tmp_path / "run"
     first, second = _write_parts(directory, sink)   # what the disk holds after a kill -9
-    with pytest.raises(mcapinfo.BadInput, match="truncated MCAP file .* `mason recover"):
-        mcapinfo.recording_files([directory])
+    with pytest.raises(BadInput, match="truncated MCAP file .* `mason recover"):
+        recording_files([directory])
     assert play.main([str(directory)]) == 2 and "mason recover" in capsys.readouterr().err
     assert recover.main([str(directory)]) == 0
     out = capsys.readouterr().out
@@ -227,13 +231,13 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
     assert recover.main([str(directory)]) == 0 and "nothing to recover" in capsys.readouterr().out
     assert recover.main([str(directory), "-o", str(tmp_path / "x.mcap")]) == 2
     assert "-o takes a single file" in capsys.readouterr().err
-    files = mcapinfo.recording_files([directory])
+    files = recording_files([directory])
     assert files.paths == [first, directory / "run_001.recovered.mcap"] and files.whole
     sent: list[int] = []
     played = play.play(files, play.recorded_keys(files), lambda k, d: sent.append(m.JointState.decode(d).header.stamp.ns),
                        rate=0)
     assert played.counts == {"joint_states": 1600} and sent == [k * 1_000_000 for k in range(1600)]
-    info = mcapinfo.summarize_recording(files)
+    info = summarize_recording(files)
     assert info["topics"]["/joint_states"]["count"] == 1600 and info["gaps"] == []
     assert "up to where the recorder stopped: part 1 was never closed" in mcapinfo.format_summary(info)
 
@@ -275,33 +279,33 @@ def _write_parts(directory: Path, sink: MemorySink) -> list[Path]:
 def test_recording_files_takes_one_split_recording_and_says_what_else_to_pass(tmp_path: Path) -> None:
     _, sink = record(SplitPolicy(duration_s=1.0), 3500)
     parts = _write_parts(tmp_path / "run", sink)
-    whole = mcapinfo.recording_files([tmp_path / "run"])
+    whole = recording_files([tmp_path / "run"])
     assert whole.paths == parts and whole.name == "run" and whole.split
-    some = mcapinfo.recording_files([parts[2], parts[1]])   # any order, a contiguous run of parts
+    some = recording_files([parts[2], parts[1]])   # any order, a contiguous run of parts
     assert some.paths == parts[1:3] and some.label.endswith("and 1 more part(s)")
-    assert mcapinfo.recording_files([parts[0]]).paths == [parts[0]]   # one part alone: a plain file
+    assert recording_files([parts[0]]).paths == [parts[0]]   # one part alone: a plain file
 
-    with pytest.raises(mcapinfo.BadInput, match=r"part\(s\) \[1\] of split recording rid-1 are missing"):
-        mcapinfo.recording_files([parts[0], parts[2]])
+    with pytest.raises(BadInput, match=r"part\(s\) \[1\] of split recording rid-1 are missing"):
+        recording_files([parts[0], parts[2]])
     other = tmp_path / "other.mcap"
     other.write_bytes(read_back_single())
-    with pytest.raises(mcapinfo.BadInput, match="not a part of a split recording; several files must be parts"):
-        mcapinfo.recording_files([parts[0], other])
+    with pytest.raises(BadInput, match="not a part of a split recording; several files must be parts"):
+        recording_files([parts[0], other])
     (tmp_path / "run" / "stray.mcap").write_bytes(other.read_bytes())
-    with pytest.raises(mcapinfo.BadInput, match=r"stray.mcap is not a part of a split recording.*pass .*stray.mcap"):
-        mcapinfo.recording_files([tmp_path / "run"])
+    with pytest.raises(BadInput, match=r"stray.mcap is not a part of a split recording.*pass .*stray.mcap"):
+        recording_files([tmp_path / "run"])
     (tmp_path / "run" / "stray.mcap").unlink()
     _, sink2 = record(SplitPolicy(duration_s=1.0), 1500, seed=4)
     sink2.files = {"zz_" + k: v for k, v in sink2.files.items()}
     for name, buf in sink2.files.items():   # the same names would be refused by the recorder; here they differ
         data = buf.getvalue().replace(b"rid-1", b"rid-2")
         (tmp_path / "run" / name).write_bytes(data)
-    with pytest.raises(mcapinfo.BadInput, match="parts of 2 different split recordings"):
-        mcapinfo.recording_files([tmp_path / "run"])
+    with pytest.raises(BadInput, match="parts of 2 different split recordings"):
+        recording_files([tmp_path / "run"])
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(mcapinfo.BadInput, match="no .mcap files in this directory"):
-        mcapinfo.recording_files([empty])
+    with pytest.raises(BadInput, match="no .mcap files in this directory"):
+        recording_files([empty])
 
 
 def test_a_split_wall_run_gives_the_wall_replay_every_brick(tmp_path: Path) -> None:
@@ -313,9 +317,9 @@ def test_a_split_wall_run_gives_the_wall_replay_every_brick(tmp_path: Path) -> N
         tf = m.TFMessage([m.TransformStamped(m.Header(m.Time.from_ns(k * 20_000_000), "world"), f"brick_{k % 3}")])
         rec.write(topics.BRICKS.key, tf.encode(), T0_NS + k * 20_000_000)
     rec.finish()
-    files = mcapinfo.recording_files([_write_parts(tmp_path / "wall", sink)[0].parent])
+    files = recording_files([_write_parts(tmp_path / "wall", sink)[0].parent])
     assert len(files.paths) == 5
-    merged = replay._wall_source(files, tmp_path)
+    merged = rerun_log._wall_source(files, tmp_path)
     with merged.open("rb") as f:
         got = [m.TFMessage.decode(msg.data).transforms[0].header.stamp.ns
                for _, _, msg in make_reader(f).iter_messages()]
@@ -457,7 +461,7 @@ def test_live_split_by_size_then_info_and_replay_take_the_set(tmp_path: Path,
             idx = {i.name: i.offset for i in make_reader(f).get_summary().metadata_indexes}
         assert idx[SPLIT_END_METADATA] <= 131072
 
-    info = mcapinfo.summarize_recording(mcapinfo.recording_files([directory]))
+    info = summarize_recording(recording_files([directory]))
     assert info["topics"]["/joint_states"]["count"] == n
     assert info["split"]["parts"] == len(parts) and info["split"]["complete"]
     assert info["topics"]["/joint_states"]["rate_hz"] > 0 and info["gaps"] == []
@@ -465,15 +469,15 @@ def test_live_split_by_size_then_info_and_replay_take_the_set(tmp_path: Path,
     text = capsys.readouterr().out
     assert f"split     {len(parts)} part(s)" in text and parts[-1].name in text and "end" in text
 
-    result = replay.convert(directory)
+    result = rerun_log.convert(directory)
     rrd = Path(result["rrd"])
     assert rrd == directory / "live.rrd" and result["messages"]["/joint_states"] == n
     assert result["parts"] == [str(p) for p in parts]
     verify = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True,
                             env=RERUN_ENV, timeout=120)
     assert verify.returncode == 0, verify.stderr
-    rec = replay.read_recording(directory)
-    measured = replay.per_joint(rec.rows["position/{}/measured"])["a"]
+    rec = rerun_log.read_recording(directory)
+    measured = rerun_log.per_joint(rec.rows["position/{}/measured"])["a"]
     np.testing.assert_array_equal(measured[1], np.arange(n, dtype=float))   # one run, in order, all of it
 
     assert diff.main([str(directory), str(directory)]) == 0
@@ -491,6 +495,6 @@ def test_live_split_by_duration(tmp_path: Path) -> None:
         with p.open("rb") as f:
             times = [msg.log_time for _, _, msg in make_reader(f).iter_messages(log_time_order=True)]
         assert times[-1] - times[0] < 1_000_000_000, p
-    info = mcapinfo.summarize_recording(mcapinfo.recording_files(parts))
+    info = summarize_recording(recording_files(parts))
     assert info["topics"]["/joint_states"]["count"] == n and [Path(x["file"]) for x in info["parts"]] == parts
     assert [x["ended_by"] for x in info["parts"]] == ["duration"] * (len(parts) - 1) + ["end"]

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tools.lib import rerun_log
 from tests.test_replay import N_CONTROL, recording  # noqa: F401  (the synthetic recording fixture)
-from tools import mcapinfo, replay, summary
+from tools import mcapinfo, summary
 
 
 def test_tracking_errors_are_the_controllers_in_mrad_arm_joints_only(recording: Path) -> None:  # noqa: F811
-    rec = replay.read_recording(recording)
+    rec = rerun_log.read_recording(recording)
     errors = summary.tracking_errors(rec, summary._angular_joints(rec))
     assert "gripper" not in errors and "shoulder_yaw" in errors   # the prismatic gripper is not in mrad
     t, v = errors["shoulder_yaw"]

@@ -48,7 +48,9 @@ from shared.config import ROOT
 from shared.goal_client import STATE_NAMES, GoalClient
 from shared.messages import (BuildWallGoal, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue,
                              MotionStatus, MoveGoal, Time)
-from tools.mcapinfo import BadInput, RecordingFiles, open_mcap, recording_files, summarize_recording
+from shared.recording.reader import BadInput, open_mcap
+from shared.recording.split import RecordingFiles, recording_files
+from shared.recording.summary import summarize_recording
 from tools.variants import free_port, write_variant
 
 TARGETS = ("router", "recorder", "sim", "controller", "planner", "state_publisher")

@@ -53,8 +53,8 @@ from shared.messages import (
     Time,
     TrajectoryStatus,
 )
+from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.analysis import iter_messages
 from tools.plot import COLORS, Figure, Series
 from tools.launch import Launcher, run_goal
 from tools.variants import write_variant

@@ -14,7 +14,7 @@ from pathlib import Path
 from shared import config as config_mod
 from shared.goal_client import send_goal
 from shared.messages import MoveGoal, MotionStatus
-from tools.analysis import summarize_run
+from shared.recording.analysis import summarize_run
 from tools.launch import Launcher, run_goal
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarize_run(mcap)
     rrd = None
     if not args.no_rrd:
-        from tools.replay import convert
+        from tools.lib.rerun_log import convert
         rrd = Path(mcap).with_suffix(".rrd")
         convert(mcap, rrd)
     ok = result.state == MotionStatus.SUCCEEDED

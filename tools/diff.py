@@ -45,7 +45,8 @@ import numpy as np
 from services.recorder.core import (GAPS_TOPIC, RECORDER_TOPICS, Gap, bus_key, channel_topic, message_stamp_ns,
                                     msgtype_of_schema, schema_stamp_kind)
 from shared import messages
-from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, split_part
+from shared.recording.reader import EXIT_BAD_INPUT, BadInput, open_mcap
+from shared.recording.split import RecordingFiles, recording_files, split_part
 
 EXIT_DIFFERENT = 1
 MAX_TRACE = 20_000     # differences kept per field for the plot: 20 s of a 1 kHz stream

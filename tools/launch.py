@@ -259,8 +259,8 @@ class Launcher:
         """A killed recorder's file ends without its summary: rewrite it whole beside it (its
         `.recovered.mcap`), so that every tool reads the run's files as one."""
         from services.recorder.core import RECOVERED_SUFFIX
-        from tools.mcapinfo import BadInput, check_mcap
-        from tools.recover import recover
+        from shared.recording.reader import BadInput, check_mcap
+        from shared.recording.recover import recover
 
         for path in self.recordings:
             files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]

@@ -35,7 +35,8 @@ from typing import Callable, Iterator, Sequence
 from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic, message_stamp_ns, schema_stamp_kind
 from shared import config as config_mod
 from shared import service, topics
-from tools.mcapinfo import EXIT_BAD_INPUT, BadInput, RecordingFiles, open_mcap, recording_files, verify
+from shared.recording.reader import EXIT_BAD_INPUT, BadInput, open_mcap, verify
+from shared.recording.split import RecordingFiles, recording_files
 
 log = logging.getLogger("mason.play")
 CLOCKS = ("stamp", "publish", "log")

@@ -24,7 +24,7 @@ import numpy as np
 from PIL import Image
 
 from tools import browser
-from tools.mcapinfo import BadInput
+from shared.recording.reader import BadInput
 from tools.viewmodel import SIM_TIME
 from tools.view import WebViewer
 
@@ -186,7 +186,7 @@ def shoot(page: browser.Browser, url: str, path: Path, timeout_s: float = LOAD_T
 
 def take(mcap: Path, times_s: Sequence[float], out: Path) -> list[Shot]:
     """Screenshots of the run in `mcap` at each sim time, each with what is wrong with it."""
-    from tools.replay import convert
+    from tools.lib.rerun_log import convert
     out.mkdir(parents=True, exist_ok=True)
     shots = []
     with browser.Browser(WIDTH, HEIGHT) as page, tempfile.TemporaryDirectory(prefix="mason-shots-") as tmp:

@@ -16,8 +16,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from tools import replay
-from tools.mcapinfo import RecordingFiles
+from shared.recording.split import RecordingFiles, recording_files
+from tools.lib import rerun_log as replay
 from tools.plot import COLORS, Figure, Series
 from tools.viewmodel import joint_kinds
 
@@ -59,7 +59,7 @@ def write_summary(recording: str | Path | Sequence[str | Path] | RecordingFiles,
                   report: dict[str, Any] | None = None, rec: replay.Recording | None = None, title: str = "") -> Path:
     """Draw the page; `rec` is the recording already read (else it is read here)."""
     files = recording if isinstance(recording, RecordingFiles) else \
-        replay.recording_files([recording] if isinstance(recording, (str, Path)) else recording)
+        recording_files([recording] if isinstance(recording, (str, Path)) else recording)
     rec = rec if rec is not None else replay.read_recording(files)
     angular = _angular_joints(rec)
     errors = tracking_errors(rec, angular)

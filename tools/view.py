@@ -33,7 +33,7 @@ from shared import config as config_mod
 from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
 from shared.robot import RobotModel
-from tools import replay
+from tools.lib import rerun_log as replay
 from tools.browser import RERUN_BIN, end_group
 from tools import viewmodel as vm
 from tools.replay_wall import WallDrawer

@@ -280,7 +280,7 @@ def from_recording(path: str | Path, plan: WallPlan, status: WallStatus | None =
                    until_ns: int | None = None) -> WallReport:
     """The report of a recorded wall run: ground truth and power from the file, outcomes from `status`
     (or the last planner/wall_status in the file), ground truth as it was at `until_ns` (default: the end)."""
-    from tools.analysis import iter_messages
+    from shared.recording.reader import iter_messages
 
     keys = {topics.JOINT_STATES.key, topics.BRICKS.key, topics.ARM_CONTACTS.key, topics.WALL_STATUS.key}
     stamps: dict[int, float] = {}
@@ -398,7 +398,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
                         f"{report.placed}/{report.total} bricks, {report.bricks_per_hour:.0f} bricks/h")
     rrd = None
     if not args.no_rrd:
-        from tools.replay import convert
+        from tools.lib.rerun_log import convert
         rrd = Path(mcap).with_suffix(".rrd")
         convert(mcap, rrd)
     print()

@@ -171,7 +171,7 @@ def offered_qos_profiles() -> str:
 
 # --- the files of one run ----------------------------------------------------------------------
 
-RECOVERED_SUFFIX = ".recovered.mcap"     # tools.recover's copy of an unfinished file, read in its place
+RECOVERED_SUFFIX = ".recovered.mcap"     # mason recover's copy of an unfinished file, read in its place
 _SEGMENT = re.compile(r"(?P<root>.+?)(?:\.(?P<n>[1-9]\d*))?(?:\.recovered)?\.mcap")
 
 
@@ -470,7 +470,7 @@ class McapRecorder:
     """Writes messages, attachments and metadata to an open binary file; `finish()` closes the MCAP.
 
     `flush()` ends the open chunk and flushes the stream: what was written before it survives a
-    crash of the process (`kill -9`) and reads back with streaming readers and `tools.recover`."""
+    crash of the process (`kill -9`) and reads back with streaming readers and `shared.recording.recover`."""
 
     def __init__(self, stream: IO[bytes], *, chunk_size_bytes: int = 1 << 20, compression: str = "zstd",
                  file_name: str = "", custom_metadata: dict[str, str] | None = None,
