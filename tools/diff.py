@@ -3,19 +3,21 @@
     mason diff A.mcap B.mcap [--topics KEY ...]
     mason diff --resim A.mcap [--topics KEY ...]     # default topic: joint_states
 
-A or B may be the directory of a split recording (services/recorder/split.py): its parts are
+A or B may be the directory of a split recording (shared/recording/split.py): its parts are
 compared as one run; so are the files of a run a restarted recorder went on writing (any one of
-them names the run), the time the recorder was away counted as lost like a recorded gap. Two parts of one split recording are refused (that compares a run with
-itself piece by piece): pass the directory and another recording.
+them names the run), the time the recorder was away counted as lost like a recorded gap. Two parts
+of one split recording are refused (that compares a run with itself piece by piece): pass the
+directory and another recording.
 
 Messages are matched by their header stamp (simulated time in lockstep; the MCAP times are wall
 clock, receipt and send, and differ from run to run): lockstep repeats a message while it waits, so
 identical repeats of one stamp count once, and different messages sharing a stamp are matched in
 order (a stamped type's message without a stamp, an empty TFMessage, goes with its topic's previous
 stamp). A topic whose type has no header stamp is compared in receipt order, message k with message
-k, its divergences named by the message's index (`#k`). A stamp one file lacks where its recorder logged a gap in that publisher's
-sequence numbers (/recorder/gaps) is counted as lost by that recorder, not as a difference. For every topic the table gives how many stamps were compared, how many only one
-file has, the first divergence (stamp), and per field the largest absolute difference (numbers and
+k, its divergences named by the message's index (`#k`). A stamp one file lacks where its recorder
+logged a gap in that publisher's sequence numbers (/recorder/gaps) is counted as lost by that
+recorder, not as a difference. For every topic the table gives how many stamps were compared, how
+many only one file has, the first divergence (stamp), and per field the largest absolute difference (numbers and
 number arrays) or the count of differing values (strings, names, flags), with the stamp where that
 field first differs. Exit code 0 when every compared topic is identical, 1 when not, 2 on bad input.
 
@@ -36,14 +38,23 @@ import shutil
 import sys
 import tempfile
 import tomllib
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
-from services.recorder.core import (GAPS_TOPIC, RECORDER_TOPICS, Gap, bus_key, channel_topic, message_stamp_ns,
-                                    msgtype_of_schema, schema_stamp_kind)
+from services.recorder.core import (
+    GAPS_TOPIC,
+    RECORDER_TOPICS,
+    Gap,
+    bus_key,
+    channel_topic,
+    message_stamp_ns,
+    msgtype_of_schema,
+    schema_stamp_kind,
+)
 from shared import messages
 from shared.recording.reader import EXIT_BAD_INPUT, BadInput, open_mcap
 from shared.recording.split import RecordingFiles, recording_files, split_part
@@ -270,7 +281,7 @@ def diff(path_a: str | Path | RecordingFiles, path_b: str | Path | RecordingFile
         ends_a, ends_b = ra.gap_ends.get(topic, set()), rb.gap_ends.get(topic, set())
         for stamp in sorted(set(a) | set(b)):
             la, lb = a.get(stamp, []), b.get(stamp, [])
-            for pa, pb in zip(la, lb):
+            for pa, pb in zip(la, lb, strict=False):
                 compare_payloads(td, msgtype, stamp, pa, pb)
             if not lb and _lost(stamp, stamps_b, ends_b):
                 td.lost_b += len(la)
@@ -302,14 +313,15 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         lines.append("  ".join(c.ljust(w) if i in (0, 5) else c.rjust(w)
-                               for i, (c, w) in enumerate(zip(r, widths))).rstrip())
+                               for i, (c, w) in enumerate(zip(r, widths, strict=False))).rstrip())
     detail = [td for td in result if td.fields]
     if detail:
         lines += ["", "fields that differ (max |A - B|, or the count of differing values):"]
         for td in detail:
             for fd in sorted(td.fields.values(), key=lambda f: (f.first_stamp_ns or 0, f.name)):
                 size = f"{fd.max_abs:.6g}" if fd.max_abs else f"{fd.mismatches} differ"
-                lines.append(f"  {td.topic:<24} {fd.name:<30} {size:>14}   first at {_s(fd.first_stamp_ns, td.in_order)}, "
+                first_at = _s(fd.first_stamp_ns, td.in_order)
+                lines.append(f"  {td.topic:<24} {fd.name:<30} {size:>14}   first at {first_at}, "
                              f"in {fd.mismatches} message(s)")
     verdict = all(td.identical for td in result)
     lines += ["", "identical" if verdict else "different"]
@@ -360,8 +372,8 @@ def recorded_session(path: str | Path | RecordingFiles) -> RecordedSession:
             if i == 0:   # every part carries the run's attachments and metadata
                 att = {a.name: bytes(a.data) for a in reader.iter_attachments()}
                 meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            for _s_, channel, msg in reader.iter_messages(topics=["/planner/goal", "/planner/status"],
-                                                          log_time_order=True):
+            for _schema, channel, msg in reader.iter_messages(topics=["/planner/goal", "/planner/status"],
+                                                              log_time_order=True):
                 try:
                     if channel.topic == "/planner/goal":
                         g = messages.MotionGoal.decode(msg.data)

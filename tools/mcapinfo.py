@@ -56,7 +56,8 @@ def format_summary(info: dict[str, Any]) -> str:
         else:
             lines.insert(1, f"run       {info['run']['completeness']}")
         t0 = info["first_log_ns"] or 0
-        prow = [("part" if "split" in info else "file", "messages", "bytes", "from s", "to s", "ended by")]
+        prow: list[tuple[str, ...]] = [("part" if "split" in info else "file", "messages", "bytes", "from s", "to s",
+                                        "ended by")]
         for p in info["parts"]:
             prow.append((Path(p["file"]).name, str(p["messages"]), str(p["size_bytes"]),
                          "-" if p["first_log_ns"] is None else f"{(p['first_log_ns'] - t0) * 1e-9:.3f}",
@@ -66,7 +67,8 @@ def format_summary(info: dict[str, Any]) -> str:
             lines.insert(-1, "  ".join(c.ljust(w) if i in (0, 5) else c.rjust(w)
                                        for i, (c, w) in enumerate(zip(r, pw, strict=False))).rstrip())
         lines.insert(-1, "(from/to: receipt times after the first message)")
-    rows = [("topic", "type", "count", "rate Hz", "per", "first stamp s", "last stamp s", "missed")]
+    rows: list[tuple[str, ...]] = [("topic", "type", "count", "rate Hz", "per", "first stamp s", "last stamp s",
+                                    "missed")]
     for name, t in info["topics"].items():
         rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.1f}"
         missed = f"{t['missed']} in {t['gaps']} gap(s)" if t["gaps"] else "-"

@@ -28,9 +28,9 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
 
 from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic, message_stamp_ns, schema_stamp_kind
 from shared import config as config_mod
@@ -212,7 +212,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except config_mod.ConfigError as exc:
         print(f"play: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from shared.bus import Bus   # only now: a bad file must not wait for the bus
+    from shared.bus import Bus  # only now: a bad file must not wait for the bus
 
     stop = threading.Event()
     service.stop_on_signals(stop)

@@ -46,7 +46,8 @@ def report(r: Recovered) -> str:
     for lost in r.lost:
         held = ", ".join(f"{n} on {r.channel_topics.get(c, f'channel {c}')}"
                          for c, n in sorted(lost.per_channel.items()))
-        when = (f"log time {lost.start_ns * 1e-9:.3f}-{lost.end_ns * 1e-9:.3f} s" if lost.start_ns is not None
+        when = (f"log time {lost.start_ns * 1e-9:.3f}-{lost.end_ns * 1e-9:.3f} s"
+                if lost.start_ns is not None and lost.end_ns is not None
                 else "time range unreadable")
         lines.append(f"lost a chunk ({when}; {held or 'its message count unknown: no message index'}): {lost.reason}")
     if r.lost:

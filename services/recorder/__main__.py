@@ -40,15 +40,24 @@ import time
 import tomllib
 import uuid
 from collections import Counter, deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import IO, Any, Callable, Iterator
+from typing import IO, Any
 
 import zenoh
 
-from services.recorder.core import (GAPS_KEY, GAPS_TOPIC, PEERS_KEY, McapRecorder, Outage, TopicChooser, goodbye_of,
-                                   peer_event)
+from services.recorder.core import (
+    GAPS_KEY,
+    GAPS_TOPIC,
+    PEERS_KEY,
+    McapRecorder,
+    Outage,
+    TopicChooser,
+    goodbye_of,
+    peer_event,
+)
 from services.recorder.split import SplitPolicy, SplitRecorder
 from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
@@ -637,7 +646,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split-size", metavar="BYTES", type=int, default=None,
                    help="split into parts of at most BYTES before their summary (recorder.split_size_bytes; 0: never)")
     p.add_argument("--split-duration", metavar="S", type=float, default=None,
-                   help="split into parts of less than S seconds of receipt times (recorder.split_duration_s; 0: never)")
+                   help="split into parts of less than S seconds of receipt times "
+                        "(recorder.split_duration_s; 0: never)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -227,7 +227,7 @@ class Gap:
         return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(self.stamp_ns)), [status])
 
     @classmethod
-    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list["Gap"]:
+    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list[Gap]:
         out = []
         for st in msg.status:
             kv = {v.key: v.value for v in st.values}
@@ -262,7 +262,7 @@ class Outage:
         return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [status])
 
     @classmethod
-    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list["Outage"]:
+    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list[Outage]:
         out = []
         for st in msg.status:
             kv = {v.key: v.value for v in st.values}
@@ -386,7 +386,7 @@ def peer_events(data: bytes) -> list[tuple[str, bool]]:
     return [(st.name, {kv.key: kv.value for kv in st.values}.get("alive") == "true") for st in msg.status]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def definition_sizes(key: str) -> tuple[str, int, int]:
     """(schema name, schema record bytes, channel record bytes) the recorder writes for a key."""
     msgtype = key_msgtype(key)
@@ -446,7 +446,9 @@ class TopicChooser:
             return f"published as {type_name} ({type_hash[:15]}...), not the topic table's {topic.type_name}"
         known = self.foreign.get(name)
         if known is not None:
-            return "" if known.type_name == type_name else f"a second type on it, {type_name} (recorded: {known.type_name})"
+            if known.type_name == type_name:
+                return ""
+            return f"a second type on it, {type_name} (recorded: {known.type_name})"
         try:
             ours = self.library.type_hash(type_name)
         except rosidl.InterfaceError as exc:
@@ -549,7 +551,8 @@ class McapRecorder:
         ft = self.foreign.get(key) if msgtype is None else None
         if ft is not None:
             sid = self._schema(ft.type_name, "ros2msg", ft.schema.encode())
-            self._writer.add_channel(cid, channel_topic(key), "cdr", sid, {"offered_qos_profiles": offered_qos_profiles()})
+            self._writer.add_channel(cid, channel_topic(key), "cdr", sid,
+                                     {"offered_qos_profiles": offered_qos_profiles()})
             found = _Channel(cid, channel_topic(key), ft.stamp, ft.type_name)
         elif msgtype is None:
             sid = self._schema(RAW_SCHEMA, "", b"")

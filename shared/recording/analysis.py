@@ -59,7 +59,7 @@ def summarize_run(path: str | Path) -> RunSummary:
             cs: messages.ControllerState = msg  # type: ignore[assignment]
             errors.append(np.asarray(cs.error.positions))
             names = list(cs.joint_names)
-    t = np.array(t_js, dtype=np.int64)
+    t: np.ndarray = np.array(t_js, dtype=np.int64)
     # lockstep re-sends a state while it waits: count each stamp once
     if len(t):
         keep = np.r_[True, np.diff(t) > 0]

@@ -174,7 +174,7 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
         m["rate_hz"] = sum(n for n, _ in spans) / span_s if span_s > 0 else None
     topics = dict(sorted(topics.items()))
     logs = [(i["first_log_ns"], i["last_log_ns"]) for i in infos if i["first_log_ns"] is not None]
-    first = infos[0]
+    head = infos[0]
     outages = run_outages(files.paths, infos) if files.run_id is not None else []
     parts = []
     for i, (path, info) in enumerate(zip(files.paths, infos, strict=False)):
@@ -189,8 +189,8 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
     whole = {"complete": files.whole, "completeness": files.completeness()}
     return {
         "path": files.label,
-        "profile": first["profile"],
-        "library": first["library"],
+        "profile": head["profile"],
+        "library": head["library"],
         "message_count": sum(t["count"] for t in topics.values()),
         **_sim_span(topics),
         "wall_duration_s": (max(b for _, b in logs) - min(a for a, _ in logs)) * 1e-9 if logs else 0.0,
@@ -198,8 +198,8 @@ def summarize_recording(files: RecordingFiles) -> dict[str, Any]:
         "last_log_ns": max((b for _, b in logs), default=None),
         "size_bytes": sum(i["size_bytes"] for i in infos),
         "topics": topics,
-        "attachments": first["attachments"],   # every part carries the run's attachments
-        "metadata": {k: v for k, v in first["metadata"].items() if k not in _PER_PART},
+        "attachments": head["attachments"],   # every part carries the run's attachments
+        "metadata": {k: v for k, v in head["metadata"].items() if k not in _PER_PART},
         "gaps": [g for i in infos for g in i["gaps"]],
         "peers": [e for i in infos for e in i["peers"]],
         **({"split": {"recording_id": files.parts[0].recording_id, "parts": len(parts), **whole}}

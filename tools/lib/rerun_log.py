@@ -131,7 +131,7 @@ class Layout:
     """Where the numeric fields of messages shaped like `first` sit in the bytes."""
 
     def __init__(self, msgtype: str, first: bytes):
-        cls = message_type(msgtype)
+        cls: Any = message_type(msgtype)
         self.msgtype = msgtype
         self.first = cls.decode(first)
         self.size = len(first)
@@ -198,7 +198,7 @@ MAX_LAYOUTS = 16   # per payload size; past that, decode one by one
 def decode_columns(msgtype: str, blocks: dict[int, np.ndarray], paths: list[str]) -> Decoded:
     """Decode messages given as (messages x bytes) blocks per payload size, layout by layout."""
     out = Decoded()
-    cls = message_type(msgtype)
+    cls: Any = message_type(msgtype)
     for _size, block in blocks.items():
         rest = np.arange(len(block))
         for _ in range(MAX_LAYOUTS):
@@ -378,7 +378,7 @@ def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles
         rec.parts = [p.name for p in files.paths]
     for (topic, key, msgtype), items in payloads.items():
         try:
-            cls = message_type(msgtype)
+            cls: Any = message_type(msgtype)
         except KeyError:
             rec.undecodable[topic] += items.count
             continue
@@ -571,7 +571,8 @@ def _rpy_quat(rpy: Sequence[float]) -> np.ndarray:
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Vector v rotated by the unit xyzw quaternion q."""
     u, w = q[:3], q[3]
-    return 2 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2 * w * np.cross(u, v)
+    out: np.ndarray = 2 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2 * w * np.cross(u, v)
+    return out
 
 
 def joint_transforms(joint: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -596,8 +597,9 @@ def joint_transforms(joint: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 def _rotate_rows(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Vectors v (N, 3) rotated by unit xyzw quaternions q (N, 4), row by row."""
     u, w = q[:, :3], q[:, 3:]
-    return 2 * np.sum(u * v, axis=1, keepdims=True) * u + (w * w - np.sum(u * u, axis=1, keepdims=True)) * v \
-        + 2 * w * np.cross(u, v)
+    out: np.ndarray = 2 * np.sum(u * v, axis=1, keepdims=True) * u \
+        + (w * w - np.sum(u * u, axis=1, keepdims=True)) * v + 2 * w * np.cross(u, v)
+    return out
 
 
 def joint_chain(tree: UrdfTree, link: str) -> list[Any]:
@@ -773,7 +775,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
         stream.flush()
         stream.disconnect()
 
-    duration_s = (rec.last_ns - rec.first_ns) * 1e-9 if rec.first_ns is not None else 0.0
+    duration_s = (rec.last_ns - rec.first_ns) * 1e-9 if rec.first_ns is not None and rec.last_ns is not None else 0.0
     result = {"mcap": files.label, "rrd": str(rrd), "messages": dict(rec.counts),
               "undecodable": dict(rec.undecodable), "duration_s": duration_s, "joints": joints,
               "robot": robot, "spawned": False, "parts": [str(p) for p in files.paths]}
