@@ -9,12 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.recorder.core import GAPS_KEY, McapRecorder, Outage, segment_path
+from services.recorder.core import McapRecorder
 from shared import messages as m
 from shared import topics
-from tests.test_runs import NAMES, URDF, WALL0_NS
-from shared.recording.split import recording_files
+from shared.recording.format import GAPS_KEY, Outage
+from shared.recording.split import recording_files, segment_path
 from shared.recording.summary import summarize_recording
+from tests.test_runs import NAMES, URDF, WALL0_NS
 from tools import chaos
 
 

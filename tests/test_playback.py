@@ -13,16 +13,17 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from services.recorder.core import McapRecorder, bus_key, message_stamp_ns, schema_stamp_kind
+from services.recorder.core import McapRecorder
 from shared import config as config_mod
 from shared import messages as m
 from shared import topics
 from shared.bus import Bus
 from shared.config import ROOT
+from shared.goal_client import send_goal
+from shared.recording.format import bus_key, message_stamp_ns, schema_stamp_kind
 from shared.recording.summary import summarize
 from tests.conftest import wait_until, write_config
 from tools import diff, mcapinfo, play
-from shared.goal_client import send_goal
 from tools.launch import Launcher
 
 ONE_MOVE = {"planner": {"sequences": {"one": ["above_pick"]}}}
@@ -325,9 +326,9 @@ def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> Non
     """The second, independent reader on a real run: rosbags' rosbag2 reader and CDR deserialiser,
     with types built from the schema text in the file, agree with our codec on every message."""
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from services.recorder.core import msgtype_of_schema
+    from shared.recording.format import msgtype_of_schema
     from tests.test_recorder import plain
     store = get_typestore(Stores.EMPTY)
     counts: dict[str, int] = {}
@@ -347,7 +348,7 @@ def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> Non
 def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
     """The launcher stopped every service with SIGINT: each said goodbye first (shared/service.py),
     so the recorder notes its leaving as a stop (OK), and the replay logs it as INFO, not ERROR."""
-    from services.recorder.core import PEERS_TOPIC
+    from shared.recording.format import PEERS_TOPIC
     from tools.viewmodel import log_entries
     left = []
     with session.open("rb") as f:

@@ -25,14 +25,25 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from services.recorder import __main__ as shell
-from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, GapDetector, McapRecorder, channel_topic,
-                                    message_stamp_ns, msgtype_of_schema, peer_events, ros_type_name,
-                                    schema_stamp_kind, stamp_kind)
+from services.recorder.core import GapDetector, McapRecorder
 from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
+from shared.recording.format import (
+    GAPS_TOPIC,
+    PEERS_TOPIC,
+    RAW_SCHEMA,
+    Gap,
+    channel_topic,
+    message_stamp_ns,
+    msgtype_of_schema,
+    peer_events,
+    ros_type_name,
+    schema_stamp_kind,
+    stamp_kind,
+)
 from shared.recording.summary import summarize
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
@@ -975,7 +986,8 @@ def test_a_tf_message_is_on_the_clock_of_its_first_transform() -> None:
 
 
 def test_a_goodbye_makes_a_leave_a_stop() -> None:
-    from services.recorder.core import goodbye_of, peer_event
+    from services.recorder.core import goodbye_of
+    from shared.recording.format import peer_event
     bye = messages.DiagnosticArray(status=[messages.DiagnosticStatus(
         messages.DiagnosticStatus.OK, "planner/lifecycle", "stopping", "planner",
         [messages.KeyValue("stopping", "true")])]).encode()

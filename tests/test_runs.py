@@ -13,15 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.recorder.core import GAPS_KEY, McapRecorder, Outage, segment_path
+from services.recorder.core import McapRecorder
 from shared import messages as m
 from shared import topics
 from shared.config import ROOT
+from shared.recording.format import GAPS_KEY, Outage
 from shared.recording.reader import BadInput
-from shared.recording.split import recording_files
+from shared.recording.split import recording_files, segment_path
 from shared.recording.summary import summarize_recording
-from tools.lib import rerun_log
 from tools import diff, mcapinfo, play
+from tools.lib import rerun_log
 
 NAMES = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll", "gripper"]
 WALL0_NS = 1_700_000_000 * 10**9

@@ -26,23 +26,23 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 from rosbags.rosbag2 import Reader as BagReader
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ruamel.yaml import YAML
 
 from services.recorder import __main__ as shell
-from services.recorder.core import GAPS_TOPIC, Gap
 from services.recorder.split import SplitPolicy, SplitRecorder
 from shared import config as config_mod
 from shared import messages as m
 from shared import rmw, topics
 from shared.config import ROOT, ConfigError, RecorderConfig
+from shared.recording.format import GAPS_TOPIC, Gap
 from shared.recording.layout import MAGIC
 from shared.recording.reader import BadInput
 from shared.recording.split import BAG_METADATA_FILE, SPLIT_END_METADATA, SPLIT_METADATA, part_name, recording_files
 from shared.recording.summary import summarize_recording
-from tools.lib import rerun_log
 from tests.conftest import free_port, wait_until
 from tools import diff, mcapinfo
+from tools.lib import rerun_log
 
 RERUN = ROOT / ".venv" / "bin" / "rerun"
 RERUN_ENV = {**os.environ, "CI": "1"}   # rerun's analytics stay off under CI

@@ -45,7 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from services.recorder.core import (
+from shared import messages
+from shared.recording.format import (
     GAPS_TOPIC,
     RECORDER_TOPICS,
     Gap,
@@ -55,7 +56,6 @@ from services.recorder.core import (
     msgtype_of_schema,
     schema_stamp_kind,
 )
-from shared import messages
 from shared.recording.reader import EXIT_BAD_INPUT, BadInput, open_mcap
 from shared.recording.split import RecordingFiles, recording_files, split_part
 

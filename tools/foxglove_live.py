@@ -30,9 +30,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from services.recorder.core import channel_topic, stamp_kind
 from shared import config as config_mod
 from shared import messages, nodes, service, topics
+from shared.recording.format import channel_topic, stamp_kind
 from shared.topics import Topic
 
 log = logging.getLogger("mason.view.foxglove")

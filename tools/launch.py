@@ -114,7 +114,7 @@ class Launcher:
         if name == "recorder":
             extra = [*extra, "--run-id", self.run_id]
             if self.recordings:   # a restart: the run's next file, naming the one it follows and why
-                from services.recorder.core import segment_path
+                from shared.recording.split import segment_path
 
                 extra += ["--output", str(segment_path(self.recordings[0], len(self.recordings))),
                           "--follows", str(self.recordings[-1]), "--follows-reason", self._recorder_left]
@@ -258,9 +258,9 @@ class Launcher:
     def _recover_killed(self) -> None:
         """A killed recorder's file ends without its summary: rewrite it whole beside it (its
         `.recovered.mcap`), so that every tool reads the run's files as one."""
-        from services.recorder.core import RECOVERED_SUFFIX
         from shared.recording.reader import BadInput, check_mcap
         from shared.recording.recover import recover
+        from shared.recording.split import RECOVERED_SUFFIX
 
         for path in self.recordings:
             files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]

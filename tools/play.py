@@ -32,9 +32,9 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.recorder.core import RECORDER_TOPICS, bus_key, channel_topic, message_stamp_ns, schema_stamp_kind
 from shared import config as config_mod
 from shared import service, topics
+from shared.recording.format import RECORDER_TOPICS, bus_key, channel_topic, message_stamp_ns, schema_stamp_kind
 from shared.recording.reader import EXIT_BAD_INPUT, BadInput, open_mcap, verify
 from shared.recording.split import RecordingFiles, recording_files
 

@@ -28,14 +28,15 @@ import numpy as np
 import rerun as rr
 from rerun.urdf import UrdfTree
 
-from services.recorder.core import goodbye_of, peer_event
+from services.recorder.core import goodbye_of
 from shared import config as config_mod
 from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
+from shared.recording.format import peer_event
 from shared.robot import RobotModel
-from tools.lib import rerun_log as replay
-from tools.browser import RERUN_BIN, end_group
 from tools import viewmodel as vm
+from tools.browser import RERUN_BIN, end_group
+from tools.lib import rerun_log as replay
 from tools.replay_wall import WallDrawer
 from tools.variants import free_port
 

@@ -16,9 +16,9 @@ from typing import Any
 import rerun as rr
 import rerun.blueprint as rrb
 
-from services.recorder.core import GAPS_KEY, PEERS_KEY
 from shared import nodes, topics
 from shared.messages import DiagnosticStatus, MotionStatus, TrajectoryStatus, WallStatus
+from shared.recording.format import GAPS_KEY, PEERS_KEY
 from shared.robot import urdf_joints
 
 SIM_TIME = "sim_time"

@@ -48,21 +48,13 @@ from typing import IO, Any
 
 import zenoh
 
-from services.recorder.core import (
-    GAPS_KEY,
-    GAPS_TOPIC,
-    PEERS_KEY,
-    McapRecorder,
-    Outage,
-    TopicChooser,
-    goodbye_of,
-    peer_event,
-)
+from services.recorder.core import McapRecorder, TopicChooser, goodbye_of
 from services.recorder.split import SplitPolicy, SplitRecorder
 from shared import nodes, rmw, rosidl, service, topics
 from shared.bus import Bus
 from shared.config import ROOT, Config, ConfigError
 from shared.messages import DiagnosticArray, DiagnosticStatus, Header, KeyValue, Time
+from shared.recording.format import GAPS_KEY, GAPS_TOPIC, PEERS_KEY, Outage, peer_event
 from shared.recording.split import BAG_METADATA_FILE, part_name
 
 log = logging.getLogger("mason.recorder")

@@ -5,7 +5,9 @@ names it (`sensor_msgs/msg/JointState`, encoding `ros2msg`, messages `cdr`), wit
 metadata `offered_qos_profiles` rosbag2 reads, so Foxglove, ROS 2 tools, rosbags and Rerun read the
 file as they read a rosbag2 recording. Channel topics are ROS-style absolute names: `/joint_states`.
 Keys the table does not know are kept anyway, raw, on a channel whose schema is the empty-encoding
-`mason/raw` (rosbag2 wants a schema record for every channel). docs/recording.md lists every field.
+`mason/raw` (rosbag2 wants a schema record for every channel). Those names, the stamps and the
+recorder's own records are shared/recording/format.py's, the rosbag2 metadata
+shared/recording/rosbag2.py's; docs/recording.md lists every field.
 
 Times: one clock per file, rosbag2's: `log_time` is when the recorder received the message and
 `publish_time` when its publisher sent it (the source timestamp of rmw_zenoh's attachment, which
@@ -23,253 +25,32 @@ Foxglove and the replay show it), and `mason info` lists them.
 from __future__ import annotations
 
 import functools
-import json
-import re
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path, PurePath
+from pathlib import PurePath
 from typing import IO, Any
 
 from shared import messages, nodes, rosidl, topics
+from shared.recording.format import (
+    GAPS_KEY,
+    PEERS_KEY,
+    PROFILE,
+    RAW_ENCODING,
+    RAW_SCHEMA,
+    SN_MOD,
+    Gap,
+    channel_topic,
+    message_stamp_ns,
+    ros_type_name,
+    stamp_kind,
+)
+from shared.recording.rosbag2 import ROSBAG2_METADATA, BagFile, bag_metadata, offered_qos_profiles, to_yaml
 from shared.recording.writer import COMPRESSIONS, McapWriter, channel_record, schema_record
 
-PROFILE = "ros2"
 LIBRARY = "mason-recorder"
-RAW_ENCODING = "application/octet-stream"
-RAW_SCHEMA = "mason/raw"                 # schema name of channels the topic table does not know
-GAPS_KEY = "recorder/gaps"               # written by the recorder itself, never on the bus
-GAPS_TOPIC = "/" + GAPS_KEY
-PEERS_KEY = "recorder/peers"             # the same: services joining and leaving the bus
-PEERS_TOPIC = "/" + PEERS_KEY
-RECORDER_TOPICS = (GAPS_TOPIC, PEERS_TOPIC)   # what a recording says about itself: never played or compared
-ROSBAG2_METADATA = "rosbag2"             # metadata record rosbag2's MCAP plugin reads (serialized_metadata)
-ROSBAG2_VERSION = 9                      # bag metadata version whose QoS policies are strings (Jazzy on)
-_SN_MOD = 1 << 32                        # rmw_zenoh's are int64, MCAP's sequence u32: compared modulo 2^32
-_INFINITE = {"sec": 9223372036, "nsec": 854775807}   # rmw's RMW_DURATION_INFINITE, as rosbag2 writes it
-
-
-def channel_topic(key: str) -> str:
-    """The MCAP channel topic of a relative bus key: `joint_states` -> `/joint_states`."""
-    return "/" + key.lstrip("/")
-
-
-def bus_key(channel: str) -> str:
-    """The relative bus key of an MCAP channel topic (inverse of `channel_topic`)."""
-    return channel.lstrip("/")
-
-
-def ros_type_name(msgtype: str) -> str:
-    """`sensor_msgs/JointState` -> `sensor_msgs/msg/JointState`, the name rosbag2 and rclpy use
-    (a full name passes unchanged)."""
-    parts = msgtype.split("/")
-    return msgtype if len(parts) == 3 else f"{parts[0]}/msg/{parts[1]}"
-
-
-def msgtype_of_schema(schema_name: str) -> str:
-    """The shared.messages type name of a schema name, either spelling (`pkg/msg/T` or `pkg/T`)."""
-    parts = schema_name.split("/")
-    return f"{parts[0]}/{parts[2]}" if len(parts) == 3 and parts[1] == "msg" else schema_name
-
-
-def stamp_kind(msgtype: str) -> str:
-    """Where `stamp_ns_of` finds a type's stamp: "first" (a Header or Time first), "first item"
-    (a TFMessage's first transform), or "" (none)."""
-    return rosidl.LIBRARY.stamp_kind(rosidl.full_name(msgtype))
-
-
-class _SchemaLibrary(rosidl.Library):
-    """The types of one ros2msg schema as rosbag2 lays it out (the type's text, then each type it
-    uses after a line of `=` and `MSG: pkg/Type`): a file's own definitions, whatever wrote them."""
-
-    def __init__(self, name: str, text: str):
-        super().__init__(())
-        self.texts = {name: ""}
-        current = name
-        for line in text.splitlines():
-            if re.fullmatch(r"=+\s*", line) and len(line.strip()) >= 3:
-                current = ""
-            elif not current and line.startswith("MSG:"):
-                current = rosidl.full_name(line[4:].strip())
-                self.texts[current] = ""
-            elif current:
-                self.texts[current] += line + "\n"
-
-    def struct(self, name: str) -> rosidl.Struct:
-        if name not in self.texts:
-            raise rosidl.InterfaceError(f"the schema does not define {name}")
-        return rosidl.parse_struct(self.texts[name], name)
-
-
-@functools.lru_cache(maxsize=256)
-def schema_stamp_kind(schema_name: str, encoding: str, data: bytes) -> str:
-    """`stamp_kind` of a channel's type from the file's own schema record (types from another
-    node's definitions too); "" for a raw channel or a schema that does not parse."""
-    if encoding != "ros2msg":
-        return ""
-    try:
-        name = rosidl.full_name(msgtype_of_schema(schema_name))
-        return _SchemaLibrary(name, data.decode()).stamp_kind(name)
-    except (rosidl.InterfaceError, UnicodeDecodeError, ValueError):
-        return ""
-
-
-def message_stamp_ns(kind: str, data: bytes | memoryview) -> int | None:
-    """A message's own time, its header stamp (simulated time in lockstep): None for a type without
-    one (`kind` ""), an empty TFMessage, a payload too short, or a stamp before the epoch."""
-    if not kind:
-        return None
-    stamp = messages.stamp_ns_of(data, kind == "first item")
-    return stamp if stamp is not None and stamp >= 0 else None
-
-
-# --- YAML for rosbag2 (no YAML package needed: the shapes are fixed) ----------------------------
-
-def _yaml_scalar(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    return json.dumps(str(v))   # a JSON string is a YAML double-quoted scalar
-
-
-def to_yaml(obj: Any, indent: int = 0) -> str:
-    """Block-style YAML of nested dicts, lists and scalars, as yaml-cpp's Dump writes it."""
-    pad = " " * indent
-    lines: list[str] = []
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            if isinstance(v, (dict, list)) and v:
-                lines.append(f"{pad}{k}:")
-                lines.append(to_yaml(v, indent + 2))
-            else:
-                lines.append(f"{pad}{k}: {'{}' if v == {} else '[]' if v == [] else _yaml_scalar(v)}")
-    elif isinstance(obj, list):
-        for v in obj:
-            if isinstance(v, dict) and v:
-                inner = to_yaml(v, indent + 2).splitlines()
-                lines.append(f"{pad}- {inner[0].lstrip()}")
-                lines.extend(inner[1:])
-            else:
-                lines.append(f"{pad}- {_yaml_scalar(v)}")
-    else:
-        lines.append(pad + _yaml_scalar(obj))
-    return "\n".join(lines)
-
-
-def qos_profile() -> dict[str, Any]:
-    """The ROS 2 QoS that matches how shared.bus publishes every topic: reliable, BLOCK congestion
-    control (rmw_zenoh's mapping of KEEP_ALL), volatile, no deadline or lifespan."""
-    return {"history": "keep_all", "depth": 0, "reliability": "reliable", "durability": "volatile",
-            "deadline": dict(_INFINITE), "lifespan": dict(_INFINITE), "liveliness": "automatic",
-            "liveliness_lease_duration": dict(_INFINITE), "avoid_ros_namespace_conventions": False}
-
-
-def offered_qos_profiles() -> str:
-    """The `offered_qos_profiles` channel metadata: a YAML list of the profiles offered on the topic."""
-    return to_yaml([qos_profile()]) + "\n"
-
-
-# --- the files of one run ----------------------------------------------------------------------
-
-RECOVERED_SUFFIX = ".recovered.mcap"     # mason recover's copy of an unfinished file, read in its place
-_SEGMENT = re.compile(r"(?P<root>.+?)(?:\.(?P<n>[1-9]\d*))?(?:\.recovered)?\.mcap")
-
-
-def segment_path(first: Path, n: int) -> Path:
-    """Where the recorder restarted for the `n`-th time in a run writes: beside the run's first
-    file (or split directory) `demo-X.mcap`, `demo-X.1.mcap`, `demo-X.2.mcap`, ..."""
-    root = first.name.removesuffix(".mcap")
-    return first.with_name(f"{root}.mcap" if n == 0 else f"{root}.{n}.mcap")
-
-
-def segment_of(path: Path) -> tuple[str, int] | None:
-    """(root name, n) of a file named as `segment_path` names them, a recovered copy's too."""
-    m = _SEGMENT.fullmatch(path.name)
-    return (m["root"], int(m["n"] or 0)) if m else None
 
 
 # --- gaps ---------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class Gap:
-    """A jump in one publisher's sequence numbers on one topic."""
-
-    topic: str             # channel topic, e.g. /clock
-    publisher: str         # zenoh entity of the publisher: "<session zid>/<entity id>"
-    expected_sn: int
-    received_sn: int
-    log_time_ns: int       # receipt time of the message after the gap
-    stamp_ns: int          # its header stamp (or, without one, the run's latest): where in the run
-
-    @property
-    def missed(self) -> int:
-        """Messages lost; 0 for a sequence number that went backwards (reordered or repeated)."""
-        d = (self.received_sn - self.expected_sn) % _SN_MOD
-        return d if d < _SN_MOD // 2 else 0
-
-    @property
-    def kind(self) -> str:
-        return "gap" if self.missed else "out of order"
-
-    def describe(self) -> str:
-        if self.missed:
-            return (f"{self.missed} message(s) missed on {self.topic} from publisher {self.publisher}: "
-                    f"sequence {self.expected_sn} expected, {self.received_sn} received")
-        return (f"out-of-order message on {self.topic} from publisher {self.publisher}: "
-                f"sequence {self.received_sn} after {self.expected_sn - 1}")
-
-    def to_message(self) -> messages.DiagnosticArray:
-        values = [messages.KeyValue(k, str(v)) for k, v in (
-            ("topic", self.topic), ("publisher", self.publisher), ("expected_sequence", self.expected_sn),
-            ("received_sequence", self.received_sn), ("missed", self.missed), ("kind", self.kind))]
-        status = messages.DiagnosticStatus(messages.DiagnosticStatus.WARN, "recorder/gaps", self.describe(),
-                                           self.publisher, values)
-        return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(self.stamp_ns)), [status])
-
-    @classmethod
-    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list[Gap]:
-        out = []
-        for st in msg.status:
-            kv = {v.key: v.value for v in st.values}
-            try:
-                out.append(cls(kv["topic"], kv["publisher"], int(kv["expected_sequence"]),
-                               int(kv["received_sequence"]), log_time_ns, msg.header.stamp.ns))
-            except (KeyError, ValueError):
-                continue   # a status that is not one of ours
-        return out
-
-
-@dataclass(frozen=True)
-class Outage:
-    """The recorder was away from the run: the first record of a restarted recorder's file, on
-    `/recorder/gaps` beside the sequence gaps, naming the file it follows and why the recorder left.
-    What went unrecorded is what lies between that file's last message and this one's first
-    (`mason info` counts it from the two files)."""
-
-    follows: str           # the file (or split directory) of the run written before this one
-    reason: str            # e.g. "killed by SIGKILL"
-    log_time_ns: int = 0   # receipt time of the record (read back from a file)
-
-    def describe(self) -> str:
-        return f"the recorder was away ({self.reason}): this file goes on from {self.follows}"
-
-    def to_message(self, stamp_ns: int) -> messages.DiagnosticArray:
-        """Stamped as the first message the restarted recorder heard: where the run's time resumes."""
-        values = [messages.KeyValue(k, v) for k, v in (("kind", "outage"), ("follows", self.follows),
-                                                       ("reason", self.reason))]
-        status = messages.DiagnosticStatus(messages.DiagnosticStatus.WARN, "recorder/outage", self.describe(),
-                                           "recorder", values)
-        return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [status])
-
-    @classmethod
-    def from_message(cls, msg: messages.DiagnosticArray, log_time_ns: int) -> list[Outage]:
-        out = []
-        for st in msg.status:
-            kv = {v.key: v.value for v in st.values}
-            if kv.get("kind") == "outage" and "follows" in kv:
-                out.append(cls(kv["follows"], kv.get("reason", "unknown"), log_time_ns))
-        return out
-
 
 class GapDetector:
     """Per (publisher, topic): the next sequence number expected. A publisher first heard mid-stream
@@ -288,66 +69,12 @@ class GapDetector:
             self.gaps.append(gap)
             if not gap.missed:
                 return gap   # keep expecting the later number: an old message does not rewind the stream
-        self._next[k] = (sn + 1) % _SN_MOD
+        self._next[k] = (sn + 1) % SN_MOD
         return gap
 
     @property
     def missed(self) -> int:
         return sum(g.missed for g in self.gaps)
-
-
-# --- rosbag2 metadata ----------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class BagFile:
-    """One file of a bag, as rosbag2's BagMetadata `files` lists it."""
-
-    path: str              # file name, relative to the bag directory
-    start_ns: int          # earliest receipt time in the file
-    end_ns: int            # latest receipt time in the file
-    message_count: int
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"path": self.path, "starting_time": {"nanoseconds_since_epoch": self.start_ns},
-                "duration": {"nanoseconds": max(0, self.end_ns - self.start_ns)}, "message_count": self.message_count}
-
-
-def rosbag2_metadata(topics_info: list[dict[str, Any]], start_ns: int, end_ns: int, message_count: int,
-                     file_name: str, compression: str, custom: dict[str, str]) -> str:
-    """`serialized_metadata` as rosbag2's MCAP plugin writes it (BagMetadata, version 9), for one file."""
-    bag = bag_metadata(topics_info, [BagFile(file_name, start_ns, end_ns, message_count)], compression, custom)
-    return to_yaml(bag) + "\n"
-
-
-def bag_metadata(topics_info: list[dict[str, Any]], files: list[BagFile], compression: str,
-                 custom: dict[str, str]) -> dict[str, Any]:
-    """rosbag2's BagMetadata (version 9) of a bag made of `files`, with per-topic totals over them:
-    what rosbag2's writer puts in each file it closes (then the files so far) and in metadata.yaml."""
-    counted = [f for f in files if f.message_count]
-    start_ns = min((f.start_ns for f in counted), default=0)
-    end_ns = max((f.end_ns for f in counted), default=0)
-    message_count = sum(f.message_count for f in files)
-    duration = {"nanoseconds": max(0, end_ns - start_ns)}
-    starting = {"nanoseconds_since_epoch": start_ns}
-    return {
-        "version": ROSBAG2_VERSION,
-        "storage_identifier": "mcap",
-        "duration": duration,
-        "starting_time": starting,
-        "message_count": message_count,
-        "topics_with_message_count": [
-            {"topic_metadata": {"name": t["name"], "type": t["type"], "serialization_format": t["encoding"],
-                                "offered_qos_profiles": [qos_profile()],
-                                "type_description_hash": ""},
-             "message_count": t["count"]} for t in topics_info],
-        # chunk compression is inside the MCAP file; rosbag2's own compression modes are file/message
-        "compression_format": "",
-        "compression_mode": "",
-        "relative_file_paths": [f.path for f in files],
-        "files": [f.to_dict() for f in files],
-        "custom_data": custom,
-        "ros_distro": "",
-    }
 
 
 # --- the recorder --------------------------------------------------------------------------------
@@ -356,17 +83,6 @@ def key_msgtype(key: str) -> str | None:
     """The shared.messages type recorded on a relative key; None for keys recorded raw."""
     topic = topics.lookup(key)
     return topic.msgtype if topic else messages.DiagnosticArray.__msgtype__ if key in (GAPS_KEY, PEERS_KEY) else None
-
-
-def peer_event(service: str, alive: bool, stamp_ns: int, said_goodbye: bool = False) -> bytes:
-    """A /recorder/peers message: `service`'s liveliness token appeared (OK), went after its goodbye
-    (OK: it stopped on purpose, shared/nodes.py), or went without one (ERROR: it crashed, was killed,
-    or its link was cut for longer than zenoh's lease), stamped on the run's clock."""
-    level = messages.DiagnosticStatus.OK if alive or said_goodbye else messages.DiagnosticStatus.ERROR
-    text = "joined the bus" if alive else "stopped and left the bus" if said_goodbye else \
-        "left the bus without stopping (crash, kill or cut link)"
-    return messages.DiagnosticArray(messages.Header(messages.Time.from_ns(stamp_ns)), [messages.DiagnosticStatus(
-        level, service, text, "", [messages.KeyValue("alive", str(alive).lower())])]).encode()
 
 
 def goodbye_of(data: bytes) -> str | None:
@@ -378,12 +94,6 @@ def goodbye_of(data: bytes) -> str | None:
     except messages.DecodeError:
         return None
     return next((n for st in msg.status if (n := nodes.goodbye_of(st))), None)
-
-
-def peer_events(data: bytes) -> list[tuple[str, bool]]:
-    """(service, alive) of a /recorder/peers message."""
-    msg = messages.DiagnosticArray.decode(data)
-    return [(st.name, {kv.key: kv.value for kv in st.values}.get("alive") == "true") for st in msg.status]
 
 
 @functools.cache
@@ -558,7 +268,7 @@ class McapRecorder:
             sid = self._schema(RAW_SCHEMA, "", b"")
             self._writer.add_channel(cid, channel_topic(key), RAW_ENCODING, sid,
                                      {"offered_qos_profiles": offered_qos_profiles()})
-            found = _Channel(cid, channel_topic(key), False, None)
+            found = _Channel(cid, channel_topic(key), "", None)
         else:
             sid = self._schema(ros_type_name(msgtype), "ros2msg", messages.schema_text(msgtype).encode())
             self._writer.add_channel(cid, channel_topic(key), "cdr", sid,

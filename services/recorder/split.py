@@ -28,8 +28,10 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import IO, Any, Protocol
 
-from services.recorder.core import GAPS_KEY, BagFile, ForeignType, Gap, GapDetector, McapRecorder, bag_metadata, to_yaml
+from services.recorder.core import ForeignType, GapDetector, McapRecorder
+from shared.recording.format import GAPS_KEY, Gap
 from shared.recording.layout import MESSAGE_HEADER_SIZE, MESSAGE_INDEX_ENTRY_SIZE, MESSAGE_INDEX_PREFIX_SIZE
+from shared.recording.rosbag2 import BagFile, bag_metadata, to_yaml
 from shared.recording.split import SPLIT_END_METADATA, SPLIT_METADATA, part_name
 
 # room kept in a part for the gap diagnostic a numbered message may bring with it (one

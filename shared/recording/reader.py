@@ -19,9 +19,9 @@ import zstandard
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import SeekingReader, make_reader
 
-from services.recorder.core import msgtype_of_schema
 from shared import messages, topics
 from shared.recording.chunks import read_chunk
+from shared.recording.format import msgtype_of_schema
 from shared.recording.layout import MAGIC
 
 EXIT_BAD_INPUT = 2

@@ -39,7 +39,7 @@ from mcap.records import (
 )
 from mcap.stream_reader import breakup_chunk
 
-from services.recorder.core import RAW_ENCODING, ROSBAG2_METADATA, rosbag2_metadata
+from shared.recording.format import RAW_ENCODING
 from shared.recording.layout import (
     MAGIC,
     OP_ATTACHMENT,
@@ -57,6 +57,7 @@ from shared.recording.layout import (
     U32,
 )
 from shared.recording.reader import READ_ERRORS, BadInput, describe_error
+from shared.recording.rosbag2 import ROSBAG2_METADATA, rosbag2_metadata
 from shared.recording.writer import McapWriter
 
 _READERS: dict[int, Any] = {OP_HEADER: Header.read, OP_FOOTER: Footer.read, OP_SCHEMA: Schema.read,

@@ -10,16 +10,31 @@ checked (one recording, no part missing), so every tool reads a run the same way
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.recorder.core import RECOVERED_SUFFIX, segment_of, segment_path
 from shared.recording.reader import BadInput, mason_metadata, open_mcap
 
 SPLIT_METADATA = "mason.split"            # written first in every part
 SPLIT_END_METADATA = "mason.split.end"    # written last in every part
 BAG_METADATA_FILE = "metadata.yaml"       # rosbag2's index of a bag directory
+RECOVERED_SUFFIX = ".recovered.mcap"      # mason recover's copy of an unfinished file, read in its place
+_SEGMENT = re.compile(r"(?P<root>.+?)(?:\.(?P<n>[1-9]\d*))?(?:\.recovered)?\.mcap")
+
+
+def segment_path(first: Path, n: int) -> Path:
+    """Where the recorder restarted for the `n`-th time in a run writes: beside the run's first
+    file (or split directory) `demo-X.mcap`, `demo-X.1.mcap`, `demo-X.2.mcap`, ..."""
+    root = first.name.removesuffix(".mcap")
+    return first.with_name(f"{root}.mcap" if n == 0 else f"{root}.{n}.mcap")
+
+
+def segment_of(path: Path) -> tuple[str, int] | None:
+    """(root name, n) of a file named as `segment_path` names them, a recovered copy's too."""
+    m = _SEGMENT.fullmatch(path.name)
+    return (m["root"], int(m["n"] or 0)) if m else None
 
 
 def part_name(stem: str, index: int) -> str:
@@ -148,7 +163,7 @@ def recording_files(args: Sequence[str | Path]) -> RecordingFiles:
 
 def run_files(path: Path) -> RecordingFiles | None:
     """The files of the run `path` belongs to, when a restarted recorder went on writing it
-    (services/recorder/core.py segment_path: `demo-X.mcap`, `demo-X.1.mcap`, ...; a recovered copy
+    (segment_path: `demo-X.mcap`, `demo-X.1.mcap`, ...; a recovered copy
     in a killed one's place), in order and of one run id; None for a file that is the whole run."""
     seg = segment_of(path)
     if seg is None:

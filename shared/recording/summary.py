@@ -13,20 +13,20 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from services.recorder.core import (
-    _SN_MOD,
+from shared.messages import DecodeError, DiagnosticArray
+from shared.recording.format import (
     GAPS_TOPIC,
     PEERS_TOPIC,
     RECORDER_TOPICS,
-    ROSBAG2_METADATA,
+    SN_MOD,
     Gap,
     Outage,
     message_stamp_ns,
     peer_events,
     schema_stamp_kind,
 )
-from shared.messages import DecodeError, DiagnosticArray
 from shared.recording.reader import open_mcap
+from shared.recording.rosbag2 import ROSBAG2_METADATA
 from shared.recording.split import SPLIT_END_METADATA, SPLIT_METADATA, RecordingFiles
 
 ONE_STREAM_RATIO = 100   # a topic whose numbers go back at most once per this many messages has one publisher at a time
@@ -223,8 +223,8 @@ def run_outages(paths: list[Path], infos: list[dict[str, Any]]) -> list[dict[str
             ta = a["topics"].get(topic)
             if ta is None or topic in RECORDER_TOPICS or not (ta["one_stream"] and tb["one_stream"]):
                 continue
-            d = (tb["first_sequence"] - ta["last_sequence"] - 1) % _SN_MOD
-            missed[topic] = d if d < _SN_MOD // 2 else None
+            d = (tb["first_sequence"] - ta["last_sequence"] - 1) % SN_MOD
+            missed[topic] = d if d < SN_MOD // 2 else None
         t_a, t_b = a["last_log_ns"], b["first_log_ns"]
         out.append({"before": str(pa), "after": str(pb), "reason": reason, "from_log_ns": t_a, "to_log_ns": t_b,
                     "away_s": (t_b - t_a) * 1e-9 if t_a is not None and t_b is not None else None,

@@ -35,10 +35,10 @@ from numpy.lib.stride_tricks import sliding_window_view
 from rerun.urdf import UrdfTree
 from tqdm import tqdm
 
-from services.recorder.core import bus_key, msgtype_of_schema
 from shared import topics
 from shared.messages import DecodeError, message_type, msg_text, parse_msg
 from shared.recording.chunks import chunk_read_length, decode_chunk, index_offsets, walk_offsets
+from shared.recording.format import bus_key, msgtype_of_schema
 from shared.recording.layout import (
     MESSAGE,
     MESSAGE_FIXED_SIZE,
