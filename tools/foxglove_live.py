@@ -50,7 +50,7 @@ class ChannelSpec:
     schema_name: str    # `sensor_msgs/msg/JointState`
     schema: str         # its ros2msg text, as the recorder writes it
     latched: bool       # transient local: kept and sent again to a client that subscribes later
-    stamp: str          # where the stamp is (recorder.core.stamp_kind): "first", "first item" or ""
+    stamp: str          # where the stamp is (shared.recording.format.stamp_kind): "first", "first item" or ""
 
 
 def channel_specs(table: Iterable[Topic] = nodes.RECORDER.subscribes) -> tuple[ChannelSpec, ...]:

@@ -75,7 +75,7 @@ class _SchemaLibrary(rosidl.Library):
             elif current:
                 self.texts[current] += line + "\n"
 
-    def struct(self, name: str) -> rosidl.Struct:   # type: ignore[override]  # uncached: one schema, parsed once
+    def struct(self, name: str) -> rosidl.Struct:   # type: ignore[override]  # the base's lookup is cached
         if name not in self.texts:
             raise rosidl.InterfaceError(f"the schema does not define {name}")
         return rosidl.parse_struct(self.texts[name], name)
@@ -103,7 +103,7 @@ def message_stamp_ns(kind: str, data: bytes | memoryview) -> int | None:
     return stamp if stamp is not None and stamp >= 0 else None
 
 
-# --- the recorder's own records ------------------------------------------------------------
+# --- the recorder's own records -----------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Gap:

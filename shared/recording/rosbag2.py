@@ -14,7 +14,7 @@ ROSBAG2_VERSION = 9                      # bag metadata version whose QoS polici
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}   # rmw's RMW_DURATION_INFINITE, as rosbag2 writes it
 
 
-# no YAML package needed: the shapes are fixed
+# --- YAML (no YAML package needed: the shapes are fixed) ----------------------------------------
 
 def _yaml_scalar(v: Any) -> str:
     if isinstance(v, bool):
@@ -60,6 +60,8 @@ def offered_qos_profiles() -> str:
     """The `offered_qos_profiles` channel metadata: a YAML list of the profiles offered on the topic."""
     return to_yaml([qos_profile()]) + "\n"
 
+
+# --- bag metadata -------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class BagFile:
