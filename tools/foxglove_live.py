@@ -30,9 +30,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
-from services.recorder.core import channel_topic, stamp_kind
 from shared import config as config_mod
 from shared import messages, nodes, service, topics
+from shared.recording.format import channel_topic, stamp_kind
 from shared.topics import Topic
 
 log = logging.getLogger("mason.view.foxglove")
@@ -50,7 +50,7 @@ class ChannelSpec:
     schema_name: str    # `sensor_msgs/msg/JointState`
     schema: str         # its ros2msg text, as the recorder writes it
     latched: bool       # transient local: kept and sent again to a client that subscribes later
-    stamp: str          # where the stamp is (recorder.core.stamp_kind): "first", "first item" or ""
+    stamp: str          # where the stamp is (shared.recording.format.stamp_kind): "first", "first item" or ""
 
 
 def channel_specs(table: Iterable[Topic] = nodes.RECORDER.subscribes) -> tuple[ChannelSpec, ...]:
