@@ -11,7 +11,8 @@ import numpy as np
 
 from bench._stats import row, time_per_call_us
 from services.controller.__main__ import make_controller
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
 from shared.messages import Header, JointState, JointTrajectory, Time

@@ -13,7 +13,8 @@ import numpy as np
 
 from bench._stats import median_iqr, row
 from services.planner import energy as E
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from shared.config import load
 from shared.robot import RobotModel
 

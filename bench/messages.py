@@ -16,7 +16,8 @@ def samples() -> dict[str, object]:
     sim, ctl = make_sim(cfg), make_controller(cfg)
     js = sim.state()
     out = ctl.update(js)
-    from services.planner.core import Limits, plan_segment
+    from services.planner.core import plan_segment
+    from services.planner.limits import Limits
     lim = Limits.for_model(ctl.model, 2.26, 8.0, 80.0)
     q1 = ctl.model.vector(cfg.planner.poses["above_pick"], default=np.zeros(ctl.model.nv))
     traj = plan_segment(ctl.model, np.zeros(ctl.model.nv), q1, lim)

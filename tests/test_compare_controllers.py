@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from shared import topics
 from shared.bus import Bus
 from shared.config import load

@@ -16,7 +16,8 @@ from services.controller.__main__ import make_controller
 from services.controller.core import JointController
 from services.controller.laws import (LAWS, AdaptiveComputedTorque, ControlLaw, PD, PDGravity, Sample,
                                       home_inertia, load_law_class, make_law)
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared.config import BUILTIN_LAWS, DEFAULT_CONFIG, ROOT, ConfigError, ControllerConfig, load
 from shared.gains import gains as gain_preset

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from services.controller.core import (JointController, TrajectoryError, TrajectorySampler, check_trajectory)
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared.config import load
 from shared.messages import Duration, Header, JointState, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus

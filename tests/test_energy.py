@@ -22,7 +22,8 @@ import pytest
 
 from services.controller.core import JointController, check_trajectory
 from services.planner import energy as E
-from services.planner.core import Limits, PlanningError, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits, PlanningError
 from services.sim.core import Simulator
 from shared.config import load
 from shared.messages import Time, TrajectoryStatus

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from services.controller.core import JointController
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from shared import topics
 from shared.config import ROOT, load
 from shared.messages import Header, JointState, Time

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.planner.core import PROFILES, Limits, PlanningError, plan_segment, resolve_waypoints
+from services.planner.core import PROFILES, plan_segment, resolve_waypoints
+from services.planner.limits import Limits, PlanningError
 
 # the energy profile solves an optimisation per segment: tests/test_energy.py covers it on its own
 FAST_PROFILES = tuple(p for p in PROFILES if p != "energy")

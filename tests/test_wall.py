@@ -16,7 +16,7 @@ import tomli_w
 
 from services.planner.bricklaying import (PlanningScene, WallBuilder, _Pose, brake_trajectory, check_lines,
                                           seed_planner, segment_valid)
-from services.planner.core import Limits
+from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared import config as config_mod
 from shared.kinematics import REACTOR_DH, YawPitchArmIK

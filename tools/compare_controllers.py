@@ -38,7 +38,8 @@ import numpy as np
 
 from services.controller.__main__ import make_controller
 from services.controller.laws import AdaptiveComputedTorque, Sample, home_inertia
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
 from shared import topics

@@ -36,7 +36,8 @@ from tqdm import tqdm
 
 from services.controller.core import JointController
 from services.planner import energy as E
-from services.planner.core import Limits, PlanningError, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits, PlanningError
 from services.sim.core import Simulator
 from shared import config as config_mod
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus

@@ -36,7 +36,7 @@ import numpy as np
 from services.controller.core import JointController
 from services.controller.laws import ComputedTorque, Sample
 from services.planner import energy as E
-from services.planner.core import Limits
+from services.planner.limits import Limits
 from services.sim.__main__ import make_sim as service_sim
 from services.sim.core import Simulator
 from services.sim.perturb import AX12A_RAD_PER_COUNT, Perturbation

@@ -202,7 +202,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     arm unlike the controller's model (services/sim/perturb.py, tools/robustness.py)."""
     from services.controller.__main__ import make_controller
     from services.planner.bricklaying import MoveResult, PlanningScene, WallBuilder, check_lines, seed_planner
-    from services.planner.core import Limits
+    from services.planner.limits import Limits
     from services.planner.wall_shell import outcomes as to_outcomes
     from services.sim.__main__ import make_sim
     from shared.kinematics import REACTOR_DH, YawPitchArmIK

@@ -32,7 +32,8 @@ from typing import Any
 import numpy as np
 
 from services.planner.bricklaying import brake_trajectory
-from services.planner.core import PROFILES, Limits, PlanningError, plan_segment, resolve_waypoints
+from services.planner.core import PROFILES, plan_segment, resolve_waypoints
+from services.planner.limits import Limits, PlanningError
 from services.planner.goals import FINAL_STATES, RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
 from services.planner.wall_shell import WallShell
 from shared import nodes, service, topics

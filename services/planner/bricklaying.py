@@ -40,7 +40,8 @@ import mujoco
 import numpy as np
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
-from services.planner.core import Limits, PlanningError, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits, PlanningError
 from shared.kinematics import DHChain, YawPitchArmIK
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.robot import RobotModel

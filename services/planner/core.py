@@ -11,34 +11,14 @@ positions, velocities and accelerations), so the controller cannot tell them apa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
+from services.planner.limits import Limits, PlanningError
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time
 from shared.robot import RobotModel
 
 PROFILES = ("time", "minjerk", "energy")
-
-
-class PlanningError(ValueError):
-    """A goal the planner refuses, with the reason."""
-
-
-@dataclass(frozen=True)
-class Limits:
-    velocity: np.ndarray       # rad/s (m/s) per joint
-    acceleration: np.ndarray   # rad/s^2
-    jerk: np.ndarray           # rad/s^3
-
-    @classmethod
-    def for_model(cls, model: RobotModel, max_velocity: float, max_acceleration: float, max_jerk: float) -> "Limits":
-        """Planner bounds, never above the URDF's; a joint slower than `max_velocity` (the gripper)
-        gets acceleration and jerk scaled by the same ratio, so its motion takes a similar time shape."""
-        v = np.minimum(model.velocity_max, max_velocity)
-        ratio = v / max_velocity
-        return cls(v, max_acceleration * ratio, max_jerk * ratio)
 
 
 def check_goal(model: RobotModel, q: np.ndarray, what: str) -> None:
@@ -101,7 +81,7 @@ def plan_segment(model: RobotModel, q0: np.ndarray, q1: np.ndarray, lim: Limits,
     elif profile == "minjerk":
         duration, at = _minjerk(q0, q1, lim)
     elif profile == "energy":
-        # imported here: services.planner.energy builds on this module's Limits and PlanningError
+        # imported here: it loads Pinocchio and SciPy, which the other profiles do without
         from services.planner.energy import energy_segment
         duration, at = energy_segment(model, np.asarray(q0, float), np.asarray(q1, float), lim, duration_s)
     else:

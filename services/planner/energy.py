@@ -58,7 +58,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import minimize
 
-from services.planner.core import Limits, PlanningError
+from services.planner.limits import Limits, PlanningError
 from shared.kinematics import THESIS_POSITION_LIMITS_RAD, THESIS_TO_URDF
 from shared.robot import RobotModel, urdf_joints
 

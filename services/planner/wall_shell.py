@@ -33,7 +33,8 @@ import numpy as np
 
 from services.planner.bricklaying import (BrickRecord, MoveResult, PlanningScene, WallBuilder, WallResult,
                                           check_lines, seed_planner)
-from services.planner.core import PROFILES, PlanningError
+from services.planner.core import PROFILES
+from services.planner.limits import PlanningError
 from services.planner.goals import RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
 from shared import nodes, topics
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
