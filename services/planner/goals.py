@@ -1,23 +1,22 @@
-"""What the planner's two kinds of goal share: the job the worker runs, and the channel a goal's
-statuses go out on (its action's feedback and result, and the record topics)."""
+"""What the planner's two kinds of goal share on the bus: the job the worker runs, the host that
+admits goals, and the channel a goal's statuses go out on (its action's feedback and result, and
+the record topics)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Protocol
 
+from services.planner.runner import RECORDER_GONE, Port
 from shared.actions import Action, ActionServer
-from shared.goal_client import FINAL as FINAL_STATES   # the statuses' names and final states, as clients read them
+from shared.goal_client import FINAL as FINAL_STATES  # the statuses' names and final states, as clients read them
 from shared.goal_client import STATE_NAMES
-from shared.messages import UUID, GoalStatus, Header, MotionStatus
+from shared.messages import UUID, GoalStatus, Header, MotionStatus, Time
 from shared.topics import Topic
 
-if TYPE_CHECKING:
-    from services.planner.__main__ import PlannerShell
-
-__all__ = ["FINAL_STATES", "STATE_NAMES", "RECORDER_GONE", "RECORDER_NEWS_S", "GoalChannel", "Job"]
-RECORDER_GONE = "the recorder is not recording (recorder.required: nothing moves unrecorded)"
-RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder before it is refused (PlannerShell.unavailable)
+__all__ = ["FINAL_STATES", "STATE_NAMES", "RECORDER_GONE", "RECORDER_NEWS_S", "GoalChannel", "GoalHost", "Job"]
+RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder before it is refused (GoalHost.unavailable)
 ACTION_STATUS = {MotionStatus.SUCCEEDED: GoalStatus.STATUS_SUCCEEDED, MotionStatus.ABORTED: GoalStatus.STATUS_ABORTED,
                  MotionStatus.CANCELED: GoalStatus.STATUS_CANCELED}
 
@@ -27,8 +26,8 @@ class Job:
     """An accepted goal of either kind, on its way to the worker."""
     uuid: UUID
     goal: Any
-    channel: "GoalChannel"
-    run: Callable[["Job"], None]
+    channel: GoalChannel
+    run: Callable[[Job, Port], None]   # on the worker, with the port the goal meets the world through
     prepared: Any = None   # what the checks before accepting it worked out
 
     @property
@@ -36,12 +35,25 @@ class Job:
         return self.uuid.hex
 
 
+class GoalHost(Protocol):
+    """What a goal channel and a kind of goal need of the planner's shell: its bus and clock, the
+    action server's callbacks, and the one rule of admission for goals of every kind."""
+    bus: Any
+
+    def now(self) -> Time: ...
+    def accepted(self, uuid: UUID, goal: Any) -> None: ...
+    def on_cancel(self, uuid: UUID) -> None: ...
+    def finishing(self, goal_id: str, state: int) -> None: ...
+    def unavailable(self, wait_s: float = 0.0) -> str | None: ...
+    def reserve(self, job: Job) -> str | None: ...
+
+
 class GoalChannel:
     """One of the planner's actions and its record topics: a status goes out as the action's
     feedback or result and on the status topic; a refusal, which the action protocol gives no
     reason for, on the status topic only."""
 
-    def __init__(self, shell: "PlannerShell", action: Action, record_goal: Topic, record_status: Topic,
+    def __init__(self, shell: GoalHost, action: Action, record_goal: Topic, record_status: Topic,
                  on_goal: Callable[[UUID, Any], str | None]):
         self.shell, self.action = shell, action
         self.pub_goal = shell.bus.publisher(record_goal)

@@ -21,7 +21,7 @@ class Limits:
     jerk: np.ndarray           # rad/s^3
 
     @classmethod
-    def for_model(cls, model: RobotModel, max_velocity: float, max_acceleration: float, max_jerk: float) -> "Limits":
+    def for_model(cls, model: RobotModel, max_velocity: float, max_acceleration: float, max_jerk: float) -> Limits:
         """Planner bounds, never above the URDF's; a joint slower than `max_velocity` (the gripper)
         gets acceleration and jerk scaled by the same ratio, so its motion takes a similar time shape."""
         v = np.minimum(model.velocity_max, max_velocity)

@@ -2,7 +2,8 @@
 
 Part of the planner process (services/planner/__main__.py creates it and runs its goals on the same
 worker as Move goals, by the same rules: one goal of either kind at a time, a goal sent while
-another runs is refused).
+another runs is refused). The goal itself is run by the goal runner (services/planner/runner.py);
+this module checks and admits it.
 
 Serves  planner/build_wall (a BuildWall goal: a wall spec as TOML text and a profile). A goal is
         refused with the reason (on planner/wall_status) when the spec cannot be built, checked
@@ -26,146 +27,49 @@ back the planner accepts a new wall goal.
 from __future__ import annotations
 
 import logging
-import time
-from typing import TYPE_CHECKING
 
-import numpy as np
-
-from services.planner.bricklaying import (BrickRecord, MoveResult, PlanningScene, WallBuilder, WallResult,
-                                          check_lines, seed_planner)
+from services.planner.bricklaying import PlanningScene, seed_planner
 from services.planner.core import PROFILES
+from services.planner.goals import RECORDER_NEWS_S, GoalChannel, GoalHost, Job
 from services.planner.limits import PlanningError
-from services.planner.goals import RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
+from services.planner.runner import GoalRunner, Port, prepare_wall, wall_ik
 from shared import nodes, topics
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
-from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory, Quaternion, Time,
-                             TrajectoryStatus, Transform, Vector3, WallGoal, WallStatus)
-from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
-
-
-if TYPE_CHECKING:
-    from services.planner.__main__ import PlannerShell
+from shared.config import Config
+from shared.messages import UUID, BuildWallGoal, Header, WallGoal
+from shared.robot import RobotModel
+from shared.wall import WallPlan, WallSpecError, parse_spec
 
 log = logging.getLogger("mason.planner")
-OUTCOMES = {"pending": BrickOutcome.PENDING, "placed": BrickOutcome.PLACED, "failed": BrickOutcome.FAILED}
-
-
-def outcomes(plan: WallPlan | None, records: list[BrickRecord], planning_s: dict[int, float]) -> list[BrickOutcome]:
-    if plan is None:
-        return []
-    out = []
-    for p, r in zip(plan.bricks, records):
-        q = np.array([0.0, 0.0, np.sin(p.yaw_rad / 2), np.cos(p.yaw_rad / 2)])
-        out.append(BrickOutcome(p.index, p.course, p.position, p.kind, OUTCOMES[r.outcome], r.attempts, r.regrasped,
-                                Time.from_ns(max(r.start_ns, 0)), Time.from_ns(max(r.end_ns, 0)),
-                                Transform(Vector3(*map(float, p.center_m)), Quaternion(*map(float, q))),
-                                r.grip_opening_m, planning_s.get(p.index, 0.0), r.message))
-    return out
 
 
 class WallShell:
-    def __init__(self, shell: "PlannerShell"):
-        self.shell = shell
-        self.channel = GoalChannel(shell, nodes.BUILD_WALL, topics.WALL_GOAL, topics.WALL_STATUS, self.on_goal)
-        self.ik = YawPitchArmIK(REACTOR_DH)
-        seed_planner(shell.cfg.run.seed)
+    """The planner/build_wall action: a goal is checked here, admitted by `host` (the planner's shell,
+    which runs it on its worker) and run by `runner`."""
 
-    def status(self, job: Job, state: int, message: str, brick: int = 0, count: int = 0, phase: str = "",
-               bricks: list[BrickOutcome] | None = None) -> None:
-        self.channel.publish(job.uuid, self.channel.record(job.id, state, message, brick=brick, brick_count=count,
-                                                           phase=phase, bricks=bricks or []))
-        level = logging.WARNING if state in (WallStatus.ABORTED, WallStatus.REJECTED) else logging.INFO
-        if state != WallStatus.ACTIVE or phase in ("approach", "return"):
-            log.log(level, "wall goal %s %s: %s", job.id, STATE_NAMES[state], message)
+    def __init__(self, host: GoalHost, cfg: Config, model: RobotModel, runner: GoalRunner):
+        self.host, self.cfg, self.model, self.runner = host, cfg, model, runner
+        self.channel = GoalChannel(host, nodes.BUILD_WALL, topics.WALL_GOAL, topics.WALL_STATUS, self.on_goal)
+        self.ik = wall_ik(model)
+        seed_planner(cfg.run.seed)
 
     def on_goal(self, uuid: UUID, goal: BuildWallGoal) -> str | None:
         """Everything that can be checked before the arm moves; None to accept."""
-        shell = self.shell
-        reason = shell.unavailable(RECORDER_NEWS_S)
+        reason = self.host.unavailable(RECORDER_NEWS_S)
         if reason is not None:
             return reason
         try:
             if goal.profile and goal.profile not in PROFILES:
                 raise WallSpecError(f"unknown profile {goal.profile!r}; known: {PROFILES}")
             spec = parse_spec(goal.spec_toml, f"wall goal {uuid.hex}")
-            plan = plan_wall(spec, shell.model, self.ik)
-            scene = PlanningScene(shell.cfg.robot.urdf_path, plan, spec.motion.collision_margin_m)
-            check_lines(plan, scene)
+            prepared = prepare_wall(spec, self.model, self.ik, self.cfg.robot.urdf_path)
         except (WallSpecError, PlanningError) as exc:
             return str(exc)
-        return shell.reserve(Job(uuid, goal, self.channel, self.execute, (plan, scene)))
+        return self.host.reserve(Job(uuid, goal, self.channel, self.execute, prepared))
 
-    def follow(self, traj: JointTrajectory, timeout_s: float) -> tuple[TrajectoryStatus | None, JointState | None]:
-        """Send `traj` as a goal to the controller and wait for its result; returns the result and
-        the joint state it was decided on (or newer)."""
-        shell = self.shell
-        st = shell.follow(traj, timeout_s)
-        if st is None:
-            return None, shell.states.value
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:   # the state the controller decided on, or a newer one
-            js = shell.states.value
-            if js is not None and js.header.stamp.ns >= st.header.stamp.ns:
-                return st, js
-            shell.states.wait_newer(shell.states.count, 0.05)
-        return st, shell.states.value
-
-    def execute(self, job: Job) -> None:
-        shell = self.shell
+    def execute(self, job: Job, port: Port) -> None:
         goal: BuildWallGoal = job.goal
+        plan: WallPlan
+        scene: PlanningScene
         plan, scene = job.prepared
-        self.channel.pub_goal.put(WallGoal(Header(shell.now()), job.id, goal.profile, goal.spec_toml))
-        n = len(plan.bricks)
-        builder = WallBuilder(plan, shell.model, self.ik, shell.limits, scene, goal.profile or "time",
-                              shell.cfg.planner.sample_period_s)
-        js0 = shell.bus.wait_for(shell.states, "joint states (is the sim or the servo bridge running?)", stop=shell.stop)
-        self.status(job, WallStatus.ACCEPTED, f"{n} bricks, {plan.spec.wall.courses} courses, payload limit "
-                    f"{plan.payload_limit_kg:.2f} kg, profile {goal.profile or 'time'}", 0, n)
-        planning: dict[int, float] = {}
-        gen = builder.run(shell.position(js0), js0.header.stamp.ns)
-        result: WallResult | None = None
-        res: MoveResult | None = None
-        last_phase = ("", -1)
-        while True:
-            t0 = time.perf_counter()
-            try:
-                move = next(gen) if res is None else gen.send(res)
-            except StopIteration as done:
-                result = done.value
-                break
-            planning[move.brick] = planning.get(move.brick, 0.0) + time.perf_counter() - t0
-            if (move.phase, move.brick) != last_phase:
-                last_phase = (move.phase, move.brick)
-                self.status(job, WallStatus.ACTIVE, f"brick {move.brick + 1} of {n}: {move.phase}", move.brick, n,
-                            move.phase)
-            shell.stamp(move.trajectory)
-            duration = move.trajectory.points[-1].time_from_start.s
-            st, js = self.follow(move.trajectory, shell.cfg.bus.wait_timeout_s + 5.0 * duration)
-            why = shell.stopping()
-            if why:
-                gen.close()
-                where = f"brick {move.brick + 1} of {n} ({move.phase})"
-                if shell.cancel_reason:
-                    shell.brake()
-                    self.status(job, WallStatus.CANCELED, f"{why} during {where}; the arm is at rest", move.brick, n,
-                                move.phase, outcomes(plan, builder.records, planning))
-                else:
-                    if why == RECORDER_GONE:
-                        shell.brake()
-                    if why == shell.peer_lost:
-                        why += "; a wall goal does not wait for a lost peer (the scene may have changed)"
-                    self.status(job, WallStatus.ABORTED, f"{where}: {why}", move.brick, n, move.phase,
-                                outcomes(plan, builder.records, planning))
-                return
-            if st is None or js is None:
-                gen.close()
-                self.status(job, WallStatus.ABORTED, f"brick {move.brick + 1} ({move.phase}): no result from the "
-                            f"controller", move.brick, n, move.phase, outcomes(plan, builder.records, planning))
-                return
-            res = MoveResult(st.state, st.message, shell.position(js), js.header.stamp.ns)
-        for note in builder.notes:
-            log.info("wall goal %s: %s", job.id, note)
-        assert result is not None
-        state = WallStatus.SUCCEEDED if result.succeeded else WallStatus.ABORTED
-        self.status(job, state, result.message, n - 1 if result.succeeded else 0, n, "",
-                    outcomes(plan, result.records, planning))
+        self.channel.pub_goal.put(WallGoal(Header(self.host.now()), job.id, goal.profile, goal.spec_toml))
+        self.runner.run_wall(port, plan, scene, self.ik, goal.profile, job.id)
