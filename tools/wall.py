@@ -26,9 +26,10 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -36,15 +37,26 @@ from shared import config as config_mod
 from shared import topics
 from shared.config import ROOT, Config
 from shared.goal_client import FINAL, STATE_NAMES, send_goal
-from shared.messages import BrickOutcome, BuildWallGoal, JointState, Time, WallStatus
+from shared.messages import (
+    BrickOutcome,
+    BuildWallGoal,
+    JointState,
+    JointTrajectory,
+    TrajectoryStatus,
+    WallStatus,
+)
 from shared.wall import WallPlan, WallSpec, WallSpecError, load_spec, slot_pose
 
 if TYPE_CHECKING:
+    from services.controller.core import JointController
+    from services.planner.runner import ArmState
+    from services.sim.core import Simulator
     from services.sim.perturb import Perturbation
 
 DEFAULT_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 DROP_M = 0.010               # a brick this far from every place (and slot) is not where it should be
 SLOT_M = 0.005
+FOLLOW_FINAL = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED, TrajectoryStatus.CANCELED)
 OUTCOME_NAMES = {BrickOutcome.PENDING: "pending", BrickOutcome.PLACED: "placed", BrickOutcome.FAILED: "failed"}
 
 
@@ -194,72 +206,113 @@ class InProcessRun:
     notes: list[str]
 
 
+class InProcessPort:
+    """The goal runner's port over the sim and controller cores in this process, stepped in lockstep
+    as the bus would: a trajectory goes to the controller, the controller's commands to the sim, one
+    per step, until the controller's final status. Logs the joint power sum(tau qd) per step."""
+
+    def __init__(self, sim: Simulator, ctl: JointController):
+        from services.planner.runner import (
+            Signals,  # the planner's cores load only for in-process runs
+        )
+
+        self.sim, self.ctl = sim, ctl
+        self.signals = Signals()   # nothing cancels, stops or leaves in this process
+        self.statuses: list[tuple[int, str]] = []
+        self.t_s: list[float] = []
+        self.power_w: list[float] = []
+
+    def clock_s(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, dt_s: float) -> None:
+        time.sleep(dt_s)
+
+    def stopping(self) -> bool:
+        return False
+
+    def arm_time_ns(self) -> int:
+        return self.sim.time_ns
+
+    def latest(self) -> ArmState:
+        from services.planner.runner import ArmState
+
+        return ArmState(self.sim.position.copy(), self.sim.velocity.copy(), self.sim.time_ns)
+
+    def measure(self) -> ArmState:
+        return self.latest()
+
+    def states_seen(self) -> int:
+        return len(self.t_s)
+
+    def wait_state(self, seen: int, timeout_s: float) -> bool:
+        return len(self.t_s) > seen
+
+    def state_after(self, stamp_ns: int, timeout_s: float) -> ArmState:
+        return self.latest()   # the sim stands where the controller decided
+
+    def follow(self, traj: JointTrajectory, timeout_s: float,
+               interrupted: Callable[[], bool]) -> TrajectoryStatus | None:
+        """Step until the controller's final status; None after `timeout_s` of simulated time."""
+        refused = self.ctl.submit(traj)
+        if refused is not None:
+            return refused
+        end_ns = self.sim.time_ns + round(timeout_s * 1e9)
+        while self.sim.time_ns < end_ns and not interrupted():
+            js = self.sim.state()
+            out = self.ctl.update(js)
+            if out is None:
+                raise RuntimeError(f"the controller went idle without a result for the trajectory stamped "
+                                   f"{traj.header.stamp.ns} ns")
+            self.t_s.append(js.header.stamp.ns * 1e-9)
+            self.power_w.append(float(np.dot(js.effort, js.velocity)))
+            self.sim.apply(out.command)
+            self.sim.step()
+            if out.status is not None and out.status.state in FOLLOW_FINAL:
+                return out.status
+        return None
+
+    def peers_back(self) -> bool:
+        return True
+
+    def publish(self, state: int, message: str, **fields: Any) -> None:
+        self.statuses.append((state, message))
+
+
 def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_bricks: int | None = None,
-                     sim_setup: "callable | None" = None, perturbation: "Perturbation | None" = None) -> InProcessRun:
+                     sim_setup: Callable[[Simulator], None] | None = None,
+                     perturbation: Perturbation | None = None) -> InProcessRun:
     """Sim, controller and planner cores stepped in lockstep in this process, as the bus would: the
-    planner's moves go to the controller, the controller's commands to the sim, one per step.
-    `max_bricks` builds only the first bricks of the wall (quick runs); `perturbation` makes the sim's
-    arm unlike the controller's model (services/sim/perturb.py, tools/robustness.py)."""
+    goal runner's moves go to the controller, the controller's commands to the sim, one per step.
+    The sim is the sim service's own (make_sim: sim.payload_kg and all). `max_bricks` builds only
+    the first bricks of the wall (quick runs); `perturbation` makes the sim's arm unlike the
+    controller's model (services/sim/perturb.py, tools/robustness.py)."""
     from services.controller.__main__ import make_controller
-    from services.planner.bricklaying import MoveResult, PlanningScene, WallBuilder, check_lines, seed_planner
+    from services.planner.bricklaying import seed_planner
     from services.planner.limits import Limits
-    from services.planner.wall_shell import outcomes as to_outcomes
+    from services.planner.runner import GoalRunner, outcomes, prepare_wall, wall_ik
     from services.sim.__main__ import make_sim
-    from shared.kinematics import REACTOR_DH, YawPitchArmIK
-    from shared.messages import TrajectoryStatus
     from shared.robot import RobotModel
-    from shared.wall import plan_wall
 
     t_wall = time.perf_counter()
     seed_planner(cfg.run.seed)
     sim = make_sim(cfg, spec, perturbation)   # the sim service's own, payload and all
     if sim_setup is not None:
         sim_setup(sim)
-    ctl = make_controller(cfg)
+    port = InProcessPort(sim, make_controller(cfg))
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-    ik = YawPitchArmIK(REACTOR_DH)
-    plan = plan_wall(spec, model, ik)
-    scene = PlanningScene(cfg.robot.urdf_path, plan, spec.motion.collision_margin_m)
-    check_lines(plan, scene)
+    ik = wall_ik(model)
+    plan, scene = prepare_wall(spec, model, ik, cfg.robot.urdf_path)
     full_plan = plan
     if max_bricks is not None:
         plan = WallPlan(plan.spec, plan.bricks[:max_bricks], plan.tasks[:max_bricks], plan.arm_joints, plan.open_m,
                         plan.grip_m, plan.payload_limit_kg, plan.worst_torque_ratio, plan.magazine)
     p = cfg.planner
-    builder = WallBuilder(plan, model, ik, Limits.for_model(model, p.max_velocity, p.max_acceleration, p.max_jerk),
-                          scene, profile, p.sample_period_s)
-    gen = builder.run(sim.position.copy(), sim.time_ns)
-    t_log: list[float] = []
-    p_log: list[float] = []
-    planning: dict[int, float] = {}
-    res = None
-    result = None
-    while True:
-        t0 = time.perf_counter()
-        try:
-            move = next(gen) if res is None else gen.send(res)
-        except StopIteration as done:
-            result = done.value
-            break
-        planning[move.brick] = planning.get(move.brick, 0.0) + time.perf_counter() - t0
-        move.trajectory.header.stamp = Time.from_ns(sim.time_ns)
-        ctl.submit(move.trajectory)
-        status = None
-        while status is None:
-            js = sim.state()
-            out = ctl.update(js)
-            if out is None:
-                break
-            t_log.append(js.header.stamp.ns * 1e-9)
-            p_log.append(float(np.dot(js.effort, js.velocity)))
-            sim.apply(out.command)
-            sim.step()
-            if out.status is not None and out.status.state in (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED,
-                                                               TrajectoryStatus.REJECTED):
-                status = out.status
-        if status is None:
-            raise RuntimeError(f"the controller went idle without a result for brick {move.brick} {move.phase}")
-        res = MoveResult(status.state, status.message, sim.position.copy(), sim.time_ns)
+    runner = GoalRunner(model, Limits.for_model(model, p.max_velocity, p.max_acceleration, p.max_jerk), p,
+                        cfg.bus.wait_timeout_s)
+    run = runner.run_wall(port, plan, scene, ik, profile, "in-process")
+    builder = run.builder
+    assert builder is not None, run.message   # the in-process port measures at once
     assert sim.bricks is not None
     tf = sim.bricks.poses(sim.time_ns)
     poses = {}
@@ -267,10 +320,11 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
         r, q = t.transform.translation, t.transform.rotation
         poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
     c = sim.bricks.contacts
-    report = measure(plan, to_outcomes(plan, result.records, planning), poses, np.array(t_log), np.array(p_log),
-                     (c.events, c.steps, c.pairs), "in-process", "succeeded" if result.succeeded else "aborted", result.message)
+    records = run.result.records if run.result is not None else builder.records
+    report = measure(plan, outcomes(plan, records, run.planning_s), poses, np.array(port.t_s), np.array(port.power_w),
+                     (c.events, c.steps, c.pairs), "in-process", STATE_NAMES[run.state], run.message)
     report.extra = {"rrt_calls": builder.rrt_calls, "collision_checks": scene.checks,
-                    "planning_s": round(sum(planning.values()), 3), "wall_bricks": len(full_plan.bricks)}
+                    "planning_s": round(sum(run.planning_s.values()), 3), "wall_bricks": len(full_plan.bricks)}
     return InProcessRun(report, sim.time_ns * 1e-9, time.perf_counter() - t_wall, builder.notes)
 
 
@@ -365,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
-    from shared.kinematics import REACTOR_DH, YawPitchArmIK
+    from services.planner.runner import wall_ik
     from shared.robot import RobotModel
     from shared.wall import plan_wall
     from tools.launch import Launcher, run_goal
@@ -374,8 +428,8 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         print(f"mason wall: note: the sim's scene holds the feeder of {cfg.sim.wall}; the goal describes {args.wall}",
               file=sys.stderr)
     try:   # refuse a wall the arm cannot build before starting anything (the planner checks again)
-        plan = plan_wall(spec, RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature),
-                         YawPitchArmIK(REACTOR_DH))
+        model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
+        plan = plan_wall(spec, model, wall_ik(model))
     except WallSpecError as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
