@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import threading
 import tomllib
-from collections import defaultdict
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -18,81 +18,25 @@ import tomli_w
 from services.planner.__main__ import PlannerShell
 from shared import config as config_mod
 from shared import nodes, topics
-from shared.actions import Action
-from shared.bus import Bus, Latest
-from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory,
-                             JointTrajectoryPoint, MotionStatus, MoveGoal, Time, TrajectoryStatus, WallStatus)
+from shared.messages import (
+    UUID,
+    BrickOutcome,
+    BuildWallGoal,
+    Header,
+    JointState,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    MotionStatus,
+    MoveGoal,
+    Time,
+    TrajectoryStatus,
+    WallStatus,
+)
 from shared.wall import load_spec
 from tests.conftest import wait_until
+from tests.fakes import FakeBus
 
 WAIT_S = 30.0
-
-
-class FakePublisher:
-    def __init__(self, bus: "FakeBus", topic: topics.Topic):
-        self.bus, self.topic = bus, topic
-
-    def put(self, msg: Any) -> None:
-        with self.bus.lock:
-            self.bus.sent[self.topic.key].append(msg)
-        if self.bus.on_put is not None:
-            self.bus.on_put(self.topic, msg)
-
-
-class FakeBus:
-    """What the planner shell uses of shared.bus.Bus, in memory: what it publishes is kept per topic;
-    `deliver` plays a message to its subscribers and `peer` a liveliness change."""
-
-    wait_for = Bus.wait_for   # the real bounded wait, on this bus's slots
-
-    def __init__(self, cfg: config_mod.Config):
-        self.cfg = cfg.bus
-        self.service = "planner"
-        self.lock = threading.Lock()
-        self.sent: dict[str, list[Any]] = defaultdict(list)
-        self.subs: dict[str, list[Callable[[Any], None]]] = defaultdict(list)
-        self.watchers: list[Callable[[str, bool], None]] = []
-        self.servers: dict[str, Callable[[Any, Callable[[Any], None]], None]] = {}
-        self.on_put: Callable[[topics.Topic, Any], None] | None = None   # a peer reacting to what is sent
-
-    def publisher(self, topic: topics.Topic) -> FakePublisher:
-        return FakePublisher(self, topic)
-
-    latched_publisher = publisher
-
-    def serve(self, service: topics.Topic, handler: Callable[[Any, Callable[[Any], None]], None]) -> None:
-        self.servers[service.key] = handler
-
-    def send_goal(self, action: Action, goal: Any, name: str) -> str:
-        """Send a goal as an action client would; returns its id (from `name`). The planner must accept it."""
-        uuid = UUID(np.frombuffer(name.encode().ljust(16, b"\0"), np.uint8).copy())
-        replies: list[Any] = []
-        self.servers[action.send_goal.key](action.type.send_goal_request(uuid, goal), replies.append)
-        assert replies and replies[0].accepted, f"goal {name} refused"
-        return uuid.hex
-
-    def subscribe(self, topic: topics.Topic, callback: Callable[[Any], None]) -> None:
-        self.subs[topic.key].append(callback)
-
-    def latest(self, topic: topics.Topic) -> Latest[Any]:
-        slot: Latest[Any] = Latest()
-        self.subscribe(topic, slot.put)
-        return slot
-
-    def watch_services(self, on_change: Callable[[str, bool], None]) -> None:
-        self.watchers.append(on_change)
-
-    def deliver(self, topic: topics.Topic, msg: Any) -> None:
-        for cb in self.subs[topic.key]:
-            cb(msg)
-
-    def peer(self, name: str, alive: bool) -> None:
-        for w in self.watchers:
-            w(name, alive)
-
-    def published(self, topic: topics.Topic) -> list[Any]:
-        with self.lock:
-            return list(self.sent[topic.key])
 
 
 class FakeFollower:
@@ -111,7 +55,8 @@ class FakeFollower:
             self.answers[st.trajectory_stamp.ns] = st
             self.cond.notify_all()
 
-    def follow(self, traj: JointTrajectory, timeout_s: float, interrupted: Callable[[], bool]) -> TrajectoryStatus | None:
+    def follow(self, traj: JointTrajectory, timeout_s: float,
+               interrupted: Callable[[], bool]) -> TrajectoryStatus | None:
         self.record.put(traj)
         stamp = traj.header.stamp.ns
         with self.cond:
@@ -149,19 +94,25 @@ def statuses(bus: FakeBus, topic: topics.Topic, goal_id: str) -> list[Any]:
 
 
 def answer(bus: FakeBus, traj: JointTrajectory, state: int, message: str) -> None:
-    bus.deliver(topics.CONTROLLER_STATUS, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp, state, 0.0, message))
+    stamp = traj.header.stamp
+    bus.deliver(topics.CONTROLLER_STATUS, TrajectoryStatus(Header(stamp), stamp, state, 0.0, message))
+
+
+def yaw_to(q_rad: float) -> MoveGoal:
+    """A Move goal of one waypoint: shoulder_yaw to `q_rad`, the other joints where they are."""
+    return MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([q_rad]))])
 
 
 def test_a_motion_goal_pauses_for_a_lost_controller_and_resumes_where_the_arm_is(planner):
     shell, bus, q0 = planner
-    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.6]))]),
-                       "m1")
+    m1 = bus.send_goal(nodes.MOVE, yaw_to(0.6), "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
     bus.peer("controller", False)
     paused = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, m1) if "paused" in s.message],
                         WAIT_S, "the pause to be published")[0]
     assert paused.state == MotionStatus.ACTIVE, paused
-    assert paused.message == "paused at segment 0: controller left the bus; waiting up to 20 s for it to return", paused.message
+    assert paused.message == ("paused at segment 0: controller left the bus; waiting up to 20 s for it to "
+                              "return"), paused.message
     assert len(bus.published(topics.TRAJECTORY)) == 1, "nothing is sent while the controller is away"
     # back, with the arm measured part of the way there: the segment is planned again from there
     q_mid = q0.copy()
@@ -226,15 +177,14 @@ def test_a_goal_sent_the_moment_the_last_one_ends_is_taken(planner):
 
     def next_goal_on_result(topic: topics.Topic, msg: Any) -> None:
         if topic.key == topics.GOAL_STATUS.key and msg.goal_id == ids["m1"] and msg.state == MotionStatus.SUCCEEDED:
-            ids["m2"] = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"],
-                                                           waypoints=[JointTrajectoryPoint(np.array([0.0]))]), "m2")
+            ids["m2"] = bus.send_goal(nodes.MOVE, yaw_to(0.0), "m2")
 
     bus.on_put = next_goal_on_result
-    ids["m1"] = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"],
-                                                   waypoints=[JointTrajectoryPoint(np.array([0.3]))]), "m1")
+    ids["m1"] = bus.send_goal(nodes.MOVE, yaw_to(0.3), "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "m1's trajectory")[0]
     answer(bus, first, TrajectoryStatus.SUCCEEDED, "reached the last point")
-    active = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, ids["m2"]) if s.state == MotionStatus.ACTIVE],
+    active = wait_until(lambda: [s for s in statuses(bus, topics.GOAL_STATUS, ids["m2"])
+                                 if s.state == MotionStatus.ACTIVE],
                         WAIT_S, "m2 to run")
     assert not [s for s in statuses(bus, topics.GOAL_STATUS, ids["m2"]) if s.state == MotionStatus.REJECTED], active
     second = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "m2's trajectory")[0]
@@ -264,7 +214,8 @@ def test_goals_are_refused_with_the_reason_on_the_record_topic(planner):
     assert refused(MoveGoal(profile="bogus", named_sequence="demo"), "p") == \
         "unknown profile 'bogus'; known: ('time', 'minjerk', 'energy')"
     assert "unknown sequence 'nope'" in refused(MoveGoal(named_sequence="nope"), "s")
-    assert "elbow_pitch" in refused(MoveGoal(joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))]),
+    assert "elbow_pitch" in refused(MoveGoal(joint_names=["elbow_pitch"],
+                                             waypoints=[JointTrajectoryPoint(np.array([3.0]))]),
                                     "far")
     assert "wall goal" in refused_wall(bus, "not = 'a wall'", "w"), "the spec's fault, named"
     bus.send_goal(nodes.MOVE, MoveGoal(named_sequence="demo"), "runs")
@@ -287,8 +238,7 @@ def test_a_canceled_move_goal_brakes_to_rest_and_ends_canceled(planner):
     from shared.messages import CancelGoalRequest, GoalInfo, GoalStatus
 
     shell, bus, q0 = planner
-    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.8]))]),
-                       "m1")
+    m1 = bus.send_goal(nodes.MOVE, yaw_to(0.8), "m1")
     uuid = UUID(np.frombuffer(bytes.fromhex(m1), np.uint8).copy())
     owed = call(bus, nodes.MOVE.get_result, nodes.MOVE.type.get_result_request(uuid))
     assert owed == [], "no result while it runs"
@@ -316,8 +266,7 @@ def test_a_move_goal_brakes_and_pauses_while_the_recorder_is_gone_and_goes_on_wh
     """recorder.required (every shipped launch file): no motion goes unrecorded."""
     shell, bus, q0 = planner
     assert shell.cfg.recorder.required
-    m1 = bus.send_goal(nodes.MOVE, MoveGoal(joint_names=["shoulder_yaw"], waypoints=[JointTrajectoryPoint(np.array([0.6]))]),
-                       "m1")
+    m1 = bus.send_goal(nodes.MOVE, yaw_to(0.6), "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
     bus.peer("recorder", False)   # killed, or it could not write and withdrew its node token
     brake = wait_until(lambda: bus.published(topics.TRAJECTORY)[1:], WAIT_S, "a stop trajectory")[0]

@@ -33,6 +33,7 @@ from services.recorder.core import (GAPS_TOPIC, PEERS_TOPIC, RAW_SCHEMA, Gap, Ga
                                     schema_stamp_kind, stamp_kind)
 from shared import messages, rmw, rosidl, topics
 from shared.config import ROOT, Config
+from tests.fakes import FakeBus
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
 _NUMPY = {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
@@ -216,57 +217,7 @@ class FakeSample:
         self.attachment = None
 
 
-class FakePublisher:
-    def __init__(self) -> None:
-        self.sent: list[Any] = []
-
-    def put(self, msg: Any) -> None:
-        self.sent.append(msg)
-
-
-class FakeBus:
-    """Just what the recorder uses of shared.bus.Bus."""
-
-    def __init__(self) -> None:
-        self.callbacks: list[Any] = []
-        self.subscribed: list[str] = []
-        self.announced_after: list[str] | None = None
-        self.publishers: dict[str, FakePublisher] = {}
-        self.watchers: list[Any] = []
-        self.graph_watchers: list[Any] = []
-        self.graph_subscriptions: list[tuple[str, str]] = []
-
-    def publisher(self, topic: topics.Topic) -> FakePublisher:
-        return self.publishers.setdefault(topic.key, FakePublisher())
-
-    def watch_services(self, on_change: Any) -> None:
-        self.watchers.append(on_change)
-
-    def relative(self, key: str) -> str | None:
-        return rmw.relative_name("", key)
-
-    def subscribe_raw(self, key_expr: str, callback: Any) -> None:
-        self.subscribed.append(key_expr)
-        self.callbacks.append(callback)
-
-    def declare_subscriptions(self, topics: Any) -> None:
-        self.declared = list(topics)
-
-    def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
-        self.graph_subscriptions.append((name, type_name))
-
-    def watch_graph(self, on_change: Any) -> None:
-        self.graph_watchers.append(on_change)
-
-    def announce(self) -> None:
-        self.announced_after = list(self.subscribed)
-        self.withdrawn_at: float | None = None
-
-    def withdraw(self) -> None:
-        self.withdrawn_at = time.monotonic()
-
-
-def start_recorder(cfg: Config, bus: "FakeBus", stop: threading.Event) -> tuple[threading.Thread, list[BaseException]]:
+def start_recorder(cfg: Config, bus: FakeBus, stop: threading.Event) -> tuple[threading.Thread, list[BaseException]]:
     """The recorder's shell in a thread, once it listens; the SystemExit it ends with, if any."""
     exits: list[BaseException] = []
 
