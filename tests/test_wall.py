@@ -14,16 +14,32 @@ import numpy as np
 import pytest
 import tomli_w
 
-from services.planner.bricklaying import (PlanningScene, WallBuilder, _Pose, brake_trajectory, check_lines,
-                                          seed_planner, segment_valid)
+from services.planner.bricklaying import (
+    PlanningScene,
+    WallBuilder,
+    _Pose,
+    brake_trajectory,
+    check_lines,
+    seed_planner,
+    segment_valid,
+)
 from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared import config as config_mod
 from shared.kinematics import REACTOR_DH, YawPitchArmIK
 from shared.robot import RobotModel
 from shared.scene import brick_name, build_model
-from shared.wall import (FINGER_TIP_BEYOND_TOOL_M, WallSpecError, check_layout, layout, load_spec, parse_spec,
-                         plan_wall, slot_pose, solve_down)
+from shared.wall import (
+    FINGER_TIP_BEYOND_TOOL_M,
+    WallSpecError,
+    check_layout,
+    layout,
+    load_spec,
+    parse_spec,
+    plan_wall,
+    slot_pose,
+    solve_down,
+)
 from tools.wall import build_in_process
 
 LAUNCH = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
@@ -126,7 +142,8 @@ def test_a_straight_line_that_would_touch_the_feeder_is_refused(robot, ik):
     # a tall tower close to the slot, and the fingers opened wide: the descent brushes it
     spec = spec_with(feeder_full__housing_gap_m=0.015, motion__open_margin_m=0.012)
     plan = plan_wall(spec, robot, ik)
-    with pytest.raises(WallSpecError, match="straight pick line would bring gripper_finger_(left|right)_link into housing_full"):
+    with pytest.raises(WallSpecError,
+                       match="straight pick line would bring gripper_finger_(left|right)_link into housing_full"):
         check_lines(plan, PlanningScene(URDF, plan, spec.motion.collision_margin_m))
 
 
@@ -134,10 +151,13 @@ def test_a_straight_line_that_would_touch_the_feeder_is_refused(robot, ik):
 
 WALLS = {
     "default": {},
-    "3x6 stepped": {"wall__courses": 3, "wall__bricks_per_course": 6, "wall__ends": "stepped", "wall__origin_m": [0.19, -0.126]},
+    "3x6 stepped": {"wall__courses": 3, "wall__bricks_per_course": 6, "wall__ends": "stepped",
+                    "wall__origin_m": [0.19, -0.126]},
     "3x6 half": {"wall__courses": 3, "wall__bricks_per_course": 6, "wall__origin_m": [0.19, -0.126]},
-    "stack 4x3": {"wall__courses": 4, "wall__bricks_per_course": 3, "wall__bond": "stack", "wall__origin_m": [0.2, -0.06]},
-    "slanted": {"wall__heading_deg": 60.0, "wall__origin_m": [0.15, -0.12], "wall__courses": 2, "wall__bricks_per_course": 3},
+    "stack 4x3": {"wall__courses": 4, "wall__bricks_per_course": 3, "wall__bond": "stack",
+                  "wall__origin_m": [0.2, -0.06]},
+    "slanted": {"wall__heading_deg": 60.0, "wall__origin_m": [0.15, -0.12], "wall__courses": 2,
+                "wall__bricks_per_course": 3},
 }
 
 
@@ -153,23 +173,26 @@ def test_pick_and_place_poses_of_every_brick(robot, ik, name):
         assert p.center_m[2] == pytest.approx(p.course * h + h / 2), where
         assert p.yaw_rad == pytest.approx(math.radians(spec.wall.heading_deg)), where
         slot, slot_yaw = slot_pose(spec, p.kind)
-        for kind, grasp, center, yaw in (("pick", task.pick, slot, slot_yaw), ("place", task.place, p.center_m, p.yaw_rad)):
+        for kind, grasp, center, yaw in (("pick", task.pick, slot, slot_yaw),
+                                         ("place", task.place, p.center_m, p.yaw_rad)):
             for q_arm, target in ((grasp.q_tool, grasp.tool_m), (grasp.q_above, grasp.above_m)):
-                q = robot.vector(dict(zip(plan.arm_joints, map(float, q_arm))))
+                q = robot.vector(dict(zip(plan.arm_joints, map(float, q_arm), strict=True)))
                 assert not robot.limit_violations(q), (where, kind, robot.limit_violations(q))
                 oMt = robot.tool_pose(q)
                 np.testing.assert_allclose(oMt.translation, target, atol=1e-9, err_msg=f"{where} {kind}")
                 x_axis, y_axis = oMt.rotation[:, 0], oMt.rotation[:, 1]
-                np.testing.assert_allclose(x_axis, [0, 0, -1], atol=1e-9, err_msg=f"{where} {kind}: tool not pointing down")
+                np.testing.assert_allclose(x_axis, [0, 0, -1], atol=1e-9,
+                                           err_msg=f"{where} {kind}: tool not pointing down")
                 # the fingers close across the brick: tool y is perpendicular to the brick's length
                 assert abs(y_axis @ np.array([math.cos(yaw), math.sin(yaw), 0.0])) < 1e-9, (where, kind)
             np.testing.assert_allclose(grasp.above_m - grasp.tool_m, [0, 0, spec.motion.approach_m], atol=1e-12)
-            assert grasp.tool_m[2] == pytest.approx(center[2] - h / 2 + FINGER_TIP_BEYOND_TOOL_M + spec.motion.finger_clearance_m
+            assert grasp.tool_m[2] == pytest.approx(center[2] - h / 2 + FINGER_TIP_BEYOND_TOOL_M
+                                                    + spec.motion.finger_clearance_m
                                                     + (spec.motion.place_gap_m if kind == "place" else 0.0)), where
     # neighbours in a course are one joint gap apart; running bond courses are shifted
     for c in range(spec.wall.courses):
         row = sorted((p for p in plan.bricks if p.course == c), key=lambda p: float(p.center_m[:2] @ u))
-        for a, b in zip(row, row[1:]):
+        for a, b in zip(row, row[1:], strict=False):
             gap = float((b.center_m[:2] - a.center_m[:2]) @ u) - (a.size_m[0] + b.size_m[0]) / 2
             assert gap == pytest.approx(g), (name, c, a.label, b.label)
     if spec.wall.bond == "running" and spec.wall.ends == "half" and spec.wall.courses > 1:
@@ -285,7 +308,7 @@ def test_arm_contacts_count_the_table_but_not_the_brick_in_the_jaw(robot, ik):
     # fingers around the presented brick, closed on it: a grasp, not a collision
     task = plan.tasks[0]
     names = plan.arm_joints
-    for n, v in zip(names, task.pick.q_tool):
+    for n, v in zip(names, task.pick.q_tool, strict=True):
         sim.data.qpos[sim.model.jnt_qposadr[sim.model.joint(n).id]] = v
     for n in ("gripper", "gripper_mimic"):
         sim.data.qpos[sim.model.jnt_qposadr[sim.model.joint(n).id]] = spec.brick.width_m / 2 - 0.0005
@@ -296,7 +319,7 @@ def test_arm_contacts_count_the_table_but_not_the_brick_in_the_jaw(robot, ik):
     # the same pose 1 cm lower: the finger tips go into the table
     q = task.pick.q_tool.copy()
     lower, _ = solve_down(ik, task.pick.tool_m - [0, 0, 0.01], task.pick.brick_yaw_rad, q, "test", task.pick.roll_rad)
-    for n, v in zip(names, lower):
+    for n, v in zip(names, lower, strict=True):
         sim.data.qpos[sim.model.jnt_qposadr[sim.model.joint(n).id]] = v
     mujoco.mj_forward(sim.model, sim.data)
     sim.bricks._count_contacts()
@@ -338,3 +361,42 @@ def test_the_task_aborts_clearly_when_picks_keep_failing():
     assert "pick failed 2 time(s) at feeder.full" in r.message and "is the dispenser empty" in r.message, r.message
     assert r.bricks[0].outcome == "failed" and r.placed == 0
     assert r.collisions == 0, r.collision_pairs
+
+
+# --- in-process and over the bus: the same sim --------------------------------------------------------------
+
+class _Built(Exception):
+    def __init__(self, sim: Simulator):
+        self.sim = sim
+
+
+def _stop_at_the_sim(sim: Simulator) -> None:
+    raise _Built(sim)   # the sim as build_in_process made it; nothing runs
+
+
+def test_the_in_process_run_builds_the_sim_the_sim_service_builds_payload_and_all():
+    """sim.payload_kg (a mass only the sim knows) must weigh on the in-process arm as it does on the
+    sim service's: both come from services/sim make_sim."""
+    import threading
+
+    from services.sim.__main__ import SimShell
+    from tests.fakes import FakeBus
+
+    def in_process(cfg: config_mod.Config) -> Simulator:
+        with pytest.raises(_Built) as built:
+            build_in_process(cfg, load_spec(cfg.sim.wall), sim_setup=_stop_at_the_sim)
+        return built.value.sim
+
+    def over_the_bus(cfg: config_mod.Config) -> Simulator:
+        return SimShell(cfg, FakeBus(cfg, "sim"), threading.Event()).sim   # type: ignore[arg-type]
+
+    light = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
+    heavy = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
+    heavy.sim.payload_kg, heavy.sim.payload_com_m = 0.05, [0.0, 0.0, 0.01]
+    base_kg = float(over_the_bus(light).model.body_mass.sum())
+    bus, local = over_the_bus(heavy), in_process(heavy)
+    assert float(bus.model.body_mass.sum()) == pytest.approx(base_kg + 0.05, abs=1e-9)
+    assert float(local.model.body_mass.sum()) == pytest.approx(float(bus.model.body_mass.sum()), abs=1e-12)
+    assert local.model.nbody == bus.model.nbody
+    np.testing.assert_array_equal(local.model.body_ipos, bus.model.body_ipos)   # the payload's centre too
+    assert local.model.opt.timestep == bus.model.opt.timestep == heavy.sim.physics_dt_s
