@@ -1,6 +1,6 @@
 """Sending a trajectory to the controller: a FollowJointTrajectory goal, as MoveIt sends one.
 
-What the planner, its wall shell and the tools use. An accepted trajectory also goes out on
+What the planner (its goal runner's port on the bus) and the tools use. An accepted trajectory also goes out on
 planner/trajectory for the record (the controller runs only what an accepted goal carries); the
 controller's own TrajectoryStatus for the goal (on controller/status, with the goal's id) is what
 `follow` returns, so the caller sees the controller's error and the stamp it decided on.

@@ -19,6 +19,10 @@ holds no state but the arm's position, which the planner measures again, so resu
 a wall goal is aborted at once (wall_shell.py says why). With `recorder.required` the recorder is
 such a peer too (nothing moves unrecorded): while it is gone the goal first brakes to rest, and new
 goals are refused.
+
+These rules are the goal runner's (services/planner/runner.py, a pure core tested without a bus);
+this shell admits goals, keeps the runner's signals from the bus's news and gives it its port
+(BusPort: joint_states, the controller's action, the goal's own action channel).
 """
 
 from __future__ import annotations
