@@ -8,7 +8,8 @@ controller's own TrajectoryStatus for the goal (on controller/status, with the g
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from shared import messages as m
 from shared import nodes, topics

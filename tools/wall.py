@@ -56,7 +56,8 @@ if TYPE_CHECKING:
 DEFAULT_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 DROP_M = 0.010               # a brick this far from every place (and slot) is not where it should be
 SLOT_M = 0.005
-FOLLOW_FINAL = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED, TrajectoryStatus.CANCELED)
+FOLLOW_FINAL = (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED, TrajectoryStatus.REJECTED,
+                TrajectoryStatus.CANCELED)
 OUTCOME_NAMES = {BrickOutcome.PENDING: "pending", BrickOutcome.PLACED: "placed", BrickOutcome.FAILED: "failed"}
 
 
@@ -110,7 +111,8 @@ class WallReport:
         lines = [head]
         for b in self.bricks:
             lines.append(f"{b.label:<26}{b.outcome:<9}{b.error_mm:>9.2f}{b.error_xy_mm:>8.2f}{b.error_z_mm:>7.2f}"
-                         f"{b.yaw_error_deg:>9.3f}{b.cycle_s:>9.2f}{b.energy_j:>10.3f}  {'yes' if b.regrasped else 'no'}")
+                         f"{b.yaw_error_deg:>9.3f}{b.cycle_s:>9.2f}{b.energy_j:>10.3f}  "
+                         f"{'yes' if b.regrasped else 'no'}")
         lines.append(f"wall: {self.placed}/{self.total} placed ({self.state}: {self.message})")
         lines.append(f"  {self.bricks_per_hour:.0f} bricks/hour in simulated time ({self.time_s:.2f} s), "
                      f"energy {self.energy_j:.3f} J")
@@ -191,7 +193,8 @@ def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: dict[str, tuple
     return WallReport(goal, state, message, bricks, len(placed), len(plan.bricks),
                       3600.0 * len(placed) / span if span > 0 else 0.0, span,
                       float(sum(b.energy_j for b in placed)), contacts[0], contacts[1], list(contacts[2]), drops,
-                      float(errors.mean()) if len(errors) else math.nan, float(errors.max()) if len(errors) else math.nan,
+                      float(errors.mean()) if len(errors) else math.nan,
+                      float(errors.max()) if len(errors) else math.nan,
                       float(yaws.max()) if len(yaws) else math.nan, sum(b.regrasped for b in bricks),
                       plan.payload_limit_kg)
 
@@ -385,7 +388,8 @@ def send_wall_goal(bus, goal: BuildWallGoal, timeout_s: float, echo: bool = True
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="mason wall", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="mason wall", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default=str(DEFAULT_LAUNCH), help="launch file (default: %(default)s)")
     p.add_argument("--wall", default=None, help="wall spec (default: the launch file's sim.wall)")
     p.add_argument("--profile", default="time", help="planner profile of the free-space moves: time, minjerk or energy")
@@ -457,7 +461,8 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         convert(mcap, rrd)
     print()
     print(report.table())
-    print(f"simulated {report.time_s:.2f} s of bricklaying; the run took {wall_s:.1f} s of wall time ({cfg.run.time_mode})")
+    print(f"simulated {report.time_s:.2f} s of bricklaying; the run took {wall_s:.1f} s of wall time "
+          f"({cfg.run.time_mode})")
     print(f"report:    {out}")
     print(f"summary:   {png}")
     print(f"recording: {mcap}")
