@@ -26,8 +26,6 @@ back the planner accepts a new wall goal.
 
 from __future__ import annotations
 
-import logging
-
 from services.planner.bricklaying import PlanningScene, seed_planner
 from services.planner.core import PROFILES
 from services.planner.goals import RECORDER_NEWS_S, GoalChannel, GoalHost, Job
@@ -38,8 +36,6 @@ from shared.config import Config
 from shared.messages import UUID, BuildWallGoal, Header, WallGoal
 from shared.robot import RobotModel
 from shared.wall import WallPlan, WallSpecError, parse_spec
-
-log = logging.getLogger("mason.planner")
 
 
 class WallShell:
