@@ -26,7 +26,8 @@ from services.controller.laws import (
     load_law_class,
     make_law,
 )
-from services.planner.core import Limits, plan_segment
+from services.planner.core import plan_segment
+from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared.config import DEFAULT_CONFIG, ROOT, ConfigError, ControllerConfig, load
 from shared.gains import gains as gain_preset
