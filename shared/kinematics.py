@@ -25,7 +25,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
@@ -739,3 +739,241 @@ def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | Non
     dist = float(np.linalg.norm(p_t - chain.base[:3, 3]))
     raise UnreachableError(f"damped least squares stopped with {what} after {it} iterations; target {dist:.4g} m "
                            f"from the base, reach at most {reach:.4g} m", dist, reach)
+
+
+# --- the IK of a robot model: its DH chain derived from the URDF ------------------------------------
+
+@dataclass(frozen=True)
+class JointAxis:
+    """A joint's axis line in world coordinates at q = 0, as the robot model gives it."""
+    name: str
+    point_m: np.ndarray               # a point on the axis (the joint's origin)
+    direction: np.ndarray             # unit vector; positive q turns (or slides) about (along) it
+    prismatic: bool = False
+    lower: float = -math.inf
+    upper: float = math.inf
+
+
+def _unit(v: np.ndarray, what: str) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    if not n > 1e-12:
+        raise KinematicsError(f"{what}: zero-length axis {np.asarray(v).tolist()}")
+    return np.asarray(v, float) / n
+
+
+def chain_from_axes(axes: Sequence[JointAxis], oMtool0: np.ndarray, tol: float = 1e-9) -> DHChain:
+    """The standard DH chain of a serial arm from its joint axis lines and tool pose at q = 0.
+
+    Frame 0 sits on joint 1's axis at the foot of the world origin, x_0 along the world x (y when
+    the axis is along x). Frame i (i < n) lies on joint i+1's axis where the common normal with
+    joint i's meets it, x_i along that normal; for parallel axes the normal through frame i-1's
+    origin (d_i = 0); for intersecting ones x_i = z_{i-1} x z_i, turned to agree with x_{i-1}.
+    Frame n keeps the last axis and x_{n-1} (a_n = 0, no offset), at the tool point's foot on the
+    last axis; `tool` carries the rest. The choices make every offset as small as the geometry lets."""
+    if not axes:
+        raise KinematicsError("chain_from_axes: no joints between the base and the tool")
+    z = _unit(axes[0].direction, axes[0].name)
+    o = np.asarray(axes[0].point_m, float)
+    o = o - (o @ z) * z                                   # foot of the world origin on axis 1
+    x = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = _unit(x - (x @ z) * z, "frame 0")
+    base = homogeneous(np.column_stack([x, np.cross(z, x), z]), o)
+    rows = []
+    for i, ax in enumerate(axes):
+        if i + 1 < len(axes):
+            nxt = axes[i + 1]
+            z_n, p_n = _unit(nxt.direction, nxt.name), np.asarray(nxt.point_m, float)
+            c = np.cross(z, z_n)
+            if np.linalg.norm(c) < tol:                   # parallel: the normal through o
+                o_n = p_n + ((o - p_n) @ z_n) * z_n
+                v = o_n - o
+                x_n = v / np.linalg.norm(v) if np.linalg.norm(v) > tol else x
+            else:                                         # the closest points of the two lines
+                w0, b = o - p_n, float(z @ z_n)
+                s = (b * (z_n @ w0) - z @ w0) / (1.0 - b * b)
+                t = ((z_n @ w0) - b * (z @ w0)) / (1.0 - b * b)
+                o_n = p_n + t * z_n
+                v = o_n - (o + s * z)
+                if np.linalg.norm(v) > tol:
+                    x_n = v / np.linalg.norm(v)
+                else:                                     # intersecting
+                    x_n = c / np.linalg.norm(c)
+                    x_n = -x_n if x_n @ x < -tol else x_n
+        else:
+            p_t = np.asarray(oMtool0, float)[:3, 3]
+            z_n, x_n = z, x
+            o_n = o + ((p_t - o) @ z) * z
+        y = np.cross(z, x)
+        rows.append(DHRow(ax.name, float((o_n - o) @ x_n), math.atan2(float(np.cross(z, z_n) @ x_n), float(z @ z_n)),
+                          float((o_n - o) @ z), math.atan2(float(x_n @ y), float(x_n @ x)), ax.prismatic,
+                          float(ax.lower), float(ax.upper)))
+        z, x, o = z_n, x_n, o_n
+    chain = DHChain(tuple(rows), base)
+    F_n = chain.frames(np.zeros(len(rows)))[-1]
+    return DHChain(chain.rows, base, _rigid_inverse(F_n) @ np.asarray(oMtool0, float))
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    R, p = T[:3, :3], T[:3, 3]
+    return homogeneous(R.T, -R.T @ p)
+
+
+def model_axes(model: "RobotModelLike") -> list[JointAxis]:
+    """The joint axes between the robot model's base and its tool frame, at q = 0, from Pinocchio.
+
+    Raises KinematicsError naming a joint on that path that the model does not actuate (a mimic):
+    a chain of the actuated joints could not say where the tool is."""
+    import pinocchio as pin   # only here: the FK above stays independent of Pinocchio
+
+    m = model.model
+    d = m.createData()
+    q0 = np.zeros(m.nq)
+    pin.computeJointJacobians(m, d, q0)
+    pin.framesForwardKinematics(m, d, q0)
+    parent = m.frames[model.tool_frame_id].parentJoint
+    out = []
+    for jid in list(m.supports[parent])[1:]:           # [0] is the universe
+        name, j = m.names[jid], m.joints[jid]
+        if j.nv == 0:
+            raise KinematicsError(f"joint {name!r} between the base and the tool frame {model.tool_frame!r} is not "
+                                  f"actuated (a mimic): the arm's IK needs a chain of its own joints")
+        col = pin.getJointJacobian(m, d, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, j.idx_v]
+        prismatic = float(np.linalg.norm(col[3:])) < 1e-12
+        k = model.index[name]
+        out.append(JointAxis(name, d.oMi[jid].translation.copy(), _unit(col[:3] if prismatic else col[3:], name),
+                             prismatic, float(model.lower[k]), float(model.upper[k])))
+    return out
+
+
+def check_chain(chain: DHChain, model: "RobotModelLike", n_configs: int = 200, seed: int = 0,
+                tol: float = 1e-9) -> None:
+    """The chain against the model's own FK at `n_configs` seeded configurations inside the limits
+    (the joints outside the chain move too): every joint axis line, then the tool pose, to `tol`.
+    Raises KinematicsError naming the first joint whose axis is off, or the tool frame."""
+    import pinocchio as pin
+
+    m = model.model
+    d = m.createData()
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(model.lower), model.lower, -math.pi)
+    hi = np.where(np.isfinite(model.upper), model.upper, math.pi)
+    jids = [m.getJointId(n) for n in chain.joint_names]
+    for _ in range(n_configs):
+        q = rng.uniform(lo, hi)
+        qc = chain.select(q, model.joint_names)
+        F = chain.frames(qc)
+        pin.computeJointJacobians(m, d, q)
+        for i, (jid, row) in enumerate(zip(jids, chain.rows)):
+            col = pin.getJointJacobian(m, d, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, m.joints[jid].idx_v]
+            axis = col[:3] if row.prismatic else col[3:]
+            z, p = F[i, :3, 2], F[i, :3, 3]
+            off = d.oMi[jid].translation - p
+            dist = float(np.linalg.norm(off - (off @ z) * z))
+            turn = float(np.linalg.norm(axis / np.linalg.norm(axis) - z))
+            if dist > tol or turn > tol:
+                raise KinematicsError(f"the DH chain breaks at joint {row.joint!r}: its axis is {dist:.3g} m and "
+                                      f"{turn:.3g} rad off the model's at q = {np.round(q, 6).tolist()}")
+        T = F[-1] @ chain.tool
+        M = model.tool_pose(q)
+        err = max(float(np.abs(T[:3, 3] - M.translation).max()), float(np.abs(T[:3, :3] - M.rotation).max()))
+        if err > tol:
+            raise KinematicsError(f"the DH chain breaks at the tool frame {model.tool_frame!r}: {err:.3g} off the "
+                                  f"model's at q = {np.round(q, 6).tolist()}")
+
+
+def chain_from_model(model: "RobotModelLike", tol: float = 1e-9) -> DHChain:
+    """The robot model's arm as a DH chain: derived from the URDF's joint axes and checked against
+    Pinocchio's FK (check_chain), with the URDF's joint limits."""
+    pin_q0 = model.tool_pose(np.zeros(model.nv))
+    oMtool0 = homogeneous(pin_q0.rotation, pin_q0.translation)
+    chain = chain_from_axes(model_axes(model), oMtool0, tol)
+    check_chain(chain, model, tol=tol)
+    return chain
+
+
+class NumericArmIK:
+    """The IK of an arm with six or more joints that is not of the yaw-pitch shape: the same targets as
+    YawPitchArmIK (a tool position, pitch and roll, the heading the horizontal direction from frame 0's
+    origin to the target), solved by damped least squares from a fixed set of seeds. A local method:
+    it returns the distinct solutions those seeds lead to, nearest the zero pose first, not every one;
+    its solutions carry no elbow label ('')."""
+
+    N_SEEDS = 6
+
+    def __init__(self, chain: DHChain, seed: int = 0):
+        if chain.n < 6:
+            raise ValueError(f"NumericArmIK needs at least 6 joints for a full tool pose, the chain has {chain.joint_names}")
+        self.chain = chain
+        lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
+        hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
+        rng = np.random.default_rng(seed)
+        mid = np.clip(np.zeros(chain.n), lo, hi)
+        self._seeds = [mid] + [rng.uniform(lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo)) for _ in range(self.N_SEEDS - 1)]
+
+    def _pose(self, target: ToolTarget) -> tuple[np.ndarray, np.ndarray, float]:
+        p = np.asarray(target.position_m, float)
+        o0 = self.chain.base[:3, 3]
+        heading = math.atan2(p[1] - o0[1], p[0] - o0[0])
+        return p, rot_z(heading) @ rot_y(float(target.pitch_rad)) @ rot_x(float(target.roll_rad)), heading
+
+    def _from(self, seeds: Sequence[np.ndarray], target: ToolTarget) -> list[IKSolution]:
+        p, R, heading = self._pose(target)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+            raise KinematicsError(f"target is not finite: position {p.tolist()}, pitch {target.pitch_rad}, "
+                                  f"roll {target.roll_rad}")
+        out: list[IKSolution] = []
+        last: KinematicsError | None = None
+        for s in seeds:
+            try:
+                q = solve_dls(self.chain, p, R, s).q_rad
+            except KinematicsError as exc:
+                last = exc
+                continue
+            if all(float(np.abs(q - o.q_rad).max()) > 1e-6 for o in out):
+                out.append(IKSolution(q, "", False, heading))
+        if not out:
+            assert last is not None
+            raise last
+        return sorted(out, key=lambda s: float(np.abs(s.q_rad).max()))
+
+    def solve(self, target: ToolTarget) -> list[IKSolution]:
+        """The distinct solutions the seeds lead to; the last seed's error when none does."""
+        return self._from(self._seeds, target)
+
+    def solve_nearest(self, target: ToolTarget, q_ref: np.ndarray) -> IKSolution:
+        """From `q_ref` first (a moving arm stays on its branch), else the nearest of `solve`."""
+        try:
+            return self._from([np.asarray(q_ref, float)], target)[0]
+        except KinematicsError:
+            return min(self.solve(target), key=lambda s: float(np.abs(s.q_rad - q_ref).max()))
+
+
+class RobotModelLike(Protocol):
+    """What the IK factory reads off a robot model (shared/robot.py RobotModel)."""
+    model: Any
+    nv: int
+    joint_names: list[str]
+    index: dict[str, int]
+    lower: np.ndarray
+    upper: np.ndarray
+    tool_frame: str
+    tool_frame_id: int
+
+    def tool_pose(self, q: np.ndarray) -> Any: ...
+
+
+ArmIK = YawPitchArmIK | NumericArmIK
+
+
+def arm_ik(model: RobotModelLike) -> ArmIK:
+    """The inverse kinematics of the model's arm, from its URDF: the closed form for a yaw joint over
+    three pitch joints and a roll (the Reactor), the numerical solver for an arm of six or more joints
+    of another shape; any other arm is refused with the reason its shape does not fit."""
+    chain = chain_from_model(model)
+    try:
+        return YawPitchArmIK(chain)
+    except ValueError as shape:
+        if chain.n >= 6:
+            return NumericArmIK(chain)
+        raise KinematicsError(f"no IK for the arm {chain.joint_names}: it is not a yaw-pitch-pitch-pitch-roll arm "
+                              f"({shape}) and has fewer than 6 joints for the numerical solver") from None

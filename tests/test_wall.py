@@ -19,7 +19,7 @@ from services.planner.bricklaying import (PlanningScene, WallBuilder, _Pose, bra
 from services.planner.core import Limits
 from services.sim.core import Simulator
 from shared import config as config_mod
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import ArmIK, arm_ik
 from shared.robot import RobotModel
 from shared.scene import brick_name, build_model
 from shared.wall import (FINGER_TIP_BEYOND_TOOL_M, WallSpecError, check_layout, layout, load_spec, parse_spec,
@@ -37,8 +37,8 @@ def robot() -> RobotModel:
 
 
 @pytest.fixture(scope="module")
-def ik() -> YawPitchArmIK:
-    return YawPitchArmIK(REACTOR_DH)
+def ik(robot: RobotModel) -> ArmIK:
+    return arm_ik(robot)
 
 
 def spec_with(**changes: object):

@@ -18,7 +18,7 @@ import tomli_w
 from shared import nodes, topics
 from shared.bus import Bus
 from shared.config import ROOT
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import arm_ik
 from shared.goal_client import GoalClient
 from shared.messages import BuildWallGoal, MotionStatus, MoveGoal, WallStatus
 from shared.robot import RobotModel
@@ -103,7 +103,7 @@ def test_a_short_wall_over_the_bus(tmp_path: Path):
     mcap = launcher.recording_path
     assert mcap is not None and mcap.exists()
     model = RobotModel(launcher.cfg.robot.urdf_path, launcher.cfg.robot.tool_frame, launcher.cfg.robot.armature)
-    plan = plan_wall(spec, model, YawPitchArmIK(REACTOR_DH))
+    plan = plan_wall(spec, model, arm_ik(model))
     report = from_recording(mcap, plan, a, until_ns=end_a_ns)
     summary = report.table()
     assert report.placed == 2, summary

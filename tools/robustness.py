@@ -43,7 +43,7 @@ from services.sim.perturb import AX12A_RAD_PER_COUNT, Perturbation
 from shared import config as config_mod
 from shared.config import ROOT, Config, ControllerConfig
 from shared.gains import gains as gain_preset
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import arm_ik
 from shared.messages import (
     Duration,
     Header,
@@ -468,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     robot = RobotModel(move_cfg.robot.urdf_path, move_cfg.robot.tool_frame, move_cfg.robot.armature)
     wall_robot = RobotModel(wall_cfg.robot.urdf_path, wall_cfg.robot.tool_frame, wall_cfg.robot.armature)
-    limit_kg = plan_wall(load_spec(wall_cfg.sim.wall), wall_robot, YawPitchArmIK(REACTOR_DH)).payload_limit_kg
+    limit_kg = plan_wall(load_spec(wall_cfg.sim.wall), wall_robot, arm_ik(wall_robot)).payload_limit_kg
     all_cases = cases(limit_kg)
     if args.quick:
         all_cases = [all_cases[0], all_cases[-1]]

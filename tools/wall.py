@@ -205,7 +205,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     from services.planner.core import Limits
     from services.planner.wall_shell import outcomes as to_outcomes
     from services.sim.__main__ import make_sim
-    from shared.kinematics import REACTOR_DH, YawPitchArmIK
+    from shared.kinematics import arm_ik
     from shared.messages import TrajectoryStatus
     from shared.robot import RobotModel
     from shared.wall import plan_wall
@@ -217,7 +217,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
         sim_setup(sim)
     ctl = make_controller(cfg)
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-    ik = YawPitchArmIK(REACTOR_DH)
+    ik = arm_ik(model)
     plan = plan_wall(spec, model, ik)
     scene = PlanningScene(cfg.robot.urdf_path, plan, spec.motion.collision_margin_m)
     check_lines(plan, scene)
@@ -365,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
-    from shared.kinematics import REACTOR_DH, YawPitchArmIK
+    from shared.kinematics import arm_ik
     from shared.robot import RobotModel
     from shared.wall import plan_wall
     from tools.launch import Launcher, run_goal
@@ -374,8 +374,8 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         print(f"mason wall: note: the sim's scene holds the feeder of {cfg.sim.wall}; the goal describes {args.wall}",
               file=sys.stderr)
     try:   # refuse a wall the arm cannot build before starting anything (the planner checks again)
-        plan = plan_wall(spec, RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature),
-                         YawPitchArmIK(REACTOR_DH))
+        robot = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
+        plan = plan_wall(spec, robot, arm_ik(robot))
     except WallSpecError as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2

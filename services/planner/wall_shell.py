@@ -36,7 +36,7 @@ from services.planner.bricklaying import (BrickRecord, MoveResult, PlanningScene
 from services.planner.core import PROFILES, PlanningError
 from services.planner.goals import RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
 from shared import nodes, topics
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import arm_ik
 from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory, Quaternion, Time,
                              TrajectoryStatus, Transform, Vector3, WallGoal, WallStatus)
 from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
@@ -66,7 +66,7 @@ class WallShell:
     def __init__(self, shell: "PlannerShell"):
         self.shell = shell
         self.channel = GoalChannel(shell, nodes.BUILD_WALL, topics.WALL_GOAL, topics.WALL_STATUS, self.on_goal)
-        self.ik = YawPitchArmIK(REACTOR_DH)
+        self.ik = arm_ik(shell.model)
         seed_planner(shell.cfg.run.seed)
 
     def status(self, job: Job, state: int, message: str, brick: int = 0, count: int = 0, phase: str = "",
