@@ -32,6 +32,7 @@ velocity, acceleration and jerk limits) with the IK solved at every sample.
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Generator
@@ -99,6 +100,16 @@ class WallResult:
 
 # --- the planning scene: a MuJoCo model for collision checks ------------------------------------------
 
+def urdf_root_link(urdf_path: str | Path) -> str:
+    """The URDF's root link (no joint's child): the arm's base body in the MuJoCo scene."""
+    root = ET.parse(urdf_path).getroot()
+    children = {c.get("link") for j in root.findall("joint") for c in j.findall("child")}
+    roots = [name for ln in root.findall("link") if (name := ln.get("name", "")) not in children]
+    if len(roots) != 1:
+        raise ValueError(f"{urdf_path}: expected one root link, found {roots}")
+    return roots[0]
+
+
 class PlanningScene:
     """The arm from the URDF plus the table, the dispensers' towers, the bricks they present, the wall's
     bricks and a brick in hand, all as obstacles that can be shown or hidden. Only contacts of the arm
@@ -146,7 +157,7 @@ class PlanningScene:
         for name, _ in bricks:
             self._mocap[name] = int(self.model.body_mocapid[self.model.body(name).id])
         self._geom_body = self.model.geom_bodyid
-        arm_root = self.model.body("base_link").id
+        arm_root = self.model.body(urdf_root_link(urdf_path)).id
         self._is_arm = np.zeros(self.model.ngeom, bool)
         for g in range(self.model.ngeom):
             b = self._geom_body[g]
