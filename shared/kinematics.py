@@ -894,9 +894,11 @@ def chain_from_model(model: "RobotModelLike", tol: float = 1e-9) -> DHChain:
 class NumericArmIK:
     """The IK of an arm with six or more joints that is not of the yaw-pitch shape: the same targets as
     YawPitchArmIK (a tool position, pitch and roll, the heading the horizontal direction from frame 0's
-    origin to the target), solved by damped least squares from a fixed set of seeds. A local method:
-    it returns the distinct solutions those seeds lead to, nearest the zero pose first, not every one;
-    its solutions carry no elbow label ('')."""
+    origin to the target), solved by damped least squares. A local method: `solve` returns one
+    solution, from the previous call's solution when it converges (a warm start: the planner samples
+    straight lines every millimetre, and a fresh start costs several times more), else from the first
+    of a fixed set of seeds (the zero pose, then seeded ones) that does. So a result can depend on the
+    call before; solutions carry no elbow label ('')."""
 
     N_SEEDS = 6
 
@@ -909,19 +911,20 @@ class NumericArmIK:
         rng = np.random.default_rng(seed)
         mid = np.clip(np.zeros(chain.n), lo, hi)
         self._seeds = [mid] + [rng.uniform(lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo)) for _ in range(self.N_SEEDS - 1)]
+        self._last: list[np.ndarray] = []
 
     def _pose(self, target: ToolTarget) -> tuple[np.ndarray, np.ndarray, float]:
         p = np.asarray(target.position_m, float)
         o0 = self.chain.base[:3, 3]
         heading = math.atan2(p[1] - o0[1], p[0] - o0[0])
-        return p, rot_z(heading) @ rot_y(float(target.pitch_rad)) @ rot_x(float(target.roll_rad)), heading
-
-    def _from(self, seeds: Sequence[np.ndarray], target: ToolTarget) -> list[IKSolution]:
-        p, R, heading = self._pose(target)
+        R = rot_z(heading) @ rot_y(float(target.pitch_rad)) @ rot_x(float(target.roll_rad))
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             raise KinematicsError(f"target is not finite: position {p.tolist()}, pitch {target.pitch_rad}, "
                                   f"roll {target.roll_rad}")
-        out: list[IKSolution] = []
+        return p, R, heading
+
+    def _first(self, seeds: Sequence[np.ndarray], target: ToolTarget) -> IKSolution:
+        p, R, heading = self._pose(target)
         last: KinematicsError | None = None
         for s in seeds:
             try:
@@ -929,23 +932,23 @@ class NumericArmIK:
             except KinematicsError as exc:
                 last = exc
                 continue
-            if all(float(np.abs(q - o.q_rad).max()) > 1e-6 for o in out):
-                out.append(IKSolution(q, "", False, heading))
-        if not out:
-            assert last is not None
-            raise last
-        return sorted(out, key=lambda s: float(np.abs(s.q_rad).max()))
+            self._last = [q]
+            return IKSolution(q, "", False, heading)
+        raise last if last is not None else KinematicsError("no seed to start from")
 
     def solve(self, target: ToolTarget) -> list[IKSolution]:
-        """The distinct solutions the seeds lead to; the last seed's error when none does."""
-        return self._from(self._seeds, target)
+        """One solution (see the class); the last seed's error when none converges."""
+        try:
+            return [self._first(self._last, target)]
+        except KinematicsError:
+            return [self._first(self._seeds, target)]
 
     def solve_nearest(self, target: ToolTarget, q_ref: np.ndarray) -> IKSolution:
-        """From `q_ref` first (a moving arm stays on its branch), else the nearest of `solve`."""
+        """From `q_ref` first (a moving arm stays on its branch), else as `solve`."""
         try:
-            return self._from([np.asarray(q_ref, float)], target)[0]
+            return self._first([np.asarray(q_ref, float)], target)
         except KinematicsError:
-            return min(self.solve(target), key=lambda s: float(np.abs(s.q_rad - q_ref).max()))
+            return self.solve(target)[0]
 
 
 class RobotModelLike(Protocol):
