@@ -218,7 +218,7 @@ class JointController:
         # effort: the law's torques (MODE_EFFORT); position: the reference itself (MODE_POSITION), for
         # servos that close their own position loop (the AX-12A) and cannot take a torque
         self.output = output
-        self.kp, self.kd = gain_preset(gains, model.nv, kp, kd)
+        self.kp, self.kd = gain_preset(gains, model.nv, kp, kd, prismatic=[not a for a in model.angular])
         self.control_law: ControlLawLike = make_law(law, model, self.kp, self.kd, config)
         self._law_reset = getattr(self.control_law, "reset", None)
         self._law_diagnostics = getattr(self.control_law, "diagnostics", None)
