@@ -106,12 +106,34 @@ ARM6 = """<?xml version="1.0"?>
   <link name="flange"/>
   {joints}
   <joint name="flange_joint" type="fixed"><parent link="l6"/><child link="flange"/><origin xyz="0.05 0 0"/></joint>
+  {gripper}
 </robot>
 """
 
+# The Reactor's gripper (shared/robots/phantomx_reactor.urdf: guide, two fingers, the second a mimic,
+# the tool point between the finger tips), bolted to the flange. The wall planner and the sim grasp a
+# brick with these joint and link names, so an arm that lays bricks carries this gripper.
+REACTOR_GRIPPER = """<link name="gripper_guide_link"><inertial><origin xyz="0.005 0 0"/><mass value="0.02487"/>
+    <inertia ixx="5e-6" ixy="0" ixz="0" iyy="5e-6" iyz="0" izz="5e-6"/></inertial></link>
+  <link name="gripper_finger_left_link"><inertial><origin xyz="0.02 0 0"/><mass value="0.01"/>
+    <inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>
+    <collision><origin xyz="0.02 0.003 0"/><geometry><box size="0.04 0.006 0.02"/></geometry></collision></link>
+  <link name="gripper_finger_right_link"><inertial><origin xyz="0.02 0 0"/><mass value="0.01"/>
+    <inertia ixx="1e-6" ixy="0" ixz="0" iyy="1e-6" iyz="0" izz="1e-6"/></inertial>
+    <collision><origin xyz="0.02 -0.003 0"/><geometry><box size="0.04 0.006 0.02"/></geometry></collision></link>
+  <link name="tool_link"/>
+  <joint name="gripper_guide" type="fixed"><parent link="flange"/><child link="gripper_guide_link"/></joint>
+  <joint name="gripper" type="prismatic"><parent link="gripper_guide_link"/><child link="gripper_finger_left_link"/>
+    <origin xyz="0.0102 0 0"/><axis xyz="0 1 0"/><limit lower="0" upper="0.03" effort="1.5" velocity="0.1"/></joint>
+  <joint name="gripper_mimic" type="prismatic"><parent link="gripper_guide_link"/><child link="gripper_finger_right_link"/>
+    <origin xyz="0.0102 0 0"/><axis xyz="0 -1 0"/><limit lower="0" upper="0.03" effort="1.5" velocity="0.1"/>
+    <mimic joint="gripper" multiplier="1" offset="0"/></joint>
+  <joint name="tool" type="fixed"><parent link="gripper_guide_link"/><child link="tool_link"/><origin xyz="0.0302 0 0"/></joint>"""
 
-def arm6_urdf() -> str:
-    """A 6-DOF arm unlike the Reactor: other names, six revolute joints, no gripper, no mimic."""
+
+def arm6_urdf(gripper: bool = False) -> str:
+    """A 6-DOF arm unlike the Reactor: other names, six revolute joints, no gripper, no mimic; with
+    `gripper`, the Reactor's gripper on its flange."""
     axes = ["0 0 1", "0 1 0", "0 1 0", "1 0 0", "0 1 0", "1 0 0"]
     origins = ["0 0 0.1", "0 0 0.05", "0 0 0.25", "0.1 0 0", "0.12 0 0", "0.05 0 0"]
     masses = [1.0, 1.2, 0.8, 0.4, 0.3, 0.1]
@@ -123,7 +145,7 @@ def arm6_urdf() -> str:
         f'<joint name="joint_{i + 1}" type="revolute"><parent link="{"base" if i == 0 else f"l{i}"}"/>'
         f'<child link="l{i + 1}"/><origin xyz="{origins[i]}"/><axis xyz="{axes[i]}"/>'
         f'<limit lower="-2.5" upper="2.5" effort="{30 if i < 3 else 10}" velocity="3"/></joint>' for i in range(6)]
-    return ARM6.format(links="\n  ".join(links), joints="\n  ".join(joints))
+    return ARM6.format(links="\n  ".join(links), joints="\n  ".join(joints), gripper=REACTOR_GRIPPER if gripper else "")
 
 
 def test_lockstep_loop_runs_a_different_arm(make_config, tmp_path):
@@ -143,6 +165,38 @@ def test_lockstep_loop_runs_a_different_arm(make_config, tmp_path):
     assert s.joint_names == names
     for n in names:
         assert s.tracking[n].max_error < 0.02, (n, s.tracking[n])
+
+
+def test_a_different_arm_builds_a_small_wall(tmp_path):
+    """The 6-DOF arm, with the Reactor's gripper (the task grasps with it), plans and lays two bricks in
+    process: its IK is the numerical one (arm_ik: not the Reactor's shape), its gains 'stiff' on the
+    six revolute joints and the gripper's squeeze as in bricklaying.toml."""
+    from shared import config as config_mod
+    from shared.kinematics import NumericArmIK, arm_ik
+    from shared.robot import RobotModel
+    from shared.wall import load_spec, parse_spec
+    from tools.variants import write_variant
+    from tools.wall import build_in_process
+
+    urdf = tmp_path / "arm6_gripper.urdf"
+    urdf.write_text(arm6_urdf(gripper=True))
+    names = [f"joint_{i}" for i in range(1, 7)]
+    cfg = config_mod.load(write_variant(tmp_path, {
+        "robot": {"urdf": str(urdf), "tool_frame": "tool_link", "initial_position": {"gripper": 0.02},
+                  "armature": {**dict.fromkeys(names, 0.01), "gripper": 0.05}},
+        "controller": {"gains": "custom", "kp": [400.0] * 6 + [5000.0], "kd": [40.0] * 6 + [141.0]},
+    }, "arm6.toml", base=config_mod.ROOT / "shared" / "config" / "bricklaying.toml"))
+    assert isinstance(arm_ik(RobotModel(urdf, "tool_link")), NumericArmIK)
+    src = load_spec().source
+    assert "courses = 2" in src and "bricks_per_course = 4" in src
+    spec = parse_spec(src.replace("courses = 2", "courses = 1").replace("bricks_per_course = 4", "bricks_per_course = 2"))
+    run = build_in_process(cfg, spec)
+    r = run.report
+    assert r.state == "succeeded", (r.message, run.notes)
+    assert r.placed == 2 and len(r.bricks) == 2, r.table()
+    for b in r.bricks:
+        assert b.outcome == "placed" and b.error_mm < 1.0 and abs(b.yaw_error_deg) < 0.5, b
+    assert r.collisions == 0 and r.drops == 0, r.table()
 
 
 def test_services_started_one_by_one_in_any_order(make_config, services):
