@@ -15,8 +15,9 @@ from scipy.optimize import minimize
 
 from shared.config import load
 from shared.kinematics import (
-    REACTOR_DH, THESIS_DH, THESIS_TO_URDF, DHChain, DHRow, JointLimitError, JointMap, KinematicsError, SingularTargetError, ToolTarget,
-    UnreachableError, YawPitchArmIK, homogeneous, manipulability, rot_x, rot_y, rot_z, rotation_log,
+    REACTOR_DH, THESIS_DH, THESIS_TO_URDF, DHChain, DHRow, JointAxis, JointLimitError, JointMap, KinematicsError,
+    NumericArmIK, SingularTargetError, ToolTarget, UnreachableError, YawPitchArmIK, arm_ik, chain_from_axes,
+    chain_from_model, check_chain, homogeneous, manipulability, rot_x, rot_y, rot_z, rotation_log,
     singularity, solve_dls, wrap_to_pi)
 from shared.robot import RobotModel
 
@@ -678,3 +679,138 @@ def test_table1_and_the_printed_a_matrices_disagree_exactly_here() -> None:
     Q0 = Q.copy()
     Q0[:, 4] = 0.0
     assert {e for e in _mismatches(_thesis_chain_cm(**printed), Q0) if e[0] == 5} == {(5, 1, 3), (5, 2, 3)}
+
+
+# --- the IK from the robot model: the DH chain derived from the URDF ---------------------------------
+
+def _rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+
+
+def _screw_fk(axes: list[JointAxis], T0: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Product of exponentials about the zero-pose axis lines: an FK that knows nothing of DH."""
+    T = np.eye(4)
+    for ax, v in zip(axes, q, strict=True):
+        M = np.eye(4)
+        if ax.prismatic:
+            M[:3, 3] = ax.direction * v
+        else:
+            R = _rodrigues(ax.direction, float(v))
+            M[:3, :3], M[:3, 3] = R, ax.point_m - R @ ax.point_m
+        T = T @ M
+    return T @ T0
+
+
+def test_chain_from_axes_reproduces_any_serial_arm() -> None:
+    """Random axis lines (skew, parallel, intersecting, collinear, a prismatic joint) and tool pose:
+    the derived DH chain's FK equals the screw FK at every seeded configuration, to 1e-12."""
+    rng = np.random.default_rng(SEED + 30)
+    for trial in range(40):
+        n = int(rng.integers(1, 8))
+        axes = []
+        for i in range(n):
+            d = rng.normal(size=3)
+            p = rng.normal(size=3) * 0.2
+            kind = rng.integers(0, 4) if i else 0
+            if kind == 1:            # parallel to the previous axis
+                d = axes[-1].direction.copy()
+            elif kind == 2:          # through a point of the previous axis
+                p = axes[-1].point_m + 0.1 * axes[-1].direction
+            elif kind == 3 and i:    # the previous axis itself
+                d, p = axes[-1].direction.copy(), axes[-1].point_m + 0.05 * axes[-1].direction
+            axes.append(JointAxis(f"j{i}", p, d / np.linalg.norm(d), prismatic=bool(rng.random() < 0.15)))
+        T0 = homogeneous(rot_z(rng.normal()) @ rot_y(rng.normal()) @ rot_x(rng.normal()), rng.normal(size=3) * 0.3)
+        chain = chain_from_axes(axes, T0)
+        assert [r.prismatic for r in chain.rows] == [a.prismatic for a in axes]
+        for q in rng.uniform(-3.0, 3.0, size=(25, n)):
+            np.testing.assert_allclose(chain.fk(q), _screw_fk(axes, T0, q), atol=1e-12, err_msg=f"trial {trial}")
+
+
+def test_the_reactors_derived_chain_is_reactor_dh(robot: RobotModel) -> None:
+    """The chain arm_ik derives from the Reactor's URDF is the hand-written table: every parameter,
+    the base and the tool to 1e-12 (so its FK matches Pinocchio like the table's does, above)."""
+    chain = chain_from_model(robot)
+    assert chain.joint_names == REACTOR_DH.joint_names
+    for got, want in zip(chain.rows, REACTOR_DH.rows, strict=True):
+        assert got.joint == want.joint and got.prismatic == want.prismatic
+        np.testing.assert_allclose([got.a_m, got.alpha_rad, got.d_m, got.theta_offset_rad, got.lower, got.upper],
+                                   [want.a_m, want.alpha_rad, want.d_m, want.theta_offset_rad, want.lower, want.upper],
+                                   atol=1e-12, err_msg=got.joint)
+    np.testing.assert_allclose(chain.base, REACTOR_DH.base, atol=1e-12)
+    np.testing.assert_allclose(chain.tool, REACTOR_DH.tool, atol=1e-12)
+    ik = arm_ik(robot)
+    assert isinstance(ik, YawPitchArmIK)
+    ref = YawPitchArmIK(REACTOR_DH)
+    rng = np.random.default_rng(SEED + 31)
+    for q in rng.uniform(REACTOR_DH.lower, REACTOR_DH.upper, size=(200, 5)):
+        target, _ = ref.task(q)
+        a, b = ik.solve(target), ref.solve(target)
+        assert len(a) == len(b)
+        for s, t in zip(a, b, strict=True):
+            np.testing.assert_allclose(s.q_rad, t.q_rad, atol=1e-9)
+
+
+def test_check_chain_names_the_joint_where_it_breaks(robot: RobotModel) -> None:
+    check_chain(REACTOR_DH, robot)   # the table passes
+    rows = list(REACTOR_DH.rows)
+    rows[1] = DHRow(**{**rows[1].__dict__, "a_m": rows[1].a_m + 1e-6})   # the upper arm 1 um long: moves the elbow axis
+    with pytest.raises(KinematicsError, match="breaks at joint 'elbow_pitch'"):
+        check_chain(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool), robot)
+    rows = list(REACTOR_DH.rows)
+    rows[3] = DHRow(**{**rows[3].__dict__, "alpha_rad": rows[3].alpha_rad + 1e-6})
+    with pytest.raises(KinematicsError, match="breaks at joint 'wrist_roll'"):
+        check_chain(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool), robot)
+    with pytest.raises(KinematicsError, match="breaks at the tool frame 'tool_link'"):
+        check_chain(DHChain(REACTOR_DH.rows, REACTOR_DH.base, REACTOR_DH.tool @ homogeneous(None, [0.0, 0.0, 1e-6])), robot)
+
+
+def test_a_mimic_between_base_and_tool_is_refused() -> None:
+    finger = RobotModel(CFG.robot.urdf_path, "gripper_finger_right_link")
+    with pytest.raises(KinematicsError, match="joint 'gripper_mimic' between the base and the tool frame "
+                                              "'gripper_finger_right_link' is not actuated"):
+        arm_ik(finger)
+
+
+def _urdf(tmp_path: object, text: str, name: str) -> RobotModel:
+    from pathlib import Path
+    path = Path(str(tmp_path)) / f"{name}.urdf"
+    path.write_text(text)
+    return RobotModel(path, "flange")
+
+
+def test_another_arm_gets_the_numerical_ik(tmp_path: object) -> None:
+    """The 6-DOF arm of tests/test_integration.py (yaw, two pitches, roll, pitch, roll): not the
+    Reactor's shape, so NumericArmIK on its derived chain; its tool-down solutions put Pinocchio's
+    tool frame on the target to 1e-9."""
+    from tests.test_integration import arm6_urdf
+    model = _urdf(tmp_path, arm6_urdf(), "arm6")
+    ik = arm_ik(model)
+    assert isinstance(ik, NumericArmIK) and ik.chain.joint_names == model.joint_names
+    rng = np.random.default_rng(SEED + 32)
+    q_prev = None
+    for _ in range(30):
+        p = np.array([rng.uniform(0.15, 0.3), rng.uniform(-0.15, 0.15), rng.uniform(0.05, 0.2)])
+        target = ToolTarget(p, math.pi / 2, float(rng.uniform(-1.0, 1.0)))
+        s = ik.solve(target)[0] if q_prev is None else ik.solve_nearest(target, q_prev)
+        q_prev = s.q_rad
+        M = model.tool_pose(s.q_rad)
+        R = rot_z(math.atan2(p[1], p[0])) @ rot_y(math.pi / 2) @ rot_x(target.roll_rad)
+        assert math.isclose(s.heading_rad, math.atan2(p[1], p[0]), abs_tol=1e-12)
+        np.testing.assert_allclose(M.translation, p, atol=1e-9)
+        np.testing.assert_allclose(M.rotation, R, atol=1e-8)
+        ik.chain.check_limits(s.q_rad)
+    with pytest.raises(UnreachableError):
+        ik.solve(ToolTarget(np.array([2.0, 0.0, 0.1]), math.pi / 2, 0.0))
+
+
+def test_a_five_joint_arm_of_another_shape_is_refused(tmp_path: object) -> None:
+    """The 6-DOF arm with its last joint fixed: yaw, pitch, pitch, roll, pitch. No closed form, too few
+    joints for the numerical solver's full pose; the refusal says both."""
+    from tests.test_integration import arm6_urdf
+    text = arm6_urdf().replace('<joint name="joint_6" type="revolute">', '<joint name="joint_6" type="fixed">')
+    model = _urdf(tmp_path, text, "arm5")
+    assert model.joint_names == [f"joint_{i}" for i in range(1, 6)]
+    with pytest.raises(KinematicsError, match=r"no IK for the arm \['joint_1', .*'joint_5'\]: it is not a "
+                                              r"yaw-pitch-pitch-pitch-roll arm \(joint_4: axis .* is not parallel"):
+        arm_ik(model)
