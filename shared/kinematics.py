@@ -24,8 +24,9 @@ from __future__ import annotations
 
 import cmath
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -166,7 +167,7 @@ class DHChain:
     def upper(self) -> np.ndarray:
         return np.array([r.upper for r in self.rows])
 
-    def with_limits(self, limits: dict[str, tuple[float, float]]) -> "DHChain":
+    def with_limits(self, limits: dict[str, tuple[float, float]]) -> DHChain:
         """The same chain with joint limits replaced by name (e.g. from the URDF through RobotModel)."""
         unknown = sorted(set(limits) - set(self.joint_names))
         if unknown:
@@ -195,7 +196,7 @@ class DHChain:
 
     def check_limits(self, q: np.ndarray, tol: float = 1e-9) -> None:
         """JointLimitError for the first joint of `q` outside its limits."""
-        for r, v in zip(self.rows, q):
+        for r, v in zip(self.rows, q, strict=False):
             if not (r.lower - tol <= v <= r.upper + tol) or not math.isfinite(v):
                 raise JointLimitError(f"{r.joint} {v:.6g} is outside [{r.lower:.6g}, {r.upper:.6g}]",
                                       r.joint, float(v), r.lower, r.upper)
@@ -312,7 +313,8 @@ THESIS_DH = DHChain(
     rows=tuple(
         DHRow(name, THESIS_TABLE1_A_CM[i + 1] / 100, alpha, THESIS_TABLE1_D_CM[i + 1] / 100,
               lower=-THESIS_POSITION_LIMITS_RAD[i], upper=THESIS_POSITION_LIMITS_RAD[i])
-        for i, (name, alpha) in enumerate(zip(REACTOR_DH.joint_names, (_HALF_PI, 0.0, 0.0, _HALF_PI, 0.0)))),
+        for i, (name, alpha) in enumerate(zip(REACTOR_DH.joint_names, (_HALF_PI, 0.0, 0.0, _HALF_PI, 0.0),
+                                              strict=True))),
 )
 
 
@@ -326,13 +328,15 @@ class JointMap:
     def to_model(self, q_other: np.ndarray) -> np.ndarray:
         q = np.asarray(q_other, float)
         if q.shape[-1] != len(self.joint_names):
-            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, got {q.shape}")
+            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, "
+                             f"got {q.shape}")
         return np.asarray(self.offset_rad) + np.asarray(self.sign) * q
 
     def from_model(self, q_model: np.ndarray) -> np.ndarray:
         q = np.asarray(q_model, float)
         if q.shape[-1] != len(self.joint_names):
-            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, got {q.shape}")
+            raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, "
+                             f"got {q.shape}")
         return (q - np.asarray(self.offset_rad)) * np.asarray(self.sign)
 
     def interval_to_model(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -435,7 +439,8 @@ class YawPitchArmIK:
             raise ValueError(f"{names[4]}: the roll axis {roll_axis.tolist()} is not perpendicular to the pitch axes")
         off_axis = float(np.linalg.norm(np.cross(T0[:3, 3] - o[4], roll_axis)))
         if off_axis > tol:
-            raise ValueError(f"the tool point is {off_axis:.3g} m off the {names[4]} axis: its position would depend on the roll")
+            raise ValueError(f"the tool point is {off_axis:.3g} m off the {names[4]} axis: its position would depend "
+                             f"on the roll")
         xt = T0[:3, 0]
         if np.linalg.norm(np.cross(xt, roll_axis)) > tol:
             raise ValueError(f"the tool x axis {xt.tolist()} is not along the {names[4]} axis {roll_axis.tolist()}")
@@ -566,11 +571,12 @@ class YawPitchArmIK:
                     choices.append(c)
                 else:
                     for q in _product(choices):
-                        sols.append(_Candidate(q, "up" if up else "down", flipped, wrap_to_pi(psi + math.pi) if flipped else wrap_to_pi(psi)))
+                        heading = wrap_to_pi(psi + math.pi) if flipped else wrap_to_pi(psi)
+                        sols.append(_Candidate(q, "up" if up else "down", flipped, heading))
         if sols:
             out: list[IKSolution] = []
             for c in sols:
-                if all(max(abs(a - b) for a, b in zip(c.q, s.q_rad)) > 1e-9 for s in out):
+                if all(max(abs(a - b) for a, b in zip(c.q, s.q_rad, strict=False)) > 1e-9 for s in out):
                     out.append(IKSolution(np.array(c.q), c.elbow, c.flipped, c.heading))
             return out
         if rejected:
@@ -579,7 +585,8 @@ class YawPitchArmIK:
             raise JointLimitError(f"target reachable only outside the joint limits: {detail}", j, v, lo, hi)
         dist = worst_reach[0] if worst_reach else math.nan
         raise UnreachableError(
-            f"target at pitch {beta:.4f} rad needs the {self._names[3]} axis {dist:.6g} m from the {self._names[1]} axis; "
+            f"target at pitch {beta:.4f} rad needs the {self._names[3]} axis {dist:.6g} m from the {self._names[1]} "
+            f"axis; "
             f"the arm reaches {self.min_reach_m:.6g} to {self.reach_m:.6g} m", dist, self.reach_m, self.min_reach_m)
 
     def solve_nearest(self, target: ToolTarget, q_ref: np.ndarray) -> IKSolution:
@@ -676,7 +683,8 @@ def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | Non
         e_o = rotation_log(rotation @ T[:3, :3].T) if rotation is not None else np.zeros(3)
         return F, e_p, e_o, float(np.linalg.norm(e_p)), float(np.linalg.norm(e_o))
 
-    def step(F: np.ndarray, e_p: np.ndarray, e_o: np.ndarray, ep: float, eo: float, with_orientation: bool) -> np.ndarray:
+    def step(F: np.ndarray, e_p: np.ndarray, e_o: np.ndarray, ep: float, eo: float,
+             with_orientation: bool) -> np.ndarray:
         J = chain._jacobian_from_frames(F)
         free = np.ones(n, bool)
         for _ in range(n):
@@ -694,7 +702,8 @@ def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | Non
     orient = rotation is not None and n > 3
     F, e_p, e_o, ep, eo = errors(q)
     best, since_best, it = math.inf, 0, 0
-    for it in range(1, max_iterations + 1):
+    while it < max_iterations:
+        it += 1
         if ep < tol_m and (rotation is None or eo < tol_rad):
             break
         dq = step(F, e_p, e_o, ep, eo, orient)
@@ -723,8 +732,10 @@ def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | Non
     ori_bad = exact_orientation and rotation is not None and ori_err > max(tol_rad, 1e-7)
     if pos_err <= max(tol_m, 1e-8) and not ori_bad:
         return result
-    what = f"position error {pos_err:.3g} m" + (f", orientation error {ori_err:.3g} rad" if rotation is not None else "")
-    pinned = [(r.joint, float(v), r.lower, r.upper) for r, v in zip(chain.rows, q) if v <= r.lower or v >= r.upper]
+    what = f"position error {pos_err:.3g} m"
+    what += f", orientation error {ori_err:.3g} rad" if rotation is not None else ""
+    pinned = [(r.joint, float(v), r.lower, r.upper) for r, v in zip(chain.rows, q, strict=True)
+              if v <= r.lower or v >= r.upper]
     if pinned:
         j, v, lo_j, hi_j = pinned[0]
         raise JointLimitError(f"damped least squares stopped with {what}; "
@@ -818,12 +829,12 @@ def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     return homogeneous(R.T, -R.T @ p)
 
 
-def model_axes(model: "RobotModelLike") -> list[JointAxis]:
+def model_axes(model: RobotModelLike) -> list[JointAxis]:
     """The joint axes between the robot model's base and its tool frame, at q = 0, from Pinocchio.
 
     Raises KinematicsError naming a joint on that path that the model does not actuate (a mimic):
     a chain of the actuated joints could not say where the tool is."""
-    import pinocchio as pin   # only here: the FK above stays independent of Pinocchio
+    import pinocchio as pin  # only here: the FK above stays independent of Pinocchio
 
     m = model.model
     d = m.createData()
@@ -845,7 +856,7 @@ def model_axes(model: "RobotModelLike") -> list[JointAxis]:
     return out
 
 
-def check_chain(chain: DHChain, model: "RobotModelLike", n_configs: int = 200, seed: int = 0,
+def check_chain(chain: DHChain, model: RobotModelLike, n_configs: int = 200, seed: int = 0,
                 tol: float = 1e-9) -> None:
     """The chain against the model's own FK at `n_configs` seeded configurations inside the limits
     (the joints outside the chain move too): every joint axis line, then the tool pose, to `tol`.
@@ -863,7 +874,7 @@ def check_chain(chain: DHChain, model: "RobotModelLike", n_configs: int = 200, s
         qc = chain.select(q, model.joint_names)
         F = chain.frames(qc)
         pin.computeJointJacobians(m, d, q)
-        for i, (jid, row) in enumerate(zip(jids, chain.rows)):
+        for i, (jid, row) in enumerate(zip(jids, chain.rows, strict=False)):
             col = pin.getJointJacobian(m, d, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)[:, m.joints[jid].idx_v]
             axis = col[:3] if row.prismatic else col[3:]
             z, p = F[i, :3, 2], F[i, :3, 3]
@@ -881,7 +892,7 @@ def check_chain(chain: DHChain, model: "RobotModelLike", n_configs: int = 200, s
                                   f"model's at q = {np.round(q, 6).tolist()}")
 
 
-def chain_from_model(model: "RobotModelLike", tol: float = 1e-9) -> DHChain:
+def chain_from_model(model: RobotModelLike, tol: float = 1e-9) -> DHChain:
     """The robot model's arm as a DH chain: derived from the URDF's joint axes and checked against
     Pinocchio's FK (check_chain), with the URDF's joint limits."""
     pin_q0 = model.tool_pose(np.zeros(model.nv))
@@ -904,13 +915,15 @@ class NumericArmIK:
 
     def __init__(self, chain: DHChain, seed: int = 0):
         if chain.n < 6:
-            raise ValueError(f"NumericArmIK needs at least 6 joints for a full tool pose, the chain has {chain.joint_names}")
+            raise ValueError(f"NumericArmIK needs at least 6 joints for a full tool pose, the chain has "
+                             f"{chain.joint_names}")
         self.chain = chain
         lo = np.where(np.isfinite(chain.lower), chain.lower, -math.pi)
         hi = np.where(np.isfinite(chain.upper), chain.upper, math.pi)
         rng = np.random.default_rng(seed)
         mid = np.clip(np.zeros(chain.n), lo, hi)
-        self._seeds = [mid] + [rng.uniform(lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo)) for _ in range(self.N_SEEDS - 1)]
+        inner = (lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo))   # seeds away from the limits
+        self._seeds = [mid] + [rng.uniform(*inner) for _ in range(self.N_SEEDS - 1)]
         self._last: list[np.ndarray] = []
 
     def _pose(self, target: ToolTarget) -> tuple[np.ndarray, np.ndarray, float]:

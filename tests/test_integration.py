@@ -12,11 +12,11 @@ from mcap_ros2.decoder import DecoderFactory
 
 from shared import topics
 from shared.bus import Bus
-from shared.messages import MotionStatus, MoveGoal
-from tools.analysis import iter_messages, summarize_run
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from shared.messages import MotionStatus, MoveGoal
 from tests.conftest import write_config
+from tools.analysis import iter_messages, summarize_run
+from tools.launch import Launcher
 
 RERUN = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "rerun"
 SHORT = {"planner": {"sequences": {"short": ["above_pick", "pick", "grip", "above_place", "home"]}}}
@@ -64,7 +64,8 @@ def test_session_succeeds_and_tracks(short_runs):
 
 def test_recording_passes_independent_readers(short_runs):
     _, path = short_runs[0]
-    check = subprocess.run([str(RERUN), "mcap", "check", str(path)], capture_output=True, text=True, timeout=120)
+    check = subprocess.run([str(RERUN), "mcap", "check", str(path)], capture_output=True, text=True, timeout=120,
+                           check=False)
     assert check.returncode == 0, check.stdout + check.stderr
     # mcap_ros2's own CDR decoder, from the schema text in the file: every message decodes
     factory = DecoderFactory()
@@ -96,7 +97,7 @@ def test_same_run_twice_is_bit_identical(short_runs):
     sa, sb = distinct_states(a), distinct_states(b)
     assert len(sa) > 1000
     assert len(sa) == len(sb)
-    for x, y in zip(sa, sb):
+    for x, y in zip(sa, sb, strict=False):
         assert x == y, f"first divergence at t = {x[0]} ns"
 
 
@@ -125,10 +126,12 @@ REACTOR_GRIPPER = """<link name="gripper_guide_link"><inertial><origin xyz="0.00
   <joint name="gripper_guide" type="fixed"><parent link="flange"/><child link="gripper_guide_link"/></joint>
   <joint name="gripper" type="prismatic"><parent link="gripper_guide_link"/><child link="gripper_finger_left_link"/>
     <origin xyz="0.0102 0 0"/><axis xyz="0 1 0"/><limit lower="0" upper="0.03" effort="1.5" velocity="0.1"/></joint>
-  <joint name="gripper_mimic" type="prismatic"><parent link="gripper_guide_link"/><child link="gripper_finger_right_link"/>
+  <joint name="gripper_mimic" type="prismatic"><parent link="gripper_guide_link"/>
+    <child link="gripper_finger_right_link"/>
     <origin xyz="0.0102 0 0"/><axis xyz="0 -1 0"/><limit lower="0" upper="0.03" effort="1.5" velocity="0.1"/>
     <mimic joint="gripper" multiplier="1" offset="0"/></joint>
-  <joint name="tool" type="fixed"><parent link="gripper_guide_link"/><child link="tool_link"/><origin xyz="0.0302 0 0"/></joint>"""
+  <joint name="tool" type="fixed"><parent link="gripper_guide_link"/><child link="tool_link"/>
+    <origin xyz="0.0302 0 0"/></joint>"""
 
 
 def arm6_urdf(gripper: bool = False) -> str:
@@ -152,7 +155,8 @@ def test_lockstep_loop_runs_a_different_arm(make_config, tmp_path):
     urdf = tmp_path / "arm6.urdf"
     urdf.write_text(arm6_urdf())
     names = [f"joint_{i}" for i in range(1, 7)]
-    poses = {"zero": dict.fromkeys(names, 0.0), "reach": dict(zip(names, [0.8, 0.5, -0.6, 0.4, 0.7, -0.5]))}
+    poses = {"zero": dict.fromkeys(names, 0.0),
+             "reach": dict(zip(names, [0.8, 0.5, -0.6, 0.4, 0.7, -0.5], strict=True))}
     cfg = make_config({
         "robot": {"urdf": str(urdf), "tool_frame": "flange", "initial_position": {},
                   "armature": dict.fromkeys(names, 0.01)},
@@ -189,7 +193,8 @@ def test_a_different_arm_builds_a_small_wall(tmp_path):
     assert isinstance(arm_ik(RobotModel(urdf, "tool_link")), NumericArmIK)
     src = load_spec().source
     assert "courses = 2" in src and "bricks_per_course = 4" in src
-    spec = parse_spec(src.replace("courses = 2", "courses = 1").replace("bricks_per_course = 4", "bricks_per_course = 2"))
+    spec = parse_spec(src.replace("courses = 2", "courses = 1")
+                      .replace("bricks_per_course = 4", "bricks_per_course = 2"))
     run = build_in_process(cfg, spec)
     r = run.report
     assert r.state == "succeeded", (r.message, run.notes)

@@ -15,10 +15,34 @@ from scipy.optimize import minimize
 
 from shared.config import load
 from shared.kinematics import (
-    REACTOR_DH, THESIS_DH, THESIS_TO_URDF, DHChain, DHRow, JointAxis, JointLimitError, JointMap, KinematicsError,
-    NumericArmIK, SingularTargetError, ToolTarget, UnreachableError, YawPitchArmIK, arm_ik, chain_from_axes,
-    chain_from_model, check_chain, homogeneous, manipulability, rot_x, rot_y, rot_z, rotation_log,
-    singularity, solve_dls, wrap_to_pi)
+    REACTOR_DH,
+    THESIS_DH,
+    THESIS_TO_URDF,
+    DHChain,
+    DHRow,
+    JointAxis,
+    JointLimitError,
+    JointMap,
+    KinematicsError,
+    NumericArmIK,
+    SingularTargetError,
+    ToolTarget,
+    UnreachableError,
+    YawPitchArmIK,
+    arm_ik,
+    chain_from_axes,
+    chain_from_model,
+    check_chain,
+    homogeneous,
+    manipulability,
+    rot_x,
+    rot_y,
+    rot_z,
+    rotation_log,
+    singularity,
+    solve_dls,
+    wrap_to_pi,
+)
 from shared.robot import RobotModel
 
 CFG = load()
@@ -98,7 +122,7 @@ def test_single_and_batched_forward_kinematics_agree() -> None:
     rng = np.random.default_rng(SEED + 1)
     Q = rng.uniform(REACTOR_DH.lower, REACTOR_DH.upper, size=(50, 5))
     T = REACTOR_DH.fk(Q)
-    for q, Tk in zip(Q, T):
+    for q, Tk in zip(Q, T, strict=False):
         np.testing.assert_allclose(REACTOR_DH.fk(q), Tk, atol=1e-15, err_msg=str(q.tolist()))
         np.testing.assert_allclose(REACTOR_DH.frames(q)[-1] @ REACTOR_DH.tool, Tk, atol=1e-15)
 
@@ -143,9 +167,11 @@ def test_manipulability_measures() -> None:
         J = REACTOR_DH.jacobian(q)
         s = singularity(REACTOR_DH, q)
         Jp = J[:3]
-        assert math.isclose(s.position.yoshikawa, math.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)), rel_tol=1e-7, abs_tol=1e-15)
+        assert math.isclose(s.position.yoshikawa, math.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)),
+                            rel_tol=1e-7, abs_tol=1e-15)
         assert math.isclose(s.full.yoshikawa, math.sqrt(max(np.linalg.det(J.T @ J), 0.0)), rel_tol=1e-6, abs_tol=1e-15)
-        assert math.isclose(s.position.sigma_min, math.sqrt(max(np.linalg.eigvalsh(Jp @ Jp.T)[0], 0.0)), rel_tol=1e-6, abs_tol=1e-9)
+        assert math.isclose(s.position.sigma_min, math.sqrt(max(np.linalg.eigvalsh(Jp @ Jp.T)[0], 0.0)),
+                            rel_tol=1e-6, abs_tol=1e-9)
         assert s.full.condition >= 1.0
     m = manipulability(np.diag([2.0, 0.5, 0.0]))
     assert m.sigma_min == 0.0 and m.yoshikawa == 0.0 and m.condition == math.inf
@@ -164,7 +190,8 @@ def singular_cases(ik: YawPitchArmIK) -> dict[str, tuple[np.ndarray, str]]:
         "elbow straight (boundary)": (np.array([0.4, 0.7, q3, -0.5, 1.0]), "full"),
         "outstretched: elbow and wrist straight (boundary)": (np.array([-1.0, 1.2, q3, 0.0, 0.3]), "position"),
         "tool point over the yaw axis (internal)": (tool_over_yaw_axis(ik, 0.0, 0.32), "position"),
-        "tool vertical over the yaw axis: yaw and roll dependent (internal)": (tool_over_yaw_axis(ik, -math.pi / 2, 0.40), "full"),
+        "tool vertical over the yaw axis: yaw and roll dependent (internal)":
+            (tool_over_yaw_axis(ik, -math.pi / 2, 0.40), "full"),
     }
 
 
@@ -235,7 +262,8 @@ def test_ik_round_trip(robot: RobotModel, ik: YawPitchArmIK) -> None:
         counts[len(sols)] += 1
         dist = min(float(np.abs(s.q_rad - q).max()) for s in sols)
         worst_q = max(worst_q, dist)
-        assert dist < 1e-6, f"the sampled configuration is not among the {len(sols)} solutions: q={q.tolist()} target={target}"
+        assert dist < 1e-6, \
+            f"the sampled configuration is not among the {len(sols)} solutions: q={q.tolist()} target={target}"
         for s in sols:
             REACTOR_DH.check_limits(s.q_rad, tol=0.0)
             q_back = q_model.copy()
@@ -260,9 +288,10 @@ def test_ik_task_map_is_the_same_target(robot: RobotModel, ik: YawPitchArmIK) ->
     for q_model in random_model_q(robot, rng, 500):
         pin.framesForwardKinematics(m, d, q_model)
         want = reactor_target(q_model[idx], d.oMf[robot.tool_frame_id].homogeneous)
-        got, heading = ik.task(q_model[idx])
+        got, _ = ik.task(q_model[idx])
         np.testing.assert_allclose(got.position_m, want.position_m, atol=1e-12)
-        assert abs(wrap_to_pi(got.pitch_rad - want.pitch_rad)) < 1e-12 and abs(wrap_to_pi(got.roll_rad - want.roll_rad)) < 1e-12, (q_model.tolist(), got, want)
+        assert abs(wrap_to_pi(got.pitch_rad - want.pitch_rad)) < 1e-12 \
+            and abs(wrap_to_pi(got.roll_rad - want.roll_rad)) < 1e-12, (q_model.tolist(), got, want)
 
 
 def test_ik_elbows_and_branches(ik: YawPitchArmIK) -> None:
@@ -283,9 +312,11 @@ def test_ik_elbows_and_branches(ik: YawPitchArmIK) -> None:
     # turn and the arm leaning back over the base
     behind = ToolTarget(np.array([0.1, 0.2, 0.4]), 0.0, 1.0)
     sols = ik.solve(behind)
-    assert sorted((s.flipped, s.elbow) for s in sols) == [(False, "down"), (False, "up"), (True, "down"), (True, "up")], sols
+    want = [(False, "down"), (False, "up"), (True, "down"), (True, "up")]
+    assert sorted((s.flipped, s.elbow) for s in sols) == want, sols
     yaw = sorted({round(float(s.q_rad[0]), 9) for s in sols})
-    assert len(yaw) == 2 and math.isclose(yaw[1] - yaw[0], math.pi + 2 * math.atan2(ik.lateral_m, math.hypot(0.1, 0.2)), rel_tol=1e-2), yaw
+    assert len(yaw) == 2 and math.isclose(yaw[1] - yaw[0], math.pi + 2 * math.atan2(ik.lateral_m, math.hypot(0.1, 0.2)),
+                                          rel_tol=1e-2), yaw
     # nearest solution to a reference
     for s in sols:
         assert ik.solve_nearest(behind, s.q_rad + 1e-4).q_rad is not None
@@ -410,7 +441,8 @@ def best_orientation_error(ik: YawPitchArmIK, p: np.ndarray, R: np.ndarray, star
             return 10.0
         return min(float(np.linalg.norm(rotation_log(REACTOR_DH.fk(s.q_rad)[:3, :3].T @ R))) for s in sols)
     best = 10.0
-    starts = [(start.pitch_rad, start.roll_rad)] + [(b, r) for b in np.linspace(-3, 3, 7) for r in np.linspace(-3, 3, 7)]
+    starts = [(start.pitch_rad, start.roll_rad)] + [(b, r) for b in np.linspace(-3, 3, 7)
+                                                    for r in np.linspace(-3, 3, 7)]
     for x0 in starts:
         if err(np.array(x0)) < 10.0:
             best = min(best, minimize(err, x0, method="Nelder-Mead", options={"xatol": 1e-9, "fatol": 1e-12}).fun)
@@ -471,7 +503,8 @@ def test_without_limits_every_target_has_four_solutions() -> None:
         assert len(sols) == 4 and sorted((s.flipped, s.elbow) for s in sols) == \
             [(False, "down"), (False, "up"), (True, "down"), (True, "up")], (q.tolist(), sols)
         for s in sols:
-            assert np.abs(free.fk(s.q_rad)[:3, 3] - target.position_m).max() < 1e-9 and np.all(np.abs(s.q_rad) <= math.pi)
+            assert np.abs(free.fk(s.q_rad)[:3, 3] - target.position_m).max() < 1e-9
+            assert np.all(np.abs(s.q_rad) <= math.pi)
 
 
 # --- the thesis's joint angles in the URDF's ------------------------------------------------------
@@ -608,7 +641,8 @@ def _printed_a_matrices(q: np.ndarray, d1: float = 3.0) -> dict[int, np.ndarray]
                      [s2, c2, 0, 15 * s2 + 3]]),
         3: np.array([[c1 * c2 * c3, -c1 * s2 * c3, s1, p3[0]], [c2 * c3 * s1, -s1 * s2 * c3, -c1, p3[1]],
                      [s2 * c3, c2 * c3, 0, p3[2]]]),
-        4: np.array([[c1 * c2 * c3 * c4, s1, c1 * s2 * c3 * c4, p3[0]], [c2 * c3 * c4 * s1, -c1, s2 * c3 * c4 * s1, p3[1]],
+        4: np.array([[c1 * c2 * c3 * c4, s1, c1 * s2 * c3 * c4, p3[0]],
+                     [c2 * c3 * c4 * s1, -c1, s2 * c3 * c4 * s1, p3[1]],
                      [s2 * c3 * c4, 0, -c2 * c3 * c4, p3[2]]]),
         5: np.array([[s1 * s5 + c1 * c5 * c234, c5 * s1 - c234 * c1 * s5, c1 * s234, px],
                      [c234 * s1, -c1, s234 * s1, py], [s234, 0, -c234, pz]]),
@@ -618,7 +652,8 @@ def _printed_a_matrices(q: np.ndarray, d1: float = 3.0) -> dict[int, np.ndarray]
 def _thesis_chain_cm(d1: float, d2: float, a2: float, a3: float, d5: float) -> DHChain:
     """Table 2's shape with the given lengths (cm, so the numbers read as the thesis prints them)."""
     lengths = {0: (0, d1), 1: (a2, d2), 2: (a3, 0), 3: (0, 0), 4: (0, d5)}
-    return DHChain(tuple(DHRow(r.joint, lengths[i][0], r.alpha_rad, lengths[i][1]) for i, r in enumerate(THESIS_DH.rows)))
+    return DHChain(tuple(DHRow(r.joint, lengths[i][0], r.alpha_rad, lengths[i][1])
+                         for i, r in enumerate(THESIS_DH.rows)))
 
 
 def _mismatches(chain: DHChain, Q: np.ndarray, tol: float = 1e-9) -> set[tuple[int, int, int]]:
@@ -627,7 +662,7 @@ def _mismatches(chain: DHChain, Q: np.ndarray, tol: float = 1e-9) -> set[tuple[i
     for q in Q:
         F = chain.frames(q)
         for k, A in _printed_a_matrices(q, chain.rows[0].d_m).items():
-            for r, c in zip(*np.nonzero(np.abs(A - F[k, :3, :]) > tol)):
+            for r, c in zip(*np.nonzero(np.abs(A - F[k, :3, :]) > tol), strict=False):
                 bad.add((k, int(r), int(c)))
     return bad
 
@@ -762,7 +797,8 @@ def test_check_chain_names_the_joint_where_it_breaks(robot: RobotModel) -> None:
     with pytest.raises(KinematicsError, match="breaks at joint 'wrist_roll'"):
         check_chain(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool), robot)
     with pytest.raises(KinematicsError, match="breaks at the tool frame 'tool_link'"):
-        check_chain(DHChain(REACTOR_DH.rows, REACTOR_DH.base, REACTOR_DH.tool @ homogeneous(None, [0.0, 0.0, 1e-6])), robot)
+        moved = REACTOR_DH.tool @ homogeneous(None, [0.0, 0.0, 1e-6])
+        check_chain(DHChain(REACTOR_DH.rows, REACTOR_DH.base, moved), robot)
 
 
 def test_a_mimic_between_base_and_tool_is_refused() -> None:

@@ -33,9 +33,9 @@ velocity, acceleration and jerk limits) with the IK solved at every sample.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Generator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Generator
 
 import mujoco
 import numpy as np
@@ -46,8 +46,17 @@ from shared.kinematics import DHChain, YawPitchArmIK
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.robot import RobotModel
 from shared.scene import build_spec, yaw_quat
-from shared.wall import (GRIPPER_JOINT, BrickTask, WallPlan, WallSpecError, brick_size, housing_box, slot_pose,
-                         solve_down, tool_height_above_bottom)
+from shared.wall import (
+    GRIPPER_JOINT,
+    BrickTask,
+    WallPlan,
+    WallSpecError,
+    brick_size,
+    housing_box,
+    slot_pose,
+    solve_down,
+    tool_height_above_bottom,
+)
 
 PHASES = ("approach", "descend", "grasp", "lift", "transfer", "place", "release", "retreat", "return")
 HOLD_TOL_M = 0.0025          # measured opening within this of half the brick width: the brick is held
@@ -166,7 +175,8 @@ class PlanningScene:
             self._is_arm[g] = b == arm_root and self._geom_body[g] != arm_root
         self._is_held = np.array([self.model.geom(g).name.startswith("held_") for g in range(self.model.ngeom)])
         self._qadr = {j: int(self.model.jnt_qposadr[self.model.joint(j).id]) for j in plan.arm_joints + [GRIPPER_JOINT]}
-        mimic = [self.model.joint(i).name for i in range(self.model.njnt) if self.model.joint(i).name == f"{GRIPPER_JOINT}_mimic"]
+        mimic = [self.model.joint(i).name for i in range(self.model.njnt)
+                 if self.model.joint(i).name == f"{GRIPPER_JOINT}_mimic"]
         self._mimic_adr = int(self.model.jnt_qposadr[self.model.joint(mimic[0]).id]) if mimic else None
         self._tool = self.model.body("tool_link").id
         self._held: str | None = None
@@ -201,7 +211,7 @@ class PlanningScene:
         self._held = holding
 
     def _set_q(self, q_arm: np.ndarray, gripper_m: float) -> None:
-        for j, v in zip(self.plan.arm_joints, q_arm):
+        for j, v in zip(self.plan.arm_joints, q_arm, strict=False):
             self.data.qpos[self._qadr[j]] = v
         self.data.qpos[self._qadr[GRIPPER_JOINT]] = gripper_m
         if self._mimic_adr is not None:
@@ -345,7 +355,8 @@ def concatenate(parts: list[JointTrajectory]) -> JointTrajectory:
         v_all.append(v[s:])
         a_all.append(a[s:])
         offset += float(t[-1])
-    return from_arrays(parts[0].joint_names, np.concatenate(t_all), np.vstack(q_all), np.vstack(v_all), np.vstack(a_all))
+    return from_arrays(parts[0].joint_names, np.concatenate(t_all), np.vstack(q_all), np.vstack(v_all),
+                       np.vstack(a_all))
 
 
 def with_dwell(traj: JointTrajectory, dwell_s: float) -> JointTrajectory:
@@ -356,11 +367,12 @@ def with_dwell(traj: JointTrajectory, dwell_s: float) -> JointTrajectory:
     last = traj.points[-1]
     end = last.time_from_start.s + dwell_s
     n = len(last.positions)
-    traj.points.append(JointTrajectoryPoint(last.positions.copy(), np.zeros(n), np.zeros(n), np.zeros(0), Duration.from_s(end)))
+    traj.points.append(JointTrajectoryPoint(last.positions.copy(), np.zeros(n), np.zeros(n), np.zeros(0),
+                                            Duration.from_s(end)))
     return traj
 
 
-def scalar_profile(length: float, v_max: float, a_max: float, j_max: float) -> tuple[float, "callable"]:
+def scalar_profile(length: float, v_max: float, a_max: float, j_max: float) -> tuple[float, callable]:
     """A time-optimal, jerk-limited rest-to-rest profile of one coordinate from 0 to `length` (Ruckig)."""
     inp = InputParameter(1)
     inp.current_position, inp.target_position = [0.0], [float(length)]
@@ -388,7 +400,8 @@ def brake_trajectory(model: RobotModel, q: np.ndarray, v: np.ndarray, lim: Limit
     inp.current_velocity = np.clip(v, -lim.velocity, lim.velocity).tolist()
     inp.current_acceleration = [0.0] * n
     inp.target_velocity = inp.target_acceleration = [0.0] * n
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = lim.velocity.tolist(), lim.acceleration.tolist(), lim.jerk.tolist()
+    inp.max_velocity, inp.max_acceleration = lim.velocity.tolist(), lim.acceleration.tolist()
+    inp.max_jerk = lim.jerk.tolist()
     traj = Trajectory(n)
     if Ruckig(n).calculate(inp, traj) not in (Result.Working, Result.Finished):
         raise TaskError("ruckig could not plan the stop")
@@ -499,7 +512,8 @@ class WallBuilder:
         traj = from_arrays(self.model.joint_names, times, np.array(qs), np.array(vs), np.array(as_))
         return traj, q_end_arm
 
-    def _timed(self, q0: np.ndarray, q1: np.ndarray, gripper_m: float, opening_m: float, carrying: bool) -> JointTrajectory:
+    def _timed(self, q0: np.ndarray, q1: np.ndarray, gripper_m: float, opening_m: float,
+               carrying: bool) -> JointTrajectory:
         """One straight joint-space segment timed by the goal's profile, or by minjerk when the profile
         cannot plan it or its samples leave the checked segment into a collision."""
         lim = self.carry_limits if carrying else self.limits
@@ -521,14 +535,16 @@ class WallBuilder:
         opening = self.plan.spec.brick.width_m / 2 if carrying else pose.gripper_m
         for label, q in (("target", q1_arm), ("start", q0)):
             if not self.scene.valid(q, opening):
-                raise TaskError(f"{what}: the {label} pose is within {self.scene.margin_m * 1e3:.0f} mm of an obstacle: "
+                raise TaskError(f"{what}: the {label} pose is within {self.scene.margin_m * 1e3:.0f} mm of an "
+                                f"obstacle: "
                                 f"{self.scene.contacts(q, opening)[:3]}")
         if segment_valid(self.scene, q0, q1_arm, opening):
             waypoints = [q0, q1_arm]
         else:
             self.rrt_calls += 1
             try:
-                waypoints = rrt_connect(self.scene, self.chain.lower, self.chain.upper, q0, q1_arm, opening, self.plan_time_s)
+                waypoints = rrt_connect(self.scene, self.chain.lower, self.chain.upper, q0, q1_arm, opening,
+                                        self.plan_time_s)
             except TaskError as exc:
                 raise TaskError(f"{what}: {exc}") from None
             self.notes.append(f"{what}: RRT-Connect path with {len(waypoints)} waypoints")
@@ -555,10 +571,12 @@ class WallBuilder:
         try:
             traj = self.transfer(pose, self.arm(q_start), False, "return")
         except TaskError as exc:
-            return WallResult(True, f"{len(self.plan.bricks)} bricks placed; not returning to the start: {exc}", self.records)
+            return WallResult(True, f"{len(self.plan.bricks)} bricks placed; not returning to the start: {exc}",
+                              self.records)
         res = yield Move(traj, len(self.plan.bricks) - 1, "return")
         if res.state != TrajectoryStatus.SUCCEEDED:
-            return WallResult(True, f"{len(self.plan.bricks)} bricks placed; the return move failed: {res.message}", self.records)
+            return WallResult(True, f"{len(self.plan.bricks)} bricks placed; the return move failed: {res.message}",
+                              self.records)
         return WallResult(True, f"{len(self.plan.bricks)} bricks placed", self.records)
 
     def _execute(self, traj: JointTrajectory, brick: int, phase: str) -> Generator[Move, MoveResult, MoveResult]:
@@ -577,7 +595,8 @@ class WallBuilder:
         err = self.tool_error_m(res.q, target_m)
         if float(np.linalg.norm(err)) > self.plan.spec.motion.correction_tol_m:
             q_new = np.clip(pose.q_arm + (q_target - self.arm(res.q)), self.chain.lower, self.chain.upper)
-            traj = plan_segment(self.model, self.q_model(pose.q_arm, pose.gripper_m), self.q_model(q_new, pose.gripper_m),
+            traj = plan_segment(self.model, self.q_model(pose.q_arm, pose.gripper_m),
+                                self.q_model(q_new, pose.gripper_m),
                                 self.carry_limits if carrying else self.limits, "time", self.dt)
             res = yield from self._execute(traj, brick, phase)
             pose = _Pose(q_new, pose.gripper_m)
@@ -604,9 +623,11 @@ class WallBuilder:
             if abs(pose.gripper_m - plan.open_m) > 1e-6:
                 res = yield from self._execute(self.gripper_move(pose, plan.open_m, 0.0), i, "approach")
                 pose = _Pose(pose.q_arm, plan.open_m)
-            res = yield from self._execute(self.transfer(pose, task.pick.q_above, False, f"approach to {p.label}"), i, "approach")
+            res = yield from self._execute(self.transfer(pose, task.pick.q_above, False, f"approach to {p.label}"), i,
+                                           "approach")
             pose = _Pose(task.pick.q_above, pose.gripper_m)
-            pose, res, offset = yield from self._correct(pose, res, task.pick.above_m, task.pick.q_above, i, "approach", False)
+            pose, res, offset = yield from self._correct(pose, res, task.pick.above_m, task.pick.q_above, i, "approach",
+                                                         False)
             traj, q_end = self.line(pose, task.pick.above_m, task.pick.tool_m, task.pick.brick_yaw_rad,
                                     task.pick.roll_rad, task.pick.q_tool + offset, False)
             res = yield from self._execute(traj, i, "descend")
@@ -641,13 +662,15 @@ class WallBuilder:
                 self.notes.append(f"brick {i}: lost on the lift (opening {res.q[self._gi] * 1e3:.1f} mm): another one")
                 continue
             # transfer, carrying it
-            res = yield from self._execute(self.transfer(pose, task.place.q_above, True, f"transfer of {p.label}"), i, "transfer")
+            res = yield from self._execute(self.transfer(pose, task.place.q_above, True, f"transfer of {p.label}"), i,
+                                           "transfer")
             pose = _Pose(task.place.q_above, pose.gripper_m)
             if not self._holding(res):
                 rec.regrasped = True
                 self.notes.append(f"brick {i}: lost in transfer (opening {res.q[self._gi] * 1e3:.1f} mm): another one")
                 continue
-            pose, res, offset = yield from self._correct(pose, res, task.place.above_m, task.place.q_above, i, "transfer", True)
+            pose, res, offset = yield from self._correct(pose, res, task.place.above_m, task.place.q_above, i,
+                                                         "transfer", True)
             traj, q_end = self.line(pose, task.place.above_m, task.place.tool_m, task.place.brick_yaw_rad,
                                     task.place.roll_rad, task.place.q_tool + offset, True)
             res = yield from self._execute(traj, i, "place")
@@ -670,7 +693,8 @@ def check_lines(plan: WallPlan, scene: PlanningScene, threshold_m: float = 0.001
     every line, with the wall as built up to that brick)."""
     for task in plan.tasks:
         p = task.placement
-        for what, grasp, placed, holding in (("pick", task.pick, p.index, None), ("place", task.place, p.index, p.kind)):
+        for what, grasp, placed, holding in (("pick", task.pick, p.index, None),
+                                             ("place", task.place, p.index, p.kind)):
             scene.set_scene(placed, holding)
             opening = plan.spec.brick.width_m / 2 if holding else plan.open_m
             for s in np.linspace(0.0, 1.0, 10):
