@@ -77,7 +77,8 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def homogeneous(rotation: np.ndarray | None = None, translation: Sequence[float] | None = None) -> np.ndarray:
+def homogeneous(rotation: np.ndarray | None = None,
+                translation: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     T = np.eye(4)
     if rotation is not None:
         T[:3, :3] = rotation
@@ -769,7 +770,8 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
     n = float(np.linalg.norm(v))
     if not n > 1e-12:
         raise KinematicsError(f"{what}: zero-length axis {np.asarray(v).tolist()}")
-    return np.asarray(v, float) / n
+    out: np.ndarray = np.asarray(v, float) / n
+    return out
 
 
 def chain_from_axes(axes: Sequence[JointAxis], oMtool0: np.ndarray, tol: float = 1e-9) -> DHChain:

@@ -171,7 +171,7 @@ def test_lockstep_loop_runs_a_different_arm(make_config, tmp_path):
         assert s.tracking[n].max_error < 0.02, (n, s.tracking[n])
 
 
-def test_a_different_arm_builds_a_small_wall(tmp_path):
+def test_a_different_arm_builds_a_small_wall(tmp_path: Path) -> None:
     """The 6-DOF arm, with the Reactor's gripper (the task grasps with it), plans and lays two bricks in
     process: its IK is the numerical one (arm_ik: not the Reactor's shape), its gains 'stiff' on the
     six revolute joints and the gripper's squeeze as in bricklaying.toml."""

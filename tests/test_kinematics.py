@@ -720,7 +720,8 @@ def test_table1_and_the_printed_a_matrices_disagree_exactly_here() -> None:
 
 def _rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
     k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+    R: np.ndarray = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+    return R
 
 
 def _screw_fk(axes: list[JointAxis], T0: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -734,7 +735,8 @@ def _screw_fk(axes: list[JointAxis], T0: np.ndarray, q: np.ndarray) -> np.ndarra
             R = _rodrigues(ax.direction, float(v))
             M[:3, :3], M[:3, 3] = R, ax.point_m - R @ ax.point_m
         T = T @ M
-    return T @ T0
+    out: np.ndarray = T @ T0
+    return out
 
 
 def test_chain_from_axes_reproduces_any_serial_arm() -> None:
@@ -743,7 +745,7 @@ def test_chain_from_axes_reproduces_any_serial_arm() -> None:
     rng = np.random.default_rng(SEED + 30)
     for trial in range(40):
         n = int(rng.integers(1, 8))
-        axes = []
+        axes: list[JointAxis] = []
         for i in range(n):
             d = rng.normal(size=3)
             p = rng.normal(size=3) * 0.2

@@ -33,7 +33,7 @@ velocity, acceleration and jerk limits) with the IK solved at every sample.
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -265,7 +265,7 @@ class PlanningScene:
         return not self.contacts(q_arm, gripper_m, self.margin_m * fraction)
 
     def _name(self, g: int) -> str:
-        return self.model.geom(g).name or self.model.body(int(self._geom_body[g])).name
+        return str(self.model.geom(g).name or self.model.body(int(self._geom_body[g])).name)
 
 
 # --- OMPL: RRT-Connect and shortcutting ---------------------------------------------------------------
@@ -372,7 +372,8 @@ def with_dwell(traj: JointTrajectory, dwell_s: float) -> JointTrajectory:
     return traj
 
 
-def scalar_profile(length: float, v_max: float, a_max: float, j_max: float) -> tuple[float, callable]:
+def scalar_profile(length: float, v_max: float, a_max: float,
+                   j_max: float) -> tuple[float, Callable[[float], tuple[float, float, float]]]:
     """A time-optimal, jerk-limited rest-to-rest profile of one coordinate from 0 to `length` (Ruckig)."""
     inp = InputParameter(1)
     inp.current_position, inp.target_position = [0.0], [float(length)]
@@ -452,7 +453,8 @@ class WallBuilder:
         return np.asarray(q)[self._arm_idx]
 
     def tool_error_m(self, q_measured: np.ndarray, target_m: np.ndarray) -> np.ndarray:
-        return self.model.tool_pose(q_measured).translation - target_m
+        err: np.ndarray = self.model.tool_pose(q_measured).translation - target_m
+        return err
 
     def gripper_move(self, pose: _Pose, to_m: float, dwell_s: float) -> JointTrajectory:
         traj = plan_segment(self.model, self.q_model(pose.q_arm, pose.gripper_m), self.q_model(pose.q_arm, to_m),
