@@ -1,11 +1,14 @@
 """Arm kinematics as the thesis derives them (chapters 2 and 3): a Denavit-Hartenberg table, forward
 kinematics, the geometric Jacobian (eq. 3.3), singularity measures, and inverse kinematics.
 
-Pure numpy; no Pinocchio here, so that tests can hold these against Pinocchio's URDF kinematics as an
-independent implementation. The generic parts (`DHChain`, `singularity`, `solve_dls`) work on any
-serial chain; the analytic solver (`YawPitchArmIK`) works on any arm shaped like the Reactor (a yaw
-joint over three parallel pitch joints and a roll wrist) and reads that arm's geometry off its DH
-table, so the Reactor enters only as data: `REACTOR_DH`.
+Pure numpy, so that tests can hold these against Pinocchio's URDF kinematics as an independent
+implementation. The generic parts (`DHChain`, `singularity`, `solve_dls`) work on any serial chain;
+the analytic solver (`YawPitchArmIK`) works on any arm shaped like the Reactor (a yaw joint over three
+parallel pitch joints and a roll wrist) and reads that arm's geometry off its DH table. An arm's IK
+comes from its robot model: `arm_ik` derives the DH chain from the URDF's joint axes (read through
+Pinocchio at q = 0, the one place it is used here), checks it against Pinocchio's FK and picks the
+solver. `REACTOR_DH`, the table written by hand, is the reference the derivation and the thesis's
+tables are compared with.
 
 Conventions
 - Standard DH (Siciliano et al. 2009, sec. 2.8.2; the thesis's eq. before Table 1):
@@ -840,7 +843,7 @@ def model_axes(model: RobotModelLike) -> list[JointAxis]:
 
     m = model.model
     d = m.createData()
-    q0 = np.zeros(m.nq)
+    q0 = pin.neutral(m)
     pin.computeJointJacobians(m, d, q0)
     pin.framesForwardKinematics(m, d, q0)
     parent = m.frames[model.tool_frame_id].parentJoint
