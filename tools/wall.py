@@ -365,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
-    from shared.kinematics import arm_ik
+    from shared.kinematics import KinematicsError, arm_ik
     from shared.robot import RobotModel
     from shared.wall import plan_wall
     from tools.launch import Launcher, run_goal
@@ -376,7 +376,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     try:   # refuse a wall the arm cannot build before starting anything (the planner checks again)
         robot = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
         plan = plan_wall(spec, robot, arm_ik(robot))
-    except WallSpecError as exc:
+    except (WallSpecError, KinematicsError) as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
     launcher = Launcher(args.config, echo=not args.quiet)

@@ -36,7 +36,7 @@ from services.planner.bricklaying import (BrickRecord, MoveResult, PlanningScene
 from services.planner.core import PROFILES, PlanningError
 from services.planner.goals import RECORDER_GONE, RECORDER_NEWS_S, STATE_NAMES, GoalChannel, Job
 from shared import nodes, topics
-from shared.kinematics import arm_ik
+from shared.kinematics import ArmIK, KinematicsError, arm_ik
 from shared.messages import (UUID, BrickOutcome, BuildWallGoal, Header, JointState, JointTrajectory, Quaternion, Time,
                              TrajectoryStatus, Transform, Vector3, WallGoal, WallStatus)
 from shared.wall import WallPlan, WallSpecError, parse_spec, plan_wall
@@ -66,7 +66,7 @@ class WallShell:
     def __init__(self, shell: "PlannerShell"):
         self.shell = shell
         self.channel = GoalChannel(shell, nodes.BUILD_WALL, topics.WALL_GOAL, topics.WALL_STATUS, self.on_goal)
-        self.ik = arm_ik(shell.model)
+        self.ik: ArmIK | None = None   # on the first wall goal: an arm without an IK still serves motions
         seed_planner(shell.cfg.run.seed)
 
     def status(self, job: Job, state: int, message: str, brick: int = 0, count: int = 0, phase: str = "",
@@ -87,10 +87,11 @@ class WallShell:
             if goal.profile and goal.profile not in PROFILES:
                 raise WallSpecError(f"unknown profile {goal.profile!r}; known: {PROFILES}")
             spec = parse_spec(goal.spec_toml, f"wall goal {uuid.hex}")
+            self.ik = self.ik or arm_ik(shell.model)
             plan = plan_wall(spec, shell.model, self.ik)
             scene = PlanningScene(shell.cfg.robot.urdf_path, plan, spec.motion.collision_margin_m)
             check_lines(plan, scene)
-        except (WallSpecError, PlanningError) as exc:
+        except (WallSpecError, PlanningError, KinematicsError) as exc:
             return str(exc)
         return shell.reserve(Job(uuid, goal, self.channel, self.execute, (plan, scene)))
 
