@@ -15,9 +15,34 @@ from scipy.optimize import minimize
 
 from shared.config import load
 from shared.kinematics import (
-    REACTOR_DH, THESIS_DH, THESIS_TO_URDF, DHChain, DHRow, JointLimitError, JointMap, KinematicsError, SingularTargetError, ToolTarget,
-    UnreachableError, YawPitchArmIK, homogeneous, manipulability, rot_x, rot_y, rot_z, rotation_log,
-    singularity, solve_dls, wrap_to_pi)
+    REACTOR_DH,
+    THESIS_DH,
+    THESIS_TO_URDF,
+    DHChain,
+    DHRow,
+    JointAxis,
+    JointLimitError,
+    JointMap,
+    KinematicsError,
+    NumericArmIK,
+    SingularTargetError,
+    ToolTarget,
+    UnreachableError,
+    YawPitchArmIK,
+    arm_ik,
+    chain_from_axes,
+    chain_from_model,
+    check_chain,
+    homogeneous,
+    manipulability,
+    rot_x,
+    rot_y,
+    rot_z,
+    rotation_log,
+    singularity,
+    solve_dls,
+    wrap_to_pi,
+)
 from shared.robot import RobotModel
 
 CFG = load()
@@ -97,7 +122,7 @@ def test_single_and_batched_forward_kinematics_agree() -> None:
     rng = np.random.default_rng(SEED + 1)
     Q = rng.uniform(REACTOR_DH.lower, REACTOR_DH.upper, size=(50, 5))
     T = REACTOR_DH.fk(Q)
-    for q, Tk in zip(Q, T):
+    for q, Tk in zip(Q, T, strict=False):
         np.testing.assert_allclose(REACTOR_DH.fk(q), Tk, atol=1e-15, err_msg=str(q.tolist()))
         np.testing.assert_allclose(REACTOR_DH.frames(q)[-1] @ REACTOR_DH.tool, Tk, atol=1e-15)
 
@@ -142,9 +167,11 @@ def test_manipulability_measures() -> None:
         J = REACTOR_DH.jacobian(q)
         s = singularity(REACTOR_DH, q)
         Jp = J[:3]
-        assert math.isclose(s.position.yoshikawa, math.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)), rel_tol=1e-7, abs_tol=1e-15)
+        assert math.isclose(s.position.yoshikawa, math.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)),
+                            rel_tol=1e-7, abs_tol=1e-15)
         assert math.isclose(s.full.yoshikawa, math.sqrt(max(np.linalg.det(J.T @ J), 0.0)), rel_tol=1e-6, abs_tol=1e-15)
-        assert math.isclose(s.position.sigma_min, math.sqrt(max(np.linalg.eigvalsh(Jp @ Jp.T)[0], 0.0)), rel_tol=1e-6, abs_tol=1e-9)
+        assert math.isclose(s.position.sigma_min, math.sqrt(max(np.linalg.eigvalsh(Jp @ Jp.T)[0], 0.0)),
+                            rel_tol=1e-6, abs_tol=1e-9)
         assert s.full.condition >= 1.0
     m = manipulability(np.diag([2.0, 0.5, 0.0]))
     assert m.sigma_min == 0.0 and m.yoshikawa == 0.0 and m.condition == math.inf
@@ -163,7 +190,8 @@ def singular_cases(ik: YawPitchArmIK) -> dict[str, tuple[np.ndarray, str]]:
         "elbow straight (boundary)": (np.array([0.4, 0.7, q3, -0.5, 1.0]), "full"),
         "outstretched: elbow and wrist straight (boundary)": (np.array([-1.0, 1.2, q3, 0.0, 0.3]), "position"),
         "tool point over the yaw axis (internal)": (tool_over_yaw_axis(ik, 0.0, 0.32), "position"),
-        "tool vertical over the yaw axis: yaw and roll dependent (internal)": (tool_over_yaw_axis(ik, -math.pi / 2, 0.40), "full"),
+        "tool vertical over the yaw axis: yaw and roll dependent (internal)":
+            (tool_over_yaw_axis(ik, -math.pi / 2, 0.40), "full"),
     }
 
 
@@ -234,7 +262,8 @@ def test_ik_round_trip(robot: RobotModel, ik: YawPitchArmIK) -> None:
         counts[len(sols)] += 1
         dist = min(float(np.abs(s.q_rad - q).max()) for s in sols)
         worst_q = max(worst_q, dist)
-        assert dist < 1e-6, f"the sampled configuration is not among the {len(sols)} solutions: q={q.tolist()} target={target}"
+        assert dist < 1e-6, \
+            f"the sampled configuration is not among the {len(sols)} solutions: q={q.tolist()} target={target}"
         for s in sols:
             REACTOR_DH.check_limits(s.q_rad, tol=0.0)
             q_back = q_model.copy()
@@ -259,9 +288,10 @@ def test_ik_task_map_is_the_same_target(robot: RobotModel, ik: YawPitchArmIK) ->
     for q_model in random_model_q(robot, rng, 500):
         pin.framesForwardKinematics(m, d, q_model)
         want = reactor_target(q_model[idx], d.oMf[robot.tool_frame_id].homogeneous)
-        got, heading = ik.task(q_model[idx])
+        got, _ = ik.task(q_model[idx])
         np.testing.assert_allclose(got.position_m, want.position_m, atol=1e-12)
-        assert abs(wrap_to_pi(got.pitch_rad - want.pitch_rad)) < 1e-12 and abs(wrap_to_pi(got.roll_rad - want.roll_rad)) < 1e-12, (q_model.tolist(), got, want)
+        assert abs(wrap_to_pi(got.pitch_rad - want.pitch_rad)) < 1e-12 \
+            and abs(wrap_to_pi(got.roll_rad - want.roll_rad)) < 1e-12, (q_model.tolist(), got, want)
 
 
 def test_ik_elbows_and_branches(ik: YawPitchArmIK) -> None:
@@ -282,9 +312,11 @@ def test_ik_elbows_and_branches(ik: YawPitchArmIK) -> None:
     # turn and the arm leaning back over the base
     behind = ToolTarget(np.array([0.1, 0.2, 0.4]), 0.0, 1.0)
     sols = ik.solve(behind)
-    assert sorted((s.flipped, s.elbow) for s in sols) == [(False, "down"), (False, "up"), (True, "down"), (True, "up")], sols
+    want = [(False, "down"), (False, "up"), (True, "down"), (True, "up")]
+    assert sorted((s.flipped, s.elbow) for s in sols) == want, sols
     yaw = sorted({round(float(s.q_rad[0]), 9) for s in sols})
-    assert len(yaw) == 2 and math.isclose(yaw[1] - yaw[0], math.pi + 2 * math.atan2(ik.lateral_m, math.hypot(0.1, 0.2)), rel_tol=1e-2), yaw
+    assert len(yaw) == 2 and math.isclose(yaw[1] - yaw[0], math.pi + 2 * math.atan2(ik.lateral_m, math.hypot(0.1, 0.2)),
+                                          rel_tol=1e-2), yaw
     # nearest solution to a reference
     for s in sols:
         assert ik.solve_nearest(behind, s.q_rad + 1e-4).q_rad is not None
@@ -409,7 +441,8 @@ def best_orientation_error(ik: YawPitchArmIK, p: np.ndarray, R: np.ndarray, star
             return 10.0
         return min(float(np.linalg.norm(rotation_log(REACTOR_DH.fk(s.q_rad)[:3, :3].T @ R))) for s in sols)
     best = 10.0
-    starts = [(start.pitch_rad, start.roll_rad)] + [(b, r) for b in np.linspace(-3, 3, 7) for r in np.linspace(-3, 3, 7)]
+    starts = [(start.pitch_rad, start.roll_rad)] + [(b, r) for b in np.linspace(-3, 3, 7)
+                                                    for r in np.linspace(-3, 3, 7)]
     for x0 in starts:
         if err(np.array(x0)) < 10.0:
             best = min(best, minimize(err, x0, method="Nelder-Mead", options={"xatol": 1e-9, "fatol": 1e-12}).fun)
@@ -470,7 +503,8 @@ def test_without_limits_every_target_has_four_solutions() -> None:
         assert len(sols) == 4 and sorted((s.flipped, s.elbow) for s in sols) == \
             [(False, "down"), (False, "up"), (True, "down"), (True, "up")], (q.tolist(), sols)
         for s in sols:
-            assert np.abs(free.fk(s.q_rad)[:3, 3] - target.position_m).max() < 1e-9 and np.all(np.abs(s.q_rad) <= math.pi)
+            assert np.abs(free.fk(s.q_rad)[:3, 3] - target.position_m).max() < 1e-9
+            assert np.all(np.abs(s.q_rad) <= math.pi)
 
 
 # --- the thesis's joint angles in the URDF's ------------------------------------------------------
@@ -607,7 +641,8 @@ def _printed_a_matrices(q: np.ndarray, d1: float = 3.0) -> dict[int, np.ndarray]
                      [s2, c2, 0, 15 * s2 + 3]]),
         3: np.array([[c1 * c2 * c3, -c1 * s2 * c3, s1, p3[0]], [c2 * c3 * s1, -s1 * s2 * c3, -c1, p3[1]],
                      [s2 * c3, c2 * c3, 0, p3[2]]]),
-        4: np.array([[c1 * c2 * c3 * c4, s1, c1 * s2 * c3 * c4, p3[0]], [c2 * c3 * c4 * s1, -c1, s2 * c3 * c4 * s1, p3[1]],
+        4: np.array([[c1 * c2 * c3 * c4, s1, c1 * s2 * c3 * c4, p3[0]],
+                     [c2 * c3 * c4 * s1, -c1, s2 * c3 * c4 * s1, p3[1]],
                      [s2 * c3 * c4, 0, -c2 * c3 * c4, p3[2]]]),
         5: np.array([[s1 * s5 + c1 * c5 * c234, c5 * s1 - c234 * c1 * s5, c1 * s234, px],
                      [c234 * s1, -c1, s234 * s1, py], [s234, 0, -c234, pz]]),
@@ -617,7 +652,8 @@ def _printed_a_matrices(q: np.ndarray, d1: float = 3.0) -> dict[int, np.ndarray]
 def _thesis_chain_cm(d1: float, d2: float, a2: float, a3: float, d5: float) -> DHChain:
     """Table 2's shape with the given lengths (cm, so the numbers read as the thesis prints them)."""
     lengths = {0: (0, d1), 1: (a2, d2), 2: (a3, 0), 3: (0, 0), 4: (0, d5)}
-    return DHChain(tuple(DHRow(r.joint, lengths[i][0], r.alpha_rad, lengths[i][1]) for i, r in enumerate(THESIS_DH.rows)))
+    return DHChain(tuple(DHRow(r.joint, lengths[i][0], r.alpha_rad, lengths[i][1])
+                         for i, r in enumerate(THESIS_DH.rows)))
 
 
 def _mismatches(chain: DHChain, Q: np.ndarray, tol: float = 1e-9) -> set[tuple[int, int, int]]:
@@ -626,7 +662,7 @@ def _mismatches(chain: DHChain, Q: np.ndarray, tol: float = 1e-9) -> set[tuple[i
     for q in Q:
         F = chain.frames(q)
         for k, A in _printed_a_matrices(q, chain.rows[0].d_m).items():
-            for r, c in zip(*np.nonzero(np.abs(A - F[k, :3, :]) > tol)):
+            for r, c in zip(*np.nonzero(np.abs(A - F[k, :3, :]) > tol), strict=False):
                 bad.add((k, int(r), int(c)))
     return bad
 
@@ -678,3 +714,141 @@ def test_table1_and_the_printed_a_matrices_disagree_exactly_here() -> None:
     Q0 = Q.copy()
     Q0[:, 4] = 0.0
     assert {e for e in _mismatches(_thesis_chain_cm(**printed), Q0) if e[0] == 5} == {(5, 1, 3), (5, 2, 3)}
+
+
+# --- the IK from the robot model: the DH chain derived from the URDF ---------------------------------
+
+def _rodrigues(axis: np.ndarray, angle: float) -> np.ndarray:
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    R: np.ndarray = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
+    return R
+
+
+def _screw_fk(axes: list[JointAxis], T0: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Product of exponentials about the zero-pose axis lines: an FK that knows nothing of DH."""
+    T = np.eye(4)
+    for ax, v in zip(axes, q, strict=True):
+        M = np.eye(4)
+        if ax.prismatic:
+            M[:3, 3] = ax.direction * v
+        else:
+            R = _rodrigues(ax.direction, float(v))
+            M[:3, :3], M[:3, 3] = R, ax.point_m - R @ ax.point_m
+        T = T @ M
+    out: np.ndarray = T @ T0
+    return out
+
+
+def test_chain_from_axes_reproduces_any_serial_arm() -> None:
+    """Random axis lines (skew, parallel, intersecting, collinear, a prismatic joint) and tool pose:
+    the derived DH chain's FK equals the screw FK at every seeded configuration, to 1e-12."""
+    rng = np.random.default_rng(SEED + 30)
+    for trial in range(40):
+        n = int(rng.integers(1, 8))
+        axes: list[JointAxis] = []
+        for i in range(n):
+            d = rng.normal(size=3)
+            p = rng.normal(size=3) * 0.2
+            kind = rng.integers(0, 4) if i else 0
+            if kind == 1:            # parallel to the previous axis
+                d = axes[-1].direction.copy()
+            elif kind == 2:          # through a point of the previous axis
+                p = axes[-1].point_m + 0.1 * axes[-1].direction
+            elif kind == 3 and i:    # the previous axis itself
+                d, p = axes[-1].direction.copy(), axes[-1].point_m + 0.05 * axes[-1].direction
+            axes.append(JointAxis(f"j{i}", p, d / np.linalg.norm(d), prismatic=bool(rng.random() < 0.15)))
+        T0 = homogeneous(rot_z(rng.normal()) @ rot_y(rng.normal()) @ rot_x(rng.normal()), rng.normal(size=3) * 0.3)
+        chain = chain_from_axes(axes, T0)
+        assert [r.prismatic for r in chain.rows] == [a.prismatic for a in axes]
+        for q in rng.uniform(-3.0, 3.0, size=(25, n)):
+            np.testing.assert_allclose(chain.fk(q), _screw_fk(axes, T0, q), atol=1e-12, err_msg=f"trial {trial}")
+
+
+def test_the_reactors_derived_chain_is_reactor_dh(robot: RobotModel) -> None:
+    """The chain arm_ik derives from the Reactor's URDF is the hand-written table: every parameter,
+    the base and the tool to 1e-12 (so its FK matches Pinocchio like the table's does, above)."""
+    chain = chain_from_model(robot)
+    assert chain.joint_names == REACTOR_DH.joint_names
+    for got, want in zip(chain.rows, REACTOR_DH.rows, strict=True):
+        assert got.joint == want.joint and got.prismatic == want.prismatic
+        np.testing.assert_allclose([got.a_m, got.alpha_rad, got.d_m, got.theta_offset_rad, got.lower, got.upper],
+                                   [want.a_m, want.alpha_rad, want.d_m, want.theta_offset_rad, want.lower, want.upper],
+                                   atol=1e-12, err_msg=got.joint)
+    np.testing.assert_allclose(chain.base, REACTOR_DH.base, atol=1e-12)
+    np.testing.assert_allclose(chain.tool, REACTOR_DH.tool, atol=1e-12)
+    ik = arm_ik(robot)
+    assert isinstance(ik, YawPitchArmIK)
+    ref = YawPitchArmIK(REACTOR_DH)
+    rng = np.random.default_rng(SEED + 31)
+    for q in rng.uniform(REACTOR_DH.lower, REACTOR_DH.upper, size=(200, 5)):
+        target, _ = ref.task(q)
+        a, b = ik.solve(target), ref.solve(target)
+        assert len(a) == len(b)
+        for s, t in zip(a, b, strict=True):
+            np.testing.assert_allclose(s.q_rad, t.q_rad, atol=1e-9)
+
+
+def test_check_chain_names_the_joint_where_it_breaks(robot: RobotModel) -> None:
+    check_chain(REACTOR_DH, robot)   # the table passes
+    rows = list(REACTOR_DH.rows)
+    rows[1] = DHRow(**{**rows[1].__dict__, "a_m": rows[1].a_m + 1e-6})   # the upper arm 1 um long: moves the elbow axis
+    with pytest.raises(KinematicsError, match="breaks at joint 'elbow_pitch'"):
+        check_chain(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool), robot)
+    rows = list(REACTOR_DH.rows)
+    rows[3] = DHRow(**{**rows[3].__dict__, "alpha_rad": rows[3].alpha_rad + 1e-6})
+    with pytest.raises(KinematicsError, match="breaks at joint 'wrist_roll'"):
+        check_chain(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool), robot)
+    with pytest.raises(KinematicsError, match="breaks at the tool frame 'tool_link'"):
+        moved = REACTOR_DH.tool @ homogeneous(None, [0.0, 0.0, 1e-6])
+        check_chain(DHChain(REACTOR_DH.rows, REACTOR_DH.base, moved), robot)
+
+
+def test_a_mimic_between_base_and_tool_is_refused() -> None:
+    finger = RobotModel(CFG.robot.urdf_path, "gripper_finger_right_link")
+    with pytest.raises(KinematicsError, match="joint 'gripper_mimic' between the base and the tool frame "
+                                              "'gripper_finger_right_link' is not actuated"):
+        arm_ik(finger)
+
+
+def _urdf(tmp_path: object, text: str, name: str) -> RobotModel:
+    from pathlib import Path
+    path = Path(str(tmp_path)) / f"{name}.urdf"
+    path.write_text(text)
+    return RobotModel(path, "flange")
+
+
+def test_another_arm_gets_the_numerical_ik(tmp_path: object) -> None:
+    """The 6-DOF arm of tests/test_integration.py (yaw, two pitches, roll, pitch, roll): not the
+    Reactor's shape, so NumericArmIK on its derived chain; its tool-down solutions put Pinocchio's
+    tool frame on the target to 1e-9."""
+    from tests.test_integration import arm6_urdf
+    model = _urdf(tmp_path, arm6_urdf(), "arm6")
+    ik = arm_ik(model)
+    assert isinstance(ik, NumericArmIK) and ik.chain.joint_names == model.joint_names
+    rng = np.random.default_rng(SEED + 32)
+    q_prev = None
+    for _ in range(30):
+        p = np.array([rng.uniform(0.15, 0.3), rng.uniform(-0.15, 0.15), rng.uniform(0.05, 0.2)])
+        target = ToolTarget(p, math.pi / 2, float(rng.uniform(-1.0, 1.0)))
+        s = ik.solve(target)[0] if q_prev is None else ik.solve_nearest(target, q_prev)
+        q_prev = s.q_rad
+        M = model.tool_pose(s.q_rad)
+        R = rot_z(math.atan2(p[1], p[0])) @ rot_y(math.pi / 2) @ rot_x(target.roll_rad)
+        assert math.isclose(s.heading_rad, math.atan2(p[1], p[0]), abs_tol=1e-12)
+        np.testing.assert_allclose(M.translation, p, atol=1e-9)
+        np.testing.assert_allclose(M.rotation, R, atol=1e-8)
+        ik.chain.check_limits(s.q_rad)
+    with pytest.raises(UnreachableError):
+        ik.solve(ToolTarget(np.array([2.0, 0.0, 0.1]), math.pi / 2, 0.0))
+
+
+def test_a_five_joint_arm_of_another_shape_is_refused(tmp_path: object) -> None:
+    """The 6-DOF arm with its last joint fixed: yaw, pitch, pitch, roll, pitch. No closed form, too few
+    joints for the numerical solver's full pose; the refusal says both."""
+    from tests.test_integration import arm6_urdf
+    text = arm6_urdf().replace('<joint name="joint_6" type="revolute">', '<joint name="joint_6" type="fixed">')
+    model = _urdf(tmp_path, text, "arm5")
+    assert model.joint_names == [f"joint_{i}" for i in range(1, 6)]
+    with pytest.raises(KinematicsError, match=r"no IK for the arm \['joint_1', .*'joint_5'\]: it is not a "
+                                              r"yaw-pitch-pitch-pitch-roll arm \(joint_4: axis .* is not parallel"):
+        arm_ik(model)

@@ -26,7 +26,7 @@ from services.planner.bricklaying import (
 from services.planner.limits import Limits
 from services.sim.core import Simulator
 from shared import config as config_mod
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import ArmIK, arm_ik
 from shared.robot import RobotModel
 from shared.scene import brick_name, build_model
 from shared.wall import (
@@ -53,8 +53,8 @@ def robot() -> RobotModel:
 
 
 @pytest.fixture(scope="module")
-def ik() -> YawPitchArmIK:
-    return YawPitchArmIK(REACTOR_DH)
+def ik(robot: RobotModel) -> ArmIK:
+    return arm_ik(robot)
 
 
 def spec_with(**changes: object):

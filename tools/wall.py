@@ -293,8 +293,9 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     from services.controller.__main__ import make_controller
     from services.planner.bricklaying import seed_planner
     from services.planner.limits import Limits
-    from services.planner.runner import GoalRunner, outcomes, prepare_wall, wall_ik
+    from services.planner.runner import GoalRunner, outcomes, prepare_wall
     from services.sim.__main__ import make_sim
+    from shared.kinematics import arm_ik
     from shared.robot import RobotModel
 
     t_wall = time.perf_counter()
@@ -304,7 +305,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
         sim_setup(sim)
     port = InProcessPort(sim, make_controller(cfg))
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-    ik = wall_ik(model)
+    ik = arm_ik(model)
     plan, scene = prepare_wall(spec, model, ik, cfg.robot.urdf_path)
     full_plan = plan
     if max_bricks is not None:
@@ -423,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
-    from services.planner.runner import wall_ik
+    from shared.kinematics import KinematicsError, arm_ik
     from shared.robot import RobotModel
     from shared.wall import plan_wall
     from tools.launch import Launcher, run_goal
@@ -432,9 +433,9 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         print(f"mason wall: note: the sim's scene holds the feeder of {cfg.sim.wall}; the goal describes {args.wall}",
               file=sys.stderr)
     try:   # refuse a wall the arm cannot build before starting anything (the planner checks again)
-        model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-        plan = plan_wall(spec, model, wall_ik(model))
-    except WallSpecError as exc:
+        robot = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
+        plan = plan_wall(spec, robot, arm_ik(robot))
+    except (WallSpecError, KinematicsError) as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
     launcher = Launcher(args.config, echo=not args.quiet)

@@ -40,7 +40,7 @@ from services.planner.core import plan_segment, resolve_waypoints
 from services.planner.limits import Limits, PlanningError
 from shared.config import PlannerConfig
 from shared.goal_client import STATE_NAMES
-from shared.kinematics import REACTOR_DH, YawPitchArmIK
+from shared.kinematics import ArmIK
 from shared.messages import (
     BrickOutcome,
     JointTrajectory,
@@ -130,12 +130,7 @@ def lost_peer(name: str, recorder_required: bool) -> str:
     return RECORDER_GONE if name == "recorder" else f"{name} left the bus"
 
 
-def wall_ik(model: RobotModel) -> YawPitchArmIK:
-    """The closed-form IK the wall planner uses for the arm of `model` (the Reactor's DH chain)."""
-    return YawPitchArmIK(REACTOR_DH)
-
-
-def prepare_wall(spec: WallSpec, model: RobotModel, ik: YawPitchArmIK, urdf_path: str | Path
+def prepare_wall(spec: WallSpec, model: RobotModel, ik: ArmIK, urdf_path: str | Path
                  ) -> tuple[WallPlan, PlanningScene]:
     """Everything about a wall that can be checked before the arm moves: its plan and planning scene
     (WallSpecError or PlanningError with the reason)."""
@@ -307,7 +302,7 @@ class GoalRunner:
         return True
 
     # --- wall goals ---
-    def run_wall(self, port: Port, plan: WallPlan, scene: PlanningScene, ik: YawPitchArmIK, profile: str = "",
+    def run_wall(self, port: Port, plan: WallPlan, scene: PlanningScene, ik: ArmIK, profile: str = "",
                  goal_id: str = "") -> WallRun:
         """Lay the bricks of `plan` (checked by `prepare_wall`), following every move the builder
         yields; publishes the goal's statuses and returns how it ended."""

@@ -30,9 +30,10 @@ from services.planner.bricklaying import PlanningScene, seed_planner
 from services.planner.core import PROFILES
 from services.planner.goals import RECORDER_NEWS_S, GoalChannel, GoalHost, Job
 from services.planner.limits import PlanningError
-from services.planner.runner import GoalRunner, Port, prepare_wall, wall_ik
+from services.planner.runner import GoalRunner, Port, prepare_wall
 from shared import nodes, topics
 from shared.config import Config
+from shared.kinematics import ArmIK, KinematicsError, arm_ik
 from shared.messages import UUID, BuildWallGoal, Header, WallGoal
 from shared.robot import RobotModel
 from shared.wall import WallPlan, WallSpecError, parse_spec
@@ -45,7 +46,7 @@ class WallShell:
     def __init__(self, host: GoalHost, cfg: Config, model: RobotModel, runner: GoalRunner):
         self.host, self.cfg, self.model, self.runner = host, cfg, model, runner
         self.channel = GoalChannel(host, nodes.BUILD_WALL, topics.WALL_GOAL, topics.WALL_STATUS, self.on_goal)
-        self.ik = wall_ik(model)
+        self.ik: ArmIK | None = None   # built on the first wall goal: an arm without one still serves moves
         seed_planner(cfg.run.seed)
 
     def on_goal(self, uuid: UUID, goal: BuildWallGoal) -> str | None:
@@ -57,8 +58,9 @@ class WallShell:
             if goal.profile and goal.profile not in PROFILES:
                 raise WallSpecError(f"unknown profile {goal.profile!r}; known: {PROFILES}")
             spec = parse_spec(goal.spec_toml, f"wall goal {uuid.hex}")
+            self.ik = self.ik or arm_ik(self.model)
             prepared = prepare_wall(spec, self.model, self.ik, self.cfg.robot.urdf_path)
-        except (WallSpecError, PlanningError) as exc:
+        except (WallSpecError, PlanningError, KinematicsError) as exc:
             return str(exc)
         return self.host.reserve(Job(uuid, goal, self.channel, self.execute, prepared))
 
@@ -68,4 +70,5 @@ class WallShell:
         scene: PlanningScene
         plan, scene = job.prepared
         self.channel.pub_goal.put(WallGoal(Header(self.host.now()), job.id, goal.profile, goal.spec_toml))
+        assert self.ik is not None   # on_goal built it before admitting the goal
         self.runner.run_wall(port, plan, scene, self.ik, goal.profile, job.id)
