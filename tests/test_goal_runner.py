@@ -25,10 +25,9 @@ from services.planner.runner import (
     lost_peer,
     peers_back,
     prepare_wall,
-    wall_ik,
 )
 from shared import config as config_mod
-from shared.kinematics import YawPitchArmIK
+from shared.kinematics import ArmIK, arm_ik
 from shared.messages import (
     BrickOutcome,
     Header,
@@ -46,7 +45,7 @@ CFG = config_mod.load()
 WALL_CFG = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
 PHASES = ["approach", "descend", "grasp", "lift", "transfer", "place", "release", "retreat"]
 Answer = Callable[["FakePort", JointTrajectory], "TrajectoryStatus | None"]
-WallCase = tuple[WallPlan, PlanningScene, YawPitchArmIK]
+WallCase = tuple[WallPlan, PlanningScene, ArmIK]
 
 
 @dataclass
@@ -347,7 +346,7 @@ def in_phase(phase: str, answer: Answer) -> Answer:
 @pytest.fixture(scope="module")
 def two_bricks(model: RobotModel) -> WallCase:
     spec = parse_spec(wall(1, 2), "test")
-    ik = wall_ik(model)
+    ik = arm_ik(model)
     plan, scene = prepare_wall(spec, model, ik, WALL_CFG.robot.urdf_path)
     return plan, scene, ik
 
@@ -426,4 +425,4 @@ def test_a_canceled_wall_goal_brakes_and_ends_at_rest(model: RobotModel, two_bri
 def test_a_wall_out_of_reach_is_refused_before_anything_moves(model: RobotModel) -> None:
     spec = parse_spec(wall(1, 2, origin_m=[0.33, -0.085]), "test")
     with pytest.raises(WallSpecError, match="cannot take the tool-down pose"):
-        prepare_wall(spec, model, wall_ik(model), WALL_CFG.robot.urdf_path)
+        prepare_wall(spec, model, arm_ik(model), WALL_CFG.robot.urdf_path)
