@@ -1,7 +1,12 @@
-"""Fixtures shared by the tests that start real processes on a real Zenoh bus.
+"""Fixtures shared by the tests.
 
-Every such test gets its own router port and ROS namespace, so tests never hear each other (or a demo
-running on the same machine).
+- the robot model and the planner's limits of the default launch file, built once per run;
+- the servo bridge over a pseudo-terminal (`rig`; a module overrides `rig_spec` for another chain);
+- for the tests that start real processes on a real Zenoh bus: services in their own router port and
+  ROS namespace, so tests never hear each other (or a demo running on the same machine).
+
+The fast tier (`-m "not processes"`) is guarded by tests/tiers.py: there, a test that starts a
+process fails, named.
 """
 
 from __future__ import annotations
@@ -11,13 +16,63 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
 from shared.config import ROOT
+from tests.waits import wait_until  # noqa: F401  (tests import it from here)
 from tools.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
+
+if TYPE_CHECKING:
+    from services.planner.core import Limits
+    from shared.robot import RobotModel
+    from tests.rigs import Rig, RigSpec
+
+pytest_plugins = ["tests.tiers"]
+
+
+@pytest.fixture(scope="session")
+def robot() -> RobotModel:
+    """The arm of the default launch file: its URDF, tool frame and armature. Shared by every test
+    that asks: the model's state is its scratch data, which each computation sets afresh."""
+    from shared.config import load
+    from shared.robot import RobotModel
+
+    cfg = load()
+    return RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
+
+
+@pytest.fixture(scope="session")
+def limits(robot: RobotModel) -> Limits:
+    """The planner's bounds of the default launch file on that arm; read-only, as it is shared."""
+    from services.planner.core import Limits
+    from shared.config import load
+
+    p = load().planner
+    lim = Limits.for_model(robot, p.max_velocity, p.max_acceleration, p.max_jerk)
+    for a in (lim.velocity, lim.acceleration, lim.jerk):
+        a.flags.writeable = False
+    return lim
+
+
+@pytest.fixture
+def rig_spec() -> RigSpec[Any]:
+    """The chain the `rig` serves: the Reactor's AX-12A servos unless a module says otherwise."""
+    from tests.rigs import AX_RIG
+
+    return AX_RIG
+
+
+@pytest.fixture
+def rig(rig_spec: RigSpec[Any], tmp_path: Path) -> Iterator[Rig[Any]]:
+    """The bridge (not started) on a virtual chain over a pty; the port and the chain closed after."""
+    from tests.rigs import open_rig
+
+    with open_rig(rig_spec, tmp_path) as r:
+        yield r
 
 
 def write_config(tmp_path: Path, overrides: dict[str, Any] | None = None, name: str = "test.toml") -> Path:
@@ -49,7 +104,8 @@ class Service:
         deadline = time.monotonic() + timeout_s
         while text not in self.output:
             if self.proc.poll() is not None:
-                raise AssertionError(f"{self.name} exited ({self.proc.returncode}) before printing {text!r}:\n{self.output}")
+                raise AssertionError(f"{self.name} exited ({self.proc.returncode}) before printing {text!r}:\n"
+                                     f"{self.output}")
             if time.monotonic() > deadline:
                 raise AssertionError(f"{self.name} did not print {text!r} within {timeout_s} s:\n{self.output}")
             time.sleep(0.02)
@@ -63,7 +119,7 @@ class Service:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-            raise AssertionError(f"{self.name} did not exit within {timeout_s} s of SIGINT:\n{self.output}")
+            raise AssertionError(f"{self.name} did not exit within {timeout_s} s of SIGINT:\n{self.output}") from None
         return code, time.monotonic() - t0
 
     def kill(self) -> None:
@@ -85,16 +141,3 @@ def services(tmp_path: Path) -> Iterator[Callable[..., Service]]:
     yield start
     for s in reversed(started):
         s.kill()
-
-
-def wait_until(pred: Callable[[], Any], timeout_s: float, what: str, context: Callable[[], str] | None = None) -> Any:
-    """pred()'s first truthy value; on timeout an AssertionError naming `what` (and `context()`: what
-    the processes said, for instance)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}" + (context() if context else ""))
-        time.sleep(0.01)

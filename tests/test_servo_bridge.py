@@ -9,18 +9,15 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pytest
-import serial
 
 from services.servo_bridge import protocol1 as p1
 from services.servo_bridge import servo_map as sm
 from services.servo_bridge import units
-from services.servo_bridge.core import BridgeCore, BridgeError, CommandError, ServoBridge
+from services.servo_bridge.core import BridgeCore, BridgeError, CommandError
 from services.servo_bridge.dxl import DynamixelBus, NoReply
 from services.servo_bridge.packets import Reason, Status
 from shared import config as config_mod
@@ -28,6 +25,7 @@ from shared import topics
 from shared.bus import Bus
 from shared.config import ROOT
 from shared.messages import Header, JointCommand
+from tests import rigs
 from tests.conftest import wait_until
 from tools.virtual_servos import PtyServoChain, VirtualChain, VirtualServo, _command, chain_from_servo_map
 
@@ -361,42 +359,7 @@ def test_core_safe_stop_latches_and_switches_the_faulty_servo_off() -> None:
 
 # --- the bridge over a real pty ---------------------------------------------------------------------
 
-@dataclass
-class Rig:
-    chain: VirtualChain
-    pty: PtyServoChain
-    port: serial.Serial
-    core: BridgeCore
-    bridge: ServoBridge
-
-    def cycle(self, n: int = 1) -> None:
-        for _ in range(n):
-            self.bridge.cycle(0.0)          # the command clock stands still: commands stay fresh
-
-    def servo(self, ident: int) -> VirtualServo:
-        return self.chain.servos[ident]
-
-    def run_until(self, pred, what: str, timeout_s: float = 10.0) -> None:  # type: ignore[no-untyped-def]
-        deadline = time.monotonic() + timeout_s
-        while not pred():
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; faults {self.core.faults}, "
-                                     f"bus errors {dict(self.bridge.dxl.errors)}")
-            self.cycle()
-
-
-@pytest.fixture
-def rig(tmp_path: Path) -> Iterator[Rig]:
-    chain = chain_from_servo_map(SERVO_MAP)
-    pty = PtyServoChain(chain, tmp_path / "reactor-servos").start()
-    port = serial.Serial(pty.path, 1_000_000, timeout=REPLY_TIMEOUT_S)
-    core = BridgeCore(SMAP, command_timeout_s=1.0, max_missed_replies=3)
-    bridge = ServoBridge(DynamixelBus(port, reply_timeout_s=REPLY_TIMEOUT_S), core)
-    try:
-        yield Rig(chain, pty, port, core, bridge)
-    finally:
-        port.close()
-        pty.stop()
+Rig = rigs.Rig[VirtualServo]   # the `rig` fixture (tests/conftest.py): the Reactor's AX-12A chain, rigs.AX_RIG
 
 
 def test_bridge_start_pings_configures_and_holds(rig: Rig) -> None:
@@ -546,6 +509,7 @@ def test_torque_off_reaches_every_servo(rig: Rig) -> None:
 
 # --- the service as a process on a real bus -----------------------------------------------------------
 
+@pytest.mark.processes
 def test_service_end_to_end_with_unplug_and_replug(make_config, services, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     link = tmp_path / "usb-servos"
     chain = chain_from_servo_map(SERVO_MAP)
@@ -596,6 +560,7 @@ def test_service_end_to_end_with_unplug_and_replug(make_config, services, tmp_pa
         assert all(pty.call(lambda c: c.servos[i].get("TORQUE_ENABLE")) == 0 for i in SMAP.servo_ids)
 
 
+@pytest.mark.processes
 def test_service_names_missing_servos_and_exits(make_config, services, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     link = tmp_path / "usb-servos"
     chain = chain_from_servo_map(SERVO_MAP)
@@ -611,6 +576,7 @@ def test_service_names_missing_servos_and_exits(make_config, services, tmp_path:
     assert "check the power supply, the daisy chain cable and the IDs" in bridge.output
 
 
+@pytest.mark.processes
 def test_service_help_lists_topics() -> None:
     import subprocess
     import sys

@@ -9,25 +9,22 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import pytest
-import serial
 
 from services.servo_bridge import protocol2 as p2
 from services.servo_bridge import servo_map as sm
 from services.servo_bridge import units
-from services.servo_bridge.core import HOLD_DESIGN_PERIOD_S, BridgeCore, BridgeError, CommandError, ServoBridge
-from services.servo_bridge.dxl import DynamixelBus
+from services.servo_bridge.core import HOLD_DESIGN_PERIOD_S, BridgeCore, BridgeError, CommandError
 from services.servo_bridge.packets import Reason
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.config import ROOT
 from shared.messages import Header, JointCommand
+from tests import rigs
 from tests.conftest import wait_until
 from tools.virtual_servos import MxPhysics, PtyServoChain, VirtualChain, VirtualMX64, chain_from_servo_map
 
@@ -218,52 +215,13 @@ def test_effort_clamp_never_leaves_the_limits_seeded() -> None:
 
 # --- the bridge in current mode over a real pty ---------------------------------------------------
 
-@dataclass
-class Rig:
-    chain: VirtualChain
-    pty: PtyServoChain
-    port: serial.Serial
-    core: BridgeCore
-    bridge: ServoBridge
-
-    def cycle(self, n: int = 1, now_s: float = 0.0) -> None:
-        for _ in range(n):
-            self.bridge.cycle(now_s)
-
-    def servo(self, ident: int) -> VirtualMX64:
-        s = self.chain.servos[ident]
-        assert isinstance(s, VirtualMX64)
-        return s
-
-    def sync_writes(self) -> list[tuple[int, dict[int, bytes]]]:
-        """(address, data by ID) of every SYNC_WRITE the chain received, in order."""
-        got = self.pty.call(lambda c: list(c.received))
-        out = []
-        for r in got:
-            if r.instruction == p2.Instruction.SYNC_WRITE:
-                a, _, by_id = p2.parse_sync_write(r.params)
-                out.append((a, by_id))
-        return out
-
-    def cycle_and_catch_write(self, now_s: float = 0.0) -> tuple[int, dict[int, bytes]]:
-        """One cycle, and the SYNC_WRITE it sent as the chain received it (the chain is another thread)."""
-        n = len(self.sync_writes())
-        self.cycle(now_s=now_s)
-        return wait_until(lambda: self.sync_writes()[n:], 5, "the cycle's SYNC_WRITE to reach the chain")[0]
+Rig = rigs.Rig[VirtualMX64]
 
 
 @pytest.fixture
-def rig(tmp_path: Path) -> Iterator[Rig]:
-    chain = chain_from_servo_map(MX_MAP)
-    pty = PtyServoChain(chain, tmp_path / "mx-servos").start()
-    port = serial.Serial(pty.path, 1_000_000, timeout=REPLY_TIMEOUT_S)
-    core = BridgeCore(SMAP, mode="current", command_timeout_s=0.1, max_missed_replies=3)
-    bridge = ServoBridge(DynamixelBus(port, p2, reply_timeout_s=REPLY_TIMEOUT_S), core)
-    try:
-        yield Rig(chain, pty, port, core, bridge)
-    finally:
-        port.close()
-        pty.stop()
+def rig_spec() -> rigs.RigSpec[VirtualMX64]:
+    """The `rig` fixture (tests/conftest.py) on the MX-64 chain, the bridge in current mode."""
+    return rigs.MX_RIG
 
 
 def test_start_puts_every_servo_in_current_mode(rig: Rig) -> None:
@@ -413,6 +371,7 @@ def test_modes_must_suit_the_servos() -> None:
 
 # --- the service in current mode, as a process on a real bus --------------------------------------
 
+@pytest.mark.processes
 def test_service_in_current_mode_publishes_effort(make_config, services, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     link = tmp_path / "mx-servos"
     chain = chain_from_servo_map(MX_MAP)
