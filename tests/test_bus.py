@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import threading
-import time
 from typing import Any
 
 import pytest
@@ -13,6 +12,7 @@ from shared import rmw, topics
 from shared.bus import Bus
 from shared.config import BusConfig
 from shared.messages import Clock, Time
+from tests.waits import wait_until
 
 
 @pytest.fixture
@@ -28,7 +28,8 @@ def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus)
     arrived = threading.Event()
 
     def on_sample(sample: Any) -> None:
-        got.append((Clock.decode(sample.payload.to_bytes()).clock.sec, rmw.parse_attachment(sample.attachment.to_bytes()).sequence_number))
+        got.append((Clock.decode(sample.payload.to_bytes()).clock.sec,
+                    rmw.parse_attachment(sample.attachment.to_bytes()).sequence_number))
         if len(got) == 11:
             arrived.set()
 
@@ -51,9 +52,12 @@ def test_a_stalled_bus_never_blocks_the_loop_and_drops_only_the_oldest(bus: Bus)
     assert bus.unsent() == {topics.CLOCK.key: 89}, "the oldest 89 behind the stuck one go, counted"
     gate.set()
     assert arrived.wait(10), f"only {len(got)} of 11 arrived: {got}"
-    time.sleep(0.2)
+    # a last one, sent after the queue ran dry: once it is in, anything the loop still had queued is too
+    pub.put(Clock(Time(1000, 0)))
+    wait_until(lambda: got and got[-1][0] == 1000, 10, "the message sent after the queue ran dry",
+               lambda: f"; got {got}")
     # in order, the stuck one first, then the newest ten; their sequence numbers show the 89 missing
-    assert got == [(0, 1)] + [(i, i + 1) for i in range(90, 100)]
+    assert got == [(0, 1)] + [(i, i + 1) for i in range(90, 100)] + [(1000, 101)]
 
 
 def test_close_sends_what_the_loop_queued(bus: Bus) -> None:
@@ -64,7 +68,7 @@ def test_close_sends_what_the_loop_queued(bus: Bus) -> None:
         pub.put(Clock(Time(i, 0)))
     assert bus._sender is not None
     bus._sender.close(timeout_s=5.0)
-    time.sleep(0.2)
+    wait_until(lambda: len(got) >= 8, 10, "the 8 queued messages", lambda: f"; got {got}")
     assert got == list(range(8)) and bus.unsent() == {}
 
 
@@ -85,5 +89,5 @@ def test_a_failed_put_is_counted_and_the_rest_still_go(bus: Bus) -> None:
         pub.put(Clock(Time(i, 0)))
     assert bus._sender is not None
     bus._sender.close(timeout_s=5.0)
-    time.sleep(0.2)
+    wait_until(lambda: len(got) >= 5, 10, "the 5 messages not refused", lambda: f"; got {got}")
     assert got == [0, 1, 3, 4, 5] and bus.unsent() == {topics.CLOCK.key: 1}

@@ -27,11 +27,6 @@ NAMES = ["shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_
 
 
 @pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, CFG.robot.tool_frame, CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
 def runs(robot: RobotModel, tmp_path_factory: pytest.TempPathFactory) -> dict[Case, tuple[RunData, Metrics]]:
     """The four cases of the claims, 8 s each, as the tool runs them (about half a second apiece)."""
     traj, start = cc.experiment(CFG, robot, WINDOW_S)

@@ -30,11 +30,6 @@ EXAMPLE = "docs/examples/my_controller.py:PidGravity"
 
 
 @pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, CFG.robot.tool_frame, CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
 def kp2(robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
     return gain_preset("kp2", robot.nv)
 
@@ -110,11 +105,6 @@ def test_adaptive_torque_is_slotine_li_on_the_model_with_the_payload(robot: Robo
         want = (M @ a_r + (c_payload + robot.coriolis(q, v)) @ v_r + pin.computeGeneralizedGravity(full, full_data, q)
                 - law.k_d * s)
         np.testing.assert_allclose(tau, want, atol=1e-12, err_msg=f"q={q.tolist()} v={v.tolist()}")
-
-
-@pytest.fixture(scope="module")
-def limits(robot: RobotModel) -> Limits:
-    return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
 
 
 def payload_run(robot: RobotModel, limits: Limits, law: str, payload_kg: float, duration_s: float,

@@ -27,16 +27,6 @@ ARMATURE = CFG.robot.armature
 SEED = 9001
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(URDF, armature=ARMATURE)
-
-
-@pytest.fixture(scope="module")
-def limits(robot: RobotModel) -> Limits:
-    return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
-
-
 def pose(robot: RobotModel, name: str, base: np.ndarray) -> np.ndarray:
     return robot.vector(CFG.planner.poses[name], default=base)
 

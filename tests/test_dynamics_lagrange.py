@@ -219,11 +219,6 @@ class LagrangianModel:
 
 
 @pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, armature=CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
 def lagrange(robot: RobotModel) -> LagrangianModel:
     return LagrangianModel(CFG.robot.urdf_path, robot.joint_names, CFG.robot.armature)
 

@@ -35,16 +35,6 @@ TABLE4_Q1 = np.array([1.7070, 1.2217, 1.2217, 1.2217, 1.2217])
 FAST = E.EnergyOptions(nodes=10, kinematic_grid=8, verify_factor=10)   # small grids: tests stay quick
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, armature=CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
-def limits(robot: RobotModel) -> Limits:
-    return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
-
-
 def table4_move(robot: RobotModel) -> E.ThesisMove:
     """Table 4's move through THESIS_TO_URDF, the gripper where the launch file starts it."""
     return E.thesis_move(robot, TABLE4_Q0, TABLE4_Q1, robot.vector(CFG.robot.initial_position),

@@ -27,11 +27,6 @@ N_IK = 10_000
 
 
 @pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, armature=CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
 def ik() -> YawPitchArmIK:
     return YawPitchArmIK(REACTOR_DH)
 

@@ -66,11 +66,6 @@ def pair_armature() -> Pair:
     return Pair(ARMATURE)
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(URDF, armature=ARMATURE)
-
-
 def mimic_map(robot: RobotModel, pair: Pair) -> np.ndarray:
     """G with v_free = G v: the gripper finger that mimics the gripper moves with it, one to one."""
     G = np.zeros((pair.pm.nv, robot.nv))

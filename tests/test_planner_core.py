@@ -21,16 +21,6 @@ N_PAIRS = 200
 TOL = 1e-6
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, armature=CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
-def limits(robot: RobotModel) -> Limits:
-    return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
-
-
 def arrays(traj) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     t = np.array([p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec for p in traj.points])
     q = np.array([p.positions for p in traj.points])

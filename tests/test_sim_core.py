@@ -43,11 +43,6 @@ def pose(name: str, base: np.ndarray) -> np.ndarray:
     return q
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(URDF, armature=ARMATURE)
-
-
 def test_joints_limits_and_initial_state() -> None:
     sim = make_sim()
     assert sim.joint_names == NAMES
