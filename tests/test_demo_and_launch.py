@@ -10,9 +10,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from shared.config import ROOT
 from tests.conftest import wait_until
 from tools.launch import Launcher
+
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
 
 RERUN = ROOT / ".venv" / "bin" / "rerun"
 
@@ -90,7 +94,8 @@ def test_a_restarted_recorder_goes_on_with_the_run_and_the_tools_take_it_as_one(
         os.kill(victim, signal.SIGKILL)
         wait_until(lambda: len(launcher.recordings) == 2 and launcher.alive("recorder")
                    and launcher.procs["recorder"].popen.pid != victim, 30, "the recorder restarted")
-        time.sleep(1.0)
+        wait_until(lambda: recorded_messages(launcher.recording_path) > 50, 20,
+                   "the restarted recorder's joint states flushed")
     finally:
         codes = launcher.stop()
     assert codes["recorder"] == 0, codes

@@ -18,6 +18,8 @@ from shared.messages import EStop, JointTrajectoryPoint, MotionStatus, MoveGoal
 from tests.conftest import wait_until
 from tools.launch import Launcher
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 # a long, slow move: still running when the fault is injected
 FAR = {"shoulder_yaw": 2.0, "shoulder_pitch": 0.6, "elbow_pitch": -0.5}
 
@@ -144,7 +146,7 @@ def test_a_stopped_controller_blames_itself_and_the_sim_brakes_to_rest(realtime_
     t_stop = time.monotonic()
     ctl.popen.send_signal(signal.SIGSTOP)
     try:
-        time.sleep(1.5)
+        time.sleep(1.5)   # deliberately: the controller stays stopped this long, the stretch the hold is judged over
     finally:
         ctl.popen.send_signal(signal.SIGCONT)
     with w.lock:

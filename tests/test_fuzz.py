@@ -23,6 +23,8 @@ from tools.analysis import iter_messages
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 PER_TOPIC = 10_000
 # every topic some service subscribes to, except the e-stop (a valid engaged e-stop is obeyed,
 # which is correct but would end the run being measured; it has its own fault tests)

@@ -24,6 +24,8 @@ from tools.analysis import iter_messages
 from tools.launch import Launcher
 from tools.variants import write_variant
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 HARDWARE = ROOT / "shared" / "config" / "hardware.toml"
 RERUN = ROOT / ".venv" / "bin" / "rerun"
 

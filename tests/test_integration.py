@@ -18,6 +18,8 @@ from shared.goal_client import send_goal
 from tools.launch import Launcher
 from tests.conftest import write_config
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 RERUN = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "rerun"
 SHORT = {"planner": {"sequences": {"short": ["above_pick", "pick", "grip", "above_place", "home"]}}}
 

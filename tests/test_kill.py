@@ -22,6 +22,8 @@ from tools.mcapinfo import summarize
 from shared.goal_client import send_goal
 from tools.launch import Launcher
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 # how each victim's death is noticed: (who notices, what it logs)
 NOTICED_BY = {"controller": ("sim", "controller left the bus"),
               "sim": ("controller", "sim left the bus")}

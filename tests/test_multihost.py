@@ -25,6 +25,8 @@ from tools.analysis import iter_messages
 from tools.mcapinfo import summarize
 from tools.variants import write_variant
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 ID = f"{os.getpid() % 10000}"
 SUBNET = f"10.231.{os.getpid() % 200 + 20}"
 HOSTS = {"sim": f"{SUBNET}.1", "ctl": f"{SUBNET}.2", "rec": f"{SUBNET}.3"}
@@ -135,7 +137,7 @@ def test_motion_across_three_hosts_survives_a_cut_link(hosts, tmp_path):
         t_asked = time.time()
         sh("ip", "netns", "exec", ns("br"), "ip", "link", "set", f"e{ID}sim", "down")
         t_cut = time.time()   # the link is down by now (the `ip` call itself takes some ms)
-        time.sleep(1.0)
+        time.sleep(1.0)                         # deliberately: the link stays down 1 s
         sh("ip", "netns", "exec", ns("br"), "ip", "link", "set", f"e{ID}sim", "up")
         assert goal.proc.wait(200) == 0, goal.text() + procs[4].text()
         t_done = time.time()

@@ -598,8 +598,8 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
         with _client(port) as session:
             js = Publisher(session, _key(prefix, topics.JOINT_STATES), topics.JOINT_STATES)
             bricks = Publisher(session, _key(prefix, topics.BRICKS), topics.BRICKS)
-            while not (js.matched() and bricks.matched()):
-                time.sleep(0.02)
+            from tests.waits import wait_until
+            wait_until(lambda: js.matched() and bricks.matched(), 10, "the recorder's subscriptions")
             t_start = time.time_ns()
             for k in range(n):
                 stamp = messages.Time.from_ns(k * step_ns)
@@ -695,7 +695,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
             putter = threading.Thread(target=lambda: [pub.put_bytes(blob) for _ in range(n)], daemon=True)
             t0 = time.monotonic()
             putter.start()
-            time.sleep(7.0)
+            time.sleep(7.0)   # deliberately: the recorder stays stopped this long, the stall the put must survive
             blocked_s = time.monotonic() - t0 if putter.is_alive() else None
             proc.send_signal(signal.SIGCONT)
             putter.join(60)

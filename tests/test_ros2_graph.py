@@ -30,6 +30,8 @@ from shared.config import ROOT
 from tests.conftest import wait_until, write_config
 from tools.launch import Launcher
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 DOMAIN = 17
 # sensor_msgs/msg/JointState's type hash as ROS 2 computes it (seen in rmw_zenoh's keys)
 JOINT_STATE_HASH = "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"
@@ -410,8 +412,6 @@ def test_a_trajectory_outside_a_goal_is_refused_and_counted(ros: zenoh.Session) 
     for k in range(3):
         pub.put(bytes(store.serialize_cdr(traj, "trajectory_msgs/msg/JointTrajectory")),
                 attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(16)))
-    time.sleep(1.5)
-    assert abs(joint_state_now(ros).position[0] - js.position[0]) < 0.01, "the arm did not move"
     diag: list[Any] = []
     (dpub,) = [t for t in endpoints(graph_when(ros, "controller", "/diagnostics"), "MP", "/diagnostics")
                if t[8] == "controller"]
@@ -426,6 +426,8 @@ def test_a_trajectory_outside_a_goal_is_refused_and_counted(ros: zenoh.Session) 
         return 0
 
     assert wait_until(lambda: refused() >= 3, 10, "the controller's count of refused trajectories")
+    # all three taken and refused: had one been followed, the arm would be on its way by now
+    assert abs(joint_state_now(ros).position[0] - js.position[0]) < 0.01, "the arm did not move"
     dsub.undeclare()
 
 
@@ -509,11 +511,23 @@ def test_the_recorder_records_another_nodes_topic_and_lists_what_it_skips(ros: z
     # the recorder joins the topic: `ros2 topic info /chatter` lists it among the subscriptions
     wait_until(lambda: any(t[5] == "MS" and t[8] == "recorder" and name(t[9]) == "/chatter" for t in graph(ros)), 10,
                "the recorder's subscription to /chatter")
+    written = [0]   # the recorder's own count of /chatter messages written (its diagnostics)
+
+    def on_recorder_diag(s: Any) -> None:
+        for st in store.deserialize_cdr(s.payload.to_bytes(), "diagnostic_msgs/msg/DiagnosticArray").status:
+            if st.name == "recorder":
+                written[0] = max(written[0], int({kv.key: kv.value for kv in st.values}.get("written chatter", 0)))
+
+    (rpub,) = [t for t in endpoints(graph_when(ros, "recorder", "/diagnostics"), "MP", "/diagnostics")
+               if t[8] == "recorder"]
+    rsub = ros.declare_subscriber(f"{DOMAIN}/diagnostics/{rpub[10]}/{rpub[11]}", on_recorder_diag)
     for k, text in enumerate(("hello", "from", "ros 2")):
+        # /odom first: one session, one lane, so the recorder has it before the /chatter message after it
+        odd.put(b"\x00\x01\x00\x00", attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(range(16))))
         talker.put(bytes(store.serialize_cdr(T["std_msgs/msg/String"](data=text), "std_msgs/msg/String")),
                    attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(16)))
-        odd.put(b"\x00\x01\x00\x00", attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(range(16))))
-    time.sleep(1.0)
+    wait_until(lambda: written[0] >= 3, 10, "the recorder's diagnostics to count the 3 /chatter messages written")
+    rsub.undeclare()
     system.stop()
     del tokens
     from mcap.reader import make_reader

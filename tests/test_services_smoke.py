@@ -22,6 +22,8 @@ from shared.messages import (FollowJointTrajectoryResult, GoalStatus, Header, Jo
                              MotionStatus, MoveGoal, Time)
 from tests.conftest import wait_until
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 EXIT_BOUND_S = 5.0
 
 

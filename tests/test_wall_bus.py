@@ -29,6 +29,8 @@ from tools.variants import write_variant
 from tools.replay_wall import log_wall
 from tools.wall import from_recording, send_wall_goal
 
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
+
 BASE = ROOT / "shared" / "config" / "bricklaying.toml"
 
 

@@ -98,6 +98,11 @@ class ProcessGuard:
 _GUARD = pytest.StashKey[ProcessGuard]()
 
 
+def guard_of(config: pytest.Config) -> ProcessGuard | None:
+    """The session's guard; None where this session starts processes freely."""
+    return config.stash.get(_GUARD, None)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     if excludes_processes(str(config.getoption("markexpr", "") or "")):
         guard = ProcessGuard()
@@ -106,7 +111,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:
-    guard = config.stash.get(_GUARD, None)
+    guard = guard_of(config)
     if guard is not None:
         guard.uninstall()
         del config.stash[_GUARD]
@@ -114,7 +119,7 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Generator[None, object, object]:
-    guard = item.config.stash.get(_GUARD, None)
+    guard = guard_of(item.config)
     if guard is not None:
         guard.current = item.nodeid
     try:
@@ -128,7 +133,7 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Generator[None, pytest.TestReport,
                                                                                             pytest.TestReport]:
     report = yield
-    guard = item.config.stash.get(_GUARD, None)
+    guard = guard_of(item.config)
     tried = guard.started.get(item.nodeid) if guard is not None else None
     if guard is not None and tried and item.nodeid not in guard.reported:
         guard.reported.add(item.nodeid)
