@@ -16,9 +16,13 @@ demo *ARGS:
 motion *ARGS:
     {{py}} -m tools.demo --config {{config}} {{ARGS}}
 
-# run the whole test suite
+# run the whole test suite (every test, the `processes` ones too)
 test *ARGS:
     {{py}} -m pytest {{ARGS}}
+
+# the fast tier: every test that starts no process (no services, router, Rerun, Chromium or `python -m`); one that does fails, named
+test-fast *ARGS:
+    {{py}} -m pytest -m "not processes" {{ARGS}}
 
 # start the services of a launch file (default shared/config/demo.toml; --secure: secure mode, certificates made on first use); Ctrl-C stops them with the recording finished
 up *ARGS:

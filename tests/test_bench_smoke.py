@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.processes   # most benchmarks start services or the router
+
 MODULES = sorted(p.stem for p in (Path(__file__).resolve().parent.parent / "bench").glob("*.py")
                  if not p.stem.startswith("_"))
 

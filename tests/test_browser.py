@@ -22,9 +22,10 @@ from PIL import Image, ImageDraw
 from tests.test_replay import recording  # noqa: F401  (the synthetic recording fixture)
 from tools import browser, shots
 
-pytestmark = pytest.mark.skipif(browser.find_chromium() is None,
-                                reason="no Chromium: tools/setup.sh installs it with apt-get; the browser "
-                                       "checks of the replay and the live view did NOT run")
+pytestmark = [pytest.mark.processes,   # Chromium, the web viewer, services
+              pytest.mark.skipif(browser.find_chromium() is None,
+                                 reason="no Chromium: tools/setup.sh installs it with apt-get; the browser "
+                                        "checks of the replay and the live view did NOT run")]
 ROOT = Path(__file__).resolve().parent.parent
 
 

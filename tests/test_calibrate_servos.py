@@ -67,6 +67,7 @@ def test_rewrite_keeps_comments_and_passes_the_checks() -> None:
         rewrite_servo_map(text, {42: {"offset": 1}})
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("servo_map,counts", [
     (AX_MAP, HORNS_OFF),
     (MX_MAP, {1: 2100, 2: 2000, 3: 4095 - 2000, 4: 2060, 5: 4095 - 2060, 6: 1990, 7: 2048, 8: 2048}),

@@ -81,6 +81,7 @@ def test_coverage_counts_every_numbered_message_and_says_what_the_recording_cann
     assert worst == pytest.approx(0.010, abs=1e-9) and where.startswith("shoulder_pitch 1.5808")
 
 
+@pytest.mark.processes
 @pytest.mark.timeout(600)
 def test_a_short_chaos_run_holds(tmp_path: Path) -> None:
     """75 s of faults on the real services in real time: every check holds."""

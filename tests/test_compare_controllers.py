@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from services.planner.core import Limits, plan_segment
@@ -19,6 +20,8 @@ from shared.robot import RobotModel
 from tests.conftest import write_config
 from tools import compare_controllers
 from tools.launch import Launcher
+
+pytestmark = pytest.mark.processes   # services, the router or tools as processes
 
 EXAMPLE = "docs/examples/my_controller.py:PidGravity"
 

@@ -176,6 +176,7 @@ def enough(got: dict[str, list[tuple[int, bytes]]]) -> bool:
     return all(got.values()) and len(got["/joint_states"]) >= 5 and on_tf == {True, False}
 
 
+@pytest.mark.processes
 @pytest.mark.timeout(90)
 def test_a_live_system_in_a_foxglove_client(make_config, services):
     # real time (the clock runs without a controller), a wall scene (the sim reports its bricks)

@@ -58,6 +58,7 @@ def _stamp(schema, data: bytes) -> int | None:
     return message_stamp_ns(schema_stamp_kind(schema.name, schema.encoding, schema.data) if schema else "", data)
 
 
+@pytest.mark.processes
 def test_resim_is_bit_identical(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "resim.mcap"
     assert diff.main(["--resim", str(session), "-o", str(out)]) == 0, capsys.readouterr()
@@ -95,6 +96,7 @@ def _rewrite(src: Path, dst: Path, change) -> None:
         rec.finish()
 
 
+@pytest.mark.processes
 def test_diff_names_the_field_and_the_first_divergence(session: Path, tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     states = distinct_states(session)
@@ -130,6 +132,7 @@ def test_diff_names_the_field_and_the_first_divergence(session: Path, tmp_path: 
     assert diff.main([str(session), str(same)]) == 0, capsys.readouterr().out
 
 
+@pytest.mark.processes
 def test_diff_tells_a_recording_gap_from_a_difference(session: Path, tmp_path: Path) -> None:
     states = distinct_states(session)
     t_gone = states[100][0]
@@ -159,6 +162,7 @@ def test_field_difference_rules() -> None:
     assert diff.field_difference(3, 5) == 2 and diff.field_difference("x", "x") == 0
 
 
+@pytest.mark.processes
 def test_play_into_a_live_controller(session: Path, make_config, services) -> None:
     """The recorded joint states, played at 4x into a controller in real-time mode: it answers every
     one of them with a command stamped like the state (as `ros2 bag play` feeds a new node)."""
@@ -276,12 +280,14 @@ def test_play_and_info_on_a_headerless_topic(tmp_path: Path, capsys: pytest.Capt
     assert f"messages  {n + 5} over 0.490 s of sim time (header stamps 0.000 to 0.490 s), 0.980 s of wall clock" in text
 
 
+@pytest.mark.processes
 def test_play_refuses_unknown_topics(session: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert play.main([str(session), "--topics", "no/such/topic"]) == 2
     err = capsys.readouterr().err
     assert "no/such/topic" in err and "not in the recording" in err
 
 
+@pytest.mark.processes
 def test_view_streams_a_live_run(make_config, services, tmp_path: Path) -> None:
     """`mason view` on a running sim (real time, holding): the live .rrd holds the moving robot,
     the plots and the diagnostics logs, and rerun verifies it."""
@@ -320,6 +326,7 @@ def test_view_streams_a_live_run(make_config, services, tmp_path: Path) -> None:
         assert f"- {entity}" in printed, entity
 
 
+@pytest.mark.processes
 def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> None:
     """The second, independent reader on a real run: rosbags' rosbag2 reader and CDR deserialiser,
     with types built from the schema text in the file, agree with our codec on every message."""
@@ -343,6 +350,7 @@ def test_rosbags_decodes_every_message_of_a_real_recording(session: Path) -> Non
     assert counts["/joint_states"] > 500 and {"/planner/goal", "/controller/command", "/diagnostics"} <= set(counts)
 
 
+@pytest.mark.processes
 def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
     """The launcher stopped every service with SIGINT: each said goodbye first (shared/service.py),
     so the recorder notes its leaving as a stop (OK), and the replay logs it as INFO, not ERROR."""

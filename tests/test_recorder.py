@@ -522,6 +522,7 @@ def _wait_matched(pub: Any) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.processes
 def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     port, prefix = _free_port(), f"rectest{os.getpid()}"
     out = tmp_path / "zen.mcap"
@@ -545,6 +546,7 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     assert [m.sequence for m in clock] == list(range(20)), "no attachment: the recorder counts per topic"
 
 
+@pytest.mark.processes
 def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A publisher whose sequence numbers jump (messages deliberately never sent) and a shared.bus
     publisher (numbered by the bus) on one session: the jump is written and shown, the rest is clean."""
@@ -583,6 +585,7 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
 
 
+@pytest.mark.processes
 def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """mason's publishers on the bus, a stamped topic (joint states, sim time at half the wall
     clock's pace) and /sim/bricks (TFMessage: empty ones have no stamp): every message's publish
@@ -646,6 +649,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
         assert t == pytest.approx(k * step_ns * 1e-9, abs=0.03)
 
 
+@pytest.mark.processes
 def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A service's liveliness token comes and goes: the recording says so on /recorder/peers, and
     `mason info` lists it."""
@@ -672,6 +676,7 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
                      text), text
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("block_timeout_s, lossless", [(30.0, True), (1.0, False)])
 def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Path, block_timeout_s: float,
                                                                      lossless: bool) -> None:

@@ -53,6 +53,7 @@ def stream_messages(path: Path) -> tuple[list[m.JointState], str]:
     return got, "footer"
 
 
+@pytest.mark.processes
 def test_kill_9_then_recover(make_config, services, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     flush_s = 0.5   # the default recorder.flush_interval_s
     cfg_path = make_config({"bus": {"await_services": []}})

@@ -88,12 +88,14 @@ def test_convert_summary(converted: tuple[dict, Path]) -> None:
     assert rrd.stat().st_size > 0 and not result["spawned"]
 
 
+@pytest.mark.processes
 def test_rerun_verifies_the_rrd(converted: tuple[dict, Path]) -> None:
     _, rrd = converted
     done = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, env=RERUN_ENV)
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.processes
 def test_rrd_holds_robot_plots_path_and_logs(converted: tuple[dict, Path]) -> None:
     _, rrd = converted
     done = subprocess.run([str(RERUN), "rrd", "print", str(rrd)], capture_output=True, text=True, env=RERUN_ENV)
@@ -108,6 +110,7 @@ def test_rrd_holds_robot_plots_path_and_logs(converted: tuple[dict, Path]) -> No
         assert f"- {entity}" in out, entity
 
 
+@pytest.mark.processes
 def test_rerun_checks_the_mcap(recording: Path) -> None:
     done = subprocess.run([str(RERUN), "mcap", "check", str(recording)], capture_output=True, text=True, env=RERUN_ENV)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -305,6 +308,7 @@ def test_bad_input(tool: str, kind: str, good: Path, tmp_path: Path, capsys: pyt
     print(f"{tool} / {kind}: {err}")
 
 
+@pytest.mark.processes
 def test_bad_input_from_the_command_line(tmp_path: Path) -> None:
     bad = tmp_path / "empty.mcap"
     bad.write_bytes(b"")
@@ -314,6 +318,7 @@ def test_bad_input_from_the_command_line(tmp_path: Path) -> None:
     assert done.stderr.strip() == f"replay: error: {bad}: not an MCAP file (no MCAP magic at the start)"
 
 
+@pytest.mark.processes
 def test_one_timeline_sim_time(recording: Path, tmp_path: Path) -> None:
     """No stray log_time of the conversion in a wall replay (only the blueprint's chunks carry one),
     so the viewer's recording panel gives the run's length: bricks are logged on sim_time alone."""

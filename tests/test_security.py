@@ -108,6 +108,7 @@ def secure_sim(tmp_path_factory: pytest.TempPathFactory, cert_dir: Path) -> Iter
 
 # --- (a) no certificate, no connection -------------------------------------------------------------
 
+@pytest.mark.processes
 def test_a_session_without_a_valid_client_certificate_cannot_connect(secure_sim, cert_dir, tmp_path):
     cfg, _ = secure_sim
     endpoint = cfg.bus.connect[0]
@@ -158,6 +159,7 @@ def command_for(js: JointState) -> JointCommand:
                         np.zeros(n))
 
 
+@pytest.mark.processes
 def test_commands_from_identities_other_than_the_controller_never_reach_the_sim(secure_sim):
     cfg, _ = secure_sim
     with Bus(cfg.bus, "watcher", identity="recorder") as watcher, \
@@ -204,6 +206,7 @@ def acl_router(cert_dir) -> Iterator[BusConfig]:
         yield cfg
 
 
+@pytest.mark.processes
 def test_each_identity_puts_only_on_its_own_topics(acl_router):
     cfg = acl_router
     every = topics.ALL + topics.WALL + topics.ROS
@@ -244,6 +247,7 @@ def test_each_identity_puts_only_on_its_own_topics(acl_router):
     assert outside == [], f"puts outside the namespace passed: {outside}"
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("action, server, callers", [
     (nodes.FOLLOW_JOINT_TRAJECTORY, "controller", {"planner"}),
     (nodes.MOVE, "planner", {security.TOOLS}),
@@ -289,6 +293,7 @@ def test_an_actions_goals_come_only_from_its_clients_and_reach_only_its_server(a
             sess.close()
 
 
+@pytest.mark.processes
 def test_no_identity_can_declare_another_services_token(acl_router):
     cfg = acl_router
     with zenoh.open(zenoh_config(cfg, identity="sim")) as sim, \
@@ -319,6 +324,7 @@ def test_no_identity_can_declare_another_services_token(acl_router):
 
 # --- (c) the secure launch runs the motion demo end to end ------------------------------------------
 
+@pytest.mark.processes
 @pytest.mark.timeout(240)
 def test_the_secure_launch_runs_the_motion_demo_and_records_it_all(tmp_path, cert_dir):
     path = secure_variant(tmp_path, cert_dir, {"planner": {"sequences": {"short": ["above_pick", "home"]}}})
@@ -398,6 +404,7 @@ def load_with_bus(tmp_path: Path, bus: dict[str, Any]) -> config_mod.Config:
     return config_mod.load(write_variant(tmp_path, {"bus": bus}, "bad.toml"))
 
 
+@pytest.mark.processes
 def test_secure_settings_are_checked_on_load_with_the_file_and_key_named(tmp_path, cert_dir):
     port = free_port()
     ok = secure_bus(cert_dir, port)
@@ -446,6 +453,7 @@ def openssl_text(pem: Path) -> str:
                           check=True).stdout
 
 
+@pytest.mark.processes
 def test_certificates_have_what_rustls_and_the_acl_need(cert_dir):
     ca = openssl_text(cert_dir / "ca.pem")
     assert "CA:TRUE" in ca and "Certificate Sign" in ca

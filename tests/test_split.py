@@ -447,6 +447,7 @@ def check_live(directory: Path, log_text: str, n: int) -> list[Path]:
     return parts
 
 
+@pytest.mark.processes
 def test_live_split_by_size_then_info_and_replay_take_the_set(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     n = 3000
@@ -483,6 +484,7 @@ def test_live_split_by_size_then_info_and_replay_take_the_set(tmp_path: Path,
     assert "are parts 0 and 1 of one split recording" in err and str(directory) in err
 
 
+@pytest.mark.processes
 def test_live_split_by_duration(tmp_path: Path) -> None:
     n = 2600
     directory, log_text = live_split(tmp_path, "split_duration_s = 1.0\n", [], n, 0.001)

@@ -28,6 +28,7 @@ def one_line(err: str) -> str:
     return lines[0]
 
 
+@pytest.mark.processes
 def test_goal_and_estop_say_at_once_that_the_router_cannot_be_reached(make_config):
     cfg_path = make_config()   # its router is not started
     endpoint = config_mod.load(cfg_path).bus.connect[0]
@@ -39,6 +40,7 @@ def test_goal_and_estop_say_at_once_that_the_router_cannot_be_reached(make_confi
         assert took < 15.0, f"{module} took {took:.1f} s to say so"   # bus.connect_timeout_s, not --timeout
 
 
+@pytest.mark.processes
 def test_a_goals_timeout_bounds_the_whole_wait(make_config, services):
     cfg_path = make_config({"bus": {"await_services": ["recorder"]}})   # a router, and nothing else
     services("router", cfg_path).wait_output("router listening")
@@ -58,6 +60,7 @@ def test_numbers_in_refusals_are_for_people():
     assert model.limit_violations(q)[0].startswith("shoulder_yaw 3.0000 is outside [")
 
 
+@pytest.mark.processes
 def test_up_secure_makes_the_certificates_on_first_use_only(tmp_path):
     from tools.certs import IDENTITIES
     from tools.launch import SECURE_CONFIG, ensure_certificates

@@ -103,8 +103,27 @@ def guard_of(config: pytest.Config) -> ProcessGuard | None:
     return config.stash.get(_GUARD, None)
 
 
+def name_the_glfw_library() -> None:
+    """Importing mujoco imports pyGLFW, which finds its library by starting a Python process per
+    candidate to ask its version, unless PYGLFW_LIBRARY names it (pyGLFW's README): name the one it
+    would pick, the build bundled in its package for the display variant, so the import starts none."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("glfw")
+    if os.environ.get("PYGLFW_LIBRARY") or spec is None or not spec.submodule_search_locations:
+        return
+    variant = os.environ.get("PYGLFW_LIBRARY_VARIANT", "").lower()
+    if variant not in ("wayland", "x11"):
+        variant = "wayland" if os.environ.get("XDG_SESSION_TYPE") == "wayland" else "x11"
+    bundled = Path(list(spec.submodule_search_locations)[0]) / variant / "libglfw.so"
+    if bundled.is_file():
+        os.environ["PYGLFW_LIBRARY"] = str(bundled)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     if excludes_processes(str(config.getoption("markexpr", "") or "")):
+        name_the_glfw_library()
         guard = ProcessGuard()
         guard.install()
         config.stash[_GUARD] = guard
