@@ -20,9 +20,9 @@ motion *ARGS:
 test *ARGS:
     {{py}} -m pytest {{ARGS}}
 
-# the fast tier: every test that starts no process (no services, router, Rerun, Chromium or `python -m`); one that does fails, named
+# the fast tier: the tests that start no process (services, router, Rerun, Chromium, `python -m`) and are not slow; one that starts a process fails, named
 test-fast *ARGS:
-    {{py}} -m pytest -m "not processes" {{ARGS}}
+    {{py}} -m pytest -m "not processes and not slow" {{ARGS}}
 
 # start the services of a launch file (default shared/config/demo.toml; --secure: secure mode, certificates made on first use); Ctrl-C stops them with the recording finished
 up *ARGS:

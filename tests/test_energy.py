@@ -290,6 +290,7 @@ def test_too_short_a_duration_names_the_limit_and_the_shortest_tf(robot: RobotMo
         E.solve(robot, q0, q1, tf_min - 0.002, lim, FAST)
 
 
+@pytest.mark.slow   # the search for the shortest feasible tf: 3-5 s of CPU, 14 s on a loaded machine
 def test_torque_bound_names_the_joint_and_the_shortest_tf(robot: RobotModel) -> None:
     """A weak yaw servo swinging the outstretched arm: its torque, not its speed, sets the shortest tf."""
     effort = robot.effort_max.copy()
