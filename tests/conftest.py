@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import pytest
 
 from shared.config import ROOT
-from tests.waits import wait_until  # noqa: F401  (tests import it from here)
+from tests.waits import wait_until as wait_until  # re-exported: tests import it from here
 from tools.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
 
 if TYPE_CHECKING:
