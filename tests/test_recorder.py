@@ -610,7 +610,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
                 if k % 5 == 2:   # the first two empty, as before any brick is in play
                     tf = [messages.TransformStamped(messages.Header(stamp, "world"), "brick_0")] if k > 10 else []
                     bricks.put(messages.TFMessage(tf))
-                time.sleep(2 * step_ns * 1e-9)
+                time.sleep(2 * step_ns * 1e-9)   # paced on purpose: sim time at half the wall clock's pace
             _wait_written(session, prefix, "sim/bricks", 4)
             _wait_written(session, prefix, "joint_states", n)
         rest = _stop_recorder(proc)
