@@ -16,9 +16,13 @@ demo *ARGS:
 motion *ARGS:
     {{py}} -m tools.demo --config {{config}} {{ARGS}}
 
-# run the whole test suite
+# run the whole test suite (every test, the `processes` ones too)
 test *ARGS:
     {{py}} -m pytest {{ARGS}}
+
+# the fast tier: the tests that start no process (services, router, Rerun, Chromium, `python -m`) and are not slow; one that starts a process fails, named
+test-fast *ARGS:
+    {{py}} -m pytest -m "not processes and not slow" {{ARGS}}
 
 # start the services of a launch file (default shared/config/demo.toml; --secure: secure mode, certificates made on first use); Ctrl-C stops them with the recording finished
 up *ARGS:

@@ -36,16 +36,6 @@ TABLE4_Q1 = np.array([1.7070, 1.2217, 1.2217, 1.2217, 1.2217])
 FAST = E.EnergyOptions(nodes=10, kinematic_grid=8, verify_factor=10)   # small grids: tests stay quick
 
 
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel(CFG.robot.urdf_path, armature=CFG.robot.armature)
-
-
-@pytest.fixture(scope="module")
-def limits(robot: RobotModel) -> Limits:
-    return Limits.for_model(robot, CFG.planner.max_velocity, CFG.planner.max_acceleration, CFG.planner.max_jerk)
-
-
 def table4_move(robot: RobotModel) -> E.ThesisMove:
     """Table 4's move through THESIS_TO_URDF, the gripper where the launch file starts it."""
     return E.thesis_move(robot, TABLE4_Q0, TABLE4_Q1, robot.vector(CFG.robot.initial_position),
@@ -301,6 +291,7 @@ def test_too_short_a_duration_names_the_limit_and_the_shortest_tf(robot: RobotMo
         E.solve(robot, q0, q1, tf_min - 0.002, lim, FAST)
 
 
+@pytest.mark.slow   # the search for the shortest feasible tf: 3-5 s of CPU, 14 s on a loaded machine
 def test_torque_bound_names_the_joint_and_the_shortest_tf(robot: RobotModel) -> None:
     """A weak yaw servo swinging the outstretched arm: its torque, not its speed, sets the shortest tf."""
     effort = robot.effort_max.copy()

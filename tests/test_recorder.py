@@ -485,6 +485,7 @@ def _wait_matched(pub: Any) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.processes
 def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     port, prefix = _free_port(), f"rectest{os.getpid()}"
     out = tmp_path / "zen.mcap"
@@ -508,6 +509,7 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
     assert [m.sequence for m in clock] == list(range(20)), "no attachment: the recorder counts per topic"
 
 
+@pytest.mark.processes
 def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A publisher whose sequence numbers jump (messages deliberately never sent) and a shared.bus
     publisher (numbered by the bus) on one session: the jump is written and shown, the rest is clean."""
@@ -546,6 +548,7 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
     assert "gaps (25 messages missed)" in text and "25 in 2 gap(s)" in text and "5 missed" in text
 
 
+@pytest.mark.processes
 def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """mason's publishers on the bus, a stamped topic (joint states, sim time at half the wall
     clock's pace) and /sim/bricks (TFMessage: empty ones have no stamp): every message's publish
@@ -561,8 +564,8 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
         with _client(port) as session:
             js = Publisher(session, _key(prefix, topics.JOINT_STATES), topics.JOINT_STATES)
             bricks = Publisher(session, _key(prefix, topics.BRICKS), topics.BRICKS)
-            while not (js.matched() and bricks.matched()):
-                time.sleep(0.02)
+            from tests.waits import wait_until
+            wait_until(lambda: js.matched() and bricks.matched(), 10, "the recorder's subscriptions")
             t_start = time.time_ns()
             for k in range(n):
                 stamp = messages.Time.from_ns(k * step_ns)
@@ -570,7 +573,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
                 if k % 5 == 2:   # the first two empty, as before any brick is in play
                     tf = [messages.TransformStamped(messages.Header(stamp, "world"), "brick_0")] if k > 10 else []
                     bricks.put(messages.TFMessage(tf))
-                time.sleep(2 * step_ns * 1e-9)
+                time.sleep(2 * step_ns * 1e-9)   # paced on purpose: sim time at half the wall clock's pace
             _wait_written(session, prefix, "sim/bricks", 4)
             _wait_written(session, prefix, "joint_states", n)
         rest = _stop_recorder(proc)
@@ -609,6 +612,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
         assert t == pytest.approx(k * step_ns * 1e-9, abs=0.03)
 
 
+@pytest.mark.processes
 def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """A service's liveliness token comes and goes: the recording says so on /recorder/peers, and
     `mason info` lists it."""
@@ -635,6 +639,7 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
                      text), text
 
 
+@pytest.mark.processes
 @pytest.mark.parametrize("block_timeout_s, lossless", [(30.0, True), (1.0, False)])
 def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Path, block_timeout_s: float,
                                                                      lossless: bool) -> None:
@@ -658,7 +663,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
             putter = threading.Thread(target=lambda: [pub.put_bytes(blob) for _ in range(n)], daemon=True)
             t0 = time.monotonic()
             putter.start()
-            time.sleep(7.0)
+            time.sleep(7.0)   # deliberately: the recorder stays stopped this long, the stall the put must survive
             blocked_s = time.monotonic() - t0 if putter.is_alive() else None
             proc.send_signal(signal.SIGCONT)
             putter.join(60)
