@@ -23,7 +23,7 @@ import zenoh
 
 from bench._stats import median_iqr, row
 from shared.config import ROOT
-from tools.variants import free_port
+from tools.lib.variants import free_port
 
 PAYLOAD_BYTES = 292   # an encoded sensor_msgs/JointState with 6 joints
 JOINT_STATE_HASH = "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"

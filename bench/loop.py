@@ -29,8 +29,8 @@ from shared.messages import (Duration, Header, JointCommand, JointState, JointTr
                              Time)
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
-from tools.launch import Launcher
-from tools.variants import write_variant
+from tools.lib.launcher import Launcher
+from tools.lib.variants import write_variant
 
 AMPLITUDE_RAD = np.array([0.6, 0.4, -0.4, 0.5, 0.8])
 PERIOD_S = 2.0

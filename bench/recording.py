@@ -37,7 +37,7 @@ import numpy as np
 
 from bench._stats import median_iqr, row
 from shared.config import ROOT
-from tools.variants import free_port
+from tools.lib.variants import free_port
 
 PAYLOAD_JOINTS = 6
 RERUN = ROOT / ".venv" / "bin" / "rerun"

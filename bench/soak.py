@@ -61,9 +61,9 @@ from shared.goal_client import GoalClient
 from shared.messages import MotionStatus, MoveGoal
 from shared.timing import LoopStats
 from tools.analysis import iter_messages
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 from tools.mcapinfo import open_mcap, summarize, verify
-from tools.variants import write_variant
+from tools.lib.variants import write_variant
 
 SEQUENCE = "demo"                 # the launch file's pick-and-place sequence, looped
 GOAL_TIMEOUT_S = 120.0            # one demo sequence takes about 7 s; a goal without a result by then is counted lost

@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 
 from bench._stats import row
-from tools import browser, shots
-from tools.variants import write_variant
+from tools import shots
+from tools.lib import browser
+from tools.lib.variants import write_variant
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -17,7 +17,7 @@ from typing import Any, Callable, Iterator
 import pytest
 
 from shared.config import ROOT
-from tools.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
+from tools.lib.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
 
 
 def write_config(tmp_path: Path, overrides: dict[str, Any] | None = None, name: str = "test.toml") -> Path:

@@ -20,7 +20,8 @@ import pytest
 from PIL import Image, ImageDraw
 
 from tests.test_replay import recording  # noqa: F401  (the synthetic recording fixture)
-from tools import browser, shots
+from tools import shots
+from tools.lib import browser
 
 pytestmark = pytest.mark.skipif(browser.find_chromium() is None,
                                 reason="no Chromium: tools/setup.sh installs it with apt-get; the browser "

@@ -18,7 +18,7 @@ from shared.messages import ControllerState, DiagnosticArray, Time, TrajectorySt
 from shared.robot import RobotModel
 from tests.conftest import write_config
 from tools import compare_controllers
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 EXAMPLE = "docs/examples/my_controller.py:PidGravity"
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from shared.config import ROOT
 from tests.conftest import wait_until
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 RERUN = ROOT / ".venv" / "bin" / "rerun"
 

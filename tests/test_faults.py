@@ -16,7 +16,7 @@ from shared.bus import Bus
 from shared.goal_client import send_goal
 from shared.messages import EStop, JointTrajectoryPoint, MotionStatus, MoveGoal
 from tests.conftest import wait_until
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 # a long, slow move: still running when the fault is injected
 FAR = {"shoulder_yaw": 2.0, "shoulder_pitch": 0.6, "elbow_pitch": -0.5}

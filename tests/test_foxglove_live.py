@@ -37,7 +37,7 @@ from shared.messages import (
     TransformStamped,
 )
 from tests.conftest import wait_until
-from tools.foxglove_live import Forwarder, RunClock, channel_specs, serve
+from tools.lib.foxglove_live import Forwarder, RunClock, channel_specs, serve
 
 OP_MESSAGE_DATA, OP_TIME = 0x01, 0x02   # server binary opcodes of the v1 spec
 # the spec's own name and the one the SDK's server answers to since 0.x (the same protocol,

@@ -21,7 +21,7 @@ from shared.robot import RobotModel
 from tests.conftest import wait_until
 from tools.analysis import iter_messages
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 PER_TOPIC = 10_000
 # every topic some service subscribes to, except the e-stop (a valid engaged e-stop is obeyed,

@@ -21,8 +21,8 @@ from shared.config import ROOT, load
 from shared.messages import Header, JointState, Time
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
-from tools.launch import Launcher
-from tools.variants import write_variant
+from tools.lib.launcher import Launcher
+from tools.lib.variants import write_variant
 
 HARDWARE = ROOT / "shared" / "config" / "hardware.toml"
 RERUN = ROOT / ".venv" / "bin" / "rerun"

@@ -15,7 +15,7 @@ from shared.bus import Bus
 from shared.messages import MotionStatus, MoveGoal
 from tools.analysis import iter_messages, summarize_run
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 from tests.conftest import write_config
 
 RERUN = Path(__file__).resolve().parent.parent / ".venv" / "bin" / "rerun"

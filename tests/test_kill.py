@@ -20,7 +20,7 @@ from tests.conftest import wait_until
 from tools.analysis import iter_messages
 from tools.mcapinfo import summarize
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 # how each victim's death is noticed: (who notices, what it logs)
 NOTICED_BY = {"controller": ("sim", "controller left the bus"),

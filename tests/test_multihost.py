@@ -23,7 +23,7 @@ import pytest
 from shared.config import ROOT
 from tools.analysis import iter_messages
 from tools.mcapinfo import summarize
-from tools.variants import write_variant
+from tools.lib.variants import write_variant
 
 ID = f"{os.getpid() % 10000}"
 SUBNET = f"10.231.{os.getpid() % 200 + 20}"

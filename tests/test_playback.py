@@ -22,7 +22,7 @@ from shared.config import ROOT
 from tests.conftest import wait_until, write_config
 from tools import diff, mcapinfo, play
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 ONE_MOVE = {"planner": {"sequences": {"one": ["above_pick"]}}}
 
@@ -347,7 +347,7 @@ def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
     """The launcher stopped every service with SIGINT: each said goodbye first (shared/service.py),
     so the recorder notes its leaving as a stop (OK), and the replay logs it as INFO, not ERROR."""
     from services.recorder.core import PEERS_TOPIC
-    from tools.viewmodel import log_entries
+    from tools.lib.viewmodel import log_entries
     left = []
     with session.open("rb") as f:
         for _, _, msg in make_reader(f).iter_messages(topics=[PEERS_TOPIC]):

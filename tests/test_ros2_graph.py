@@ -28,7 +28,7 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 from shared.config import ROOT
 from tests.conftest import wait_until, write_config
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 DOMAIN = 17
 # sensor_msgs/msg/JointState's type hash as ROS 2 computes it (seen in rmw_zenoh's keys)

@@ -28,9 +28,9 @@ from shared.messages import Header, JointCommand, JointState, MotionStatus, Move
 from tests.conftest import Service, wait_until
 from tools import certs as certs_mod
 from shared.goal_client import send_goal
-from tools.launch import Launcher, run_goal
+from tools.lib.launcher import Launcher, run_goal
 from tools.mcapinfo import summarize
-from tools.variants import free_port, write_variant
+from tools.lib.variants import free_port, write_variant
 
 SECURE = ROOT / "shared" / "config" / "secure.toml"
 WAIT_S = 20.0          # bound on every wait for something that should happen

@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from tests.test_replay import N_CONTROL, recording  # noqa: F401  (the synthetic recording fixture)
-from tools import mcapinfo, replay, summary
+from tools import mcapinfo, replay
+from tools.lib import summary
 
 
 def test_tracking_errors_are_the_controllers_in_mrad_arm_joints_only(recording: Path) -> None:  # noqa: F811

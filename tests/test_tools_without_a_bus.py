@@ -60,7 +60,7 @@ def test_numbers_in_refusals_are_for_people():
 
 def test_up_secure_makes_the_certificates_on_first_use_only(tmp_path):
     from tools.certs import IDENTITIES
-    from tools.launch import SECURE_CONFIG, ensure_certificates
+    from tools.lib.launcher import SECURE_CONFIG, ensure_certificates
 
     text = SECURE_CONFIG.read_text().replace('ca = "certs/ca.pem"', f'ca = "{tmp_path}/certs/ca.pem"') \
         .replace('certs = "certs"', f'certs = "{tmp_path}/certs"')

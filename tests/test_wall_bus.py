@@ -24,9 +24,9 @@ from shared.messages import BuildWallGoal, MotionStatus, MoveGoal, WallStatus
 from shared.robot import RobotModel
 from shared.wall import load_spec, parse_spec, plan_wall
 from tests.conftest import wait_until
-from tools.launch import Launcher
-from tools.variants import write_variant
-from tools.replay_wall import log_wall
+from tools.lib.launcher import Launcher
+from tools.lib.variants import write_variant
+from tools.lib.replay_wall import log_wall
 from tools.wall import from_recording, send_wall_goal
 
 BASE = ROOT / "shared" / "config" / "bricklaying.toml"

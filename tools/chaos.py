@@ -49,7 +49,7 @@ from shared.goal_client import STATE_NAMES, GoalClient
 from shared.messages import (BuildWallGoal, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue,
                              MotionStatus, MoveGoal, Time)
 from tools.mcapinfo import BadInput, RecordingFiles, open_mcap, recording_files, summarize_recording
-from tools.variants import free_port, write_variant
+from tools.lib.variants import free_port, write_variant
 
 TARGETS = ("router", "recorder", "sim", "controller", "planner", "state_publisher")
 START_S = 10.0                 # the first fault after this, with the first goal running
@@ -422,7 +422,7 @@ def verify(files: RecordingFiles, urdf: Path, goals: list[Goal]) -> tuple[dict[s
 def run(minutes: float, seed: int, netns: bool, out_dir: Path | None = None, echo: bool = False) -> Report:
     from shared.bus import Bus
     from shared.wall import load_spec
-    from tools.launch import Launcher
+    from tools.lib.launcher import Launcher
 
     duration_s = minutes * 60.0
     tmp = Path(tempfile.mkdtemp(prefix="mason-chaos-")) if out_dir is None else out_dir

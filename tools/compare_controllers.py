@@ -38,7 +38,6 @@ import numpy as np
 
 from services.controller.__main__ import make_controller
 from services.controller.laws import AdaptiveComputedTorque, Sample, home_inertia
-from services.planner.core import Limits, plan_segment
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
 from shared import topics
@@ -46,24 +45,15 @@ from shared.bus import Bus
 from shared.config import ROOT
 from shared.follow import TrajectoryFollower
 from shared.gains import gains as gain_preset
-from shared.messages import (
-    Duration,
-    JointTrajectory,
-    JointTrajectoryPoint,
-    Time,
-    TrajectoryStatus,
-)
+from shared.messages import JointTrajectory, TrajectoryStatus
 from shared.robot import RobotModel
 from tools.analysis import iter_messages
-from tools.plot import COLORS, Figure, Series
-from tools.launch import Launcher, run_goal
-from tools.variants import write_variant
+from tools.lib.plot import COLORS, Figure, Series
+from tools.lib.launcher import Launcher, run_goal
+from tools.lib.chapter6 import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, START_OFFSET_RAD, TO_POSE, experiment
+from tools.lib.variants import write_variant
 
 PAYLOAD_KG = 0.05             # a 50 g brick in the gripper
-START_OFFSET_RAD = 0.05       # initial error on every arm joint
-SETTLE_BAND_RAD = 1e-3        # settled: every arm joint's error stays below this (2 % of the offset)
-FROM_POSE, TO_POSE = "home", "above_pick"
-ARM_JOINTS = 5                # the thesis's five; the gripper is held and left out of the tables
 DECAY_REL_TOL = 0.10          # "converge as predicted": every measured decay rate within 10 % of its root
 OVERSHOOT_TOL_RAD = 2e-3      # "overshoot as predicted": every joint within 2 mrad of the error system's
 SAME_REL = 0.05               # two RMS jerks or torque rates within 5 % are "about the same"
@@ -94,21 +84,6 @@ LAWS_AND_GAINS = [("ctc", "kp1", ""), ("ctc", "kp2", ""), ("pd", "kp2", "tuned")
                   ("pd", "kp2", ""), ("pd_gravity", "kp2", ""), ("adaptive", "kp2", "")]
 FULL = [Case(law, g, m, t) for m in (0.0, PAYLOAD_KG) for law, g, t in LAWS_AND_GAINS]
 QUICK = [Case("ctc", "kp2", PAYLOAD_KG), Case("adaptive", "kp2", PAYLOAD_KG)]
-
-
-def experiment(cfg: config_mod.Config, robot: RobotModel, window_s: float) -> tuple[JointTrajectory, np.ndarray]:
-    """The trajectory (planned move, then held until `window_s`) and the arm's start, off by the offset."""
-    lim = Limits.for_model(robot, cfg.planner.max_velocity, cfg.planner.max_acceleration, cfg.planner.max_jerk)
-    q0 = robot.vector(cfg.planner.poses[FROM_POSE], default=robot.vector(cfg.robot.initial_position))
-    q1 = robot.vector(cfg.planner.poses[TO_POSE], default=q0)
-    traj = plan_segment(robot, q0, q1, lim, "time", cfg.planner.sample_period_s, stamp=Time.from_ns(0))
-    end = traj.points[-1]
-    if window_s > end.time_from_start.s:
-        traj.points.append(JointTrajectoryPoint(end.positions.copy(), np.zeros(robot.nv), np.zeros(robot.nv),
-                                                np.zeros(0), Duration.from_s(window_s)))
-    start = q0.copy()
-    start[:ARM_JOINTS] += START_OFFSET_RAD
-    return traj, start
 
 
 @dataclass(frozen=True)

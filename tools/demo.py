@@ -15,7 +15,7 @@ from shared import config as config_mod
 from shared.goal_client import send_goal
 from shared.messages import MoveGoal, MotionStatus
 from tools.analysis import summarize_run
-from tools.launch import Launcher, run_goal
+from tools.lib.launcher import Launcher, run_goal
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason demo", description=__doc__)

@@ -317,7 +317,7 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
 
 def plot_diff(result: list[TopicDiff], out: str | Path, title: str) -> Path | None:
     """|A - B| over stamps for the numeric fields that differ most; None when nothing numeric differs."""
-    from tools.plot import COLORS, Figure, Series
+    from tools.lib.plot import COLORS, Figure, Series
     fields = sorted(((td, fd) for td in result for fd in td.fields.values() if fd.trace and math.isfinite(fd.max_abs)),
                     key=lambda tf: -tf[1].max_abs)[:PLOT_FIELDS]
     if not fields:
@@ -389,8 +389,8 @@ def resim(path: str | Path, out: str | Path | None = None, *, echo: bool = False
     from shared import config as config_mod
     from shared.bus import Bus
     from shared.goal_client import send_goal
-    from tools.launch import Launcher
-    from tools.variants import write_variant
+    from tools.lib.launcher import Launcher
+    from tools.lib.variants import write_variant
 
     src = Path(path)
     session = recorded_session(src)

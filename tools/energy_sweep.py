@@ -31,7 +31,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from tools.plot import COLORS, Figure, Series
+from tools.lib.plot import COLORS, Figure, Series
 from tqdm import tqdm
 
 from services.controller.core import JointController

@@ -624,7 +624,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     print(format_summary(info))
     if not args.no_png:
-        from tools.summary import summary_path, wall_report_of, write_summary
+        from tools.lib.summary import summary_path, wall_report_of, write_summary
         out = summary_path(files)
         try:
             write_summary(args.file, out, wall_report_of(out.with_suffix(".json")))

@@ -42,7 +42,7 @@ from tqdm import tqdm
 from services.recorder.core import bus_key, msgtype_of_schema
 from shared import topics
 from shared.messages import DecodeError, message_type, msg_text, parse_msg
-from tools import viewmodel as vm
+from tools.lib import viewmodel as vm
 from tools.mcapinfo import (EXIT_BAD_INPUT, BadInput, RecordingFiles, chunk_read_length, decode_chunk, open_mcap,
                             recording_files)
 
@@ -788,7 +788,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
                 text += "\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
-            from tools.replay_wall import log_wall
+            from tools.lib.replay_wall import log_wall
             log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None,
                      until_s=until_s)
         stream.flush()

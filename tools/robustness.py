@@ -54,14 +54,14 @@ from shared.messages import (
 )
 from shared.robot import RobotModel, urdf_joints
 from shared.wall import load_spec, plan_wall
-from tools.compare_controllers import (
+from tools.lib.chapter6 import (
     ARM_JOINTS,
     FROM_POSE,
     SETTLE_BAND_RAD,
     TO_POSE,
     experiment,
 )
-from tools.plot import COLORS, Figure, Series
+from tools.lib.plot import COLORS, Figure, Series
 
 LAWS = ("ctc", "pd_gravity", "adaptive")
 # the chapter-6 comparison's gains (the thesis's Kp2/Kd2), and the bricklaying launch file's stiff ones

@@ -23,10 +23,10 @@ from typing import Sequence
 import numpy as np
 from PIL import Image
 
-from tools import browser
+from tools.lib import browser
 from tools.mcapinfo import BadInput
-from tools.viewmodel import SIM_TIME
-from tools.view import WebViewer
+from tools.lib.viewmodel import SIM_TIME
+from tools.lib.webviewer import WebViewer
 
 WIDTH, HEIGHT = 1600, 1000
 LOAD_TIMEOUT_S = 120.0  # the viewer's wasm and the recording, in software rendering on 2 busy cores

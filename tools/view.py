@@ -13,12 +13,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import socket
-import subprocess
 import sys
 import threading
 import time
-import urllib.parse
 import uuid
 from collections import defaultdict, deque
 from pathlib import Path
@@ -34,10 +31,9 @@ from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
 from shared.robot import RobotModel
 from tools import replay
-from tools.browser import RERUN_BIN, end_group
-from tools import viewmodel as vm
-from tools.replay_wall import WallDrawer
-from tools.variants import free_port
+from tools.lib import viewmodel as vm
+from tools.lib.replay_wall import WallDrawer
+from tools.lib.webviewer import WebViewer
 
 log = logging.getLogger("mason.view")
 WALL_KEYS = (topics.BRICKS.key, topics.WALL_GOAL.key)
@@ -157,43 +153,6 @@ class LiveView:
                             rr.CoordinateFrame(self.tree.root_link().name), static=True)
 
 
-class WebViewer:
-    """Rerun's own web viewer and gRPC proxy on `bind`, as a child process, serving an .rrd or (none
-    given) whatever a stream sends it; `url` opens the viewer on that data."""
-
-    def __init__(self, rrd: Path | None = None, bind: str = "127.0.0.1", web_port: int = 0,
-                 timeout_s: float = 20.0):
-        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind   # where this machine reaches it
-        self.web_port, self.grpc_port = web_port or free_port(), free_port()
-        self.proxy = f"rerun+http://{host}:{self.grpc_port}/proxy"
-        self.url = f"http://{host}:{self.web_port}/?url={urllib.parse.quote(self.proxy, safe='')}"
-        self.proc = subprocess.Popen(
-            [str(RERUN_BIN), "--serve-web", "--bind", bind, "--web-viewer-port", str(self.web_port),
-             "--port", str(self.grpc_port), *([str(rrd)] if rrd else ["--expect-data-soon"])],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        deadline = time.monotonic() + timeout_s
-        while True:   # both listening: the data and the page
-            try:
-                for port in (self.grpc_port, self.web_port):
-                    with socket.create_connection((host, port), 0.5):
-                        pass
-                return
-            except OSError:
-                if self.proc.poll() is not None or time.monotonic() > deadline:
-                    end_group(self.proc)
-                    raise RuntimeError(f"rerun --serve-web did not listen on {bind}:{self.grpc_port}") from None
-                time.sleep(0.1)
-
-    def close(self) -> None:
-        end_group(self.proc)
-
-    def __enter__(self) -> WebViewer:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
 def open_sink(stream: rr.RecordingStream, args: argparse.Namespace, blueprint: Any) -> tuple[str, Any]:
     """Connect the stream where the flags say; (what to tell the user, the web viewer to close or None)."""
     if args.save:
@@ -227,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="view: %(message)s", stream=sys.stderr)
     if args.foxglove:
-        from tools import foxglove_live
+        from tools.lib import foxglove_live
         return foxglove_live.main(args.config, args.bind, args.port)
     try:
         cfg = config_mod.load(args.config)

@@ -368,7 +368,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     from shared.kinematics import REACTOR_DH, YawPitchArmIK
     from shared.robot import RobotModel
     from shared.wall import plan_wall
-    from tools.launch import Launcher, run_goal
+    from tools.lib.launcher import Launcher, run_goal
 
     if args.wall and Path(args.wall).resolve() != (ROOT / cfg.sim.wall).resolve():
         print(f"mason wall: note: the sim's scene holds the feeder of {cfg.sim.wall}; the goal describes {args.wall}",
@@ -393,7 +393,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     report.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
     out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
     out.write_text(json.dumps(report.to_json(), indent=2, allow_nan=True))
-    from tools.summary import write_summary
+    from tools.lib.summary import write_summary
     png = write_summary(mcap, Path(mcap).with_suffix(".png"), report.to_json(), title=f"{Path(mcap).stem}: "
                         f"{report.placed}/{report.total} bricks, {report.bricks_per_hour:.0f} bricks/h")
     rrd = None

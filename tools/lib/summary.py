@@ -18,8 +18,8 @@ import numpy as np
 
 from tools import replay
 from tools.mcapinfo import RecordingFiles
-from tools.plot import COLORS, Figure, Series
-from tools.viewmodel import joint_kinds
+from tools.lib.plot import COLORS, Figure, Series
+from tools.lib.viewmodel import joint_kinds
 
 MAX_POINTS = 4000        # per line: a page of ~500 px wide needs no more
 

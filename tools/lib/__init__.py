@@ -1,0 +1,1 @@
+"""Libraries the tools share; every module directly in tools/ is a command."""
