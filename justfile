@@ -2,6 +2,8 @@
 set shell := ["bash", "-uc"]
 
 py := ".venv/bin/python"
+# every command of tools/cli.py's table, run from this checkout
+mason := py + " -m tools.cli"
 config := "shared/config/demo.toml"
 
 # list the tasks
@@ -10,11 +12,11 @@ default:
 
 # launch every service, build the default wall (2 courses x 4 bricks, running bond) in lockstep, record it, convert it for Rerun, print the report
 demo *ARGS:
-    {{py}} -m tools.wall {{ARGS}}
+    {{mason}} wall {{ARGS}}
 
 # launch every service, run the pick-and-place motion demo, record it, convert it for Rerun, print the summary
 motion *ARGS:
-    {{py}} -m tools.demo --config {{config}} {{ARGS}}
+    {{mason}} demo --config {{config}} {{ARGS}}
 
 # run the whole test suite
 test *ARGS:
@@ -22,94 +24,108 @@ test *ARGS:
 
 # start the services of a launch file (default shared/config/demo.toml; --secure: secure mode, certificates made on first use); Ctrl-C stops them with the recording finished
 up *ARGS:
-    {{py}} -m tools.launch {{ARGS}}
+    {{mason}} up {{ARGS}}
 
 # one service in this terminal (start the router first when starting them one by one)
 router config=config:
-    {{py}} -m services.router --config {{config}}
+    {{mason}} router --config {{config}}
 sim config=config:
-    {{py}} -m services.sim --config {{config}}
+    {{mason}} sim --config {{config}}
 controller config=config:
-    {{py}} -m services.controller --config {{config}}
+    {{mason}} controller --config {{config}}
 planner config=config:
-    {{py}} -m services.planner --config {{config}}
+    {{mason}} planner --config {{config}}
 recorder config=config:
-    {{py}} -m services.recorder --config {{config}}
+    {{mason}} recorder --config {{config}}
 state_publisher config=config:
-    {{py}} -m services.state_publisher --config {{config}}
+    {{mason}} state_publisher --config {{config}}
+servo_bridge config="shared/config/hardware.toml":
+    {{mason}} servo_bridge --config {{config}}
 
 # send a motion goal to the running planner, e.g. `just goal --sequence demo`
 goal *ARGS:
-    {{py}} -m tools.goal --config {{config}} {{ARGS}}
+    {{mason}} goal --config {{config}} {{ARGS}}
 
 # engage the emergency stop of the running system (`just estop --reset` releases it)
 estop *ARGS:
-    {{py}} -m tools.estop --config {{config}} {{ARGS}}
+    {{mason}} estop --config {{config}} {{ARGS}}
 
 # turn a recording into a Rerun .rrd next to it (opens the viewer where there is a display)
 replay FILE *ARGS:
-    {{py}} -m tools.replay {{FILE}} {{ARGS}}
+    {{mason}} replay {{FILE}} {{ARGS}}
 
 # topics, counts, rates and attachments of a recording
 info FILE:
-    {{py}} -m tools.mcapinfo {{FILE}}
+    {{mason}} info {{FILE}}
 
 # run every benchmark but the soak (just soak); writes bench/results.json and docs/benchmarks.md (--quick: a few seconds each, the soak too)
 bench *ARGS:
-    {{py}} -m bench {{ARGS}}
+    {{mason}} bench {{ARGS}}
 
 # the thesis's Table 6 experiment: energy-optimal moves for tf = 1 ... 5 s; writes docs/energy/table.md and figures
 energy-sweep *ARGS:
-    {{py}} -m tools.energy_sweep --config {{config}} {{ARGS}}
+    {{mason}} energy-sweep --config {{config}} {{ARGS}}
 
 # rewrite an unfinished recording (no footer: recorder killed, power cut) into a complete one
 recover FILE *ARGS:
-    {{py}} -m tools.recover {{FILE}} {{ARGS}}
+    {{mason}} recover {{FILE}} {{ARGS}}
 
 # re-publish a recording on the bus, e.g. `just play FILE --topics joint_states --rate 2`
 play FILE *ARGS:
-    {{py}} -m tools.play {{FILE}} --config {{config}} {{ARGS}}
+    {{mason}} play {{FILE}} --config {{config}} {{ARGS}}
 
 # compare two recordings per topic and field; `just diff A --resim` re-runs A and compares
 diff A *ARGS:
-    {{py}} -m tools.diff {{A}} {{ARGS}}
+    {{mason}} diff {{A}} {{ARGS}}
 
 # build a wall in simulation and print its report (default: shared/config/wall.toml; --wall FILE, --in-process, --profile)
 wall *ARGS:
-    {{py}} -m tools.wall {{ARGS}}
+    {{mason}} wall {{ARGS}}
 
 # screenshots of a recording in Rerun's web viewer (headless Chromium) at sim times, checked, next to it: `just shots FILE --at 5 20 40`
 shots FILE *ARGS:
-    {{py}} -m tools.shots {{FILE}} {{ARGS}}
+    {{mason}} shots {{FILE}} {{ARGS}}
 
 # the running system live in Rerun (a viewer where there is a display, else the web viewer)
 view *ARGS:
-    {{py}} -m tools.view --config {{config}} {{ARGS}}
+    {{mason}} view --config {{config}} {{ARGS}}
 
 # a test CA and one certificate + key per identity (router, sim, controller, planner, recorder, servo_bridge, tools, stranger) into certs/ (--dir, --router-host NAME)
 certs *ARGS:
-    {{py}} -m tools.certs {{ARGS}}
+    {{mason}} certs {{ARGS}}
 
 # the motion demo in secure mode (TLS, one certificate per service, the router's access control); run `just certs` first
 motion-secure *ARGS:
-    {{py}} -m tools.demo --config shared/config/secure.toml {{ARGS}}
+    {{mason}} demo --config shared/config/secure.toml {{ARGS}}
 
 # the thesis's chapter 6 experiment over the bus: each control law and gain preset, with and without a 50 g payload the model lacks; writes docs/control/report.md and figures (--quick: two short cases)
 compare-controllers *ARGS:
-    {{py}} -m tools.compare_controllers --config {{config}} {{ARGS}}
+    {{mason}} compare-controllers --config {{config}} {{ARGS}}
 
 # the arm in the loop: planner -> controller (position output) -> servo bridge -> a virtual AX-12A chain on a pty, in real time, recorded and converted for Rerun; the real arm: set servo_bridge.port in shared/config/hardware.toml
 demo-hardware *ARGS:
-    {{py}} -m tools.demo --config shared/config/hardware.toml {{ARGS}}
+    {{mason}} demo --config shared/config/hardware.toml {{ARGS}}
 
 # the 10-minute real-time soak (memory per service, late ticks, dropped messages, the recording checked); writes bench/soak.json and docs/soak.md
 soak *ARGS:
-    {{py}} -m bench --only soak --out bench/soak.json --doc docs/soak.md {{ARGS}}
+    {{mason}} bench --only soak --out bench/soak.json --doc docs/soak.md {{ARGS}}
 
 # faults while the arm works: the motion demo and a wall in real time under a seeded schedule of kill -9, SIGSTOP and link cuts; checks limits, goals, the recording's coverage and validity (--minutes N --seed S; --no-netns without a network-namespace host)
 chaos *ARGS:
-    {{py}} -m tools.chaos {{ARGS}}
+    {{mason}} chaos {{ARGS}}
 
 # the controller's model against a different arm: the sim's masses, inertias, friction, armature, backlash, an unknown brick, torque limit, delay and encoder grid perturbed; the chapter-6 move, the planner's energy and the wall; writes docs/robustness.md, docs/robustness/*.png, bench/robustness.json (--quick: two cases, short)
 robustness *ARGS:
-    {{py}} -m tools.robustness {{ARGS}}
+    {{mason}} robustness {{ARGS}}
+
+# a virtual chain of the Reactor's servos on a pseudo-terminal, faults typed on stdin (docs/hardware.md)
+virtual-servos *ARGS:
+    {{mason}} virtual-servos {{ARGS}}
+
+# read the servos at a known pose and work out the servo map's offsets (docs/hardware.md)
+calibrate *ARGS:
+    {{mason}} calibrate --config shared/config/hardware.toml {{ARGS}}
+
+# the README's tables and docs/architecture.md's diagrams made anew from shared/nodes.py and shared/topics.py
+tables:
+    {{mason}} tables

@@ -175,7 +175,7 @@ def test_the_table_of_services_covers_every_topic_and_the_access_control() -> No
         assert set(n.subscribes) <= every
     assert messages.JointState.__msgtype__ == "sensor_msgs/JointState"
     from tools import cli
-    assert {n.name: f"{n.module}.__main__" for n in nodes.NODES}.items() <= cli.COMMANDS.items(), "mason <service>"
+    assert all(cli.COMMANDS[n.name].module == f"{n.module}.__main__" for n in nodes.NODES), "mason <service>"
 
 
 @pytest.mark.parametrize("qos, chunk", [
