@@ -162,6 +162,8 @@ def test_both_files_carry_the_tables_as_made() -> None:
     for path in tables.FILES:
         text = path.read_text()
         assert tables.fill(text) == text, f"{path.relative_to(ROOT)} is stale: run `mason tables`"
+    architecture = tables.ARCHITECTURE.read_text()
+    assert all(f"<!-- table:{name} -->" in architecture for name in tables.DIAGRAMS)
     assert "architecture.md" in tables.README.read_text(), "the README links the architecture page"
 
 

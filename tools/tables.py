@@ -113,8 +113,8 @@ def layer_diagram() -> str:
     return "\n".join(out)
 
 
-TABLES = {"topics": topic_table, "actions": action_table, "publish": publish_table,
-          "processes": process_diagram, "layers": layer_diagram}
+TABLES = {"topics": topic_table, "actions": action_table, "publish": publish_table}   # the README's
+DIAGRAMS = {"processes": process_diagram, "layers": layer_diagram}                  # docs/architecture.md's
 
 README = ROOT / "README.md"
 ARCHITECTURE = ROOT / "docs" / "architecture.md"
@@ -123,7 +123,7 @@ FILES = (README, ARCHITECTURE)   # each carries some of the tables, each between
 
 def fill(text: str) -> str:
     """`text` with every marked table made anew."""
-    for name, make in TABLES.items():
+    for name, make in (TABLES | DIAGRAMS).items():
         start, end = f"<!-- table:{name} -->", f"<!-- /table:{name} -->"
         found = re.search(rf"{start}.*?{end}", text, flags=re.DOTALL)
         if found:
@@ -137,7 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argparse.ArgumentParser(prog="mason tables", description=__doc__).parse_args(argv)
     for path in FILES:
         text = path.read_text()
-        names = [n for n in TABLES if f"<!-- table:{n} -->" in text]
+        names = [n for n in TABLES | DIAGRAMS if f"<!-- table:{n} -->" in text]
         path.write_text(fill(text))
         print(f"{path.relative_to(ROOT)}: {', '.join(names) or 'no tables'} made anew")
     return 0
