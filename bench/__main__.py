@@ -1,4 +1,4 @@
-"""just bench: run every benchmark module in bench/ and write bench/results.json and docs/benchmarks.md.
+"""mason bench (just bench): run every benchmark module in bench/ and write bench/results.json and docs/benchmarks.md.
 
 Each module `bench/<name>.py` has `run(quick: bool) -> list[dict]`; a row is
 {"name", "value", "unit", "spread", "baseline", "ratio", "note"}: the value is a median over repeats,
@@ -69,7 +69,7 @@ def markdown(rows: list[dict], info: dict[str, str], quick: bool) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="just bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="mason bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="a few seconds per benchmark (CI smoke)")
     p.add_argument("--only", nargs="*", help="module names to run")
     p.add_argument("--out", default=str(BENCH / "results.json"))

@@ -1,25 +1,9 @@
 """Recording and replay: the recorder's sustained lossless throughput, and replay to Rerun.
 
-Rows:
-- recorder throughput: JointState-sized messages (292 bytes, the Reactor's 6 joints) published by
-  a shared.bus publisher in this process as fast as the bus takes them (block congestion
-  control: a slow recorder slows the publisher instead of losing data), to the recorder service in
-  its own process. The rate is messages / (first one heard -> last one written), both on the
-  recorder's clock: the receipt time in the file and the write time its diagnostics report, so a
-  writer that falls behind the bus counts; the note adds the rate at which they were heard and the
-  writer queue's peak. Zero loss is checked (every message
-  in the file, no gap on /recorder/gaps). Baseline: the same publisher into a bare zenoh-python
-  subscriber process that only counts.
-- replay to Rerun: `tools.replay.convert` on a synthetic demo-shaped recording (1 kHz joint states
-  and commands, 100 Hz controller state and clock, a few diagnostics a second, chunks closed every
-  0.5 s of receipt time as the recorder's flush interval does), as a multiple of the recording's
-  simulated duration. The anchor is `rerun mcap convert` (Rerun's native importer) on the same
-  file, timed in the same run, alternating with ours (ratio = anchor time / our time: above 1 means
-  faster than the anchor). Values are medians of REPLAY_REPEATS runs after an untimed one each.
-  Two rows per recording length: in process (`convert` with its imports done, as `mason demo`
-  calls it) and end to end as a command (`python -m tools.replay FILE`: interpreter start and the
-  imports, about a second of rerun's, included), against the anchor as a command either way. The
-  full run converts 6.4 s (the demo's length: fixed costs weigh) and 30 s (the per-second cost).
+Rows: JointState-sized messages published as fast as the bus takes them to the recorder service,
+against a bare zenoh-python subscriber (zero loss checked); and `tools.replay.convert` on synthetic
+demo-shaped recordings, in process and as a command, against `rerun mcap convert` timed in the same
+run. The method in full: docs/recording.md (Benchmarks).
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
 """Servo bus: the bridge's loop rate with the Reactor's 8 servos at 1 Mbps, return delay 0, against
 the wire-time limit, and the command-to-servo latency.
 
-The virtual chain (tools/virtual_servos.py) runs in its own process on a pty with its wire timing
-on: every reply is written when its last byte would have crossed a real 1 Mbps wire (10 bits a
-byte, plus the return delay). The bridge here is the service's own ServoBridge on pyserial, doing
-what its loop does each cycle: READ 8 bytes from each servo one at a time, take the newest command,
-SYNC_WRITE goal + speed, encode the JointState (while the SYNC_WRITE is on the wire).
-
-Wire limit = baud / (10 x bytes per cycle): the rate if the wire were never idle. A real
-USB2Dynamixel adds its latency timer (1 ms at best) to every reply on top of this.
-
-Scheduling: both processes at normal priority (servo_bus.loop_rate), and, where the kernel grants
-it, as the service runs in realtime mode: the bridge under SCHED_FIFO at run.realtime_priority (50)
-and the chain one step above it, since hardware is never preempted (servo_bus.loop_rate_realtime).
-
-Latency: a thread plays the bus callback, dropping a new command into the bridge's inbox at random
-times; the latency is from that moment to the moment the servo has received the last byte of the
-SYNC_WRITE carrying it (the chain's clock is CLOCK_MONOTONIC, shared by both processes).
+The service's own ServoBridge on pyserial against the virtual chain (tools/virtual_servos.py) in its
+own process with the wire's timing, at normal and at real-time priority. Wire limit = baud / (10 x
+bytes per cycle), the rate of a wire never idle; the method in full: docs/performance.md (The servo bus).
 """
 
 from __future__ import annotations

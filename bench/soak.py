@@ -1,38 +1,10 @@
 """Soak: the real-time loop kept busy for 10 minutes (quick: 10 s), watched for slow failures.
 
-Router, recorder, sim, controller and planner run as real processes on a private bus in
-`run.time_mode = "realtime"`; the arm follows the `demo` pick-and-place sequence, sent again with a
-new goal id as soon as the last one ends, so it is moving the whole time. What is reported:
-
-- memory per service: RSS (`VmRSS` of /proc/<pid>/status) sampled every 5 s (quick: 0.5 s). The
-  figure is the slope of a least-squares line over the second half of the run, in MB/min, and the
-  total growth from the first-minute level (the median of the samples of the first minute) to the
-  last minute's. The first minute is left out of the slope on purpose: caches, pools and lazily
-  imported code fill up when a service first does its work (the first trajectory, the first chunk
-  written), and that is start-up, not a leak. "Noise" is twice the slope's standard error, the
-  larger of two estimates: the fit's own (the samples' scatter about the line) and the spread of
-  the slopes of five consecutive stretches of the window (the allocator grows and shrinks its heap
-  in steps that last many samples, which the fit's estimate takes for signal); the sampling
-  resolution (one 4 kB page over the window) is its floor. A slope inside it is no growth this run
-  can tell from zero; a rise of more than STEP_MB between one minute and the next in the second
-  half is named even then (memory held in bursts, such as a backlog, is not noise). The recorder's
-  note has the most messages its writer had queued, which its memory follows.
-- tick timing and latency: the LoopStats figures (shared/timing.py) of the sim's final
-  diagnostics, read back from the recording; how many 1 s diagnostic intervals had a late tick.
-- dropped messages: `messages_dropped` of every service that reports it (sim, controller) and the
-  sim's `messages_unsent` (its loop sender's drops when the bus takes nothing for a whole queue), the
-  recorder's gaps and messages missed, and exact counts: joint states in the recording against the
-  sim's `steps`, commands in the recording against the commands the sim received.
-- the recording's validity: every chunk's CRC checked, and the summary's message count equal to
-  the messages read.
-
-A baseline in the same run: the machine's own 1 kHz tick, a bare process (no bus, no work) sleeping
-to 1 ms deadlines under the scheduling the sim gets (SCHED_FIFO at run.realtime_priority when
-permitted), run while none of our services is, before the soak and (full run) after it, so a
-reader can tell the loop's late ticks from the machine's.
-
-Not part of `just bench` (bench/__main__.py: LONG); `just soak` runs it in full and writes
-bench/soak.json and docs/soak.md.
+Router, recorder, sim, controller and planner as real processes in real time, the demo sequence sent
+again as soon as it ends; reported: memory growth per service, tick timing and latency, dropped
+messages and the recording's validity, beside the machine's own bare 1 kHz tick measured in the same
+run. How each figure is made: docs/performance.md (The soak). Not part of `just bench` (LONG in
+bench/__main__.py); `just soak` runs it and writes bench/soak.json and docs/soak.md.
 """
 
 from __future__ import annotations

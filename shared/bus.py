@@ -1,20 +1,10 @@
 """The bus: Zenoh sessions, typed publishers and subscribers, waiting for peers, all in rmw_zenoh's
 wire format, so every service is a ROS 2 node on the wire (shared/rmw.py, README: With ROS 2).
 
-Each session is one ROS 2 node: it declares a node token, and a graph token for every publisher
-and subscription, so `ros2 node list` and `ros2 topic list -t` show it; every sample goes on its
-topic's data key (`<domain>/<name>/<dds type>/<type hash>`) with rmw_zenoh's 33-byte attachment
-(sequence number, source timestamp, publisher GID), which ROS 2 subscribers require and from which
-the recorder tells a lost message from a quiet publisher.
-
-Default topology (see README): one small router process listens on tcp/127.0.0.1:7447; every
-service is a Zenoh peer that connects to it, learns the other peers from it by gossip and then
-talks to them directly, so the router is only on the path for discovery. Services may start in any
-order: each waits, bounded by `bus.wait_timeout_s`, for the topics it needs.
-
-Secure mode (`bus.tls.enabled`, README: Secure mode): the services are clients of the router over
-TLS with mutual authentication, each presenting its own certificate, and the router applies the
-access control of shared/security.py to every message, since every message passes it.
+Each session is one ROS 2 node with its graph tokens; every sample carries rmw_zenoh's attachment,
+from which the recorder tells a lost message from a quiet publisher. Topology (a router for
+discovery, peers talking directly; in secure mode TLS clients through the router): README, Bus and
+Secure mode. Services start in any order and wait, bounded by `bus.wait_timeout_s`, for what they need.
 """
 
 from __future__ import annotations

@@ -2,29 +2,11 @@
 control table), and the Zenoh settings that enforce both. Pure: no sessions, no files opened, no
 clocks; shared/bus.py applies what this module returns, tools/certs.py issues the certificates.
 
-Topology (README: Secure mode). Every service is a Zenoh *client* of the router: clients open no
-listener and make no direct links, so every message crosses the router, and the router is the one
-node that applies the access control. Peers would instead learn each other from the router and
-exchange data directly, past its filters (eclipse-zenoh/zenoh#2137: "traffic between publisher and
-subscriber has to go through the router's ACL filters"; with peers "each peer enforces its own
-ACL"). Links are TLS only (`transport/link/protocols = ["tls"]`) with mutual authentication: the
-router accepts a client only with a certificate signed by the configured CA, and the client checks
-the router's certificate against the CA and the host name it dialled.
-
-Identity = the certificate's common name. The access control matches a client's transport on
-`cert_common_names`; a message is allowed only by an explicit rule (`default_permission = "deny"`):
-
-- every CA-signed certificate may subscribe and watch and query the ROS graph;
-- every identity of the table may declare graph tokens (`@ros2_lv/<domain>/...`), but never one
-  of a node it is not (a certificate with another name declares none);
-- it may put only on the data keys of PUBLISH[identity] and of the actions it serves (their
-  feedback and status), serve only its own actions' services, and call only the actions the
-  table of services says it uses (the planner the controller's FollowJointTrajectory, the tools
-  the planner's Move and BuildWall);
-- the router forwards (egress) every put, token and reply of the domain and namespace to whoever
-  subscribed.
-
-Anything outside the domain and namespace (`<domain>/<namespace>/**`) is refused for everyone.
+Every service is a Zenoh client of the router over mutually authenticated TLS, so every message
+crosses the router and the router alone applies the rules (peers would talk past its filters,
+eclipse-zenoh/zenoh#2137). An identity is a certificate's common name (`cert_common_names`), and
+a message passes only by an explicit rule (`default_permission = "deny"`); the rules in words:
+README, Secure mode.
 """
 
 from __future__ import annotations

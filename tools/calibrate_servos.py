@@ -1,23 +1,10 @@
-"""Calibrate a servo map: read every servo's Present Position with the arm held at a known pose and
-work out each joint's offset (the primary servo's counts at joint value 0); optionally check each
-joint's direction from a second reading after moving the joints a little the positive way.
+"""mason calibrate: read every servo's Present Position with the arm held at a known pose and work out
+each joint's offset (the primary servo's counts at joint value 0), optionally its direction too.
 
-    python -m tools.calibrate_servos [--config FILE] [--port PORT] [--servo-map FILE]
-                                     [--pose JOINT=RAD ...] [--directions] [--write OUT.toml]
-
-The arm must be limp and still: run it with the servo bridge stopped (the bridge switches the torque
-off when it exits, and servos power up limp). The tool only reads; it never writes to a servo. The
-known pose defaults to every joint at 0 (upper arm up, forearm and wrist horizontal, roll and yaw
-centred; docs/hardware.md). Mirrored servos are not given offsets of their own -- the servo map
-commands them `mirror_sum - x` -- so the tool checks instead that each reads its partner's mirror,
-and says so when a horn sits off by more than the pair tolerance. The prismatic gripper's zero is
-its min or max count (by direction), so it is left as it is.
-
-With --write the servo map is written again with the new offsets (and directions) and every comment
-kept, and loaded back through the servo map's checks before it is saved.
-
-Pure core: `calibrate` (readings -> offsets and pair checks), `directions` (two readings ->
-directions) and `rewrite_servo_map` (TOML text -> TOML text); `read_positions` is the bus part.
+The arm must be limp and still (the servo bridge stopped); the tool only reads, never writes to a
+servo. With --write the servo map is written again with the new offsets, every comment kept, and
+checked before it is saved. Pure core: `calibrate`, `directions`, `rewrite_servo_map`;
+`read_positions` is the bus part. The procedure: docs/hardware.md (Calibrating the offsets).
 """
 
 from __future__ import annotations

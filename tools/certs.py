@@ -1,21 +1,8 @@
 """mason certs: a test certificate authority and one certificate per identity, for the secure mode.
 
-Writes into a directory (default certs/, git-ignored):
-
-  ca.pem, ca.key                 the CA (keep ca.key on the machine that issues certificates)
-  <identity>.pem, <identity>.key one per identity of shared/security.py: router, sim, controller,
-                                 planner, recorder, servo_bridge, tools (the CLI tools) and stranger
-                                 (signed by the CA, with no publish permission: for tests)
-
-with the `openssl` command line tool (Python's ssl module cannot issue certificates). What rustls,
-Zenoh's TLS library, insists on (webpki): the CA certificate carries basicConstraints CA:TRUE and
-keyUsage keyCertSign; a leaf must not be a CA (CaUsedAsEndEntity otherwise) and is checked against
-its subjectAltName, never its common name, so the router's certificate names every host the
-services dial (`--router-host`; localhost and 127.0.0.1 by default). Zenoh itself reads the
-identity from the common name (the access control's `cert_common_names`; a certificate without one
-makes zenoh-link-tls panic, eclipse-zenoh/zenoh#2400), so every leaf has CN=<identity>. Keys are
-EC P-256 in PKCS#8, which rustls reads; every leaf may serve and be a client (extendedKeyUsage
-serverAuth, clientAuth).
+Writes ca.pem, ca.key and <identity>.pem, <identity>.key for every identity of shared/security.py
+into a directory (default certs/, git-ignored), with the `openssl` command line tool (Python's ssl
+module cannot issue certificates). What rustls and Zenoh insist on in them: README, Secure mode.
 """
 
 from __future__ import annotations

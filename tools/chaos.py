@@ -1,27 +1,11 @@
 """mason chaos: the motion demo and a wall in real time while a seeded schedule of faults hits the services.
 
     just chaos --minutes 30 --seed 1        the README's Reliability figures
-    just chaos --minutes 2 --seed 7 --no-netns
 
-Faults, one at a time, every 6-14 s after a 10 s start (`plan`, from the seed): kill -9 of a service
-(the launcher restarts it: launch.restart = "on-failure"), SIGSTOP of one for 0.5-2.5 s, and cutting
-the link of the sim's host (a network namespace joined to this one by a veth pair) for 0.5-3 s.
-Targets: router, recorder, sim, controller, planner, state_publisher. Each fault is announced on
-/diagnostics (status "chaos") a moment before it is made, so the recording says what was done when.
-
-Meanwhile the operator sends goals one after the other: a wall (shared/config/wall.toml) whenever
-the sim is fresh (at the start and after each restart of the sim, whose scene starts over), else
-the motion demo's moves above the scene.
-
-At the end, on the run's recording (every file of it; a killed recorder's file recovered), `verify`:
-  limits     no joint beyond its URDF limits (the worst excursion is reported)
-  goals      every goal succeeded or ended with a reason; none without a result
-  coverage   every joint state and clock the sim numbered is in the recording, or in a gap the
-             recorder marked (/recorder/gaps) while a recorded fault or a service leaving explains it,
-             or in the time the recorder was away (its successor's outage record says why)
-  valid      every file is read whole by rosbags (every message deserialised) and `rerun mcap check`
-Exit 0 when all hold, 1 when one does not; the report is printed and written as JSON beside the
-recording (`<run>.chaos.json`).
+Faults one at a time (kill -9, SIGSTOP, the sim's host's link cut), each announced on /diagnostics;
+at the end the run's recording is checked for joint limits, goal results, coverage and validity.
+Exit 0 when all hold; the report is printed and written beside the recording (`<run>.chaos.json`).
+The schedule, the checks and a run's figures: docs/chaos.md.
 """
 
 from __future__ import annotations
@@ -510,7 +494,7 @@ def format_report(r: Report) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="just chaos", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="mason chaos", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=5.0, help="how long the faults go on (default 5)")
     p.add_argument("--seed", type=int, default=1, help="the schedule's seed (default 1)")
     p.add_argument("--no-netns", action="store_true", help="no network-namespace host (no link cuts): where `ip netns` "

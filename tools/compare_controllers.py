@@ -1,27 +1,11 @@
-"""The thesis's chapter 6 experiment, over the bus (or in process): one trajectory under every control law and
-gain preset, with and without a payload the controller's model does not know.
+"""mason compare-controllers: the thesis's chapter 6 experiment, over the bus (or in process): one
+trajectory under every control law and gain preset, with and without a payload the controller's
+model does not know.
 
-    python -m tools.compare_controllers [--out docs/control] [--quick] [--jobs 2] [--window-s 8]
-                                        [--keep DIR] [--reuse DIR] [--in-process]
-
-Each case is a real launch (router, recorder, sim, controller as OS processes, lockstep, on a private
-bus from tools/variants.py): the sim starts 0.05 rad off the trajectory's start on every arm joint,
-as the thesis's error system starts from a non-zero error; this tool sends the controller one
-trajectory (home -> above_pick of the launch file, planned by the planner's core, then held) and
-waits for its end. Everything reported is read back from each run's MCAP recording, over the same
-window for every case. The payload is a 50 g brick at the tool frame (sim.payload_kg), which only the
-sim knows. `--in-process` runs the same sim and controller cores in this process instead, with no bus.
-
-PD and PD + gravity run twice: "untuned", the preset scaled by diag M(q_home) as the laws do, and
-"tuned" to computed torque's closed loop (tuned_pd: the same natural frequency and damping ratio per
-joint at the move's mean inertia; pure PD then stiffened per joint until gravity's static error fits
-within half the settle tolerance, without which it cannot complete the move).
-
-Writes into --out: report.md (tables of RMS and max tracking error per joint, settling time, peak
-torque, energy, damping, overshoot, jerk and torque rate, and what they show, every verdict chosen by
-the measured numbers) and PNG figures: <case>.png (joint position, velocity and error
-against time, the thesis's Figs. 6.1-6.6) and comparison.png (every case's largest error against
-time, and the adaptive law's payload estimate).
+Each case is a real launch on a private bus (or, `--in-process`, the same cores without one); the
+arm starts 0.05 rad off on every arm joint and everything reported is read back from the run's
+recording. Writes report.md and PNG figures into --out; the method and the findings: docs/control.md
+(The chapter 6 experiment).
 """
 
 from __future__ import annotations

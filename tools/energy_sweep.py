@@ -1,23 +1,9 @@
-"""The thesis's Table 6 experiment with this model: energy-optimal moves for tf = 1 ... 5 s.
+"""mason energy-sweep: the thesis's Table 6 experiment with this model, energy-optimal moves for tf = 1 ... 5 s.
 
-    python -m tools.energy_sweep [--config FILE] [--out docs/energy] [--no-sim]
-
-Table 4 gives the move in the thesis's joint angles; THESIS_TO_URDF (shared/kinematics.py) turns
-them into the URDF's. Mapped, the start violates the thesis's own +-1.57 rad limits on joints 2-4 and
-both poses bend the elbow beyond the URDF's: the planner refuses them (the refusals are quoted in the
-table) and the sweep runs the nearest valid move, each such joint clamped onto its limit, the
-gripper where the launch file starts it. That move touches nothing, so the sim runs with contacts on
-and the table reports any contact along every trajectory. For every tf it solves the move twice
-(minimising the electrical energy, the default, and the positive mechanical work), runs the
-electrical optimum in the MuJoCo sim under computed torque and measures what the actuators really
-did, evaluates the thesis's own Table 6 coefficients in this model, then compares the energy, time
-and minjerk planner profiles on the same move and traces energy against duration.
-
-Writes into --out: table.md (every number quoted in docs/energy.md) and PNG figures: fig4_21.png
-(the optima's end-effector paths compared), fig4_22.png (power against time and against tf),
-energy_vs_tf.png, tf_<tf>.png (joint position, velocity, acceleration, torque and the end-effector
-path, the thesis's Figs. 4.1-4.20) and tradeoff.png (energy against duration).
-The figures are drawn with Pillow (it comes with rerun-sdk); no plotting library is needed.
+For every tf the Table 4 move (mapped to the URDF's angles and clamped onto its limits where the
+planner refuses it) is solved for the electrical energy and the positive work, run in the sim under
+computed torque and measured, and set against the thesis's coefficients and the other profiles.
+Writes table.md (every number docs/energy.md quotes) and PNG figures into --out.
 """
 
 from __future__ import annotations

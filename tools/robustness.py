@@ -1,22 +1,9 @@
-"""How the control laws and the wall fare when the sim's arm is not the controller's model.
+"""mason robustness: how the control laws and the wall fare when the sim's arm is not the controller's model.
 
-    python -m tools.robustness [--out docs/robustness] [--json bench/robustness.json] [--quick]
-
-Every case perturbs the sim only (services/sim/perturb.py: link masses and inertias, Coulomb and
-viscous friction, motor armature, gear backlash, an unknown brick, the servo's torque limit, a
-delayed and quantised measurement path); the controller keeps the nominal URDF. Three tasks, each
-in-process and in lockstep (no bus), for the laws ctc, pd_gravity and adaptive:
-
-  move    the chapter-6 experiment of tools/compare_controllers.py (`experiment`: home -> above_pick,
-          time-optimal, held to 8 s, the arm starting 0.05 rad off on every arm joint), kp2 gains;
-          tracking error is desired - true output position (not what the controller measured)
-  energy  the planner's energy-optimal move (services/planner/energy.py) home -> above_pick in 2 s,
-          from rest on the trajectory: its predicted electrical energy against the one measured from
-          the torques the perturbed sim applied and the motors' speeds
-  wall    the default wall (shared/config/wall.toml) built by tools/wall.py's in-process cores, the
-          bricklaying launch file's gains; bricks placed, placement error (mm, deg)
-
-Writes --out/../robustness.md (the report), PNG figures in --out, and the figures as JSON.
+Every case perturbs the sim only (services/sim/perturb.py); the controller keeps the nominal URDF.
+Three tasks, in process and in lockstep, for ctc, pd_gravity and adaptive: the chapter-6 move
+(tools/lib/chapter6.py), the planner's energy-optimal move (predicted against measured energy) and
+the default wall. Writes docs/robustness.md, its PNG figures and bench/robustness.json.
 """
 
 from __future__ import annotations

@@ -1,31 +1,9 @@
-"""A virtual chain of Dynamixel servos on a pseudo-terminal, speaking Protocol 1.0 (AX-12A) or 2.0
-(MX-64) byte for byte, so the servo bridge opens it with pyserial exactly as it opens a USB2Dynamixel.
+"""mason virtual-servos: a virtual chain of Dynamixel servos on a pseudo-terminal, speaking Protocol 1.0
+(AX-12A) or 2.0 (MX-64) byte for byte, so the servo bridge opens it as it opens a USB2Dynamixel.
 
-Three layers:
-  VirtualServo   one AX-12A: its control table (tables.AX12A), its instruction handling, its motion
-                 (first-order toward Goal Position, no faster than Moving Speed, 300 deg of travel),
-                 its load, temperature and error bits. Pure: time is passed in.
-  VirtualMX64    one MX-64(2.0): its control table (tables.MX64_P2) and Protocol 2.0 instructions
-                 (SYNC_READ and BULK_READ included), its operating mode (0 current, 3 position), and a
-                 motor model: the goal current, cut by the current limit and by what the supply can
-                 drive against the back-EMF, makes the torque (units.mx_current_to_nm) that turns the
-                 horn's inertia against viscous friction and any external torque. Pure.
-  VirtualChain   the bus: finds packets in the byte stream, hands each to the servo it is addressed
-                 to, keeps the wire's timing (10 bits per byte at the baud rate, plus each servo's
-                 return delay), injects faults and records every packet it received. Pure.
-  PtyServoChain  the chain on a pty: a thread that reads what the bridge writes and writes each
-                 reply when its last byte would have arrived on a real wire, sleeping toward that
-                 deadline (timer slack set to 1 us) and busy-waiting only its last `spin_s` (300 us;
-                 20 us at real-time priority, SPIN_US says why). It exposes a stable path (a
-                 symlink, like /dev/serial/by-id) that vanishes on unplug() and comes back on replug().
-
-Command line (one chain per process; faults typed on stdin, one per line, and it stops at "quit" or
-the end of stdin; with --no-stdin, as `mason up` starts it, it serves until SIGINT or SIGTERM):
-  python -m tools.virtual_servos --link /tmp/reactor-servos [--servo-map FILE] [--baud 1000000]
-                                 [--no-wire-timing] [--no-stdin]
-  commands: drop ID [N] | corrupt ID [N] | silent ID on|off | overheat ID [C] | cool ID |
-            block ID on|off | voltage ID V | push ID NM | garbage HEX | unplug | replug | goals |
-            currents | timing | quit
+VirtualServo and VirtualMX64 (one servo each), VirtualChain (the bus, its wire timing and its
+faults) are pure, time passed in; PtyServoChain puts the chain on a pty. The layers, the faults
+typed on stdin and how replies are paced: docs/hardware.md (The virtual chain).
 """
 
 from __future__ import annotations
@@ -830,11 +808,9 @@ def chain_from_servo_map(path: str | Path, **kw: object) -> VirtualChain:
 # --- on a pty ---------------------------------------------------------------------------------------
 
 PR_SET_TIMERSLACK = 29
-# How long before a reply is due the chain stops sleeping and busy-waits. Measured on the 2-core VM
-# this project runs on: a core that goes idle for the ~220 us of a 1 Mbps READ takes tens of
-# microseconds to wake (the VM's idle exit), so at normal priority the chain keeps its core busy for
-# the last 300 us; at real-time priority a busy-wait would keep a bridge sharing the core off it for
-# as long, so it sleeps to 20 us before the deadline.
+# How long before a reply is due the chain stops sleeping and busy-waits: a core gone idle is slow to
+# wake, but at real-time priority a busy-wait keeps a bridge sharing the core off it (docs/hardware.md,
+# The virtual chain, has the figures).
 SPIN_US = 300.0
 REALTIME_SPIN_US = 20.0
 
@@ -1044,7 +1020,7 @@ def _command(pty: PtyServoChain, line: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="virtual_servos", description=__doc__,
+    ap = argparse.ArgumentParser(prog="mason virtual-servos", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--servo-map", default=str(ROOT / "shared" / "config" / "reactor_servos.toml"))
     ap.add_argument("--link", default="/tmp/mason-servos", help="stable path to the pty (default: %(default)s)")

@@ -1,26 +1,10 @@
 """servo_bridge: the real arm's Dynamixel servo chain, speaking exactly what the sim speaks.
 
-Reads  controller/command (mason_msgs/JointCommand): MODE_POSITION, rad or m per joint with an
-       optional speed limit per joint (AX-12A, `servo_bridge.operating_mode = "position"`), or
-       MODE_EFFORT, N m or N per joint (MX-64(2.0) in current mode, `operating_mode = "current"`).
-Writes joint_states (measured positions, velocities, efforts: estimated from Present Load on
-       the AX-12A, from Present Current on the MX-64) once per bus cycle and diagnostics at 1 Hz
-       (voltage, temperature, load or current and error bits per servo, loop rate, bus errors by
-       reason, commands refused or clamped, the goals really sent).
-
-Swap the sim for this service in the launch file and the controller cannot tell the difference:
-same topics, same message types, same joint names and units. Joint states are stamped with the
-bridge's monotonic clock from its start (it is the clock of a hardware run, as the sim is of a
-simulated one), so the stamps are monotonic across a reconnect.
-
-At start the port is opened with pyserial (`servo_bridge.port`, `.baud`, low latency), every servo
-of the servo map is pinged (the missing ones are named), checked to be the servo map's model, and
-configured (return delay, angle limits and torque limit; or operating mode and current limit); it
-holds where it is, torque on. If the port vanishes
-(cable pulled) the bridge says so, keeps looking for it every `reconnect_period_s`, and starts
-again when it is back. On any exit the torque is switched off. The loop never waits on the bus (a
-cut link must not stop the reads and the command watchdog): it publishes through the bus's loop
-sender, and messages it had to drop are `messages_unsent` on diagnostics.
+Reads controller/command (positions for AX-12A in position mode, efforts for MX-64 in current mode);
+writes joint_states once per bus cycle and diagnostics at 1 Hz. Swap the sim for it in the launch
+file and the controller cannot tell the difference. It pings and configures every servo of the servo
+map at start, reconnects when the port comes back, never waits on the bus in its loop, and switches
+the torque off on any exit. Wiring, modes, calibration and faults: docs/hardware.md.
 """
 
 from __future__ import annotations

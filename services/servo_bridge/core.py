@@ -2,24 +2,11 @@
 stop (BridgeCore, pure: time is passed in), and one bus cycle over a DynamixelBus (ServoBridge:
 bus I/O, but no threads, no clocks of its own, no Zenoh).
 
-One cycle, at the bus's best rate (models.py has the registers of each servo model):
-  1. read the present state of every servo: AX-12A, READ Present Position .. Present Temperature
-     (8 bytes) one servo at a time (Protocol 1.0 has no sync read; the AX-12A does not answer
-     BULK_READ); MX-64, one SYNC_READ of Present Current .. Present Temperature (21 bytes);
-  2. turn the readings into joint positions, velocities and efforts (servo_map.joint_readings),
-     check the mirrored pairs and every status error byte;
-  3. SYNC_WRITE the goals to every servo in one packet: Goal Position + Moving Speed (position
-     mode, AX-12A) or Goal Current (current mode, MX-64).
-
-Goals come from the newest command while it is fresh: MODE_POSITION commands in position mode,
-MODE_EFFORT commands (N m per joint, turned into goal currents) in current mode. When commands go
-stale (older than command_timeout_s) the arm holds where it was when they stopped: in position mode
-with goal positions, in current mode with a PD in current toward that pose (hold_stiffness, hold_damping)
--- a goal current of 0 would let the arm and its brick fall. A servo reporting overload, overheating
-or a bad input voltage, a pair that disagrees, or a servo that stops answering stops the arm: the
-bridge stops following commands, holds every other servo where it was, switches the torque of the
-faulty servo off, and says why. The stop latches until the bridge is restarted, so a person looks at
-the arm before it moves again.
+One cycle reads every servo (models.py says how per model), turns the readings into joint states
+and writes every goal in one SYNC_WRITE. Stale commands hold the arm where it was (in current mode
+with a PD toward that pose, as a goal current of 0 would drop it); a servo fault, a pair that
+disagrees or a servo that stops answering stops the arm until a restart (docs/hardware.md, Faults
+the bridge acts on).
 """
 
 from __future__ import annotations

@@ -1,23 +1,10 @@
 """sim: the arm in MuJoCo at 1 kHz, speaking exactly what the servo bridge speaks.
 
-Reads  controller/command (effort or position per joint), estop.
-Writes joint_states every physics step, clock every `sim.clock_period_s`, diagnostics at 1 Hz.
-With a wall scene (`sim.wall`): sim/bricks (ground-truth brick poses) every `sim.bricks_period_s`
-and sim/arm_contacts (the arm's contacts with the scene) when they change and once a simulated
-second; both are for metrics and visualisation only, nothing on the control path reads them.
-
-Time modes (`run.time_mode`):
-  lockstep  the sim publishes the state of step k and advances only when the command stamped with
-            that state's time arrives: deterministic, and as fast as the loop allows. While no
-            command comes (the controller is idle), simulated time stands still.
-  realtime  wall-clock paced; the newest command is applied, and one older than
-            `sim.command_timeout_s` is stale: the arm holds its position within the effort limits.
-            The loop never waits on the bus: its messages go through the bus's loop sender
-            (`bus.loop_queue_messages`), and any it had to drop are `messages_unsent` on diagnostics.
-
-Safe state: on an engaged e-stop (latched until a reset) or stale commands the sim ignores
-commands and holds the position the arm had, within the effort limits; diagnostics say why.
-The controller's liveliness is watched and its loss reported.
+Reads controller/command and estop; writes joint_states every physics step, clock, diagnostics and,
+in a wall scene, sim/bricks and sim/arm_contacts (for metrics and views only). In lockstep it steps
+when the command for the last state arrives; in real time it is paced by the clock and holds
+position on stale commands (README: Time). On an engaged e-stop or stale commands it holds the
+arm where it was, within the effort limits, and diagnostics say why.
 """
 
 from __future__ import annotations

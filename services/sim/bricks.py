@@ -1,22 +1,9 @@
 """The bricks of a wall scene in the running physics: the feeder, ground truth, and the arm's contacts.
 
-Pure core, used by `services.sim.core.Simulator` when it is built with a wall specification:
-
-Feeder. Each dispenser (full bricks, half bricks) presents one brick in its slot. When that brick has
-left the slot (lifted or pushed 20 mm away) the dispenser waits `feeder.dispense_s` of simulated time,
-checks that nothing lies in the slot, and puts the next brick of its magazine there, at rest: the
-magazine's bricks are parked below the table, weightless and apart from everything, until then (a
-stand-in for a magazine and its pusher, which the scene does not model). A grasped or falling brick
-is never moved by this: only the parked ones are.
-
-Ground truth. `poses()` gives every brick in play (dispensed) as a TFMessage in the world frame, for
-metrics and visualisation only; nothing the controller or planner reads comes from here.
-
-Contacts. Every step, every contact between a moving link of the arm and anything that is not the
-arm (table, feeder, bricks) is a collision, except a finger touching the brick in its jaw (the brick
-whose centre lies between the finger pads, in the tool frame: |x| <= 22 mm along the fingers,
-|y| <= the opening + 1 mm across them, |z| <= 14 mm along the pads). A collision event is a (link,
-other geom) pair that starts touching; `contact_steps` counts steps with at least one.
+Pure core, used by `services.sim.core.Simulator` built with a wall specification. The feeder puts
+the next brick of a dispenser's magazine in its slot once the last has left it; `poses()` is the
+ground truth for metrics and views only; every contact of a moving link with anything but the arm
+is a collision, except a finger on the brick in its jaw (docs/bricklaying.md).
 """
 
 from __future__ import annotations

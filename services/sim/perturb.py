@@ -1,32 +1,11 @@
 """The sim's arm made different from the controller's model, on purpose: what a real arm brings.
 
-Pure: a frozen `Perturbation` (every field has a unit and a neutral default), `edit_spec` for what
-changes the scene's structure (gear play joints, a held mass), `apply_to_model` for what changes the
-compiled MjModel's numbers, and `MeasurementPath` for what happens between the encoder and the
-controller (delay, quantisation). The Simulator takes a Perturbation and applies all three; without
-one (or with the neutral one) nothing here runs, so the sim stays bit-identical. The controller's
-RobotModel is never touched: it keeps the nominal URDF, which is the point.
-
-What each field does to the physics, on the arm's revolute joints (the gripper slide is left alone,
-as its transmission is not modelled):
-  mass_scale, link_mass_scale   body_mass and body_inertia of the arm's links, by the same factor
-                                (a denser link of the same shape: gravity and M(q) scale together)
-  inertia_scale                 body_inertia alone (mass and centre of mass kept)
-  friction_nm                   dof_frictionloss: Coulomb friction, a joint does not move under less
-  damping_nm_s_per_rad          dof_damping: viscous friction, tau = -d qd
-  armature_scale                dof_armature: the reflected rotor inertia, against the controller's
-  effort_scale                  actuator_ctrlrange of every servo, the gripper's too: the torque it
-                                really has (the sim's servo model saturates at it; the controller
-                                still believes the URDF's)
-  backlash_rad                  a second hinge in series with each arm joint, free within
-                                +-backlash/2 with hard stops: the motor (with its armature) turns
-                                through the gap before the link feels torque again; the encoder (the
-                                AX-12A's potentiometer sits on the output shaft) reads the link
-  payload_kg                    a mass at `payload_body` the controller does not know (shared.scene.Payload)
-  brick_mass_kg                 every brick of a wall scene weighs this, whatever the spec says
-  delay_s                       the controller sees the state of delay_s ago, stamped now
-  quantise                      positions on the AX-12A's grid (300 deg over counts 0..1023, as the
-                                servo bridge converts them), speeds on its 0.111 rpm unit
+Pure: a frozen `Perturbation` (every field with a unit and a neutral default), `edit_spec` for what
+changes the scene's structure (gear play joints, a held mass), `apply_to_model` for the compiled
+MjModel's numbers and `MeasurementPath` for encoder to controller (delay, quantisation). Without one
+the sim stays bit-identical; the controller's RobotModel keeps the nominal URDF, which is the point.
+What each field does to the physics: the fields' comments, and docs/robustness.md (How each
+perturbation is modelled).
 """
 
 from __future__ import annotations

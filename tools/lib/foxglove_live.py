@@ -1,22 +1,9 @@
-"""The running system live in Foxglove: every recorded topic as a channel of the Foxglove SDK's WebSocket server.
+"""The running system live in Foxglove (`mason view --foxglove`): every recorded topic as a channel of
+the Foxglove SDK's WebSocket server.
 
-    mason view --foxglove [--config FILE] [--bind 127.0.0.1] [--port 8765]
-
-Each topic the recorder records (its row of the table of services, shared/nodes.py) is offered as a
-channel named as in a recording (`/joint_states`), with the ros2msg schema the recorder writes
-(`shared.messages.schema_text`) and message encoding `cdr`: the bus carries CDR already, so
-payloads are forwarded as they arrive, never decoded. /robot_description (the URDF), /tf and
-/tf_static are the state publisher's (the arm, and the bricks the sim reports on /sim/bricks):
-Foxglove's 3D panel shows the robot from them. Foxglove connects to ws://127.0.0.1:8765.
-
-Time is the run's clock, as foxglove_bridge gives it with use_sim_time: a message is sent at its
-own stamp, one without a stamp at the latest stamp seen, and the server broadcasts that clock
-(the `time` capability), so panels line up in lockstep and in real time alike. Transient-local
-topics (robot_description, tf_static) are fetched from their publisher's cache when the view
-starts, kept, and sent again to each client that subscribes later. The view listens on the bus
-only to the channels some client subscribed to, besides those and /clock. The bus callback only
-hands the bytes to the SDK, which queues them per client and drops the oldest for one that cannot
-keep up, so a slow viewer never holds up the bus.
+Payloads are forwarded as the CDR they arrive in, never decoded, stamped with the run's clock, and a
+slow client never holds up the bus (the SDK drops its oldest). Channels, time, latched topics and
+how it is tested: docs/foxglove.md.
 """
 
 from __future__ import annotations
