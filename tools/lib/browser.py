@@ -164,7 +164,7 @@ class Browser:
         end_group(self.proc)   # chromium's helper processes too: they share its session
         self._profile.cleanup()
 
-    def __enter__(self) -> "Browser":
+    def __enter__(self) -> Browser:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -84,7 +84,7 @@ class Figure:
         d.text((x0 + w / 2 - f.getlength(xlabel) / 2, y0 + h + 20), xlabel, fill="black", font=f)
         d.text((col * self.pw + 4, y0 - 22), ylabel, fill=(80, 80, 80), font=f)
         for s in series:
-            pts = [(X(a), Y(b)) for a, b in zip(s.x, s.y) if np.isfinite(a) and np.isfinite(b)]
+            pts = [(X(a), Y(b)) for a, b in zip(s.x, s.y, strict=False) if np.isfinite(a) and np.isfinite(b)]
             if s.line and len(pts) > 1:
                 d.line(pts, fill=s.color, width=2)
             if s.markers:
@@ -97,7 +97,7 @@ class Figure:
         lw = max(f.getlength(s.label) for s in labelled) + 34
         lh = 16 * len(labelled) + 6
         # a lone marker (a series drawn without a line) counts as much as a whole line's worth of points
-        pts = np.array([(X(a), Y(b), 1.0 if s.line else 1000.0) for s in series for a, b in zip(s.x, s.y)
+        pts = np.array([(X(a), Y(b), 1.0 if s.line else 1000.0) for s in series for a, b in zip(s.x, s.y, strict=False)
                         if np.isfinite(a) and np.isfinite(b)])
         corners = [(x0 + w - lw, y0), (x0, y0), (x0 + w - lw, y0 + h - lh), (x0, y0 + h - lh)]
 

@@ -37,7 +37,8 @@ def _read(mcap_path: Path) -> tuple[list[TFMessage], WallGoal | None]:
     frames: list[TFMessage] = []
     goal: WallGoal | None = None
     with open(mcap_path, "rb") as f:
-        for _, channel, msg in make_reader(f).iter_messages(topics=["/" + topics.BRICKS.key, "/" + topics.WALL_GOAL.key]):
+        wanted = ["/" + topics.BRICKS.key, "/" + topics.WALL_GOAL.key]
+        for _, channel, msg in make_reader(f).iter_messages(topics=wanted):
             try:
                 if channel.topic == "/" + topics.BRICKS.key:
                     frames.append(TFMessage.decode(msg.data))
@@ -134,7 +135,7 @@ class WallDrawer:
                                      tr.transform.rotation.w]) for tr in tf.transforms]
         half_sizes = [self.sizes["half" if "_half_" in n else "full"] / 2 for n in names]
         errs = np.array([err_mm.get(n, np.nan) for n in names])
-        labels = [f"{e:.2f} mm" if not np.isnan(e) else n for n, e in zip(names, errs)]
+        labels = [f"{e:.2f} mm" if not np.isnan(e) else n for n, e in zip(names, errs, strict=False)]
         self.stream.set_time(SIM_TIME, duration=_stamp(tf) * 1e-9)
         self.stream.log("wall/bricks", rr.Boxes3D(centers=centers, half_sizes=half_sizes, quaternions=quats,
                                                   colors=error_colors(errs), labels=labels, show_labels=False,

@@ -11,15 +11,16 @@ import json
 import math
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from tools import replay
-from tools.mcapinfo import RecordingFiles
 from tools.lib.plot import COLORS, Figure, Series
 from tools.lib.viewmodel import joint_kinds
+from tools.mcapinfo import RecordingFiles
 
 MAX_POINTS = 4000        # per line: a page of ~500 px wide needs no more
 
@@ -29,7 +30,7 @@ def _thin(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(t) <= MAX_POINTS:
         return t, v
     edges = np.linspace(0, len(t), MAX_POINTS + 1).astype(int)
-    idx = np.array([a + int(np.argmax(np.abs(v[a:b]))) for a, b in zip(edges[:-1], edges[1:]) if b > a])
+    idx = np.array([a + int(np.argmax(np.abs(v[a:b]))) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a])
     return t[idx], v[idx]
 
 
@@ -70,7 +71,7 @@ def write_summary(recording: str | Path | Sequence[str | Path] | RecordingFiles,
     if lines:
         fig.panel(0, 0, "tracking error per arm joint (desired - measured)", "sim time (s)", "mrad", lines)
         worst = [Series(j, np.array([i]), np.array([float(np.max(np.abs(s.y)))]), s.color, markers=True, line=False)
-                 for i, (j, s) in enumerate(zip(errors, lines))]
+                 for i, (j, s) in enumerate(zip(errors, lines, strict=False))]
         fig.panel(1, 0, "largest |tracking error| per joint", "joint (in the legend's order)", "mrad", worst)
     else:
         fig.panel(0, 0, "no controller state in this recording: no tracking error", "", "", [])
@@ -87,7 +88,8 @@ def write_summary(recording: str | Path | Sequence[str | Path] | RecordingFiles,
         fig.panel(1, 1, "yaw error per brick", "brick", "deg", [
             Series("|yaw error|", idx, np.abs(col("yaw_error_deg")), COLORS[4], markers=True),
             Series("target 1 deg", ends, np.array([1.0, 1.0]), (170, 170, 170))])
-        fig.panel(0, 2, "cycle time per brick", "brick", "s", [Series("", idx, col("cycle_s"), COLORS[0], markers=True)])
+        fig.panel(0, 2, "cycle time per brick", "brick", "s",
+                  [Series("", idx, col("cycle_s"), COLORS[0], markers=True)])
         fig.panel(1, 2, "energy per brick (positive mechanical work)", "brick", "J",
                   [Series("", idx, col("energy_j"), COLORS[2], markers=True)])
     out = Path(out)
