@@ -7,7 +7,7 @@ mean and max placement error, max yaw error, collisions, drops, energy; then (fu
 for a 3 courses x 6 bricks wall built by the same code, and the default wall with the planner's
 velocity limit raised to the servos' 6.18 rad/s no-load speed. Quick mode lays one brick.
 
-Targets (issue 6): >= 400 bricks/h (SAM100's figure), every brick within 2 mm and 1 deg, zero
+Targets: >= 400 bricks/h (SAM100's figure), every brick within 2 mm and 1 deg, zero
 collisions, zero drops.
 """
 

@@ -1,9 +1,10 @@
 """The table of services: every mason process on the bus as the ROS 2 node it is.
 
 For each: its node name (also its certificate identity in secure mode), the module that runs it,
-the topics it publishes and subscribes, the actions it serves, and how it says it is ready. The graph tokens the bus
-declares, the launcher's readiness checks, `--help`, the tools' waits, secure mode's access control
-(shared/security.py) and the README's topic table all come from here.
+the topics it publishes and subscribes, the actions it serves, and how it says it is ready. The
+graph tokens the bus declares, the launcher's readiness checks, `--help`, `mason <service>`, the
+tools' waits, secure mode's access control (shared/security.py), the README's topic table and
+docs/architecture.md's diagram all come from here.
 
 Ready: every node declares its node token (`@ros2_lv/.../NN/...`, shared/rmw.py) once it can do
 its work (the recorder only once it records), so "the node is in the ROS graph" means "ready"; the
