@@ -20,7 +20,7 @@ number arrays) or the count of differing values (strings, names, flags), with th
 field first differs. Exit code 0 when every compared topic is identical, 1 when not, 2 on bad input.
 
 `--resim` re-runs a recorded lockstep session: the launch file and URDF attached to A on a fresh
-private bus (tools.variants), every service of the demo (tools.launch), and A's planner goals sent
+private bus (tools.lib.variants), every service of the demo (tools.lib.launcher), and A's planner goals sent
 again one after the other, each after the previous one's result (shared.goal_client). Lockstep
 makes the simulated run independent of wall-clock timing, so with the same code the joint-state
 streams are bit-identical; the new recording is kept next to A as `<A>.resim.mcap`.

@@ -34,7 +34,7 @@ POLL_S = 2.5
 # the viewer's notes that come from being offline or from the browser, not from the data
 OFFLINE = ("ERR_NAME_NOT_RESOLVED", "ERR_INTERNET_DISCONNECTED", "Failed to fetch", "ERR_CONNECTION_REFUSED")
 
-# where the blueprint (tools/viewmodel.py) puts each panel, as fractions of the page:
+# where the blueprint (tools/lib/viewmodel.py) puts each panel, as fractions of the page:
 # the 3-D view over the logs on the left 3/5, the plots on the right 2/5, a top bar and a time bar
 # (the log's region starts below its column headers, which show even when it holds nothing)
 REGIONS = {"3-D view": (0.02, 0.08, 0.58, 0.62), "log": (0.02, 0.82, 0.58, 0.95), "plots": (0.62, 0.08, 0.98, 0.95)}

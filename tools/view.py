@@ -1,4 +1,4 @@
-"""View a running system live in Rerun: what the replay draws (tools/viewmodel.py), as it happens.
+"""View a running system live in Rerun: what the replay draws (tools/lib/viewmodel.py), as it happens.
 
     mason view [--config FILE] [--spawn | --connect URL | --serve [--bind IP] | --save RRD | --foxglove] [--period S]
 
