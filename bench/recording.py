@@ -1,7 +1,7 @@
 """Recording and replay: the recorder's sustained lossless throughput, and replay to Rerun.
 
 Rows: JointState-sized messages published as fast as the bus takes them to the recorder service,
-against a bare zenoh-python subscriber (zero loss checked); and `tools.replay.convert` on synthetic
+against a bare zenoh-python subscriber (zero loss checked); and `tools.lib.rerun_log.convert` on synthetic
 demo-shaped recordings, in process and as a command, against `rerun mcap convert` timed in the same
 run. The method in full: docs/recording.md (Benchmarks).
 """
@@ -238,11 +238,11 @@ def _cli_s(mcap: Path, out: Path) -> float:
 
 
 def replay_times(mcap: Path, repeats: int, cli: bool) -> dict[str, list[float]]:
-    """Seconds per conversion of one file: ours in this process (tools.replay.convert, imports
+    """Seconds per conversion of one file: ours in this process (tools.lib.rerun_log.convert, imports
     done), ours as a command (with `cli`), and the anchor as the `rerun` command a user runs. One
     untimed run of each first (the file in the page cache, lazy set-up done); then the three
     alternate, so a busy moment of the machine falls on all of them alike."""
-    from tools.replay import convert
+    from tools.lib.rerun_log import convert
     times: dict[str, list[float]] = {"ours": [], "cli": [], "anchor": []}
     for i in range(-1, repeats):
         t0 = time.perf_counter()

@@ -19,17 +19,10 @@ from tools import cli, tables
 TOOLS = ROOT / "tools"
 COMMAND_MODULES = {p.stem for p in TOOLS.glob("*.py") if p.stem != "__init__"}
 
-# Imports of one command by another module of tools/ that the moves of recording code into
-# shared/recording/ (mcapinfo, replay, recover, analysis) and of the in-process wall
-# (wall.build_in_process) take away; this list must be empty once those land.
-KNOWN_OFFENDERS = {
-    ("chaos", "mcapinfo"), ("compare_controllers", "analysis"), ("demo", "analysis"), ("demo", "replay"),
-    ("diff", "mcapinfo"), ("play", "mcapinfo"), ("recover", "mcapinfo"), ("replay", "mcapinfo"),
-    ("robustness", "wall"), ("shots", "mcapinfo"), ("shots", "replay"), ("view", "replay"),
-    ("wall", "analysis"), ("wall", "replay"),
-    ("lib.summary", "replay"), ("lib.summary", "mcapinfo"), ("lib.launcher", "mcapinfo"),
-    ("lib.launcher", "recover"), ("lib.launcher", "certs"),
-}
+# Imports of a command by another module of tools/ still to be taken away: the in-process wall
+# (wall.build_in_process) moves out of the wall command, and the launcher's certificates for
+# `mason up --secure` come from the certs command's generate; this list must end empty.
+KNOWN_OFFENDERS = {("robustness", "wall"), ("lib.launcher", "certs")}
 MOVED_TO_LIB = ("plot", "browser", "viewmodel", "variants", "replay_wall", "summary", "foxglove_live")
 
 
@@ -74,7 +67,7 @@ def test_every_command_imports_and_has_a_main(name: str) -> None:
 
 def test_every_module_directly_in_tools_is_a_command() -> None:
     commanded = {c.module for c in cli.COMMANDS.values()}
-    libraries = {"analysis", "cli"}   # analysis moves to shared/recording/; cli is the table itself
+    libraries = {"cli"}   # the table itself
     missing = sorted(m for m in COMMAND_MODULES - libraries if f"tools.{m}" not in commanded)
     assert not missing, f"modules of tools/ that are no command of tools/cli.py: {missing}"
     for n in nodes.NODES:

@@ -29,12 +29,13 @@ from shared.bus import Bus
 from shared.config import ROOT
 from shared.follow import TrajectoryFollower
 from shared.gains import gains as gain_preset
+from shared.laws import AdaptiveSettings
 from shared.messages import JointTrajectory, TrajectoryStatus
+from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.analysis import iter_messages
-from tools.lib.plot import COLORS, Figure, Series
-from tools.lib.launcher import Launcher, run_goal
 from tools.lib.chapter6 import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, START_OFFSET_RAD, TO_POSE, experiment
+from tools.lib.launcher import Launcher, run_goal
+from tools.lib.plot import COLORS, Figure, Series
 from tools.lib.variants import write_variant
 
 PAYLOAD_KG = 0.05             # a 50 g brick in the gripper
@@ -634,7 +635,8 @@ def report(runs: list[RunData], ms: dict[Case, Metrics], window_s: float, wall_s
          "thesis's Kp1/Kd1 and Kp2/Kd2 (`shared/gains.py`). pd and pd_gravity \"untuned\" scale Kp2 by "
          "diag M(q_home) as the laws do; \"tuned\" run with gains matched to computed torque's closed loop "
          "(below). The adaptive law is Slotine-Li with the same gains (K_D = M0 Kd, Lambda = Kp/Kd) and "
-         f"Gamma = {cfg.controller.adaptive_gamma_mass:g} kg^2/(N m) on the payload mass (docs/control.md). "
+         f"Gamma = {cfg.controller.settings(AdaptiveSettings).gamma_mass:g} kg^2/(N m) on the payload mass "
+         "(docs/control.md). "
          "Errors are desired - actual, from `controller/state` (100 Hz); torques and energy from "
          "`joint_states` (1 kHz, the torque the sim applied). Energy is the positive mechanical work "
          "sum_i integral max(tau_i q_i', 0) dt (servos do not recover braking energy)."), ""]

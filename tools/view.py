@@ -25,12 +25,13 @@ import numpy as np
 import rerun as rr
 from rerun.urdf import UrdfTree
 
-from services.recorder.core import goodbye_of, peer_event
+from services.recorder.core import goodbye_of
 from shared import config as config_mod
 from shared import service, topics
 from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
+from shared.recording.format import peer_event
 from shared.robot import RobotModel
-from tools import replay
+from tools.lib import rerun_log as replay
 from tools.lib import viewmodel as vm
 from tools.lib.replay_wall import WallDrawer
 from tools.lib.webviewer import WebViewer
