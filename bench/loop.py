@@ -24,11 +24,10 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.follow import TrajectoryFollower
-from shared.service import settle_heap
-from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
-                             Time)
+from shared.messages import Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint, Time
 from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
+from shared.service import settle_heap
 from tools.lib.launcher import Launcher
 from tools.lib.variants import write_variant
 

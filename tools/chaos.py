@@ -30,8 +30,17 @@ from shared import config as config_mod
 from shared import nodes, topics
 from shared.config import ROOT
 from shared.goal_client import STATE_NAMES, GoalClient
-from shared.messages import (BuildWallGoal, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue,
-                             MotionStatus, MoveGoal, Time)
+from shared.messages import (
+    BuildWallGoal,
+    DiagnosticArray,
+    DiagnosticStatus,
+    Header,
+    JointState,
+    KeyValue,
+    MotionStatus,
+    MoveGoal,
+    Time,
+)
 from shared.recording.reader import BadInput, open_mcap
 from shared.recording.split import RecordingFiles, recording_files
 from shared.recording.summary import summarize_recording
@@ -197,7 +206,7 @@ def worst_limit_excursion(files: RecordingFiles, urdf: Path) -> tuple[float, str
 def rosbags_read(path: Path) -> int:
     """Every message of a file deserialised by rosbags with the types its schemas define."""
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.EMPTY)
     n = 0

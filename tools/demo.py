@@ -13,9 +13,10 @@ from pathlib import Path
 
 from shared import config as config_mod
 from shared.goal_client import send_goal
-from shared.messages import MoveGoal, MotionStatus
+from shared.messages import MotionStatus, MoveGoal
 from shared.recording.analysis import summarize_run
 from tools.lib.launcher import Launcher, run_goal
+
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason demo", description=__doc__)
