@@ -3,7 +3,7 @@
     python -m tools.replay recordings/demo-20250101-120000.mcap [--out demo.rrd] [--spawn]
     python -m tools.replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
 
-The conversion is tools/lib/rerun_log.py's; the wall is tools/replay_wall.py's; docs/viewing.md
+The conversion is tools/lib/rerun_log.py's; the wall is tools/lib/replay_wall.py's; docs/viewing.md
 lists what goes where. A missing, foreign, truncated or corrupt file gives one error line naming
 it and exit code 2.
 """

@@ -3,7 +3,7 @@
 `convert` is what `mason replay` (tools/replay.py), the demos, the summary page and the screenshots
 call; the live view (tools/view.py) draws with the same pieces (`Recording`, `take_series`,
 `log_series_and_logs`, ...). What goes where (entities, units, colours, log levels) is
-tools/viewmodel.py's; everything time-varying is on the `sim_time` timeline (the header stamps).
+tools/lib/viewmodel.py's; everything time-varying is on the `sim_time` timeline (the header stamps).
 The stamped 1 kHz series are cut out of the decompressed chunks (shared/recording/chunks.py) and
 decoded as columns (see "columnar decoding" below), then sent with Rerun's columnar API, so a
 recording converts at many times real time.
@@ -689,7 +689,7 @@ def default_rrd(files: RecordingFiles) -> Path:
 
 
 def _wall_source(files: RecordingFiles, tmp: Path) -> Path:
-    """One file with the wall's messages for tools.replay_wall, which reads one file: the recording
+    """One file with the wall's messages for tools.lib.replay_wall, which reads one file: the recording
     itself, or the bricks and wall goals of every part copied into a scratch file."""
     if len(files.paths) == 1:
         return files.paths[0]
