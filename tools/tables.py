@@ -101,11 +101,11 @@ def layer_diagram() -> str:
     services = ", ".join(["router"] + [n.name for n in nodes.NODES])
     out = ["```mermaid", "flowchart BT",
            "  core[" + _label("shared/", "messages, topics, nodes, robot, kinematics, scene, config, wall",
-                              "bus, rmw, rosidl, actions, security") + "]",
+                              "bus, rmw, rosidl, actions, security, recording/") + "]",
            "  cores[" + _label("services/*/core.py and the other pure modules",
                                "laws.py, bricklaying.py, energy.py, packets.py ...", "no bus, time passed in") + "]",
            f"  shells[{_label('services/*/__main__.py', f'the bus shells: {services}')}]",
-           f"  lib[{_label('tools/lib/', 'launcher, plot, view model, variants ...')}]",
+           f"  lib[{_label('tools/lib/', 'launcher, rerun_log, plot, view model, variants ...')}]",
            f"  cmds[{_label('tools/*.py and bench/', 'one command each: mason COMMAND')}]",
            "  cores --> core", "  shells --> cores", "  shells --> core", "  lib --> core",
            "  cmds --> lib", "  cmds --> core",
