@@ -24,13 +24,12 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.follow import TrajectoryFollower
-from shared.service import settle_heap
-from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
-                             Time)
+from shared.messages import Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint, Time
 from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.launch import Launcher
-from tools.variants import write_variant
+from shared.service import settle_heap
+from tools.lib.launcher import Launcher
+from tools.lib.variants import write_variant
 
 AMPLITUDE_RAD = np.array([0.6, 0.4, -0.4, 0.5, 0.8])
 PERIOD_S = 2.0

@@ -24,10 +24,10 @@ import pytest
 
 from shared.config import ROOT
 from tests.waits import wait_until as wait_until  # re-exported: tests import it from here
-from tools.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
+from tools.lib.variants import free_port, write_variant  # noqa: F401  (free_port: for tests)
 
 if TYPE_CHECKING:
-    from services.planner.core import Limits
+    from services.planner.limits import Limits
     from shared.robot import RobotModel
     from tests.rigs import Rig, RigSpec
 
@@ -48,7 +48,7 @@ def robot() -> RobotModel:
 @pytest.fixture(scope="session")
 def limits(robot: RobotModel) -> Limits:
     """The planner's bounds of the default launch file on that arm; read-only, as it is shared."""
-    from services.planner.core import Limits
+    from services.planner.limits import Limits
     from shared.config import load
 
     p = load().planner

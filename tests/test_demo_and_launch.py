@@ -14,7 +14,7 @@ import pytest
 
 from shared.config import ROOT
 from tests.conftest import wait_until
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

@@ -16,7 +16,7 @@ from shared.bus import Bus
 from shared.goal_client import send_goal
 from shared.messages import EStop, JointTrajectoryPoint, MotionStatus, MoveGoal
 from tests.conftest import wait_until
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

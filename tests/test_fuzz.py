@@ -21,7 +21,7 @@ from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
 from tests.conftest import wait_until
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

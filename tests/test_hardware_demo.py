@@ -22,8 +22,8 @@ from shared.config import ROOT, load
 from shared.messages import Header, JointState, Time
 from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
-from tools.launch import Launcher
-from tools.variants import write_variant
+from tools.lib.launcher import Launcher
+from tools.lib.variants import write_variant
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

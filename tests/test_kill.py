@@ -20,7 +20,7 @@ from shared.recording.reader import iter_messages
 from shared.recording.summary import summarize
 from tests.conftest import wait_until
 from shared.goal_client import send_goal
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

@@ -23,7 +23,7 @@ import pytest
 from shared.config import ROOT
 from shared.recording.reader import iter_messages
 from shared.recording.summary import summarize
-from tools.variants import write_variant
+from tools.lib.variants import write_variant
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

@@ -24,7 +24,7 @@ from shared.recording.format import bus_key, message_stamp_ns, schema_stamp_kind
 from shared.recording.summary import summarize
 from tests.conftest import wait_until, write_config
 from tools import diff, mcapinfo, play
-from tools.launch import Launcher
+from tools.lib.launcher import Launcher
 
 ONE_MOVE = {"planner": {"sequences": {"one": ["above_pick"]}}}
 
@@ -357,7 +357,7 @@ def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
     """The launcher stopped every service with SIGINT: each said goodbye first (shared/service.py),
     so the recorder notes its leaving as a stop (OK), and the replay logs it as INFO, not ERROR."""
     from shared.recording.format import PEERS_TOPIC
-    from tools.viewmodel import log_entries
+    from tools.lib.viewmodel import log_entries
     left = []
     with session.open("rb") as f:
         for _, _, msg in make_reader(f).iter_messages(topics=[PEERS_TOPIC]):

@@ -10,7 +10,8 @@ from PIL import Image
 
 from tools.lib import rerun_log
 from tests.test_replay import N_CONTROL, recording  # noqa: F401  (the synthetic recording fixture)
-from tools import mcapinfo, summary
+from tools import mcapinfo
+from tools.lib import summary
 
 
 def test_tracking_errors_are_the_controllers_in_mrad_arm_joints_only(recording: Path) -> None:  # noqa: F811

@@ -22,7 +22,7 @@ number arrays) or the count of differing values (strings, names, flags), with th
 field first differs. Exit code 0 when every compared topic is identical, 1 when not, 2 on bad input.
 
 `--resim` re-runs a recorded lockstep session: the launch file and URDF attached to A on a fresh
-private bus (tools.variants), every service of the demo (tools.launch), and A's planner goals sent
+private bus (tools.lib.variants), every service of the demo (tools.lib.launcher), and A's planner goals sent
 again one after the other, each after the previous one's result (shared.goal_client). Lockstep
 makes the simulated run independent of wall-clock timing, so with the same code the joint-state
 streams are bit-identical; the new recording is kept next to A as `<A>.resim.mcap`.
@@ -330,7 +330,7 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
 
 def plot_diff(result: list[TopicDiff], out: str | Path, title: str) -> Path | None:
     """|A - B| over stamps for the numeric fields that differ most; None when nothing numeric differs."""
-    from tools.plot import COLORS, Figure, Series
+    from tools.lib.plot import COLORS, Figure, Series
     fields = sorted(((td, fd) for td in result for fd in td.fields.values() if fd.trace and math.isfinite(fd.max_abs)),
                     key=lambda tf: -tf[1].max_abs)[:PLOT_FIELDS]
     if not fields:
@@ -402,8 +402,8 @@ def resim(path: str | Path, out: str | Path | None = None, *, echo: bool = False
     from shared import config as config_mod
     from shared.bus import Bus
     from shared.goal_client import send_goal
-    from tools.launch import Launcher
-    from tools.variants import write_variant
+    from tools.lib.launcher import Launcher
+    from tools.lib.variants import write_variant
 
     src = Path(path)
     session = recorded_session(src)

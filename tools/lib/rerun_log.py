@@ -3,7 +3,7 @@
 `convert` is what `mason replay` (tools/replay.py), the demos, the summary page and the screenshots
 call; the live view (tools/view.py) draws with the same pieces (`Recording`, `take_series`,
 `log_series_and_logs`, ...). What goes where (entities, units, colours, log levels) is
-tools/viewmodel.py's; everything time-varying is on the `sim_time` timeline (the header stamps).
+tools/lib/viewmodel.py's; everything time-varying is on the `sim_time` timeline (the header stamps).
 The stamped 1 kHz series are cut out of the decompressed chunks (shared/recording/chunks.py) and
 decoded as columns (see "columnar decoding" below), then sent with Rerun's columnar API, so a
 recording converts at many times real time.
@@ -49,7 +49,7 @@ from shared.recording.layout import (
 )
 from shared.recording.reader import open_mcap
 from shared.recording.split import RecordingFiles, recording_files
-from tools import viewmodel as vm
+from tools.lib import viewmodel as vm
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = vm.SIM_TIME
@@ -689,7 +689,7 @@ def default_rrd(files: RecordingFiles) -> Path:
 
 
 def _wall_source(files: RecordingFiles, tmp: Path) -> Path:
-    """One file with the wall's messages for tools.replay_wall, which reads one file: the recording
+    """One file with the wall's messages for tools.lib.replay_wall, which reads one file: the recording
     itself, or the bricks and wall goals of every part copied into a scratch file."""
     if len(files.paths) == 1:
         return files.paths[0]
@@ -769,7 +769,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
                 text += "\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
-            from tools.replay_wall import log_wall
+            from tools.lib.replay_wall import log_wall
             log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None,
                      until_s=until_s)
         stream.flush()
