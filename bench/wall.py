@@ -1,4 +1,4 @@
-"""Bricklaying: the default wall built in simulation, measured brick by brick (tools/wall.py).
+"""Bricklaying: the default wall built in simulation, measured brick by brick (tools/lib/wall_run.py).
 
 The sim, controller and planner cores run in lockstep in one process (`build_in_process`), as the
 bus would run them in lockstep: the figures are in simulated time and the same as over the bus
@@ -21,7 +21,7 @@ from bench._stats import row
 from shared import config as config_mod
 from shared.config import ROOT
 from shared.wall import load_spec, parse_spec
-from tools.wall import build_in_process
+from tools.lib.wall_run import build_in_process
 
 LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 TARGET_BRICKS_H = 400.0

@@ -19,10 +19,6 @@ from tools import cli, tables
 TOOLS = ROOT / "tools"
 COMMAND_MODULES = {p.stem for p in TOOLS.glob("*.py") if p.stem != "__init__"}
 
-# Imports of a command by another module of tools/ still to be taken away: the in-process wall
-# (wall.build_in_process) moves out of the wall command, and the launcher's certificates for
-# `mason up --secure` come from the certs command's generate; this list must end empty.
-KNOWN_OFFENDERS = {("robustness", "wall"), ("lib.launcher", "certs")}
 MOVED_TO_LIB = ("plot", "browser", "viewmodel", "variants", "replay_wall", "summary", "foxglove_live")
 
 
@@ -115,8 +111,7 @@ def test_no_module_of_tools_imports_a_command() -> None:
     for path in sorted(TOOLS.glob("*.py")) + sorted((TOOLS / "lib").glob("*.py")):
         name = path.relative_to(TOOLS).with_suffix("").as_posix().replace("/", ".")
         offenders |= {(name, c) for c in imported_commands(path) if c != name}
-    new = sorted(offenders - KNOWN_OFFENDERS)
-    assert not new, f"(module, command it imports): {new}; move what they share into tools/lib/"
+    assert not offenders, f"(module, command it imports): {sorted(offenders)}; move what they share into tools/lib/"
 
 
 def test_the_libraries_are_in_tools_lib_and_imported_from_there() -> None:

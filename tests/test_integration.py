@@ -182,8 +182,8 @@ def test_a_different_arm_builds_a_small_wall(tmp_path: Path) -> None:
     from shared.kinematics import NumericArmIK, arm_ik
     from shared.robot import RobotModel
     from shared.wall import load_spec, parse_spec
-    from tools.variants import write_variant
-    from tools.wall import build_in_process
+    from tools.lib.variants import write_variant
+    from tools.lib.wall_run import build_in_process
 
     urdf = tmp_path / "arm6_gripper.urdf"
     urdf.write_text(arm6_urdf(gripper=True))

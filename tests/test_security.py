@@ -27,7 +27,7 @@ from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfi
 from shared.messages import Header, JointCommand, JointState, MotionStatus, MoveGoal
 from shared.recording.summary import summarize
 from tests.conftest import Service, wait_until
-from tools import certs as certs_mod
+from tools.lib import pki as certs_mod
 from shared.goal_client import send_goal
 from tools.lib.launcher import Launcher, run_goal
 from tools.lib.variants import free_port, write_variant

@@ -62,7 +62,7 @@ def test_numbers_in_refusals_are_for_people():
 
 @pytest.mark.processes
 def test_up_secure_makes_the_certificates_on_first_use_only(tmp_path):
-    from tools.certs import IDENTITIES
+    from shared.security import IDENTITIES
     from tools.lib.launcher import SECURE_CONFIG, ensure_certificates
 
     text = SECURE_CONFIG.read_text().replace('ca = "certs/ca.pem"', f'ca = "{tmp_path}/certs/ca.pem"') \

@@ -1,7 +1,7 @@
 """Bricklaying without the bus: the wall specification and its validation (shared/wall.py), the pick
 and place poses of every brick of several walls, the planner's collision-free transfers on seeded
 random obstacle layouts (services/planner/bricklaying.py), the sim's feeder and contact counter
-(services/sim/bricks.py), and the pick retry and abort in an in-process run (tools/wall.py)."""
+(services/sim/bricks.py), and the pick retry and abort in an in-process run (tools/lib/wall_run.py)."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ from shared.wall import (
     slot_pose,
     solve_down,
 )
-from tools.wall import build_in_process
+from tools.lib.wall_run import build_in_process
 
 LAUNCH = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
 URDF = LAUNCH.robot.urdf_path

@@ -27,7 +27,7 @@ from tests.conftest import wait_until
 from tools.lib.launcher import Launcher
 from tools.lib.variants import write_variant
 from tools.lib.replay_wall import log_wall
-from tools.wall import from_recording, send_wall_goal
+from tools.lib.wall_run import from_recording, send_wall_goal
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

@@ -4,7 +4,7 @@ Pure core: no bus, no threads. It meets the world only through a `Port` (measure
 trajectory and hear the controller's result, publish the goal's statuses, the clock, whether the
 peers a goal needs are there) and reads why it must stop from the port's `Signals`, which the
 shell's callbacks set. The planner's bus shell (services/planner/__main__.py) and the in-process
-wall run (tools/wall.py) implement the port; the rules live here once:
+wall run (tools/lib/wall_run.py) implement the port; the rules live here once:
 
   - every trajectory is stamped with the arm's time, later than every one sent before;
   - a Move segment the controller aborts is re-planned from the measured position, up to

@@ -326,12 +326,12 @@ SECURE_CONFIG = config_mod.ROOT / "shared" / "config" / "secure.toml"
 
 
 def ensure_certificates(config: str | Path) -> list[Path]:
-    """The certificates a secure launch file names, made (tools/certs.py) where any is missing;
+    """The certificates a secure launch file names, made (tools/lib/pki.py) where any is missing;
     ConfigError when the file is not in secure mode. Returns the files written."""
     import tomllib
 
     from shared.security import IDENTITIES
-    from tools import certs
+    from tools.lib import pki
 
     try:
         tls = tomllib.loads(Path(config).read_text()).get("bus", {}).get("tls", {})
@@ -345,4 +345,4 @@ def ensure_certificates(config: str | Path) -> list[Path]:
     needed = [paths.ca_path] + [d / f"{i}.{ext}" for i in IDENTITIES for ext in ("pem", "key")]
     if all(p.is_file() for p in needed):
         return []
-    return certs.generate(d)
+    return pki.generate(d)
