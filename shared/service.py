@@ -47,7 +47,7 @@ def parse_args(name: str, doc: str, reads: Sequence[Topic], writes: Sequence[Top
                argv: Sequence[str] | None, extra: Callable[[argparse.ArgumentParser], None] | None = None
                ) -> argparse.Namespace:
     epilog = _topic_lines("reads", reads) + "\n" + _topic_lines("writes", writes)
-    p = argparse.ArgumentParser(prog=f"mason-{name}", description=doc,
+    p = argparse.ArgumentParser(prog=f"mason {name}", description=doc,
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=epilog)
     p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG),
                    help="launch file (TOML) whose sections configure this service (default: %(default)s)")

@@ -1,9 +1,9 @@
 """What is in a recording: per topic its type, message count, rate, first/last stamp and gaps;
 attachments; metadata.
 
-    python -m tools.mcapinfo recordings/demo-20250101-120000.mcap
-    python -m tools.mcapinfo recordings/demo-20250101-120000/          # a split recording, as one
-    python -m tools.mcapinfo recordings/demo-…/demo-…_001.mcap recordings/demo-…/demo-…_002.mcap
+    mason info recordings/demo-20250101-120000.mcap
+    mason info recordings/demo-20250101-120000/          # a split recording, as one
+    mason info recordings/demo-…/demo-…_001.mcap recordings/demo-…/demo-…_002.mcap
 
 Two clocks, kept apart: the run's simulated time is the messages' header stamps (a TFMessage's first
 transform's), read from the payloads; wall-clock time is the MCAP log time (receipt; publish time is
@@ -126,7 +126,7 @@ def format_summary(info: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.mcapinfo", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="mason info", description=__doc__.splitlines()[0])
     p.add_argument("file", nargs="+",
                    help="MCAP recording, the directory of a split recording, or several of its parts")
     p.add_argument("--no-png", action="store_true", help="do not write the one-page summary PNG next to the recording")

@@ -1,7 +1,7 @@
 """Replay a recording in Rerun: an MCAP file from the recorder becomes a Rerun `.rrd` file.
 
-    python -m tools.replay recordings/demo-20250101-120000.mcap [--out demo.rrd] [--spawn]
-    python -m tools.replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
+    mason replay recordings/demo-20250101-120000.mcap [--out demo.rrd] [--spawn]
+    mason replay recordings/demo-20250101-120000/        # a split recording: one .rrd of it all
 
 The conversion is tools/lib/rerun_log.py's; the wall is tools/lib/replay_wall.py's; docs/viewing.md
 lists what goes where. A missing, foreign, truncated or corrupt file gives one error line naming
@@ -20,7 +20,7 @@ from tools.lib.rerun_log import convert
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tools.replay", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="mason replay", description=__doc__.splitlines()[0])
     p.add_argument("file", nargs="+", help="MCAP recording from the recorder, the directory of a split recording, "
                    "or several of its parts (drawn as one run)")
     p.add_argument("--out", metavar="RRD", default=None,
