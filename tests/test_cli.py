@@ -78,6 +78,7 @@ def test_help_lists_every_command_with_its_line(capsys: pytest.CaptureFixture[st
     assert cli.main([]) == 2, "no command is a usage error"
 
 
+@pytest.mark.processes   # the real entry point, as a user runs it
 def test_an_unknown_command_exits_non_zero_with_the_list() -> None:
     done = subprocess.run([sys.executable, "-m", "tools.cli", "nosuch"], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
