@@ -132,7 +132,7 @@ def put_cost(quick: bool) -> tuple[float, float]:
         p_plain, p_wire = s.declare_publisher(_keys(False)[0]), s.declare_publisher(_keys(True)[0])
         for _ in range(repeats):
             t0 = time.perf_counter()
-            for i in range(n):
+            for _ in range(n):
                 p_plain.put(payload)
             t1 = time.perf_counter()
             for i in range(n):

@@ -67,7 +67,7 @@ def _fk_rows(robot: RobotModel, quick: bool) -> list[dict]:
 
     def pin_fk() -> None:
         pin.framesForwardKinematics(m, d, q_model)
-        d.oMf[fid].homogeneous
+        _ = d.oMf[fid].homogeneous   # the 4x4 is built on access: part of what a caller pays
 
     def pin_jac() -> None:
         pin.computeFrameJacobian(m, d, q_model, fid, pin.LOCAL_WORLD_ALIGNED)

@@ -24,10 +24,9 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.follow import TrajectoryFollower
-from shared.service import settle_heap
-from shared.messages import (Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint,
-                             Time)
+from shared.messages import Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint, Time
 from shared.robot import RobotModel
+from shared.service import settle_heap
 from tools.analysis import iter_messages
 from tools.launch import Launcher
 from tools.variants import write_variant

@@ -11,6 +11,7 @@ part of `just bench` (bench/__main__.py: LONG): `just bench --only viewer`.
 
 from __future__ import annotations
 
+import itertools
 import re
 import statistics
 import subprocess
@@ -55,7 +56,7 @@ def run(quick: bool, duration_s: float = 90.0) -> list[dict]:
                         samples.append((time.monotonic(), shown, sent))
                         lags.append(sent - shown)
                 fps.append(page.frame_rate())
-            for (ta, a, _), (tb, b, _) in zip(samples, samples[1:]):
+            for (ta, a, _), (tb, b, _) in itertools.pairwise(samples):
                 rates.append((b - a) / (tb - ta))
         finally:
             for p in reversed(procs):

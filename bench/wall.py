@@ -29,7 +29,7 @@ TARGET_ERROR_MM = 2.0
 TARGET_YAW_DEG = 1.0
 
 
-def wall_3x6() -> "object":
+def wall_3x6() -> object:
     data = tomllib.loads(load_spec().source)
     data["wall"].update(courses=3, bricks_per_course=6, origin_m=[0.19, -0.126])
     return parse_spec(tomli_w.dumps(data), "3 x 6 wall")

@@ -26,8 +26,9 @@ import os
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Generic, Iterable, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 import zenoh.ext
@@ -240,7 +241,7 @@ class LoopPublisher(Publisher):
 class ServiceClient:
     """Calls a ROS 2 service (a get with target ALL_COMPLETE, as rmw_zenoh's clients do)."""
 
-    def __init__(self, bus: "Bus", service: Topic, gid: bytes):
+    def __init__(self, bus: Bus, service: Topic, gid: bytes):
         self.bus, self.service, self.gid = bus, service, gid
         self.key = bus.key(service)
         self._sn = itertools.count(1)
@@ -327,7 +328,7 @@ class Bus:
                 log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
 
     @classmethod
-    def for_tool(cls, cfg: BusConfig, name: str) -> "Bus":
+    def for_tool(cls, cfg: BusConfig, name: str) -> Bus:
         """A tool's session: one line and exit code 1 within bus.connect_timeout_s when the router
         cannot be reached (a service instead keeps trying: its router may be starting)."""
         try:
@@ -501,7 +502,7 @@ class Bus:
         self._subs.append(self.session.declare_queryable(key, on_query, complete=True))
         self._declare_endpoint(rmw.SERVICE, service)
 
-    def client(self, service: Topic) -> "ServiceClient":
+    def client(self, service: Topic) -> ServiceClient:
         return ServiceClient(self, service, self._declare_endpoint(rmw.CLIENT, service).gid)
 
     def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
@@ -618,7 +619,7 @@ class Bus:
             self._token.undeclare()
         self.session.close()
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:

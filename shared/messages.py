@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -473,7 +474,7 @@ class Time(Message):
     nanosec: int = 0
 
     @classmethod
-    def from_ns(cls, stamp_ns: int) -> "Time":
+    def from_ns(cls, stamp_ns: int) -> Time:
         return cls(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
 
     @property
@@ -488,8 +489,8 @@ class Duration(Message):
     nanosec: int = 0
 
     @classmethod
-    def from_s(cls, t_s: float) -> "Duration":
-        ns = int(round(t_s * 1e9))
+    def from_s(cls, t_s: float) -> Duration:
+        ns = round(t_s * 1e9)
         return cls(ns // 1_000_000_000, ns % 1_000_000_000)
 
     @property
@@ -831,7 +832,7 @@ class FollowJointTrajectoryFeedback6(Message):
     multi_dof_index: int = 0
 
     @classmethod
-    def of(cls, fb: FollowJointTrajectoryFeedback, index: int) -> "FollowJointTrajectoryFeedback6":
+    def of(cls, fb: FollowJointTrajectoryFeedback, index: int) -> FollowJointTrajectoryFeedback6:
         return cls(fb.header, fb.joint_names, fb.desired, fb.actual, fb.error, index, fb.multi_dof_joint_names,
                    fb.multi_dof_desired, fb.multi_dof_actual, fb.multi_dof_error, 0)
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from shared import topics as t
 from shared import messages as m
+from shared import topics as t
 from shared.actions import Action
 from shared.topics import Topic
 

@@ -125,7 +125,7 @@ class Qos:
         return f"{rel}:{dur}:{hist},{depth}:,:,:,,"
 
     @staticmethod
-    def parse(chunk: str) -> "Qos":
+    def parse(chunk: str) -> Qos:
         try:
             rel, dur, hist, _deadline, _lifespan, _liveliness = chunk.split(":")
             h, depth = hist.split(",")

@@ -15,13 +15,13 @@ Pure: reads the definition files, nothing else.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 MSG_ROOT = Path(__file__).parent / "msgs"
 
@@ -176,7 +176,7 @@ def _service(name: str, request: Struct, response: Struct) -> Interface:
 
 def parse_interface(text: str, name: str) -> Interface:
     """An interface from its definition text; `name` is "pkg/msg/T", "pkg/srv/S" or "pkg/action/A"."""
-    pkg, kind, _ = _split(name)
+    _, kind, _ = _split(name)
     if kind == "msg":
         s = parse_struct(text, name)
         return Interface(name, s, ())
@@ -221,6 +221,10 @@ class Library:
 
     def __init__(self, roots: Iterable[Path] = (MSG_ROOT,)):
         self.roots = tuple(Path(r) for r in roots)
+        # parsed once per library; a cache on the methods would keep every library alive
+        self._interfaces: dict[str, Interface] = {}
+        self._structs: dict[str, Struct] = {}
+        self._hashes: dict[str, str] = {}
 
     def path(self, name: str) -> Path:
         pkg, kind, base = _split(name)
@@ -230,14 +234,21 @@ class Library:
                     return p
         raise InterfaceError(f"no definition of {name} in {', '.join(str(r) for r in self.roots)}")
 
-    @functools.cache
     def interface(self, name: str) -> Interface:
-        return parse_interface(self.path(name).read_text(), name)
+        got = self._interfaces.get(name)
+        if got is None:
+            got = self._interfaces[name] = parse_interface(self.path(name).read_text(), name)
+        return got
 
-    @functools.cache
     def struct(self, name: str) -> Struct:
         """The struct of any type: a message, a service or action (its parts as fields), or one of
         the structs a service or action defines (`pkg/srv/S_Request`, `pkg/action/A_SendGoal`, ...)."""
+        got = self._structs.get(name)
+        if got is None:
+            got = self._structs[name] = self._find_struct(name)
+        return got
+
+    def _find_struct(self, name: str) -> Struct:
         pkg, kind, base = _split(name)
         if kind == "msg":
             return self.interface(name).top
@@ -307,12 +318,14 @@ class Library:
             return "first item"
         return ""
 
-    @functools.cache
     def type_hash(self, name: str) -> str:
         """RIHS01_<sha256 hex> of a message, service or action, or of a struct a service or action defines."""
-        text = json.dumps(self.description(name), skipkeys=False, ensure_ascii=True, indent=None,
-                          separators=(", ", ": "), sort_keys=False)
-        return HASH_PREFIX + hashlib.sha256(text.encode()).hexdigest()
+        got = self._hashes.get(name)
+        if got is None:
+            text = json.dumps(self.description(name), skipkeys=False, ensure_ascii=True, indent=None,
+                              separators=(", ", ": "), sort_keys=False)
+            got = self._hashes[name] = HASH_PREFIX + hashlib.sha256(text.encode()).hexdigest()
+        return got
 
 
 LIBRARY = Library()

@@ -32,7 +32,7 @@ LIMIT_TIMECONST_S = 0.005
 
 def build_spec(urdf_path: str | Path, *, table: bool = True, timestep_s: float = 0.001,
                mimic: bool = True, armature: dict[str, float] | None = None,
-               wall: "WallSpec | None" = None, payload: "Payload | None" = None) -> mujoco.MjSpec:
+               wall: WallSpec | None = None, payload: Payload | None = None) -> mujoco.MjSpec:
     """The scene as an editable spec; `mimic=False` leaves mimic joints free (used by tests);
     `wall` adds the bricks and the feeder of a wall specification; `payload` a mass held by the arm."""
     spec = mujoco.MjSpec.from_file(str(urdf_path))
@@ -134,7 +134,7 @@ def yaw_quat(yaw_rad: float) -> list[float]:
     return [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
 
 
-def add_wall(spec: mujoco.MjSpec, wall: "WallSpec") -> None:
+def add_wall(spec: mujoco.MjSpec, wall: WallSpec) -> None:
     """Bricks, dispenser towers, finger pads and the contact options of a wall scene.
 
     Each dispenser's first brick stands in its slot; the others are parked below the table with

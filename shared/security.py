@@ -65,7 +65,7 @@ _SERVE = ["declare_queryable", "reply"]
 _LATCHED = ["put", "declare_queryable", "reply", "liveliness_token"]
 
 
-def _keys(bus: "BusConfig", topic: Topic) -> str:
+def _keys(bus: BusConfig, topic: Topic) -> str:
     return rmw.data_key(bus.domain_id, rmw.resolve(bus.namespace, topic.key), topic.type_name, topic.type_hash)
 
 
@@ -97,7 +97,7 @@ def cert_paths(directory: Path, identity: str) -> tuple[Path, Path]:
     return directory / f"{identity}.pem", directory / f"{identity}.key"
 
 
-def acl(bus: "BusConfig") -> dict[str, Any]:
+def acl(bus: BusConfig) -> dict[str, Any]:
     """The router's `access_control` section for a bus's domain and namespace (see the module docstring)."""
     d, ns = bus.domain_id, bus.namespace
     data = "/".join(p for p in (str(d), ns.lstrip("/"), "**") if p)
@@ -142,7 +142,7 @@ def acl(bus: "BusConfig") -> dict[str, Any]:
             "policies": policies}
 
 
-def zenoh_settings(files: TlsFiles, *, router: bool, bus: "BusConfig", access_control: bool,
+def zenoh_settings(files: TlsFiles, *, router: bool, bus: BusConfig, access_control: bool,
                    connect_timeout_ms: int) -> dict[str, Any]:
     """Config paths -> values that turn a session into a secure one (applied after the plain ones)."""
     tls: dict[str, Any] = {"root_ca_certificate": str(files.ca), "enable_mtls": True,

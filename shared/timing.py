@@ -19,14 +19,14 @@ BIN_MIN_S = 1e-6       # latencies below 1 µs share the first bin
 BIN_MAX_S = 100.0      # and above 100 s the last
 BIN_RATIO = 1.01       # each bin's upper edge is 1 % above its lower edge
 _LOG_RATIO = math.log(BIN_RATIO)
-N_BINS = int(math.ceil(math.log(BIN_MAX_S / BIN_MIN_S) / _LOG_RATIO)) + 1
+N_BINS = math.ceil(math.log(BIN_MAX_S / BIN_MIN_S) / _LOG_RATIO) + 1
 UPPER_EDGES_S = BIN_MIN_S * BIN_RATIO ** np.arange(N_BINS)
 
 
 def latency_bin(latency_s: float) -> int:
     if latency_s <= BIN_MIN_S:
         return 0
-    return min(N_BINS - 1, int(math.ceil(math.log(latency_s / BIN_MIN_S) / _LOG_RATIO)))
+    return min(N_BINS - 1, math.ceil(math.log(latency_s / BIN_MIN_S) / _LOG_RATIO))
 
 
 @dataclass

@@ -28,9 +28,9 @@ import math
 import re
 import sys
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from services.servo_bridge import servo_map as sm
 from services.servo_bridge.dxl import DynamixelBus, NoReply
@@ -76,7 +76,7 @@ def calibrate(smap: sm.ServoMap, counts: Mapping[int, int], known: Mapping[str, 
         new: int | None = None
         rng = None
         if jm.kind == "revolute":
-            new = int(round(c - jm.direction * q / jm.units_per_count))
+            new = round(c - jm.direction * q / jm.units_per_count)
             if not p.min_counts <= new <= p.max_counts:
                 raise CalibrationError(f"{smap.label(p.id)}: offset {new} (read {c} counts at {q:+.4f} rad) is outside "
                                        f"its min..max {p.min_counts}..{p.max_counts}; check the pose, the horn and "
@@ -239,8 +239,9 @@ def main(argv: list[str] | None = None) -> int:
     except (config_mod.ConfigError, sm.ServoMapError, CalibrationError) as exc:
         print(f"mason calibrate: {exc}", file=sys.stderr)
         return 2
-    from services.servo_bridge.__main__ import open_port   # pyserial only when there is a port to open
     import serial
+
+    from services.servo_bridge.__main__ import open_port  # pyserial only when there is a port to open
 
     try:
         port = open_port(sb)

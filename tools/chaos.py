@@ -38,16 +38,26 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from shared import config as config_mod
 from shared import nodes, topics
 from shared.config import ROOT
 from shared.goal_client import STATE_NAMES, GoalClient
-from shared.messages import (BuildWallGoal, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue,
-                             MotionStatus, MoveGoal, Time)
+from shared.messages import (
+    BuildWallGoal,
+    DiagnosticArray,
+    DiagnosticStatus,
+    Header,
+    JointState,
+    KeyValue,
+    MotionStatus,
+    MoveGoal,
+    Time,
+)
 from tools.mcapinfo import BadInput, RecordingFiles, open_mcap, recording_files, summarize_recording
 from tools.variants import free_port, write_variant
 
@@ -211,7 +221,7 @@ def worst_limit_excursion(files: RecordingFiles, urdf: Path) -> tuple[float, str
 def rosbags_read(path: Path) -> int:
     """Every message of a file deserialised by rosbags with the types its schemas define."""
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.EMPTY)
     n = 0
@@ -248,7 +258,7 @@ class Host:
         octet = int(tag) % 250 + 1
         self.here_ip, self.there_ip = f"10.232.{octet}.1", f"10.232.{octet}.2"
 
-    def __enter__(self) -> "Host":
+    def __enter__(self) -> Host:
         sh("ip", "netns", "add", self.ns)
         try:
             sh("ip", "link", "add", self.here, "type", "veth", "peer", "name", self.there)

@@ -16,7 +16,6 @@ from shared import nodes, rmw, topics
 from shared.bus import Bus
 from shared.messages import EStop
 
-
 DISCOVERY_S = 2.0   # how long the e-stop waits for a subscriber to be reachable
 SETTLE_S = 0.3      # and for the graph to stop growing before it says who heard it
 

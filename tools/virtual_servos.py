@@ -43,10 +43,11 @@ import threading
 import time
 import tty
 from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
-from typing import Callable, Iterable, NamedTuple
+from typing import NamedTuple
 
 from services.servo_bridge import protocol1 as p1
 from services.servo_bridge import protocol2 as p2
@@ -151,7 +152,7 @@ class VirtualServo(_Memory):
         self.overload_latched = False
         self._saturated_s = 0.0
         self._registered: tuple[int, bytes] | None = None
-        self._set("GOAL_POSITION", int(round(position)))
+        self._set("GOAL_POSITION", position)
         self._publish()
 
     # --- registers -------------------------------------------------------------------------------
@@ -301,11 +302,11 @@ class VirtualServo(_Memory):
 
     def _publish(self) -> None:
         mem = self.mem
-        _AX_PRESENT.pack_into(mem, _AX["PRESENT_POSITION"], int(round(self.position)),
+        _AX_PRESENT.pack_into(mem, _AX["PRESENT_POSITION"], round(self.position),
                               units.rad_s_to_ax_speed(self.velocity * units.AX_RAD_PER_COUNT),
                               units.fraction_to_ax_load(self.load),
-                              max(0, min(255, int(round(self.voltage_v * 10)))),
-                              max(0, min(255, int(round(self.temperature_c)))))
+                              max(0, min(255, round(self.voltage_v * 10))),
+                              max(0, min(255, round(self.temperature_c))))
         mem[_AX["MOVING"]] = int(abs(_u16(mem, _AX["GOAL_POSITION"]) - self.position) > 1.0
                                  and mem[_AX["TORQUE_ENABLE"]] != 0)
 
@@ -380,7 +381,7 @@ class VirtualMX64(_Memory):
         self._stalled_s = 0.0
         self._tick_s = 0.0
         self._registered: tuple[int, bytes] | None = None
-        self._set("GOAL_POSITION", int(round(position)) % units.MX_COUNTS_PER_REV)
+        self._set("GOAL_POSITION", position % units.MX_COUNTS_PER_REV)
         self._publish()
 
     def _factory_reset(self) -> None:
@@ -558,12 +559,12 @@ class VirtualMX64(_Memory):
         mem = self.mem
         ph = self.physics
         pwm = (self.current_a * ph.resistance_ohm + ph.back_emf_v_s_per_rad * self.velocity_rad_s) / max(self.voltage_v, 1e-3)
-        _MX_PRESENT.pack_into(mem, _MX["PRESENT_PWM"], max(-885, min(885, int(round(pwm * 885)))),
-                              int(round(self.current_a / units.MX_CURRENT_UNIT_A)),
-                              int(round(self.velocity_rad_s / units.MX_VELOCITY_UNIT_RAD_S)),
-                              int(round(self.position)), 0, 0,
-                              max(0, min(0xFFFF, int(round(self.voltage_v * 10)))),
-                              max(0, min(255, int(round(self.temperature_c)))))
+        _MX_PRESENT.pack_into(mem, _MX["PRESENT_PWM"], max(-885, min(885, round(pwm * 885))),
+                              round(self.current_a / units.MX_CURRENT_UNIT_A),
+                              round(self.velocity_rad_s / units.MX_VELOCITY_UNIT_RAD_S),
+                              round(self.position), 0, 0,
+                              max(0, min(0xFFFF, round(self.voltage_v * 10))),
+                              max(0, min(255, round(self.temperature_c))))
         moving_units = abs(self.velocity_rad_s) / units.MX_VELOCITY_UNIT_RAD_S
         mem[_MX["MOVING"]] = int(moving_units > int.from_bytes(mem[24:28], "little"))
         struct.pack_into("<H", mem, _MX["REALTIME_TICK"], int(self._tick_s * 1e3) % 32768)
@@ -820,7 +821,7 @@ def chain_from_servo_map(path: str | Path, **kw: object) -> VirtualChain:
     make: Callable[[int, int], AnyServo] = VirtualMX64 if smap.protocol == 2 else VirtualServo
     servos = []
     for jm in smap.joints:
-        c = int(round(jm.offset_counts))
+        c = round(jm.offset_counts)
         servos.append(make(jm.primary.id, c))
         if jm.mirror is not None:
             servos.append(make(jm.mirror.id, smap.mirror_sum - c))
@@ -904,7 +905,7 @@ class PtyServoChain:
         self._master = self._slave = -1
         self._pending.clear()
 
-    def start(self) -> "PtyServoChain":
+    def start(self) -> PtyServoChain:
         self._open()
         self._thread = threading.Thread(target=self._run, name="virtual-servos", daemon=True)
         self._thread.start()
@@ -920,7 +921,7 @@ class PtyServoChain:
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)
 
-    def __enter__(self) -> "PtyServoChain":
+    def __enter__(self) -> PtyServoChain:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

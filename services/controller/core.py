@@ -9,19 +9,28 @@ reported per joint.
 from __future__ import annotations
 
 from bisect import bisect_right
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
 from services.controller.laws import LAWS, ControlLawLike, Sample, make_law
 from shared.config import ControllerConfig
 from shared.gains import gains as gain_preset
-from shared.messages import (ControllerState, FollowJointTrajectoryGoal, FollowJointTrajectoryResult, Header,
-                             JointCommand, JointState, JointTolerance, JointTrajectory, JointTrajectoryPoint, Time,
-                             TrajectoryStatus)
+from shared.messages import (
+    ControllerState,
+    FollowJointTrajectoryGoal,
+    FollowJointTrajectoryResult,
+    Header,
+    JointCommand,
+    JointState,
+    JointTolerance,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    Time,
+    TrajectoryStatus,
+)
 from shared.robot import RobotModel
-
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False   # the unused fields of every effort command share it
@@ -267,15 +276,15 @@ class JointController:
         out, self._events = self._events, []
         return out
 
-    def _end(self, state: int, reason: str, code: int, stamp: Time = Time()) -> TrajectoryStatus | None:
+    def _end(self, state: int, reason: str, code: int) -> TrajectoryStatus | None:
         """End the running and the pending trajectory and hold where the arm is at the next state;
         the last status, or None when nothing was running."""
         if self._law_reset is not None:
             self._law_reset()
         last = None
-        for traj, run in ((None, self._traj), self._pending or (None, None)):
+        for _, run in ((None, self._traj), self._pending or (None, None)):
             if run is not None:
-                last = self._event(run.tag, TrajectoryStatus(Header(stamp), run.stamp, state, 0.0, reason, "", code))
+                last = self._event(run.tag, TrajectoryStatus(Header(), run.stamp, state, 0.0, reason, "", code))
         self._traj = self._pending = None
         self._rehome = True
         return last

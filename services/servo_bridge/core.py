@@ -35,10 +35,17 @@ from services.servo_bridge import units
 from services.servo_bridge.dxl import DynamixelBus, NoReply
 from services.servo_bridge.models import AX12A_MODEL, MxModel
 from services.servo_bridge.packets import Status
-from shared.brake import Brake
-from services.servo_bridge.servo_map import (Goals, JointReadings, ServoMap, ServoReading, joint_readings,
-                                             pair_disagreements, safe_goals)
+from services.servo_bridge.servo_map import (
+    Goals,
+    JointReadings,
+    ServoMap,
+    ServoReading,
+    joint_readings,
+    pair_disagreements,
+    safe_goals,
+)
 from services.servo_bridge.tables import MX_CURRENT_MODE
+from shared.brake import Brake
 from shared.messages import DiagnosticStatus, Header, JointCommand, JointState, KeyValue, Time
 
 # the AX-12A's cycle registers, kept for the tools that name them
@@ -474,11 +481,11 @@ class ServoBridge:
         t = self.table
         delay = self.smap.return_delay_us // 2
         for i in self.smap.servo_ids:
-            jm, spec = self.smap.servo(i)
+            _, spec = self.smap.servo(i)
             for name, value in (("STATUS_RETURN_LEVEL", 2), ("RETURN_DELAY_TIME", delay),
                                 ("CW_ANGLE_LIMIT", spec.min_counts), ("CCW_ANGLE_LIMIT", spec.max_counts)):
                 self._write_if_different(i, name, value)
-            self._configure(i, "TORQUE_LIMIT", int(round(spec.torque_limit * t["TORQUE_LIMIT"].top)))
+            self._configure(i, "TORQUE_LIMIT", round(spec.torque_limit * t["TORQUE_LIMIT"].top))
             # hold where it is before the torque comes on, so nothing jumps
             pos, _ = self.dxl.read_register(i, t["PRESENT_POSITION"])
             self._configure(i, "GOAL_POSITION", min(max(pos, spec.min_counts), spec.max_counts))

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import time
 from collections import Counter, deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Mapping, Protocol, Sequence
+from typing import Protocol
 
 from services.servo_bridge import protocol1
 from services.servo_bridge.packets import BadBytes, Frame, Reason, Status

@@ -15,9 +15,9 @@ AX or MX registers, so each is written once for both.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType, ModuleType
-from typing import Mapping
 
 from services.servo_bridge import protocol1 as p1
 from services.servo_bridge import protocol2 as p2
@@ -149,7 +149,7 @@ class MxModel(ServoModel):
 
     def current_limit_units(self, torque_limit: float) -> int:
         """Current Limit for a servo allowed `torque_limit` of its maximum (the register's top)."""
-        return max(1, int(round(torque_limit * self.table["CURRENT_LIMIT"].top)))
+        return max(1, round(torque_limit * self.table["CURRENT_LIMIT"].top))
 
 
 _AX_FAULTS = ((int(p1.ErrorBit.OVERLOAD), "overload"), (int(p1.ErrorBit.OVERHEATING), "overheating"),

@@ -95,7 +95,7 @@ class StreamParser:
     def _frame_header(self, data: bytes | bytearray) -> tuple[int, int] | None:
         raise NotImplementedError
 
-    def _next(self) -> "Frame | BadBytes | None":
+    def _next(self) -> Frame | BadBytes | None:
         raise NotImplementedError
 
     def needed(self) -> int:
@@ -107,14 +107,14 @@ class StreamParser:
             return max(1, self.MIN_FRAME - len(self._buf))
         return 1
 
-    def feed(self, data: bytes | bytearray) -> "list[Frame | BadBytes]":
+    def feed(self, data: bytes | bytearray) -> list[Frame | BadBytes]:
         self._buf += data
         out: list[Frame | BadBytes] = []
         while (event := self._next()) is not None:
             out.append(event)
         return out
 
-    def flush(self) -> "list[BadBytes]":
+    def flush(self) -> list[BadBytes]:
         """Give up the unfinished packet, if any, as truncated."""
         if not self._buf:
             return []
@@ -127,7 +127,7 @@ class StreamParser:
             detail = f"{len(data)} byte(s) of an unfinished header"
         return [BadBytes(Reason.TRUNCATED, detail, data)]
 
-    def _drop(self, n: int, reason: Reason, detail: str) -> "BadBytes":
+    def _drop(self, n: int, reason: Reason, detail: str) -> BadBytes:
         data = bytes(self._buf[:n])
         del self._buf[:n]
         return BadBytes(reason, detail, data)

@@ -10,8 +10,8 @@ garbage, and reports every rejected byte with a reason. No I/O, no clocks.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from enum import IntEnum, IntFlag
-from typing import Mapping
 
 from services.servo_bridge.packets import BadBytes, Frame, PacketError, Reason, Status, StreamParser
 

@@ -12,8 +12,8 @@ Addresses and lengths are two bytes, little-endian. No I/O, no clocks.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from enum import IntEnum, IntFlag
-from typing import Mapping, Sequence
 
 from services.servo_bridge.packets import BadBytes, Frame, PacketError, Reason, Status, StreamParser, from_le, le
 

@@ -9,9 +9,10 @@ name, so an address typed twice can never disagree.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 from services.servo_bridge.packets import PacketError, from_le, le
 
@@ -79,7 +80,7 @@ def _table(model: str, number: int, protocol: int, size: int, regs: list[Registe
     if len(by_name) != len(regs):
         raise ValueError(f"{model}: duplicate register names")
     ordered = sorted(regs, key=lambda r: r.address)
-    for a, b in zip(ordered, ordered[1:]):
+    for a, b in itertools.pairwise(ordered):
         if a.end > b.address:
             raise ValueError(f"{model}: {a.name} overlaps {b.name}")
     return ControlTable(model, number, protocol, size, MappingProxyType(by_name))
@@ -136,7 +137,8 @@ MX64_P2 = _table("MX-64(2.0)", 311, 2, 147, [
     _r("BAUD_RATE", 8, 1, "RW", 1, True, 0, 7),               # 1 = 57600 bps, 3 = 1 Mbps
     _r("RETURN_DELAY_TIME", 9, 1, "RW", 250, True, 0, 254),   # 2 us per unit
     _r("DRIVE_MODE", 10, 1, "RW", 0, True),
-    _r("OPERATING_MODE", 11, 1, "RW", 3, True, 0, 16),        # 0 current, 1 velocity, 3 position, 4 extended, 5 current-based position, 16 PWM
+    # 0 current, 1 velocity, 3 position, 4 extended position, 5 current-based position, 16 PWM
+    _r("OPERATING_MODE", 11, 1, "RW", 3, True, 0, 16),
     _r("SECONDARY_ID", 12, 1, "RW", 255, True),
     _r("PROTOCOL_VERSION", 13, 1, "RW", 2, True, 1, 2),
     _r("HOMING_OFFSET", 20, 4, "RW", 0, True, -1044479, 1044479, True),

@@ -49,7 +49,7 @@ def ax_counts_to_rad(counts: float) -> float:
 
 def rad_to_ax_counts(angle_rad: float) -> int:
     """Nearest count for a servo angle from the CW end; not clamped (the servo map clamps)."""
-    return int(round(angle_rad / AX_RAD_PER_COUNT))
+    return round(angle_rad / AX_RAD_PER_COUNT)
 
 
 def _ax_signed(raw: int) -> int:
@@ -69,7 +69,7 @@ def ax_speed_to_rad_s(raw: int) -> float:
 
 def rad_s_to_ax_speed(speed_rad_s: float) -> int:
     """Signed rad/s to the Present Speed encoding (what a servo reports; the virtual servos use it)."""
-    return _ax_direction_encode(int(round(speed_rad_s / AX_SPEED_UNIT_RAD_S)))
+    return _ax_direction_encode(round(speed_rad_s / AX_SPEED_UNIT_RAD_S))
 
 
 def rad_s_to_ax_moving_speed(speed_rad_s: float) -> int:
@@ -78,7 +78,7 @@ def rad_s_to_ax_moving_speed(speed_rad_s: float) -> int:
     request never turns into the fastest one, and at most 1023."""
     if speed_rad_s == 0.0:
         return 0
-    return max(1, min(AX_MAGNITUDE_MASK, int(round(abs(speed_rad_s) / AX_SPEED_UNIT_RAD_S))))
+    return max(1, min(AX_MAGNITUDE_MASK, round(abs(speed_rad_s) / AX_SPEED_UNIT_RAD_S)))
 
 
 def ax_moving_speed_to_rad_s(raw: int) -> float:
@@ -98,7 +98,7 @@ def ax_load_to_fraction(raw: int) -> float:
 
 def fraction_to_ax_load(fraction: float) -> int:
     """Signed fraction of stall torque to the Present Load encoding (for the virtual servos)."""
-    return _ax_direction_encode(int(round(max(-1.0, min(1.0, fraction)) * AX_MAX_COUNT)))
+    return _ax_direction_encode(round(max(-1.0, min(1.0, fraction)) * AX_MAX_COUNT))
 
 
 def ax_load_to_nm(raw: int) -> float:
@@ -118,7 +118,7 @@ def mx_counts_to_rad(counts: float) -> float:
 
 
 def rad_to_mx_counts(angle_rad: float) -> int:
-    return int(round(angle_rad / MX_RAD_PER_COUNT))
+    return round(angle_rad / MX_RAD_PER_COUNT)
 
 
 def mx_velocity_to_rad_s(raw: int) -> float:
@@ -127,7 +127,7 @@ def mx_velocity_to_rad_s(raw: int) -> float:
 
 
 def rad_s_to_mx_velocity(speed_rad_s: float) -> int:
-    return int(round(speed_rad_s / MX_VELOCITY_UNIT_RAD_S))
+    return round(speed_rad_s / MX_VELOCITY_UNIT_RAD_S)
 
 
 def mx_current_to_nm(raw: int) -> float:
@@ -138,7 +138,7 @@ def mx_current_to_nm(raw: int) -> float:
 
 def nm_to_mx_current(torque_nm: float) -> int:
     """Torque, N m, to the nearest Goal Current unit; not clamped (Current Limit is the servo map's)."""
-    return int(round(torque_nm / (MX_CURRENT_UNIT_A * MX_TORQUE_CONSTANT_NM_PER_A)))
+    return round(torque_nm / (MX_CURRENT_UNIT_A * MX_TORQUE_CONSTANT_NM_PER_A))
 
 
 def mx_voltage_to_v(raw: int) -> float:

@@ -31,11 +31,10 @@ from services.sim.perturb import Perturbation
 from shared import nodes, service, topics
 from shared.bus import Bus, Latest
 from shared.config import Config
+from shared.messages import Clock, DiagnosticArray, DiagnosticStatus, EStop, Header, JointCommand, KeyValue, Time
 from shared.scene import Payload
-from shared.wall import WallSpec, load_spec
 from shared.timing import LoopStats
-from shared.messages import (Clock, DiagnosticArray, DiagnosticStatus, EStop, Header, JointCommand, KeyValue,
-                             Time)
+from shared.wall import WallSpec, load_spec
 
 log = logging.getLogger("mason.sim")
 READS = nodes.SIM.subscribes

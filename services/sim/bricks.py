@@ -26,8 +26,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from shared.messages import (ArmContacts, Header, Quaternion, TFMessage, Time, Transform, TransformStamped,
-                             Vector3)
+from shared.messages import ArmContacts, Header, Quaternion, TFMessage, Time, Transform, TransformStamped, Vector3
 from shared.scene import BRICK_PREFIX, FINGER_BODIES, brick_name, yaw_quat
 from shared.wall import FINGER_PAD_WIDTH_M, WallSpec, brick_size, magazine_counts, slot_pose
 
@@ -101,10 +100,8 @@ class BrickWorld:
 
     # --- the feeder ---
     def _brick_near(self, center: np.ndarray, radius: float, exclude: int) -> bool:
-        for b in np.flatnonzero(self._in_play):
-            if b != exclude and np.linalg.norm(self.data.xpos[b] - center) < radius:
-                return True
-        return False
+        return any(b != exclude and np.linalg.norm(self.data.xpos[b] - center) < radius
+                   for b in np.flatnonzero(self._in_play))
 
     def _dispense(self, d: Dispenser, body: int) -> None:
         qa, va = self._free_adr[body]

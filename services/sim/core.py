@@ -93,7 +93,7 @@ class Simulator:
         self.lower = self.model.jnt_range[jids, 0].copy()
         self.upper = self.model.jnt_range[jids, 1].copy()
         self.velocity_max = np.array([j.velocity_max for j in actuated])   # rad/s (m/s): no-load speed
-        self.dt_ns = int(round(physics_dt_s * 1e9))
+        self.dt_ns = round(physics_dt_s * 1e9)
         band = np.array([servo_compliance_m if j.type == "prismatic" else servo_compliance_rad for j in actuated])
         self.servo_kp = self.effort_max / band    # N m/rad (N/m): full effort at the edge of the band
         self.servo_kd = servo_damping

@@ -22,8 +22,18 @@ from services.state_publisher.core import TfTree
 from shared import nodes, service, topics
 from shared.bus import Bus
 from shared.config import Config
-from shared.messages import (DecodeError, DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue, String,
-                             TFMessage, Time, stamp_ns_of)
+from shared.messages import (
+    DecodeError,
+    DiagnosticArray,
+    DiagnosticStatus,
+    Header,
+    JointState,
+    KeyValue,
+    String,
+    TFMessage,
+    Time,
+    stamp_ns_of,
+)
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.state_publisher")
