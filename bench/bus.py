@@ -33,7 +33,8 @@ def _keys(wire: bool) -> tuple[str, str]:
     """(ping key, pong key): short ones, or rmw_zenoh data keys."""
     if not wire:
         return "bench/ping", "bench/pong"
-    return tuple(f"0/bench/{n}/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}" for n in ("ping", "pong"))
+    ping, pong = (f"0/bench/{n}/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}" for n in ("ping", "pong"))
+    return ping, pong
 
 
 def _attach(wire: bool, sn: int, gid: bytes) -> bytes | None:

@@ -31,7 +31,9 @@ def run(quick: bool) -> list[dict]:
         ctl = make_controller(cfg)
 
         def step() -> None:
-            ctl.update(JointState.decode(data)).command.encode()
+            out = ctl.update(JointState.decode(data))
+            assert out is not None, "the controller answers every joint state"
+            out.command.encode()
 
         med, iqr = time_per_call_us(step, number, repeats)
         rows.append(row(f"controller step ({law}) incl. decode + encode", med, "µs", iqr,
@@ -55,7 +57,9 @@ def run(quick: bool) -> list[dict]:
         def follow() -> None:
             if k[0] % period == 0:
                 ctl.submit(JointTrajectory(Header(Time.from_ns(k[0] * 1_000_000)), traj.joint_names, traj.points))
-            ctl.update(JointState.decode(states[k[0]])).command.encode()
+            out = ctl.update(JointState.decode(states[k[0]]))
+            assert out is not None, "the controller answers every joint state"
+            out.command.encode()
             k[0] += 1
 
         med, iqr = time_per_call_us(follow, number, repeats)

@@ -8,6 +8,8 @@ the thesis's fmincon runs being the anchor.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 
@@ -16,6 +18,8 @@ from services.planner import energy as E
 from services.planner.core import Limits, plan_segment
 from shared.config import load
 from shared.robot import RobotModel
+
+T = TypeVar("T")
 
 SEED = 2026
 TARGET_MS = 100.0
@@ -36,7 +40,7 @@ def _violations(robot: RobotModel, traj: E.EnergyTrajectory, lim: E.EnergyLimits
 CPU_MS: list[float] = []      # process CPU time of every timed call: what load on a shared machine cannot inflate
 
 
-def _timed(fn) -> tuple[float, object]:
+def _timed(fn: Callable[[], T]) -> tuple[float, T]:
     t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
     CPU_MS.append((time.process_time() - c0) * 1e3)

@@ -46,12 +46,12 @@ def _ik_rows(ik: YawPitchArmIK, quick: bool) -> list[dict]:
         T = REACTOR_DH.fk(q)
         poses.append(homogeneous(rot_z(0.2) @ T[:3, :3], T[:3, 3]))
         seeds.append(q)
-    per = []
-    for T, q in zip(poses, seeds):
+    per_fallback: list[float] = []
+    for T, q in zip(poses, seeds, strict=True):
         t0 = time.perf_counter()
         ik.solve_pose(T, q)
-        per.append((time.perf_counter() - t0) * 1e6)
-    v, s = median_iqr(per)
+        per_fallback.append((time.perf_counter() - t0) * 1e6)
+    v, s = median_iqr(per_fallback)
     rows.append(row("IK fallback, damped least squares for a 6-D pose", v, "µs", s,
                     note=f"{n_poses} poses no 5-DOF configuration has: position exact, nearest orientation"))
     return rows

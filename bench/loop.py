@@ -24,7 +24,16 @@ from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
 from shared.follow import TrajectoryFollower
-from shared.messages import Duration, Header, JointCommand, JointState, JointTrajectory, JointTrajectoryPoint, Time
+from shared.messages import (
+    DiagnosticArray,
+    Duration,
+    Header,
+    JointCommand,
+    JointState,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    Time,
+)
 from shared.robot import RobotModel
 from shared.service import settle_heap
 from tools.analysis import iter_messages
@@ -135,6 +144,7 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
     figures = {"wall_s": wall_s}
     first: dict[int, int] = {}
     for _, js, log_ns, _ in iter_messages(launcher.recording_path, {topics.JOINT_STATES.key}):
+        assert isinstance(js, JointState)
         first.setdefault(js.header.stamp.ns, log_ns)
     stamps = np.array(sorted(first))
     moving = stamps[stamps > traj.header.stamp.ns]
@@ -145,6 +155,7 @@ def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
         # where the time goes: each process's CPU time over the run, per step of the loop
         figures |= {f"cpu_us_per_step {name}": used / len(moving) * 1e6 for name, used in cpu_used.items()}
     for _, diag, _, _ in iter_messages(launcher.recording_path, {topics.DIAGNOSTICS.key}):
+        assert isinstance(diag, DiagnosticArray)
         for s in diag.status:
             if s.name == "sim":
                 figures |= {kv.key: float(kv.value) for kv in s.values if _is_number(kv.value)}

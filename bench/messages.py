@@ -8,14 +8,16 @@ from bench._stats import row, time_per_call_us
 from services.controller.__main__ import make_controller
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
+from shared.messages import Message
 
 
-def samples() -> dict[str, object]:
+def samples() -> dict[str, Message]:
     cfg = config_mod.load()
     cfg.run.time_mode = "realtime"
     sim, ctl = make_sim(cfg), make_controller(cfg)
     js = sim.state()
     out = ctl.update(js)
+    assert out is not None and out.state is not None, "the first joint state gets a command and a controller state"
     from services.planner.core import Limits, plan_segment
     lim = Limits.for_model(ctl.model, 2.26, 8.0, 80.0)
     q1 = ctl.model.vector(cfg.planner.poses["above_pick"], default=np.zeros(ctl.model.nv))

@@ -129,7 +129,9 @@ def recorder_run(n: int) -> dict:
         if code != 0:
             raise RuntimeError(f"recorder exited {code}: {rest[-2000:]}")
         with out.open("rb") as f:
-            got, gaps, first, last_ns = 0, 0, None, None
+            got, gaps = 0, 0
+            first: int | None = None
+            last_ns: int | None = None
             for _s, ch, msg in make_reader(f).iter_messages(log_time_order=False):
                 if ch.topic == "/recorder/gaps":
                     gaps += 1
@@ -138,8 +140,9 @@ def recorder_run(n: int) -> dict:
                     first = msg.log_time if first is None else min(first, msg.log_time)
                     last_ns = msg.log_time if last_ns is None else max(last_ns, msg.log_time)
         # sustained: from the first message heard to the last one written (both the recorder's clock)
-        rate = got / ((written_ns - first) * 1e-9) if got and written_ns > first else 0.0
-        heard = (got - 1) / ((last_ns - first) * 1e-9) if got > 1 and last_ns > first else 0.0
+        rate = got / ((written_ns - first) * 1e-9) if first is not None and written_ns > first else 0.0
+        heard = ((got - 1) / ((last_ns - first) * 1e-9)
+                 if got > 1 and first is not None and last_ns is not None and last_ns > first else 0.0)
         return {"rate": rate, "heard_rate": heard, "lost": n - got, "gaps": gaps, "put_rate": n / t_put,
                 "peak_queue": peak_queue}
 
@@ -291,11 +294,11 @@ def run(quick: bool) -> list[dict]:
     lost, gaps = sum(r["lost"] for r in runs), sum(r["gaps"] for r in runs)
     bare = [bare_run(n) for _ in range(repeats)]
     med, iqr = median_iqr(rates)
-    iqr = iqr if repeats > 1 else None   # one run has no spread to report
+    spread = iqr if repeats > 1 else None   # one run has no spread to report
     bare_med, _ = median_iqr(bare)
     peak = max(r["peak_queue"] for r in runs)
     heard, _ = median_iqr([r["heard_rate"] for r in runs])
-    rows.append(row("recorder sustained throughput, zero loss (292 B JointState, own process)", med, "msg/s", iqr,
+    rows.append(row("recorder sustained throughput, zero loss (292 B JointState, own process)", med, "msg/s", spread,
                     "bare zenoh-python subscriber (counts only)", med / bare_med,
                     f"{n} msgs x {repeats}, first heard -> last written: lost {lost}, gaps {gaps}; heard at "
                     f"{heard:,.0f} msg/s, writer queue peak {peak} (1 Hz samples); bare bus {bare_med:,.0f} msg/s; "

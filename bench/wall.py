@@ -20,7 +20,7 @@ import tomli_w
 from bench._stats import row
 from shared import config as config_mod
 from shared.config import ROOT
-from shared.wall import load_spec, parse_spec
+from shared.wall import WallSpec, load_spec, parse_spec
 from tools.wall import build_in_process
 
 LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
@@ -29,7 +29,7 @@ TARGET_ERROR_MM = 2.0
 TARGET_YAW_DEG = 1.0
 
 
-def wall_3x6() -> object:
+def wall_3x6() -> WallSpec:
     data = tomllib.loads(load_spec().source)
     data["wall"].update(courses=3, bricks_per_course=6, origin_m=[0.19, -0.126])
     return parse_spec(tomli_w.dumps(data), "3 x 6 wall")

@@ -14,6 +14,7 @@ are its bus shells.
 
 from __future__ import annotations
 
+import builtins
 import functools
 import logging
 import os
@@ -21,6 +22,8 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from shared import messages as m
 from shared import rmw
@@ -47,9 +50,9 @@ class Action:
     doc: str
     # the feedback message of another version of the type, published beside this one's:
     # (its class, where its definition comes from)
-    other_feedback: tuple[type, Any] | None = None
+    other_feedback: tuple[builtins.type, Any] | None = None   # builtins: the field `type` hides the name
 
-    def _part(self, entity: str, cls: type, ros_type: str = "", qos: rmw.Qos = SERVICE_QOS,
+    def _part(self, entity: str, cls: builtins.type, ros_type: str = "", qos: rmw.Qos = SERVICE_QOS,
               library: Any = None) -> Topic:
         return Topic(f"{self.key}/_action/{entity}", cls, self.server, 0.0, f"{self.doc}: {entity}", qos=qos,
                      ros_type=ros_type, library=library)
@@ -309,7 +312,7 @@ class ActionClient:
     def send(self, goal: Any, timeout_s: float, server_wait_s: float | None = None) -> GoalHandle:
         """Send a goal: the server's answer within `timeout_s` (a server answers at once), after
         waiting up to `server_wait_s` (default `timeout_s`) for a server to be there."""
-        uuid = m.UUID(bytearray(os.urandom(16)))
+        uuid = m.UUID(np.frombuffer(os.urandom(16), dtype=np.uint8).copy())
         resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal), self.action.type.send_goal_response,
                                           timeout_s, server_wait_s=server_wait_s)
         return GoalHandle(uuid, resp.accepted, resp.stamp)
@@ -322,5 +325,6 @@ class ActionClient:
 
     def cancel(self, handle: GoalHandle, timeout_s: float) -> m.CancelGoalResponse:
         """Cancel a goal; TimeoutError at once when its server is gone (it runs nothing then)."""
-        return self.cancel_client.call(m.CancelGoalRequest(m.GoalInfo(handle.goal_id)), m.CancelGoalResponse, timeout_s,
-                                       server_wait_s=0.0)
+        resp: m.CancelGoalResponse = self.cancel_client.call(m.CancelGoalRequest(m.GoalInfo(handle.goal_id)),
+                                                             m.CancelGoalResponse, timeout_s, server_wait_s=0.0)
+        return resp

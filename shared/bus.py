@@ -35,6 +35,7 @@ import zenoh.ext
 
 from shared import nodes, rmw, security
 from shared.config import BusConfig, ConfigError
+from shared.messages import Message
 from shared.topics import DIAGNOSTICS, Topic
 
 log = logging.getLogger("mason.bus")
@@ -163,7 +164,7 @@ class LatchedPublisher(Publisher):
         return zenoh.ext.declare_advanced_publisher(
             session, key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
             cache=zenoh.ext.CacheConfig(max(1, topic.qos.depth)), publisher_detection=True,
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5))
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5))
 
 
 class LoopSender:
@@ -252,13 +253,14 @@ class ServiceClient:
 
     def wait_for_server(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
-        while not self._route.matching_status.matching:
+        # zenoh's stub types matching_status as a bool; it is a MatchingStatus
+        while not self._route.matching_status.matching:  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.01)
         return True
 
-    def call(self, request: Any, response_type: type, timeout_s: float,
+    def call(self, request: Any, response_type: type[Message], timeout_s: float,
              interrupted: Callable[[], bool] | None = None, server_wait_s: float | None = None) -> Any:
         """The decoded response; TimeoutError when no server is reachable within `server_wait_s`
         (default `timeout_s`) or no reply came within `timeout_s` (or `interrupted()` turned true
@@ -282,7 +284,7 @@ class ServiceClient:
                 continue
             if reply.ok is not None:
                 return response_type.decode(reply.ok.payload.to_bytes())
-            error = reply.err.payload.to_string()
+            error = reply.err.payload.to_string() if reply.err is not None else ""
             if error == "Timeout":   # zenoh's own answer to a query nobody answered in time
                 break
             raise ValueError(f"{self.service.key}: the server replied with an error: {error}")

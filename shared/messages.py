@@ -16,7 +16,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -92,7 +92,8 @@ def schema_text(msgtype: str) -> str:
 
 Encoder = Callable[[bytearray, Any], None]
 Decoder = Callable[[memoryview, int], tuple[Any, int]]
-_REGISTRY: dict[str, type] = {}
+_REGISTRY: dict[str, type[Message]] = {}
+M = TypeVar("M", bound="Message")
 _ZEROS = tuple(b"\x00" * n for n in range(8))   # padding by length
 
 
@@ -335,7 +336,7 @@ def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
 
 
 
-def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tuple[Encoder, Decoder]:
+def _compile(cls: type[Message], fields: list[MsgField], nested: dict[str, type[Message]]) -> tuple[Encoder, Decoder]:
     """Generate straight-line encode/decode functions for one type.
 
     Nested messages are inlined and runs of same-sized primitives are packed with one struct
@@ -348,7 +349,7 @@ def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tupl
     dec: list[str] = []
     counter = iter(range(1 << 30))
 
-    def emit(kind: type, flds: list[MsgField], path: str) -> str:
+    def emit(kind: type[Message], flds: list[MsgField], path: str) -> str:
         values: list[str] = []
         i = 0
         while i < len(flds):
@@ -396,13 +397,15 @@ def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tupl
 
 
 def message(msgtype: str, library: rosidl.Library | None = None,
-            nested: dict[str, type] | None = None) -> Callable[[type], type]:
+            nested: dict[str, type[Message]] | None = None) -> Callable[[type[M]], type[M]]:
     """Bind a dataclass to its .msg definition and give it `encode()` and `decode()`. With `library`,
     the definition is another version's of a type this module knows (it is then not registered,
     and `nested` names the classes of that version's nested types)."""
 
-    def bind(cls: type) -> type:
+    def bind(cls: type[M]) -> type[M]:
         fields, constants = _from_struct((library or rosidl.LIBRARY).struct(rosidl.full_name(msgtype)))
+        if not dataclasses.is_dataclass(cls):
+            raise TypeError(f"{cls.__name__} must be a dataclass to be bound to {msgtype}")
         names = [f.name for f in dataclasses.fields(cls)]
         if names != [f.name for f in fields]:
             raise TypeError(f"{cls.__name__} fields {names} do not match {msgtype}.msg {[f.name for f in fields]}")
@@ -426,8 +429,9 @@ class Message:
 
     __slots__ = ()
     __msgtype__: ClassVar[str]
-    _enc_body: ClassVar[Callable[[bytearray, Any], None]]
-    _dec_body: ClassVar[Callable[[memoryview, int], tuple[Any, int]]]
+    _msg_fields: ClassVar[list[MsgField]]
+    _enc_body: ClassVar[staticmethod[[bytearray, Any], None]]
+    _dec_body: ClassVar[staticmethod[[memoryview, int], tuple[Any, int]]]
 
     def encode(self) -> bytes:
         buf = bytearray(CDR_LE_HEADER)
@@ -1045,4 +1049,5 @@ def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | Non
     if len(data) < offset + 8:
         return None
     sec, nanosec = struct.unpack_from("<iI", data, offset)
-    return sec * 1_000_000_000 + nanosec
+    stamp_ns: int = sec * 1_000_000_000 + nanosec
+    return stamp_ns

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import xxhash
 
@@ -209,7 +210,7 @@ def parse_token(key: str) -> Entity:
         domain, nid, eid = int(parts[1]), int(parts[3]), int(parts[4])
     except ValueError:
         raise WireError(f"{key!r}: domain, node and entity ids must be integers") from None
-    base = dict(domain_id=domain, zid=parts[2], node_id=nid, entity_id=eid, kind=parts[5],
+    base: dict[str, Any] = dict(domain_id=domain, zid=parts[2], node_id=nid, entity_id=eid, kind=parts[5],
                 enclave=demangle(parts[6]), namespace=demangle(parts[7]), node=parts[8])
     if parts[5] == NODE:
         if len(parts) != 9:

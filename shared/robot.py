@@ -106,25 +106,29 @@ class RobotModel:
 
     # --- dynamics: tau = M(q) qdd + C(q, qd) qd + g(q) ---
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        M = pin.crba(self.model, self.data, q)   # a fresh array holding the upper triangle
+        M: np.ndarray = pin.crba(self.model, self.data, q)   # a fresh array holding the upper triangle
         M[self._lower] = M.T[self._lower]
         return M
 
     def coriolis(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """C(q, qd) with Mdot - 2 C skew-symmetric."""
         q_free = self._q_scale * np.asarray(q)[self._q_src] + self._q_offset
-        C = pin.computeCoriolisMatrix(self._free, self._free_data, q_free, self._G @ v)
-        return self._G.T @ C @ self._G
+        C_free: np.ndarray = pin.computeCoriolisMatrix(self._free, self._free_data, q_free, self._G @ v)
+        C: np.ndarray = self._G.T @ C_free @ self._G
+        return C
 
     def gravity(self, q: np.ndarray) -> np.ndarray:
-        return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+        g: np.ndarray = pin.computeGeneralizedGravity(self.model, self.data, q).copy()
+        return g
 
     def nonlinear_effects(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """C(q, qd) qd + g(q)."""
-        return pin.nonLinearEffects(self.model, self.data, q, v).copy()
+        h: np.ndarray = pin.nonLinearEffects(self.model, self.data, q, v).copy()
+        return h
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
-        return pin.rnea(self.model, self.data, q, v, a).copy()
+        tau: np.ndarray = pin.rnea(self.model, self.data, q, v, a).copy()
+        return tau
 
     # --- kinematics ---
     def tool_pose(self, q: np.ndarray) -> pin.SE3:

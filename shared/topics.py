@@ -11,6 +11,7 @@ The recorder, the replay tools and the docs all read this table.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from shared import messages as m
 from shared import rmw, rosidl
@@ -19,7 +20,7 @@ from shared import rmw, rosidl
 @dataclass(frozen=True)
 class Topic:
     key: str            # ROS 2 name relative to the namespace, e.g. "joint_states"
-    type: type          # message dataclass from shared.messages
+    type: type[Any]     # message dataclass from shared.messages (built by its arguments: not type[Message])
     publisher: str      # the service that publishes it ("any" where several do)
     rate_hz: float      # nominal rate; 0 = on event
     doc: str
@@ -35,7 +36,8 @@ class Topic:
 
     @property
     def msgtype(self) -> str:
-        return self.type.__msgtype__
+        name: str = self.type.__msgtype__
+        return name
 
     @property
     def type_name(self) -> str:

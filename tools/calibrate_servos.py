@@ -161,7 +161,7 @@ def read_positions(dxl: DynamixelBus, smap: sm.ServoMap, samples: int = 5) -> di
         raise CalibrationError(f"{', '.join(missing)} did not answer a PING; check the power, the cable and the IDs")
     out = {}
     for i in smap.servo_ids:
-        got = []
+        got: list[int] = []
         misses: list[str] = []
         while len(got) < samples:
             try:

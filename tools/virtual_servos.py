@@ -52,7 +52,7 @@ from typing import NamedTuple
 from services.servo_bridge import protocol1 as p1
 from services.servo_bridge import protocol2 as p2
 from services.servo_bridge import units
-from services.servo_bridge.packets import BadBytes, Frame, Reason
+from services.servo_bridge.packets import BadBytes, Frame, PacketError, Reason, from_le
 from services.servo_bridge.tables import AX12A, MX64_P2, MX_CURRENT_MODE, MX_POSITION_MODE, ControlTable, Register
 from shared import service
 from shared.config import ROOT
@@ -442,16 +442,16 @@ class VirtualMX64(_Memory):
             if inst == p2.Instruction.STATUS:
                 return None                      # another servo's reply on the shared bus
             elif inst == p2.Instruction.PING:
-                data = self.mem[0:2] + bytes((self.mem[_MX["FIRMWARE_VERSION"]],))
+                data = bytes(self.mem[0:2]) + bytes((self.mem[_MX["FIRMWARE_VERSION"]],))
             elif inst == p2.Instruction.READ:
                 err, data = self._read(*p2.parse_read(params))
             elif inst == p2.Instruction.WRITE:
-                err = self._write(p2.from_le(params[:2]), params[2:]) if len(params) >= 3 else int(N2.DATA_LENGTH)
+                err = self._write(from_le(params[:2]), params[2:]) if len(params) >= 3 else int(N2.DATA_LENGTH)
             elif inst == p2.Instruction.REG_WRITE:
                 if len(params) < 3:
                     err = int(N2.DATA_LENGTH)
                 else:
-                    self._registered = (p2.from_le(params[:2]), bytes(params[2:]))
+                    self._registered = (from_le(params[:2]), bytes(params[2:]))
                     self._set("REGISTERED_INSTRUCTION", 1)
             elif inst == p2.Instruction.ACTION:
                 if self._registered is None:
@@ -491,7 +491,7 @@ class VirtualMX64(_Memory):
                 return None
             else:
                 err = int(N2.INSTRUCTION)
-        except p2.PacketError:
+        except PacketError:
             if broadcast and inst not in reads:
                 return None
             err = int(N2.DATA_LENGTH)
@@ -677,7 +677,7 @@ class VirtualChain:
             try:   # the servos answer in the order the packet lists them
                 ids = (p2.parse_sync_read(ev.params)[2] if ev.code == p2.Instruction.SYNC_READ
                        else [i for i, _, _ in p2.parse_bulk_read(ev.params)])
-            except p2.PacketError as exc:
+            except PacketError as exc:
                 self.rejected.append(Rejected(self._wire_s, Reason.MALFORMED, str(exc), ev.raw))
                 return []
             return [self.servos[i] for i in ids if i in self.servos]
@@ -789,7 +789,7 @@ class VirtualChain:
         addr, size = reg.address, reg.size
         proto = self.proto
         addr_bytes = 1 if proto is p1 else 2
-        out = []
+        out: list[tuple[float, int, int]] = []
         for r in list(self.received):
             if r.instruction == proto.Instruction.SYNC_WRITE:
                 try:

@@ -158,6 +158,7 @@ class BridgeCore:
         self.last_goals: Goals | None = None
         self._live_ids = list(smap.servo_ids)       # the goal packet's servos: all but those switched off
         self._pairs = [jm for jm in smap.joints if jm.mirror is not None]
+        self._mirror_ids = {jm.name: jm.mirror.id for jm in smap.joints if jm.mirror is not None}
         self._last_goals_s: float | None = None
         self.period_s = 0.0                          # the goals' period, smoothed (current-mode hold)
 
@@ -237,7 +238,7 @@ class BridgeCore:
                 if jm.name in bad_now:
                     self._pair_bad[jm.name] += 1
                     if self._pair_bad[jm.name] == PAIR_DEBOUNCE_CYCLES:
-                        new += self._fault("pair", jm.mirror.id, str(bad_now[jm.name]))
+                        new += self._fault("pair", self._mirror_ids[jm.name], str(bad_now[jm.name]))
                 elif self._pair_bad[jm.name]:
                     self._pair_bad[jm.name] = 0
         return new
@@ -461,12 +462,12 @@ class ServoBridge:
         else:
             self._configure_position_mode()
         for _ in range(3):       # every servo must have been read before the first goal goes out
-            _, missing, _ = self.cycle_read()
-            if not missing:
+            _, unread, _ = self.cycle_read()
+            if not unread:
                 break
         else:
-            raise MissingServos(f"no reading from {', '.join(self.smap.label(i) for i in missing)} at start: "
-                              f"{'; '.join(missing.values())}")
+            raise MissingServos(f"no reading from {', '.join(self.smap.label(i) for i in unread)} at start: "
+                              f"{'; '.join(unread.values())}")
         for i in self.smap.servo_ids:
             if i not in self.core.torque_off_ids:
                 self._configure(i, "TORQUE_ENABLE", 1)
@@ -566,7 +567,7 @@ class ServoBridge:
         """Bytes one cycle puts on the wire (requests and replies), for the wire-time limit."""
         proto = self.model.protocol
         n = len(self.smap.servo_ids)
-        reply = proto.STATUS_FRAME + self.read_length
+        reply: int = proto.STATUS_FRAME + self.read_length
         if self._sync_read:
             reads = len(self._sync_read_packet) + n * reply
         else:

@@ -106,9 +106,9 @@ class DynamixelBus:
             data = self.port.read(want)
             self.bytes_in += len(data)
             if reply_params is not None and not self.parser.pending:
-                st = self.proto.quick_status(data, ident, reply_params)
-                if st is not None:
-                    return st
+                quick: Status | None = self.proto.quick_status(data, ident, reply_params)
+                if quick is not None:
+                    return quick
             for ev in self.parser.feed(data):
                 got = self._check(ev, reply_params, (ident,))
                 if isinstance(got, Status):
@@ -138,7 +138,7 @@ class DynamixelBus:
             self._note(Reason.MISADDRESSED, detail)
             return Reason.MISADDRESSED, detail
         try:
-            st = self.proto.status(ev)
+            st: Status = self.proto.status(ev)
         except ValueError as exc:
             self._note(Reason.MALFORMED, str(exc))
             return Reason.MALFORMED, str(exc)

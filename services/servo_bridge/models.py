@@ -75,7 +75,8 @@ class ServoModel:
         raise NotImplementedError
 
     def error_names(self, error: int) -> list[str]:
-        return self.protocol.error_names(error)
+        names: list[str] = self.protocol.error_names(error)
+        return names
 
     def hardware_faults(self, error: int, hardware_status: int) -> list[str]:
         """Fault kinds (overload, overheating, input_voltage, ...) a status error byte (and, for 2.0,

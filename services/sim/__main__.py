@@ -48,12 +48,15 @@ def make_sim(cfg: Config, wall: WallSpec | None = None, perturbation: Perturbati
     s = cfg.sim
     if wall is None and s.wall:
         wall = load_spec(s.wall)
+    payload = None
+    if s.payload_kg > 0:
+        x, y, z = s.payload_com_m      # the config checks it is [x, y, z]
+        payload = Payload(cfg.robot.tool_frame, s.payload_kg, (x, y, z))
     return Simulator(cfg.robot.urdf_path, physics_dt_s=s.physics_dt_s, table=s.table,
                      servo_compliance_rad=s.servo_compliance_rad, servo_compliance_m=s.servo_compliance_m,
                      servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
                      armature=cfg.robot.armature, wall=wall,
-                     payload=Payload(cfg.robot.tool_frame, s.payload_kg, tuple(s.payload_com_m)) if s.payload_kg > 0 else None,
-                     perturbation=perturbation)
+                     payload=payload, perturbation=perturbation)
 
 
 class SimShell:

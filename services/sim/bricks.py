@@ -136,7 +136,7 @@ class BrickWorld:
         R = self.data.xmat[self._tool].reshape(3, 3)
         r = R.T @ (self.data.xpos[brick_body] - self.data.xpos[self._tool])
         opening = float(self.data.qpos[self._gripper_qadr]) if self._gripper_qadr is not None else 0.0
-        return abs(r[0]) <= JAW_X_M and abs(r[1]) <= opening + JAW_Y_MARGIN_M and abs(r[2]) <= JAW_Z_M
+        return bool(abs(r[0]) <= JAW_X_M and abs(r[1]) <= opening + JAW_Y_MARGIN_M and abs(r[2]) <= JAW_Z_M)
 
     def _count_contacts(self) -> None:
         n = self.data.ncon
@@ -185,14 +185,14 @@ class BrickWorld:
 
 
 def _has_body(model: mujoco.MjModel, name: str) -> bool:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
+    return bool(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0)
 
 
 def _has_joint(model: mujoco.MjModel, name: str) -> bool:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0
+    return bool(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0)
 
 
 def _geom_label(model: mujoco.MjModel, g: int) -> str:
-    name = model.geom(g).name
-    return name or model.body(int(model.geom_bodyid[g])).name
+    name: str = model.geom(g).name or model.body(int(model.geom_bodyid[g])).name
+    return name
 

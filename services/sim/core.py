@@ -27,8 +27,6 @@ from shared.robot import urdf_joints
 from shared.scene import BRICK_PREFIX, Payload, build_model
 from shared.wall import WallSpec
 
-_clip = np._core.umath.clip   # the ufunc under np.clip, without its Python-level argument handling
-
 
 def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.ndarray,
                  velocity_max: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -41,11 +39,13 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
     way (the servo's torque limit). At a joint limit, torque that pushes further is not given, as the
     servo's angle limit refuses it.
     """
-    # the clip ufunc and one cheap test for the rare case at a limit: this runs every physics step
+    # clip as two ufuncs (np.clip's argument handling costs more than both) and one cheap test for
+    # the rare case at a limit: this runs every physics step
     back_emf = effort_max / velocity_max * v
-    out = _clip(tau + back_emf, -effort_max, effort_max)
+    lo = -effort_max
+    out: np.ndarray = np.minimum(np.maximum(tau + back_emf, lo), effort_max)
     out -= back_emf
-    _clip(out, -effort_max, effort_max, out=out)
+    np.minimum(np.maximum(out, lo, out=out), effort_max, out=out)
     if (q >= upper).any() or (q <= lower).any():
         out[((q >= upper) & (out > 0)) | ((q <= lower) & (out < 0))] = 0.0
     return out
@@ -139,7 +139,7 @@ class Simulator:
         return self._output(self.data.qvel, self._vadr, 2)
 
     def _output(self, values: np.ndarray, adr: np.ndarray, play_adr: int) -> np.ndarray:
-        out = values[adr]   # a fresh array: fancy indexing copies
+        out: np.ndarray = values[adr]   # a fresh array: fancy indexing copies
         if self._play is not None:
             out[self._play[0]] += values[self._play[play_adr]]
         return out
@@ -147,11 +147,13 @@ class Simulator:
     @property
     def motor_position(self) -> np.ndarray:
         """The motor side of each joint (equal to `position` without gear play)."""
-        return self.data.qpos[self._qadr]
+        q: np.ndarray = self.data.qpos[self._qadr]
+        return q
 
     @property
     def motor_velocity(self) -> np.ndarray:
-        return self.data.qvel[self._vadr]
+        v: np.ndarray = self.data.qvel[self._vadr]
+        return v
 
     def state(self) -> JointState:
         """What the encoders report: the true state, or (perturbed) what the measurement path delivers,
@@ -211,7 +213,8 @@ class Simulator:
             mujoco.mj_fullM(self.model, self.data, full)       # MuJoCo 4: (model, data, out)
         except TypeError:
             mujoco.mj_fullM(self.model, full, self.data.qM)    # MuJoCo 3
-        return np.maximum(full[self._vadr, self._vadr], 1e-9)
+        diagonal: np.ndarray = np.maximum(full[self._vadr, self._vadr], 1e-9)
+        return diagonal
 
     def _update_effort(self) -> None:
         """The torques for the coming step. The servo's loop and its motor run continuously, so this

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -105,11 +106,12 @@ class Perturbation:
         parts = []
         for k, v in c.items():
             if k == "link_mass_scale":
-                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}" for n, f in v))  # type: ignore[union-attr]
+                # the typed fields themselves: `changed` gives the values as objects
+                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}" for n, f in self.link_mass_scale))
             elif k == "backlash_rad":
-                parts.append(f"backlash {math.degrees(float(v)):.2g} deg")   # type: ignore[arg-type]
+                parts.append(f"backlash {math.degrees(self.backlash_rad):.2g} deg")
             elif k == "delay_s":
-                parts.append(f"delay {float(v) * 1e3:g} ms")   # type: ignore[arg-type]
+                parts.append(f"delay {self.delay_s * 1e3:g} ms")
             elif k == "quantise":
                 parts.append("AX-12A encoder grid")
             elif k == "payload_body":
@@ -152,7 +154,7 @@ def arm_bodies(model: mujoco.MjModel, arm_joints: list[str]) -> list[int]:
 
 
 def apply_to_model(model: mujoco.MjModel, p: Perturbation, arm_joints: list[str], actuators: list[int],
-                   brick_bodies: list[int] = ()) -> None:
+                   brick_bodies: Sequence[int] = ()) -> None:
     """The numeric part, on a compiled model in place: masses, inertias, friction, damping,
     armature, torque limits, brick masses; then MuJoCo's derived constants are recomputed."""
     names = {model.body(b).name: b for b in arm_bodies(model, arm_joints)}
