@@ -7,16 +7,43 @@ trajectory at every step, as during every move)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from bench._stats import row, time_per_call_us
 from services.controller.__main__ import make_controller
+from services.controller.core import JointController
 from services.planner.core import Limits, plan_segment
 from services.sim.__main__ import make_sim
 from shared import config as config_mod
 from shared.messages import Header, JointState, JointTrajectory, Time
 
 LAWS = ("ctc", "pd", "pd_gravity", "adaptive")
+
+
+def _holding_step(ctl: JointController, data: bytes) -> Callable[[], None]:
+    """One step holding a setpoint: the same encoded state every call."""
+    def step() -> None:
+        out = ctl.update(JointState.decode(data))
+        assert out is not None, "the controller answers every joint state"
+        out.command.encode()
+    return step
+
+
+def _following_step(ctl: JointController, traj: JointTrajectory, states: list[bytes],
+                    period: int) -> Callable[[], None]:
+    """One step following `traj`: the next encoded state each call, the move sent anew every `period`."""
+    k = [0]
+
+    def step() -> None:
+        if k[0] % period == 0:
+            ctl.submit(JointTrajectory(Header(Time.from_ns(k[0] * 1_000_000)), traj.joint_names, traj.points))
+        out = ctl.update(JointState.decode(states[k[0]]))
+        assert out is not None, "the controller answers every joint state"
+        out.command.encode()
+        k[0] += 1
+    return step
 
 
 def run(quick: bool) -> list[dict]:
@@ -29,13 +56,7 @@ def run(quick: bool) -> list[dict]:
     for law in LAWS:
         cfg.controller.law = law
         ctl = make_controller(cfg)
-
-        def step() -> None:
-            out = ctl.update(JointState.decode(data))
-            assert out is not None, "the controller answers every joint state"
-            out.command.encode()
-
-        med, iqr = time_per_call_us(step, number, repeats)
+        med, iqr = time_per_call_us(_holding_step(ctl, data), number, repeats)
         rows.append(row(f"controller step ({law}) incl. decode + encode", med, "µs", iqr,
                         note="target < 50 µs for ctc" if law == "ctc" else ""))
     for law in ("ctc", "adaptive"):
@@ -52,17 +73,7 @@ def run(quick: bool) -> list[dict]:
         total = number * repeats + 1
         states = [JointState(Header(Time.from_ns(k * 1_000_000)), list(model.joint_names), q0.copy(),
                              np.zeros(model.nv), np.zeros(model.nv)).encode() for k in range(total)]
-        k = [0]
-
-        def follow() -> None:
-            if k[0] % period == 0:
-                ctl.submit(JointTrajectory(Header(Time.from_ns(k[0] * 1_000_000)), traj.joint_names, traj.points))
-            out = ctl.update(JointState.decode(states[k[0]]))
-            assert out is not None, "the controller answers every joint state"
-            out.command.encode()
-            k[0] += 1
-
-        med, iqr = time_per_call_us(follow, number, repeats)
+        med, iqr = time_per_call_us(_following_step(ctl, traj, states, period), number, repeats)
         rows.append(row(f"controller step ({law}) following a trajectory incl. decode + encode", med, "µs", iqr,
                         note=f"reference sampled from a {len(traj.points)}-point trajectory every step"))
     return rows

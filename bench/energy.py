@@ -1,12 +1,13 @@
 """Energy-optimal trajectory cost: the solve for the thesis's Table 4 move (mapped into the URDF's
-joint angles, its nearest valid variant) and for seeded random moves (median and p95), the planner's "energy" profile with its
-duration search, and a check that every returned trajectory is inside every limit (2001 samples,
-RobotModel's own inverse dynamics, independent of the solver's check). Target: median < 100 ms,
+joint angles, its nearest valid variant) and for seeded random moves (median and p95), the planner's
+"energy" profile with its duration search, and a check that every returned trajectory is inside every
+limit (2001 samples, RobotModel's own inverse dynamics, independent of the solver's check). Target: median < 100 ms,
 the thesis's fmincon runs being the anchor.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from typing import TypeVar
@@ -73,7 +74,7 @@ def run(quick: bool) -> list[dict]:
                     f"median of {repeats} solves, electrical objective, thesis limits"))
     per = []
     for tf in (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0):
-        ms, traj = _timed(lambda: E.solve(robot, q0, q1, tf, thesis))
+        ms, traj = _timed(functools.partial(E.solve, robot, q0, q1, tf, thesis))
         per.append(ms)
         violations += _violations(robot, traj, thesis)
         checked += 1
@@ -89,7 +90,7 @@ def run(quick: bool) -> list[dict]:
         a = rng.uniform(thesis.lower, thesis.upper)
         b = rng.uniform(thesis.lower, thesis.upper)
         tf = max(E.kinematic_tf_min(robot, a, b, thesis).tf_s * rng.uniform(1.0, 2.0), 0.1)
-        ms, traj = _timed(lambda: E.solve(robot, a, b, tf, thesis))
+        ms, traj = _timed(functools.partial(E.solve, robot, a, b, tf, thesis))
         per.append(ms)
         violations += _violations(robot, traj, thesis)
         checked += 1
@@ -99,12 +100,13 @@ def run(quick: bool) -> list[dict]:
     cpu = CPU_MS[-n_moves:]
     note = (f"{n_moves} seeded moves, tf uniform in [1, 2] x the shortest feasible, thesis limits; "
             f"CPU time median {np.median(cpu):.1f} ms, p95 {np.percentile(cpu, 95):.1f} ms")
-    rows.append(row("random moves, median", float(np.median(per)), "ms", float(np.subtract(*np.percentile(per, [75, 25]))),
-                    anchor, float(np.median(per)) / TARGET_MS, note))
+    rows.append(row("random moves, median", float(np.median(per)), "ms",
+                    float(np.subtract(*np.percentile(per, [75, 25]))), anchor, float(np.median(per)) / TARGET_MS, note))
     rows.append(row("random moves, p95", float(np.percentile(per, 95)), "ms", None, anchor,
                     float(np.percentile(per, 95)) / TARGET_MS, note))
-    rows.append(row("electrical energy saved against the quintic at the same tf, median", float(np.median(saving)) * 100,
-                    "%", None, None, None, f"the quintic is the x = 0 start of every solve; {len(saving)} moves"))
+    rows.append(row("electrical energy saved against the quintic at the same tf, median",
+                    float(np.median(saving)) * 100, "%", None, None, None,
+                    f"the quintic is the x = 0 start of every solve; {len(saving)} moves"))
 
     # the planner profile, duration left open: the 1-D search over tf included
     lim = Limits.for_model(robot, cfg.planner.max_velocity, cfg.planner.max_acceleration, cfg.planner.max_jerk)
@@ -113,7 +115,7 @@ def run(quick: bool) -> list[dict]:
     CPU_MS.clear()
     for _ in range(n_plans):
         a, b = rng.uniform(robot.lower, robot.upper), rng.uniform(robot.lower, robot.upper)
-        ms, _ = _timed(lambda: plan_segment(robot, a, b, lim, "energy", cfg.planner.sample_period_s))
+        ms, _ = _timed(functools.partial(plan_segment, robot, a, b, lim, "energy", cfg.planner.sample_period_s))
         per.append(ms)
     v, s = median_iqr(per)
     rows.append(row("planner profile 'energy', duration searched, median", v, "ms", s, None, None,

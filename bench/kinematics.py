@@ -115,8 +115,8 @@ def _dynamics_rows(robot: RobotModel, quick: bool) -> list[dict]:
     lv, ls = time_per_call_us(lag_mcg, 2 if quick else 30, repeats)
     return [
         row("Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", pm, "µs", pm_s),
-        row("Lagrangian M(q) (link Jacobians, eq. 3.16)", lm, "µs", lm_s, "Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", lm / pm,
-            note="tests/test_dynamics_lagrange.py, numpy"),
+        row("Lagrangian M(q) (link Jacobians, eq. 3.16)", lm, "µs", lm_s,
+            "Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", lm / pm, note="tests/test_dynamics_lagrange.py, numpy"),
         row("Pinocchio M, C, g (RobotModel)", pv, "µs", ps, note="mass_matrix + coriolis + gravity"),
         row("Lagrangian M, C, g (Christoffel symbols by finite differences)", lv, "µs", ls,
             "Pinocchio M, C, g (RobotModel)", lv / pv, note="2n+1 mass matrices per C; the ratio is the row's"),

@@ -55,7 +55,8 @@ def sweep(model: RobotModel, duration_s: float, stamp_ns: int = 0, dt_s: float =
         q[:k] = AMPLITUDE_RAD[:k] * 0.5 * (1 - np.cos(w * t))
         qd[:k] = AMPLITUDE_RAD[:k] * 0.5 * w * np.sin(w * t)
         qdd[:k] = AMPLITUDE_RAD[:k] * 0.5 * w * w * np.cos(w * t)
-        pts.append(JointTrajectoryPoint(np.clip(q, model.lower, model.upper), qd, qdd, np.zeros(0), Duration.from_s(float(t))))
+        pts.append(JointTrajectoryPoint(np.clip(q, model.lower, model.upper), qd, qdd, np.zeros(0),
+                                        Duration.from_s(float(t))))
     return JointTrajectory(Header(Time.from_ns(stamp_ns)), list(model.joint_names), pts)
 
 
@@ -111,7 +112,7 @@ def stage_costs(duration_s: float) -> dict[str, float]:
         sim.step()
         t[k, 7] = clock()
     cost = np.median(np.diff(t, axis=1), axis=0) * 1e6
-    return dict(zip(STAGES, cost.tolist()))
+    return dict(zip(STAGES, cost.tolist(), strict=True))
 
 
 def on_bus(time_mode: str, duration_s: float) -> tuple[dict[str, float], Path]:
@@ -205,7 +206,8 @@ def run(quick: bool) -> list[dict]:
     bare = machine_ticks(2.0 if quick else 10.0, config_mod.load().run.realtime_priority)
     rows.append(row("real-time 1 kHz: the machine's own tick, late ticks", 100 * bare["late_fraction"], "%",
                     note=f"a bare process sleeping to 1 ms deadlines, {'SCHED_FIFO' if bare['realtime'] else 'normal'}:"
-                         f" {bare['late_ticks']:.0f} of {bare['ticks']:.0f} late, max period {bare['period_max_us']:.0f} µs"))
+                         f" {bare['late_ticks']:.0f} of {bare['ticks']:.0f} late, max period "
+                         f"{bare['period_max_us']:.0f} µs"))
     rt, _ = on_bus("realtime", 3.0 if quick else 60.0)
     rows.append(row("real-time 1 kHz: state-to-command latency p50", rt.get("latency_p50_us", float("nan")), "µs"))
     rows.append(row("real-time 1 kHz: state-to-command latency p99", rt.get("latency_p99_us", float("nan")), "µs",
@@ -216,7 +218,8 @@ def run(quick: bool) -> list[dict]:
     rows.append(row("real-time 1 kHz: late ticks", 100 * rt.get("late_fraction", float("nan")), "%", None,
                     "the machine's own tick" if meaningful else None,
                     rt.get("late_fraction", float("nan")) / bare["late_fraction"] if meaningful else None,
-                    note=f"{rt.get('late_ticks', 0):.0f} of {rt.get('ticks', 0):.0f} ticks started > 0.5 ms late; goal ≤ 0.5 %"
+                    note=f"{rt.get('late_ticks', 0):.0f} of {rt.get('ticks', 0):.0f} ticks started > 0.5 ms late; "
+                         "goal ≤ 0.5 %"
                          + ("" if meaningful else f"; no ratio: the machine's own tick had {bare['late_ticks']:.0f} "
                                                   f"late (fewer than {MIN_LATE_FOR_RATIO})")))
     rows.append(row("real-time 1 kHz: period jitter (std)", rt.get("period_jitter_us", float("nan")), "µs",

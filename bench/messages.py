@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from bench._stats import row, time_per_call_us
@@ -34,7 +36,7 @@ def run(quick: bool) -> list[dict]:
         cls = type(msg)
         n = number if len(data) < 2000 else max(10, number // 50)
         enc, enc_s = time_per_call_us(msg.encode, n, repeats)
-        dec, dec_s = time_per_call_us(lambda: cls.decode(data), n, repeats)
+        dec, dec_s = time_per_call_us(functools.partial(cls.decode, data), n, repeats)
         rows.append(row(f"encode {name}", enc, "µs", enc_s, note=f"{len(data)} bytes"))
         rows.append(row(f"decode {name}", dec, "µs", dec_s, note=f"{len(data)} bytes"))
     return rows

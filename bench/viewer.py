@@ -63,7 +63,8 @@ def run(quick: bool, duration_s: float = 90.0) -> list[dict]:
                 browser.end_group(p)
     if not lags:
         return [row("viewer: no data shown", 0, "", note=f"the viewer showed no sim time within {duration_s:.0f} s")]
-    note = f"{len(lags)} readings over {duration_s:.0f} s; headless chromium, software rendering, {shots.WIDTH}x{shots.HEIGHT}"
+    note = (f"{len(lags)} readings over {duration_s:.0f} s; headless chromium, software rendering, "
+            f"{shots.WIDTH}x{shots.HEIGHT}")
     return [
         row("live viewer lag behind the sim (median)", statistics.median(lags), "s", note=note),
         row("live viewer lag at the end", lags[-1], "s", note=note),

@@ -63,7 +63,8 @@ def run(quick: bool) -> list[dict]:
     if quick:
         return rows_for("wall_quick", build_in_process(cfg, spec, max_bricks=1), "first brick of the default wall")
     out = rows_for("wall_default", build_in_process(cfg, spec), "default wall, 2 x 4 running bond, planner 2.26 rad/s")
-    out += rows_for("wall_3x6", build_in_process(cfg, wall_3x6()), "3 courses x 6 bricks, running bond with half bricks")
+    out += rows_for("wall_3x6", build_in_process(cfg, wall_3x6()),
+                    "3 courses x 6 bricks, running bond with half bricks")
     fast = config_mod.load(LAUNCH)
     fast.planner.max_velocity = 6.178465545   # the URDF's limit: the AX-12A no-load speed
     out += rows_for("wall_servo_speed", build_in_process(fast, spec), "default wall, planner at the servos' 6.18 rad/s")

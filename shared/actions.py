@@ -313,8 +313,8 @@ class ActionClient:
         """Send a goal: the server's answer within `timeout_s` (a server answers at once), after
         waiting up to `server_wait_s` (default `timeout_s`) for a server to be there."""
         uuid = m.UUID(np.frombuffer(os.urandom(16), dtype=np.uint8).copy())
-        resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal), self.action.type.send_goal_response,
-                                          timeout_s, server_wait_s=server_wait_s)
+        resp = self.send_goal_client.call(self.action.type.send_goal_request(uuid, goal),
+                                          self.action.type.send_goal_response, timeout_s, server_wait_s=server_wait_s)
         return GoalHandle(uuid, resp.accepted, resp.stamp)
 
     def result(self, handle: GoalHandle, timeout_s: float,

@@ -30,5 +30,6 @@ class Brake:
     @property
     def end(self) -> np.ndarray:
         """Where every joint comes to rest."""
-        q_rest: np.ndarray = np.clip(self.q0 + np.sign(self.v0) * self.v0 ** 2 / (2 * self.decel), self.lower, self.upper)
+        q_rest: np.ndarray = np.clip(self.q0 + np.sign(self.v0) * self.v0 ** 2 / (2 * self.decel),
+                                     self.lower, self.upper)
         return q_rest

@@ -327,7 +327,8 @@ class Bus:
         if awaited:
             missing = self.wait_alive(awaited, cfg.wait_timeout_s)
             if missing:
-                log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
+                log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing),
+                            cfg.wait_timeout_s)
 
     @classmethod
     def for_tool(cls, cfg: BusConfig, name: str) -> Bus:

@@ -57,14 +57,16 @@ class Field:
             tid = _BOUNDED_STRING[self.base] if self.string_capacity else _TYPE_IDS[self.base]
         else:
             tid = NESTED_TYPE
-        return tid + {"": 0, "fixed": _ARRAY, "bounded": _BOUNDED_SEQUENCE, "unbounded": _UNBOUNDED_SEQUENCE}[self.array]
+        offsets = {"": 0, "fixed": _ARRAY, "bounded": _BOUNDED_SEQUENCE, "unbounded": _UNBOUNDED_SEQUENCE}
+        return tid + offsets[self.array]
 
     def line(self) -> str:
         """The field as a .msg line, nested types as `pkg/Type` (what ros2msg parsers accept)."""
         typ = self.base if self.base in _TYPE_IDS else "{0}/{2}".format(*self.base.split("/"))
         if self.string_capacity:
             typ += f"<={self.string_capacity}"
-        suffix = {"": "", "fixed": f"[{self.capacity}]", "bounded": f"[<={self.capacity}]", "unbounded": "[]"}[self.array]
+        suffixes = {"": "", "fixed": f"[{self.capacity}]", "bounded": f"[<={self.capacity}]", "unbounded": "[]"}
+        suffix = suffixes[self.array]
         return f"{typ}{suffix} {self.name}"
 
     def description(self) -> dict[str, Any]:

@@ -78,7 +78,8 @@ ALL: tuple[Topic, ...] = (JOINT_STATES, CLOCK, COMMAND, CONTROLLER_STATE, CONTRO
 BRICKS = Topic("sim/bricks", m.TFMessage, "sim", 50.0,
                "ground-truth brick poses in the world frame, for metrics and visualisation only")
 ARM_CONTACTS = Topic("sim/arm_contacts", m.ArmContacts, "sim", 0.0,
-                     "arm-vs-scene contacts (fingers on the grasped brick aside), on change and with sim/bricks at 1 Hz")
+                     "arm-vs-scene contacts (fingers on the grasped brick aside), on change and with sim/bricks "
+                     "at 1 Hz")
 WALL_GOAL = Topic("planner/wall_goal", m.WallGoal, "planner", 0.0,
                   "each BuildWall goal the planner accepted (planner/build_wall), for the record")
 WALL_STATUS = Topic("planner/wall_status", m.WallStatus, "planner", 0.0,

@@ -224,8 +224,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--directions", action="store_true",
                     help="after the first reading, wait for Enter while every joint is moved a little the "
                          "positive way, read again and check the directions")
-    ap.add_argument("--samples", type=int, default=5, help="reads per servo, their median is used (default: %(default)s)")
-    ap.add_argument("--write", metavar="OUT.toml", help="write the servo map with the new offsets (and directions) here")
+    ap.add_argument("--samples", type=int, default=5,
+                    help="reads per servo, their median is used (default: %(default)s)")
+    ap.add_argument("--write", metavar="OUT.toml",
+                    help="write the servo map with the new offsets (and directions) here")
     args = ap.parse_args(argv)
     try:
         cfg = config_mod.load(args.config)

@@ -187,8 +187,8 @@ def coverage(files: RecordingFiles, info: dict[str, Any]) -> Coverage:
                         cov.causes[why[0].split(" for ")[0]] += missed
                     else:
                         cov.unexplained += missed
-                        cov.problems.append(f"{topic}: {missed} message(s) before sequence {sn} in {path.name} "
-                                            + ("(marked, no recorded cause)" if (topic, sn) in marked else "(not marked)"))
+                        mark = "(marked, no recorded cause)" if (topic, sn) in marked else "(not marked)"
+                        cov.problems.append(f"{topic}: {missed} message(s) before sequence {sn} in {path.name} {mark}")
                 prev = sn
             if i < len(outages):
                 n = outages[i]["missed"].get(topic)
@@ -205,12 +205,13 @@ def worst_limit_excursion(files: RecordingFiles, urdf: Path) -> tuple[float, str
     from shared.robot import RobotModel
 
     model = RobotModel(urdf)
-    lower, upper = dict(zip(model.joint_names, model.lower)), dict(zip(model.joint_names, model.upper))
+    lower = dict(zip(model.joint_names, model.lower, strict=True))
+    upper = dict(zip(model.joint_names, model.upper, strict=True))
     worst, where = 0.0, "-"
     for path in files.paths:
         for _, msg in _messages(path, ("/joint_states",)):
             js = JointState.decode(msg.data)
-            for name, q in zip(js.name, js.position):
+            for name, q in zip(js.name, js.position, strict=False):   # a recording is read as it is
                 if name in lower:
                     over = max(lower[name] - q, q - upper[name])
                     if over > worst:
@@ -498,7 +499,9 @@ def format_report(r: Report) -> str:
     made = Counter(f"{f['kind']} {f['target']}" for f in r.faults if f["done"] == "made")
     skipped = sum(1 for f in r.faults if f["done"] != "made")
     cov = r.coverage
-    lines = [f"chaos: {r.minutes:g} min, seed {r.seed}, {'a network-namespace host for the sim' if r.netns else 'one host'}",
+    hosts = "a network-namespace host for the sim" if r.netns else "one host"
+    causes = ", ".join(f"{k} {n}" for k, n in sorted(cov["causes"].items())) or "-"
+    lines = [f"chaos: {r.minutes:g} min, seed {r.seed}, {hosts}",
              f"faults     {sum(made.values())} made ({', '.join(f'{k} {n}' for k, n in sorted(made.items()))})"
              + (f", {skipped} skipped (target not running)" if skipped else ""),
              f"restarts   {', '.join(f'{k} {n}' for k, n in sorted(r.restarts.items())) or 'none'}",
@@ -506,11 +509,12 @@ def format_report(r: Report) -> str:
     lines += [f"             {n} x {why}" for why, n in r.goal_reasons.items()]
     lines += [f"limits     worst excursion {r.limit_excursion_rad * 1e3:.3f} mrad ({r.limit_where}); bound "
               f"{LIMIT_TOL_RAD * 1e3:.0f} mrad",
-              f"coverage   {cov['numbered']} sim messages numbered: {cov['recorded']} recorded, {cov['in_marked_gaps']} in "
-              f"marked gaps with a recorded cause, {cov['while_away']} while the recorder was away"
+              f"coverage   {cov['numbered']} sim messages numbered: {cov['recorded']} recorded, "
+              f"{cov['in_marked_gaps']} in marked gaps with a recorded cause, {cov['while_away']} while the "
+              "recorder was away"
               + (f" ({cov['away_uncounted']} outage(s) over a sim restart: uncounted)" if cov["away_uncounted"] else "")
               + f", {cov['unexplained']} missed unexplained; the sim restarted {cov['sim_restarts']} time(s)",
-              f"             marked gaps by cause: {', '.join(f'{k} {n}' for k, n in sorted(cov['causes'].items())) or '-'}",
+              f"             marked gaps by cause: {causes}",
               f"recorder   {len(r.recording)} file(s); away {len(r.recorder_away)} time(s)"
               + "".join(f"; {o['away_s']:.2f} s ({o['reason']})" for o in r.recorder_away if o["away_s"] is not None),
               f"valid      rosbags read {r.valid['rosbags_messages']} messages; rerun mcap check "
@@ -520,7 +524,8 @@ def format_report(r: Report) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="just chaos", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="just chaos", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=5.0, help="how long the faults go on (default 5)")
     p.add_argument("--seed", type=int, default=1, help="the schedule's seed (default 1)")
     p.add_argument("--no-netns", action="store_true", help="no network-namespace host (no link cuts): where `ip netns` "

@@ -58,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
                 break
             time.sleep(0.05)
         print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(sorted(heard))})" if heard else
-              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
+              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} "
+              "is running)"))
     return 0 if heard else 1
 
 

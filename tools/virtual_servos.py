@@ -199,7 +199,8 @@ class VirtualServo(_Memory):
         self.mem[:] = new
         if any(r.name == "TORQUE_LIMIT" for r in touched):
             self.overload_latched = False  # rewriting Torque Limit is how an AX recovers from overload
-        if any(r.name == "TORQUE_ENABLE" for r in touched) and self.get("TORQUE_ENABLE") and self.errors() & self.get("SHUTDOWN"):
+        if (any(r.name == "TORQUE_ENABLE" for r in touched) and self.get("TORQUE_ENABLE")
+                and self.errors() & self.get("SHUTDOWN")):
             self._set("TORQUE_ENABLE", 0)  # still in an alarm that shuts the torque down
         return int(err)
 
@@ -558,7 +559,8 @@ class VirtualMX64(_Memory):
     def _publish(self) -> None:
         mem = self.mem
         ph = self.physics
-        pwm = (self.current_a * ph.resistance_ohm + ph.back_emf_v_s_per_rad * self.velocity_rad_s) / max(self.voltage_v, 1e-3)
+        pwm = ((self.current_a * ph.resistance_ohm + ph.back_emf_v_s_per_rad * self.velocity_rad_s)
+               / max(self.voltage_v, 1e-3))
         _MX_PRESENT.pack_into(mem, _MX["PRESENT_PWM"], max(-885, min(885, round(pwm * 885))),
                               round(self.current_a / units.MX_CURRENT_UNIT_A),
                               round(self.velocity_rad_s / units.MX_VELOCITY_UNIT_RAD_S),
@@ -716,8 +718,9 @@ class VirtualChain:
                 if s.id != old_id and s.id in self.servos:
                     # two servos with one ID would answer together and garble the bus; this chain
                     # keeps them apart and says so instead
-                    self.rejected.append(Rejected(cursor, Reason.MALFORMED, f"ID {old_id} was told to become ID {s.id}, "
-                                                  "which another servo has; it keeps its old ID", ev.raw))
+                    self.rejected.append(Rejected(cursor, Reason.MALFORMED,
+                                                  f"ID {old_id} was told to become ID {s.id}, which another servo "
+                                                  "has; it keeps its old ID", ev.raw))
                     s._set("ID", old_id)
                 elif s.id != old_id:     # a WRITE to the ID register (or a RESET) moves the servo
                     self.servos[s.id] = self.servos.pop(old_id)

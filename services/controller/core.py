@@ -414,8 +414,8 @@ class JointController:
             self._pending = None
             if self._traj is not None:   # preempted, as joint_trajectory_controller does
                 old = self._traj
-                self._event(old.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), old.stamp, TrajectoryStatus.ABORTED, 0.0,
-                                                      "preempted by a newer goal", "",
+                self._event(old.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), old.stamp,
+                                                      TrajectoryStatus.ABORTED, 0.0, "preempted by a newer goal", "",
                                                       FollowJointTrajectoryResult.INVALID_GOAL))
             self._traj = run
             self._t0_ns = max(traj.header.stamp.ns, t_ns)   # a late trajectory starts now, whole
@@ -435,7 +435,8 @@ class JointController:
                 if bad:
                     status = self._event(run.tag, TrajectoryStatus(
                         Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED,
-                        self._arm_error(np.abs(ref.q - q)), bad, "", FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
+                        self._arm_error(np.abs(ref.q - q)), bad, "",
+                        FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
                     self._traj, self._rehome = None, True   # hold where the arm is
             else:
                 perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)

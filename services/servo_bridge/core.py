@@ -87,7 +87,8 @@ class MissingServos(BridgeError):
 
 @dataclass(frozen=True)
 class Fault:
-    kind: str            # overload | overheating | input_voltage | motor_encoder | electrical_shock | alert | pair | silent
+    # overload | overheating | input_voltage | motor_encoder | electrical_shock | alert | pair | silent
+    kind: str
     servo_id: int
     message: str
 
@@ -124,8 +125,9 @@ class BridgeCore:
         if self.mode not in MODES:
             raise BridgeError(f"operating mode {self.mode!r} is not one of {MODES}")
         if self.mode not in self.model.modes:
-            raise BridgeError(f"servo_bridge.operating_mode {self.mode!r} is not available for {self.model.name} servos "
-                              f"(the bridge drives them in {' or '.join(self.model.modes)} mode); "
+            raise BridgeError(f"servo_bridge.operating_mode {self.mode!r} is not available for "
+                              f"{self.model.name} servos (the bridge drives them in "
+                              f"{' or '.join(self.model.modes)} mode); "
                               + ("current mode needs MX-64(2.0) servos, which measure and command motor current"
                                  if self.mode == "current" else "the MX-64 is driven by torque, in current mode"))
         self.command_timeout_s = command_timeout_s
@@ -179,7 +181,8 @@ class BridgeCore:
         names = self.smap.joint_names
         if self.mode == "position" and cmd.mode != JointCommand.MODE_POSITION:
             raise CommandError(f"mode: command mode {cmd.mode} refused; {self.smap.model} servos take positions "
-                               f"only (MODE_POSITION = {JointCommand.MODE_POSITION}); effort needs MX-64s in current mode")
+                               f"only (MODE_POSITION = {JointCommand.MODE_POSITION}); effort needs MX-64s in "
+                               "current mode")
         if self.mode == "current" and cmd.mode != JointCommand.MODE_EFFORT:
             raise CommandError(f"mode: command mode {cmd.mode} refused; the {self.smap.model} servos run in current "
                                f"mode and take efforts only (MODE_EFFORT = {JointCommand.MODE_EFFORT}); set "
@@ -270,7 +273,7 @@ class BridgeCore:
             q = np.where(np.isfinite(q), q, self.last_goals.q_sent)
         if not np.all(np.isfinite(q)):
             # ServoBridge.start reads every servo before the first goal, so this is a bug, not a state
-            missing = [n for n, v in zip(self.smap.joint_names, q) if not np.isfinite(v)]
+            missing = [n for n, v in zip(self.smap.joint_names, q, strict=True) if not np.isfinite(v)]
             raise BridgeError(f"no position known for {missing}: cannot hold them")
         return q
 
@@ -318,7 +321,7 @@ class BridgeCore:
             else:
                 g = safe_goals(self.smap, tau=cmd.effort, q_measured=r.position, v_measured=r.velocity,
                                wall=(kp, kd))
-            for joint, msg in zip(g.clamped_joints, g.clamped):
+            for joint, msg in zip(g.clamped_joints, g.clamped, strict=True):
                 self.clamped[joint] += 1
                 self.last_clamp = msg
         self.last_goals = g
@@ -363,9 +366,12 @@ class BridgeCore:
         })
         g = self.last_goals
         if g is not None and self.mode == "position":
-            values["goal_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.q_sent))
+            # diagnostics never raise: a short list is reported as it is
+            values["goal_sent"] = " ".join(f"{n}={v:.4f}"
+                                           for n, v in zip(self.smap.joint_names, g.q_sent, strict=False))
         elif g is not None and g.tau_sent is not None:
-            values["effort_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.tau_sent))
+            values["effort_sent"] = " ".join(f"{n}={v:.4f}"
+                                             for n, v in zip(self.smap.joint_names, g.tau_sent, strict=False))
         out = [DiagnosticStatus(level, "servo_bridge", message, self.smap.model,
                                 [KeyValue(k, v) for k, v in values.items()])]
         model = self.model
@@ -507,7 +513,8 @@ class ServoBridge:
         err = self.dxl.write_register(ident, self.table[name], value)
         bad = self.model.refusal(err)     # hardware errors are the core's to act on, via the readings
         if bad:
-            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: {', '.join(self.model.error_names(bad))}")
+            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: "
+                              f"{', '.join(self.model.error_names(bad))}")
 
     def cycle_read(self) -> tuple[dict[int, Status], dict[int, str], list[Fault]]:
         replies: dict[int, Status] = {}

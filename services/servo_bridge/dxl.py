@@ -164,7 +164,8 @@ class DynamixelBus:
             data = self.port.read(want)
             self.bytes_in += len(data)
             # the fast path: the next servo in the list, one clean reply
-            st = quick(data, order[len(replies)], length) if not self.parser.pending and len(replies) < len(order) else None
+            st = (quick(data, order[len(replies)], length)
+                  if not self.parser.pending and len(replies) < len(order) else None)
             if st is not None and st.id in pending:
                 replies[st.id] = st
                 pending.discard(st.id)

@@ -176,7 +176,8 @@ class BrickWorld:
         for b in np.flatnonzero(self._in_play):
             p, q = self.data.xpos[b], self.data.xquat[b]
             rotation = Quaternion(float(q[1]), float(q[2]), float(q[3]), float(q[0]))   # MuJoCo's is w, x, y, z
-            out.append(TransformStamped(header, self.model.body(int(b)).name, Transform(Vector3(*map(float, p)), rotation)))
+            out.append(TransformStamped(header, self.model.body(int(b)).name,
+                                        Transform(Vector3(*map(float, p)), rotation)))
         return TFMessage(out)
 
     def contact_report(self, time_ns: int) -> ArmContacts:

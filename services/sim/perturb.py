@@ -75,7 +75,8 @@ class Perturbation:
                 raise PerturbationError(f"perturbation {name} = {v} must be a factor within [0.05, 20]")
         for link, v in self.link_mass_scale:
             if not (isinstance(link, str) and math.isfinite(v) and 0.05 <= v <= 20.0):
-                raise PerturbationError(f"perturbation link_mass_scale {link!r} = {v} must be a factor within [0.05, 20]")
+                raise PerturbationError(f"perturbation link_mass_scale {link!r} = {v} must be a factor "
+                                        "within [0.05, 20]")
         for name in ("friction_nm", "damping_nm_s_per_rad", "payload_kg", "delay_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -83,7 +84,8 @@ class Perturbation:
         if not (math.isfinite(self.backlash_rad) and 0 <= self.backlash_rad <= 0.2):
             raise PerturbationError(f"perturbation backlash_rad = {self.backlash_rad} must be within [0, 0.2] rad")
         if self.brick_mass_kg is not None and not (math.isfinite(self.brick_mass_kg) and self.brick_mass_kg > 0):
-            raise PerturbationError(f"perturbation brick_mass_kg = {self.brick_mass_kg} must be > 0 (or None: the spec's)")
+            raise PerturbationError(f"perturbation brick_mass_kg = {self.brick_mass_kg} must be > 0 "
+                                    "(or None: the spec's)")
         steps = self.delay_s / physics_dt_s
         if abs(steps - round(steps)) > 1e-6:
             raise PerturbationError(f"perturbation delay_s = {self.delay_s} must be a whole number of physics "
@@ -107,7 +109,8 @@ class Perturbation:
         for k, v in c.items():
             if k == "link_mass_scale":
                 # the typed fields themselves: `changed` gives the values as objects
-                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}" for n, f in self.link_mass_scale))
+                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}"
+                                                   for n, f in self.link_mass_scale))
             elif k == "backlash_rad":
                 parts.append(f"backlash {math.degrees(self.backlash_rad):.2g} deg")
             elif k == "delay_s":

@@ -80,8 +80,9 @@ class StatePublisherShell:
     def diagnostics(self) -> None:
         with self.lock:
             values = {"tf_published": str(self.published), "messages_dropped": str(sum(self.bus.dropped.values()))}
-        self.pub_diag.put(DiagnosticArray(Header(), [DiagnosticStatus(DiagnosticStatus.OK, "state_publisher", "running",
-                                                                      "", [KeyValue(k, v) for k, v in values.items()])]))
+        status = DiagnosticStatus(DiagnosticStatus.OK, "state_publisher", "running", "",
+                                  [KeyValue(k, v) for k, v in values.items()])
+        self.pub_diag.put(DiagnosticArray(Header(), [status]))
 
 
 def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
