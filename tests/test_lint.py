@@ -2,7 +2,7 @@
 
 Both run as subprocesses of this interpreter, in the project root, so what they check is what
 `ruff check` and `mypy` check there. mypy keeps its cache in .mypy_cache (git-ignored): a cold run
-on a clean clone takes about 20 s on two cores, a warm one a few seconds.
+on a clean clone takes 10 s on two idle cores (18 s on busy ones), a warm one under a second.
 """
 
 from __future__ import annotations
