@@ -46,12 +46,12 @@ def _ik_rows(ik: YawPitchArmIK, quick: bool) -> list[dict]:
         T = REACTOR_DH.fk(q)
         poses.append(homogeneous(rot_z(0.2) @ T[:3, :3], T[:3, 3]))
         seeds.append(q)
-    per = []
-    for T, q in zip(poses, seeds):
+    per_fallback: list[float] = []
+    for T, q in zip(poses, seeds, strict=True):
         t0 = time.perf_counter()
         ik.solve_pose(T, q)
-        per.append((time.perf_counter() - t0) * 1e6)
-    v, s = median_iqr(per)
+        per_fallback.append((time.perf_counter() - t0) * 1e6)
+    v, s = median_iqr(per_fallback)
     rows.append(row("IK fallback, damped least squares for a 6-D pose", v, "µs", s,
                     note=f"{n_poses} poses no 5-DOF configuration has: position exact, nearest orientation"))
     return rows
@@ -67,7 +67,7 @@ def _fk_rows(robot: RobotModel, quick: bool) -> list[dict]:
 
     def pin_fk() -> None:
         pin.framesForwardKinematics(m, d, q_model)
-        d.oMf[fid].homogeneous
+        _ = d.oMf[fid].homogeneous   # the 4x4 is built on access: part of what a caller pays
 
     def pin_jac() -> None:
         pin.computeFrameJacobian(m, d, q_model, fid, pin.LOCAL_WORLD_ALIGNED)
@@ -115,8 +115,8 @@ def _dynamics_rows(robot: RobotModel, quick: bool) -> list[dict]:
     lv, ls = time_per_call_us(lag_mcg, 2 if quick else 30, repeats)
     return [
         row("Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", pm, "µs", pm_s),
-        row("Lagrangian M(q) (link Jacobians, eq. 3.16)", lm, "µs", lm_s, "Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", lm / pm,
-            note="tests/test_dynamics_lagrange.py, numpy"),
+        row("Lagrangian M(q) (link Jacobians, eq. 3.16)", lm, "µs", lm_s,
+            "Pinocchio M(q) (RobotModel.mass_matrix, CRBA)", lm / pm, note="tests/test_dynamics_lagrange.py, numpy"),
         row("Pinocchio M, C, g (RobotModel)", pv, "µs", ps, note="mass_matrix + coriolis + gravity"),
         row("Lagrangian M, C, g (Christoffel symbols by finite differences)", lv, "µs", ls,
             "Pinocchio M, C, g (RobotModel)", lv / pv, note="2n+1 mass matrices per C; the ratio is the row's"),

@@ -11,6 +11,7 @@ part of `just bench` (bench/__main__.py: LONG): `just bench --only viewer`.
 
 from __future__ import annotations
 
+import itertools
 import re
 import statistics
 import subprocess
@@ -56,14 +57,15 @@ def run(quick: bool, duration_s: float = 90.0) -> list[dict]:
                         samples.append((time.monotonic(), shown, sent))
                         lags.append(sent - shown)
                 fps.append(page.frame_rate())
-            for (ta, a, _), (tb, b, _) in zip(samples, samples[1:]):
+            for (ta, a, _), (tb, b, _) in itertools.pairwise(samples):
                 rates.append((b - a) / (tb - ta))
         finally:
             for p in reversed(procs):
                 browser.end_group(p)
     if not lags:
         return [row("viewer: no data shown", 0, "", note=f"the viewer showed no sim time within {duration_s:.0f} s")]
-    note = f"{len(lags)} readings over {duration_s:.0f} s; headless chromium, software rendering, {shots.WIDTH}x{shots.HEIGHT}"
+    note = (f"{len(lags)} readings over {duration_s:.0f} s; headless chromium, software rendering, "
+            f"{shots.WIDTH}x{shots.HEIGHT}")
     return [
         row("live viewer lag behind the sim (median)", statistics.median(lags), "s", note=note),
         row("live viewer lag at the end", lags[-1], "s", note=note),

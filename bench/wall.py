@@ -20,7 +20,7 @@ import tomli_w
 from bench._stats import row
 from shared import config as config_mod
 from shared.config import ROOT
-from shared.wall import load_spec, parse_spec
+from shared.wall import WallSpec, load_spec, parse_spec
 from tools.lib.wall_run import build_in_process
 
 LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
@@ -29,7 +29,7 @@ TARGET_ERROR_MM = 2.0
 TARGET_YAW_DEG = 1.0
 
 
-def wall_3x6() -> "object":
+def wall_3x6() -> WallSpec:
     data = tomllib.loads(load_spec().source)
     data["wall"].update(courses=3, bricks_per_course=6, origin_m=[0.19, -0.126])
     return parse_spec(tomli_w.dumps(data), "3 x 6 wall")
@@ -63,7 +63,8 @@ def run(quick: bool) -> list[dict]:
     if quick:
         return rows_for("wall_quick", build_in_process(cfg, spec, max_bricks=1), "first brick of the default wall")
     out = rows_for("wall_default", build_in_process(cfg, spec), "default wall, 2 x 4 running bond, planner 2.26 rad/s")
-    out += rows_for("wall_3x6", build_in_process(cfg, wall_3x6()), "3 courses x 6 bricks, running bond with half bricks")
+    out += rows_for("wall_3x6", build_in_process(cfg, wall_3x6()),
+                    "3 courses x 6 bricks, running bond with half bricks")
     fast = config_mod.load(LAUNCH)
     fast.planner.max_velocity = 6.178465545   # the URDF's limit: the AX-12A no-load speed
     out += rows_for("wall_servo_speed", build_in_process(fast, spec), "default wall, planner at the servos' 6.18 rad/s")

@@ -16,14 +16,16 @@ import os
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Generic, Iterable, TypeVar
+from typing import Any, Generic, TypeVar
 
 import zenoh
 import zenoh.ext
 
 from shared import nodes, rmw, security
 from shared.config import BusConfig, ConfigError
+from shared.messages import Message
 from shared.topics import DIAGNOSTICS, Topic
 
 log = logging.getLogger("mason.bus")
@@ -152,7 +154,7 @@ class LatchedPublisher(Publisher):
         return zenoh.ext.declare_advanced_publisher(
             session, key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
             cache=zenoh.ext.CacheConfig(max(1, topic.qos.depth)), publisher_detection=True,
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5))
+            sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5))
 
 
 class LoopSender:
@@ -230,7 +232,7 @@ class LoopPublisher(Publisher):
 class ServiceClient:
     """Calls a ROS 2 service (a get with target ALL_COMPLETE, as rmw_zenoh's clients do)."""
 
-    def __init__(self, bus: "Bus", service: Topic, gid: bytes):
+    def __init__(self, bus: Bus, service: Topic, gid: bytes):
         self.bus, self.service, self.gid = bus, service, gid
         self.key = bus.key(service)
         self._sn = itertools.count(1)
@@ -241,13 +243,14 @@ class ServiceClient:
 
     def wait_for_server(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
-        while not self._route.matching_status.matching:
+        # zenoh's stub types matching_status as a bool; it is a MatchingStatus
+        while not self._route.matching_status.matching:  # type: ignore[attr-defined]
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.01)
         return True
 
-    def call(self, request: Any, response_type: type, timeout_s: float,
+    def call(self, request: Any, response_type: type[Message], timeout_s: float,
              interrupted: Callable[[], bool] | None = None, server_wait_s: float | None = None) -> Any:
         """The decoded response; TimeoutError when no server is reachable within `server_wait_s`
         (default `timeout_s`) or no reply came within `timeout_s` (or `interrupted()` turned true
@@ -271,7 +274,7 @@ class ServiceClient:
                 continue
             if reply.ok is not None:
                 return response_type.decode(reply.ok.payload.to_bytes())
-            error = reply.err.payload.to_string()
+            error = reply.err.payload.to_string() if reply.err is not None else ""
             if error == "Timeout":   # zenoh's own answer to a query nobody answered in time
                 break
             raise ValueError(f"{self.service.key}: the server replied with an error: {error}")
@@ -314,10 +317,11 @@ class Bus:
         if awaited:
             missing = self.wait_alive(awaited, cfg.wait_timeout_s)
             if missing:
-                log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing), cfg.wait_timeout_s)
+                log.warning("going on without %s after %.0f s (bus.await_services)", sorted(missing),
+                            cfg.wait_timeout_s)
 
     @classmethod
-    def for_tool(cls, cfg: BusConfig, name: str) -> "Bus":
+    def for_tool(cls, cfg: BusConfig, name: str) -> Bus:
         """A tool's session: one line and exit code 1 within bus.connect_timeout_s when the router
         cannot be reached (a service instead keeps trying: its router may be starting)."""
         try:
@@ -491,7 +495,7 @@ class Bus:
         self._subs.append(self.session.declare_queryable(key, on_query, complete=True))
         self._declare_endpoint(rmw.SERVICE, service)
 
-    def client(self, service: Topic) -> "ServiceClient":
+    def client(self, service: Topic) -> ServiceClient:
         return ServiceClient(self, service, self._declare_endpoint(rmw.CLIENT, service).gid)
 
     def declare_graph_subscription(self, name: str, type_name: str, type_hash: str) -> None:
@@ -608,7 +612,7 @@ class Bus:
             self._token.undeclare()
         self.session.close()
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:

@@ -13,9 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -91,7 +92,8 @@ def schema_text(msgtype: str) -> str:
 
 Encoder = Callable[[bytearray, Any], None]
 Decoder = Callable[[memoryview, int], tuple[Any, int]]
-_REGISTRY: dict[str, type] = {}
+_REGISTRY: dict[str, type[Message]] = {}
+M = TypeVar("M", bound="Message")
 _ZEROS = tuple(b"\x00" * n for n in range(8))   # padding by length
 
 
@@ -334,7 +336,7 @@ def _field_codec(f: MsgField) -> tuple[Encoder, Decoder]:
 
 
 
-def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tuple[Encoder, Decoder]:
+def _compile(cls: type[Message], fields: list[MsgField], nested: dict[str, type[Message]]) -> tuple[Encoder, Decoder]:
     """Generate straight-line encode/decode functions for one type.
 
     Nested messages are inlined and runs of same-sized primitives are packed with one struct
@@ -347,7 +349,7 @@ def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tupl
     dec: list[str] = []
     counter = iter(range(1 << 30))
 
-    def emit(kind: type, flds: list[MsgField], path: str) -> str:
+    def emit(kind: type[Message], flds: list[MsgField], path: str) -> str:
         values: list[str] = []
         i = 0
         while i < len(flds):
@@ -395,13 +397,15 @@ def _compile(cls: type, fields: list[MsgField], nested: dict[str, type]) -> tupl
 
 
 def message(msgtype: str, library: rosidl.Library | None = None,
-            nested: dict[str, type] | None = None) -> Callable[[type], type]:
+            nested: dict[str, type[Message]] | None = None) -> Callable[[type[M]], type[M]]:
     """Bind a dataclass to its .msg definition and give it `encode()` and `decode()`. With `library`,
     the definition is another version's of a type this module knows (it is then not registered,
     and `nested` names the classes of that version's nested types)."""
 
-    def bind(cls: type) -> type:
+    def bind(cls: type[M]) -> type[M]:
         fields, constants = _from_struct((library or rosidl.LIBRARY).struct(rosidl.full_name(msgtype)))
+        if not dataclasses.is_dataclass(cls):
+            raise TypeError(f"{cls.__name__} must be a dataclass to be bound to {msgtype}")
         names = [f.name for f in dataclasses.fields(cls)]
         if names != [f.name for f in fields]:
             raise TypeError(f"{cls.__name__} fields {names} do not match {msgtype}.msg {[f.name for f in fields]}")
@@ -425,8 +429,9 @@ class Message:
 
     __slots__ = ()
     __msgtype__: ClassVar[str]
-    _enc_body: ClassVar[Callable[[bytearray, Any], None]]
-    _dec_body: ClassVar[Callable[[memoryview, int], tuple[Any, int]]]
+    _msg_fields: ClassVar[list[MsgField]]
+    _enc_body: ClassVar[staticmethod[[bytearray, Any], None]]
+    _dec_body: ClassVar[staticmethod[[memoryview, int], tuple[Any, int]]]
 
     def encode(self) -> bytes:
         buf = bytearray(CDR_LE_HEADER)
@@ -473,7 +478,7 @@ class Time(Message):
     nanosec: int = 0
 
     @classmethod
-    def from_ns(cls, stamp_ns: int) -> "Time":
+    def from_ns(cls, stamp_ns: int) -> Time:
         return cls(stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
 
     @property
@@ -488,8 +493,8 @@ class Duration(Message):
     nanosec: int = 0
 
     @classmethod
-    def from_s(cls, t_s: float) -> "Duration":
-        ns = int(round(t_s * 1e9))
+    def from_s(cls, t_s: float) -> Duration:
+        ns = round(t_s * 1e9)
         return cls(ns // 1_000_000_000, ns % 1_000_000_000)
 
     @property
@@ -831,7 +836,7 @@ class FollowJointTrajectoryFeedback6(Message):
     multi_dof_index: int = 0
 
     @classmethod
-    def of(cls, fb: FollowJointTrajectoryFeedback, index: int) -> "FollowJointTrajectoryFeedback6":
+    def of(cls, fb: FollowJointTrajectoryFeedback, index: int) -> FollowJointTrajectoryFeedback6:
         return cls(fb.header, fb.joint_names, fb.desired, fb.actual, fb.error, index, fb.multi_dof_joint_names,
                    fb.multi_dof_desired, fb.multi_dof_actual, fb.multi_dof_error, 0)
 
@@ -1044,4 +1049,5 @@ def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | Non
     if len(data) < offset + 8:
         return None
     sec, nanosec = struct.unpack_from("<iI", data, offset)
-    return sec * 1_000_000_000 + nanosec
+    stamp_ns: int = sec * 1_000_000_000 + nanosec
+    return stamp_ns

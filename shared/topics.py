@@ -11,6 +11,7 @@ The recorder, the replay tools and the docs all read this table.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from shared import messages as m
 from shared import rmw, rosidl
@@ -19,7 +20,7 @@ from shared import rmw, rosidl
 @dataclass(frozen=True)
 class Topic:
     key: str            # ROS 2 name relative to the namespace, e.g. "joint_states"
-    type: type          # message dataclass from shared.messages
+    type: type[Any]     # message dataclass from shared.messages (built by its arguments: not type[Message])
     publisher: str      # the service that publishes it ("any" where several do)
     rate_hz: float      # nominal rate; 0 = on event
     doc: str
@@ -35,7 +36,8 @@ class Topic:
 
     @property
     def msgtype(self) -> str:
-        return self.type.__msgtype__
+        name: str = self.type.__msgtype__
+        return name
 
     @property
     def type_name(self) -> str:
@@ -76,7 +78,8 @@ ALL: tuple[Topic, ...] = (JOINT_STATES, CLOCK, COMMAND, CONTROLLER_STATE, CONTRO
 BRICKS = Topic("sim/bricks", m.TFMessage, "sim", 50.0,
                "ground-truth brick poses in the world frame, for metrics and visualisation only")
 ARM_CONTACTS = Topic("sim/arm_contacts", m.ArmContacts, "sim", 0.0,
-                     "arm-vs-scene contacts (fingers on the grasped brick aside), on change and with sim/bricks at 1 Hz")
+                     "arm-vs-scene contacts (fingers on the grasped brick aside), on change and with sim/bricks "
+                     "at 1 Hz")
 WALL_GOAL = Topic("planner/wall_goal", m.WallGoal, "planner", 0.0,
                   "each BuildWall goal the planner accepted (planner/build_wall), for the record")
 WALL_STATUS = Topic("planner/wall_status", m.WallStatus, "planner", 0.0,

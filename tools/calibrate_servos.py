@@ -15,9 +15,9 @@ import math
 import re
 import sys
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping
 
 from services.servo_bridge import servo_map as sm
 from services.servo_bridge.dxl import DynamixelBus, NoReply
@@ -63,7 +63,7 @@ def calibrate(smap: sm.ServoMap, counts: Mapping[int, int], known: Mapping[str, 
         new: int | None = None
         rng = None
         if jm.kind == "revolute":
-            new = int(round(c - jm.direction * q / jm.units_per_count))
+            new = round(c - jm.direction * q / jm.units_per_count)
             if not p.min_counts <= new <= p.max_counts:
                 raise CalibrationError(f"{smap.label(p.id)}: offset {new} (read {c} counts at {q:+.4f} rad) is outside "
                                        f"its min..max {p.min_counts}..{p.max_counts}; check the pose, the horn and "
@@ -148,7 +148,7 @@ def read_positions(dxl: DynamixelBus, smap: sm.ServoMap, samples: int = 5) -> di
         raise CalibrationError(f"{', '.join(missing)} did not answer a PING; check the power, the cable and the IDs")
     out = {}
     for i in smap.servo_ids:
-        got = []
+        got: list[int] = []
         misses: list[str] = []
         while len(got) < samples:
             try:
@@ -211,8 +211,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--directions", action="store_true",
                     help="after the first reading, wait for Enter while every joint is moved a little the "
                          "positive way, read again and check the directions")
-    ap.add_argument("--samples", type=int, default=5, help="reads per servo, their median is used (default: %(default)s)")
-    ap.add_argument("--write", metavar="OUT.toml", help="write the servo map with the new offsets (and directions) here")
+    ap.add_argument("--samples", type=int, default=5,
+                    help="reads per servo, their median is used (default: %(default)s)")
+    ap.add_argument("--write", metavar="OUT.toml",
+                    help="write the servo map with the new offsets (and directions) here")
     args = ap.parse_args(argv)
     try:
         cfg = config_mod.load(args.config)
@@ -226,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
     except (config_mod.ConfigError, sm.ServoMapError, CalibrationError) as exc:
         print(f"mason calibrate: {exc}", file=sys.stderr)
         return 2
-    from services.servo_bridge.__main__ import open_port   # pyserial only when there is a port to open
     import serial
+
+    from services.servo_bridge.__main__ import open_port  # pyserial only when there is a port to open
 
     try:
         port = open_port(sb)

@@ -16,7 +16,6 @@ from shared import nodes, rmw, topics
 from shared.bus import Bus
 from shared.messages import EStop
 
-
 DISCOVERY_S = 2.0   # how long the e-stop waits for a subscriber to be reachable
 SETTLE_S = 0.3      # and for the graph to stop growing before it says who heard it
 
@@ -59,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
                 break
             time.sleep(0.05)
         print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(sorted(heard))})" if heard else
-              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
+              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} "
+              "is running)"))
     return 0 if heard else 1
 
 

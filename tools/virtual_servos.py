@@ -21,15 +21,16 @@ import threading
 import time
 import tty
 from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
-from typing import Callable, Iterable, NamedTuple
+from typing import NamedTuple
 
 from services.servo_bridge import protocol1 as p1
 from services.servo_bridge import protocol2 as p2
 from services.servo_bridge import units
-from services.servo_bridge.packets import BadBytes, Frame, Reason
+from services.servo_bridge.packets import BadBytes, Frame, PacketError, Reason, from_le
 from services.servo_bridge.tables import AX12A, MX64_P2, MX_CURRENT_MODE, MX_POSITION_MODE, ControlTable, Register
 from shared import service
 from shared.config import ROOT
@@ -129,7 +130,7 @@ class VirtualServo(_Memory):
         self.overload_latched = False
         self._saturated_s = 0.0
         self._registered: tuple[int, bytes] | None = None
-        self._set("GOAL_POSITION", int(round(position)))
+        self._set("GOAL_POSITION", position)
         self._publish()
 
     # --- registers -------------------------------------------------------------------------------
@@ -176,7 +177,8 @@ class VirtualServo(_Memory):
         self.mem[:] = new
         if any(r.name == "TORQUE_LIMIT" for r in touched):
             self.overload_latched = False  # rewriting Torque Limit is how an AX recovers from overload
-        if any(r.name == "TORQUE_ENABLE" for r in touched) and self.get("TORQUE_ENABLE") and self.errors() & self.get("SHUTDOWN"):
+        if (any(r.name == "TORQUE_ENABLE" for r in touched) and self.get("TORQUE_ENABLE")
+                and self.errors() & self.get("SHUTDOWN")):
             self._set("TORQUE_ENABLE", 0)  # still in an alarm that shuts the torque down
         return int(err)
 
@@ -279,11 +281,11 @@ class VirtualServo(_Memory):
 
     def _publish(self) -> None:
         mem = self.mem
-        _AX_PRESENT.pack_into(mem, _AX["PRESENT_POSITION"], int(round(self.position)),
+        _AX_PRESENT.pack_into(mem, _AX["PRESENT_POSITION"], round(self.position),
                               units.rad_s_to_ax_speed(self.velocity * units.AX_RAD_PER_COUNT),
                               units.fraction_to_ax_load(self.load),
-                              max(0, min(255, int(round(self.voltage_v * 10)))),
-                              max(0, min(255, int(round(self.temperature_c)))))
+                              max(0, min(255, round(self.voltage_v * 10))),
+                              max(0, min(255, round(self.temperature_c))))
         mem[_AX["MOVING"]] = int(abs(_u16(mem, _AX["GOAL_POSITION"]) - self.position) > 1.0
                                  and mem[_AX["TORQUE_ENABLE"]] != 0)
 
@@ -358,7 +360,7 @@ class VirtualMX64(_Memory):
         self._stalled_s = 0.0
         self._tick_s = 0.0
         self._registered: tuple[int, bytes] | None = None
-        self._set("GOAL_POSITION", int(round(position)) % units.MX_COUNTS_PER_REV)
+        self._set("GOAL_POSITION", position % units.MX_COUNTS_PER_REV)
         self._publish()
 
     def _factory_reset(self) -> None:
@@ -419,16 +421,16 @@ class VirtualMX64(_Memory):
             if inst == p2.Instruction.STATUS:
                 return None                      # another servo's reply on the shared bus
             elif inst == p2.Instruction.PING:
-                data = self.mem[0:2] + bytes((self.mem[_MX["FIRMWARE_VERSION"]],))
+                data = bytes(self.mem[0:2]) + bytes((self.mem[_MX["FIRMWARE_VERSION"]],))
             elif inst == p2.Instruction.READ:
                 err, data = self._read(*p2.parse_read(params))
             elif inst == p2.Instruction.WRITE:
-                err = self._write(p2.from_le(params[:2]), params[2:]) if len(params) >= 3 else int(N2.DATA_LENGTH)
+                err = self._write(from_le(params[:2]), params[2:]) if len(params) >= 3 else int(N2.DATA_LENGTH)
             elif inst == p2.Instruction.REG_WRITE:
                 if len(params) < 3:
                     err = int(N2.DATA_LENGTH)
                 else:
-                    self._registered = (p2.from_le(params[:2]), bytes(params[2:]))
+                    self._registered = (from_le(params[:2]), bytes(params[2:]))
                     self._set("REGISTERED_INSTRUCTION", 1)
             elif inst == p2.Instruction.ACTION:
                 if self._registered is None:
@@ -468,7 +470,7 @@ class VirtualMX64(_Memory):
                 return None
             else:
                 err = int(N2.INSTRUCTION)
-        except p2.PacketError:
+        except PacketError:
             if broadcast and inst not in reads:
                 return None
             err = int(N2.DATA_LENGTH)
@@ -535,13 +537,14 @@ class VirtualMX64(_Memory):
     def _publish(self) -> None:
         mem = self.mem
         ph = self.physics
-        pwm = (self.current_a * ph.resistance_ohm + ph.back_emf_v_s_per_rad * self.velocity_rad_s) / max(self.voltage_v, 1e-3)
-        _MX_PRESENT.pack_into(mem, _MX["PRESENT_PWM"], max(-885, min(885, int(round(pwm * 885)))),
-                              int(round(self.current_a / units.MX_CURRENT_UNIT_A)),
-                              int(round(self.velocity_rad_s / units.MX_VELOCITY_UNIT_RAD_S)),
-                              int(round(self.position)), 0, 0,
-                              max(0, min(0xFFFF, int(round(self.voltage_v * 10)))),
-                              max(0, min(255, int(round(self.temperature_c)))))
+        pwm = ((self.current_a * ph.resistance_ohm + ph.back_emf_v_s_per_rad * self.velocity_rad_s)
+               / max(self.voltage_v, 1e-3))
+        _MX_PRESENT.pack_into(mem, _MX["PRESENT_PWM"], max(-885, min(885, round(pwm * 885))),
+                              round(self.current_a / units.MX_CURRENT_UNIT_A),
+                              round(self.velocity_rad_s / units.MX_VELOCITY_UNIT_RAD_S),
+                              round(self.position), 0, 0,
+                              max(0, min(0xFFFF, round(self.voltage_v * 10))),
+                              max(0, min(255, round(self.temperature_c))))
         moving_units = abs(self.velocity_rad_s) / units.MX_VELOCITY_UNIT_RAD_S
         mem[_MX["MOVING"]] = int(moving_units > int.from_bytes(mem[24:28], "little"))
         struct.pack_into("<H", mem, _MX["REALTIME_TICK"], int(self._tick_s * 1e3) % 32768)
@@ -654,7 +657,7 @@ class VirtualChain:
             try:   # the servos answer in the order the packet lists them
                 ids = (p2.parse_sync_read(ev.params)[2] if ev.code == p2.Instruction.SYNC_READ
                        else [i for i, _, _ in p2.parse_bulk_read(ev.params)])
-            except p2.PacketError as exc:
+            except PacketError as exc:
                 self.rejected.append(Rejected(self._wire_s, Reason.MALFORMED, str(exc), ev.raw))
                 return []
             return [self.servos[i] for i in ids if i in self.servos]
@@ -693,8 +696,9 @@ class VirtualChain:
                 if s.id != old_id and s.id in self.servos:
                     # two servos with one ID would answer together and garble the bus; this chain
                     # keeps them apart and says so instead
-                    self.rejected.append(Rejected(cursor, Reason.MALFORMED, f"ID {old_id} was told to become ID {s.id}, "
-                                                  "which another servo has; it keeps its old ID", ev.raw))
+                    self.rejected.append(Rejected(cursor, Reason.MALFORMED,
+                                                  f"ID {old_id} was told to become ID {s.id}, which another servo "
+                                                  "has; it keeps its old ID", ev.raw))
                     s._set("ID", old_id)
                 elif s.id != old_id:     # a WRITE to the ID register (or a RESET) moves the servo
                     self.servos[s.id] = self.servos.pop(old_id)
@@ -766,7 +770,7 @@ class VirtualChain:
         addr, size = reg.address, reg.size
         proto = self.proto
         addr_bytes = 1 if proto is p1 else 2
-        out = []
+        out: list[tuple[float, int, int]] = []
         for r in list(self.received):
             if r.instruction == proto.Instruction.SYNC_WRITE:
                 try:
@@ -798,7 +802,7 @@ def chain_from_servo_map(path: str | Path, **kw: object) -> VirtualChain:
     make: Callable[[int, int], AnyServo] = VirtualMX64 if smap.protocol == 2 else VirtualServo
     servos = []
     for jm in smap.joints:
-        c = int(round(jm.offset_counts))
+        c = round(jm.offset_counts)
         servos.append(make(jm.primary.id, c))
         if jm.mirror is not None:
             servos.append(make(jm.mirror.id, smap.mirror_sum - c))
@@ -880,7 +884,7 @@ class PtyServoChain:
         self._master = self._slave = -1
         self._pending.clear()
 
-    def start(self) -> "PtyServoChain":
+    def start(self) -> PtyServoChain:
         self._open()
         self._thread = threading.Thread(target=self._run, name="virtual-servos", daemon=True)
         self._thread.start()
@@ -896,7 +900,7 @@ class PtyServoChain:
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)
 
-    def __enter__(self) -> "PtyServoChain":
+    def __enter__(self) -> PtyServoChain:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

@@ -9,8 +9,8 @@ reported per joint.
 from __future__ import annotations
 
 from bisect import bisect_right
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -18,11 +18,20 @@ from services.controller.laws import ControlLawLike, Sample, make_law
 from shared.config import ControllerConfig
 from shared.gains import gains as gain_preset
 from shared.laws import LAWS
-from shared.messages import (ControllerState, FollowJointTrajectoryGoal, FollowJointTrajectoryResult, Header,
-                             JointCommand, JointState, JointTolerance, JointTrajectory, JointTrajectoryPoint, Time,
-                             TrajectoryStatus)
+from shared.messages import (
+    ControllerState,
+    FollowJointTrajectoryGoal,
+    FollowJointTrajectoryResult,
+    Header,
+    JointCommand,
+    JointState,
+    JointTolerance,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    Time,
+    TrajectoryStatus,
+)
 from shared.robot import RobotModel
-
 
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False   # the unused fields of every effort command share it
@@ -268,15 +277,15 @@ class JointController:
         out, self._events = self._events, []
         return out
 
-    def _end(self, state: int, reason: str, code: int, stamp: Time = Time()) -> TrajectoryStatus | None:
+    def _end(self, state: int, reason: str, code: int) -> TrajectoryStatus | None:
         """End the running and the pending trajectory and hold where the arm is at the next state;
         the last status, or None when nothing was running."""
         if self._law_reset is not None:
             self._law_reset()
         last = None
-        for traj, run in ((None, self._traj), self._pending or (None, None)):
+        for _, run in ((None, self._traj), self._pending or (None, None)):
             if run is not None:
-                last = self._event(run.tag, TrajectoryStatus(Header(stamp), run.stamp, state, 0.0, reason, "", code))
+                last = self._event(run.tag, TrajectoryStatus(Header(), run.stamp, state, 0.0, reason, "", code))
         self._traj = self._pending = None
         self._rehome = True
         return last
@@ -406,8 +415,8 @@ class JointController:
             self._pending = None
             if self._traj is not None:   # preempted, as joint_trajectory_controller does
                 old = self._traj
-                self._event(old.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), old.stamp, TrajectoryStatus.ABORTED, 0.0,
-                                                      "preempted by a newer goal", "",
+                self._event(old.tag, TrajectoryStatus(Header(Time.from_ns(t_ns)), old.stamp,
+                                                      TrajectoryStatus.ABORTED, 0.0, "preempted by a newer goal", "",
                                                       FollowJointTrajectoryResult.INVALID_GOAL))
             self._traj = run
             self._t0_ns = max(traj.header.stamp.ns, t_ns)   # a late trajectory starts now, whole
@@ -427,7 +436,8 @@ class JointController:
                 if bad:
                     status = self._event(run.tag, TrajectoryStatus(
                         Header(Time.from_ns(t_ns)), run.stamp, TrajectoryStatus.ABORTED,
-                        self._arm_error(np.abs(ref.q - q)), bad, "", FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
+                        self._arm_error(np.abs(ref.q - q)), bad, "",
+                        FollowJointTrajectoryResult.PATH_TOLERANCE_VIOLATED))
                     self._traj, self._rehome = None, True   # hold where the arm is
             else:
                 perr, verr_j = np.abs(ref.q - q), np.abs(ref.qd - v)

@@ -22,10 +22,17 @@ from services.servo_bridge import units
 from services.servo_bridge.dxl import DynamixelBus, NoReply
 from services.servo_bridge.models import AX12A_MODEL, MxModel
 from services.servo_bridge.packets import Status
-from shared.brake import Brake
-from services.servo_bridge.servo_map import (Goals, JointReadings, ServoMap, ServoReading, joint_readings,
-                                             pair_disagreements, safe_goals)
+from services.servo_bridge.servo_map import (
+    Goals,
+    JointReadings,
+    ServoMap,
+    ServoReading,
+    joint_readings,
+    pair_disagreements,
+    safe_goals,
+)
 from services.servo_bridge.tables import MX_CURRENT_MODE
+from shared.brake import Brake
 from shared.messages import DiagnosticStatus, Header, JointCommand, JointState, KeyValue, Time
 
 # the AX-12A's cycle registers, kept for the tools that name them
@@ -67,7 +74,8 @@ class MissingServos(BridgeError):
 
 @dataclass(frozen=True)
 class Fault:
-    kind: str            # overload | overheating | input_voltage | motor_encoder | electrical_shock | alert | pair | silent
+    # overload | overheating | input_voltage | motor_encoder | electrical_shock | alert | pair | silent
+    kind: str
     servo_id: int
     message: str
 
@@ -104,8 +112,9 @@ class BridgeCore:
         if self.mode not in MODES:
             raise BridgeError(f"operating mode {self.mode!r} is not one of {MODES}")
         if self.mode not in self.model.modes:
-            raise BridgeError(f"servo_bridge.operating_mode {self.mode!r} is not available for {self.model.name} servos "
-                              f"(the bridge drives them in {' or '.join(self.model.modes)} mode); "
+            raise BridgeError(f"servo_bridge.operating_mode {self.mode!r} is not available for "
+                              f"{self.model.name} servos (the bridge drives them in "
+                              f"{' or '.join(self.model.modes)} mode); "
                               + ("current mode needs MX-64(2.0) servos, which measure and command motor current"
                                  if self.mode == "current" else "the MX-64 is driven by torque, in current mode"))
         self.command_timeout_s = command_timeout_s
@@ -138,6 +147,7 @@ class BridgeCore:
         self.last_goals: Goals | None = None
         self._live_ids = list(smap.servo_ids)       # the goal packet's servos: all but those switched off
         self._pairs = [jm for jm in smap.joints if jm.mirror is not None]
+        self._mirror_ids = {jm.name: jm.mirror.id for jm in smap.joints if jm.mirror is not None}
         self._last_goals_s: float | None = None
         self.period_s = 0.0                          # the goals' period, smoothed (current-mode hold)
 
@@ -158,7 +168,8 @@ class BridgeCore:
         names = self.smap.joint_names
         if self.mode == "position" and cmd.mode != JointCommand.MODE_POSITION:
             raise CommandError(f"mode: command mode {cmd.mode} refused; {self.smap.model} servos take positions "
-                               f"only (MODE_POSITION = {JointCommand.MODE_POSITION}); effort needs MX-64s in current mode")
+                               f"only (MODE_POSITION = {JointCommand.MODE_POSITION}); effort needs MX-64s in "
+                               "current mode")
         if self.mode == "current" and cmd.mode != JointCommand.MODE_EFFORT:
             raise CommandError(f"mode: command mode {cmd.mode} refused; the {self.smap.model} servos run in current "
                                f"mode and take efforts only (MODE_EFFORT = {JointCommand.MODE_EFFORT}); set "
@@ -217,7 +228,7 @@ class BridgeCore:
                 if jm.name in bad_now:
                     self._pair_bad[jm.name] += 1
                     if self._pair_bad[jm.name] == PAIR_DEBOUNCE_CYCLES:
-                        new += self._fault("pair", jm.mirror.id, str(bad_now[jm.name]))
+                        new += self._fault("pair", self._mirror_ids[jm.name], str(bad_now[jm.name]))
                 elif self._pair_bad[jm.name]:
                     self._pair_bad[jm.name] = 0
         return new
@@ -249,7 +260,7 @@ class BridgeCore:
             q = np.where(np.isfinite(q), q, self.last_goals.q_sent)
         if not np.all(np.isfinite(q)):
             # ServoBridge.start reads every servo before the first goal, so this is a bug, not a state
-            missing = [n for n, v in zip(self.smap.joint_names, q) if not np.isfinite(v)]
+            missing = [n for n, v in zip(self.smap.joint_names, q, strict=True) if not np.isfinite(v)]
             raise BridgeError(f"no position known for {missing}: cannot hold them")
         return q
 
@@ -297,7 +308,7 @@ class BridgeCore:
             else:
                 g = safe_goals(self.smap, tau=cmd.effort, q_measured=r.position, v_measured=r.velocity,
                                wall=(kp, kd))
-            for joint, msg in zip(g.clamped_joints, g.clamped):
+            for joint, msg in zip(g.clamped_joints, g.clamped, strict=True):
                 self.clamped[joint] += 1
                 self.last_clamp = msg
         self.last_goals = g
@@ -342,9 +353,12 @@ class BridgeCore:
         })
         g = self.last_goals
         if g is not None and self.mode == "position":
-            values["goal_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.q_sent))
+            # diagnostics never raise: a short list is reported as it is
+            values["goal_sent"] = " ".join(f"{n}={v:.4f}"
+                                           for n, v in zip(self.smap.joint_names, g.q_sent, strict=False))
         elif g is not None and g.tau_sent is not None:
-            values["effort_sent"] = " ".join(f"{n}={v:.4f}" for n, v in zip(self.smap.joint_names, g.tau_sent))
+            values["effort_sent"] = " ".join(f"{n}={v:.4f}"
+                                             for n, v in zip(self.smap.joint_names, g.tau_sent, strict=False))
         out = [DiagnosticStatus(level, "servo_bridge", message, self.smap.model,
                                 [KeyValue(k, v) for k, v in values.items()])]
         model = self.model
@@ -441,12 +455,12 @@ class ServoBridge:
         else:
             self._configure_position_mode()
         for _ in range(3):       # every servo must have been read before the first goal goes out
-            _, missing, _ = self.cycle_read()
-            if not missing:
+            _, unread, _ = self.cycle_read()
+            if not unread:
                 break
         else:
-            raise MissingServos(f"no reading from {', '.join(self.smap.label(i) for i in missing)} at start: "
-                              f"{'; '.join(missing.values())}")
+            raise MissingServos(f"no reading from {', '.join(self.smap.label(i) for i in unread)} at start: "
+                              f"{'; '.join(unread.values())}")
         for i in self.smap.servo_ids:
             if i not in self.core.torque_off_ids:
                 self._configure(i, "TORQUE_ENABLE", 1)
@@ -461,11 +475,11 @@ class ServoBridge:
         t = self.table
         delay = self.smap.return_delay_us // 2
         for i in self.smap.servo_ids:
-            jm, spec = self.smap.servo(i)
+            _, spec = self.smap.servo(i)
             for name, value in (("STATUS_RETURN_LEVEL", 2), ("RETURN_DELAY_TIME", delay),
                                 ("CW_ANGLE_LIMIT", spec.min_counts), ("CCW_ANGLE_LIMIT", spec.max_counts)):
                 self._write_if_different(i, name, value)
-            self._configure(i, "TORQUE_LIMIT", int(round(spec.torque_limit * t["TORQUE_LIMIT"].top)))
+            self._configure(i, "TORQUE_LIMIT", round(spec.torque_limit * t["TORQUE_LIMIT"].top))
             # hold where it is before the torque comes on, so nothing jumps
             pos, _ = self.dxl.read_register(i, t["PRESENT_POSITION"])
             self._configure(i, "GOAL_POSITION", min(max(pos, spec.min_counts), spec.max_counts))
@@ -486,7 +500,8 @@ class ServoBridge:
         err = self.dxl.write_register(ident, self.table[name], value)
         bad = self.model.refusal(err)     # hardware errors are the core's to act on, via the readings
         if bad:
-            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: {', '.join(self.model.error_names(bad))}")
+            raise BridgeError(f"{self.smap.label(ident)} refused {name} = {value}: "
+                              f"{', '.join(self.model.error_names(bad))}")
 
     def cycle_read(self) -> tuple[dict[int, Status], dict[int, str], list[Fault]]:
         replies: dict[int, Status] = {}
@@ -546,7 +561,7 @@ class ServoBridge:
         """Bytes one cycle puts on the wire (requests and replies), for the wire-time limit."""
         proto = self.model.protocol
         n = len(self.smap.servo_ids)
-        reply = proto.STATUS_FRAME + self.read_length
+        reply: int = proto.STATUS_FRAME + self.read_length
         if self._sync_read:
             reads = len(self._sync_read_packet) + n * reply
         else:

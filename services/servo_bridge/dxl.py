@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import time
 from collections import Counter, deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import ModuleType
-from typing import Mapping, Protocol, Sequence
+from typing import Protocol
 
 from services.servo_bridge import protocol1
 from services.servo_bridge.packets import BadBytes, Frame, Reason, Status
@@ -105,9 +106,9 @@ class DynamixelBus:
             data = self.port.read(want)
             self.bytes_in += len(data)
             if reply_params is not None and not self.parser.pending:
-                st = self.proto.quick_status(data, ident, reply_params)
-                if st is not None:
-                    return st
+                quick: Status | None = self.proto.quick_status(data, ident, reply_params)
+                if quick is not None:
+                    return quick
             for ev in self.parser.feed(data):
                 got = self._check(ev, reply_params, (ident,))
                 if isinstance(got, Status):
@@ -137,7 +138,7 @@ class DynamixelBus:
             self._note(Reason.MISADDRESSED, detail)
             return Reason.MISADDRESSED, detail
         try:
-            st = self.proto.status(ev)
+            st: Status = self.proto.status(ev)
         except ValueError as exc:
             self._note(Reason.MALFORMED, str(exc))
             return Reason.MALFORMED, str(exc)
@@ -163,7 +164,8 @@ class DynamixelBus:
             data = self.port.read(want)
             self.bytes_in += len(data)
             # the fast path: the next servo in the list, one clean reply
-            st = quick(data, order[len(replies)], length) if not self.parser.pending and len(replies) < len(order) else None
+            st = (quick(data, order[len(replies)], length)
+                  if not self.parser.pending and len(replies) < len(order) else None)
             if st is not None and st.id in pending:
                 replies[st.id] = st
                 pending.discard(st.id)

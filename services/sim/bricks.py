@@ -13,8 +13,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from shared.messages import (ArmContacts, Header, Quaternion, TFMessage, Time, Transform, TransformStamped,
-                             Vector3)
+from shared.messages import ArmContacts, Header, Quaternion, TFMessage, Time, Transform, TransformStamped, Vector3
 from shared.scene import BRICK_PREFIX, FINGER_BODIES, brick_name, yaw_quat
 from shared.wall import FINGER_PAD_WIDTH_M, WallSpec, brick_size, magazine_counts, slot_pose
 
@@ -88,10 +87,8 @@ class BrickWorld:
 
     # --- the feeder ---
     def _brick_near(self, center: np.ndarray, radius: float, exclude: int) -> bool:
-        for b in np.flatnonzero(self._in_play):
-            if b != exclude and np.linalg.norm(self.data.xpos[b] - center) < radius:
-                return True
-        return False
+        return any(b != exclude and np.linalg.norm(self.data.xpos[b] - center) < radius
+                   for b in np.flatnonzero(self._in_play))
 
     def _dispense(self, d: Dispenser, body: int) -> None:
         qa, va = self._free_adr[body]
@@ -126,7 +123,7 @@ class BrickWorld:
         R = self.data.xmat[self._tool].reshape(3, 3)
         r = R.T @ (self.data.xpos[brick_body] - self.data.xpos[self._tool])
         opening = float(self.data.qpos[self._gripper_qadr]) if self._gripper_qadr is not None else 0.0
-        return abs(r[0]) <= JAW_X_M and abs(r[1]) <= opening + JAW_Y_MARGIN_M and abs(r[2]) <= JAW_Z_M
+        return bool(abs(r[0]) <= JAW_X_M and abs(r[1]) <= opening + JAW_Y_MARGIN_M and abs(r[2]) <= JAW_Z_M)
 
     def _count_contacts(self) -> None:
         n = self.data.ncon
@@ -166,7 +163,8 @@ class BrickWorld:
         for b in np.flatnonzero(self._in_play):
             p, q = self.data.xpos[b], self.data.xquat[b]
             rotation = Quaternion(float(q[1]), float(q[2]), float(q[3]), float(q[0]))   # MuJoCo's is w, x, y, z
-            out.append(TransformStamped(header, self.model.body(int(b)).name, Transform(Vector3(*map(float, p)), rotation)))
+            out.append(TransformStamped(header, self.model.body(int(b)).name,
+                                        Transform(Vector3(*map(float, p)), rotation)))
         return TFMessage(out)
 
     def contact_report(self, time_ns: int) -> ArmContacts:
@@ -175,14 +173,14 @@ class BrickWorld:
 
 
 def _has_body(model: mujoco.MjModel, name: str) -> bool:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
+    return bool(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0)
 
 
 def _has_joint(model: mujoco.MjModel, name: str) -> bool:
-    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0
+    return bool(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name) >= 0)
 
 
 def _geom_label(model: mujoco.MjModel, g: int) -> str:
-    name = model.geom(g).name
-    return name or model.body(int(model.geom_bodyid[g])).name
+    name: str = model.geom(g).name or model.body(int(model.geom_bodyid[g])).name
+    return name
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -53,7 +54,8 @@ class Perturbation:
                 raise PerturbationError(f"perturbation {name} = {v} must be a factor within [0.05, 20]")
         for link, v in self.link_mass_scale:
             if not (isinstance(link, str) and math.isfinite(v) and 0.05 <= v <= 20.0):
-                raise PerturbationError(f"perturbation link_mass_scale {link!r} = {v} must be a factor within [0.05, 20]")
+                raise PerturbationError(f"perturbation link_mass_scale {link!r} = {v} must be a factor "
+                                        "within [0.05, 20]")
         for name in ("friction_nm", "damping_nm_s_per_rad", "payload_kg", "delay_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -61,7 +63,8 @@ class Perturbation:
         if not (math.isfinite(self.backlash_rad) and 0 <= self.backlash_rad <= 0.2):
             raise PerturbationError(f"perturbation backlash_rad = {self.backlash_rad} must be within [0, 0.2] rad")
         if self.brick_mass_kg is not None and not (math.isfinite(self.brick_mass_kg) and self.brick_mass_kg > 0):
-            raise PerturbationError(f"perturbation brick_mass_kg = {self.brick_mass_kg} must be > 0 (or None: the spec's)")
+            raise PerturbationError(f"perturbation brick_mass_kg = {self.brick_mass_kg} must be > 0 "
+                                    "(or None: the spec's)")
         steps = self.delay_s / physics_dt_s
         if abs(steps - round(steps)) > 1e-6:
             raise PerturbationError(f"perturbation delay_s = {self.delay_s} must be a whole number of physics "
@@ -84,11 +87,13 @@ class Perturbation:
         parts = []
         for k, v in c.items():
             if k == "link_mass_scale":
-                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}" for n, f in v))  # type: ignore[union-attr]
+                # the typed fields themselves: `changed` gives the values as objects
+                parts.append("masses " + ", ".join(f"{n.removesuffix('_link')} x{f:g}"
+                                                   for n, f in self.link_mass_scale))
             elif k == "backlash_rad":
-                parts.append(f"backlash {math.degrees(float(v)):.2g} deg")   # type: ignore[arg-type]
+                parts.append(f"backlash {math.degrees(self.backlash_rad):.2g} deg")
             elif k == "delay_s":
-                parts.append(f"delay {float(v) * 1e3:g} ms")   # type: ignore[arg-type]
+                parts.append(f"delay {self.delay_s * 1e3:g} ms")
             elif k == "quantise":
                 parts.append("AX-12A encoder grid")
             elif k == "payload_body":
@@ -131,7 +136,7 @@ def arm_bodies(model: mujoco.MjModel, arm_joints: list[str]) -> list[int]:
 
 
 def apply_to_model(model: mujoco.MjModel, p: Perturbation, arm_joints: list[str], actuators: list[int],
-                   brick_bodies: list[int] = ()) -> None:
+                   brick_bodies: Sequence[int] = ()) -> None:
     """The numeric part, on a compiled model in place: masses, inertias, friction, damping,
     armature, torque limits, brick masses; then MuJoCo's derived constants are recomputed."""
     names = {model.body(b).name: b for b in arm_bodies(model, arm_joints)}
