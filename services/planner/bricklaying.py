@@ -50,6 +50,7 @@ from shared.scene import build_spec, yaw_quat
 from shared.wall import (
     GRIPPER_JOINT,
     BrickTask,
+    Grasp,
     WallPlan,
     WallSpecError,
     brick_size,
@@ -605,6 +606,22 @@ class WallBuilder:
             pose = _Pose(q_new, pose.gripper_m)
         return pose, res, pose.q_arm - q_target
 
+    def _descend(self, pose: _Pose, res: MoveResult, grasp: Grasp, brick: int, phases: tuple[str, str],
+                 carrying: bool) -> Generator[Move, MoveResult, tuple[_Pose, MoveResult]]:
+        """From the approach pose of `grasp`: correct it (phase `phases[0]`), then the straight line down
+        to its tool pose carrying the correction's offset (phase `phases[1]`)."""
+        pose, res, offset = yield from self._correct(pose, res, grasp.above_m, grasp.q_above, brick, phases[0],
+                                                     carrying)
+        traj, q_end = self.line(pose, grasp.above_m, grasp.tool_m, grasp.brick_yaw_rad, grasp.roll_rad,
+                                grasp.q_tool + offset, carrying)
+        res = yield from self._execute(traj, brick, phases[1])
+        return _Pose(q_end, pose.gripper_m), res
+
+    def _rise(self, pose: _Pose, grasp: Grasp, carrying: bool) -> tuple[JointTrajectory, np.ndarray]:
+        """The straight line from the tool pose of `grasp` back up to its approach pose."""
+        return self.line(pose, grasp.tool_m, grasp.above_m, grasp.brick_yaw_rad, grasp.roll_rad, grasp.q_above,
+                         carrying)
+
     def _holding(self, res: MoveResult) -> bool:
         half = self.plan.spec.brick.width_m / 2
         return abs(float(res.q[self._gi]) - half) <= HOLD_TOL_M
@@ -629,12 +646,7 @@ class WallBuilder:
             res = yield from self._execute(self.transfer(pose, task.pick.q_above, False, f"approach to {p.label}"), i,
                                            "approach")
             pose = _Pose(task.pick.q_above, pose.gripper_m)
-            pose, res, offset = yield from self._correct(pose, res, task.pick.above_m, task.pick.q_above, i, "approach",
-                                                         False)
-            traj, q_end = self.line(pose, task.pick.above_m, task.pick.tool_m, task.pick.brick_yaw_rad,
-                                    task.pick.roll_rad, task.pick.q_tool + offset, False)
-            res = yield from self._execute(traj, i, "descend")
-            pose = _Pose(q_end, pose.gripper_m)
+            pose, res = yield from self._descend(pose, res, task.pick, i, ("approach", "descend"), False)
             res = yield from self._execute(self.gripper_move(pose, plan.grip_m, mo.settle_s), i, "grasp")
             pose = _Pose(pose.q_arm, plan.grip_m)
             rec.grip_opening_m = float(res.q[self._gi])
@@ -642,13 +654,11 @@ class WallBuilder:
             if held:
                 self.taken[kind] += 1
                 self.scene.set_scene(i, kind)
-            traj, q_end = self.line(pose, task.pick.tool_m, task.pick.above_m, task.pick.brick_yaw_rad,
-                                    task.pick.roll_rad, task.pick.q_above, held)
+            traj, q_end = self._rise(pose, task.pick, held)
             if not held:
                 res = yield from self._execute(self.gripper_move(pose, plan.open_m, 0.0), i, "grasp")
                 pose = _Pose(pose.q_arm, plan.open_m)
-                traj, q_end = self.line(pose, task.pick.tool_m, task.pick.above_m, task.pick.brick_yaw_rad,
-                                        task.pick.roll_rad, task.pick.q_above, False)
+                traj, q_end = self._rise(pose, task.pick, False)
                 res = yield from self._execute(traj, i, "lift")
                 pose = _Pose(q_end, pose.gripper_m)
                 rec.regrasped = True
@@ -672,17 +682,11 @@ class WallBuilder:
                 rec.regrasped = True
                 self.notes.append(f"brick {i}: lost in transfer (opening {res.q[self._gi] * 1e3:.1f} mm): another one")
                 continue
-            pose, res, offset = yield from self._correct(pose, res, task.place.above_m, task.place.q_above, i,
-                                                         "transfer", True)
-            traj, q_end = self.line(pose, task.place.above_m, task.place.tool_m, task.place.brick_yaw_rad,
-                                    task.place.roll_rad, task.place.q_tool + offset, True)
-            res = yield from self._execute(traj, i, "place")
-            pose = _Pose(q_end, pose.gripper_m)
+            pose, res = yield from self._descend(pose, res, task.place, i, ("transfer", "place"), True)
             res = yield from self._execute(self.gripper_move(pose, plan.open_m, mo.settle_s), i, "release")
             pose = _Pose(pose.q_arm, plan.open_m)
             self.scene.set_scene(i + 1, None)
-            traj, q_end = self.line(pose, task.place.tool_m, task.place.above_m, task.place.brick_yaw_rad,
-                                    task.place.roll_rad, task.place.q_above, False)
+            traj, q_end = self._rise(pose, task.place, False)
             res = yield from self._execute(traj, i, "retreat")
             pose = _Pose(q_end, pose.gripper_m)
             rec.outcome = "placed"

@@ -39,24 +39,31 @@ class BadInput(Exception):
 def check_mcap(path: str | Path) -> Path:
     """The path, if it looks like a complete MCAP file: magic at both ends. Raises BadInput otherwise."""
     p = Path(path)
-    try:
+    with os_errors(p):
         size = p.stat().st_size
         with p.open("rb") as f:
             head = f.read(len(MAGIC))
             f.seek(max(0, size - len(MAGIC)))
             tail = f.read(len(MAGIC))
-    except FileNotFoundError:
-        raise BadInput(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise BadInput(f"{p}: is a directory, not an MCAP file; pass one of the .mcap files in it") from None
-    except OSError as exc:
-        raise BadInput(f"{p}: cannot read: {exc.strerror or exc}") from None
     if head != MAGIC:
         raise BadInput(f"{p}: not an MCAP file (no MCAP magic at the start)")
     if size < 2 * len(MAGIC) or tail != MAGIC:
         raise BadInput(f"{p}: truncated MCAP file (no footer): the recorder did not finish writing it; "
                        f"`mason recover {p}` rewrites it complete")
     return p
+
+
+@contextmanager
+def os_errors(path: str | Path) -> Iterator[None]:
+    """Turn the errors of opening or reading `path` (missing, a directory, unreadable) into a BadInput naming it."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise BadInput(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise BadInput(f"{path}: is a directory, not an MCAP file; pass one of the .mcap files in it") from None
+    except OSError as exc:
+        raise BadInput(f"{path}: cannot read: {exc.strerror or exc}") from None
 
 
 @contextmanager

@@ -56,7 +56,7 @@ from shared.recording.layout import (
     RECORD,
     U32,
 )
-from shared.recording.reader import READ_ERRORS, BadInput, describe_error
+from shared.recording.reader import READ_ERRORS, BadInput, describe_error, os_errors
 from shared.recording.rosbag2 import ROSBAG2_METADATA, rosbag2_metadata
 from shared.recording.writer import McapWriter
 
@@ -212,15 +212,9 @@ def recover(path: str | Path, out: str | Path | None = None, *, force: bool = Fa
     before its first flush: its metadata still ties the run's files together)."""
     src = Path(path)
     dst = Path(out) if out else src.with_name(src.stem + ".recovered.mcap")
-    try:
+    with os_errors(src):
         size = src.stat().st_size
         f = src.open("rb")
-    except FileNotFoundError:
-        raise BadInput(f"{src}: no such file") from None
-    except IsADirectoryError:
-        raise BadInput(f"{src}: is a directory, not an MCAP file") from None
-    except OSError as exc:
-        raise BadInput(f"{src}: cannot read: {exc.strerror or exc}") from None
     if dst.resolve() == src.resolve():
         raise BadInput(f"{src}: the output must be another file (-o OUT)")
     scan = Scan(src, size)

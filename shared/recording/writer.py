@@ -24,7 +24,7 @@ import struct
 import sys
 import zlib
 from array import array
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import IO
 
 import zstandard
@@ -141,7 +141,7 @@ class McapWriter:
         self._metadata_indexes: list[bytes] = []
         self._attachment_count = 0
         self._metadata_count = 0
-        self.stats = _Stats()
+        self._stats = _Stats()   # the span of the chunks written; counts of every message added
         self.started = False
         self.finished = False
 
@@ -200,13 +200,7 @@ class McapWriter:
             self._chunk_sorted = False
         self._chunk_last_ns = log_time_ns
         self._chunk_messages += 1
-        st = self.stats
-        if st.message_count == 0:
-            st.start_ns = st.end_ns = log_time_ns
-        elif log_time_ns < st.start_ns:
-            st.start_ns = log_time_ns
-        elif log_time_ns > st.end_ns:
-            st.end_ns = log_time_ns
+        st = self._stats
         st.message_count += 1
         st.per_channel[channel_id] = st.per_channel.get(channel_id, 0) + 1
         if len(chunk) >= self.chunk_size_bytes:
@@ -253,6 +247,17 @@ class McapWriter:
                 + MESSAGE_INDEX_PREFIX_SIZE * len(self._chunk_index)
         return size
 
+    @property
+    def stats(self) -> _Stats:
+        """Message counts and the log-time span of every message added so far: the span of the written
+        chunks joined with the open one's (kept per chunk, so that a message updates one span, not two)."""
+        st = self._stats
+        if self._chunk_messages == 0:
+            return st
+        if st.message_count == self._chunk_messages:   # every message is in the open chunk
+            return replace(st, start_ns=self._chunk_start_ns, end_ns=self._chunk_end_ns)
+        return replace(st, start_ns=min(st.start_ns, self._chunk_start_ns), end_ns=max(st.end_ns, self._chunk_end_ns))
+
     def flush_chunk(self) -> None:
         """End the open chunk (if it holds messages), write it and its indexes, and flush the stream."""
         self._end_chunk()
@@ -295,6 +300,7 @@ class McapWriter:
             "<QQQQ", self._chunk_start_ns, self._chunk_end_ns, chunk_offset, chunk_len) + U32.pack(len(offsets))
             + offsets + U64.pack(at - chunk_offset - chunk_len) + _str(name)
             + struct.pack("<QQ", len(compressed), len(raw))))
+        self._stats = self.stats
         self._chunk = bytearray()
         self._chunk_index = {}
         self._chunk_messages = 0
