@@ -7,6 +7,7 @@ values are refused on load with the file, the key and what was expected.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TypeVar
@@ -444,3 +445,13 @@ def load(path: str | Path | None = None) -> Config:
         cfg.bus.domain_id = int(env)
     cfg.source, cfg.path = text, str(p)
     return cfg
+
+
+def load_for_tool(prog: str, path: str | Path | None) -> Config | None:
+    """`load(path)` for a command-line tool: None, once the error is said on stderr as `prog: ...`
+    (the tool then exits 2), when the launch file is not valid."""
+    try:
+        return load(path)
+    except ConfigError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None

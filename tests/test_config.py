@@ -271,3 +271,15 @@ def test_the_three_files_report_errors_alike(tmp_path: Path) -> None:
         with pytest.raises(error) as info:
             read(odd)
         assert str(info.value).startswith(f"{odd}: {unknown}; known: ["), info.value
+
+
+@pytest.mark.parametrize("prog, extra", [("mason goal", ["--sequence", "demo"]), ("mason estop", [])])
+def test_a_tool_refuses_a_bad_launch_file_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      prog: str, extra: list[str]) -> None:
+    from tools import estop, goal
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[bus]\nno_such_key = 1\n")
+    tool = goal if prog == "mason goal" else estop
+    assert tool.main(["--config", str(bad), *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{prog}: {bad}") and "no_such_key" in err and err.count("\n") == 1, err

@@ -8,14 +8,12 @@ from __future__ import annotations
 
 import argparse
 import getpass
-import sys
 import time
 
 from shared import config as config_mod
 from shared import nodes, rmw, topics
 from shared.bus import Bus
 from shared.messages import EStop
-
 
 DISCOVERY_S = 2.0   # how long the e-stop waits for a subscriber to be reachable
 SETTLE_S = 0.3      # and for the graph to stop growing before it says who heard it
@@ -27,10 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reset", action="store_true", help="release a latched e-stop")
     p.add_argument("--reason", default="operator", help="recorded with the e-stop")
     args = p.parse_args(argv)
-    try:
-        cfg = config_mod.load(args.config)
-    except config_mod.ConfigError as exc:
-        print(f"mason estop: {exc}", file=sys.stderr)
+    cfg = config_mod.load_for_tool("mason estop", args.config)
+    if cfg is None:
         return 2
     cfg.bus.await_services = []   # an e-stop never waits for the recorder
     with Bus.for_tool(cfg.bus, "estop") as bus:
@@ -59,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                 break
             time.sleep(0.05)
         print(("reset" if args.reset else "ENGAGED") + (f" (heard by {', '.join(sorted(heard))})" if heard else
-              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: none of {', '.join(expected)} is running)"))
+              f" (nothing on the bus subscribes {bus.name(topics.ESTOP.key)}: "
+              f"none of {', '.join(expected)} is running)"))
     return 0 if heard else 1
 
 

@@ -19,7 +19,8 @@ from shared.messages import JointTrajectoryPoint, MotionStatus, MoveGoal
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="mason goal", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog="mason goal", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", default=str(config_mod.DEFAULT_CONFIG))
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--sequence", help="named pose sequence")
@@ -27,10 +28,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", default="time")
     p.add_argument("--timeout", type=float, default=300.0, help="seconds to wait for the result")
     args = p.parse_args(argv)
-    try:
-        cfg = config_mod.load(args.config)
-    except config_mod.ConfigError as exc:
-        print(f"mason goal: {exc}", file=sys.stderr)
+    cfg = config_mod.load_for_tool("mason goal", args.config)
+    if cfg is None:
         return 2
     goal = MoveGoal(profile=args.profile)
     if args.sequence:
