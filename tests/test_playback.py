@@ -23,6 +23,7 @@ from shared.goal_client import send_goal
 from shared.recording.format import bus_key, message_stamp_ns, schema_stamp_kind
 from shared.recording.summary import summarize
 from tests.conftest import wait_until, write_config
+from tests.waits import stop_cleanly
 from tools import diff, mcapinfo, play
 from tools.lib.launcher import Launcher
 
@@ -50,7 +51,7 @@ def distinct_states(path: Path) -> list[tuple[int, bytes]]:
     """(header stamp, payload) of every distinct joint state."""
     out: dict[int, bytes] = {}
     with path.open("rb") as f:
-        for _, channel, msg in make_reader(f).iter_messages(topics=["/joint_states"]):
+        for _, _, msg in make_reader(f).iter_messages(topics=["/joint_states"]):
             t = m.stamp_ns_of(msg.data)
             assert t is not None and out.setdefault(t, msg.data) == msg.data, f"two states stamped {t}"
     return sorted(out.items())
@@ -65,7 +66,8 @@ def test_resim_is_bit_identical(session: Path, tmp_path: Path, capsys: pytest.Ca
     out = tmp_path / "resim.mcap"
     assert diff.main(["--resim", str(session), "-o", str(out)]) == 0, capsys.readouterr()
     text = capsys.readouterr().out
-    assert re.search(r"^goal [0-9a-f]{32}: SUCCEEDED \(recorded: SUCCEEDED\)$", text, re.M), text   # the recorded goal's id
+    # the recorded goal's id
+    assert re.search(r"^goal [0-9a-f]{32}: SUCCEEDED \(recorded: SUCCEEDED\)$", text, re.M), text
     assert text.rstrip().endswith("identical")
     (js,) = diff.diff(session, out, ["joint_states"])
     assert js.identical and js.compared > 500, js
@@ -295,7 +297,6 @@ def test_view_streams_a_live_run(make_config, services, tmp_path: Path) -> None:
     the plots and the diagnostics logs, and rerun verifies it."""
     import os
     import re
-    import signal
 
     cfg_path = make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []}})
     services("router", cfg_path).wait_output("router listening")
@@ -312,9 +313,7 @@ def test_view_streams_a_live_run(make_config, services, tmp_path: Path) -> None:
             if found and (seen := int(found.group(1))) >= 2200:   # > 2 s: the 1 Hz diagnostics are in
                 break
         assert seen >= 2200, "the view stopped before streaming 2200 messages"
-        view.send_signal(signal.SIGINT)
-        rest = view.stderr.read()
-        assert view.wait(20) == 0, rest
+        stop_cleanly(view)
     finally:
         if view.poll() is None:
             view.kill()
@@ -367,4 +366,5 @@ def test_a_clean_stop_leaves_the_bus_without_an_error(session: Path) -> None:
                     left.append((st.name, st.level, st.message))
                     assert [e[3] for e in log_entries("recorder/peers", peers)] == ["INFO"]
     assert {name for name, _, _ in left} >= {"planner", "controller", "sim"}, left
-    assert all(level == m.DiagnosticStatus.OK and message == "stopped and left the bus" for _, level, message in left), left
+    assert all(level == m.DiagnosticStatus.OK and message == "stopped and left the bus"
+               for _, level, message in left), left

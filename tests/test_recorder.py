@@ -46,6 +46,7 @@ from shared.recording.format import (
 )
 from shared.recording.summary import summarize
 from tests.fakes import FakeBus
+from tests.waits import read_until, stop_cleanly
 
 _INTS = ("int8", "uint8", "byte", "char", "int16", "uint16", "int32", "uint32", "int64", "uint64")
 _NUMPY = {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
@@ -57,7 +58,7 @@ def fill(msgtype: str, rng: np.random.Generator) -> Any:
     fields, _ = messages.parse_msg(messages.msg_text(msgtype), msgtype.split("/")[0])
     values = []
     for f in fields:
-        def one() -> Any:
+        def one(f: Any = f) -> Any:   # bound now: called within this iteration only
             if f.type == "string":
                 return f"{f.name}-{int(rng.integers(1000))}"
             if f.type == "bool":
@@ -157,7 +158,7 @@ def test_schemas_channels_profile_and_times(recorded: Recorded) -> None:
         assert summary.schemas[ch.schema_id].name == ros_type_name(topic.msgtype)
         assert summary.schemas[ch.schema_id].data.decode() == topic.type.schema()
     assert len(summary.schemas) == len(topics.ALL) + 1   # one per type, registered once; + the raw one
-    for schema, channel, m in msgs:
+    for schema, _, m in msgs:
         if schema is not None and schema.encoding:   # one clock: sent, then received; sim time stays in the header
             assert m.publish_time == m.log_time - SEND_TO_RECEIPT_NS and m.log_time >= 10**18
     assert rec.counts == {**{k: len(v) for k, v in sent.items()}, "vendor/blob": 1}
@@ -312,7 +313,8 @@ def test_a_recorder_short_of_disk_warns_then_stops_cleanly(tmp_path: Path, monke
         assert not worker.is_alive() and exits and exits[0].code == shell.service.EXIT_ERROR
         assert bus.withdrawn_at is not None, "still in the graph with no room to record"
         last = diags[-1].status[0]
-        assert last.level == messages.DiagnosticStatus.ERROR and last.message.startswith("stopped: only 94 MB free"), last
+        assert last.level == messages.DiagnosticStatus.ERROR, last
+        assert last.message.startswith("stopped: only 94 MB free"), last
         with out.open("rb") as f:   # finished whole: a summary, every message in it
             reader = make_reader(f)
             assert reader.get_summary().statistics.message_count >= 30
@@ -363,7 +365,8 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
         bus.callbacks[0](FakeSample(rmw.data_key(0, "/chatter", "std_msgs/msg/String", string_hash),
                                     messages.String(text).encode()))
     for _ in range(2):
-        bus.callbacks[0](FakeSample(rmw.data_key(0, "/odom", "nav_msgs/msg/Odometry", "RIHS01_" + "ab" * 32), b"\0\1\0\0"))
+        bus.callbacks[0](FakeSample(rmw.data_key(0, "/odom", "nav_msgs/msg/Odometry", "RIHS01_" + "ab" * 32),
+                                    b"\0\1\0\0"))
     bus.callbacks[0](FakeSample(rmw.data_key(0, "/arm/_action/status", "action_msgs/msg/GoalStatusArray",
                                              rosidl.LIBRARY.type_hash("action_msgs/msg/GoalStatusArray")), b"\0\1\0\0"))
     for name, alive in (("sim", True), ("recorder", True), ("sim", False)):
@@ -379,7 +382,8 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
     assert f"recording to {path}" in caplog.text
     assert f"wrote 106 messages on 4 topics to {path}" in caplog.text
     header, summary, msgs, attachments, metadata = read_back(path.read_bytes())
-    assert len(msgs) == 106 and {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers", "/chatter"}
+    assert len(msgs) == 106
+    assert {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers", "/chatter"}
     chatter = [(s.name, m.data) for s, c, m in msgs if c.topic == "/chatter"]
     assert chatter == [("std_msgs/msg/String", messages.String(t).encode()) for t in ("hello", "from", "ros")]
     assert bus.graph_subscriptions == [("chatter", "std_msgs/msg/String")]
@@ -436,22 +440,9 @@ def _start_recorder(cfg_path: Path, out: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "services.recorder", "--config", str(cfg_path), "--output", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None
-    lines = []
-    for line in proc.stderr:
-        lines.append(line)
-        if "recording to" in line:
-            break
-    assert f"recording to {out}" in "".join(lines), "".join(lines)
+    head = read_until(proc.stderr, "recording to")
+    assert f"recording to {out}" in head, head
     return proc
-
-
-def _stop_recorder(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> str:
-    """Stop the recorder with `sig`; what it said on stderr since starting, once it exited cleanly."""
-    proc.send_signal(sig)
-    assert proc.stderr is not None
-    rest = proc.stderr.read()
-    assert proc.wait(timeout_s) == 0, rest
-    return rest
 
 
 def _wait_written(session: Any, prefix: str, key: str, n: int, timeout_s: float = 15.0, *,
@@ -497,7 +488,7 @@ def test_service_on_zenoh_stops_on_sigterm(tmp_path: Path) -> None:
             for i in range(20):
                 pub.put(messages.Clock(messages.Time(i, 0)).encode())
             _wait_written(session, prefix, "clock", 20)
-        rest = _stop_recorder(proc, signal.SIGTERM)
+        rest = stop_cleanly(proc, signal.SIGTERM)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -526,12 +517,13 @@ def test_live_gaps_are_detected_written_and_shown(tmp_path: Path, capsys: pytest
             _wait_matched(raw)
             gid = bytes(range(16))
             for sn in sent:   # rmw_zenoh's attachment, as a ROS 2 publisher writes it
-                raw.put(messages.Clock(messages.Time(sn, 0)).encode(), attachment=rmw.attachment(sn, time.time_ns(), gid))
+                raw.put(messages.Clock(messages.Time(sn, 0)).encode(),
+                        attachment=rmw.attachment(sn, time.time_ns(), gid))
             for i in range(30):
                 numbered.put(messages.TrajectoryStatus(messages.Header(messages.Time(i, 0))))
             _wait_written(session, prefix, "controller/status", 30)
             raw_id = gid.hex()
-        rest = _stop_recorder(proc)
+        rest = stop_cleanly(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -576,7 +568,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
                 time.sleep(2 * step_ns * 1e-9)   # paced on purpose: sim time at half the wall clock's pace
             _wait_written(session, prefix, "sim/bricks", 4)
             _wait_written(session, prefix, "joint_states", n)
-        rest = _stop_recorder(proc)
+        rest = stop_cleanly(proc)
         t_end = time.time_ns()
     finally:
         if proc.poll() is None:
@@ -587,7 +579,8 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
         assert t_start - 5 * 10**9 < m.publish_time <= m.log_time + 50_000_000 and m.log_time < t_end, c.topic
         assert m.log_time - m.publish_time < 5 * 10**9, c.topic
     info = summarize(out)
-    assert (info["first_stamp_ns"], info["last_stamp_ns"]) == (0, (n - 1) * step_ns)   # the recorder's own stamps lie within
+    # the recorder's own stamps lie within
+    assert (info["first_stamp_ns"], info["last_stamp_ns"]) == (0, (n - 1) * step_ns)
     assert info["sim_duration_s"] == pytest.approx((n - 1) * step_ns * 1e-9)
     assert 2 * (n - 1) * step_ns * 1e-9 * 0.9 < info["wall_duration_s"] < (t_end - t_start) * 1e-9
     j, b = info["topics"]["/joint_states"], info["topics"]["/sim/bricks"]
@@ -608,7 +601,7 @@ def test_one_clock_for_every_topic_sim_time_in_the_headers(tmp_path: Path, capsy
               now=lambda: clock[0])
     at = [t for k, t in sent if k == "sim/bricks"]
     assert len(at) == 4 and clock[0] == pytest.approx((n - 1) * step_ns * 1e-9, abs=0.005)
-    for t, k in zip(at, (2, 7, 12, 17)):
+    for t, k in zip(at, (2, 7, 12, 17), strict=True):
         assert t == pytest.approx(k * step_ns * 1e-9, abs=0.03)
 
 
@@ -622,11 +615,12 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
     proc = _start_recorder(_recorder_config(tmp_path, port, prefix), out)
     try:
         with _client(port) as session:
-            token = session.liveliness().declare_token(rmw.Entity(0, "0123abcd", 0, 0, rmw.NODE, f"/{prefix}", "probe").token())
+            probe = rmw.Entity(0, "0123abcd", 0, 0, rmw.NODE, f"/{prefix}", "probe")
+            token = session.liveliness().declare_token(probe.token())
             _wait_written(session, prefix, "recorder/peers", 1)
             token.undeclare()
             _wait_written(session, prefix, "recorder/peers", 2)
-        rest = _stop_recorder(proc)
+        stop_cleanly(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -635,8 +629,8 @@ def test_peers_joining_and_leaving_are_written(tmp_path: Path, capsys: pytest.Ca
     assert info["topics"]["/recorder/peers"]["type"] == "diagnostic_msgs/msg/DiagnosticArray"
     assert mcapinfo.main([str(out)]) == 0
     text = capsys.readouterr().out
-    assert re.search(r"peers \(services joining and leaving the bus\)\n +[\d.]+ s  probe +joined.*\n +[\d.]+ s  probe +LEFT",
-                     text), text
+    assert re.search(r"peers \(services joining and leaving the bus\)\n"
+                     r" +[\d.]+ s  probe +joined.*\n +[\d.]+ s  probe +LEFT", text), text
 
 
 @pytest.mark.processes
@@ -674,7 +668,7 @@ def test_a_stalled_recorder_loses_nothing_within_the_block_timeout(tmp_path: Pat
             else:   # the client reconnects on its own: "last" until the recorder hears it and sees the gap
                 _wait_written(session, prefix, "test/bulk", 1, 60, key_value="gaps",
                               each=lambda: pub.put_bytes(b"last"))
-        rest = _stop_recorder(proc, timeout_s=30.0)
+        rest = stop_cleanly(proc, timeout_s=30.0)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGCONT)
@@ -707,7 +701,8 @@ def test_gap_detector_finds_every_seeded_drop() -> None:
             last = sn
             sn += 1 + (int(rng.integers(1, 30)) if rng.random() < 0.05 else 0)
     got = [(g.topic, g.publisher, g.expected_sn, g.received_sn) for g in det.gaps]
-    assert got == expected, f"first difference at {next(i for i, (a, b) in enumerate(zip(got, expected)) if a != b)}"
+    assert got == expected, \
+        f"first difference at {next(i for i, (a, b) in enumerate(zip(got, expected, strict=False)) if a != b)}"
     assert det.missed == sum(r - e for _, _, e, r in expected)
 
 
@@ -720,7 +715,8 @@ def test_gap_detector_wraps_and_tells_reordering_from_loss() -> None:
     det.check("/a", "p/1", 5, 0, 0)          # 2, 3, 4 lost
     late = det.check("/a", "p/1", 3, 0, 0)   # one of them arrives late
     det.check("/a", "p/1", 6, 0, 0)          # the stream goes on from 6: no new gap
-    assert [(g.expected_sn, g.received_sn, g.missed, g.kind) for g in det.gaps] == [(2, 5, 3, "gap"), (6, 3, 0, "out of order")]
+    assert [(g.expected_sn, g.received_sn, g.missed, g.kind) for g in det.gaps] == [(2, 5, 3, "gap"),
+                                                                                    (6, 3, 0, "out of order")]
     assert late is not None and "out-of-order" in late.describe()
 
 
@@ -792,7 +788,8 @@ def test_writer_summary_and_chunks_check_out() -> None:
     opcode, _length, summary_start, offsets_start, crc = struct.unpack("<BQQQI", footer)
     assert opcode == 0x02 and offsets_start > summary_start
     assert crc == zlib.crc32(data[summary_start:len(data) - 8 - 4])
-    assert sum(type(r).__name__ == "Message" for r in StreamReader(io.BytesIO(data), validate_crcs=True).records) == 3000
+    records = StreamReader(io.BytesIO(data), validate_crcs=True).records
+    assert sum(type(r).__name__ == "Message" for r in records) == 3000
     reader = make_reader(io.BytesIO(data), validate_crcs=True)
     assert len(reader.get_summary().chunk_indexes) > 10
     assert [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)] == sorted(int(t) for t in times)

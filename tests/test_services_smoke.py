@@ -6,11 +6,13 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-
-from typing import Any
 
 from shared import config as config_mod
 from shared import nodes, topics
@@ -18,9 +20,17 @@ from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import ROOT
 from shared.goal_client import GoalClient
-from shared.messages import (FollowJointTrajectoryResult, GoalStatus, Header, JointState, JointTrajectoryPoint,
-                             MotionStatus, MoveGoal, Time)
-from tests.conftest import wait_until
+from shared.messages import (
+    FollowJointTrajectoryResult,
+    GoalStatus,
+    Header,
+    JointState,
+    JointTrajectoryPoint,
+    MotionStatus,
+    MoveGoal,
+    Time,
+)
+from tests.conftest import Service, wait_until
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 
@@ -43,6 +53,22 @@ class Collector:
             return list(self.got[key])
 
 
+@contextmanager
+def collecting(services: Callable[..., Service], cfg_path: Path, *tops: topics.Topic
+               ) -> Iterator[tuple[Bus, Collector]]:
+    """A router started on `cfg_path`, and a bus session on it collecting `tops` from the start."""
+    cfg = config_mod.load(cfg_path)
+    services("router", cfg_path).wait_output("router listening")
+    with Bus(cfg.bus, "test") as bus:
+        yield bus, Collector(bus, *tops)
+
+
+def assert_stops_cleanly(service: Service) -> None:
+    """SIGINT stops `service` with exit code 0 within EXIT_BOUND_S."""
+    code, took = service.interrupt()
+    assert code == 0 and took < EXIT_BOUND_S, service.output
+
+
 def joint_state(names: list[str], q: np.ndarray, stamp_ns: int) -> JointState:
     return JointState(Header(Time.from_ns(stamp_ns)), names, q, np.zeros(len(q)), np.zeros(len(q)))
 
@@ -50,24 +76,21 @@ def joint_state(names: list[str], q: np.ndarray, stamp_ns: int) -> JointState:
 @pytest.fixture
 def realtime_config(make_config):
     # services alone, without a recorder (the planner's interlock on it is tested in test_planner_peers)
-    return make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []}, "recorder": {"required": False}})
+    return make_config({"run": {"time_mode": "realtime"}, "bus": {"await_services": []},
+                        "recorder": {"required": False}})
 
 
 def test_router_starts_and_stops(make_config, services):
     cfg_path = make_config()
     router = services("router", cfg_path)
     router.wait_output("router listening")
-    code, took = router.interrupt()
-    assert code == 0 and took < EXIT_BOUND_S
+    assert_stops_cleanly(router)
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_sim_publishes_states_and_clock(make_config, services, mode):
     cfg_path = make_config({"run": {"time_mode": mode}, "bus": {"await_services": []}})
-    cfg = config_mod.load(cfg_path)
-    services("router", cfg_path).wait_output("router listening")
-    with Bus(cfg.bus, "test") as bus:
-        c = Collector(bus, topics.JOINT_STATES, topics.CLOCK, topics.DIAGNOSTICS)
+    with collecting(services, cfg_path, topics.JOINT_STATES, topics.CLOCK, topics.DIAGNOSTICS) as (bus, c):
         sim = services("sim", cfg_path)
         wait_until(lambda: len(c[topics.JOINT_STATES.key]) >= 5 and c[topics.CLOCK.key], 30, "joint states and clock")
         js = c[topics.JOINT_STATES.key][-1]
@@ -82,15 +105,11 @@ def test_sim_publishes_states_and_clock(make_config, services, mode):
             wait_until(lambda: c[topics.JOINT_STATES.key][-1].header.stamp.ns > 200_000_000, 10, "time to advance")
             wait_until(lambda: c[topics.DIAGNOSTICS.key], 5, "diagnostics")
             assert c[topics.DIAGNOSTICS.key][-1].status[0].name == "sim"
-        code, took = sim.interrupt()
-    assert code == 0 and took < EXIT_BOUND_S, sim.output
+        assert_stops_cleanly(sim)
 
 
 def test_controller_answers_each_state_with_a_command(realtime_config, services):
-    cfg = config_mod.load(realtime_config)
-    services("router", realtime_config).wait_output("router listening")
-    with Bus(cfg.bus, "test") as bus:
-        c = Collector(bus, topics.COMMAND, topics.CONTROLLER_STATE)
+    with collecting(services, realtime_config, topics.COMMAND, topics.CONTROLLER_STATE) as (bus, c):
         ctl = services("controller", realtime_config)
         ctl.wait_output("ready:")
         pub = bus.publisher(topics.JOINT_STATES)
@@ -113,15 +132,11 @@ def test_controller_answers_each_state_with_a_command(realtime_config, services)
         # each command answers a state: its stamp is one that was sent
         assert 0 < cmd.header.stamp.ns <= k * 1_000_000
         assert c[topics.CONTROLLER_STATE.key], "controller/state is published"
-        code, took = ctl.interrupt()
-    assert code == 0 and took < EXIT_BOUND_S, ctl.output
+        assert_stops_cleanly(ctl)
 
 
 def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
-    cfg = config_mod.load(realtime_config)
-    services("router", realtime_config).wait_output("router listening")
-    with Bus(cfg.bus, "test") as bus:
-        c = Collector(bus, topics.TRAJECTORY, topics.GOAL_STATUS)
+    with collecting(services, realtime_config, topics.TRAJECTORY, topics.GOAL_STATUS) as (bus, c):
         accepted: list[tuple[Any, Any]] = []
         server = ActionServer(bus, nodes.FOLLOW_JOINT_TRAJECTORY, lambda gid, g: None,
                               lambda gid, g: accepted.append((gid, g)), lambda gid: None, Time)
@@ -151,8 +166,7 @@ def test_planner_publishes_a_trajectory_for_a_goal(realtime_config, services):
         bad = MoveGoal(joint_names=["elbow_pitch"], waypoints=[JointTrajectoryPoint(np.array([3.0]))])
         rej, _ = client.run(bad, 10)
         assert rej.state == MotionStatus.REJECTED and "elbow_pitch" in rej.message, rej
-        code, took = planner.interrupt()
-    assert code == 0 and took < EXIT_BOUND_S, planner.output
+        assert_stops_cleanly(planner)
 
 
 def test_recorder_writes_what_it_hears(make_config, services, tmp_path):
@@ -168,8 +182,7 @@ def test_recorder_writes_what_it_hears(make_config, services, tmp_path):
         wait_until(lambda: "recorder" in bus.alive_services(), 10, "the recorder's liveliness token")
         for k in range(200):
             pub.put(joint_state(names, np.array([k, -k], float), k * 1_000_000))
-    code, took = rec.interrupt()
-    assert code == 0 and took < EXIT_BOUND_S, rec.output
+    assert_stops_cleanly(rec)
     from shared.recording.reader import iter_messages
     got = [m for key, m, _, _ in iter_messages(out) if key == topics.JOINT_STATES.key]
     assert len(got) == 200

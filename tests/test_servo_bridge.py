@@ -27,14 +27,13 @@ from shared.config import ROOT
 from shared.messages import Header, JointCommand
 from tests import rigs
 from tests.conftest import wait_until
+from tests.rigs import AX_MAP, REPLY_TIMEOUT_S
 from tools.virtual_servos import PtyServoChain, VirtualChain, VirtualServo, _command, chain_from_servo_map
 
-SERVO_MAP = ROOT / "shared" / "config" / "reactor_servos.toml"
-URDF = ROOT / "shared" / "robots" / "phantomx_reactor.urdf"
-SMAP = sm.load(SERVO_MAP, URDF)
+SERVO_MAP = AX_MAP
+SMAP = rigs.servo_map(SERVO_MAP)
 NAMES = SMAP.joint_names
 E = p1.ErrorBit
-REPLY_TIMEOUT_S = 0.5      # generous: the virtual chain shares two busy cores with the test
 
 
 def position_cmd(q: list[float] | np.ndarray, v: list[float] | None = None, names: list[str] | None = None,
@@ -63,7 +62,8 @@ def test_virtual_servo_answers_like_an_ax12a() -> None:
     st = status_of(s.handle(frame(p1.read(3, 36, 2))))
     assert int.from_bytes(st.params, "little") == 600
     # angle limits: a goal outside them is clamped and flagged
-    assert status_of(s.handle(frame(p1.write(3, 6, (200).to_bytes(2, "little") + (800).to_bytes(2, "little"))))).error == 0
+    limits = (200).to_bytes(2, "little") + (800).to_bytes(2, "little")
+    assert status_of(s.handle(frame(p1.write(3, 6, limits)))).error == 0
     st = status_of(s.handle(frame(p1.write(3, 30, (900).to_bytes(2, "little")))))
     assert st.error == E.ANGLE_LIMIT and s.get("GOAL_POSITION") == 800
     # out of range for use: refused, nothing changes
@@ -152,7 +152,8 @@ def test_chain_answers_only_its_ids_with_wire_timing_and_records_packets() -> No
     (r,) = chain.feed(bad, 6.0)
     assert p1.status(p1.decode(r.data)).error == E.CHECKSUM
     assert [x.reason for x in chain.rejected] == [Reason.CHECKSUM]
-    assert [p.instruction for p in chain.received][:3] == [p1.Instruction.READ, p1.Instruction.PING, p1.Instruction.SYNC_WRITE]
+    assert [p.instruction for p in chain.received][:3] == [p1.Instruction.READ, p1.Instruction.PING,
+                                                           p1.Instruction.SYNC_WRITE]
     assert [(i, g) for _, i, g in chain.goals()] == [(1, 0x100), (2, 0x200)]
 
 
@@ -297,9 +298,10 @@ def test_core_refuses_bad_commands_with_reasons() -> None:
         (position_cmd(np.zeros(6), names=NAMES[::-1]), "joints", "do not match"),
         (position_cmd(np.zeros(5)), "length", "position has 5 values for 6 joints"),
         (position_cmd([0, 0, math.nan, 0, 0, 0]), "not_finite", "['elbow_pitch']"),
-        (position_cmd(np.zeros(6), v=[0, 0, 0, math.inf, 0, 0]), "not_finite", "velocity is not finite for ['wrist_pitch']"),
+        (position_cmd(np.zeros(6), v=[0, 0, 0, math.inf, 0, 0]), "not_finite",
+         "velocity is not finite for ['wrist_pitch']"),
     ]
-    for cmd, key, text in bad:
+    for cmd, _, text in bad:
         with pytest.raises(CommandError, match=text.replace("[", r"\[").replace("]", r"\]")):
             core.accept(cmd, 0.0)
     assert dict(core.commands_rejected) == {"mode": 1, "joints": 1, "length": 1, "not_finite": 2}
@@ -349,12 +351,13 @@ def test_core_safe_stop_latches_and_switches_the_faulty_servo_off() -> None:
     assert core.stopped and g.position_counts == sm.safe_goals(SMAP, here).position_counts, "holds, ignores the command"
     assert 4 not in core.goal_packet_data(g) and set(core.goal_packet_data(g)) == set(SMAP.servo_ids) - {4}
     # a servo that stops answering: a fault after max_missed_replies in a row, not before
-    for k in range(2):
+    for _ in range(2):
         assert core.update({}, {6: "no_reply: no reply within 200 ms"}) == []
     (f,) = core.update({}, {6: "no_reply: no reply within 200 ms"})
     assert f.kind == "silent" and "ID 6 (wrist_pitch) stopped answering: 3 replies missing in a row" in f.message
     diag = core.diagnostics({})
-    assert diag[0].level == diag[0].ERROR and "OVERHEATING" in diag[0].message and "stopped answering" in diag[0].message
+    assert diag[0].level == diag[0].ERROR, diag[0]
+    assert "OVERHEATING" in diag[0].message and "stopped answering" in diag[0].message
 
 
 # --- the bridge over a real pty ---------------------------------------------------------------------
@@ -385,7 +388,8 @@ def test_bridge_start_pings_configures_and_holds(rig: Rig) -> None:
 
 def test_bridge_names_missing_servos(rig: Rig) -> None:
     rig.pty.call(lambda c: (c.set_silent(6), c.set_silent(8)))
-    with pytest.raises(BridgeError, match=r"servo\(s\) ID 6 \(wrist_pitch\), ID 8 \(gripper\) did not answer a PING \(6 of 8 did\)"):
+    with pytest.raises(BridgeError, match=r"servo\(s\) ID 6 \(wrist_pitch\), ID 8 \(gripper\) "
+                                          r"did not answer a PING \(6 of 8 did\)"):
         rig.bridge.start()
 
 
@@ -406,23 +410,25 @@ def test_bridge_follows_commands_and_publishes_radians(rig: Rig) -> None:
 def test_out_of_range_commands_never_move_a_servo_outside_its_limits(rig: Rig) -> None:
     rig.bridge.start()
     rng = np.random.default_rng(7)
-    for k in range(60):
+    for _ in range(60):
         q = rng.uniform(-4, 4, 6)
         q[5] = rng.uniform(-0.05, 0.08)
         rig.core.accept(position_cmd(q, v=rng.uniform(0, 8, 6).tolist()), 0.0)
         rig.cycle()
     goals = rig.pty.call(lambda c: c.goals())
     assert goals, "goals were written"
-    for t, i, goal in goals:
+    for _, i, goal in goals:
         _, spec = SMAP.servo(i)
-        assert spec.min_counts <= goal <= spec.max_counts, f"ID {i} sent goal {goal} outside [{spec.min_counts}, {spec.max_counts}]"
+        assert spec.min_counts <= goal <= spec.max_counts, \
+            f"ID {i} sent goal {goal} outside [{spec.min_counts}, {spec.max_counts}]"
     for i in SMAP.servo_ids:
         _, spec = SMAP.servo(i)
         s = rig.servo(i)
         assert spec.min_counts - 1 <= s.position <= spec.max_counts + 1, f"ID {i} at {s.position}"
         assert s.get("GOAL_POSITION") >= spec.min_counts
     assert sum(rig.core.clamped.values()) > 0
-    assert not any("ANGLE_LIMIT" in s.error_bits_seen for s in rig.core.servos.values()), "the servos never had to clamp"
+    assert not any("ANGLE_LIMIT" in s.error_bits_seen for s in rig.core.servos.values()), \
+        "the servos never had to clamp"
 
 
 def test_garbage_and_stray_packets_on_the_line_are_counted(rig: Rig) -> None:
@@ -557,7 +563,7 @@ def test_service_end_to_end_with_unplug_and_replug(make_config, services, tmp_pa
             code, took = bridge.interrupt()
         assert code == 0 and took < 5.0, bridge.output
         assert "torque off on every servo" in bridge.output
-        assert all(pty.call(lambda c: c.servos[i].get("TORQUE_ENABLE")) == 0 for i in SMAP.servo_ids)
+        assert all(pty.call(lambda c, i=i: c.servos[i].get("TORQUE_ENABLE")) == 0 for i in SMAP.servo_ids)
 
 
 @pytest.mark.processes
@@ -567,7 +573,8 @@ def test_service_names_missing_servos_and_exits(make_config, services, tmp_path:
     chain.set_silent(8)
     with PtyServoChain(chain, link):
         cfg_path = make_config({"bus": {"await_services": [], "wait_timeout_s": 1.0},
-                                "servo_bridge": {"port": str(link), "reply_timeout_s": 0.05, "reconnect_period_s": 0.1}})
+                                "servo_bridge": {"port": str(link), "reply_timeout_s": 0.05,
+                                                 "reconnect_period_s": 0.1}})
         services("router", cfg_path).wait_output("router listening")
         bridge = services("servo_bridge", cfg_path)
         code = bridge.proc.wait(30)

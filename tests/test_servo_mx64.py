@@ -22,19 +22,15 @@ from services.servo_bridge.packets import Reason
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
-from shared.config import ROOT
 from shared.messages import Header, JointCommand
 from tests import rigs
 from tests.conftest import wait_until
+from tests.rigs import AX_MAP, MX_MAP, REPLY_TIMEOUT_S, URDF
 from tools.virtual_servos import MxPhysics, PtyServoChain, VirtualChain, VirtualMX64, chain_from_servo_map
 
-MX_MAP = ROOT / "shared" / "config" / "reactor_mx64_servos.toml"
-AX_MAP = ROOT / "shared" / "config" / "reactor_servos.toml"
-URDF = ROOT / "shared" / "robots" / "phantomx_reactor.urdf"
-SMAP = sm.load(MX_MAP, URDF)
+SMAP = rigs.servo_map(MX_MAP)
 NAMES = SMAP.joint_names
 N2 = p2.ErrorNumber
-REPLY_TIMEOUT_S = 0.5      # generous: the virtual chain shares two busy cores with the test
 NM_PER_UNIT = units.MX_CURRENT_UNIT_A * units.MX_TORQUE_CONSTANT_NM_PER_A   # 4.92 mN m per Goal Current unit
 
 
@@ -100,7 +96,8 @@ def test_virtual_mx64_motor_follows_its_current() -> None:
     # balances the drag: below the 63 rpm no-load speed
     w = s.velocity_rad_s
     assert 0 < w < ph.no_load_speed_rad_s
-    assert units.mx_velocity_to_rad_s(s.get_signed("PRESENT_VELOCITY")) == pytest.approx(w, abs=units.MX_VELOCITY_UNIT_RAD_S)
+    w_reported = units.mx_velocity_to_rad_s(s.get_signed("PRESENT_VELOCITY"))
+    assert w_reported == pytest.approx(w, abs=units.MX_VELOCITY_UNIT_RAD_S)
     assert s.get_signed("PRESENT_POSITION") > 2048 + 1000
     # torque off: no current, the horn coasts
     s.handle(p2.decode(p2.write(1, 64, b"\x00")))
@@ -176,7 +173,8 @@ def test_mx_servo_map_and_effort_goals() -> None:
     g = sm.safe_goals(SMAP, tau=[0.5, 1.0, -0.6, 0.2, 0.0, 0.5])
     c = g.current_units
     assert c[1] == round(0.5 / NM_PER_UNIT) == 102
-    assert c[2] == round(0.5 / NM_PER_UNIT) and c[3] == -c[2], "a pair shares the effort, the mirror turns the other way"
+    assert c[2] == round(0.5 / NM_PER_UNIT) and c[3] == -c[2], \
+        "a pair shares the effort, the mirror turns the other way"
     assert c[4] == -c[5] == round(-0.3 / NM_PER_UNIT)
     # the gripper: 0.5 N at the fingers is a small torque at the horn (87 rad of horn per m)
     assert c[8] == round(0.5 / SMAP.joints[5].servo_rad_per_joint_unit / NM_PER_UNIT)
@@ -203,12 +201,13 @@ def test_effort_clamp_never_leaves_the_limits_seeded() -> None:
         for jm in SMAP.joints:
             for s in jm.servos:
                 assert abs(g.current_units[s.id]) <= s.current_limit_units, ctx
+        slack = 1e-3 + NM_PER_UNIT * 90   # as in the bound on every |tau| above
         for i, jm in enumerate(SMAP.joints):
             # past a limit, nothing more outward than the wall allows
             if q[i] > jm.upper:
-                assert g.tau_sent[i] <= max(0.0, kp[i] * (jm.upper - q[i]) - kd[i] * v[i]) + 1e-3 + NM_PER_UNIT * 90, ctx
+                assert g.tau_sent[i] <= max(0.0, kp[i] * (jm.upper - q[i]) - kd[i] * v[i]) + slack, ctx
             if q[i] < jm.lower:
-                assert g.tau_sent[i] >= min(0.0, kp[i] * (jm.lower - q[i]) - kd[i] * v[i]) - 1e-3 - NM_PER_UNIT * 90, ctx
+                assert g.tau_sent[i] >= min(0.0, kp[i] * (jm.lower - q[i]) - kd[i] * v[i]) - slack, ctx
         outside = np.abs(tau) > lim
         assert set(np.array(NAMES)[outside]) <= set(g.clamped_joints), ctx
 
@@ -401,4 +400,4 @@ def test_service_in_current_mode_publishes_effort(make_config, services, tmp_pat
             code, _ = bridge.interrupt()
         assert code == 0, bridge.output
         assert "operating mode current" in bridge.output
-        assert all(pty.call(lambda c: c.servos[i].get("TORQUE_ENABLE")) == 0 for i in SMAP.servo_ids)
+        assert all(pty.call(lambda c, i=i: c.servos[i].get("TORQUE_ENABLE")) == 0 for i in SMAP.servo_ids)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -41,6 +40,7 @@ from shared.recording.reader import BadInput
 from shared.recording.split import BAG_METADATA_FILE, SPLIT_END_METADATA, SPLIT_METADATA, part_name, recording_files
 from shared.recording.summary import summarize_recording
 from tests.conftest import free_port, wait_until
+from tests.waits import read_until, stop_cleanly
 from tools import diff, mcapinfo
 from tools.lib import rerun_log
 
@@ -118,7 +118,7 @@ def check_parts(sink: MemorySink, policy: SplitPolicy) -> list[dict[str, Any]]:
         assert end["next"] == ("" if last else names[i + 1]) and end["last"] == str(last).lower()
         assert end["part_count"] == str(i + 1) and (end["reason"] == "end") == last
         assert set(p["attachments"]) == {"robot.urdf"} and p["metadata"]["mason"] == {"seed": "3", "run_name": "run"}
-        for topic, msg in p["messages"]:   # a schema and a channel for every message, in the part itself
+        for topic, _ in p["messages"]:   # a schema and a channel for every message, in the part itself
             assert topic in {c.topic for c in p["summary"].channels.values()}
     return parts
 
@@ -234,8 +234,8 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
     files = recording_files([directory])
     assert files.paths == [first, directory / "run_001.recovered.mcap"] and files.whole
     sent: list[int] = []
-    played = play.play(files, play.recorded_keys(files), lambda k, d: sent.append(m.JointState.decode(d).header.stamp.ns),
-                       rate=0)
+    played = play.play(files, play.recorded_keys(files),
+                       lambda k, d: sent.append(m.JointState.decode(d).header.stamp.ns), rate=0)
     assert played.counts == {"joint_states": 1600} and sent == [k * 1_000_000 for k in range(1600)]
     info = summarize_recording(files)
     assert info["topics"]["/joint_states"]["count"] == 1600 and info["gaps"] == []
@@ -369,12 +369,8 @@ def live_split(tmp_path: Path, extra_config: str, flags: list[str], n: int, peri
     proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True)
     try:
         assert proc.stderr is not None
-        head = []
-        for line in proc.stderr:
-            head.append(line)
-            if "recording to" in line:
-                break
-        assert f"recording to {tmp_path / 'live'} " in "".join(head), "".join(head)
+        head = read_until(proc.stderr, "recording to")
+        assert f"recording to {tmp_path / 'live'} " in head, head
         with _client(port) as session:
             pub = Publisher(session, _key(prefix, topics.JOINT_STATES), topics.JOINT_STATES)
             wait_until(pub.matched, 15, "the recorder's subscription")
@@ -399,14 +395,12 @@ def live_split(tmp_path: Path, extra_config: str, flags: list[str], n: int, peri
                     time.sleep(ahead_s)
             wait_until(lambda: written[0] >= n, 30, f"the recorder to write {n} joint states")
             sub.undeclare()
-        proc.send_signal(signal.SIGINT)
-        rest = proc.stderr.read()
-        assert proc.wait(20) == 0, rest
+        rest = stop_cleanly(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    return tmp_path / "live", "".join(head) + rest
+    return tmp_path / "live", head + rest
 
 
 def check_live(directory: Path, log_text: str, n: int) -> list[Path]:
@@ -443,7 +437,8 @@ def check_live(directory: Path, log_text: str, n: int) -> list[Path]:
             assert {"mason", SPLIT_METADATA, SPLIT_END_METADATA, "rosbag2"} <= set(meta)
             assert {a.name for a in reader.iter_attachments()} == {"robot.urdf", "launch.toml"}
     assert got == list(range(n)), "every message once, in order, across the parts"
-    assert seqs == list(range(1, n + 1)), "the publisher's own numbers (rmw_zenoh counts from 1), none missing or repeated"
+    assert seqs == list(range(1, n + 1)), \
+        "the publisher's own numbers (rmw_zenoh counts from 1), none missing or repeated"
     assert int(wrote.group(1)) == total
     with BagReader(directory) as bag:   # the directory as a rosbag2 bag, through metadata.yaml
         assert bag.message_count == total and len(list(bag.messages())) == total
