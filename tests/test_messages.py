@@ -13,8 +13,7 @@ import dataclasses
 import re
 import struct
 import time
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any
 
 import numpy as np
 import pytest
@@ -116,7 +115,7 @@ def same(a: Any, b: Any) -> bool:
     if dataclasses.is_dataclass(a):
         return type(a) is type(b) and all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        return isinstance(b, list) and len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float):
         return isinstance(b, float) and struct.pack("<d", a) == struct.pack("<d", b)
     return type(a) is type(b) and a == b
@@ -316,46 +315,22 @@ def test_invalid_string_contents() -> None:
         messages.KeyValue.decode(bytes(bad_utf8))
 
 
-def test_field_mismatch_raises_type_error_at_bind_time() -> None:
-    with pytest.raises(TypeError, match="do not match geometry_msgs/Vector3"):
-        @message("geometry_msgs/Vector3")
-        @dataclass
-        class WrongName(Message):
-            x: float = 0.0
-            y: float = 0.0
-            w: float = 0.0
-
-    with pytest.raises(TypeError, match="do not match geometry_msgs/Vector3"):
-        @message("geometry_msgs/Vector3")
-        @dataclass
-        class WrongOrder(Message):
-            x: float = 0.0
-            z: float = 0.0
-            y: float = 0.0
-
-    with pytest.raises(TypeError, match="do not match geometry_msgs/Vector3"):
-        @message("geometry_msgs/Vector3")
-        @dataclass
-        class MissingField(Message):
-            x: float = 0.0
-            y: float = 0.0
-
-    with pytest.raises(TypeError, match="STALE must equal the .msg constant 3"):
-        @message("diagnostic_msgs/DiagnosticStatus")
-        @dataclass
-        class WrongConstant(Message):
-            OK: ClassVar[int] = 0
-            WARN: ClassVar[int] = 1
-            ERROR: ClassVar[int] = 2
-            STALE: ClassVar[int] = 4
-            level: int = 0
-            name: str = ""
-            message: str = ""
-            hardware_id: str = ""
-            values: list = dataclasses.field(default_factory=list)
-
+@pytest.mark.parametrize("names", [("x", "y", "w"), ("x", "z", "y"), ("x", "y")],
+                         ids=["wrong name", "wrong order", "missing field"])
+def test_field_mismatch_raises_type_error_at_bind_time(names: tuple[str, ...]) -> None:
+    wrong = dataclasses.make_dataclass("Wrong", [(n, float, 0.0) for n in names], bases=(Message,))
+    with pytest.raises(TypeError, match=re.escape(f"Wrong fields {list(names)} do not match geometry_msgs/Vector3")):
+        message("geometry_msgs/Vector3")(wrong)
     # a failed bind leaves the registry untouched
     assert messages.message_type("geometry_msgs/Vector3") is messages.Vector3
+
+
+@pytest.mark.parametrize("constant, value", [("OK", 0), ("WARN", 1), ("ERROR", 2), ("STALE", 3)])
+def test_constant_mismatch_raises_type_error_at_bind_time(constant: str, value: int) -> None:
+    # the real declaration's fields, one of its constants off by one
+    wrong = type("WrongConstant", (messages.DiagnosticStatus,), {constant: value + 1})
+    with pytest.raises(TypeError, match=f"WrongConstant.{constant} must equal the .msg constant {value}"):
+        message("diagnostic_msgs/DiagnosticStatus")(wrong)
     assert messages.message_type("diagnostic_msgs/DiagnosticStatus") is messages.DiagnosticStatus
 
 
@@ -368,7 +343,8 @@ def test_cached_name_blocks_follow_every_change_of_names(mcap_codecs: dict[str, 
     lists += [[f"j{rng.integers(1000)}" for _ in range(rng.integers(1, 8))] for _ in range(40)]
     for k in range(300):
         names = lists[int(rng.integers(len(lists)))]
-        js = messages.JointState(messages.Header(messages.Time(k, 0), "f" * (k % 5)), list(names), np.arange(len(names), dtype=float))
+        js = messages.JointState(messages.Header(messages.Time(k, 0), "f" * (k % 5)), list(names),
+                                 np.arange(len(names), dtype=float))
         data = js.encode()
         assert data == encode_ref(plain(js)), f"step {k}: {names}"
         assert messages.JointState.decode(data).name == names, f"step {k}: {names}"
