@@ -795,6 +795,26 @@ def test_writer_summary_and_chunks_check_out() -> None:
     assert [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)] == sorted(int(t) for t in times)
 
 
+
+def test_the_recordings_time_span_is_live_across_chunks() -> None:
+    """The first and last receipt times, as the shell reads them while writing (first_log_ns, the
+    bag metadata) and as the Statistics record keeps them: the extremes so far, in any receipt order
+    and across chunk boundaries."""
+    buf = io.BytesIO()
+    rec = McapRecorder(buf, chunk_size_bytes=1024)
+    assert rec.first_log_ns is None
+    times = np.random.default_rng(7).permutation(500) * 1000 + 10**18
+    for i, t in enumerate(times):
+        rec.write(topics.CLOCK.key, messages.Clock(messages.Time(i, 0)).encode(), int(t))
+        seen = times[:i + 1]
+        bag = rec.bag_file()
+        assert (rec.first_log_ns, bag.start_ns, bag.end_ns) == (seen.min(), seen.min(), seen.max()), i
+    assert rec.buffered_messages < 500   # several chunks were written meanwhile
+    rec.finish()
+    stats = make_reader(io.BytesIO(buf.getvalue())).get_summary().statistics
+    assert (stats.message_count, stats.message_start_time, stats.message_end_time) == (500, times.min(), times.max())
+
+
 # --- metadata ROS 2 tools expect -----------------------------------------------------------------
 
 def test_ros2_metadata_is_what_rosbag2_reads(recorded: Recorded) -> None:

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import signal
 import struct
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -27,6 +29,7 @@ from shared import topics
 from shared.bus import Bus, Publisher
 from shared.recording import recover as recovery
 from shared.recording.layout import MAGIC
+from shared.recording.reader import BadInput, check_mcap
 from shared.recording.summary import summarize
 from shared.recording.writer import McapWriter
 from tests.conftest import wait_until
@@ -161,10 +164,9 @@ def _chunk_starts(boundaries: list[tuple[int, int]]) -> list[int]:
     """Where each chunk record starts: after the magic, the header and the attachment for the first,
     after the previous chunk's message index for the others (one channel, 16 bytes a message)."""
     starts, prev_n = [], 0
-    for k, (end, n) in enumerate(boundaries):
-        if k:
-            starts.append(boundaries[k - 1][0] + 9 + 2 + 4 + 16 * (boundaries[k - 1][1] - prev_n))
-            prev_n = boundaries[k - 1][1]
+    for k in range(1, len(boundaries)):
+        starts.append(boundaries[k - 1][0] + 9 + 2 + 4 + 16 * (boundaries[k - 1][1] - prev_n))
+        prev_n = boundaries[k - 1][1]
     return starts   # of the second chunk on
 
 
@@ -270,3 +272,12 @@ def test_recover_bad_input(kind: str, flushed_file, tmp_path: Path, capsys: pyte
     assert recover.main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert str(path) in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("read", [check_mcap, recovery.recover], ids=["check_mcap", "recover"])
+def test_a_missing_file_or_a_directory_is_refused_by_name(tmp_path: Path, read: Any) -> None:
+    missing = tmp_path / "gone.mcap"
+    with pytest.raises(BadInput, match=f"^{re.escape(str(missing))}: no such file$"):
+        read(missing)
+    with pytest.raises(BadInput, match=f"^{re.escape(str(tmp_path))}: is a directory, not an MCAP file; pass one of"):
+        read(tmp_path)
