@@ -14,7 +14,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from shared import nodes, topics
 from shared.actions import Action, ActionClient, GoalHandle, StatusBook

@@ -342,7 +342,7 @@ class Footprint:
         return np.array([self.center + sx * self.half[0] * u + sy * self.half[1] * v
                          for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
 
-    def overlaps(self, other: "Footprint") -> bool:
+    def overlaps(self, other: Footprint) -> bool:
         """Separating-axis test of two rectangles (touching counts as overlapping)."""
         a, b = self.corners(), other.corners()
         for yaw in (self.yaw, other.yaw):

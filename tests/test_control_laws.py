@@ -50,7 +50,7 @@ def test_every_law_in_the_table_is_built_with_its_own_settings(robot: RobotModel
                                                                kp2: tuple[np.ndarray, np.ndarray]) -> None:
     """Each entry of shared/laws.py names a class the controller builds by the law's name, handing it
     that law's settings from the configuration; every law has its own settings type."""
-    assert JointController.LAWS == tuple(LAWS)
+    assert tuple(LAWS) == JointController.LAWS
     assert len({law.settings for law in LAWS.values()}) == len(LAWS)
     cc = ControllerConfig()
     for name, entry in LAWS.items():

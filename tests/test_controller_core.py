@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from services.controller.core import (JointController, TrajectoryError, TrajectorySampler, check_trajectory)
+from services.controller.core import JointController, TrajectoryError, TrajectorySampler, check_trajectory
 from services.planner.core import plan_segment
 from services.planner.limits import Limits
 from services.sim.core import Simulator

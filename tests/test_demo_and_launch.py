@@ -128,7 +128,7 @@ def test_a_restarted_recorder_goes_on_with_the_run_and_the_tools_take_it_as_one(
     assert total + missed == last - firsts + 1
     text = format_summary(info)
     assert f"2 files of run {launcher.run_id}" in text and "recorder away (1 time(s)" in text
-    assert f"killed by SIGKILL; messages missed: " in text and f"/joint_states {missed}" in text
+    assert "killed by SIGKILL; messages missed: " in text and f"/joint_states {missed}" in text
 
 
 def test_a_service_that_keeps_dying_at_once_is_restarted_ever_later(make_config):

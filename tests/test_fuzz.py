@@ -8,7 +8,8 @@ from __future__ import annotations
 import threading
 import time
 from collections import Counter
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,10 +18,10 @@ from shared import config as config_mod
 from shared import messages as m
 from shared import nodes, rmw, topics
 from shared.bus import Bus
+from shared.goal_client import send_goal
 from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
 from tests.conftest import wait_until
-from shared.goal_client import send_goal
 from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes

@@ -12,12 +12,12 @@ from mcap_ros2.decoder import DecoderFactory
 
 from shared import topics
 from shared.bus import Bus
+from shared.goal_client import send_goal
 from shared.messages import MotionStatus, MoveGoal
 from shared.recording.analysis import summarize_run
 from shared.recording.reader import iter_messages
-from shared.goal_client import send_goal
-from tools.lib.launcher import Launcher
 from tests.conftest import write_config
+from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes
 

@@ -15,11 +15,11 @@ import pytest
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
+from shared.goal_client import send_goal
 from shared.messages import MotionStatus, MoveGoal
 from shared.recording.reader import iter_messages
 from shared.recording.summary import summarize
 from tests.conftest import wait_until
-from shared.goal_client import send_goal
 from tools.lib.launcher import Launcher
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes

@@ -223,7 +223,7 @@ def test_truncated_payloads_raise_decode_error(msgtype: str) -> None:
                 got = cls.decode(data[:n])
             except DecodeError:
                 continue
-            except Exception as exc:  # noqa: BLE001 - the point is that nothing else escapes
+            except Exception as exc:
                 pytest.fail(f"{type(exc).__name__}: {exc} for {data[:n].hex()} (first {n} of {data.hex()})")
             pytest.fail(f"decoded {got!r} from the first {n} of {len(data)} bytes {data.hex()}")
 
@@ -242,7 +242,7 @@ def test_corrupted_payloads_raise_only_decode_error(msgtype: str) -> None:
                 cls.decode(bytes(buf))
             except DecodeError:
                 pass
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 pytest.fail(f"{type(exc).__name__}: {exc} for {bytes(buf).hex()}")
 
 
@@ -255,7 +255,7 @@ def test_random_bytes_raise_only_decode_error() -> None:
                 cls.decode(data)
             except DecodeError:
                 pass
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 pytest.fail(f"{cls.__name__}: {type(exc).__name__}: {exc} for {data.hex()}")
 
 

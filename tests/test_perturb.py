@@ -149,7 +149,7 @@ def test_quantised_positions_lie_on_the_ax12a_grid():
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
     assert np.all(np.abs(js.position[:ARM] - s.position[:ARM]) <= AX12A_RAD_PER_COUNT / 2 + 1e-12)
     assert js.position[ARM] == s.position[ARM]            # the gripper slide is not quantised
-    assert AX12A_RAD_PER_COUNT == pytest.approx(math.radians(300 / 1023))
+    assert pytest.approx(math.radians(300 / 1023)) == AX12A_RAD_PER_COUNT
 
 
 def test_delay_gives_the_state_of_that_many_steps_ago_stamped_now():

@@ -14,16 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun_cli
+from mcap.reader import make_reader
 
 from services.recorder.core import McapRecorder
 from shared import messages as m
 from shared import topics
-from shared.robot import RobotModel
-from mcap.reader import make_reader
-
 from shared.recording.summary import summarize
-from tools.lib import rerun_log
+from shared.robot import RobotModel
 from tools import diff, mcapinfo, play, recover, replay
+from tools.lib import rerun_log
 
 ROOT = Path(__file__).resolve().parent.parent
 URDF = ROOT / "shared" / "robots" / "phantomx_reactor.urdf"

@@ -24,7 +24,7 @@ import pytest
 import xxhash
 import zenoh
 import zenoh.ext
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from shared.config import ROOT
 from tests.conftest import wait_until, write_config

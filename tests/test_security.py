@@ -12,8 +12,9 @@ import subprocess
 import threading
 import time
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,11 +25,11 @@ from shared import config as config_mod
 from shared import nodes, rmw, security, topics
 from shared.bus import Bus, tls_files, zenoh_config
 from shared.config import DEFAULT_CONFIG, ROOT, BusConfig, ConfigError, TlsConfig
+from shared.goal_client import send_goal
 from shared.messages import Header, JointCommand, JointState, MotionStatus, MoveGoal
 from shared.recording.summary import summarize
 from tests.conftest import Service, wait_until
 from tools.lib import pki as certs_mod
-from shared.goal_client import send_goal
 from tools.lib.launcher import Launcher, run_goal
 from tools.lib.variants import free_port, write_variant
 

@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tools.lib import rerun_log
 from tests.test_replay import N_CONTROL, recording  # noqa: F401  (the synthetic recording fixture)
 from tools import mcapinfo
-from tools.lib import summary
+from tools.lib import rerun_log, summary
 
 
 def test_tracking_errors_are_the_controllers_in_mrad_arm_joints_only(recording: Path) -> None:  # noqa: F811

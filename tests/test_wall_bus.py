@@ -18,15 +18,15 @@ import tomli_w
 from shared import nodes, topics
 from shared.bus import Bus
 from shared.config import ROOT
-from shared.kinematics import arm_ik
 from shared.goal_client import GoalClient
+from shared.kinematics import arm_ik
 from shared.messages import BuildWallGoal, MotionStatus, MoveGoal, WallStatus
 from shared.robot import RobotModel
 from shared.wall import load_spec, parse_spec, plan_wall
 from tests.conftest import wait_until
 from tools.lib.launcher import Launcher
-from tools.lib.variants import write_variant
 from tools.lib.replay_wall import log_wall
+from tools.lib.variants import write_variant
 from tools.lib.wall_run import from_recording, send_wall_goal
 
 pytestmark = pytest.mark.processes   # services, the router or tools as processes

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
-from tools.lib.plot import COLORS, Figure, Series
 from tqdm import tqdm
 
 from services.controller.core import JointController
@@ -26,9 +25,10 @@ from services.planner.core import plan_segment
 from services.planner.limits import Limits, PlanningError
 from services.sim.core import Simulator
 from shared import config as config_mod
-from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.kinematics import THESIS_TO_URDF
+from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.robot import RobotModel
+from tools.lib.plot import COLORS, Figure, Series
 
 TFS_S = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
 TABLE4_Q0 = E.TABLE4_Q0_THESIS_RAD      # thesis Table 4, rad, in the thesis's joint angles

@@ -36,9 +36,23 @@ from shared import nodes, service, topics
 from shared.actions import ActionServer
 from shared.bus import Bus
 from shared.config import Config
-from shared.messages import (UUID, DiagnosticArray, DiagnosticStatus, EStop, FollowJointTrajectoryFeedback,
-                             FollowJointTrajectoryFeedback6, FollowJointTrajectoryGoal, FollowJointTrajectoryResult,
-                             GoalStatus, Header, JointState, JointTrajectory, KeyValue, Time, TrajectoryStatus)
+from shared.messages import (
+    UUID,
+    DiagnosticArray,
+    DiagnosticStatus,
+    EStop,
+    FollowJointTrajectoryFeedback,
+    FollowJointTrajectoryFeedback6,
+    FollowJointTrajectoryGoal,
+    FollowJointTrajectoryResult,
+    GoalStatus,
+    Header,
+    JointState,
+    JointTrajectory,
+    KeyValue,
+    Time,
+    TrajectoryStatus,
+)
 from shared.robot import RobotModel
 
 log = logging.getLogger("mason.controller")

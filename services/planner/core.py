@@ -29,7 +29,7 @@ def check_goal(model: RobotModel, q: np.ndarray, what: str) -> None:
         raise PlanningError(f"{what}: " + "; ".join(bad))
 
 
-def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, "callable"]:
+def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, callable]:
     n = len(q0)
     inp = InputParameter(n)
     inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
@@ -48,7 +48,7 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, "callab
     return traj.duration, at
 
 
-def _minjerk(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, "callable"]:
+def _minjerk(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, callable]:
     d = q1 - q0
     # Peaks of the quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: s' 15/8, s'' 10/sqrt(3), s''' 60.
     with np.errstate(divide="ignore", invalid="ignore"):

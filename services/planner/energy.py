@@ -49,10 +49,10 @@ import ctypes
 import math
 import time
 import weakref
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import cache
-from typing import Callable, Iterator
 
 import numpy as np
 import pinocchio as pin
@@ -175,7 +175,7 @@ class EnergyLimits:
 
     @classmethod
     def for_model(cls, model: RobotModel, max_velocity: float = THESIS_VELOCITY_LIMIT_RAD_S,
-                  lim: Limits | None = None) -> "EnergyLimits":
+                  lim: Limits | None = None) -> EnergyLimits:
         """The model's position and effort limits; velocity min(URDF, max_velocity), or the planner's
         velocity/acceleration/jerk bounds when `lim` is given."""
         if lim is not None:
@@ -185,7 +185,7 @@ class EnergyLimits:
                    model.effort_max.copy())
 
     @classmethod
-    def thesis(cls, model: RobotModel) -> "EnergyLimits":
+    def thesis(cls, model: RobotModel) -> EnergyLimits:
         """Chapter 4's bounds (|q1|, |q5| <= 3.14, |q2..q4| <= 1.57 rad in the thesis's joint angles,
         |qd| <= 2.26 rad/s) on the joints THESIS_TO_URDF maps, turned into the model's angles and
         intersected with the model's own limits; the rest as the model has them."""
@@ -344,7 +344,7 @@ class _Grid:
     Psi: np.ndarray
 
     @classmethod
-    def at(cls, s: np.ndarray) -> "_Grid":
+    def at(cls, s: np.ndarray) -> _Grid:
         M = _powers(s, 3)
         return cls(np.asarray(s, float), M @ _P, np.einsum("rnp,mp->rnm", M, PSI))
 
@@ -472,7 +472,7 @@ class _Context:
     servos: np.ndarray            # servos per joint, for the copper losses
 
 
-_CONTEXTS: "weakref.WeakKeyDictionary[RobotModel, _Context]" = weakref.WeakKeyDictionary()
+_CONTEXTS: weakref.WeakKeyDictionary[RobotModel, _Context] = weakref.WeakKeyDictionary()
 
 
 def _context(model: RobotModel) -> _Context:
@@ -1254,7 +1254,7 @@ def shortest_tf(model: RobotModel, q0: np.ndarray, q1: np.ndarray, limits: Energ
 
 def plan(model: RobotModel, q0: np.ndarray, q1: np.ndarray, limits: EnergyLimits | None = None,
          options: EnergyOptions = EnergyOptions(), duration_s: float | None = None,
-         search: "TfSearch | None" = None) -> EnergyTrajectory:
+         search: TfSearch | None = None) -> EnergyTrajectory:
     """`solve` at duration_s, or, without one, at the tf a short 1-D search finds cheapest in energy."""
     with _one_blas_thread():
         return _plan_impl(model, q0, q1, limits, options, duration_s, search or TfSearch())

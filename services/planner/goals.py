@@ -15,7 +15,7 @@ from shared.goal_client import STATE_NAMES
 from shared.messages import UUID, GoalStatus, Header, MotionStatus, Time
 from shared.topics import Topic
 
-__all__ = ["FINAL_STATES", "STATE_NAMES", "RECORDER_GONE", "RECORDER_NEWS_S", "GoalChannel", "GoalHost", "Job"]
+__all__ = ["FINAL_STATES", "RECORDER_GONE", "RECORDER_NEWS_S", "STATE_NAMES", "GoalChannel", "GoalHost", "Job"]
 RECORDER_NEWS_S = 1.0   # what a goal gives news of the recorder before it is refused (GoalHost.unavailable)
 ACTION_STATUS = {MotionStatus.SUCCEEDED: GoalStatus.STATUS_SUCCEEDED, MotionStatus.ABORTED: GoalStatus.STATUS_ABORTED,
                  MotionStatus.CANCELED: GoalStatus.STATUS_CANCELED}

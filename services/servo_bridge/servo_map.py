@@ -31,7 +31,7 @@ import numpy as np
 from services.servo_bridge import units
 
 # ServoReading is defined with the models (their decoders make it); servo-map users find it here too
-from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReading  # noqa: F401
+from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReading
 from services.servo_bridge.tables import AX12A
 from shared import toml_config
 
