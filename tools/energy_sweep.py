@@ -74,7 +74,7 @@ def run_in_sim(cfg: config_mod.Config, robot: RobotModel, traj: E.EnergyTrajecto
                     physics_dt_s=cfg.sim.physics_dt_s)
     sim.data.qpos[sim._qadr] = traj.q0
     sim.data.qvel[:] = 0.0
-    n = max(1, int(math.ceil(traj.tf_s / sample_period_s - 1e-9)))
+    n = max(1, math.ceil(traj.tf_s / sample_period_s - 1e-9))
     times = np.minimum(np.arange(n + 1) * sample_period_s, traj.tf_s)
     q, v, a = traj.sample(times)
     msg = JointTrajectory(Header(Time.from_ns(0)), list(robot.joint_names),
@@ -88,11 +88,15 @@ def run_in_sim(cfg: config_mod.Config, robot: RobotModel, traj: E.EnergyTrajecto
     touched: set[str] = set()
     contact_steps = 0
     status = "no result"
-    end_ns = int(round(traj.tf_s * 1e9))
+    end_ns = round(traj.tf_s * 1e9)
     for _ in range(int((traj.tf_s + SETTLE_S) / (sim.dt_ns * 1e-9)) + 2):
         js = sim.state()
         out = ctrl.update(js)
+        if out is None:   # only a lockstep controller idles without a command
+            raise RuntimeError("the controller sent no command while following the trajectory")
         if js.header.stamp.ns <= end_ns:
+            if out.state is None:   # state_every=1 publishes a state on every step
+                raise RuntimeError("the controller published no state on a step")
             t_s.append(js.header.stamp.ns * 1e-9)
             qd.append(js.velocity.copy())
             tau.append(out.command.effort.copy())
@@ -141,7 +145,7 @@ class ThesisRun:
 def thesis_run(robot: RobotModel, rest: np.ndarray, tf: float, n: int = 2001) -> ThesisRun:
     """Table 6's coefficients on the mapped (unclamped) Table 4 move: inverse dynamics on n samples."""
     t = np.linspace(0, tf, n)
-    q, v, a = E.thesis_table6_samples(np.array(TABLE4_Q0), np.array(TABLE4_Q1), tf, TABLE6_X[tf], t)
+    q, v, a = E.thesis_table6_samples(np.array(TABLE4_Q0), np.array(TABLE4_Q1), tf, np.array(TABLE6_X[tf]), t)
     idx = [robot.index[j] for j in THESIS_TO_URDF.joint_names]
     Q, V, A = (np.tile(rest, (n, 1)), np.zeros((n, robot.nv)), np.zeros((n, robot.nv)))
     Q[:, idx], V[:, idx], A[:, idx] = q, v, a
@@ -213,9 +217,9 @@ def main(argv: list[str] | None = None) -> int:
             curve[(obj, tf)] = E.solve(robot, q0, q1, tf, thesis, opts[obj])
         else:
             # the planner's profiles on the same move, under the planner's own limits (launch file)
-            for name, kw in (("time", {}), ("minjerk", {}), ("energy, duration searched", {})):
+            for name in ("time", "minjerk", "energy, duration searched"):
                 t0 = time.perf_counter()
-                msg = plan_segment(robot, q0, q1, lim, name.split(",")[0], cfg.planner.sample_period_s, **kw)
+                msg = plan_segment(robot, q0, q1, lim, name.split(",")[0], cfg.planner.sample_period_s)
                 dt = time.perf_counter() - t0
                 duration, meas, pv, pt = sampled_measures(robot, msg)
                 profiles.append((name, duration, meas, float(pv.max()), float(pt.max()), dt))

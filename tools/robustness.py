@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.controller.core import JointController
+from services.controller.core import ControlOutput, JointController
 from services.controller.laws import ComputedTorque, Sample
 from services.planner import energy as E
 from services.planner.limits import Limits
@@ -33,8 +33,10 @@ from shared.gains import gains as gain_preset
 from shared.kinematics import arm_ik
 from shared.laws import AdaptiveSettings
 from shared.messages import (
+    ControllerState,
     Duration,
     Header,
+    JointState,
     JointTrajectory,
     JointTrajectoryPoint,
     Time,
@@ -191,7 +193,7 @@ LAW_NAMES = {"ctc_i": INTEGRAL_LAW}
 
 
 def law_config(cfg: Config, law: str, gains: str | None = None) -> Config:
-    c = replace(cfg.controller, law=LAW_NAMES.get(law, law), **({"gains": gains} if gains else {}))
+    c = replace(cfg.controller, law=LAW_NAMES.get(law, law), gains=gains or cfg.controller.gains)
     return replace(cfg, controller=c)
 
 
@@ -232,9 +234,18 @@ class MoveResult:
 def gains_config(cfg: Config, wall_cfg: Config, law: str, gains: str) -> Config:
     """`gains` "stiff": the wall's custom gains (shared/config/bricklaying.toml); else a preset name."""
     if gains == "stiff":
-        c = replace(cfg.controller, law=LAW_NAMES.get(law, law), gains="custom", kp=list(wall_cfg.controller.kp), kd=list(wall_cfg.controller.kd))
+        c = replace(cfg.controller, law=LAW_NAMES.get(law, law), gains="custom", kp=list(wall_cfg.controller.kp),
+                    kd=list(wall_cfg.controller.kd))
         return replace(cfg, controller=c)
     return law_config(cfg, law, gains)
+
+
+def _step(ctl: JointController, js: JointState, law: str) -> tuple[ControlOutput, ControllerState]:
+    """The step's output and its state; make_ctl's controller (not lockstep, state_every=1) has both."""
+    out = ctl.update(js)
+    if out is None or out.state is None:
+        raise RuntimeError(f"{law}: the controller gave no command or no state on a step")
+    return out, out.state
 
 
 def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.ndarray, law: str,
@@ -254,8 +265,8 @@ def run_move(cfg: Config, robot: RobotModel, traj: JointTrajectory, start: np.nd
     for k in range(n):
         js = sim.state()
         truth = sim.position
-        out = ctl.update(js)
-        desired = out.state.desired.positions
+        out, state = _step(ctl, js, law)
+        desired = state.desired.positions
         err[k] = (desired - truth)[:ARM_JOINTS]
         t[k] = sim.time_ns * 1e-9
         if out.status is not None and out.status.state in (TrajectoryStatus.SUCCEEDED, TrajectoryStatus.ABORTED):
@@ -315,8 +326,8 @@ def run_energy(cfg: Config, robot: RobotModel, et: E.EnergyTrajectory, law: str,
     t_s, qd, tau = np.zeros(n + 1), np.zeros((n + 1, robot.nv)), np.zeros((n + 1, robot.nv))
     worst = 0.0
     for k in range(n + 1):
-        out = ctl.update(sim.state())
-        worst = max(worst, float(np.abs((out.state.desired.positions - sim.position)[:ARM_JOINTS]).max()))
+        out, state = _step(ctl, sim.state(), law)
+        worst = max(worst, float(np.abs((state.desired.positions - sim.position)[:ARM_JOINTS]).max()))
         sim.apply(out.command)
         # the torque that acts over the coming step, at the motor's speed (with backlash the motor
         # turns through the gap while the link does not)
@@ -487,12 +498,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  wall   {c.slug:<12} {law:<10} {w.placed}/{w.total} max {w.max_error_mm:.2f} mm "
                   f"{w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}  {time.perf_counter() - t1:5.1f} s", flush=True)
     for slug, law, change in FIX_PROBES:
-        c = next((c for c in all_cases + EXTRA if c.slug == slug), None)
-        if c is None or (args.quick and slug != "default"):
+        probe = next((c for c in all_cases + EXTRA if c.slug == slug), None)
+        if probe is None or (args.quick and slug != "default"):
             continue
-        walls.append(run_wall(wall_cfg, law, c.for_wall(), c.slug, 2 if args.quick else None, change))
+        walls.append(run_wall(wall_cfg, law, probe.for_wall(), probe.slug, 2 if args.quick else None, change))
         w = walls[-1]
-        print(f"  fix    {c.slug:<12} {law:<10} {w.variant or 'as configured'}: {w.placed}/{w.total} "
+        print(f"  fix    {probe.slug:<12} {law:<10} {w.variant or 'as configured'}: {w.placed}/{w.total} "
               f"max {w.max_error_mm:.2f} mm {w.max_yaw_deg:.3f} deg  {'held' if w.held else 'BROKEN'}", flush=True)
     elapsed = time.perf_counter() - t0
     out = Path(args.out)

@@ -7,6 +7,7 @@ of every brick. `mason wall` and `mason info` write it as `<recording>.png`.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import tempfile
@@ -30,7 +31,7 @@ def _thin(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if len(t) <= MAX_POINTS:
         return t, v
     edges = np.linspace(0, len(t), MAX_POINTS + 1).astype(int)
-    idx = np.array([a + int(np.argmax(np.abs(v[a:b]))) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a])
+    idx = np.array([a + int(np.argmax(np.abs(v[a:b]))) for a, b in itertools.pairwise(edges) if b > a])
     return t[idx], v[idx]
 
 
