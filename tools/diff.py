@@ -138,11 +138,12 @@ def _read_part_streams(path: Path, keys: set[str] | None, out: Streams, cursor: 
             if ch.topic in RECORDER_TOPICS or (keys is not None and bus_key(ch.topic) not in keys):
                 continue
             schema = summary.schemas.get(ch.schema_id)
-            known = schema is not None and schema.encoding == "ros2msg" and ch.message_encoding == "cdr"
-            name = msgtype_of_schema(schema.name) if known else None
+            # only ROS 2 messages in CDR are decoded
+            known = schema if schema is not None and schema.encoding == "ros2msg" and ch.message_encoding == "cdr" else None
+            name = msgtype_of_schema(known.name) if known is not None else None
             types.setdefault(ch.topic, name if name is not None and _registered(name) else None)
             streams.setdefault(ch.topic, {})
-            kinds[ch.topic] = schema_stamp_kind(schema.name, schema.encoding, schema.data) if known else ""
+            kinds[ch.topic] = schema_stamp_kind(known.name, known.encoding, known.data) if known is not None else ""
             if not kinds[ch.topic]:
                 out.in_order.add(ch.topic)
         here = {ch.topic for ch in summary.channels.values()} & set(streams)
@@ -219,8 +220,8 @@ def field_difference(a: Any, b: Any) -> float | None:
         return 0.0 if a == b else None
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return 0.0
-    d = abs(float(a) - float(b))
-    return math.inf if math.isnan(d) else d
+    gap = abs(float(a) - float(b))
+    return math.inf if math.isnan(gap) else gap
 
 
 def compare_payloads(td: TopicDiff, msgtype: str | None, stamp_ns: int, a: bytes, b: bytes) -> None:
@@ -323,8 +324,8 @@ def format_diff(result: list[TopicDiff], name_a: str, name_b: str) -> str:
                 first_at = _s(fd.first_stamp_ns, td.in_order)
                 lines.append(f"  {td.topic:<24} {fd.name:<30} {size:>14}   first at {first_at}, "
                              f"in {fd.mismatches} message(s)")
-    verdict = all(td.identical for td in result)
-    lines += ["", "identical" if verdict else "different"]
+    identical = all(td.identical for td in result)
+    lines += ["", "identical" if identical else "different"]
     return "\n".join(lines)
 
 

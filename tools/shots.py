@@ -124,6 +124,7 @@ def protobuf_fields(b: bytes) -> dict[int, list[int | bytes]]:
     while i < len(b):
         key, i = _varint(b, i)
         number, wire = key >> 3, key & 7
+        value: int | bytes
         if wire == 0:
             value, i = _varint(b, i)
         elif wire == 2:
@@ -139,12 +140,13 @@ def protobuf_fields(b: bytes) -> dict[int, list[int | bytes]]:
 
 
 def _field(b: bytes, *path: int) -> int | bytes | None:
+    node: int | bytes = b
     for number in path:
-        values = protobuf_fields(b).get(number) if isinstance(b, bytes) else None
+        values = protobuf_fields(node).get(number) if isinstance(node, bytes) else None
         if not values:
             return None
-        b = values[0]
-    return b
+        node = values[0]
+    return node
 
 
 def viewer_time_s(page: browser.Browser, timeline: str = SIM_TIME) -> float | None:

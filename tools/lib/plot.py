@@ -60,9 +60,10 @@ class Figure:
             xlo, xhi = xlo - 0.5, xhi + 0.5
         if equal:      # same scale on both axes (paths)
             sx, sy = (xhi - xlo) / w, (yhi - ylo) / h
-            s = max(sx, sy)
+            scale = max(sx, sy)
             cx, cy = (xlo + xhi) / 2, (ylo + yhi) / 2
-            xlo, xhi, ylo, yhi = cx - s * w / 2, cx + s * w / 2, cy - s * h / 2, cy + s * h / 2
+            xlo, xhi = cx - scale * w / 2, cx + scale * w / 2
+            ylo, yhi = cy - scale * h / 2, cy + scale * h / 2
         X = lambda v: x0 + (v - xlo) / (xhi - xlo) * w          # noqa: E731
         Y = lambda v: y0 + h - (v - ylo) / (yhi - ylo) * h      # noqa: E731
         d.text((x0, y0 - 22), title, fill="black", font=f)
@@ -97,15 +98,16 @@ class Figure:
         lw = max(f.getlength(s.label) for s in labelled) + 34
         lh = 16 * len(labelled) + 6
         # a lone marker (a series drawn without a line) counts as much as a whole line's worth of points
-        pts = np.array([(X(a), Y(b), 1.0 if s.line else 1000.0) for s in series for a, b in zip(s.x, s.y, strict=False)
-                        if np.isfinite(a) and np.isfinite(b)])
+        weighted = np.array([(X(a), Y(b), 1.0 if s.line else 1000.0) for s in series
+                             for a, b in zip(s.x, s.y, strict=False) if np.isfinite(a) and np.isfinite(b)])
         corners = [(x0 + w - lw, y0), (x0, y0), (x0 + w - lw, y0 + h - lh), (x0, y0 + h - lh)]
 
         def hidden(c: tuple[float, float]) -> float:
-            if not len(pts):
+            if not len(weighted):
                 return 0.0
-            inside = (pts[:, 0] >= c[0]) & (pts[:, 0] <= c[0] + lw) & (pts[:, 1] >= c[1]) & (pts[:, 1] <= c[1] + lh)
-            return float(pts[inside, 2].sum())
+            inside = ((weighted[:, 0] >= c[0]) & (weighted[:, 0] <= c[0] + lw)
+                      & (weighted[:, 1] >= c[1]) & (weighted[:, 1] <= c[1] + lh))
+            return float(weighted[inside, 2].sum())
 
         lx, ly = min(corners, key=hidden)
         d.rectangle([lx + 2, ly + 2, lx + lw - 2, ly + lh - 2], fill="white", outline=(200, 200, 200))
