@@ -30,7 +30,7 @@ from shared.config import ROOT
 from shared.follow import TrajectoryFollower
 from shared.gains import gains as gain_preset
 from shared.laws import AdaptiveSettings
-from shared.messages import JointTrajectory, TrajectoryStatus
+from shared.messages import ControllerState, DiagnosticArray, JointState, JointTrajectory, TrajectoryStatus
 from shared.recording.reader import iter_messages
 from shared.robot import RobotModel
 from tools.lib.chapter6 import ARM_JOINTS, FROM_POSE, SETTLE_BAND_RAD, START_OFFSET_RAD, TO_POSE, experiment
@@ -248,21 +248,22 @@ def read_run(case: Case, path: Path, window_s: float) -> RunData:
     status = ""
     keys = {topics.JOINT_STATES.key, topics.CONTROLLER_STATE.key, topics.DIAGNOSTICS.key, topics.CONTROLLER_STATUS.key}
     end_ns = round(window_s * 1e9)
-    for key, msg, _, _ in iter_messages(path, keys):
-        if key == topics.JOINT_STATES.key:
+    # each of the four topics has its own message type, so the type tells them apart
+    for _, msg, _, _ in iter_messages(path, keys):
+        if isinstance(msg, JointState):
             t = msg.header.stamp.ns
             if t <= end_ns:
                 js.setdefault(t, (msg.position.copy(), msg.velocity.copy(), msg.effort.copy()))   # lockstep repeats
             names = names or list(msg.name)
-        elif key == topics.CONTROLLER_STATE.key:
+        elif isinstance(msg, ControllerState):
             if msg.header.stamp.ns <= end_ns:
                 cs_t.append(msg.header.stamp.ns * 1e-9)
                 cs_e.append(np.asarray(msg.error.positions, float))
                 cs_ev.append(np.asarray(msg.error.velocities, float))
                 cs_qdd.append(np.asarray(msg.desired.accelerations, float))
-        elif key == topics.CONTROLLER_STATUS.key:
+        elif isinstance(msg, TrajectoryStatus):
             status = STATUS_NAMES.get(msg.state, status)
-        else:
+        elif isinstance(msg, DiagnosticArray):
             for st in msg.status:
                 if st.name == "controller":
                     for kv in st.values:

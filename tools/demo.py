@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     if run.failed():
         print(f"mason demo: {run.failed()}")
         return 1
-    result, wall_s, mcap = run.result, run.wall_s, run.recording
+    (result, mcap), wall_s = run.outcome(), run.wall_s
     summary = summarize_run(mcap)
     rrd = None
     if not args.no_rrd:

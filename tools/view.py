@@ -20,7 +20,7 @@ import uuid
 from collections import defaultdict, deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -36,6 +36,9 @@ from tools.lib import rerun_log as replay
 from tools.lib import viewmodel as vm
 from tools.lib.replay_wall import WallDrawer
 from tools.lib.webviewer import WebViewer
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger("mason.view")
 WALL_KEYS = (topics.BRICKS.key, topics.WALL_GOAL.key)
@@ -218,7 +221,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         with Bus.for_tool(cfg.bus, "view") as bus:
             keys = (*vm.SERIES, *(vm.EVENTS - {vm.PEERS_KEY}), *WALL_KEYS)
             for key in dict.fromkeys(keys):
-                bus.subscribe_raw(key, lambda s, k=key: inbox.append((k, s.payload.to_bytes())))
+                def queue_sample(s: zenoh.Sample, k: str = key) -> None:
+                    inbox.append((k, s.payload.to_bytes()))
+
+                bus.subscribe_raw(key, queue_sample)
             bus.watch_services(lambda name, alive: peers.append((name, alive)))
             log.info("ready: %s; Ctrl-C stops", where)
             next_note = time.monotonic() + 1.0

@@ -80,7 +80,7 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     if run.failed():
         print(f"mason wall: {run.failed()}")
         return 1
-    result, wall_s, mcap = run.result, run.wall_s, run.recording
+    (result, mcap), wall_s = run.outcome(), run.wall_s
     if result.state == WallStatus.REJECTED:
         print(f"mason wall: the planner refused the wall: {result.message}")
         return 1

@@ -28,11 +28,14 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from shared import config as config_mod
 from shared import nodes
 from shared.config import ROOT, Config
+
+if TYPE_CHECKING:
+    from shared.bus import Bus
 
 STOP_TIMEOUT_S = 15.0
 QUICK_EXIT_S = 10.0        # a service that dies sooner after its start is restarted later each time
@@ -289,10 +292,13 @@ class Launcher:
         self.stop()
 
 
+R = TypeVar("R")
+
+
 @dataclass
-class Session:
+class Session(Generic[R]):
     """What one launched run gave: the goal's final status, how long it took, the recording."""
-    result: object | None
+    result: R | None
     wall_s: float
     recording: Path | None
     exit_codes: dict[str, int | None]
@@ -304,13 +310,20 @@ class Session:
             return f"FAILED (result {msg}, recording {self.recording}, exits {self.exit_codes})"
         return None
 
+    def outcome(self) -> tuple[R, Path]:
+        """The result and the recording of a run that did not fail; RuntimeError for one that did."""
+        if self.result is None or self.recording is None:
+            raise RuntimeError(f"the run has no outcome: {self.failed()}")
+        return self.result, self.recording
 
-def run_goal(launcher: Launcher, who: str, send: Callable[[object], tuple[object | None, float]]) -> Session:
+
+def run_goal(launcher: Launcher, who: str, send: Callable[[Bus], tuple[R | None, float]]) -> Session[R]:
     """Start the launch, open a bus session named `who`, let `send(bus)` run a goal to its end, stop
     everything (recording finished) and say what came of it. Start-up failures are reported, not raised."""
     from shared.bus import Bus
 
-    result, wall_s = None, 0.0
+    result: R | None = None
+    wall_s = 0.0
     try:
         launcher.start()
         with Bus(launcher.cfg.bus, who) as bus:

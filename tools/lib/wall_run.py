@@ -158,9 +158,9 @@ def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: dict[str, tuple
             name, e3, exy, ez, yaw = "", math.nan, math.nan, math.nan, math.nan
         start = o.start.ns * 1e-9 if o is not None else 0.0
         end = o.end.ns * 1e-9 if o is not None else 0.0
-        placed = o is not None and o.outcome == BrickOutcome.PLACED
-        cycle = end - start if placed else math.nan
-        energy = positive_work(t_s, power_w, start, end) if placed else math.nan
+        was_placed = o is not None and o.outcome == BrickOutcome.PLACED
+        cycle = end - start if was_placed else math.nan
+        energy = positive_work(t_s, power_w, start, end) if was_placed else math.nan
         bricks.append(BrickMetrics(p.index, p.label, outcome, name, e3, exy, ez, yaw, cycle, energy,
                                    bool(o.regrasped) if o else False, int(o.attempts) if o else 0,
                                    float(o.planning_s) if o else 0.0))
@@ -332,7 +332,7 @@ def from_recording(path: str | Path, plan: WallPlan, status: WallStatus | None =
     keys = {topics.JOINT_STATES.key, topics.BRICKS.key, topics.ARM_CONTACTS.key, topics.WALL_STATUS.key}
     stamps: dict[int, float] = {}
     last_tf: tuple[int, object] | None = None
-    contacts = (0, 0, [])
+    contacts: tuple[int, int, list[str]] = (0, 0, [])
     final = status
     for key, msg, _, _ in iter_messages(path, keys):
         stamp = msg.header.stamp.ns if hasattr(msg, "header") else max(  # type: ignore[attr-defined]
