@@ -1,0 +1,189 @@
+"""The base's pure drive core: a twist command in, wheel torques and odometry out.
+
+`DiffDrive` does what the Waffle's OpenCR firmware and turtlebot3_node do between /cmd_vel and
+/odom: clamp the commanded twist to the Waffle's limits, ramp it by acceleration limits, turn it
+into wheel speed targets, close each XM430's velocity loop to a wheel torque, and integrate the
+wheel encoders into a pose. A watchdog ramps a base whose commands stop to rest; an e-stop brakes
+at the deceleration limit and then holds the wheels where they stopped. No bus, no clock: time is
+passed in with every call. See docs/mobile.md for the figures and their sources.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.mobile_scene import XM430_STALL_TORQUE_NM
+
+# XM430-W210: 4096 counts per revolution (ROBOTIS e-Manual, Present Position, 0.088 deg a count)
+# and Present Velocity in units of 0.229 rev/min.
+COUNTS_PER_REV = 4096
+VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
+
+
+class DriveError(ValueError):
+    """A command the drive refuses; the previous command stays in force."""
+
+
+def counts_of(angle_rad: float) -> int:
+    """The encoder count of a wheel angle (multi-turn, the count at or below the angle)."""
+    return math.floor(angle_rad / (2.0 * math.pi) * COUNTS_PER_REV)
+
+
+def angle_of(counts: int) -> float:
+    """The wheel angle (rad) of an encoder count."""
+    return counts * 2.0 * math.pi / COUNTS_PER_REV
+
+
+def quantised_velocity(velocity_rad_s: np.ndarray) -> np.ndarray:
+    """What Present Velocity reports: the speed to the nearest 0.229 rev/min."""
+    return np.round(velocity_rad_s / VELOCITY_UNIT_RAD_S) * VELOCITY_UNIT_RAD_S
+
+
+@dataclass(frozen=True)
+class WheelGeometry:
+    """turtlebot3_node's parameters for the Waffle (turtlebot3_bringup param/waffle.yaml)."""
+    radius_m: float = 0.033
+    separation_m: float = 0.287
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """Speed limits: ROBOTIS e-Manual, TurtleBot3 specifications (Waffle). Accelerations:
+    turtlebot3_navigation2 param/waffle.yaml, velocity_smoother max_accel / max_decel."""
+    linear_m_s: float = 0.26
+    angular_rad_s: float = 1.82
+    linear_accel_m_s2: float = 2.5
+    linear_decel_m_s2: float = 2.5
+    angular_accel_rad_s2: float = 3.2
+    angular_decel_rad_s2: float = 3.2
+
+
+@dataclass(frozen=True)
+class VelocityLoop:
+    """Each wheel's velocity loop, PI on the measured wheel speed, its output within the motor's
+    stall torque (the integral stops growing there). Gains tuned in the mobile scene: a 3 ms time
+    constant on the loaded wheel (about 1.5e-3 kg m^2 of base reflected to each wheel)."""
+    kp_nm_s_per_rad: float = 0.5
+    ki_nm_per_rad: float = 20.0
+    torque_max_nm: float = XM430_STALL_TORQUE_NM
+    hold_gain_per_s: float = 10.0   # e-stop hold: speed target per rad the wheel is off its stop angle
+
+
+@dataclass
+class Odometry:
+    """The base's pose in the odometry frame and its twist, as turtlebot3_node publishes them."""
+    x_m: float = 0.0
+    y_m: float = 0.0
+    theta_rad: float = 0.0
+    v_m_s: float = 0.0
+    omega_rad_s: float = 0.0
+
+
+def ramp(current: float, target: float, accel: float, decel: float, dt_s: float) -> float:
+    """`current` moved toward `target` by at most one step of the limits: `accel` while speeding
+    up, `decel` while slowing down (toward zero, or through it)."""
+    slowing = current * (target - current) < 0
+    limit = (decel if slowing else accel) * dt_s
+    return current + min(max(target - current, -limit), limit)
+
+
+def wheel_speeds_rad_s(v_m_s: float, omega_rad_s: float, geometry: WheelGeometry) -> np.ndarray:
+    """Left and right wheel speeds of a twist."""
+    half = omega_rad_s * geometry.separation_m / 2.0
+    return np.array([(v_m_s - half) / geometry.radius_m, (v_m_s + half) / geometry.radius_m])
+
+
+@dataclass
+class DiffDrive:
+    """The drive: `command` a twist, `update` every control step with the wheels' encoder angles
+    and speeds, apply the torques it returns; `odometry` is the integrated pose."""
+    geometry: WheelGeometry = field(default_factory=WheelGeometry)
+    limits: DriveLimits = field(default_factory=DriveLimits)
+    loop: VelocityLoop = field(default_factory=VelocityLoop)
+    cmd_timeout_s: float = 0.5       # no command for this long: ramp to rest (turtlebot3's cmd_vel_timeout)
+
+    def __post_init__(self) -> None:
+        if not self.cmd_timeout_s > 0:
+            raise DriveError(f"cmd_timeout_s must be > 0 s, not {self.cmd_timeout_s}")
+        self.odometry = Odometry()
+        self.target = (0.0, 0.0)           # the clamped command (m/s, rad/s)
+        self.setpoint = (0.0, 0.0)         # the ramped twist the wheels follow
+        self.estopped = False
+        self.watchdog_tripped = False
+        self._last_cmd_s: float | None = None
+        self._last_s: float | None = None
+        self._last_counts: tuple[int, int] | None = None
+        self._integral_nm = np.zeros(2)
+        self._hold_rad: np.ndarray | None = None
+
+    def command(self, t_s: float, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
+        """Take a twist at time `t_s`; returns it clamped to the limits. Ignored while e-stopped."""
+        if not (math.isfinite(v_m_s) and math.isfinite(omega_rad_s)):
+            raise DriveError(f"twist ({v_m_s} m/s, {omega_rad_s} rad/s) is not finite")
+        lim = self.limits
+        clamped = (min(max(v_m_s, -lim.linear_m_s), lim.linear_m_s),
+                   min(max(omega_rad_s, -lim.angular_rad_s), lim.angular_rad_s))
+        if not self.estopped:
+            self.target = clamped
+            self._last_cmd_s = t_s
+            self.watchdog_tripped = False
+        return clamped
+
+    def estop(self) -> None:
+        """Brake at the deceleration limits and hold; commands are ignored until `release`."""
+        self.estopped = True
+        self.target = (0.0, 0.0)
+
+    def release(self) -> None:
+        self.estopped = False
+        self._hold_rad = None
+        self._last_cmd_s = None
+
+    def update(self, t_s: float, wheel_angle_rad: np.ndarray, wheel_velocity_rad_s: np.ndarray) -> np.ndarray:
+        """One control step at `t_s`: odometry from the encoders, the ramped setpoint, and the two
+        wheel torques (N m, left and right) of the velocity loops."""
+        counts = (counts_of(float(wheel_angle_rad[0])), counts_of(float(wheel_angle_rad[1])))
+        dt_s = 0.0 if self._last_s is None else t_s - self._last_s
+        if dt_s < 0:
+            raise DriveError(f"time went back from {self._last_s} s to {t_s} s")
+        self._integrate(counts, dt_s)
+        self._last_s = t_s
+        if not self.estopped and (self._last_cmd_s is None or t_s - self._last_cmd_s > self.cmd_timeout_s):
+            self.watchdog_tripped = self._last_cmd_s is not None
+            self.target = (0.0, 0.0)
+        lim = self.limits
+        v, w = self.setpoint
+        self.setpoint = (ramp(v, self.target[0], lim.linear_accel_m_s2, lim.linear_decel_m_s2, dt_s),
+                         ramp(w, self.target[1], lim.angular_accel_rad_s2, lim.angular_decel_rad_s2, dt_s))
+        goal_rad_s = wheel_speeds_rad_s(*self.setpoint, self.geometry)
+        measured = quantised_velocity(np.asarray(wheel_velocity_rad_s, dtype=float))
+        if self.estopped and self.setpoint == (0.0, 0.0):
+            encoder_rad = np.array([angle_of(c) for c in counts])
+            if self._hold_rad is None:
+                self._hold_rad = encoder_rad
+            goal_rad_s = self.loop.hold_gain_per_s * (self._hold_rad - encoder_rad)
+        error = goal_rad_s - measured
+        tau_max = self.loop.torque_max_nm
+        self._integral_nm = np.clip(self._integral_nm + self.loop.ki_nm_per_rad * error * dt_s, -tau_max, tau_max)
+        return np.clip(self.loop.kp_nm_s_per_rad * error + self._integral_nm, -tau_max, tau_max)
+
+    def _integrate(self, counts: tuple[int, int], dt_s: float) -> None:
+        """turtlebot3_node's odometry (turtlebot3_node/src/odometry.cpp, calculate_odometry): the
+        arc length and turn of the wheel increments, the heading taken at the step's midpoint."""
+        last, self._last_counts = self._last_counts, counts
+        if last is None or dt_s == 0:
+            return
+        d_left = angle_of(counts[0] - last[0])
+        d_right = angle_of(counts[1] - last[1])
+        g = self.geometry
+        ds_m = g.radius_m * (d_right + d_left) / 2.0
+        dtheta_rad = g.radius_m * (d_right - d_left) / g.separation_m
+        o = self.odometry
+        o.x_m += ds_m * math.cos(o.theta_rad + dtheta_rad / 2.0)
+        o.y_m += ds_m * math.sin(o.theta_rad + dtheta_rad / 2.0)
+        o.theta_rad += dtheta_rad
+        o.v_m_s = ds_m / dt_s
+        o.omega_rad_s = dtheta_rad / dt_s

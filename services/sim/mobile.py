@@ -1,0 +1,133 @@
+"""The arm on its mobile base, stepped: the harness for tests and for the base's service to come.
+
+`MobileSim` is the Simulator (services/sim/core.py) on the mobile scene (shared/mobile_scene.py):
+the arm's commands, servo model, torque limits and safe stop are the Simulator's own, bound to the
+arm's joints in the mobile scene; on top of them it drives the two wheels with torques (limited by
+the XM430's torque-speed line, the same `servo_torque` the arm's servos get) and reports the base's
+ground truth pose and the wheels' encoder angles. Pure core: no bus, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from services.sim.core import Simulator, servo_torque
+from shared.mobile_scene import (
+    ARM_PREFIX,
+    BASE_BODY,
+    BASE_PREFIX,
+    FOOTPRINT_BODY,
+    WAFFLE_URDF,
+    WHEEL_FRICTION,
+    WHEEL_JOINTS,
+    XM430_NO_LOAD_SPEED_RAD_S,
+    XM430_STALL_TORQUE_NM,
+    build_mobile_model,
+)
+
+
+class MobileSim(Simulator):
+    """The arm (by its URDF joint names, as the Simulator) on the Waffle; `apply_wheels` sets the
+    wheel torques, held until the next call."""
+
+    def __init__(self, arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF, *, physics_dt_s: float = 0.001,
+                 servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002, servo_damping: float = 0.1,
+                 initial_position: dict[str, float] | None = None, armature: dict[str, float] | None = None,
+                 wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+        # the Simulator sets up the arm's servo model and command state; its fixed-base model is then
+        # replaced by the mobile scene and every address re-bound to the arm's joints there
+        super().__init__(arm_urdf, physics_dt_s=physics_dt_s, table=False, servo_compliance_rad=servo_compliance_rad,
+                         servo_compliance_m=servo_compliance_m, servo_damping=servo_damping, armature=armature)
+        fixed_qpos0 = {n: float(self.model.qpos0[self.model.jnt_qposadr[self.model.joint(n).id]])
+                       for n in self.joint_names}
+        self.model = build_mobile_model(arm_urdf, base_urdf, timestep_s=physics_dt_s, armature=armature,
+                                        wheel_friction=wheel_friction, start_pose=start_pose)
+        self.data = mujoco.MjData(self.model)
+        jids = [self.model.joint(ARM_PREFIX + n).id for n in self.joint_names]
+        self._qadr = self.model.jnt_qposadr[jids].copy()
+        self._vadr = self.model.jnt_dofadr[jids].copy()
+        self._act = np.array([self.model.actuator(ARM_PREFIX + n).id for n in self.joint_names])
+        self.lower = self.model.jnt_range[jids, 0].copy()
+        self.upper = self.model.jnt_range[jids, 1].copy()
+        wheels = [self.model.joint(BASE_PREFIX + n).id for n in WHEEL_JOINTS]
+        self._wheel_qadr = self.model.jnt_qposadr[wheels].copy()
+        self._wheel_vadr = self.model.jnt_dofadr[wheels].copy()
+        self._wheel_act = np.array([self.model.actuator(BASE_PREFIX + n).id for n in WHEEL_JOINTS])
+        self._wheel_cmd_nm = np.zeros(2)
+        self.wheel_effort_nm = np.zeros(2)     # what the motors really gave, after the torque-speed line
+        self._footprint = self.model.body(FOOTPRINT_BODY).id
+        self._base = self.model.body(BASE_BODY).id
+        self._tool = self.model.body(ARM_PREFIX + "tool_link").id
+        unknown = sorted(set(initial_position or {}) - set(self.joint_names))
+        if unknown:
+            raise ValueError(f"robot.initial_position names unknown joints {unknown}; the model has {self.joint_names}")
+        for n, v in (initial_position or {}).items():
+            self.data.qpos[self._qadr[self.joint_names.index(n)]] = v
+        # the gripper's mimic finger starts where its constraint puts it (a linear mimic, as the URDF's)
+        for e in np.flatnonzero(self.model.eq_type == mujoco.mjtEq.mjEQ_JOINT):
+            follower, leader = self.model.eq_obj1id[e], self.model.eq_obj2id[e]
+            if leader >= 0:
+                x = self.data.qpos[self.model.jnt_qposadr[leader]] - self.model.qpos0[self.model.jnt_qposadr[leader]]
+                self.data.qpos[self.model.jnt_qposadr[follower]] = (
+                    self.model.qpos0[self.model.jnt_qposadr[follower]] + np.polyval(self.model.eq_data[e, 4::-1], x))
+        assert all(abs(self.model.qpos0[a] - fixed_qpos0[n]) < 1e-12 for n, a in zip(self.joint_names, self._qadr))
+        mujoco.mj_forward(self.model, self.data)
+        self._effort_step = -1
+
+    # --- the wheels ---------------------------------------------------------------------------------
+
+    def apply_wheels(self, torque_nm: np.ndarray) -> None:
+        """The wheel torques (N m, left and right) the drive asks for; the motors give what their
+        torque-speed line allows, re-evaluated every step."""
+        t = np.asarray(torque_nm, dtype=float)
+        if t.shape != (2,) or not np.isfinite(t).all():
+            raise ValueError(f"wheel torques must be 2 finite values (left, right) in N m, not {torque_nm!r}")
+        self._wheel_cmd_nm = t.copy()
+
+    @property
+    def wheel_position_rad(self) -> np.ndarray:
+        """The wheels' angles (left, right), what the XM430s' encoders measure (before quantising)."""
+        return self.data.qpos[self._wheel_qadr]
+
+    @property
+    def wheel_velocity_rad_s(self) -> np.ndarray:
+        return self.data.qvel[self._wheel_vadr]
+
+    def step(self) -> None:
+        inf = np.full(2, np.inf)
+        self.wheel_effort_nm = servo_torque(self._wheel_cmd_nm, self.wheel_velocity_rad_s, self.wheel_position_rad,
+                                            np.full(2, XM430_STALL_TORQUE_NM), np.full(2, XM430_NO_LOAD_SPEED_RAD_S),
+                                            -inf, inf)
+        self.data.ctrl[self._wheel_act] = self.wheel_effort_nm
+        super().step()
+
+    # --- ground truth -------------------------------------------------------------------------------
+
+    def base_pose(self) -> tuple[float, float, float]:
+        """Where base_footprint is on the floor: x m, y m, yaw rad (ground truth)."""
+        x, y = self.data.xpos[self._footprint, :2]
+        r = self.data.xmat[self._footprint].reshape(3, 3)
+        return float(x), float(y), math.atan2(r[1, 0], r[0, 0])
+
+    def base_twist(self) -> tuple[float, float]:
+        """The base's forward speed (m/s, along its heading) and yaw rate (rad/s), ground truth."""
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self._footprint, vel, 1)
+        return float(vel[3]), float(vel[2])
+
+    def base_tilt_rad(self) -> float:
+        """The angle between the platform's up axis and the vertical."""
+        return math.acos(min(1.0, float(self.data.xmat[self._base][8])))
+
+    def tool_position_m(self) -> np.ndarray:
+        """The arm's tool frame in the world (m)."""
+        return self.data.xpos[self._tool].copy()
+
+    def mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's base frame in the world: position (m) and rotation matrix."""
+        b = self.model.body(ARM_PREFIX + "base_link").id
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
