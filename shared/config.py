@@ -401,6 +401,37 @@ class StatePublisherConfig:
 
 
 @dataclass
+class BaseConfig:
+    """`[base]`: the mobile platform the arm stands on (docs/mobile.md). No urdf (the default): no
+    base, the arm on its fixed table as before. The controller's model stays the arm alone, fixed at
+    the mount: robot.urdf is still the one it reads."""
+    urdf: str = ""                      # the platform's URDF (shared/robots/turtlebot3_waffle.urdf); relative to the root
+    mount_frame: str = "arm_mount"      # the platform's link the arm's root link stands on
+    # tyre on floor sliding friction: 0.8 for rubber on dry concrete; lower for a dusty or wet floor
+    wheel_friction: float = 0.8
+    cmd_timeout_s: float = 0.5          # no velocity command for this long: the base ramps to rest
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.urdf)
+
+    @property
+    def urdf_path(self) -> Path:
+        p = Path(self.urdf)
+        return p if p.is_absolute() else ROOT / p
+
+    def check(self) -> None:
+        if self.enabled and not self.urdf_path.is_file():
+            raise ConfigError(f"base.urdf {self.urdf_path} does not exist")
+        if not self.mount_frame:
+            raise ConfigError("base.mount_frame must name the platform's link the arm stands on")
+        if not 0 < self.wheel_friction <= 2.0:
+            raise ConfigError(f"base.wheel_friction must be within (0, 2], not {self.wheel_friction}")
+        if not self.cmd_timeout_s > 0:
+            raise ConfigError(f"base.cmd_timeout_s must be > 0 s, not {self.cmd_timeout_s}")
+
+
+@dataclass
 class LaunchConfig:
     services: list[str] = field(default_factory=lambda: ["router", "recorder", "sim", "controller", "planner",
                                                          "state_publisher"])
@@ -429,6 +460,7 @@ class Config:
     launch: LaunchConfig = field(default_factory=LaunchConfig)
     servo_bridge: ServoBridgeConfig = field(default_factory=ServoBridgeConfig)
     state_publisher: StatePublisherConfig = field(default_factory=StatePublisherConfig)
+    base: BaseConfig = field(default_factory=BaseConfig)   # the mobile platform; none by default
     source: str = field(default="", metadata=NOT_IN_FILE)   # the TOML text loaded (recorded as attachment)
     path: str = field(default="", metadata=NOT_IN_FILE)
 
