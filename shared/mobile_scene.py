@@ -44,6 +44,11 @@ WHEEL_ARMATURE_KG_M2 = 1.5e-8 * XM430_GEAR_RATIO ** 2
 # Rubber tyre on dry concrete: sliding friction about 0.6 to 0.85 in engineering tables (e.g. the
 # Engineering ToolBox's friction coefficients); 0.8 is the dry, clean floor.
 WHEEL_FRICTION = 0.8
+# MuJoCo's soft contacts let a tyre under a steady traction force creep: at the default 20 ms time
+# constant the casters' drag alone made the wheels turn 0.7 % more than the base moved, straight and
+# in a turn (measured). A 5 ms time constant (five steps at 1 kHz) leaves 0.05 %, and the slip that
+# remains is where friction runs out.
+TYRE_SOLREF = (0.005, 1.0)
 # A ball caster rolls: what resists is rolling resistance, not sliding friction; 0.01 stands for it.
 CASTER_FRICTION = 0.01
 
@@ -71,6 +76,12 @@ def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,
     spec.compiler.degree = False
     spec.option.timestep = arm.option.timestep
     spec.option.integrator = arm.option.integrator
+    # MuJoCo's soft contacts let a wheel creep under traction; with its default pyramidal cones the
+    # creep grows with the friction coefficient, so a dry floor drifted more than a wet one. Elliptic
+    # cones with friction ten times stiffer than the normal direction (as the wall scene holds its
+    # bricks, shared/scene.py) leave creep small and slip where friction really runs out.
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.option.impratio = 10.0
     world = spec.worldbody
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1], rgba=[0.55, 0.55, 0.52, 1])
     world.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
@@ -92,8 +103,15 @@ def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,
         spec.add_exclude(bodyname1=ARM_PREFIX + "base_link", bodyname2=b.name)
         for g in b.geoms:
             if b.name in (BASE_PREFIX + w.replace("_joint", "_link") for w in WHEEL_JOINTS):
+                # The tyre touches the floor on its centre line: an ellipsoid of the wheel's radius and
+                # half its width. The URDF's cylinder touches with its two rim edges, which scrub in a
+                # turn and act as a track 2 mm wider than the 0.287 m the odometry uses (measured).
+                radius_m, half_width_m = g.size[0], g.size[1]
+                g.type = mujoco.mjtGeom.mjGEOM_ELLIPSOID
+                g.size = [radius_m, radius_m, half_width_m]
                 g.friction = [wheel_friction, 0.005, 0.0001]
-                g.priority = 1   # the tyre's friction, not the floor's default, makes the pair
+                g.solref = list(TYRE_SOLREF)
+                g.priority = 1   # the tyre's friction and stiffness, not the floor's defaults, make the pair
             elif b.name in (BASE_PREFIX + c for c in CASTER_LINKS):
                 g.friction = [CASTER_FRICTION, 0.0, 0.0]
                 g.priority = 1

@@ -58,14 +58,15 @@ def test_the_platform_as_built_has_the_published_mass_wheels_and_track(model: mu
     assert np.linalg.norm(d.xpos[left] - d.xpos[right]) == pytest.approx(0.287, abs=1e-6)
     for w in (left, right):
         geom = next(g for g in range(model.ngeom) if model.geom_bodyid[g] == w and model.geom_contype[g])
-        assert model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_CYLINDER
-        assert model.geom_size[geom][0] == pytest.approx(0.033)
+        # the tyre as an ellipsoid of the wheel's radius and half its width (shared/mobile_scene.py)
+        assert model.geom_type[geom] == mujoco.mjtGeom.mjGEOM_ELLIPSOID
+        assert model.geom_size[geom] == pytest.approx([0.033, 0.033, 0.009])
         assert d.xpos[w][2] == pytest.approx(0.033, abs=1e-6)      # the axle one radius above the floor
     # the published envelope: 306 mm wide (wheel outer faces), 141 mm high (the LDS-01's top)
     top = max(d.geom_xpos[g][2] + model.geom_size[g][1] for g in range(model.ngeom)
               if model.body(model.geom_bodyid[g]).name == BASE_PREFIX + "base_scan")
     width = 2 * (d.xpos[left][1] + model.geom_size[next(g for g in range(model.ngeom)
-                                                        if model.geom_bodyid[g] == left)][1])
+                                                        if model.geom_bodyid[g] == left)][2])
     assert top == pytest.approx(0.141, abs=0.001)
     assert width == pytest.approx(0.306, abs=0.002)
     assert d.xpos[model.body(BASE_PREFIX + "base_scan").id] == pytest.approx([-0.064, 0.0, 0.132])
@@ -259,9 +260,10 @@ def test_acceleration_ramps_hold_in_the_scene() -> None:
     for _ in range(150):
         run(sim, drive, 0.001, (0.26, 0.0), command_period_s=0.001)
         speeds.append(sim.base_twist()[0])
-    accel = np.diff(np.convolve(speeds, np.ones(10) / 10, mode="valid")) / DT_S   # 10 ms mean against contact chatter
-    print(f"\nramp up to 0.26 m/s: peak acceleration {accel.max():.2f} m/s^2 (limit 2.5)")
-    assert accel.max() < 2.5 * 1.15
+    # over 20 ms windows: the wheels' loops lag the ramp by a few ms and catch up
+    accel = (np.array(speeds[20:]) - np.array(speeds[:-20])) / 0.02
+    print(f"\nramp up to 0.26 m/s: peak acceleration over 20 ms {accel.max():.2f} m/s^2 (limit 2.5)")
+    assert accel.max() < 2.5 * 1.1
     assert speeds[50] == pytest.approx(2.5 * 0.05, abs=0.02)   # on the ramp, not a step
 
 
@@ -318,44 +320,65 @@ def test_odometry_drift_on_a_square_comes_from_the_contacts() -> None:
     """The same square on a dry floor and on a slippery one: slip, and with it the odometry's error,
     grows as the tyres' friction falls below what the 2.5 m/s^2 ramps ask of them."""
     dry = square(*mobile())
-    slippery = square(*mobile(wheel_friction=0.1))
+    slippery = square(*mobile(wheel_friction=0.1))   # below the 0.26 the 2.5 m/s^2 ramps need
     print(f"\nsquare of 0.4 m sides: odometry off by {dry * 1000:.2f} mm (friction 0.8), "
           f"{slippery * 1000:.2f} mm (friction 0.1)")
-    assert dry < 0.01
-    assert slippery > 2 * dry
+    assert dry < 0.003
+    assert slippery > 3 * dry
+
+
+# the launch files' reflected rotor inertia of the AX-12As (shared/config/bricklaying.toml)
+ARM_ARMATURE = {"shoulder_yaw": 1e-3, "shoulder_pitch": 2e-3, "elbow_pitch": 2e-3, "wrist_pitch": 1e-3,
+                "wrist_roll": 1e-3, "gripper": 0.05}
 
 
 def test_the_arm_moving_on_a_standing_base() -> None:
-    """A shoulder swing at the planner's speed and acceleration bounds, on the standing base and on
-    the fixed base: how far the platform tilts and the tool strays from where the fixed-base arm puts it."""
-    fixed = Simulator(ARM_URDF, table=False, initial_position={"gripper": 0.02})
-    sim, drive = mobile()
-    fixed.apply(JointCommand(name=list(fixed.joint_names), mode=JointCommand.MODE_POSITION,
-                             position=fixed.position.copy(), velocity=np.zeros(6)))
-    for _ in range(round(SETTLE_S / DT_S)):
-        fixed.step()
-    p0, r0 = sim.mount_pose()
-    start = fixed.position.copy()
-    lean_rad, move_s = 1.2, 1.0          # min-jerk: peak 2.25 rad/s and 6.9 rad/s^2 (planner: 2.26, 8.0)
-    tilt, error = [], []
-    tool = fixed.model.body("tool_link").id
-    for k in range(round(1.5 / DT_S)):
-        s = min(k * DT_S / move_s, 1.0)
-        goal = start.copy()
-        goal[1] += lean_rad * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
-        vel = np.zeros(6)
-        vel[1] = lean_rad * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / move_s if s < 1 else 0.0
-        for s_ in (fixed, sim):
-            s_.apply(JointCommand(name=list(s_.joint_names), mode=JointCommand.MODE_POSITION, position=goal, velocity=vel))
+    """A shoulder lean and a yaw swing at the planner's speed and acceleration bounds, on the standing
+    base and on the fixed base: how far the platform tilts, how far the tool strays from where the
+    fixed-base arm puts it, and how much of that is the mount moving (what the controller's
+    fixed-base model cannot see)."""
+    kw = {"initial_position": {"gripper": 0.02}, "armature": ARM_ARMATURE}
+    fixed = Simulator(ARM_URDF, table=False, **kw)  # type: ignore[arg-type]
+    sim = MobileSim(ARM_URDF, **kw)  # type: ignore[arg-type]
+    drive = DiffDrive()                   # no command: the wheels' loops hold the base still
+    both = (fixed, sim)
+
+    def step() -> None:
         sim.apply_wheels(drive.update(sim.time_ns * 1e-9, sim.wheel_position_rad, sim.wheel_velocity_rad_s))
         fixed.step()
         sim.step()
+
+    for s_ in both:
+        standing(s_)  # type: ignore[arg-type]
+    for _ in range(round(SETTLE_S / DT_S)):
+        step()
+    p0, r0 = sim.mount_pose()
+    start = fixed.position.copy()
+    # min-jerk moves of 1 s: peak 1.875 x amplitude rad/s and 5.77 x amplitude rad/s^2 (planner: 2.26, 8.0)
+    amplitude_rad = np.array([1.2, 0.9, 0.0, 0.0, 0.0, 0.0])    # yaw swing, forward lean
+    tilt, error, mount_error = [], [], []
+    tool = fixed.model.body("tool_link").id
+    for k in range(round(1.5 / DT_S)):
+        s = min(k * DT_S, 1.0)
+        goal = start + amplitude_rad * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+        vel = amplitude_rad * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4)
+        for s_ in both:
+            s_.apply(JointCommand(name=list(s_.joint_names), mode=JointCommand.MODE_POSITION, position=goal, velocity=vel))
+        step()
+        p, r = sim.mount_pose()
+        tool_m = sim.tool_position_m()
         tilt.append(sim.base_tilt_rad())
-        error.append(float(np.linalg.norm(sim.tool_position_m() - (p0 + r0 @ fixed.data.xpos[tool]))))
-    print(f"\narm leaning 1.2 rad on the standing base: tilt up to {math.degrees(max(tilt)):.3f} deg, "
-          f"tool off the fixed-base arm's by up to {max(error) * 1000:.2f} mm ({error[-1] * 1000:.2f} mm at rest)")
-    assert max(tilt) < math.radians(1.0)
-    assert max(error) < 0.01
+        error.append(float(np.linalg.norm(tool_m - (p0 + r0 @ fixed.data.xpos[tool]))))
+        # the tool where the arm's own joints put it, had the mount stayed where it stood
+        mount_error.append(float(np.linalg.norm(tool_m - (p0 + r0 @ (r.T @ (tool_m - p))))))
+    x, y, yaw = sim.base_pose()
+    print(f"\narm swinging on the standing base: tilt up to {math.degrees(max(tilt)):.3f} deg; tool off the "
+          f"fixed-base arm's by up to {max(error) * 1000:.2f} mm ({error[-1] * 1000:.2f} mm at rest), of which "
+          f"the mount's motion {max(mount_error) * 1000:.2f} mm; base moved {math.hypot(x, y) * 1000:.2f} mm, "
+          f"yawed {math.degrees(yaw):.3f} deg")
+    assert max(tilt) < math.radians(0.5)
+    assert max(error) < 0.002 and error[-1] < 0.0005
+    assert max(mount_error) < 0.001
 
 
 def test_the_harness_refuses_bad_wheel_torques() -> None:
