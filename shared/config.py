@@ -405,7 +405,7 @@ class BaseConfig:
     """`[base]`: the mobile platform the arm stands on (docs/mobile.md). No urdf (the default): no
     base, the arm on its fixed table as before. The controller's model stays the arm alone, fixed at
     the mount: robot.urdf is still the one it reads."""
-    urdf: str = ""                      # the platform's URDF (shared/robots/turtlebot3_waffle.urdf); relative to the root
+    urdf: str = ""                      # the platform (shared/robots/turtlebot3_waffle.urdf); relative to the root
     mount_frame: str = "arm_mount"      # the platform's link the arm's root link stands on
     # tyre on floor sliding friction: 0.8 for rubber on dry concrete; lower for a dusty or wet floor
     wheel_friction: float = 0.8

@@ -86,8 +86,8 @@ def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1], rgba=[0.55, 0.55, 0.52, 1])
     world.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
     x_m, y_m, yaw_rad = start_pose
-    spec.attach(base, prefix=BASE_PREFIX, frame=world.add_frame(pos=[x_m, y_m, 0.0],
-                                                               quat=[math.cos(yaw_rad / 2), 0, 0, math.sin(yaw_rad / 2)]))
+    start = world.add_frame(pos=[x_m, y_m, 0.0], quat=[math.cos(yaw_rad / 2), 0, 0, math.sin(yaw_rad / 2)])
+    spec.attach(base, prefix=BASE_PREFIX, frame=start)
     footprint = spec.body(FOOTPRINT_BODY)
     if footprint is None:
         raise ValueError(f"{base_urdf}: the platform's root link must be base_footprint")

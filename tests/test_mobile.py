@@ -78,9 +78,10 @@ def test_the_urdf_inertias_are_those_of_its_shapes() -> None:
         inertial, geometry = link.find("inertial"), link.find("collision/geometry")
         if inertial is None or geometry is None:
             continue
-        m = float(inertial.find("mass").get("value"))  # type: ignore[union-attr]
-        inertia = inertial.find("inertia")
-        got = [float(inertia.get(k)) for k in ("ixx", "iyy", "izz")]  # type: ignore[union-attr, arg-type]
+        mass, inertia = inertial.find("mass"), inertial.find("inertia")
+        assert mass is not None and inertia is not None
+        m = float(mass.get("value", "nan"))
+        got = [float(inertia.get(k, "nan")) for k in ("ixx", "iyy", "izz")]
         shape = geometry[0]
         if shape.tag == "box":
             a, b, c = (float(v) for v in shape.get("size", "").split())
@@ -111,6 +112,11 @@ def test_the_base_section_is_optional_and_checked(tmp_path: Path) -> None:
     good.write_text(text + '\n[base]\nurdf = "shared/robots/turtlebot3_waffle.urdf"\ncmd_timeout_s = 0.25\n')
     cfg = config.load(good)
     assert cfg.base.enabled and cfg.base.urdf_path == WAFFLE_URDF and cfg.base.cmd_timeout_s == 0.25
+    sim = MobileSim.from_config(cfg)       # the arm of [robot], on the platform of [base]
+    assert sim.joint_names == Simulator(cfg.robot.urdf_path, table=False).joint_names
+    assert sim.mount_pose()[0] == pytest.approx([-0.064, 0.0, 0.166])
+    with pytest.raises(ValueError, match="no \\[base\\] platform"):
+        MobileSim.from_config(config.load())
     for bad, says in (('urdf = "nope.urdf"', "base.urdf"), ("wheel_friction = -1.0", "base.wheel_friction"),
                       ("cmd_timeout_s = 0.0", "base.cmd_timeout_s"), ("wheels = 2", "unknown key")):
         p = tmp_path / "bad.toml"
@@ -227,8 +233,8 @@ def test_driving_straight_at_0_2_m_s_for_3_s() -> None:
     assert travelled == pytest.approx(0.6 - 0.008, rel=0.02)
     o = drive.odometry
     odo_error_m = math.hypot(o.x_m - (x - x0), o.y_m - (y - y0))
-    print(f"\nstraight 3 s at 0.2 m/s: travelled {travelled * 1000:.1f} mm, odometry off by {odo_error_m * 1000:.2f} mm, "
-          f"heading {math.degrees(yaw):.3f} deg")
+    print(f"\nstraight 3 s at 0.2 m/s: travelled {travelled * 1000:.1f} mm, "
+          f"odometry off by {odo_error_m * 1000:.2f} mm, heading {math.degrees(yaw):.3f} deg")
     assert odo_error_m < 0.01 * travelled
     assert abs(yaw) < math.radians(0.5)
 
@@ -249,7 +255,8 @@ def test_a_turn_in_place_at_1_82_rad_s() -> None:
     run(sim, drive, 1.5, (0.0, 1.82))
     _, w = sim.base_twist()
     x, y, _ = sim.base_pose()
-    print(f"\nturn in place at 1.82 rad/s: yaw rate {w:.3f} rad/s, centre moved {math.hypot(x - x0, y - y0) * 1000:.2f} mm")
+    print(f"\nturn in place at 1.82 rad/s: yaw rate {w:.3f} rad/s, "
+          f"centre moved {math.hypot(x - x0, y - y0) * 1000:.2f} mm")
     assert w == pytest.approx(1.82, rel=0.03)
     assert math.hypot(x - x0, y - y0) < 0.005
 
@@ -363,7 +370,8 @@ def test_the_arm_moving_on_a_standing_base() -> None:
         goal = start + amplitude_rad * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
         vel = amplitude_rad * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4)
         for s_ in both:
-            s_.apply(JointCommand(name=list(s_.joint_names), mode=JointCommand.MODE_POSITION, position=goal, velocity=vel))
+            s_.apply(JointCommand(name=list(s_.joint_names), mode=JointCommand.MODE_POSITION, position=goal,
+                                  velocity=vel))
         step()
         p, r = sim.mount_pose()
         tool_m = sim.tool_position_m()

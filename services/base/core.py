@@ -39,7 +39,8 @@ def angle_of(counts: int) -> float:
 
 def quantised_velocity(velocity_rad_s: np.ndarray) -> np.ndarray:
     """What Present Velocity reports: the speed to the nearest 0.229 rev/min."""
-    return np.round(velocity_rad_s / VELOCITY_UNIT_RAD_S) * VELOCITY_UNIT_RAD_S
+    out: np.ndarray = np.round(velocity_rad_s / VELOCITY_UNIT_RAD_S) * VELOCITY_UNIT_RAD_S
+    return out
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,8 @@ class DiffDrive:
         error = goal_rad_s - measured
         tau_max = self.loop.torque_max_nm
         self._integral_nm = np.clip(self._integral_nm + self.loop.ki_nm_per_rad * error * dt_s, -tau_max, tau_max)
-        return np.clip(self.loop.kp_nm_s_per_rad * error + self._integral_nm, -tau_max, tau_max)
+        torque_nm: np.ndarray = np.clip(self.loop.kp_nm_s_per_rad * error + self._integral_nm, -tau_max, tau_max)
+        return torque_nm
 
     def _integrate(self, counts: tuple[int, int], dt_s: float) -> None:
         """turtlebot3_node's odometry (turtlebot3_node/src/odometry.cpp, calculate_odometry): the

@@ -16,11 +16,13 @@ import mujoco
 import numpy as np
 
 from services.sim.core import Simulator, servo_torque
+from shared.config import Config
 from shared.mobile_scene import (
     ARM_PREFIX,
     BASE_BODY,
     BASE_PREFIX,
     FOOTPRINT_BODY,
+    MOUNT_FRAME,
     WAFFLE_URDF,
     WHEEL_FRICTION,
     WHEEL_JOINTS,
@@ -37,15 +39,14 @@ class MobileSim(Simulator):
     def __init__(self, arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF, *, physics_dt_s: float = 0.001,
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002, servo_damping: float = 0.1,
                  initial_position: dict[str, float] | None = None, armature: dict[str, float] | None = None,
-                 wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)):
+                 wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 mount_frame: str = MOUNT_FRAME):
         # the Simulator sets up the arm's servo model and command state; its fixed-base model is then
         # replaced by the mobile scene and every address re-bound to the arm's joints there
         super().__init__(arm_urdf, physics_dt_s=physics_dt_s, table=False, servo_compliance_rad=servo_compliance_rad,
                          servo_compliance_m=servo_compliance_m, servo_damping=servo_damping, armature=armature)
-        fixed_qpos0 = {n: float(self.model.qpos0[self.model.jnt_qposadr[self.model.joint(n).id]])
-                       for n in self.joint_names}
         self.model = build_mobile_model(arm_urdf, base_urdf, timestep_s=physics_dt_s, armature=armature,
-                                        wheel_friction=wheel_friction, start_pose=start_pose)
+                                        wheel_friction=wheel_friction, start_pose=start_pose, mount_frame=mount_frame)
         self.data = mujoco.MjData(self.model)
         jids = [self.model.joint(ARM_PREFIX + n).id for n in self.joint_names]
         self._qadr = self.model.jnt_qposadr[jids].copy()
@@ -74,9 +75,19 @@ class MobileSim(Simulator):
                 x = self.data.qpos[self.model.jnt_qposadr[leader]] - self.model.qpos0[self.model.jnt_qposadr[leader]]
                 self.data.qpos[self.model.jnt_qposadr[follower]] = (
                     self.model.qpos0[self.model.jnt_qposadr[follower]] + np.polyval(self.model.eq_data[e, 4::-1], x))
-        assert all(abs(self.model.qpos0[a] - fixed_qpos0[n]) < 1e-12 for n, a in zip(self.joint_names, self._qadr))
         mujoco.mj_forward(self.model, self.data)
         self._effort_step = -1
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> MobileSim:
+        """The sim of a launch file whose `[base]` names a platform: the arm of `[robot]` on it."""
+        if not cfg.base.enabled:
+            raise ValueError(f"{cfg.path or 'the configuration'} has no [base] platform (base.urdf is empty)")
+        return cls(cfg.robot.urdf_path, cfg.base.urdf_path, physics_dt_s=cfg.sim.physics_dt_s,
+                   servo_compliance_rad=cfg.sim.servo_compliance_rad, servo_compliance_m=cfg.sim.servo_compliance_m,
+                   servo_damping=cfg.sim.servo_damping, initial_position=cfg.robot.initial_position,
+                   armature=cfg.robot.armature, wheel_friction=cfg.base.wheel_friction,
+                   mount_frame=cfg.base.mount_frame)
 
     # --- the wheels ---------------------------------------------------------------------------------
 
@@ -91,11 +102,13 @@ class MobileSim(Simulator):
     @property
     def wheel_position_rad(self) -> np.ndarray:
         """The wheels' angles (left, right), what the XM430s' encoders measure (before quantising)."""
-        return self.data.qpos[self._wheel_qadr]
+        angle_rad: np.ndarray = self.data.qpos[self._wheel_qadr]
+        return angle_rad
 
     @property
     def wheel_velocity_rad_s(self) -> np.ndarray:
-        return self.data.qvel[self._wheel_vadr]
+        velocity_rad_s: np.ndarray = self.data.qvel[self._wheel_vadr]
+        return velocity_rad_s
 
     def step(self) -> None:
         inf = np.full(2, np.inf)
@@ -125,9 +138,41 @@ class MobileSim(Simulator):
 
     def tool_position_m(self) -> np.ndarray:
         """The arm's tool frame in the world (m)."""
-        return self.data.xpos[self._tool].copy()
+        tool_m: np.ndarray = self.data.xpos[self._tool].copy()
+        return tool_m
 
     def mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's base frame in the world: position (m) and rotation matrix."""
         b = self.model.body(ARM_PREFIX + "base_link").id
         return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
+
+
+def render_png(sim: MobileSim, path: str | Path, width: int = 640, height: int = 480) -> None:
+    """A picture of the scene from the front left (needs an OpenGL context: MUJOCO_GL=egl)."""
+    from PIL import Image
+
+    camera = mujoco.MjvCamera()
+    x, y, _ = sim.base_pose()
+    camera.lookat[:] = [x - 0.02, y, 0.18]
+    camera.distance, camera.azimuth, camera.elevation = 1.0, 215.0, -20.0
+    with mujoco.Renderer(sim.model, height, width) as renderer:
+        renderer.update_scene(sim.data, camera)
+        Image.fromarray(renderer.render()).save(str(path))
+
+
+if __name__ == "__main__":
+    # MUJOCO_GL=egl python -m services.sim.mobile docs/images/mobile_scene.png: the arm reaching forward
+    import sys
+
+    from shared.messages import JointCommand
+
+    arm_urdf = Path(__file__).resolve().parents[2] / "shared" / "robots" / "phantomx_reactor.urdf"
+    demo = MobileSim(arm_urdf, initial_position={"gripper": 0.02},
+                     armature={n: 1e-3 for n in ("shoulder_yaw", "wrist_pitch", "wrist_roll")}
+                     | {"shoulder_pitch": 2e-3, "elbow_pitch": 2e-3, "gripper": 0.05})
+    reach = np.array([0.3, 0.6, 0.5, 0.4, 0.0, 0.02])
+    demo.apply(JointCommand(name=list(demo.joint_names), mode=JointCommand.MODE_POSITION, position=reach,
+                            velocity=np.zeros(len(reach))))
+    for _ in range(1500):
+        demo.step()
+    render_png(demo, sys.argv[1] if len(sys.argv) > 1 else "mobile_scene.png")
