@@ -389,6 +389,42 @@ def test_the_arm_moving_on_a_standing_base() -> None:
     assert max(mount_error) < 0.001
 
 
+def test_braking_at_the_limit_with_the_arm_reaching_forward_lifts_the_casters() -> None:
+    """Statics says when: the base pitches forward over its axle once a * h > g * x, with x how far
+    the centre of mass is behind the axle and h its height. Reaching forward (upper arm and forearm
+    level) puts it 21 mm behind at 0.13 m, so braking past ~1.6 m/s^2 lifts the casters; the
+    e-stop's 2.5 m/s^2 does, 1.0 m/s^2 does not."""
+    outstretched = {"shoulder_pitch": math.pi / 2, "elbow_pitch": -math.pi / 2, "gripper": 0.02}
+    m = build_mobile_model(ARM_URDF)
+    d = mujoco.MjData(m)
+    for n, v in outstretched.items():
+        d.qpos[m.jnt_qposadr[m.joint(ARM_PREFIX + n).id]] = v
+    mujoco.mj_forward(m, d)
+    com_x_m, _, com_z_m = d.subtree_com[m.body(BASE_PREFIX + "base_footprint").id]
+    tip_accel_m_s2 = 9.81 * -com_x_m / com_z_m
+    assert 1.0 < tip_accel_m_s2 < 2.5
+    tilt_deg = {}
+    for decel in (2.5, 1.0):
+        sim = MobileSim(ARM_URDF, initial_position=outstretched, armature=ARM_ARMATURE)
+        standing(sim)
+        drive = DiffDrive(limits=DriveLimits(linear_decel_m_s2=decel))
+        run(sim, drive, SETTLE_S)
+        run(sim, drive, 1.0, (0.26, 0.0))
+        drive.estop()
+        tilts = []
+        for _ in range(100):
+            run(sim, drive, 0.01)
+            tilts.append(sim.base_tilt_rad())
+        tilt_deg[decel] = math.degrees(max(tilts))
+        assert math.degrees(tilts[-1]) < 0.1       # back on its casters
+    print(f"\narm reaching forward, centre of mass {-com_x_m * 1000:.1f} mm behind the axle "
+          f"at {com_z_m * 1000:.0f} mm: "
+          f"tips past {tip_accel_m_s2:.2f} m/s^2; e-stop from 0.26 m/s pitches {tilt_deg[2.5]:.2f} deg at 2.5 m/s^2, "
+          f"{tilt_deg[1.0]:.3f} deg at 1.0 m/s^2")
+    assert tilt_deg[2.5] > 0.5
+    assert tilt_deg[1.0] < 0.1
+
+
 def test_the_harness_refuses_bad_wheel_torques() -> None:
     sim = MobileSim(ARM_URDF)
     with pytest.raises(ValueError, match="2 finite values"):
