@@ -53,7 +53,8 @@ class WheelGeometry:
 @dataclass(frozen=True)
 class DriveLimits:
     """Speed limits: ROBOTIS e-Manual, TurtleBot3 specifications (Waffle). Accelerations:
-    turtlebot3_navigation2 param/waffle.yaml, velocity_smoother max_accel / max_decel."""
+    turtlebot3_navigation2 param/humble/waffle.yaml, the local planner's acc_lim_x / decel_lim_x
+    and acc_lim_theta / decel_lim_theta."""
     linear_m_s: float = 0.26
     angular_rad_s: float = 1.82
     linear_accel_m_s2: float = 2.5
@@ -104,7 +105,7 @@ class DiffDrive:
     geometry: WheelGeometry = field(default_factory=WheelGeometry)
     limits: DriveLimits = field(default_factory=DriveLimits)
     loop: VelocityLoop = field(default_factory=VelocityLoop)
-    cmd_timeout_s: float = 0.5       # no command for this long: ramp to rest (turtlebot3's cmd_vel_timeout)
+    cmd_timeout_s: float = 0.5       # no command for this long: ramp to rest (diff_drive_controller's cmd_vel_timeout)
 
     def __post_init__(self) -> None:
         if not self.cmd_timeout_s > 0:
@@ -174,7 +175,9 @@ class DiffDrive:
 
     def _integrate(self, counts: tuple[int, int], dt_s: float) -> None:
         """turtlebot3_node's odometry (turtlebot3_node/src/odometry.cpp, calculate_odometry): the
-        arc length and turn of the wheel increments, the heading taken at the step's midpoint."""
+        arc length and turn of the wheel increments, the heading taken at the step's midpoint. Its
+        wheels-only branch: turtlebot3 takes the turn from the IMU by default (use_imu), and the
+        scene has no IMU yet."""
         last, self._last_counts = self._last_counts, counts
         if last is None or dt_s == 0:
             return
