@@ -53,7 +53,7 @@ class TrajectoryFollower:
             except TimeoutError:
                 pass
             return None
-        st = self.book.take(gid, STATUS_WAIT_S)
+        st: TrajectoryStatus | None = self.book.take(gid, STATUS_WAIT_S)
         if st is not None:
             return st
         state = {m.GoalStatus.STATUS_SUCCEEDED: TrajectoryStatus.SUCCEEDED,

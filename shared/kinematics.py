@@ -105,12 +105,14 @@ def rotation_log(R: np.ndarray) -> np.ndarray:
     sin_t = float(np.linalg.norm(v))
     t = math.atan2(sin_t, cos_t)
     if cos_t > -0.9:   # t / sin(t) is well conditioned here (-> 1 at t = 0)
-        return v * (1.0 if sin_t < 1e-12 else t / sin_t)
+        w: np.ndarray = v * (1.0 if sin_t < 1e-12 else t / sin_t)
+        return w
     # near pi sin(t) carries no accuracy: the axis from (R + R^T)/2 - cos(t) I = (1 - cos t) a a^T
     B = (R + R.T) / 2.0 - cos_t * np.eye(3)
     k = int(np.argmax(np.diag(B)))
     axis = B[:, k] / math.sqrt(B[k, k] * (1.0 - cos_t))
-    return (axis if axis @ v >= 0.0 else -axis) * t
+    w_pi: np.ndarray = (axis if axis @ v >= 0.0 else -axis) * t
+    return w_pi
 
 
 # --- the DH chain ---------------------------------------------------------------------------------
@@ -134,6 +136,14 @@ class DHChain:
     rows: tuple[DHRow, ...]
     base: np.ndarray = field(default_factory=lambda: np.eye(4))   # world <- DH frame 0
     tool: np.ndarray = field(default_factory=lambda: np.eye(4))   # DH frame n <- tool frame
+    # flat DH parameter vectors for the vectorised forward kinematics, derived in __post_init__
+    _a: np.ndarray = field(init=False, repr=False)
+    _alpha: np.ndarray = field(init=False, repr=False)
+    _d: np.ndarray = field(init=False, repr=False)
+    _off: np.ndarray = field(init=False, repr=False)
+    _prism: np.ndarray = field(init=False, repr=False)
+    _ca: np.ndarray = field(init=False, repr=False)
+    _sa: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ("base", "tool"):
@@ -236,7 +246,8 @@ class DHChain:
         A = self.link_transforms(Q)
         for i in range(self.n):
             T = T @ A[..., i, :, :]
-        return T @ self.tool
+        oMtool: np.ndarray = T @ self.tool
+        return oMtool
 
     # --- differential kinematics ---
     def jacobian(self, q: np.ndarray) -> np.ndarray:
@@ -334,14 +345,16 @@ class JointMap:
         if q.shape[-1] != len(self.joint_names):
             raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, "
                              f"got {q.shape}")
-        return np.asarray(self.offset_rad) + np.asarray(self.sign) * q
+        q_model: np.ndarray = np.asarray(self.offset_rad) + np.asarray(self.sign) * q
+        return q_model
 
     def from_model(self, q_model: np.ndarray) -> np.ndarray:
         q = np.asarray(q_model, float)
         if q.shape[-1] != len(self.joint_names):
             raise ValueError(f"JointMap: expected {len(self.joint_names)} angles {list(self.joint_names)}, "
                              f"got {q.shape}")
-        return (q - np.asarray(self.offset_rad)) * np.asarray(self.sign)
+        q_other: np.ndarray = (q - np.asarray(self.offset_rad)) * np.asarray(self.sign)
+        return q_other
 
     def interval_to_model(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds [lower, upper] in the other convention as model bounds (a negative sign swaps them)."""
@@ -473,7 +486,7 @@ class YawPitchArmIK:
         """Signed distance of the tool point from the yaw axis along the arm plane (0: internal singularity)."""
         return self._planar(q)[3].real
 
-    def _planar(self, q: Sequence[float]) -> tuple[complex, complex, complex, complex, float]:
+    def _planar(self, q: Sequence[float] | np.ndarray) -> tuple[complex, complex, complex, complex, float]:
         p2 = self._c[0] * q[1]
         p23 = p2 + self._c[1] * q[2]
         p234 = p23 + self._c[2] * q[3]
@@ -500,7 +513,7 @@ class YawPitchArmIK:
             w = wrap_to_pi(v)
             w = w + TWO_PI if w < lo - tol else w - TWO_PI if w > hi + tol else w
             return [min(max(w, lo), hi)] if lo - tol <= w <= hi + tol else []
-        out = []
+        out: list[float] = []
         k = math.ceil((lo - tol - v) / TWO_PI)
         while True:
             w = v + k * TWO_PI
@@ -579,9 +592,9 @@ class YawPitchArmIK:
                         sols.append(_Candidate(q, "up" if up else "down", flipped, heading))
         if sols:
             out: list[IKSolution] = []
-            for c in sols:
-                if all(max(abs(a - b) for a, b in zip(c.q, s.q_rad, strict=False)) > 1e-9 for s in out):
-                    out.append(IKSolution(np.array(c.q), c.elbow, c.flipped, c.heading))
+            for cand in sols:
+                if all(max(abs(a - b) for a, b in zip(cand.q, s.q_rad, strict=False)) > 1e-9 for s in out):
+                    out.append(IKSolution(np.array(cand.q), cand.elbow, cand.flipped, cand.heading))
             return out
         if rejected:
             j, v, lo, hi, _ = min(rejected, key=lambda t: t[4])
@@ -652,7 +665,8 @@ def _damped_pinv(J: np.ndarray, lam2: float) -> np.ndarray:
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     den = s * s + lam2
     inv = np.divide(s, den, out=np.zeros_like(s), where=den > 1e-300)
-    return (Vt.T * inv) @ U.T
+    pinv: np.ndarray = (Vt.T * inv) @ U.T
+    return pinv
 
 
 def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | None, q_seed: np.ndarray, *,
@@ -701,7 +715,8 @@ def solve_dls(chain: DHChain, position_m: np.ndarray, rotation: np.ndarray | Non
             if not (pushing & free).any():
                 break
             free &= ~pushing
-        return dq * min(1.0, max_step_rad / max(float(np.abs(dq).max()), 1e-300))
+        step: np.ndarray = dq * min(1.0, max_step_rad / max(float(np.abs(dq).max()), 1e-300))
+        return step
 
     orient = rotation is not None and n > 3
     F, e_p, e_o, ep, eo = errors(q)

@@ -559,5 +559,6 @@ def _payload_column(model: RobotModel, q: np.ndarray, com_offset_tool_m: np.ndar
     oMt = model.tool_pose(q)
     J = pin.computeFrameJacobian(model.model, model.data, q, model.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
     Jp = J[:3] - pin.skew(oMt.rotation @ com_offset_tool_m) @ J[3:]
-    return Jp.T @ np.array([0.0, 0.0, GRAVITY_M_S2])
+    column: np.ndarray = Jp.T @ np.array([0.0, 0.0, GRAVITY_M_S2])
+    return column
 

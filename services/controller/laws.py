@@ -103,7 +103,8 @@ class PD(ControlLaw):
         self.m0 = home_inertia(model)
 
     def torque(self, q_rad: np.ndarray, v_rad_s: np.ndarray, ref: Sample) -> np.ndarray:
-        return self.m0 * (self.kp * (ref.q - q_rad) + self.kd * (ref.qd - v_rad_s))
+        tau: np.ndarray = self.m0 * (self.kp * (ref.q - q_rad) + self.kd * (ref.qd - v_rad_s))
+        return tau
 
 
 class PDGravity(PD):
@@ -219,7 +220,8 @@ class AdaptiveComputedTorque(ControlLaw):
         """The estimated centre of mass in the tool frame (the nominal one while m is ~0)."""
         if not self.estimate_com or self.theta[0] < 1e-6:
             return np.array(self.settings.com_m, float)
-        return self.theta[1:4] / self.theta[0]
+        com_m: np.ndarray = self.theta[1:4] / self.theta[0]
+        return com_m
 
     def project(self) -> None:
         """Keep the estimate physical: m in [0, mass_max_kg] and, when the centre of mass is estimated,
@@ -264,7 +266,7 @@ class AdaptiveComputedTorque(ControlLaw):
         tau_m, phi_m = self._pass(self.pin_model_3g, self.data_3g, q_rad, v_rad_s - v_r, -a2)
         jac = pin.computeFrameJacobian(self.pin_model, self.data, q_rad, self.frame_id, pin.LOCAL)
         self.regressor = jac.T @ (0.25 * (phi_p - phi_m) @ self.basis)
-        tau = 0.25 * (tau_p - tau_m) + self.regressor @ self.theta - self.k_d * s
+        tau: np.ndarray = 0.25 * (tau_p - tau_m) + self.regressor @ self.theta - self.k_d * s
         if np.any(np.abs(tau) > self.effort_max):
             self._rate[:] = 0.0
             self.frozen_steps += 1

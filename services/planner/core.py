@@ -11,6 +11,8 @@ positions, velocities and accelerations), so the controller cannot tell them apa
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Trajectory
 
@@ -19,6 +21,9 @@ from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPo
 from shared.robot import RobotModel
 
 PROFILES = ("time", "minjerk", "energy")
+
+# at(t) -> (q, qd, qdd) along one planned segment, t in s from its start
+SegmentSampler = Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def check_goal(model: RobotModel, q: np.ndarray, what: str) -> None:
@@ -29,7 +34,7 @@ def check_goal(model: RobotModel, q: np.ndarray, what: str) -> None:
         raise PlanningError(f"{what}: " + "; ".join(bad))
 
 
-def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, callable]:
+def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, SegmentSampler]:
     n = len(q0)
     inp = InputParameter(n)
     inp.current_position, inp.target_position = q0.tolist(), q1.tolist()
@@ -48,7 +53,7 @@ def _ruckig(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, callabl
     return traj.duration, at
 
 
-def _minjerk(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, callable]:
+def _minjerk(q0: np.ndarray, q1: np.ndarray, lim: Limits) -> tuple[float, SegmentSampler]:
     d = q1 - q0
     # Peaks of the quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: s' 15/8, s'' 10/sqrt(3), s''' 60.
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -364,12 +364,13 @@ def _coefficients(q0: np.ndarray, dq: np.ndarray, W: np.ndarray) -> np.ndarray:
     """(n, 8) ascending s-coefficients of every joint's polynomial."""
     c = np.outer(dq, _P) + W @ PSI
     c[:, 0] += q0
-    return c
+    coefficients: np.ndarray = c
+    return coefficients
 
 
 # --- BLAS threads ---
 @cache
-def _blas_thread_setters() -> tuple:
+def _blas_thread_setters() -> tuple[Callable[[int], int], ...]:
     """OpenBLAS's per-thread thread-count setters of the BLAS libraries loaded in this process.
 
     The solver's products are tiny (8 x 257, 7 x 7): OpenBLAS's worker threads give nothing there and,
@@ -382,7 +383,7 @@ def _blas_thread_setters() -> tuple:
             paths = sorted({line.split()[-1] for line in f if "openblas" in line and ".so" in line})
     except OSError:
         return ()
-    setters = []
+    setters: list[Callable[[int], int]] = []
     for path in paths:
         try:
             fn = ctypes.CDLL(path).openblas_set_num_threads_local
@@ -438,7 +439,7 @@ class _Dynamics:
         M = pin.computeRNEADerivatives(self.free, self.data, probe, np.zeros(self.free.nv), np.zeros(self.free.nv))[2]
         self.upper_only = not np.allclose(M, M.T)
 
-    def _lift(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray):
+    def _lift(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.q_scale * Q[:, self.q_src] + self.q_offset, V @ self.G.T, A @ self.G.T
 
     def tau(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -449,7 +450,8 @@ class _Dynamics:
             out[k] = pin.rnea(self.free, self.data, Qf[k], Vf[k], Af[k])
         return out @ self.G
 
-    def tau_and_derivatives(self, Q: np.ndarray, V: np.ndarray, A: np.ndarray):
+    def tau_and_derivatives(self, Q: np.ndarray, V: np.ndarray,
+                            A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """tau (N, n) and dtau/dq, dtau/dqd, dtau/dqdd (N, n, n)."""
         Qf, Vf, Af = self._lift(Q, V, A)
         N, nf = len(Q), self.free.nv
@@ -522,7 +524,8 @@ class EnergyTrajectory:
     @property
     def t_coefficients(self) -> np.ndarray:
         """(n, 8) ascending coefficients of q_j in t: the thesis's h, g, f, e, d, c, then x_t6, x_t7."""
-        return self.s_coefficients / self.tf_s ** np.arange(8)
+        c_t: np.ndarray = self.s_coefficients / self.tf_s ** np.arange(8)
+        return c_t
 
     @property
     def thesis_coefficients(self) -> np.ndarray:
@@ -541,11 +544,16 @@ class EnergyTrajectory:
 
 
 # --- constraints linear in w: positions, velocities, accelerations, jerks ---
+def _position_bounds(j: int, q0: np.ndarray, q1: np.ndarray, limits: EnergyLimits) -> tuple[float, float]:
+    """(lo, hi) for joint j's position: its limits, not tighter than the ends."""
+    return min(limits.lower[j], q0[j], q1[j]), max(limits.upper[j], q0[j], q1[j])
+
+
 def _kinematic_bounds(j: int, r: int, q0: np.ndarray, q1: np.ndarray, limits: EnergyLimits,
                       margin: float) -> tuple[float, float] | None:
     """(lo, hi) for the r-th time derivative of joint j (r = 0: positions, not tighter than the ends)."""
     if r == 0:
-        return min(limits.lower[j], q0[j], q1[j]), max(limits.upper[j], q0[j], q1[j])
+        return _position_bounds(j, q0, q1, limits)
     lim = (limits.velocity, limits.acceleration, limits.jerk)[r - 1]
     if lim is None:
         return None
@@ -619,15 +627,16 @@ class _Problem:
         self.eps = eps
         self.mask_hi = self.mask_lo = np.zeros((len(self.g.s), self.n), bool)
         self._x: np.ndarray | None = None
-        self._cached: tuple | None = None
+        self._cached: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def W(self, x: np.ndarray) -> np.ndarray:
         W = np.zeros((self.n, 2))
         W[self.free] = x.reshape(-1, 2)
         return W
 
-    def _eval(self, x: np.ndarray):
-        if self._x is not None and np.array_equal(x, self._x):
+    def _eval(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(qd, tau, dtau/dw) at the points, for the coefficients x."""
+        if self._x is not None and self._cached is not None and np.array_equal(x, self._x):
             return self._cached
         W, g, tf = self.W(x), self.g, self.tf
         # q, qd, qdd at the points: d^r/dt^r = d^r/ds^r / tf^r
@@ -641,7 +650,7 @@ class _Problem:
              + Dv[:, :, f, None] * (g.Psi[1][:, None, None, :] / tf)
              + Da[:, :, f, None] * (g.Psi[2][:, None, None, :] / tf ** 2))
         self._x, self._cached = x.copy(), (V, tau, J)
-        return self._cached
+        return V, tau, J
 
     def integrand(self, V: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Power per joint as the objective counts it, and its derivatives in tau and qd."""
@@ -684,8 +693,14 @@ class _Problem:
         return c, jac
 
 
+# what _inspect finds: the Verification, the cuts (joint, r, s), the torque cuts s, the peak velocities
+# and torques per joint, and the samples t, qd, tau
+_Inspection = tuple[Verification, list[tuple[int, int, float]], list[float], np.ndarray, np.ndarray, np.ndarray,
+                    np.ndarray, np.ndarray]
+
+
 def _inspect(ctx: _Context, names: list[str], q0: np.ndarray, q1: np.ndarray, tf: float, W: np.ndarray,
-             limits: EnergyLimits, opt: EnergyOptions, n_fine: int):
+             limits: EnergyLimits, opt: EnergyOptions, n_fine: int) -> _Inspection:
     """Check a trajectory: exact kinematic extrema, torques on n_fine + 1 uniform samples (ends included).
 
     Returns the Verification against the real limits, the cuts (points where the solver's own,
@@ -698,7 +713,7 @@ def _inspect(ctx: _Context, names: list[str], q0: np.ndarray, q1: np.ndarray, tf
     for _ in range(3):
         derivs.append(derivs[-1] @ _DER.T)
     allc = np.concatenate(derivs)
-    mins, s_mins, maxs, s_maxs = (x.reshape(4, n) for x in _extrema_batch(allc))
+    mins, _, maxs, _ = (x.reshape(4, n) for x in _extrema_batch(allc))
     loc_row, loc_s, loc_v, loc_kind = _local_extrema(allc)
     worst = {"position": 0.0, "velocity": 0.0, "acceleration": 0.0, "jerk": 0.0, "torque": 0.0}
     bad: list[str] = []
@@ -717,11 +732,10 @@ def _inspect(ctx: _Context, names: list[str], q0: np.ndarray, q1: np.ndarray, tf
             cuts += [(j, -1, float(x)) for x in ss[slack < -1e-12 * abs(dq[j])]]
         for r in range(4):
             strict = _kinematic_bounds(j, r, q0, q1, limits, 0.0)
-            if strict is None:
-                continue
             tight = _kinematic_bounds(j, r, q0, q1, limits, opt.kinematic_margin)
+            if strict is None or tight is None:   # both or neither: the limit is not given
+                continue
             lo_v, hi_v = mins[r, j] / tf ** r, maxs[r, j] / tf ** r
-            s_lo, s_hi = float(s_mins[r, j]), float(s_maxs[r, j])
             what = ("position", "velocity", "acceleration", "jerk")[r]
             # a cut where more than half the margin between the solver's bound and the real one is used
             if r == 0:
@@ -750,7 +764,7 @@ def _inspect(ctx: _Context, names: list[str], q0: np.ndarray, q1: np.ndarray, tf
     peak_tau = np.abs(tau).max(axis=0)
     ratio = peak_tau / limits.effort
     worst["torque"] = float(ratio.max())
-    for j in np.flatnonzero(ratio > 1):
+    for j in np.flatnonzero(ratio > 1).tolist():
         bad.append(f"{names[j]} torque {peak_tau[j]:.4f} N m exceeds {limits.effort[j]:.4f}")
     halfway = limits.effort * (1 - opt.torque_margin / 2)
     tau_cuts = [float(t[np.argmax(np.abs(tau[:, j]))] / tf) for j in np.flatnonzero(peak_tau > halfway)]
@@ -857,7 +871,7 @@ def _best_shapes(k: dict[int, float], monotone_margin: float | None, keep: int =
     [-0.3, 0.3]^2 refined four times around its best (the function is quasi-convex in u). With a
     monotone margin, shapes slower than that fraction of the quintic somewhere are left out."""
     g = _SHAPE_GRID
-    roots = {1: lambda x: x, 2: np.sqrt, 3: np.cbrt}
+    roots: dict[int, Callable[[np.ndarray], np.ndarray]] = {1: lambda x: x, 2: np.sqrt, 3: np.cbrt}
 
     def score(U: np.ndarray) -> np.ndarray:
         F = np.zeros(len(U))
@@ -899,7 +913,7 @@ def _kinematic_tf_min_impl(model: RobotModel, q0: np.ndarray, q1: np.ndarray, li
     lims = [(r, lim) for r, lim in ((1, limits.velocity), (2, limits.acceleration), (3, limits.jerk)) if lim is not None]
     best = TfBound(0.0, model.joint_names[0], "velocity")
     shapes = np.zeros((model.nv, 2))
-    for j in np.flatnonzero(dq != 0):
+    for j in np.flatnonzero(dq != 0).tolist():
         k = {r: abs(dq[j]) / (lim[j] * m) for r, lim in lims}
 
         def tf_of(peaks: dict[int, float]) -> tuple[float, str]:
@@ -972,7 +986,7 @@ def _near_rows(q0: np.ndarray, q1: np.ndarray, W: np.ndarray, tf: float, limits:
     mins, maxs = _kinematic_ranges(q0, dq, W, tf)
     near: set[tuple[int, int]] = set()
     for j in free:
-        lo, hi = _kinematic_bounds(j, 0, q0, q1, limits, 0.0)
+        lo, hi = _position_bounds(j, q0, q1, limits)
         if maxs[0, j] > hi - (1 - opt.row_reach) * 0.2 * (hi - lo) or mins[0, j] < lo + (1 - opt.row_reach) * 0.2 * (hi - lo):
             near.add((j, 0))
         for r in (1, 2, 3):
@@ -1026,8 +1040,8 @@ def _solve(model: RobotModel, q0: np.ndarray, q1: np.ndarray, tf: float, limits:
     x_pow = tau0 * V0 + (probe.copper * tau0 ** 2 if opt.objective == "electrical" else 0)
     eps = opt.smoothing * float(np.sqrt(np.mean(x_pow ** 2))) + 1e-12
     iters, rounds, ok, msg = 0, 0, True, "nothing to optimise"
-    inspected = None
-    for rounds in range(1, opt.rounds + 1):
+    inspected: tuple[np.ndarray, _Inspection] | None = None
+    for rounds in range(1, opt.rounds + 1):   # noqa: B007 - the count of rounds run goes into the result
         if len(free) == 0:
             break
         near = _near_rows(q0, q1, W_of(x), tf, limits, opt, free)
@@ -1274,7 +1288,8 @@ START_TOLERANCE = 1e-3                           # rad (m): how far outside a li
 
 
 def energy_segment(model: RobotModel, q0: np.ndarray, q1: np.ndarray, lim: Limits, duration_s: float | None = None,
-                   options: EnergyOptions = PROFILE_OPTIONS) -> tuple[float, Callable[[float], tuple]]:
+                   options: EnergyOptions = PROFILE_OPTIONS
+                   ) -> tuple[float, Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """(duration, at(t) -> (q, qd, qdd)) for services.planner.core.plan_segment's "energy" profile:
     within the planner's velocity, acceleration and jerk bounds, the model's positions and efforts."""
     limits = EnergyLimits.for_model(model, lim=lim)

@@ -75,7 +75,7 @@ class _SchemaLibrary(rosidl.Library):
             elif current:
                 self.texts[current] += line + "\n"
 
-    def struct(self, name: str) -> rosidl.Struct:   # type: ignore[override]  # the base's lookup is cached
+    def struct(self, name: str) -> rosidl.Struct:   # the base's lookup is cached
         if name not in self.texts:
             raise rosidl.InterfaceError(f"the schema does not define {name}")
         return rosidl.parse_struct(self.texts[name], name)
