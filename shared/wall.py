@@ -43,7 +43,7 @@ import pinocchio as pin
 
 from shared import toml_config
 from shared.config import ROOT, ConfigError
-from shared.kinematics import KinematicsError, ToolTarget, YawPitchArmIK, wrap_to_pi
+from shared.kinematics import ArmIK, KinematicsError, ToolTarget, wrap_to_pi
 from shared.robot import RobotModel
 
 DEFAULT_WALL = ROOT / "shared" / "config" / "wall.toml"
@@ -459,7 +459,7 @@ def grasp_roll(heading_rad: float, brick_yaw_rad: float, roll_ref_rad: float = 0
     return min((r, r - math.pi, r + math.pi), key=lambda x: abs(x - roll_ref_rad))
 
 
-def solve_down(ik: YawPitchArmIK, position_m: np.ndarray, brick_yaw_rad: float, q_ref: np.ndarray | None,
+def solve_down(ik: ArmIK, position_m: np.ndarray, brick_yaw_rad: float, q_ref: np.ndarray | None,
                what: str, roll_ref_rad: float = 0.0) -> tuple[np.ndarray, float]:
     """(arm joints, roll) reaching `position_m` with the tool straight down and the fingers across a
     brick of yaw `brick_yaw_rad`; the solution nearest `q_ref` (elbow up first when there is none).
@@ -482,7 +482,7 @@ def solve_down(ik: YawPitchArmIK, position_m: np.ndarray, brick_yaw_rad: float, 
     return best.q_rad, roll
 
 
-def _grasp(spec: WallSpec, ik: YawPitchArmIK, center: np.ndarray, yaw: float, bottom_z: float,
+def _grasp(spec: WallSpec, ik: ArmIK, center: np.ndarray, yaw: float, bottom_z: float,
            q_ref: np.ndarray | None, roll_ref: float, what: str) -> Grasp:
     tool = np.array([center[0], center[1], bottom_z + tool_height_above_bottom(spec)])
     above = tool + np.array([0.0, 0.0, spec.motion.approach_m])
@@ -494,7 +494,7 @@ def _grasp(spec: WallSpec, ik: YawPitchArmIK, center: np.ndarray, yaw: float, bo
     return Grasp(center, yaw, roll, tool, above, q_tool, q_above)
 
 
-def plan_wall(spec: WallSpec, model: RobotModel, ik: YawPitchArmIK) -> WallPlan:
+def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
     """Check `spec` against this arm and compute every brick's pick and place poses.
 
     Raises WallSpecError with the reason when the wall overlaps itself, the feeder or the base, is

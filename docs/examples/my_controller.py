@@ -17,13 +17,15 @@ the desired q, qd, qdd and the state's stamp_ns. reset() and diagnostics() are o
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 
 from shared.config import ConfigError
 
 
 class PidGravity:
-    PARAMS = {"ki": 4.0, "integral_limit_rad_s": 10.0}   # defaults: 1/s^3, and the bound on the integral (rad s)
+    PARAMS: ClassVar[dict[str, float]] = {"ki": 4.0, "integral_limit_rad_s": 10.0}   # defaults: 1/s^3, and the bound on the integral (rad s)
 
     def __init__(self, model, kp: np.ndarray, kd: np.ndarray, config) -> None:
         unknown = sorted(set(config.params) - set(self.PARAMS))

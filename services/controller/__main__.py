@@ -31,6 +31,8 @@ import threading
 import time
 from collections import deque
 
+import numpy as np
+
 from services.controller.core import JointController, TrajectoryError, check_trajectory, goal_tolerances
 from shared import nodes, service, topics
 from shared.actions import ActionServer
@@ -62,7 +64,7 @@ STATE_NAMES = ("idle", "executing", "succeeded", "aborted", "rejected", "cancele
 
 def goal_id_of(tag: str) -> UUID:
     """The action's goal id a trajectory's tag (its hex) names."""
-    return UUID(bytearray.fromhex(tag))
+    return UUID(np.frombuffer(bytes.fromhex(tag), np.uint8).copy())
 READS = nodes.CONTROLLER.subscribes
 WRITES = nodes.CONTROLLER.publishes
 

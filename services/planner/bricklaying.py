@@ -43,7 +43,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
 from services.planner.core import plan_segment
 from services.planner.limits import Limits, PlanningError
-from shared.kinematics import DHChain, YawPitchArmIK
+from shared.kinematics import ArmIK, DHChain
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.robot import RobotModel
 from shared.scene import build_spec, yaw_quat
@@ -428,7 +428,7 @@ class _Pose:
 class WallBuilder:
     """Lays the bricks of `plan`; see the module docstring for the sequence."""
 
-    def __init__(self, plan: WallPlan, model: RobotModel, ik: YawPitchArmIK, limits: Limits, scene: PlanningScene,
+    def __init__(self, plan: WallPlan, model: RobotModel, ik: ArmIK, limits: Limits, scene: PlanningScene,
                  profile: str = "time", sample_period_s: float = 0.01, plan_time_s: float | None = None):
         self.plan, self.model, self.ik, self.limits, self.scene = plan, model, ik, limits, scene
         self.chain: DHChain = ik.chain

@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, replace
 from functools import cache
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 from scipy.optimize import minimize
 
@@ -831,7 +832,7 @@ def thesis_move(model: RobotModel, q0_thesis: np.ndarray, q1_thesis: np.ndarray,
                       clamped[0], clamped[1], violations, notes)
 
 
-def thesis_table6_samples(q0_thesis: np.ndarray, q1_thesis: np.ndarray, tf_s: float, x: np.ndarray,
+def thesis_table6_samples(q0_thesis: np.ndarray, q1_thesis: np.ndarray, tf_s: float, x: npt.ArrayLike,
                           t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q, qd, qdd) at times t_s, (N, 5) in the model's angles, of the thesis's own trajectory: Table 6's
     free coefficients x = (x1, ..., x10) (t^7 and t^6 of joints 1..5, in the thesis's angles) with the

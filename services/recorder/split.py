@@ -150,7 +150,7 @@ class SplitRecorder:
         for kind, args in self._head:
             getattr(part, kind)(*args)
         self._head_bytes = part.size_bytes
-        self._deadline_ns: int | None = None   # receipt time from which a message opens the next part
+        self._deadline_ns: float | None = None   # receipt time from which a message opens the next part (inf: none)
         self._room = -1   # bytes known to fit before the size must be worked out again (< 0: now)
         return part
 

@@ -35,6 +35,9 @@ from services.servo_bridge.models import MODELS, MxModel, ServoModel, ServoReadi
 from services.servo_bridge.tables import AX12A
 from shared import toml_config
 
+# per-joint values as the bridge gets them: a message's sequence or a numpy vector
+Floats = Sequence[float] | np.ndarray
+
 
 class ServoMapError(toml_config.ConfigError):
     """A servo map that cannot drive the arm; the message names the servo, the key and the limit."""
@@ -355,9 +358,9 @@ class Goals:
     tau_sent: np.ndarray | None = None  # joint order, N m or N, after clamping and rounding (current mode)
 
 
-def safe_goals(smap: ServoMap, q: Sequence[float] | None = None, v: Sequence[float] | None = None, *,
-               tau: Sequence[float] | None = None, q_measured: Sequence[float] | None = None,
-               v_measured: Sequence[float] | None = None, wall: tuple[Sequence[float], Sequence[float]] | None = None
+def safe_goals(smap: ServoMap, q: Floats | None = None, v: Floats | None = None, *,
+               tau: Floats | None = None, q_measured: Floats | None = None,
+               v_measured: Floats | None = None, wall: tuple[Floats, Floats] | None = None
                ) -> Goals:
     """Servo goals inside every limit, from either joint goals `q` (joint order; rad, m) with optional
     speed limits `v` (rad/s, m/s; 0 = servo maximum), or joint efforts `tau` (N m, N) for servos in
@@ -393,7 +396,7 @@ def safe_goals(smap: ServoMap, q: Sequence[float] | None = None, v: Sequence[flo
             clamped.append(f"goal for {jm.name} {value:.4f} {unit} is outside [{jm.lower:.4f}, {jm.upper:.4f}]")
             clamped_joints.append(jm.name)
             value = min(max(value, jm.lower), jm.upper)
-        c = int(round(jm.to_counts(value)))
+        c = round(jm.to_counts(value))
         # rounding at a limit may step one count past it: step back inside
         if jm.to_value(c) > jm.upper + 1e-12:
             c -= jm.direction
@@ -413,8 +416,8 @@ def safe_goals(smap: ServoMap, q: Sequence[float] | None = None, v: Sequence[flo
     return Goals(counts, speeds, sent, tuple(clamped), tuple(clamped_joints))
 
 
-def _safe_efforts(smap: ServoMap, tau: Sequence[float], q_measured: Sequence[float] | None,
-                  v_measured: Sequence[float] | None, wall: tuple[Sequence[float], Sequence[float]] | None) -> Goals:
+def _safe_efforts(smap: ServoMap, tau: Floats, q_measured: Floats | None,
+                  v_measured: Floats | None, wall: tuple[Floats, Floats] | None) -> Goals:
     n = len(smap.joints)
     if len(tau) != n or (q_measured is not None and len(q_measured) != n):
         raise ValueError(f"{len(tau)} efforts / {None if q_measured is None else len(q_measured)} positions "

@@ -296,11 +296,11 @@ def _rewrite(records: Iterator[McapRecord], scan: Scan, out: IO[bytes], result: 
         elif isinstance(rec, Attachment):
             writer.add_attachment(rec.name, rec.media_type, rec.data, rec.log_time, rec.create_time)
             result.attachments.append(rec.name)
-        elif isinstance(rec, Metadata):
-            if rec.name != ROSBAG2_METADATA:   # rewritten below with the counts of what was kept
-                writer.add_metadata(rec.name, dict(rec.metadata))
-                metadata.append(rec)
-                result.metadata.append(rec.name)
+        # rosbag2's metadata is left out here: it is rewritten below with the counts of what was kept
+        elif isinstance(rec, Metadata) and rec.name != ROSBAG2_METADATA:
+            writer.add_metadata(rec.name, dict(rec.metadata))
+            metadata.append(rec)
+            result.metadata.append(rec.name)
     assert writer is not None
     counts = writer.stats.per_channel
     topics_info = [{"name": ch.topic, "type": schemas[ch.schema_id].name if ch.schema_id else "",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from itertools import pairwise
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -197,7 +198,7 @@ def _one_split(parts: list[Part], directory: Path | None, whole: bool) -> Record
         raise BadInput(f"{where}: parts of {len(ids)} different split recordings; pass the parts of one recording "
                        f"(each split recording is a directory of its own)")
     parts = sorted(parts, key=lambda p: p.index)
-    for a, b in zip(parts, parts[1:], strict=False):
+    for a, b in pairwise(parts):
         if a.index == b.index:
             raise BadInput(f"{where}: part {a.index} twice: {a.path} and {b.path}")
     first = 0 if whole else parts[0].index
