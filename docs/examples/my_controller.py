@@ -25,7 +25,8 @@ from shared.config import ConfigError
 
 
 class PidGravity:
-    PARAMS: ClassVar[dict[str, float]] = {"ki": 4.0, "integral_limit_rad_s": 10.0}   # defaults: 1/s^3, and the bound on the integral (rad s)
+    # defaults: 1/s^3, and the bound on the integral (rad s)
+    PARAMS: ClassVar[dict[str, float]] = {"ki": 4.0, "integral_limit_rad_s": 10.0}
 
     def __init__(self, model, kp: np.ndarray, kd: np.ndarray, config) -> None:
         unknown = sorted(set(config.params) - set(self.PARAMS))
