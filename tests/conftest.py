@@ -91,7 +91,7 @@ class Service:
     def __init__(self, name: str, config: Path, log_dir: Path, *extra: str):
         self.name = name
         self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "w")
+        self._log = open(self.log_path, "w")   # noqa: SIM115 - the service writes to it until stop() closes it
         self.proc = subprocess.Popen([sys.executable, "-m", f"services.{name}", "--config", str(config), *extra],
                                      cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))

@@ -4,6 +4,7 @@ of it on the real services (`just chaos` runs it for as long as asked)."""
 from __future__ import annotations
 
 import subprocess
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ def test_the_schedule_is_the_seeds_alone_and_bounded() -> None:
     assert faults == chaos.plan(7, 300.0, netns=True) and faults != chaos.plan(8, 300.0, netns=True)
     assert {f.kind for f in faults} == {"kill", "stop", "cut"} and len(faults) >= 15
     assert faults[0].at_s == chaos.START_S
-    for a, b in zip(faults, faults[1:]):   # one at a time, at least GAP_S apart
+    for a, b in pairwise(faults):   # one at a time, at least GAP_S apart
         assert b.at_s >= a.at_s + a.duration_s + chaos.GAP_S[0] - 0.01
     last = faults[-1]
     assert last.at_s + last.duration_s <= 300.0 - chaos.SETTLE_S

@@ -369,14 +369,14 @@ def test_law_settings_are_read_into_the_laws_own_type(tmp_path: Path) -> None:
 def test_law_settings_given_in_python_are_checked() -> None:
     with pytest.raises(ConfigError, match=r"controller.law_settings: unknown law\(s\) \['lqr'\]"):
         ControllerConfig(law_settings={"lqr": AdaptiveSettings()})
-    with pytest.raises(ConfigError, match="controller.law_settings.ctc must be a CtcSettings, not a AdaptiveSettings"):
+    with pytest.raises(ConfigError, match=r"controller\.law_settings\.ctc must be a CtcSettings, not a AdaptiveSettings"):
         ControllerConfig(law_settings={"ctc": AdaptiveSettings()})
 
 
 def test_sim_payload_is_checked(tmp_path: Path) -> None:
     path = tmp_path / "launch.toml"
     path.write_text(edited("physics_dt_s = 0.001\n", "physics_dt_s = 0.001\npayload_kg = -0.05\n"))
-    with pytest.raises(ConfigError, match="sim.payload_kg must be >= 0, not -0.05"):
+    with pytest.raises(ConfigError, match=r"sim\.payload_kg must be >= 0, not -0\.05"):
         load(path)
 
 

@@ -46,6 +46,22 @@ def _vec(text: str | None, default: str = "0 0 0") -> np.ndarray:
     return np.array([float(v) for v in (text or default).split()])
 
 
+def _child(element: ET.Element, tag: str) -> ET.Element:
+    """The element's `tag` child; the URDF is malformed without it."""
+    found = element.find(tag)
+    if found is None:
+        raise ValueError(f"URDF <{element.tag} name={element.get('name')!r}> has no <{tag}>")
+    return found
+
+
+def _attr(element: ET.Element, key: str) -> str:
+    """The element's `key` attribute; the URDF is malformed without it."""
+    value = element.get(key)
+    if value is None:
+        raise ValueError(f"URDF <{element.tag} name={element.get('name')!r}> has no {key}=")
+    return value
+
+
 def _rpy(r: float, p: float, y: float) -> np.ndarray:
     """URDF rpy: R = Rz(y) Ry(p) Rx(r)."""
     cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
@@ -97,30 +113,33 @@ class LagrangianModel:
             o = inertial.find("origin")
             Ro = _rpy(*_vec(o.get("rpy") if o is not None else None))
             com = _vec(o.get("xyz") if o is not None else None)
-            i = inertial.find("inertia").attrib
-            I = np.array([[float(i["ixx"]), float(i["ixy"]), float(i["ixz"])],
-                          [float(i["ixy"]), float(i["iyy"]), float(i["iyz"])],
-                          [float(i["ixz"]), float(i["iyz"]), float(i["izz"])]])
-            self.bodies.append(_Body(link.get("name"), float(inertial.find("mass").get("value")), com, Ro @ I @ Ro.T))
+            i = _child(inertial, "inertia").attrib
+            inertia = np.array([[float(i["ixx"]), float(i["ixy"]), float(i["ixz"])],
+                                [float(i["ixy"]), float(i["iyy"]), float(i["iyz"])],
+                                [float(i["ixz"]), float(i["iyz"]), float(i["izz"])]])
+            self.bodies.append(_Body(_attr(link, "name"), float(_attr(_child(inertial, "mass"), "value")), com,
+                                     Ro @ inertia @ Ro.T))
         self.joints: list[_Joint] = []
-        for j in root.findall("joint"):
-            kind = j.get("type")
+        for xj in root.findall("joint"):
+            kind = _attr(xj, "type")
             if kind == "continuous":
                 kind = "revolute"
             if kind not in ("revolute", "prismatic", "fixed"):
-                raise ValueError(f"joint {j.get('name')}: type {kind} not handled here")
-            o = j.find("origin")
-            ax = j.find("axis")
+                raise ValueError(f"joint {xj.get('name')}: type {kind} not handled here")
+            o = xj.find("origin")
+            ax = xj.find("axis")
             axis = _vec(ax.get("xyz") if ax is not None else None, "1 0 0")
-            mimic = j.find("mimic")
-            name = j.get("name")
+            mimic = xj.find("mimic")
+            name = _attr(xj, "name")
+            c: int | None
             if kind == "fixed":
                 c, scale, off = None, 0.0, 0.0
             elif mimic is not None:
-                c, scale, off = coord[mimic.get("joint")], float(mimic.get("multiplier", 1)), float(mimic.get("offset", 0))
+                c, scale, off = (coord[_attr(mimic, "joint")], float(mimic.get("multiplier", 1)),
+                                 float(mimic.get("offset", 0)))
             else:
                 c, scale, off = coord[name], 1.0, 0.0
-            self.joints.append(_Joint(name, kind, j.find("parent").get("link"), j.find("child").get("link"),
+            self.joints.append(_Joint(name, kind, _attr(_child(xj, "parent"), "link"), _attr(_child(xj, "child"), "link"),
                                       _rpy(*_vec(o.get("rpy") if o is not None else None)),
                                       _vec(o.get("xyz") if o is not None else None), axis / np.linalg.norm(axis), c, scale, off))
         children = {j.child for j in self.joints}
@@ -135,7 +154,8 @@ class LagrangianModel:
 
     def kinematics(self, q: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray, list[tuple[_Joint, np.ndarray, np.ndarray]]]]:
         """link -> (R, p in world, [(joint, world axis, world origin) for every moving ancestor joint])."""
-        out = {self.root: (np.eye(3), np.zeros(3), [])}
+        out: dict[str, tuple[np.ndarray, np.ndarray, list[tuple[_Joint, np.ndarray, np.ndarray]]]] = {
+            self.root: (np.eye(3), np.zeros(3), [])}
         stack = [self.root]
         while stack:
             parent = stack.pop()
@@ -215,7 +235,10 @@ class LagrangianModel:
 
     def gravity_from_jacobians(self, q: np.ndarray) -> np.ndarray:
         """The same gradient in closed form: g = -sum_i m_i J_vi^T g0."""
-        return -sum(b.mass * Jv.T @ G0 for b, Jv, _, _, _ in self.link_jacobians(q))
+        total = np.zeros(self.n)
+        for b, Jv, _, _, _ in self.link_jacobians(q):
+            total += b.mass * Jv.T @ G0
+        return -total
 
 
 @pytest.fixture(scope="module")

@@ -89,7 +89,7 @@ def test_boundary_conditions_and_the_closed_form(robot: RobotModel) -> None:
         w = rng.normal(size=(robot.nv, 2))
         traj = E.EnergyTrajectory(robot.joint_names, q0, q1, tf, w, "electrical", None, None, None, None, 0, 0, 0, True, "")
         where = f"trial {trial}: q0={q0.tolist()} q1={q1.tolist()} tf={tf} w={w.tolist()}"
-        q, v, a, j = traj.sample(np.array([0.0, tf]), order=3)
+        q, v, a, _ = traj.sample(np.array([0.0, tf]), order=3)
         np.testing.assert_allclose(q, [q0, q1], atol=1e-11, err_msg=where)
         np.testing.assert_allclose(v, 0, atol=1e-10, err_msg=where)
         np.testing.assert_allclose(a, 0, atol=1e-9, err_msg=where)
@@ -111,7 +111,7 @@ def test_boundary_conditions_and_the_closed_form(robot: RobotModel) -> None:
 def test_exact_extrema_of_polynomials() -> None:
     rng = np.random.default_rng(SEED + 1)
     C = rng.normal(size=(100, 8)) * rng.uniform(0.01, 100, (100, 1))
-    mn, s_mn, mx, s_mx = E._extrema_batch(C)
+    mn, _, mx, s_mx = E._extrema_batch(C)
     s = np.linspace(0, 1, 20001)
     V = np.polynomial.polynomial.polyval(s, C.T)
     # never below what a dense scan sees, and attained where it says

@@ -83,7 +83,7 @@ def send(bus: Bus, g: MoveGoal, timeout_s: float = 120.0) -> dict[str, Any]:
 
 
 def test_estop_stops_the_arm_latches_and_resets(realtime_system):
-    launcher, bus, w = realtime_system
+    _, bus, w = realtime_system
     wait_until(lambda: w.states, 20, "joint states")
     g1 = send(bus, goal())
     wait_until(lambda: w.speed() > 0.2, 20, "the arm to move")

@@ -126,7 +126,7 @@ class FakePort:
     def reach(self, traj: JointTrajectory, fraction: float = 1.0) -> None:
         """The arm follows `traj` for `fraction` of its duration."""
         duration_s = traj.points[-1].time_from_start.s
-        k = min(int(round(fraction * (len(traj.points) - 1))), len(traj.points) - 1)
+        k = min(round(fraction * (len(traj.points) - 1)), len(traj.points) - 1)
         self.q = np.array(traj.points[k].positions, float)
         gi = self.model.index[GRIPPER_JOINT]
         if self.jaw_m is not None and self.q[gi] < self.jaw_m:

@@ -342,7 +342,7 @@ def test_ik_refuses_unreachable_targets(ik: YawPitchArmIK) -> None:
     e = err.value
     assert e.distance_m > e.reach_m and math.isclose(e.reach_m, math.hypot(0.0385, 0.1445) + 0.1535)
     assert "shoulder_pitch" in str(e) and f"{e.reach_m:.6g}" in str(e), str(e)
-    with pytest.raises(UnreachableError, match="inside the 0.00175 m lateral offset") as err:
+    with pytest.raises(UnreachableError, match=r"inside the 0\.00175 m lateral offset") as err:
         ik.solve(ToolTarget(np.array([0.001, 0.0, 0.3]), 0.0, 0.0))
     assert err.value.distance_m == pytest.approx(0.001)
     with pytest.raises(KinematicsError, match="not finite"):
@@ -406,7 +406,7 @@ def test_ik_on_another_arm_of_the_same_shape() -> None:
 def test_ik_refuses_chains_of_another_shape() -> None:
     rows = list(REACTOR_DH.rows)
     rows[2] = DHRow(**{**rows[2].__dict__, "alpha_rad": 0.3})
-    with pytest.raises(ValueError, match="wrist_pitch: axis .* is not parallel"):
+    with pytest.raises(ValueError, match=r"wrist_pitch: axis .* is not parallel"):
         YawPitchArmIK(DHChain(tuple(rows), REACTOR_DH.base, REACTOR_DH.tool))
     with pytest.raises(ValueError, match="off the wrist_roll axis"):
         YawPitchArmIK(DHChain(REACTOR_DH.rows, REACTOR_DH.base, REACTOR_DH.tool @ homogeneous(None, [0.0, 0.01, 0.0])))

@@ -119,7 +119,8 @@ def test_inverse_dynamics_agree(pair: Pair, pair_armature: Pair, with_armature: 
         mujoco.mj_inverse(p.mm, p.md)
         tau_mj = p.md.qfrc_inverse[p.vadr]
         err = np.abs(tau_pin - tau_mj).max()
-        assert err < 1e-8, f"rnea {tau_pin.tolist()} vs mj_inverse {tau_mj.tolist()} (err {err:.3g}) at q={q.tolist()} v={v.tolist()} a={a.tolist()}"
+        assert err < 1e-8, (f"rnea {tau_pin.tolist()} vs mj_inverse {tau_mj.tolist()} (err {err:.3g}) "
+                            f"at q={q.tolist()} v={v.tolist()} a={a.tolist()}")
 
 
 def test_mass_matrices_agree_with_armature(pair_armature: Pair, robot: RobotModel) -> None:

@@ -70,7 +70,7 @@ class Remote:
 
     def __init__(self, host: str, args: list[str], log: Path):
         self.log = log
-        self._f = open(log, "w")
+        self._f = open(log, "w")   # noqa: SIM115 - the process writes to it until stop() closes it
         self.proc = subprocess.Popen(["ip", "netns", "exec", ns(host), sys.executable, *args], cwd=ROOT,
                                      stdout=self._f, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
 

@@ -9,12 +9,12 @@ import pytest
 
 from services.planner.core import PROFILES, plan_segment, resolve_waypoints
 from services.planner.limits import Limits, PlanningError
-
-# the energy profile solves an optimisation per segment: tests/test_energy.py covers it on its own
-FAST_PROFILES = tuple(p for p in PROFILES if p != "energy")
 from shared.config import load
 from shared.messages import Time
 from shared.robot import RobotModel
+
+# the energy profile solves an optimisation per segment: tests/test_energy.py covers it on its own
+FAST_PROFILES = tuple(p for p in PROFILES if p != "energy")
 
 CFG = load()
 SEED = 31337
@@ -41,7 +41,7 @@ def test_limits_follow_the_config_and_the_urdf(robot: RobotModel, limits: Limits
 @pytest.mark.parametrize("profile", FAST_PROFILES)
 def test_random_segments_are_rest_to_rest_within_limits(robot: RobotModel, limits: Limits, profile: str) -> None:
     rng = np.random.default_rng([SEED, FAST_PROFILES.index(profile)])
-    dt_ns = int(round(CFG.planner.sample_period_s * 1e9))
+    dt_ns = round(CFG.planner.sample_period_s * 1e9)
     for trial in range(N_PAIRS):
         q0 = rng.uniform(robot.lower, robot.upper)
         q1 = rng.uniform(robot.lower, robot.upper)
@@ -95,7 +95,7 @@ def test_minjerk_duration_is_set_by_the_binding_limit(robot: RobotModel, limits:
 def test_same_start_and_target(robot: RobotModel, limits: Limits) -> None:
     q = robot.vector(CFG.planner.poses["pick"])
     for profile in FAST_PROFILES:
-        t, qs, v, a = arrays(plan_segment(robot, q, q, limits, profile))
+        t, qs, v, _ = arrays(plan_segment(robot, q, q, limits, profile))
         assert np.all(np.diff(t) > 0), (profile, t.tolist())
         np.testing.assert_array_equal(qs, np.broadcast_to(q, qs.shape))
         np.testing.assert_array_equal(v, 0.0)

@@ -104,7 +104,7 @@ def yaw_to(q_rad: float) -> MoveGoal:
 
 
 def test_a_motion_goal_pauses_for_a_lost_controller_and_resumes_where_the_arm_is(planner):
-    shell, bus, q0 = planner
+    _, bus, q0 = planner
     m1 = bus.send_goal(nodes.MOVE, yaw_to(0.6), "m1")
     first = wait_until(lambda: bus.published(topics.TRAJECTORY), WAIT_S, "the first trajectory")[0]
     bus.peer("controller", False)
@@ -201,7 +201,7 @@ def call(bus: FakeBus, service: topics.Topic, request: Any) -> list[Any]:
 
 
 def test_goals_are_refused_with_the_reason_on_the_record_topic(planner):
-    shell, bus, _ = planner
+    _, bus, _ = planner
 
     def refused(goal: MoveGoal, name: str) -> str:
         uuid = UUID(np.frombuffer(name.encode().ljust(16, b"\0"), np.uint8).copy())
@@ -293,7 +293,7 @@ def test_a_move_goal_brakes_and_pauses_while_the_recorder_is_gone_and_goes_on_wh
 
 
 def test_no_goal_is_taken_while_the_recorder_is_gone(planner):
-    shell, bus, _ = planner
+    _, bus, _ = planner
     bus.peer("recorder", False)
     uuid = UUID(np.frombuffer(b"early".ljust(16, b"\0"), np.uint8).copy())
     (reply,) = call(bus, nodes.MOVE.send_goal, nodes.MOVE.type.send_goal_request(uuid, MoveGoal(named_sequence="demo")))

@@ -182,7 +182,7 @@ def test_attachments_and_metadata(recorded: Recorded) -> None:
     _, _, _, attachments, metadata = read_back(recorded[0])
     assert [(a.name, a.media_type, a.data) for a in attachments] == [
         ("robot.urdf", "application/xml", b"<robot name='r'/>")]
-    assert [(m.name, m.metadata) for m in metadata][0] == ("mason", {"seed": "3", "time_mode": "lockstep"})
+    assert (metadata[0].name, metadata[0].metadata) == ("mason", {"seed": "3", "time_mode": "lockstep"})
     assert [m.name for m in metadata] == ["mason", "rosbag2"]
 
 
@@ -381,7 +381,7 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
     path = tmp_path / "out" / "shell.mcap"
     assert f"recording to {path}" in caplog.text
     assert f"wrote 106 messages on 4 topics to {path}" in caplog.text
-    header, summary, msgs, attachments, metadata = read_back(path.read_bytes())
+    _, _, msgs, attachments, metadata = read_back(path.read_bytes())
     assert len(msgs) == 106
     assert {c.topic for _, c, _ in msgs} == {"/joint_states", "/clock", "/recorder/peers", "/chatter"}
     chatter = [(s.name, m.data) for s, c, m in msgs if c.topic == "/chatter"]
@@ -729,7 +729,7 @@ def test_gap_records_round_trip_through_the_file() -> None:
     _, _, msgs, _, _ = read_back(buf.getvalue())
     gaps = [(c, m) for _, c, m in msgs if c.topic == GAPS_TOPIC]
     assert len(gaps) == 1
-    channel, m = gaps[0]
+    _, m = gaps[0]
     arr = messages.DiagnosticArray.decode(m.data)
     assert arr.status[0].level == messages.DiagnosticStatus.WARN and "4 message(s) missed" in arr.status[0].message
     assert Gap.from_message(arr, m.log_time) == [Gap("/clock", "pub/3", 3, 7, 10**18 + 7, 7 * 10**9)]
@@ -819,7 +819,7 @@ def test_the_recordings_time_span_is_live_across_chunks() -> None:
 
 def test_ros2_metadata_is_what_rosbag2_reads(recorded: Recorded) -> None:
     from ruamel.yaml import YAML
-    data, sent, rec = recorded
+    data, _, rec = recorded
     header, summary, _, _, metadata = read_back(data)
     assert header.profile == "ros2"
     yaml = YAML(typ="safe")

@@ -105,7 +105,8 @@ def test_rrd_holds_robot_plots_path_and_logs(converted: tuple[dict, Path]) -> No
     for entity in ("/transforms/shoulder_yaw", "/transforms/gripper_mimic",   # the mimic follows its leader
                    "/phantomx_reactor/visual_geometries/base_link", "/tool/path", "/tool/position",
                    "/position/elbow_pitch/measured", "/position/elbow_pitch/desired", "/velocity/wrist_roll/desired",
-                   "/error/position/shoulder_pitch", "/error/velocity/shoulder_pitch", "/effort/gripper/command", "/logs/planner", "/logs/controller",
+                   "/error/position/shoulder_pitch", "/error/velocity/shoulder_pitch", "/effort/gripper/command",
+                   "/logs/planner", "/logs/controller",
                    "/logs/recorder", "/logs/diagnostics/sim",
                    "/run/launch.toml", "/run/metadata"):
         assert f"- {entity}" in out, entity
@@ -327,7 +328,7 @@ def test_one_timeline_sim_time(recording: Path, tmp_path: Path) -> None:
     with recording.open("rb") as src, wall.open("wb") as f:
         rec = McapRecorder(f)
         rec.attach("robot.urdf", "application/xml", URDF.read_bytes(), 0)
-        for _schema, channel, msg in make_reader(src).iter_messages(topics=["/joint_states"]):
+        for _schema, _channel, msg in make_reader(src).iter_messages(topics=["/joint_states"]):
             rec.write(topics.JOINT_STATES.key, msg.data, msg.log_time)
         for k in range(10):   # one brick sliding into place, stamped on the run's clock
             tf = m.TransformStamped(stamp(k * 40_000_000), "brick_full_0")

@@ -249,14 +249,14 @@ class RosActionClient:
                                    target=zenoh.QueryTarget.ALL_COMPLETE, timeout=timeout_s)
         for r in replies:
             assert r.ok is not None, r.err
-            sn, _, n, gid = struct.unpack("<qqB16s", r.ok.attachment.to_bytes())
+            sn, _, _, gid = struct.unpack("<qqB16s", r.ok.attachment.to_bytes())
             assert (sn, gid) == (self.sn, self.gid), "the reply echoes the request's number and the client's GID"
             return self.store.deserialize_cdr(r.ok.payload.to_bytes(), reply_type)
         raise AssertionError(f"no reply on {entity}")
 
     def goal(self, uuid: bytes, positions: list[list[float]], times_s: list[float], names: list[str]) -> Any:
         T = self.store.types
-        dur = lambda t: T["builtin_interfaces/msg/Duration"](sec=int(t), nanosec=int(round((t % 1) * 1e9)))  # noqa: E731
+        dur = lambda t: T["builtin_interfaces/msg/Duration"](sec=int(t), nanosec=round((t % 1) * 1e9))  # noqa: E731
         import numpy as np
         points = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
             positions=np.array(p, float), velocities=np.zeros(len(p)), accelerations=np.zeros(len(p)),
@@ -287,7 +287,7 @@ def test_follow_joint_trajectory_from_a_ros2_client(ros: zenoh.Session) -> None:
     client = RosActionClient(ros, tokens, "/controller/follow_joint_trajectory")
     assert set(client.keys) == set(FJT_HASHES), client.keys
     for entity, h in FJT_HASHES.items():
-        key, token = client.keys[entity]
+        _, token = client.keys[entity]
         assert token[8] == "controller" and token[11] == h, (entity, token)
     assert client.keys["status"][1][12] == ":1:,1:,:,:,,", "status is reliable, transient local, depth 1"
     assert client.keys["send_goal"][1][10] == "control_msgs::action::dds_::FollowJointTrajectory_SendGoal_"

@@ -90,7 +90,7 @@ def test_router_starts_and_stops(make_config, services):
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_sim_publishes_states_and_clock(make_config, services, mode):
     cfg_path = make_config({"run": {"time_mode": mode}, "bus": {"await_services": []}})
-    with collecting(services, cfg_path, topics.JOINT_STATES, topics.CLOCK, topics.DIAGNOSTICS) as (bus, c):
+    with collecting(services, cfg_path, topics.JOINT_STATES, topics.CLOCK, topics.DIAGNOSTICS) as (_, c):
         sim = services("sim", cfg_path)
         wait_until(lambda: len(c[topics.JOINT_STATES.key]) >= 5 and c[topics.CLOCK.key], 30, "joint states and clock")
         js = c[topics.JOINT_STATES.key][-1]

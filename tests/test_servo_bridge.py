@@ -373,7 +373,7 @@ def test_bridge_start_pings_configures_and_holds(rig: Rig) -> None:
     assert pinged == SMAP.servo_ids
     for i in SMAP.servo_ids:
         s = rig.servo(i)
-        jm, spec = SMAP.servo(i)
+        _, spec = SMAP.servo(i)
         assert s.get("RETURN_DELAY_TIME") == 0 and s.get("TORQUE_ENABLE") == 1
         assert (s.get("CW_ANGLE_LIMIT"), s.get("CCW_ANGLE_LIMIT")) == (spec.min_counts, spec.max_counts)
     assert rig.servo(2).get("GOAL_POSITION") == 600, "goal = present position before torque on: nothing jumps"

@@ -139,7 +139,7 @@ def test_position_mode_saturates_too() -> None:
 def test_position_mode_converges_to_a_reachable_goal(robot: RobotModel) -> None:
     sim = make_sim()
     goal = pose("pick", sim.position.copy())
-    steps = int(round(2.0 / (sim.dt_ns * 1e-9)))
+    steps = round(2.0 / (sim.dt_ns * 1e-9))
     for _ in range(steps):
         sim.apply(position_cmd(goal))
         sim.step()
@@ -180,7 +180,7 @@ def test_hold_brakes_the_arm_to_rest_and_keeps_it_there(robot: RobotModel) -> No
         sim.step()
     assert np.abs(sim.velocity).max() > 0.1, "the arm should still be moving when the hold starts"
     efforts = []
-    for k in range(1500):
+    for _ in range(1500):
         sim.hold()
         sim.step()
         efforts.append(sim.state().effort.copy())

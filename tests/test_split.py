@@ -221,7 +221,7 @@ def test_a_crash_leaves_finished_parts_and_a_recoverable_last_one(tmp_path: Path
         rec.write(topics.JOINT_STATES.key, joint_state(k, rng), T0_NS + k * 1_000_000, "zid/1", k)
     directory = tmp_path / "run"
     first, second = _write_parts(directory, sink)   # what the disk holds after a kill -9
-    with pytest.raises(BadInput, match="truncated MCAP file .* `mason recover"):
+    with pytest.raises(BadInput, match=r"truncated MCAP file .* `mason recover"):
         recording_files([directory])
     assert play.main([str(directory)]) == 2 and "mason recover" in capsys.readouterr().err
     assert recover.main([str(directory)]) == 0
@@ -263,7 +263,7 @@ def test_split_flags_override_and_are_checked() -> None:
     with pytest.raises(ConfigError, match=r"--split-size/--split-duration: recorder.split_size_bytes must be 0"):
         shell.split_policy(cfg, Namespace(split_size=10, split_duration=None))
     big_chunks = config_mod.Config(recorder=RecorderConfig(chunk_size_bytes=1 << 20))
-    with pytest.raises(ConfigError, match="split_size_bytes 100000 is smaller than recorder.chunk_size_bytes 1048576"):
+    with pytest.raises(ConfigError, match=r"split_size_bytes 100000 is smaller than recorder\.chunk_size_bytes 1048576"):
         shell.split_policy(big_chunks, Namespace(split_size=100_000, split_duration=None))
 
 
@@ -304,7 +304,7 @@ def test_recording_files_takes_one_split_recording_and_says_what_else_to_pass(tm
         recording_files([tmp_path / "run"])
     empty = tmp_path / "empty"
     empty.mkdir()
-    with pytest.raises(BadInput, match="no .mcap files in this directory"):
+    with pytest.raises(BadInput, match=r"no \.mcap files in this directory"):
         recording_files([empty])
 
 

@@ -76,5 +76,5 @@ def test_up_secure_makes_the_certificates_on_first_use_only(tmp_path):
     assert ensure_certificates(cfg) == [] and all(p.stat().st_mtime_ns == t for p, t in stamps.items())
     plain = tmp_path / "plain.toml"
     plain.write_text((ROOT / "shared" / "config" / "demo.toml").read_text())
-    with pytest.raises(config_mod.ConfigError, match="--secure needs a launch file with bus.tls.enabled = true"):
+    with pytest.raises(config_mod.ConfigError, match=r"--secure needs a launch file with bus\.tls\.enabled = true"):
         ensure_certificates(plain)

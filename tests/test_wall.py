@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import replace
+from itertools import pairwise
 
 import mujoco
 import numpy as np
@@ -143,7 +144,7 @@ def test_a_straight_line_that_would_touch_the_feeder_is_refused(robot, ik):
     spec = spec_with(feeder_full__housing_gap_m=0.015, motion__open_margin_m=0.012)
     plan = plan_wall(spec, robot, ik)
     with pytest.raises(WallSpecError,
-                       match="straight pick line would bring gripper_finger_(left|right)_link into housing_full"):
+                       match=r"straight pick line would bring gripper_finger_(left|right)_link into housing_full"):
         check_lines(plan, PlanningScene(URDF, plan, spec.motion.collision_margin_m))
 
 
@@ -192,7 +193,7 @@ def test_pick_and_place_poses_of_every_brick(robot, ik, name):
     # neighbours in a course are one joint gap apart; running bond courses are shifted
     for c in range(spec.wall.courses):
         row = sorted((p for p in plan.bricks if p.course == c), key=lambda p: float(p.center_m[:2] @ u))
-        for a, b in zip(row, row[1:], strict=False):
+        for a, b in pairwise(row):
             gap = float((b.center_m[:2] - a.center_m[:2]) @ u) - (a.size_m[0] + b.size_m[0]) / 2
             assert gap == pytest.approx(g), (name, c, a.label, b.label)
     if spec.wall.bond == "running" and spec.wall.ends == "half" and spec.wall.courses > 1:

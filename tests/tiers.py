@@ -116,7 +116,7 @@ def name_the_glfw_library() -> None:
     variant = os.environ.get("PYGLFW_LIBRARY_VARIANT", "").lower()
     if variant not in ("wayland", "x11"):
         variant = "wayland" if os.environ.get("XDG_SESSION_TYPE") == "wayland" else "x11"
-    bundled = Path(list(spec.submodule_search_locations)[0]) / variant / "libglfw.so"
+    bundled = Path(next(iter(spec.submodule_search_locations))) / variant / "libglfw.so"
     if bundled.is_file():
         os.environ["PYGLFW_LIBRARY"] = str(bundled)
 
