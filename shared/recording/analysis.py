@@ -51,12 +51,12 @@ def summarize_run(path: str | Path) -> RunSummary:
     for key, msg, _, _ in iter_messages(path, {topics.JOINT_STATES.key, topics.CONTROLLER_STATE.key}):
         counts[key] += 1
         if key == topics.JOINT_STATES.key:
-            js: messages.JointState = msg  # type: ignore[assignment]
+            js: messages.JointState = msg
             t_js.append(js.header.stamp.ns)
             power.append(float(np.dot(js.effort, js.velocity)) if len(js.effort) == len(js.velocity) else 0.0)
             names = names or list(js.name)
         else:
-            cs: messages.ControllerState = msg  # type: ignore[assignment]
+            cs: messages.ControllerState = msg
             errors.append(np.asarray(cs.error.positions))
             names = list(cs.joint_names)
     t: np.ndarray = np.array(t_js, dtype=np.int64)

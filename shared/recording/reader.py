@@ -110,8 +110,9 @@ def mason_metadata(path: Path) -> dict[str, str]:
         return next((dict(m.metadata) for m in reader.iter_metadata() if m.name == "mason"), {})
 
 
-def iter_messages(path: str | Path, keys: set[str] | None = None) -> Iterator[tuple[str, object, int, int]]:
-    """(relative key, decoded message, log_time_ns, publish_time_ns) for every known-typed message."""
+def iter_messages(path: str | Path, keys: set[str] | None = None) -> Iterator[tuple[str, Any, int, int]]:
+    """(relative key, decoded message, log_time_ns, publish_time_ns) for every known-typed message. The
+    message's class is the one its key's topic carries, so it is typed Any: callers branch on the key."""
     with open(path, "rb") as f:
         reader = make_reader(f)
         for schema, channel, msg in reader.iter_messages():
