@@ -188,7 +188,7 @@ def add_wall(spec: mujoco.MjSpec, wall: WallSpec) -> None:
 def build_model(urdf_path: str | Path, edit: Callable[[mujoco.MjSpec], None] | None = None,
                 **kw: object) -> mujoco.MjModel:
     """The compiled scene; `edit` changes the spec before it is compiled (services/sim/perturb.py)."""
-    spec = build_spec(urdf_path, **kw)  # type: ignore[arg-type]
+    spec = build_spec(urdf_path, **kw)  # type: ignore[arg-type]  # build_spec's keywords, checked by its signature
     if edit is not None:
         edit(spec)
     model = spec.compile()

@@ -69,7 +69,7 @@ def build_file(cls: type[T], data: Mapping[str, Any], source: str, error: type[C
 def build(cls: type[T], data: Mapping[str, Any], where: str, error: type[ConfigError] = ConfigError) -> T:
     """A `cls` dataclass from a parsed table at `where` ("" for the top level, "controller")."""
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+    fields = {f.name: f for f in dataclasses.fields(cls)  # type: ignore[arg-type]  # T: any dataclass
               if f.metadata.get("toml", True)}
     here = where or "top level"
     unknown = sorted(set(data) - set(fields))

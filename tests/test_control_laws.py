@@ -369,7 +369,8 @@ def test_law_settings_are_read_into_the_laws_own_type(tmp_path: Path) -> None:
 def test_law_settings_given_in_python_are_checked() -> None:
     with pytest.raises(ConfigError, match=r"controller.law_settings: unknown law\(s\) \['lqr'\]"):
         ControllerConfig(law_settings={"lqr": AdaptiveSettings()})
-    with pytest.raises(ConfigError, match=r"controller\.law_settings\.ctc must be a CtcSettings, not a AdaptiveSettings"):
+    with pytest.raises(ConfigError,
+                       match=r"controller\.law_settings\.ctc must be a CtcSettings, not a AdaptiveSettings"):
         ControllerConfig(law_settings={"ctc": AdaptiveSettings()})
 
 

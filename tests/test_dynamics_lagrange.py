@@ -139,7 +139,8 @@ class LagrangianModel:
                                  float(mimic.get("offset", 0)))
             else:
                 c, scale, off = coord[name], 1.0, 0.0
-            self.joints.append(_Joint(name, kind, _attr(_child(xj, "parent"), "link"), _attr(_child(xj, "child"), "link"),
+            parent, child = _attr(_child(xj, "parent"), "link"), _attr(_child(xj, "child"), "link")
+            self.joints.append(_Joint(name, kind, parent, child,
                                       _rpy(*_vec(o.get("rpy") if o is not None else None)),
                                       _vec(o.get("xyz") if o is not None else None), axis / np.linalg.norm(axis), c, scale, off))
         children = {j.child for j in self.joints}

@@ -263,7 +263,8 @@ def test_split_flags_override_and_are_checked() -> None:
     with pytest.raises(ConfigError, match=r"--split-size/--split-duration: recorder.split_size_bytes must be 0"):
         shell.split_policy(cfg, Namespace(split_size=10, split_duration=None))
     big_chunks = config_mod.Config(recorder=RecorderConfig(chunk_size_bytes=1 << 20))
-    with pytest.raises(ConfigError, match=r"split_size_bytes 100000 is smaller than recorder\.chunk_size_bytes 1048576"):
+    with pytest.raises(ConfigError,
+                       match=r"split_size_bytes 100000 is smaller than recorder\.chunk_size_bytes 1048576"):
         shell.split_policy(big_chunks, Namespace(split_size=100_000, split_duration=None))
 
 

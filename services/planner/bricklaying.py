@@ -36,6 +36,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -303,8 +304,8 @@ def rrt_connect(scene: PlanningScene, lower: np.ndarray, upper: np.ndarray, q0: 
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
 
-    def is_valid(state: object) -> bool:
-        return scene.valid(np.array([state[i] for i in range(n)]), gripper_m)  # type: ignore[index]
+    def is_valid(state: Any) -> bool:   # an OMPL RealVectorStateSpace state, indexable by joint
+        return scene.valid(np.array([state[i] for i in range(n)]), gripper_m)
 
     si.setStateValidityChecker(is_valid)
     # OMPL's motion check steps a fraction of the space's extent: SEGMENT_CHECK_RAD per step

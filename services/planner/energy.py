@@ -313,7 +313,8 @@ def _extrema(c: np.ndarray) -> tuple[float, float, float, float]:
     """(min, s at min, max, s at max) of one polynomial (ascending, degree <= 7) over s in [0, 1]."""
     c8 = np.zeros(8)
     c8[:len(c)] = c
-    return tuple(float(x[0]) for x in _extrema_batch(c8[None]))  # type: ignore[return-value]
+    mn, s_mn, mx, s_mx = (float(x[0]) for x in _extrema_batch(c8[None]))
+    return mn, s_mn, mx, s_mx
 
 
 def _absmax(c: np.ndarray) -> tuple[float, float]:

@@ -526,8 +526,8 @@ def run(cfg: Config, bus: Bus, stop: threading.Event) -> None:
                     log.warning("not recorded: samples on %s, which is not a ROS 2 data key of namespace %r", key,
                                 cfg.bus.namespace or "/")
                 dk = rmw.parse_data_key(key) if rel is not None else None
-                name = chosen[key] = (rel if rel is not None and dk is not None and choose(rel, dk.type_name, dk.type_hash)
-                                      else None)
+                chosen_ok = rel is not None and dk is not None and choose(rel, dk.type_name, dk.type_hash)
+                name = chosen[key] = rel if chosen_ok else None
                 if name is None and rel is not None:
                     no_topic[key] = rel
             if name is None:

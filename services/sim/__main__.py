@@ -127,14 +127,14 @@ class SimShell:
                 self.pub_contacts.put(bricks.contact_report(self.sim.time_ns))
                 self._contacts_sent = counts
 
-    def apply(self, cmd: object) -> bool:
+    def apply(self, cmd: JointCommand) -> bool:
         """Apply a command unless in a safe state; False means the sim holds instead."""
         if self.estop is not None:
             self.sim.hold()
             self.holds += 1
             return False
         try:
-            self.sim.apply(cmd)  # type: ignore[arg-type]
+            self.sim.apply(cmd)
             return True
         except CommandError as exc:
             self.rejected += 1

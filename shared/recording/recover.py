@@ -152,7 +152,7 @@ def scan_records(f: IO[bytes], scan: Scan) -> Iterator[McapRecord]:
         if opcode == OP_CHUNK:
             last_chunk = offset
         if opcode == OP_HEADER:
-            scan.header = records[0]   # type: ignore[assignment]
+            scan.header = records[0]   # type: ignore[assignment]  # _READERS[OP_HEADER] reads a Header
         elif scan.header is None:
             scan.problem = f"the first record (at offset {offset}) is a {_name(opcode)}, not a header"
             return
