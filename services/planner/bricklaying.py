@@ -36,6 +36,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -43,7 +44,7 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 
 from services.planner.core import plan_segment
 from services.planner.limits import Limits, PlanningError
-from shared.kinematics import DHChain, YawPitchArmIK
+from shared.kinematics import ArmIK, DHChain
 from shared.messages import Duration, Header, JointTrajectory, JointTrajectoryPoint, Time, TrajectoryStatus
 from shared.robot import RobotModel
 from shared.scene import build_spec, yaw_quat
@@ -303,8 +304,8 @@ def rrt_connect(scene: PlanningScene, lower: np.ndarray, upper: np.ndarray, q0: 
     space.setBounds(bounds)
     si = ob.SpaceInformation(space)
 
-    def is_valid(state: object) -> bool:
-        return scene.valid(np.array([state[i] for i in range(n)]), gripper_m)  # type: ignore[index]
+    def is_valid(state: Any) -> bool:   # an OMPL RealVectorStateSpace state, indexable by joint
+        return scene.valid(np.array([state[i] for i in range(n)]), gripper_m)
 
     si.setStateValidityChecker(is_valid)
     # OMPL's motion check steps a fraction of the space's extent: SEGMENT_CHECK_RAD per step
@@ -428,7 +429,7 @@ class _Pose:
 class WallBuilder:
     """Lays the bricks of `plan`; see the module docstring for the sequence."""
 
-    def __init__(self, plan: WallPlan, model: RobotModel, ik: YawPitchArmIK, limits: Limits, scene: PlanningScene,
+    def __init__(self, plan: WallPlan, model: RobotModel, ik: ArmIK, limits: Limits, scene: PlanningScene,
                  profile: str = "time", sample_period_s: float = 0.01, plan_time_s: float | None = None):
         self.plan, self.model, self.ik, self.limits, self.scene = plan, model, ik, limits, scene
         self.chain: DHChain = ik.chain
