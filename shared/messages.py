@@ -460,7 +460,7 @@ class Message:
         return schema_text(cls.__msgtype__)
 
 
-def message_type(msgtype: str) -> type:
+def message_type(msgtype: str) -> type[Message]:
     """The dataclass registered for a ROS type name such as 'sensor_msgs/JointState'."""
     return _REGISTRY[msgtype]
 
