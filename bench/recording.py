@@ -299,20 +299,22 @@ def run(quick: bool) -> list[dict]:
             t_anchor, _ = median_iqr(times["anchor"])
             size_mb = mcap.stat().st_size / 1e6
             anchor = "rerun mcap convert (native importer, own process), same file, alternating"
-            rows.append(row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s, in process",
-                            sim_s / t_ours, "x real time", _speed_spread(sim_s, times["ours"]), anchor,
-                            t_anchor / t_ours,
-                            f"{sim_s:.1f} s of sim time, {size_mb:.1f} MB, median of {replay_repeats}: ours "
-                            f"{t_ours:.3f} s (fastest {min(times['ours']):.3f} s), rerun mcap convert {t_anchor:.3f} s "
-                            f"({sim_s / t_anchor:.0f}x real time); target >= 100x"))
+
+            def replay_row(how: str, t_s: float, runs: list[float], detail: str) -> dict:
+                return row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s, {how}", sim_s / t_s,
+                           "x real time", _speed_spread(sim_s, runs), anchor, t_anchor / t_s, detail)
+
+            rows.append(replay_row("in process", t_ours, times["ours"],
+                                   f"{sim_s:.1f} s of sim time, {size_mb:.1f} MB, median of {replay_repeats}: ours "
+                                   f"{t_ours:.3f} s (fastest {min(times['ours']):.3f} s), rerun mcap convert "
+                                   f"{t_anchor:.3f} s ({sim_s / t_anchor:.0f}x real time); target >= 100x"))
             if times["cli"]:
                 t_cli, _ = median_iqr(times["cli"])
-                rows.append(row(f"replay to Rerun (.rrd), demo-shaped recording of {duration_s:g} s, as a command",
-                                sim_s / t_cli, "x real time", _speed_spread(sim_s, times["cli"]), anchor,
-                                t_anchor / t_cli,
-                                f"`python -m tools.replay FILE`, interpreter start and imports included: {t_cli:.3f} s "
-                                f"median of {replay_repeats} (fastest {min(times['cli']):.3f} s), of which "
-                                f"{t_cli - t_ours:.2f} s is not the conversion; rerun mcap convert {t_anchor:.3f} s"))
+                rows.append(replay_row("as a command", t_cli, times["cli"],
+                                       f"`python -m tools.replay FILE`, interpreter start and imports included: {t_cli:.3f} s "
+                                       f"median of {replay_repeats} (fastest {min(times['cli']):.3f} s), of which "
+                                       f"{t_cli - t_ours:.2f} s is not the conversion; rerun mcap convert "
+                                       f"{t_anchor:.3f} s"))
     return rows
 
 
