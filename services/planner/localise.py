@@ -1,0 +1,290 @@
+"""Where the base really is: the scanner's pose in the site frame from 2-D laser scans and the site map.
+
+Pure core (numpy only). `localise` takes one or more scans from a standing base, the site map
+(shared/site.py) and the odometry's prior pose with its covariance, and returns the scanner's pose
+(x, y, θ), its covariance and a verdict:
+
+  * matching: robust Gauss-Newton on point-to-feature distances (the signed distance to a brick or
+    housing face, to a face's end point past its ends, or to a post's circle), each return weighted by
+    the LDS-01's range noise projected on the face normal, iterated from the prior with a gate that
+    shrinks from 12 cm to 4 sigma (Huber loss while the gate is coarse, least squares at the end);
+    only faces that look towards the scanner are candidates, and returns at grazing incidence are
+    dropped (their footprint smears over the face);
+  * covariance: the inverse Gauss-Newton information of the returns, scaled by the residual variance
+    per degree of freedom, combined with the prior's information;
+  * verdict: `good` when the 1-sigma position (worst direction) and heading uncertainties are under
+    `Thresholds` (derived from the bricklaying tolerance, `Thresholds.from_tolerance`); otherwise the
+    first of: lost (too few returns on the map, or residuals too large), too few points on features,
+    geometry degenerate (the direction the scan leaves free, from the information's weakest
+    eigenvector), too far from the prior, or uncertain (good geometry, too few scans: re-measure).
+
+The ground truth never enters: only scans, the map and odometry. The scans must come from one pose
+(the base standing still); the real LDS-01 sweeps for 0.2 s per scan, which only matters when moving.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from shared.site import LDS01, Lds01, Scan, SiteMap
+
+GOOD, LOST, TOO_FEW, DEGENERATE, FAR, UNCERTAIN = "good", "lost", "too_few_points", "degenerate", "far_from_prior", \
+    "uncertain"
+CHI2_3DOF_999 = 16.266          # 99.9 % quantile of chi-square with 3 degrees of freedom
+CHI2_2DOF_95 = 5.991            # 95 % quantile with 2 degrees of freedom: the 2-D 95 % ellipse
+
+
+class LocaliseError(ValueError):
+    """Bad input to the localiser (the message names the argument and what was expected)."""
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The largest 1-sigma uncertainties the bricklaying tolerance allows (`from_tolerance`)."""
+
+    sigma_position_m: float     # along the worst direction
+    sigma_heading_rad: float
+
+    @classmethod
+    def from_tolerance(cls, tolerance_m: float = 0.002, tolerance_yaw_rad: float = math.radians(1.0),
+                       arm_error_m: float = 0.0004, arm_yaw_error_rad: float = math.radians(0.31),
+                       lever_m: float = 0.42) -> Thresholds:
+        """A brick is placed at lever ≤ `lever_m` (the arm's reach) from the base, so a base error (δp, δθ)
+        moves it by |δp| + lever·|δθ|. What the arm leaves of the tolerance (its own placement error,
+        README's wall run) is split evenly between the two terms, each at its 95 % bound: position
+        with the 2-D 95 % radius (2.45 sigma), heading at 2 sigma; the brick's yaw takes δθ directly."""
+        budget_m = tolerance_m - arm_error_m
+        if budget_m <= 0:
+            raise LocaliseError(f"the arm's own error {arm_error_m * 1e3:.2f} mm leaves nothing of the "
+                                f"{tolerance_m * 1e3:.2f} mm tolerance for the base")
+        sigma_p = budget_m / 2 / math.sqrt(CHI2_2DOF_95)
+        sigma_lever = budget_m / 2 / 2.0 / lever_m
+        sigma_yaw = (tolerance_yaw_rad - arm_yaw_error_rad) / 2.0
+        return cls(sigma_p, min(sigma_lever, sigma_yaw))
+
+
+@dataclass(frozen=True)
+class LocaliseConfig:
+    sensor: Lds01 = LDS01
+    thresholds: Thresholds = field(default_factory=Thresholds.from_tolerance)
+    gates_m: tuple[float, ...] = (0.12, 0.06, 0.03, 0.015)   # coarse to fine, each iterated to convergence
+    gate_sigmas: float = 4.0            # the final gate, in sigmas of each return's noise
+    huber_k: float = 1.345              # 95 % efficiency on Gaussian noise
+    iterations_per_gate: int = 15
+    step_tol: float = 1e-7              # m (and rad): a step this small has converged
+    max_incidence_rad: float = math.radians(75.0)
+    min_points: int = 20                # returns on features: fewer cannot be checked against each other
+    min_inlier_fraction: float = 0.5    # of the valid returns: fewer means the map does not fit
+    max_chi2_per_dof: float = 4.0       # residuals twice the sensor's noise: the map does not fit
+    max_prior_mahalanobis2: float = CHI2_3DOF_999
+    lever_m: float = 0.42               # heading in metres at this lever when comparing directions
+    degenerate_ratio: float = 20.0      # weakest/strongest sigma of the scan's information
+
+
+@dataclass(frozen=True)
+class Localisation:
+    pose: np.ndarray            # (x_m, y_m, theta_rad) of the scanner in the site frame
+    covariance: np.ndarray      # (3, 3), scan and prior combined
+    status: str
+    reason: str
+    points_valid: int           # returns in range
+    points_used: int            # returns on map features inside the final gate
+    chi2_per_dof: float         # residual variance in units of the sensor's: about 1 when the model fits
+    scan_covariance: np.ndarray = field(repr=False)   # (3, 3) from the scans alone (inf when degenerate)
+    weak_direction: np.ndarray = field(repr=False)    # (3,) the scan's least constrained (x, y, lever·θ)
+
+    @property
+    def good(self) -> bool:
+        return self.status == GOOD
+
+    @property
+    def sigma_position_m(self) -> float:
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.covariance[:2, :2]))))
+
+    @property
+    def sigma_heading_rad(self) -> float:
+        return float(math.sqrt(self.covariance[2, 2]))
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class _Match:
+    residual_m: np.ndarray      # (N,)
+    jacobian: np.ndarray        # (N, 3)
+    sigma_m: np.ndarray         # (N,) noise along the residual
+    usable: np.ndarray          # (N,) bool: a feature facing the scanner, not grazing
+
+
+def _match(pose: np.ndarray, pts_s: np.ndarray, ranges_m: np.ndarray, site: SiteMap, cfg: LocaliseConfig) -> _Match:
+    """Associate every return with its nearest visible feature at `pose`; residuals and their Jacobian."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    t = pose[:2]
+    q = pts_s @ np.array([[c, s], [-s, c]]) + t          # site frame
+    beam = (q - t) / ranges_m[:, None]
+    n_pts = len(q)
+    best = np.full(n_pts, np.inf)
+    res = np.zeros(n_pts)
+    grad = np.zeros((n_pts, 2))
+    a, b, nrm = site.segment_arrays()
+    if len(a):
+        facing = np.einsum("mk,mk->m", nrm, t - a) > 0
+        a, b, nrm = a[facing], b[facing], nrm[facing]
+    if len(a):
+        d = b - a
+        length2 = np.einsum("mk,mk->m", d, d)
+        rel = q[:, None, :] - a[None, :, :]                          # (N, M, 2)
+        u = np.clip(np.einsum("nmk,mk->nm", rel, d) / length2, 0.0, 1.0)
+        off = rel - u[..., None] * d[None]
+        dist = np.linalg.norm(off, axis=2)
+        k = np.argmin(dist, axis=1)
+        rows = np.arange(n_pts)
+        best = dist[rows, k]
+        inside = (u[rows, k] > 0) & (u[rows, k] < 1)
+        n_k = nrm[k]
+        res = np.where(inside, np.einsum("nk,nk->n", rel[rows, k], n_k), best)
+        safe = np.maximum(best, 1e-12)[:, None]
+        grad = np.where(inside[:, None], n_k, off[rows, k] / safe)
+    centers, radii = site.post_arrays()
+    if len(centers):
+        rel_c = q[:, None, :] - centers[None]
+        dist_c = np.linalg.norm(rel_c, axis=2)
+        k = np.argmin(np.abs(dist_c - radii), axis=1)
+        rows = np.arange(n_pts)
+        r_post = dist_c[rows, k] - radii[k]
+        closer = np.abs(r_post) < best
+        res = np.where(closer, r_post, res)
+        grad = np.where(closer[:, None], rel_c[rows, k] / dist_c[rows, k][:, None], grad)
+        best = np.where(closer, np.abs(r_post), best)
+    cos_inc = np.abs(np.einsum("nk,nk->n", grad, beam))
+    usable = np.isfinite(best) & (cos_inc >= math.cos(cfg.max_incidence_rad))
+    # d q / d theta = the point's offset from the scanner turned by 90°
+    dq_dth = np.column_stack([-(q - t)[:, 1], (q - t)[:, 0]])
+    jac = np.column_stack([grad, np.einsum("nk,nk->n", grad, dq_dth)])
+    sigma = cfg.sensor.sigma_m(ranges_m) * np.maximum(cos_inc, 1e-3)
+    return _Match(res, jac, sigma, usable)
+
+
+def _stack(scans: list[Scan]) -> tuple[np.ndarray, np.ndarray]:
+    pts, rng = zip(*(s.points_m() for s in scans), strict=True)
+    return np.concatenate(pts), np.concatenate(rng)
+
+
+def _check(prior_pose: np.ndarray, prior_cov: np.ndarray, scans: list[Scan]) -> None:
+    if not scans:
+        raise LocaliseError("no scans: localise needs at least one")
+    if prior_pose.shape != (3,) or not np.all(np.isfinite(prior_pose)):
+        raise LocaliseError(f"prior pose must be 3 finite numbers (x_m, y_m, theta_rad), got {prior_pose!r}")
+    if prior_cov.shape != (3, 3) or not np.allclose(prior_cov, prior_cov.T) or np.linalg.eigvalsh(prior_cov).min() <= 0:
+        raise LocaliseError("prior covariance must be a symmetric positive-definite 3 x 3 matrix")
+
+
+def localise(scans: list[Scan], site: SiteMap, prior_pose: np.ndarray, prior_cov: np.ndarray,
+             cfg: LocaliseConfig | None = None) -> Localisation:
+    """The scanner's pose from `scans` (all from one standing pose) against `site`, from the prior."""
+    cfg = cfg or LocaliseConfig()
+    prior_pose, prior_cov = np.asarray(prior_pose, float), np.asarray(prior_cov, float)
+    _check(prior_pose, prior_cov, scans)
+    pts, ranges = _stack(scans)
+    info_prior = np.linalg.inv(prior_cov)
+    x = prior_pose.copy()
+    n_valid = len(pts)
+    if n_valid < cfg.min_points:
+        return _verdict(x, np.zeros((3, 3)), prior_cov, n_valid, 0, math.nan, TOO_FEW,
+                        f"too few points: {n_valid} returns in range (need {cfg.min_points})", cfg, prior_pose)
+    levels = [(g, cfg.huber_k) for g in cfg.gates_m] + [(0.0, math.inf)]
+    m = _match(x, pts, ranges, site, cfg)
+    inl = np.zeros(n_valid, bool)
+    for gate_m, huber in levels:
+        for _ in range(cfg.iterations_per_gate):
+            m = _match(x, pts, ranges, site, cfg)
+            e = m.residual_m / m.sigma_m
+            inl = m.usable & (np.abs(m.residual_m) <= np.maximum(gate_m, cfg.gate_sigmas * m.sigma_m))
+            if inl.sum() < 3:
+                break
+            w = np.where(np.abs(e) <= huber, 1.0, huber / np.maximum(np.abs(e), 1e-12)) / m.sigma_m ** 2
+            w = np.where(inl, w, 0.0)
+            h = (m.jacobian * w[:, None]).T @ m.jacobian + info_prior
+            dx_prior = x - prior_pose
+            dx_prior[2] = wrap(dx_prior[2])
+            g = m.jacobian.T @ (w * m.residual_m) + info_prior @ dx_prior
+            step = -np.linalg.solve(h, g)
+            x = x + step
+            x[2] = wrap(x[2])
+            if np.max(np.abs(step)) < cfg.step_tol:
+                break
+    m = _match(x, pts, ranges, site, cfg)
+    inl = m.usable & (np.abs(m.residual_m) <= cfg.gate_sigmas * m.sigma_m)
+    n_used = int(inl.sum())
+    e = m.residual_m[inl] / m.sigma_m[inl]
+    chi2 = float(e @ e / max(n_used - 3, 1))
+    jw = m.jacobian[inl] / m.sigma_m[inl][:, None]
+    info_scan = jw.T @ jw
+    on_map = m.usable & (np.abs(m.residual_m) <= np.maximum(cfg.gates_m[-1], cfg.gate_sigmas * m.sigma_m))
+    frac = float(on_map.sum()) / n_valid
+    if frac < cfg.min_inlier_fraction:
+        return _verdict(x, info_scan, prior_cov, n_valid, n_used, chi2, LOST,
+                        f"lost: only {on_map.sum()} of {n_valid} returns ({100 * frac:.0f} %) lie on a map feature "
+                        f"(need {100 * cfg.min_inlier_fraction:.0f} %): the map does not fit this scan",
+                        cfg, prior_pose)
+    if chi2 > cfg.max_chi2_per_dof:
+        return _verdict(x, info_scan, prior_cov, n_valid, n_used, chi2, LOST,
+                        f"lost: residuals {math.sqrt(chi2):.1f} times the sensor's noise (at most "
+                        f"{math.sqrt(cfg.max_chi2_per_dof):.1f}): the map does not fit this scan", cfg, prior_pose)
+    if n_used < cfg.min_points:
+        return _verdict(x, info_scan, prior_cov, n_valid, n_used, chi2, TOO_FEW,
+                        f"too few points on features: {n_used} (need {cfg.min_points})", cfg, prior_pose)
+    return _verdict(x, info_scan, prior_cov, n_valid, n_used, chi2, GOOD, "", cfg, prior_pose)
+
+
+def _direction_text(v: np.ndarray) -> str:
+    if abs(v[2]) > np.linalg.norm(v[:2]):
+        return "heading (a turn about the scanner)"
+    d = v[:2] / np.linalg.norm(v[:2])
+    d = d if d[np.argmax(np.abs(d))] > 0 else -d
+    return f"position along ({d[0]:.2f}, {d[1]:.2f}) in the site frame"
+
+
+def _verdict(x: np.ndarray, info_scan: np.ndarray, prior_cov: np.ndarray, n_valid: int, n_used: int, chi2: float,
+             status: str, reason: str, cfg: LocaliseConfig, prior_pose: np.ndarray) -> Localisation:
+    """Covariances, the weakest direction, and the checks that need them (degenerate, prior, uncertain)."""
+    scale = np.diag([1.0, 1.0, 1.0 / cfg.lever_m])       # (x, y, lever·θ) -> (x, y, θ)
+    scaled = scale @ info_scan @ scale                    # information in metres at the lever
+    lam, vec = np.linalg.eigh(scaled)
+    weak = vec[:, 0]
+    ok_chi2 = chi2 if math.isfinite(chi2) else 1.0
+    if lam[0] > 0:
+        scan_cov = np.linalg.inv(info_scan) * max(ok_chi2, 1e-9)
+        info = np.linalg.inv(scan_cov) + np.linalg.inv(prior_cov)
+    else:
+        scan_cov = np.full((3, 3), np.inf)
+        info = info_scan / max(ok_chi2, 1e-9) + np.linalg.inv(prior_cov)
+    cov = np.linalg.inv(info)
+    loc = Localisation(x, cov, status, reason, n_valid, n_used, chi2, scan_cov, weak)
+    if status != GOOD:
+        return loc
+    th = cfg.thresholds
+    sig_weak = math.sqrt(ok_chi2 / lam[0]) if lam[0] > 0 else math.inf
+    sig_strong = math.sqrt(ok_chi2 / lam[-1])
+    if sig_weak > cfg.degenerate_ratio * sig_strong and sig_weak > th.sigma_position_m:
+        return replace(loc, status=DEGENERATE, reason=f"geometry degenerate: the scan leaves the {_direction_text(weak)} "
+                        f"unconstrained (sigma {sig_weak * 1e3:.1f} mm from the scan alone, "
+                        f"{sig_weak / sig_strong:.0f} times the best direction's): add a feature across it, e.g. a post or a wall end in view")
+    d = x - prior_pose
+    d[2] = wrap(d[2])
+    m2 = float(d @ np.linalg.solve(prior_cov + scan_cov, d))
+    if m2 > cfg.max_prior_mahalanobis2:
+        return replace(loc, status=FAR, reason=f"too far from the prior: {np.linalg.norm(d[:2]) * 1e3:.1f} mm and "
+                        f"{math.degrees(d[2]):.2f} deg from odometry (Mahalanobis^2 {m2:.1f} > "
+                        f"{cfg.max_prior_mahalanobis2:.1f}): a wrong match or a slipped wheel; re-measure")
+    if loc.sigma_position_m > th.sigma_position_m or loc.sigma_heading_rad > th.sigma_heading_rad:
+        return replace(loc, status=UNCERTAIN, reason=f"uncertain: sigma {loc.sigma_position_m * 1e3:.2f} mm and "
+                        f"{math.degrees(loc.sigma_heading_rad):.3f} deg (need {th.sigma_position_m * 1e3:.2f} mm and "
+                        f"{math.degrees(th.sigma_heading_rad):.3f} deg): take more scans")
+    return loc
+
