@@ -5,7 +5,7 @@ A scan is a horizontal plane at the scanner's height, so the map is 2-D geometry
 
   * the faces of the laid bricks the scan plane cuts (a brick is in the map when its height band
     holds the plane), as segments with their outward normals; a face that looks into a joint
-    narrower than `JOINT_HIDDEN_M` is left out, since no beam gets into it;
+    touching a neighbour (closer than `JOINT_HIDDEN_M`) is left out, since no beam gets to it;
   * the outline of each dispenser's magazine housing (60 mm tall in the default wall, so any scan
     plane under its top cuts it);
   * fiducial posts: vertical cylinders of known radius at surveyed positions.
@@ -27,8 +27,10 @@ from shared.wall import BrickPlacement, WallSpec, housing_box, layout, magazine_
 # A scan plane within this distance of a brick's top or bottom face is refused: the beam's vertical
 # spread (a few mm at these ranges) would graze the face and the return is not a clean side hit.
 PLANE_MARGIN_M = 0.002
-# A face looking into a joint narrower than this is hidden: at 0.3 m the beams are 5 mm apart (1°).
-JOINT_HIDDEN_M = 0.005
+# A face this close to a neighbour's touches it and is hidden. The faces of a joint (2 mm in the
+# default wall) stay in the map: a beam that enters the joint returns from its side face, up to a
+# brick's width behind the wall's face, and matched to the wall's face it would pull the fit back.
+JOINT_HIDDEN_M = 0.0005
 # A 25 mm post (a 1-inch tube or dowel) returns 2-4 beams at 0.3-0.6 m and is cheap to survey.
 FIDUCIAL_POST_RADIUS_M = 0.0125
 

@@ -76,6 +76,10 @@ class LocaliseConfig:
     iterations_per_gate: int = 15
     step_tol: float = 1e-7              # m (and rad): a step this small has converged
     max_incidence_rad: float = math.radians(75.0)
+    # a beam passing this close to a corner may hit either side of it (a joint's face or the wall's,
+    # ~20 mm apart in range), so it is not used in the fine fit: 4 mm is the corner's offset from a
+    # 1° heading error at 0.25 m
+    edge_margin_m: float = 0.004
     min_points: int = 20                # returns on features: fewer cannot be checked against each other
     min_inlier_fraction: float = 0.5    # of the valid returns: fewer means the map does not fit
     max_chi2_per_dof: float = 4.0       # residuals twice the sensor's noise: the map does not fit
@@ -115,47 +119,119 @@ def wrap(a: float) -> float:
 
 @dataclass
 class _Match:
-    residual_m: np.ndarray      # (N,)
-    jacobian: np.ndarray        # (N, 3)
-    sigma_m: np.ndarray         # (N,) noise along the residual
-    usable: np.ndarray          # (N,) bool: a feature facing the scanner, not grazing
+    residual_m: np.ndarray      # (N,) measured minus predicted range
+    jacobian: np.ndarray        # (N, 3) of the residual by (x, y, theta)
+    sigma_m: np.ndarray         # (N,) the sensor's range noise
+    usable: np.ndarray          # (N,) bool: the beam hits a map feature, not at grazing incidence
 
 
-def _match(pose: np.ndarray, pts_s: np.ndarray, ranges_m: np.ndarray, site: SiteMap, cfg: LocaliseConfig) -> _Match:
-    """Associate every return with its nearest visible feature at `pose`; residuals and their Jacobian."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    t = pose[:2]
-    q = pts_s @ np.array([[c, s], [-s, c]]) + t          # site frame
-    beam = (q - t) / ranges_m[:, None]
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.asarray(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])
+
+
+def predict_ranges(pose: np.ndarray, angles_rad: np.ndarray, site: SiteMap) -> tuple[np.ndarray, np.ndarray]:
+    """Each beam cast in the map from the scanner at `pose`: (range to the first feature (inf when
+    none), the feature's outward unit normal at the hit)."""
+    t = np.asarray(pose[:2], float)
+    phi = angles_rad + pose[2]
+    d = np.column_stack([np.cos(phi), np.sin(phi)])
+    n_beams = len(d)
+    best = np.full(n_beams, np.inf)
+    normal = np.zeros((n_beams, 2))
+    a, b, nrm = site.segment_arrays()
+    if len(a):
+        e = b - a                                                   # (M, 2)
+        denom = _cross(d[:, None, :], e[None])                       # (N, M)
+        at = a[None] - t                                             # (1, M, 2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = _cross(at, e[None]) / denom
+            s = _cross(at, d[:, None, :]) / denom
+        hit = (np.abs(denom) > 1e-12) & (lam > 0) & (s >= 0) & (s <= 1)
+        lam = np.where(hit, lam, np.inf)
+        k = np.argmin(lam, axis=1)
+        best = lam[np.arange(n_beams), k]
+        normal = nrm[k]
+    centers, radii = site.post_arrays()
+    if len(centers):
+        ct = centers[None] - t                                       # (1, P, 2)
+        proj = np.einsum("nk,npk->np", d, np.broadcast_to(ct, (n_beams, *ct.shape[1:])))
+        disc = proj ** 2 - (np.einsum("pk,pk->p", ct[0], ct[0]) - radii ** 2)[None]
+        with np.errstate(invalid="ignore"):
+            lam_c = np.where((disc >= 0) & (proj > 0), proj - np.sqrt(np.maximum(disc, 0)), np.inf)
+        k = np.argmin(lam_c, axis=1)
+        lc = lam_c[np.arange(n_beams), k]
+        closer = lc < best
+        hit_pt = t + d * np.where(np.isfinite(lc), lc, 0)[:, None]
+        n_c = (hit_pt - centers[k]) / radii[k][:, None]
+        normal = np.where(closer[:, None], n_c, normal)
+        best = np.where(closer, lc, best)
+    return best, normal
+
+
+def _near_corner(pose: np.ndarray, d: np.ndarray, reach_m: np.ndarray, site: SiteMap, margin_m: float) -> np.ndarray:
+    """(N,) bool: the beam passes within `margin_m` of a face's end before it reaches `reach_m`."""
+    a, b, _ = site.segment_arrays()
+    if not len(a):
+        return np.zeros(len(d), bool)
+    corners = np.concatenate([a, b]) - np.asarray(pose[:2], float)  # (C, 2) from the scanner
+    along = d @ corners.T                                             # (N, C)
+    across = np.abs(d[:, 0:1] * corners[None, :, 1] - d[:, 1:2] * corners[None, :, 0])
+    near = (across < margin_m) & (along > 0) & (along < reach_m[:, None] + margin_m)
+    return np.asarray(near.any(axis=1))
+
+
+def _match(pose: np.ndarray, angles_rad: np.ndarray, ranges_m: np.ndarray, site: SiteMap,
+           cfg: LocaliseConfig) -> _Match:
+    """Every beam cast in the map at `pose`: the range residual and its Jacobian. A surface with
+    normal n hit at range r along d moves the hit by dr = -(n . dt + r n . d(d)) / (n . d)."""
+    pred, n = predict_ranges(pose, angles_rad, site)
+    phi = angles_rad + pose[2]
+    d = np.column_stack([np.cos(phi), np.sin(phi)])
+    cos_inc = -np.einsum("nk,nk->n", n, d)                           # > 0 when the face looks at the beam
+    usable = np.isfinite(pred) & (cos_inc >= math.cos(cfg.max_incidence_rad))
+    usable &= ~_near_corner(pose, d, np.where(usable, pred, 0.0), site, cfg.edge_margin_m)
+    safe_cos = np.where(usable, cos_inc, 1.0)
+    r = np.where(usable, pred, 0.0)
+    d_perp = np.column_stack([-d[:, 1], d[:, 0]])
+    # residual = measured - predicted, so its Jacobian is minus the prediction's
+    jac = -np.column_stack([n / safe_cos[:, None], r * np.einsum("nk,nk->n", n, d_perp) / safe_cos])
+    res = np.where(usable, ranges_m - r, 0.0)
+    return _Match(res, jac, cfg.sensor.sigma_m(ranges_m), usable)
+
+
+def _match_nearest(pose: np.ndarray, angles_rad: np.ndarray, ranges_m: np.ndarray, site: SiteMap,
+                   cfg: LocaliseConfig) -> _Match:
+    """Every return tied to its nearest feature facing the scanner (ICP's association): the distance
+    to it and its Jacobian. It pulls in features a cast beam would miss from a pose still degrees
+    off, so the coarse gates use it; near a joint it can pick the wrong face, so the fine ones cast."""
+    t = np.asarray(pose[:2], float)
+    phi = angles_rad + pose[2]
+    beam = np.column_stack([np.cos(phi), np.sin(phi)])
+    q = t + beam * ranges_m[:, None]
     n_pts = len(q)
+    rows = np.arange(n_pts)
     best = np.full(n_pts, np.inf)
     res = np.zeros(n_pts)
     grad = np.zeros((n_pts, 2))
     a, b, nrm = site.segment_arrays()
+    facing = np.einsum("mk,mk->m", nrm, t - a) > 0
+    a, b, nrm = a[facing], b[facing], nrm[facing]
     if len(a):
-        facing = np.einsum("mk,mk->m", nrm, t - a) > 0
-        a, b, nrm = a[facing], b[facing], nrm[facing]
-    if len(a):
-        d = b - a
-        length2 = np.einsum("mk,mk->m", d, d)
-        rel = q[:, None, :] - a[None, :, :]                          # (N, M, 2)
-        u = np.clip(np.einsum("nmk,mk->nm", rel, d) / length2, 0.0, 1.0)
-        off = rel - u[..., None] * d[None]
+        e = b - a
+        rel = q[:, None, :] - a[None]                                # (N, M, 2)
+        u = np.clip(np.einsum("nmk,mk->nm", rel, e) / np.einsum("mk,mk->m", e, e), 0.0, 1.0)
+        off = rel - u[..., None] * e[None]
         dist = np.linalg.norm(off, axis=2)
         k = np.argmin(dist, axis=1)
-        rows = np.arange(n_pts)
         best = dist[rows, k]
         inside = (u[rows, k] > 0) & (u[rows, k] < 1)
-        n_k = nrm[k]
-        res = np.where(inside, np.einsum("nk,nk->n", rel[rows, k], n_k), best)
-        safe = np.maximum(best, 1e-12)[:, None]
-        grad = np.where(inside[:, None], n_k, off[rows, k] / safe)
+        res = np.where(inside, np.einsum("nk,nk->n", rel[rows, k], nrm[k]), best)
+        grad = np.where(inside[:, None], nrm[k], off[rows, k] / np.maximum(best, 1e-12)[:, None])
     centers, radii = site.post_arrays()
     if len(centers):
         rel_c = q[:, None, :] - centers[None]
         dist_c = np.linalg.norm(rel_c, axis=2)
         k = np.argmin(np.abs(dist_c - radii), axis=1)
-        rows = np.arange(n_pts)
         r_post = dist_c[rows, k] - radii[k]
         closer = np.abs(r_post) < best
         res = np.where(closer, r_post, res)
@@ -163,16 +239,18 @@ def _match(pose: np.ndarray, pts_s: np.ndarray, ranges_m: np.ndarray, site: Site
         best = np.where(closer, np.abs(r_post), best)
     cos_inc = np.abs(np.einsum("nk,nk->n", grad, beam))
     usable = np.isfinite(best) & (cos_inc >= math.cos(cfg.max_incidence_rad))
-    # d q / d theta = the point's offset from the scanner turned by 90°
-    dq_dth = np.column_stack([-(q - t)[:, 1], (q - t)[:, 0]])
+    dq_dth = np.column_stack([-(q - t)[:, 1], (q - t)[:, 0]])      # d q / d theta
     jac = np.column_stack([grad, np.einsum("nk,nk->n", grad, dq_dth)])
-    sigma = cfg.sensor.sigma_m(ranges_m) * np.maximum(cos_inc, 1e-3)
+    # the range noise seen along the face's normal
+    sigma = cfg.sensor.sigma_m(ranges_m) * np.maximum(cos_inc, math.cos(cfg.max_incidence_rad))
     return _Match(res, jac, sigma, usable)
 
 
 def _stack(scans: list[Scan]) -> tuple[np.ndarray, np.ndarray]:
-    pts, rng = zip(*(s.points_m() for s in scans), strict=True)
-    return np.concatenate(pts), np.concatenate(rng)
+    """(beam angles in the scanner frame, measured ranges) of every valid return of every scan."""
+    ok = [s.valid() for s in scans]
+    return (np.concatenate([s.angles_rad[v] for s, v in zip(scans, ok, strict=True)]),
+            np.concatenate([s.ranges_m[v] for s, v in zip(scans, ok, strict=True)]))
 
 
 def _check(prior_pose: np.ndarray, prior_cov: np.ndarray, scans: list[Scan]) -> None:
@@ -190,19 +268,18 @@ def localise(scans: list[Scan], site: SiteMap, prior_pose: np.ndarray, prior_cov
     cfg = cfg or LocaliseConfig()
     prior_pose, prior_cov = np.asarray(prior_pose, float), np.asarray(prior_cov, float)
     _check(prior_pose, prior_cov, scans)
-    pts, ranges = _stack(scans)
+    angles, ranges = _stack(scans)
     info_prior = np.linalg.inv(prior_cov)
     x = prior_pose.copy()
-    n_valid = len(pts)
+    n_valid = len(ranges)
     if n_valid < cfg.min_points:
         return _verdict(x, np.zeros((3, 3)), prior_cov, n_valid, 0, math.nan, TOO_FEW,
                         f"too few points: {n_valid} returns in range (need {cfg.min_points})", cfg, prior_pose)
-    levels = [(g, cfg.huber_k) for g in cfg.gates_m] + [(0.0, math.inf)]
-    m = _match(x, pts, ranges, site, cfg)
-    inl = np.zeros(n_valid, bool)
-    for gate_m, huber in levels:
+    levels = [(g, cfg.huber_k, _match_nearest) for g in cfg.gates_m[:-1]]
+    levels += [(cfg.gates_m[-1], cfg.huber_k, _match), (0.0, math.inf, _match)]
+    for gate_m, huber, match in levels:
         for _ in range(cfg.iterations_per_gate):
-            m = _match(x, pts, ranges, site, cfg)
+            m = match(x, angles, ranges, site, cfg)
             e = m.residual_m / m.sigma_m
             inl = m.usable & (np.abs(m.residual_m) <= np.maximum(gate_m, cfg.gate_sigmas * m.sigma_m))
             if inl.sum() < 3:
@@ -218,7 +295,7 @@ def localise(scans: list[Scan], site: SiteMap, prior_pose: np.ndarray, prior_cov
             x[2] = wrap(x[2])
             if np.max(np.abs(step)) < cfg.step_tol:
                 break
-    m = _match(x, pts, ranges, site, cfg)
+    m = _match(x, angles, ranges, site, cfg)
     inl = m.usable & (np.abs(m.residual_m) <= cfg.gate_sigmas * m.sigma_m)
     n_used = int(inl.sum())
     e = m.residual_m[inl] / m.sigma_m[inl]
@@ -246,7 +323,7 @@ def _direction_text(v: np.ndarray) -> str:
     if abs(v[2]) > np.linalg.norm(v[:2]):
         return "heading (a turn about the scanner)"
     d = v[:2] / np.linalg.norm(v[:2])
-    d = d if d[np.argmax(np.abs(d))] > 0 else -d
+    d = np.round(d if d[np.argmax(np.abs(d))] > 0 else -d, 2) + 0.0      # + 0.0: no "-0.00"
     return f"position along ({d[0]:.2f}, {d[1]:.2f}) in the site frame"
 
 
@@ -258,7 +335,7 @@ def _verdict(x: np.ndarray, info_scan: np.ndarray, prior_cov: np.ndarray, n_vali
     lam, vec = np.linalg.eigh(scaled)
     weak = vec[:, 0]
     ok_chi2 = chi2 if math.isfinite(chi2) else 1.0
-    if lam[0] > 0:
+    if lam[0] > 1e-12 * lam[-1]:
         scan_cov = np.linalg.inv(info_scan) * max(ok_chi2, 1e-9)
         info = np.linalg.inv(scan_cov) + np.linalg.inv(prior_cov)
     else:
@@ -269,22 +346,26 @@ def _verdict(x: np.ndarray, info_scan: np.ndarray, prior_cov: np.ndarray, n_vali
     if status != GOOD:
         return loc
     th = cfg.thresholds
-    sig_weak = math.sqrt(ok_chi2 / lam[0]) if lam[0] > 0 else math.inf
+    sig_weak = math.sqrt(ok_chi2 / lam[0]) if lam[0] > 1e-12 * lam[-1] else math.inf
     sig_strong = math.sqrt(ok_chi2 / lam[-1])
     if sig_weak > cfg.degenerate_ratio * sig_strong and sig_weak > th.sigma_position_m:
-        return replace(loc, status=DEGENERATE, reason=f"geometry degenerate: the scan leaves the {_direction_text(weak)} "
-                        f"unconstrained (sigma {sig_weak * 1e3:.1f} mm from the scan alone, "
-                        f"{sig_weak / sig_strong:.0f} times the best direction's): add a feature across it, e.g. a post or a wall end in view")
+        how = (f"sigma {sig_weak * 1e3:.1f} mm from the scan alone, {sig_weak / sig_strong:.0f} times the best "
+               f"direction's" if math.isfinite(sig_weak) else "no information from the scan at all")
+        why = (f"geometry degenerate: the scan leaves the {_direction_text(weak)} unconstrained ({how}): "
+               f"bring a feature across it into view, e.g. a post or a wall end")
+        return replace(loc, status=DEGENERATE, reason=why)
     d = x - prior_pose
     d[2] = wrap(d[2])
     m2 = float(d @ np.linalg.solve(prior_cov + scan_cov, d))
     if m2 > cfg.max_prior_mahalanobis2:
-        return replace(loc, status=FAR, reason=f"too far from the prior: {np.linalg.norm(d[:2]) * 1e3:.1f} mm and "
-                        f"{math.degrees(d[2]):.2f} deg from odometry (Mahalanobis^2 {m2:.1f} > "
-                        f"{cfg.max_prior_mahalanobis2:.1f}): a wrong match or a slipped wheel; re-measure")
+        why = (f"too far from the prior: {np.linalg.norm(d[:2]) * 1e3:.1f} mm and {math.degrees(d[2]):.2f} deg "
+               f"from odometry (Mahalanobis^2 {m2:.1f} > {cfg.max_prior_mahalanobis2:.1f}): a wrong match or a "
+               f"slipped wheel; re-measure")
+        return replace(loc, status=FAR, reason=why)
     if loc.sigma_position_m > th.sigma_position_m or loc.sigma_heading_rad > th.sigma_heading_rad:
-        return replace(loc, status=UNCERTAIN, reason=f"uncertain: sigma {loc.sigma_position_m * 1e3:.2f} mm and "
-                        f"{math.degrees(loc.sigma_heading_rad):.3f} deg (need {th.sigma_position_m * 1e3:.2f} mm and "
-                        f"{math.degrees(th.sigma_heading_rad):.3f} deg): take more scans")
+        why = (f"uncertain: sigma {loc.sigma_position_m * 1e3:.2f} mm and {math.degrees(loc.sigma_heading_rad):.3f} "
+               f"deg (need {th.sigma_position_m * 1e3:.2f} mm and {math.degrees(th.sigma_heading_rad):.3f} deg): "
+               f"take more scans")
+        return replace(loc, status=UNCERTAIN, reason=why)
     return loc
 
