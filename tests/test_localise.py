@@ -10,8 +10,20 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.planner.localise import (DEGENERATE, FAR, GOOD, LOST, TOO_FEW, UNCERTAIN, LocaliseConfig,
-                                       LocaliseError, Thresholds, localise, predict_ranges, wrap)
+from services.planner.localise import (
+    DEGENERATE,
+    FAR,
+    GOOD,
+    LOST,
+    TOO_FEW,
+    UNCERTAIN,
+    LocaliseConfig,
+    LocaliseError,
+    Thresholds,
+    localise,
+    predict_ranges,
+    wrap,
+)
 from services.sim.lidar import Lidar, LidarError, site_scene_xml
 from shared.site import LDS01, Scan, Segment, SiteError, SiteMap, posts_at, site_map
 from shared.wall import WallSpec, layout, load_spec
@@ -73,7 +85,9 @@ BOX_XML = """<mujoco><worldbody>
   <geom name="box" type="box" pos="{x} 0 0.05" size="0.01 0.2 0.05"/>
   <body name="base" pos="0 0 0"><freejoint/>
     <geom name="chassis" type="box" pos="-0.09 0 0.04" size="0.08 0.08 0.04"/>
-    <body name="lds"><geom type="cylinder" pos="0 0 0.03" size="0.006 0.004"/><site name="base_scan" pos="0 0 0.03"/></body>
+    <body name="lds">
+      <geom type="cylinder" pos="0 0 0.03" size="0.006 0.004"/><site name="base_scan" pos="0 0 0.03"/>
+    </body>
   </body></worldbody></mujoco>"""
 
 
