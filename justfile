@@ -133,3 +133,7 @@ calibrate *ARGS:
 # the README's tables and docs/architecture.md's diagrams made anew from shared/nodes.py and shared/topics.py
 tables:
     {{mason}} tables
+
+# the base localised from LDS-01 scans against the site map, over 200 seeded stations near a 3-course wall; writes docs/localisation/study.json and study.png, quoted by docs/localisation.md
+localise-study *ARGS:
+    {{mason}} localise-study {{ARGS}}

@@ -123,6 +123,7 @@ class _Match:
     jacobian: np.ndarray        # (N, 3) of the residual by (x, y, theta)
     sigma_m: np.ndarray         # (N,) the sensor's range noise
     usable: np.ndarray          # (N,) bool: the beam hits a map feature, not at grazing incidence
+    explained: np.ndarray       # (N,) bool: a feature within 4 sigma of the return, usable or not
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -196,7 +197,15 @@ def _match(pose: np.ndarray, angles_rad: np.ndarray, ranges_m: np.ndarray, site:
     # residual = measured - predicted, so its Jacobian is minus the prediction's
     jac = -np.column_stack([n / safe_cos[:, None], r * np.einsum("nk,nk->n", n, d_perp) / safe_cos])
     res = np.where(usable, ranges_m - r, 0.0)
-    return _Match(res, jac, cfg.sensor.sigma_m(ranges_m), usable)
+    # the noise at the predicted range: at the measured one, a return that came out long would weigh
+    # less where the noise grows with range (past 0.5 m), and the fit would lean short
+    sigma = cfg.sensor.sigma_m(np.where(usable, r, ranges_m))
+    # near the range limits noise decides whether a return is kept at all (a target at 0.13 m is
+    # dropped when it reads under 0.12 m and kept when it reads long): keep clear of them by 3 sigma
+    s = cfg.sensor
+    usable &= (r > s.range_min_m + 3 * sigma) & (r < s.range_max_m - 3 * sigma)
+    explained = np.isfinite(pred) & (np.abs(ranges_m - pred) <= cfg.gate_sigmas * sigma)
+    return _Match(np.where(usable, res, 0.0), jac, sigma, usable, explained)
 
 
 def _match_nearest(pose: np.ndarray, angles_rad: np.ndarray, ranges_m: np.ndarray, site: SiteMap,
@@ -243,7 +252,7 @@ def _match_nearest(pose: np.ndarray, angles_rad: np.ndarray, ranges_m: np.ndarra
     jac = np.column_stack([grad, np.einsum("nk,nk->n", grad, dq_dth)])
     # the range noise seen along the face's normal
     sigma = cfg.sensor.sigma_m(ranges_m) * np.maximum(cos_inc, math.cos(cfg.max_incidence_rad))
-    return _Match(res, jac, sigma, usable)
+    return _Match(res, jac, sigma, usable, usable & (np.abs(res) <= cfg.gate_sigmas * sigma))
 
 
 def _stack(scans: list[Scan]) -> tuple[np.ndarray, np.ndarray]:
@@ -302,7 +311,7 @@ def localise(scans: list[Scan], site: SiteMap, prior_pose: np.ndarray, prior_cov
     chi2 = float(e @ e / max(n_used - 3, 1))
     jw = m.jacobian[inl] / m.sigma_m[inl][:, None]
     info_scan = jw.T @ jw
-    on_map = m.usable & (np.abs(m.residual_m) <= np.maximum(cfg.gates_m[-1], cfg.gate_sigmas * m.sigma_m))
+    on_map = m.explained
     frac = float(on_map.sum()) / n_valid
     if frac < cfg.min_inlier_fraction:
         return _verdict(x, info_scan, prior_cov, n_valid, n_used, chi2, LOST,
