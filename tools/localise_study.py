@@ -79,6 +79,15 @@ def run(n_poses: int, scans: Sequence[int], seed: int) -> tuple[dict[str, object
         "poses": n_poses, "seed": seed, "wall_time_s": round(time.perf_counter() - t0, 1),
         "by_scans": {str(k): _stats(raw[k], cfg) for k in scans},
     }
+    # sigma falls as 1/sqrt(scans) on a standing base: from the most scans taken, how many the median
+    # station needs to bring each sigma under its threshold
+    k = max(scans)
+    sig_p = np.median([est.sigma_position_m for _, est in raw[k]])
+    sig_h = np.median([est.sigma_heading_rad for _, est in raw[k]])
+    need_p = k * (sig_p / cfg.thresholds.sigma_position_m) ** 2
+    need_h = k * (sig_h / cfg.thresholds.sigma_heading_rad) ** 2
+    summary["scans_for_thresholds_median"] = {"position": math.ceil(need_p), "heading": math.ceil(need_h),
+                                              "seconds_at_5_hz": round(float(max(need_p, need_h)) / 5.0, 1)}
     return summary, raw
 
 
@@ -193,6 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     (args.out / "study.json").write_text(json.dumps(summary, indent=2) + "\n")
     plot(raw, summary, args.out / "study.png", args.seed)
     print(json.dumps(summary["by_scans"], indent=2))
+    print("scans the median station needs:", summary["scans_for_thresholds_median"])
     print(f"wrote {args.out / 'study.json'} and {args.out / 'study.png'}")
     return 0
 

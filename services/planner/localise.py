@@ -4,17 +4,18 @@ Pure core (numpy only). `localise` takes one or more scans from a standing base,
 (shared/site.py) and the odometry's prior pose with its covariance, and returns the scanner's pose
 (x, y, θ), its covariance and a verdict:
 
-  * matching: robust Gauss-Newton on point-to-feature distances (the signed distance to a brick or
-    housing face, to a face's end point past its ends, or to a post's circle), each return weighted by
-    the LDS-01's range noise projected on the face normal, iterated from the prior with a gate that
-    shrinks from 12 cm to 4 sigma (Huber loss while the gate is coarse, least squares at the end);
-    only faces that look towards the scanner are candidates, and returns at grazing incidence are
-    dropped (their footprint smears over the face);
+  * matching: Gauss-Newton iterated from the prior under an outlier gate that shrinks from 12 cm to
+    4 sigma. While the gate is coarse, each return is tied to its nearest feature facing the scanner
+    (ICP's association, Huber loss), which pulls in features a cast beam would miss from a pose
+    degrees off; at the fine gates each beam is cast in the map and the residual is measured minus
+    predicted range, with the LDS-01's noise along the beam (Huber, then least squares). Beams at
+    grazing incidence, beams passing a corner (they may hit either side of it) and beams whose
+    target is near the range limits are left out of the fine fit;
   * covariance: the inverse Gauss-Newton information of the returns, scaled by the residual variance
     per degree of freedom, combined with the prior's information;
   * verdict: `good` when the 1-sigma position (worst direction) and heading uncertainties are under
     `Thresholds` (derived from the bricklaying tolerance, `Thresholds.from_tolerance`); otherwise the
-    first of: lost (too few returns on the map, or residuals too large), too few points on features,
+    first of: too few returns, lost (too few returns on the map, or residuals too large), too few on features,
     geometry degenerate (the direction the scan leaves free, from the information's weakest
     eigenvector), too far from the prior, or uncertain (good geometry, too few scans: re-measure).
 
