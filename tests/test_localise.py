@@ -223,6 +223,19 @@ def test_a_straight_wall_alone_is_degenerate_along_the_wall() -> None:
     assert est.sigma_position_m == pytest.approx(0.02, rel=0.05)
 
 
+def test_the_wall_without_housings_or_posts_is_degenerate_along_it(spec: WallSpec) -> None:
+    """The wall's 20 mm end faces lie inside the corner margin, so nothing fixes the along-wall position."""
+    f = spec.feeder
+    bare = dataclasses.replace(spec, feeder=dataclasses.replace(
+        f, full=dataclasses.replace(f.full, housing_m=[0.0, 0.0, 0.0]),
+        half=dataclasses.replace(f.half, housing_m=[0.0, 0.0, 0.0])))
+    wall_only = site_map(bare, SCAN_HEIGHT_M)
+    assert {s.what.split(" side")[0] for s in wall_only.segments} == {p.label for p in layout(bare) if p.course == 1}
+    scans = Site(site_scene_xml(bare, (), tuple(NOMINAL), SCAN_HEIGHT_M), seed=5).scans(4)
+    est = localise(scans, wall_only, NOMINAL, PRIOR_COV)
+    assert est.status == DEGENERATE and "position along (0.00, 1.00)" in est.reason, est.reason
+
+
 def test_a_map_of_another_site_is_lost(site: Site, spec: WallSpec) -> None:
     other = dataclasses.replace(spec, wall=dataclasses.replace(spec.wall, origin_m=[0.26, 0.02], heading_deg=60.0))
     wrong = site_map(other, SCAN_HEIGHT_M, posts_at([(0.5, 0.1)]))
