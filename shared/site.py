@@ -4,15 +4,16 @@ A scan is a horizontal plane at the scanner's height, so the map is 2-D geometry
 (the wall specification's world frame, shared/wall.py: z up, the table top at z = 0, metres):
 
   * the faces of the laid bricks the scan plane cuts (a brick is in the map when its height band
-    holds the plane), as segments with their outward normals; a face that looks into a joint
-    touching a neighbour (closer than `JOINT_HIDDEN_M`) is left out, since no beam gets to it;
+    holds the plane), as segments with their outward normals, the faces inside the joints
+    included; a face touching a neighbour (closer than `JOINT_HIDDEN_M`) is left out, since no beam
+    gets to it;
   * the outline of each dispenser's magazine housing (60 mm tall in the default wall, so any scan
     plane under its top cuts it);
   * fiducial posts: vertical cylinders of known radius at surveyed positions.
 
 `LDS01` holds the ROBOTIS LDS-01's published figures (the TurtleBot3 Waffle's scanner) and the
-range noise they imply; the simulated scanner and the localiser both read it, so they agree on the
-sensor. Pure: numpy only, no MuJoCo.
+range noise they imply, and `Scan` is one scan in sensor_msgs/LaserScan's convention; the simulated
+scanner and the localiser both use them, so they agree on the sensor. Pure: numpy only, no MuJoCo.
 """
 
 from __future__ import annotations
