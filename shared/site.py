@@ -144,7 +144,7 @@ def check_scan_height(bricks: list[BrickPlacement], scan_height_m: float) -> Non
     for p in bricks:
         h = p.size_m[2] / 2
         for face in (p.center_m[2] - h, p.center_m[2] + h):
-            if 0 < face and abs(scan_height_m - face) < PLANE_MARGIN_M:
+            if face > 0 and abs(scan_height_m - face) < PLANE_MARGIN_M:
                 raise SiteError(f"scan height {scan_height_m * 1e3:.1f} mm is within {PLANE_MARGIN_M * 1e3:.0f} mm of "
                                 f"the face at {face * 1e3:.1f} mm of {p.label}: put the scan plane inside a course")
 
@@ -153,7 +153,7 @@ def site_map(spec: WallSpec, scan_height_m: float, posts: tuple[Post, ...] = (),
              laid: int | None = None) -> SiteMap:
     """The features a scan plane at `scan_height_m` cuts: the first `laid` bricks of the wall (all when
     None), the feeder's housings, and `posts`."""
-    if not 0 < scan_height_m:
+    if not scan_height_m > 0:
         raise SiteError(f"scan height {scan_height_m} m must be above the table (> 0)")
     bricks = layout(spec)
     if laid is not None:

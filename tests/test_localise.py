@@ -132,7 +132,7 @@ def test_site_map_holds_the_cut_course_the_housings_and_the_posts(spec: WallSpec
     # normals point out of the brick: the wall's face towards the base (-x) is among them
     normals = np.array([s.normal for s in the_map.segments if "course 1" in s.what])
     assert np.any(np.all(np.isclose(normals, [-1.0, 0.0], atol=1e-9), axis=1))
-    with pytest.raises(SiteError, match="within 2 mm of the face at 15.0 mm"):
+    with pytest.raises(SiteError, match=r"within 2 mm of the face at 15\.0 mm"):
         site_map(spec, 0.0155, POSTS)
 
 
