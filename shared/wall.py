@@ -19,6 +19,11 @@ it is picked and placed and the joint configurations that reach those poses:
 A spec that fails any of these is refused with `WallSpecError` naming the field or the brick and the
 limit, before anything moves.
 
+On a mobile base (docs/mobile.md) the spec may add a `[site]` (the wall's origin and heading on the
+site's floor, the work surface's height, known obstacles, fiducial posts for the localiser) and
+`[stations]` (what the station planner, services/planner/stations.py, may choose), and says where the
+feeder stands (`feeder.placement`). Without them every spec means what it always has.
+
 Frames: world = the robot's base frame, z up, the table top at z = 0 (shared/scene.py). A brick's
 frame is at its centre, x along its length, z up; its yaw is the angle of x from world x.
 
@@ -36,7 +41,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -45,6 +50,9 @@ from shared import toml_config
 from shared.config import ROOT, ConfigError
 from shared.kinematics import ArmIK, KinematicsError, ToolTarget, wrap_to_pi
 from shared.robot import RobotModel
+
+if TYPE_CHECKING:
+    from shared.site import Post
 
 DEFAULT_WALL = ROOT / "shared" / "config" / "wall.toml"
 
@@ -66,6 +74,9 @@ LINE_CHECK_POINTS = 8                # IK checks along each straight vertical li
 BASE_HALF_SIZE_M = 0.05
 TABLE_X_M = (-0.4, 0.8)
 TABLE_Y_M = (-0.6, 0.6)
+FEEDER_PLACEMENTS = ("base", "table")
+POST_RADIUS_M = 0.0125               # shared/site.py FIDUCIAL_POST_RADIUS_M: a 1-inch tube
+SITE_EXTENT_M = 50.0                 # |x|, |y| of anything on the site: a building plot, not a city
 
 
 class WallSpecError(ConfigError):
@@ -157,8 +168,14 @@ class FeederConfig:
     # s of simulated time between the presented brick leaving its slot and the next one standing in it
     # (a magazine's pusher stroke); a pick that comes sooner finds the slot empty and retries
     dispense_s: float = 0.5
+    # "base": the dispensers ride with the arm, their positions in the arm's base frame (a fixed base
+    # on its table is the same thing); "table": they stand fixed on the site, positions in the site
+    # frame, and a mobile base drives back to them for every brick (docs/mobile.md, Stations)
+    placement: str = "base"
 
     def check(self) -> None:
+        if self.placement not in FEEDER_PLACEMENTS:
+            raise WallSpecError(f"feeder.placement must be one of {list(FEEDER_PLACEMENTS)}, not {self.placement!r}")
         self.full.validate("feeder.full")
         self.half.validate("feeder.half")
         if not 0.0 <= self.dispense_s <= 30.0:
@@ -197,11 +214,89 @@ class MotionConfig:
 
 
 @dataclass
+class ObstacleConfig:
+    """A known obstacle on the site floor: a box (a pallet, a column, a stack of bricks)."""
+    name: str = "obstacle"
+    center_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # in the site frame, on the floor
+    size_m: list[float] = field(default_factory=lambda: [0.1, 0.1, 0.1])  # along its yaw, across, height
+    yaw_deg: float = 0.0
+
+    def check_at(self, where: str) -> None:
+        _check_site_xy(self.center_m, f"{where}.center_m")
+        if len(self.size_m) != 3 or any(not 0.005 <= v <= 20.0 for v in self.size_m):
+            raise WallSpecError(f"{where}.size_m {self.size_m} must be three sizes within [0.005, 20] m")
+        if not -360.0 <= self.yaw_deg <= 360.0:
+            raise WallSpecError(f"{where}.yaw_deg {self.yaw_deg} must be within [-360, 360]")
+
+
+@dataclass
+class PostConfig:
+    """A fiducial post for the localiser (shared/site.py Post): a vertical cylinder at a surveyed spot."""
+    center_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # in the site frame
+    radius_m: float = POST_RADIUS_M
+
+    def check_at(self, where: str) -> None:
+        _check_site_xy(self.center_m, f"{where}.center_m")
+        if not 0.002 <= self.radius_m <= 0.2:
+            raise WallSpecError(f"{where}.radius_m {self.radius_m} must be within [0.002, 0.2] m")
+
+
+@dataclass
+class SiteConfig:
+    """`[site]`: where the wall stands on a building site a mobile base drives on. The site frame has
+    z up and the floor at z = 0; the wall's own layout (`[wall]`) is carried into it by `origin_m`
+    and `heading_deg`, and stands on a work surface `surface_height_m` above the floor."""
+    origin_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # the wall's first end, site frame
+    heading_deg: float = 0.0             # the direction the wall runs, from site x
+    surface_height_m: float = 0.0        # what the first course rests on: 0 is the floor
+    obstacles: list[ObstacleConfig] = field(default_factory=list)
+    posts: list[PostConfig] = field(default_factory=list)
+
+    def check(self) -> None:
+        _check_site_xy(self.origin_m, "site.origin_m")
+        if not -360.0 <= self.heading_deg <= 360.0:
+            raise WallSpecError(f"site.heading_deg {self.heading_deg} must be within [-360, 360]")
+        if not 0.0 <= self.surface_height_m <= 1.0:
+            raise WallSpecError(f"site.surface_height_m {self.surface_height_m} must be within [0, 1] m")
+        names = [o.name for o in self.obstacles]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise WallSpecError(f"site.obstacles: name(s) {dup} used more than once; each obstacle needs its own name")
+
+
+@dataclass
+class StationsConfig:
+    """`[stations]`: what the station planner (services/planner/stations.py) may choose from."""
+    # from the wall's face to the arm mount's vertical axis, across the wall; the planner picks one
+    standoff_m: list[float] = field(default_factory=lambda: [0.17, 0.25])
+    clearance_m: float = 0.02            # the base's footprint from the wall, the feeder and every obstacle
+    # every place and approach pose must stay reachable with the base this far off its station in any
+    # horizontal direction: the localiser's error (docs/localisation.md) and the drive's stopping error
+    reach_margin_m: float = 0.01
+    max_count: int = 8                   # the most stations the planner may use
+
+    def check(self) -> None:
+        if len(self.standoff_m) != 2 or not all(math.isfinite(v) for v in self.standoff_m):
+            raise WallSpecError(f"stations.standoff_m {self.standoff_m} must be two numbers [min, max] in metres")
+        lo, hi = self.standoff_m
+        if not 0.02 <= lo <= hi <= 0.6:
+            raise WallSpecError(f"stations.standoff_m {self.standoff_m} must satisfy 0.02 <= min <= max <= 0.6 m")
+        if not 0.0 <= self.clearance_m <= 0.3:
+            raise WallSpecError(f"stations.clearance_m {self.clearance_m} must be within [0, 0.3] m")
+        if not 0.0 <= self.reach_margin_m <= 0.05:
+            raise WallSpecError(f"stations.reach_margin_m {self.reach_margin_m} must be within [0, 0.05] m")
+        if not 1 <= self.max_count <= 50:
+            raise WallSpecError(f"stations.max_count {self.max_count} must be within [1, 50]")
+
+
+@dataclass
 class WallSpec:
     brick: BrickConfig = field(default_factory=BrickConfig)
     wall: LayoutConfig = field(default_factory=LayoutConfig)
     feeder: FeederConfig = field(default_factory=FeederConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
+    site: SiteConfig | None = None            # none: the fixed base on its table, as always
+    stations: StationsConfig | None = None    # only with a site
     source: str = field(default="", metadata=toml_config.NOT_IN_FILE)   # the TOML text read (sent with a wall goal)
     path: str = field(default="", metadata=toml_config.NOT_IN_FILE)
 
@@ -212,6 +307,11 @@ class WallSpec:
                                 f"{b.height_m * 1e3:.0f} mm brick between the fingers")
         if m.grip_squeeze_m >= b.width_m / 2:
             raise WallSpecError(f"motion.grip_squeeze_m {m.grip_squeeze_m} must be below half the brick width {b.width_m / 2}")
+        if self.stations is not None and self.site is None:
+            raise WallSpecError("[stations] needs a [site]: stations are poses on the site's floor")
+        if self.feeder.placement == "table" and self.site is not None:
+            for kind in ("full", "half"):
+                _check_site_xy(getattr(self.feeder, kind).position_m, f"feeder.{kind}.position_m")
 
     @property
     def half_length_m(self) -> float:
@@ -224,6 +324,12 @@ def _check_xy(v: list[float], where: str) -> None:
         raise WallSpecError(f"{where} {v} must be two finite numbers (x, y) in metres")
 
 
+def _check_site_xy(v: list[float], where: str) -> None:
+    _check_xy(v, where)
+    if any(abs(x) > SITE_EXTENT_M for x in v):
+        raise WallSpecError(f"{where} {v} must lie within {SITE_EXTENT_M:.0f} m of the site's origin")
+
+
 def parse_spec(text: str, source: str = "<wall spec>") -> WallSpec:
     """A wall spec from TOML text; WallSpecError says which key is wrong and why."""
     return _spec(text, toml_config.parse(text, source, WallSpecError), source)
@@ -233,6 +339,15 @@ def _spec(text: str, data: dict[str, Any], source: str) -> WallSpec:
     spec = toml_config.build_file(WallSpec, data, source, WallSpecError)
     spec.source, spec.path = text, source
     return spec
+
+
+def site_posts(spec: WallSpec) -> tuple[Post, ...]:
+    """The site's fiducial posts as the localiser's map takes them (shared/site.py); none without a site."""
+    from shared.site import Post   # shared.site builds on this module
+
+    if spec.site is None:
+        return ()
+    return tuple(Post(np.array(c.center_m, float), c.radius_m, f"post {k}") for k, c in enumerate(spec.site.posts))
 
 
 def load_spec(path: str | Path | None = None) -> WallSpec:
