@@ -44,6 +44,7 @@ _TOOLS: dict[str, Command] = {
         "the thesis's chapter 6: every control law and gain preset, with and without a payload"),
     "robustness": Command("tools.robustness", "the control laws and the wall when the sim's arm is not the model"),
     "chaos": Command("tools.chaos", "the demo and a wall under a seeded schedule of kills, stops and link cuts"),
+    "stations": Command("tools.stations", "the base stations, brick order and drive for a wall longer than the reach"),
     "localise-study": Command("tools.localise_study", "the LDS-01 localiser's accuracy at seeded stations near a wall"),
 }
 _SERVICES: dict[str, Command] = {
