@@ -103,6 +103,7 @@ class StationPlan:
     drive_m: float                            # between stations, the plan's order
     drive_s: float
     footprint_m: tuple[float, float]          # the base's footprint, along and across its heading
+    slack_m: float = 0.0                      # the least any brick's station could move along the wall and still lay it
     feeder_along_m: float | None = None       # a fixed feeder's station (feeder.placement = "table")
     feeder_trips_m: float = 0.0               # the drive to it and back, every brick
     feeder_trips_s: float = 0.0
@@ -460,7 +461,7 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
     if standoffs[-1] < hi_s - 1e-9:
         standoffs.append(hi_s)
     reasons: list[tuple[int, str]] = []      # (rank, why): the most telling refusal wins
-    best: tuple[tuple[int, int, float], StationPlan] | None = None
+    best: tuple[tuple[int, int, float, float], StationPlan] | None = None
     for standoff in standoffs:
         # the footprint's side toward the wall, from the wall's face
         near = standoff + float((local.center[1] - mount_m[1]) - local.half[1])
@@ -501,7 +502,8 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
                 if isinstance(plan, str):
                     reasons.append((1, plan))
                     continue
-                key = (len(plan.stations), plan.moves, round(plan.drive_m + plan.feeder_trips_m, 6))
+                # then the most slack: the stations as far inside their bricks' reach as they can be
+                key = (len(plan.stations), plan.moves, round(plan.drive_m + plan.feeder_trips_m, 6), -round(plan.slack_m, 6))
                 if best is None or key < best[0]:
                     best = (key, plan)
     if best is None:
@@ -544,6 +546,7 @@ def _order(spec: WallSpec, ik: ArmIK, site: _Site, bricks: list[SiteBrick], posi
                        strategies, drive, sum(drive_time_s(abs(positions[b.station] - positions[a.station]))
                                               for a, b in zip(visits, visits[1:])),
                        (float(2 * local.half[0]), float(2 * local.half[1])))
+    plan.slack_m = min(min(positions[k] - intervals[b][0], intervals[b][1] - positions[k]) for b, k in plan.assignment.items())
     if spec.feeder.placement == "table":
         _fixed_feeder(plan, spec, ik, site, mount_m, line)
     return plan
