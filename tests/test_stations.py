@@ -174,7 +174,7 @@ def test_support_order_is_kept_across_stations(long_plan: StationPlan) -> None:
             crossed += long_plan.assignment[q.index] != long_plan.assignment[p.index]
     assert crossed >= 4   # bricks over the joins between stations rest on bricks laid from the neighbour
     # the fewest moves: fewer than course by course, and one pass cannot keep the bond here
-    assert long_plan.moves == 4
+    assert long_plan.moves == 3
     assert long_plan.strategies["course by course"] == 6
     assert long_plan.strategies["station by station (one pass)"] is None
 

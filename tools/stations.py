@@ -106,7 +106,8 @@ def draw(plan: StationPlan, path: Path) -> None:
     spec = plan.spec
     assert spec.site is not None
     fig = Figure(1, 1, f"{Path(spec.path).name}: {len(plan.stations)} stations, {plan.moves} moves, "
-                       f"{plan.drive_m:.2f} m of driving", panel_px=(1500, 720))
+                       f"{plan.drive_m:.2f} m of driving; visits "
+                       + " -> ".join(str(v.station) for v in plan.visits), panel_px=(1500, 720))
     series: list[Series] = []
     for k, b in enumerate(plan.bricks):
         p = b.placement
@@ -131,20 +132,22 @@ def draw(plan: StationPlan, path: Path) -> None:
         series.append(Series("", np.array([s.mount_m[0]]), np.array([s.mount_m[1]]), color, markers=True, line=False))
     # the drive: mount positions in visit order, each pass drawn a little further from the wall
     xs, ys = [], []
-    pass_no, last = 0, 0.0
+    h = math.radians(spec.site.heading_deg)
+    along = [plan.stations[v.station].along_m for v in plan.visits]
+    pass_no, direction = 0, 0.0
     for i, v in enumerate(plan.visits):
         m = plan.stations[v.station].mount_m
-        if i >= 2:
-            step = plan.stations[v.station].along_m - plan.stations[plan.visits[i - 1].station].along_m
-            if np.sign(step) != np.sign(last):
+        if i:
+            step = float(np.sign(along[i] - along[i - 1]))
+            if direction and step != direction:
                 pass_no += 1
-            last = step
-        elif i == 1:
-            last = plan.stations[v.station].along_m - plan.stations[plan.visits[0].station].along_m
-        off = 0.012 * pass_no
-        h = math.radians(spec.site.heading_deg)
-        xs.append(m[0] - off * math.sin(h))
-        ys.append(m[1] + off * math.cos(h))
+                # the turn: back at the previous station, one pass further out
+                prev = plan.stations[plan.visits[i - 1].station].mount_m
+                xs.append(prev[0] - 0.02 * pass_no * math.sin(h))
+                ys.append(prev[1] + 0.02 * pass_no * math.cos(h))
+            direction = step
+        xs.append(m[0] - 0.02 * pass_no * math.sin(h))
+        ys.append(m[1] + 0.02 * pass_no * math.cos(h))
     series.append(Series("drive (visit order)", np.array(xs), np.array(ys), (200, 0, 120), markers=True))
     fig.panel(0, 0, "top view of the site (arm mounts dotted, circles: the arm's reach at course 0 with the margin)",
               "x m (site)", "y m", series, equal=True)

@@ -356,6 +356,24 @@ def _recentre(stations: list[float], intervals: list[tuple[float, float]], line:
     return sorted(out)
 
 
+def _even(n: int, bricks: list[SiteBrick], intervals: list[tuple[float, float]], line: _Line) -> list[float] | None:
+    """`n` stations spread evenly over the bricks (each at the middle of its share), on free
+    positions; None when that leaves a brick unreached. The greedy placements crowd the overlaps at
+    one end, and where the overlaps fall decides how many bricks over a join wait for a return."""
+    a0, a1 = min(b.along_m for b in bricks), max(b.along_m for b in bricks)
+    free, pos = line.free(), line.positions
+    if not free.any():
+        return None
+    out = []
+    for k in range(n):
+        target = a0 + (a1 - a0) * (2 * k + 1) / (2 * n)
+        cand = pos[free]
+        out.append(float(cand[np.argmin(np.abs(cand - target))]))
+    if any(not any(lo - 1e-9 <= p <= hi + 1e-9 for p in out) for lo, hi in intervals):
+        return None
+    return out
+
+
 # --- ordering the work ------------------------------------------------------------------------------------
 
 def _lay(laid: frozenset[int], k: int, covered: list[set[int]], bricks: list[SiteBrick]) -> tuple[frozenset[int], tuple[int, ...]]:
@@ -497,7 +515,9 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
                                    f"{standoff * 1e3:.0f} mm the base would stand within {cfg.clearance_m * 1e3:.0f} mm "
                                    f"of {blocked[mid]}"))
                 break
-            for positions in (chosen, _recentre(chosen, intervals, line)):
+            for positions in (chosen, _recentre(chosen, intervals, line), _even(len(chosen), bricks, intervals, line)):
+                if positions is None:
+                    continue
                 plan = _order(spec, ik, site, bricks, positions, intervals, standoff, reach, mount_m, local, obstacles, line)
                 if isinstance(plan, str):
                     reasons.append((1, plan))
