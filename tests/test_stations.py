@@ -269,3 +269,33 @@ def test_refuses_a_standoff_too_close_for_the_footprint(ik: ArmIK, mount: np.nda
 def test_needs_a_site(ik: ArmIK, mount: np.ndarray) -> None:
     with pytest.raises(StationError, match=r"no \[site\]"):
         plan_stations(load_spec(), ik, mount)
+
+
+def fixed_feeder_spec(full_xy: list[float], half_xy: list[float]) -> WallSpec:
+    return long_with(wall__bricks_per_course=16, wall__courses=2, stations__standoff_m=[0.18, 0.18],
+                     feeder__placement="table", **{"feeder.full__position_m": full_xy, "feeder.half__position_m": half_xy})
+
+
+def test_fixed_feeder_costs_a_trip_per_brick(ik: ArmIK, mount: np.ndarray) -> None:
+    # the feeder on the site behind the stations' line, the base driving back to it for every brick
+    plan = plan_stations(fixed_feeder_spec([0.80, 0.89], [0.90, 0.89]), ik, mount)
+    assert len(plan.stations) == 2 and plan.feeder_along_m is not None
+    assert plan.footprint_m == pytest.approx((WAFFLE_LENGTH_M, WAFFLE_WIDTH_M))   # nothing rides on the base
+    at = [s.along_m for s in plan.stations]
+    trips = sum(2 * abs(at[v.station] - plan.feeder_along_m) * len(v.bricks) for v in plan.visits)
+    assert plan.feeder_trips_m == pytest.approx(trips) and trips > 5.0
+    assert plan.feeder_trips_s == pytest.approx(sum(2 * drive_time_s(at[v.station] - plan.feeder_along_m) * len(v.bricks)
+                                                    for v in plan.visits))
+    assert plan.payload_kg == 0.0
+    # from the feeder's station the arm picks from both slots (the IK, with the margin)
+    spec = plan.spec
+    assert spec.stations is not None
+    mount_xy = np.array([spec.site.origin_m[0] + plan.feeder_along_m, spec.site.origin_m[1] + 0.01 + plan.standoff_m])
+    for xy in (spec.feeder.full.position_m, spec.feeder.half.position_m):
+        p = np.array([xy[0] - mount_xy[0], xy[1] - mount_xy[1], tool_height_above_bottom(spec) - mount[2]])
+        assert reaches(ik, spec, p, 0.0, spec.stations.reach_margin_m)
+
+
+def test_refuses_a_fixed_feeder_out_of_reach(ik: ArmIK, mount: np.ndarray) -> None:
+    with pytest.raises(StationError, match=r"no free station on the line along the wall reaches the feeder's slots"):
+        plan_stations(fixed_feeder_spec([0.80, 1.40], [0.90, 1.40]), ik, mount)

@@ -296,6 +296,7 @@ class _Line:
     standoff_m: float
     positions: np.ndarray
     blocked_by: list[str | None]
+    feeder_ok: list[float] = field(default_factory=list)   # free positions that reach a fixed feeder
 
     def free(self) -> np.ndarray:
         return np.array([b is None for b in self.blocked_by])
@@ -505,6 +506,8 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
             fp = _station(site, spec, mount_m, local, 0, float(a), standoff).footprint
             blocked.append(next((o.what for o in obstacles if fp.overlaps(o)), None))
         line = _Line(standoff, grid, blocked)
+        if spec.feeder.placement == "table":
+            line.feeder_ok = _feeder_positions(spec, ik, site, mount_m, line)
         for right in (True, False):
             chosen = _stab(intervals, line, right)
             if isinstance(chosen, int):
@@ -568,7 +571,7 @@ def _order(spec: WallSpec, ik: ArmIK, site: _Site, bricks: list[SiteBrick], posi
                        (float(2 * local.half[0]), float(2 * local.half[1])))
     plan.slack_m = min(min(positions[k] - intervals[b][0], intervals[b][1] - positions[k]) for b, k in plan.assignment.items())
     if spec.feeder.placement == "table":
-        _fixed_feeder(plan, spec, ik, site, mount_m, line)
+        _fixed_feeder(plan, line)
     return plan
 
 
@@ -586,9 +589,12 @@ def _check_feeder_on_base(spec: WallSpec, ik: ArmIK, cfg: StationsConfig) -> Non
             raise StationError(f"feeder.{kind} at ({c[0]:.3f}, {c[1]:.3f}) m on the base is out of the arm's reach")
 
 
-def _fixed_feeder(plan: StationPlan, spec: WallSpec, ik: ArmIK, site: _Site, mount_m: np.ndarray, line: _Line) -> None:
-    """A feeder standing on the site: the free station position that reaches its slots and costs the
-    least driving, a trip there and back for every brick laid elsewhere."""
+FEEDER_SCAN_STEP = 5         # every 5th candidate position (10 mm) is tried as a fixed feeder's station
+
+
+def _feeder_positions(spec: WallSpec, ik: ArmIK, site: _Site, mount_m: np.ndarray, line: _Line) -> list[float]:
+    """The free positions on the stations' line from which the arm picks from every slot of a feeder
+    standing on the site, with the margin."""
     assert spec.site is not None
     cfg = spec.stations or StationsConfig()
     slots = []
@@ -598,11 +604,16 @@ def _fixed_feeder(plan: StationPlan, spec: WallSpec, ik: ArmIK, site: _Site, mou
             along, across = site.wall_coords(c[:2])
             slots.append((along, across, yaw - site.heading))
     z = spec.site.surface_height_m + tool_height_above_bottom(spec) - float(mount_m[2])
-    c_mount = spec.brick.width_m / 2 + plan.standoff_m
-    free = line.free()
-    pos = [float(p) for p, f in zip(line.positions, free) if f]
-    ok = [p for p in pos if all(_reaches(ik, spec, a - p, c - c_mount, z, y, cfg.reach_margin_m) for a, c, y in slots)]
-    if not ok:
+    c_mount = spec.brick.width_m / 2 + line.standoff_m
+    pos = [float(p) for p, b in zip(line.positions[::FEEDER_SCAN_STEP], line.blocked_by[::FEEDER_SCAN_STEP], strict=True)
+           if b is None]
+    return [p for p in pos if all(_reaches(ik, spec, a - p, c - c_mount, z, y, cfg.reach_margin_m) for a, c, y in slots)]
+
+
+def _fixed_feeder(plan: StationPlan, line: _Line) -> None:
+    """A feeder standing on the site: its station is the free position that reaches its slots and
+    costs the least driving, a trip there and back for every brick laid elsewhere."""
+    if not line.feeder_ok:
         raise StationError("feeder.placement is 'table' but no free station on the line along the wall reaches the "
                            "feeder's slots: move the feeder within reach of the stations' line")
     at = {k: st.along_m for k, st in enumerate(plan.stations)}
@@ -610,7 +621,7 @@ def _fixed_feeder(plan: StationPlan, spec: WallSpec, ik: ArmIK, site: _Site, mou
     def cost(p: float) -> float:
         return sum(2 * drive_time_s(at[v.station] - p) * len(v.bricks) for v in plan.visits)
 
-    best = min(ok, key=cost)
+    best = min(line.feeder_ok, key=cost)
     plan.feeder_along_m = best
     plan.feeder_trips_s = cost(best)
     plan.feeder_trips_m = sum(2 * abs(at[v.station] - best) * len(v.bricks) for v in plan.visits)
