@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -50,9 +50,6 @@ from shared import toml_config
 from shared.config import ROOT, ConfigError
 from shared.kinematics import ArmIK, KinematicsError, ToolTarget, wrap_to_pi
 from shared.robot import RobotModel
-
-if TYPE_CHECKING:
-    from shared.site import Post
 
 DEFAULT_WALL = ROOT / "shared" / "config" / "wall.toml"
 
@@ -134,8 +131,9 @@ class LayoutConfig:
         if self.joint_gap_m < 0:
             raise WallSpecError(f"wall.joint_gap_m {self.joint_gap_m} is negative: neighbouring bricks would overlap")
         if self.joint_gap_m < MIN_JOINT_GAP_M:
-            raise WallSpecError(f"wall.joint_gap_m {self.joint_gap_m * 1e3:.2f} mm is below {MIN_JOINT_GAP_M * 1e3:.0f} mm: "
-                                f"each brick is lowered beside its neighbour and needs that much room for placement error")
+            raise WallSpecError(f"wall.joint_gap_m {self.joint_gap_m * 1e3:.2f} mm is below "
+                                f"{MIN_JOINT_GAP_M * 1e3:.0f} mm: each brick is lowered beside its neighbour and "
+                                f"needs that much room for placement error")
         _check_xy(self.origin_m, "wall.origin_m")
 
 
@@ -155,7 +153,8 @@ class DispenserConfig:
         if self.spares < 0:
             raise WallSpecError(f"{where}.spares {self.spares} must be >= 0")
         if len(self.housing_m) != 3 or any(not 0.0 <= v <= 0.3 for v in self.housing_m):
-            raise WallSpecError(f"{where}.housing_m {self.housing_m} must be three sizes within [0, 0.3] m (0: no housing)")
+            raise WallSpecError(f"{where}.housing_m {self.housing_m} must be three sizes within [0, 0.3] m "
+                                f"(0: no housing)")
         if self.housing_gap_m < 0.015:
             raise WallSpecError(f"{where}.housing_gap_m {self.housing_gap_m} must be >= 0.015 m: "
                                 f"the finger on that side needs the room")
@@ -306,7 +305,8 @@ class WallSpec:
             raise WallSpecError(f"motion.finger_clearance_m {m.finger_clearance_m} leaves less than 5 mm of the "
                                 f"{b.height_m * 1e3:.0f} mm brick between the fingers")
         if m.grip_squeeze_m >= b.width_m / 2:
-            raise WallSpecError(f"motion.grip_squeeze_m {m.grip_squeeze_m} must be below half the brick width {b.width_m / 2}")
+            raise WallSpecError(f"motion.grip_squeeze_m {m.grip_squeeze_m} must be below half the brick width "
+                                f"{b.width_m / 2}")
         if self.stations is not None and self.site is None:
             raise WallSpecError("[stations] needs a [site]: stations are poses on the site's floor")
         if self.feeder.placement == "table" and self.site is not None:
@@ -339,15 +339,6 @@ def _spec(text: str, data: dict[str, Any], source: str) -> WallSpec:
     spec = toml_config.build_file(WallSpec, data, source, WallSpecError)
     spec.source, spec.path = text, source
     return spec
-
-
-def site_posts(spec: WallSpec) -> tuple[Post, ...]:
-    """The site's fiducial posts as the localiser's map takes them (shared/site.py); none without a site."""
-    from shared.site import Post   # shared.site builds on this module
-
-    if spec.site is None:
-        return ()
-    return tuple(Post(np.array(c.center_m, float), c.radius_m, f"post {k}") for k, c in enumerate(spec.site.posts))
 
 
 def load_spec(path: str | Path | None = None) -> WallSpec:
@@ -428,7 +419,8 @@ def slot_pose(spec: WallSpec, kind: str) -> tuple[np.ndarray, float]:
 
 
 def brick_size(spec: WallSpec, kind: str) -> np.ndarray:
-    return np.array([spec.brick.length_m if kind == "full" else spec.half_length_m, spec.brick.width_m, spec.brick.height_m])
+    length = spec.brick.length_m if kind == "full" else spec.half_length_m
+    return np.array([length, spec.brick.width_m, spec.brick.height_m])
 
 
 def housing_box(spec: WallSpec, kind: str) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -471,7 +463,8 @@ class Footprint:
 def footprints(spec: WallSpec, bricks: list[BrickPlacement]) -> tuple[list[Footprint], list[Footprint]]:
     """(the wall's course-0 bricks grown by the fingers' room, the feeder's slots and housings)."""
     room = spec.brick.width_m / 2 + spec.motion.open_margin_m + FINGER_THICKNESS_M + 0.002
-    wall = [Footprint(p.label, p.center_m[:2], np.array([p.size_m[0] / 2, room]), p.yaw_rad) for p in bricks if p.course == 0]
+    wall = [Footprint(p.label, p.center_m[:2], np.array([p.size_m[0] / 2, room]), p.yaw_rad)
+            for p in bricks if p.course == 0]
     feeder = []
     for kind, n in magazine_counts(spec).items():
         if not n:
@@ -503,7 +496,8 @@ def check_layout(spec: WallSpec, bricks: list[BrickPlacement]) -> None:
                 raise WallSpecError(f"{a.what} overlaps {b.what}: move feeder.full or feeder.half")
         for w in wall:
             if a.overlaps(w):
-                raise WallSpecError(f"{a.what} at ({a.center[0]:.3f}, {a.center[1]:.3f}) m overlaps the wall at {w.what} "
+                raise WallSpecError(f"{a.what} at ({a.center[0]:.3f}, {a.center[1]:.3f}) m overlaps the wall at "
+                                    f"{w.what} "
                                     f"(counting the {FINGER_THICKNESS_M * 1e3:.0f} mm fingers' room): "
                                     f"move the feeder or wall.origin_m")
     # every brick above the first course rests with its centre inside its support: the span from the
@@ -626,7 +620,8 @@ def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
     open_m = b.width_m / 2 + mo.open_margin_m
     grip_m = b.width_m / 2 - mo.grip_squeeze_m
     if open_m > model.upper[gi] - 1e-6:
-        raise WallSpecError(f"a {b.width_m * 1e3:.0f} mm wide brick needs the gripper open to {open_m * 1e3:.1f} mm per finger; "
+        raise WallSpecError(f"a {b.width_m * 1e3:.0f} mm wide brick needs the gripper open to "
+                            f"{open_m * 1e3:.1f} mm per finger; "
                             f"{GRIPPER_JOINT} opens to {model.upper[gi] * 1e3:.1f} mm")
     grip_m = max(grip_m, float(model.lower[gi]))
     com = np.array([tool_height_above_bottom(spec) - b.height_m / 2, 0.0, 0.0])   # tool x points down
@@ -647,7 +642,7 @@ def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
         worst_brick = np.zeros(len(names))
         for pose_name, q_arm in (("pick", pick.q_tool), ("lift", pick.q_above), ("above its place", place.q_above),
                                  ("place", place.q_tool)):
-            q = model.vector({n: float(v) for n, v in zip(names, q_arm)})
+            q = model.vector({n: float(v) for n, v in zip(names, q_arm, strict=True)})
             g = model.gravity(q)[arm]
             t = _payload_column(model, q, com)[arm]   # N m per kg in hand
             tau = np.abs(g + b.mass_kg * t)
@@ -659,14 +654,17 @@ def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
             # the heaviest brick this pose allows: |g_i + m t_i| <= budget_i for m >= 0
             moving = np.abs(t) > 1e-12
             if np.any(moving):
-                limit_kg = min(limit_kg, float(np.min((budget[moving] - g[moving] * np.sign(t[moving])) / np.abs(t[moving]))))
+                room_nm = budget[moving] - g[moving] * np.sign(t[moving])
+                limit_kg = min(limit_kg, float(np.min(room_nm / np.abs(t[moving]))))
         tasks.append(BrickTask(p, pick, place, worst_brick))
     if worst[0] > TORQUE_BUDGET:
         raise WallSpecError(
-            f"brick.mass_kg {b.mass_kg} is too heavy for the servos: holding it at {worst[2]} needs {worst[3]:.2f} N m on "
+            f"brick.mass_kg {b.mass_kg} is too heavy for the servos: holding it at {worst[2]} needs "
+            f"{worst[3]:.2f} N m on "
             f"{worst[1]}, above {TORQUE_BUDGET:.0%} of its {eff[names.index(worst[1])]:.1f} N m effort limit; "
             f"the heaviest brick this wall allows is {max(limit_kg, 0.0):.3f} kg")
-    return WallPlan(spec, bricks, tasks, list(names), open_m, grip_m, max(limit_kg, 0.0), worst[0], magazine_counts(spec))
+    return WallPlan(spec, bricks, tasks, list(names), open_m, grip_m, max(limit_kg, 0.0), worst[0],
+                    magazine_counts(spec))
 
 
 def _payload_column(model: RobotModel, q: np.ndarray, com_offset_tool_m: np.ndarray) -> np.ndarray:

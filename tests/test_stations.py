@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -19,10 +20,12 @@ from services.planner.stations import (
     drive_time_s,
     mount_offset,
     plan_stations,
+    site_posts,
 )
 from shared import config as config_mod
 from shared.kinematics import ArmIK, arm_ik
 from shared.robot import RobotModel
+from shared.site import FIDUCIAL_POST_RADIUS_M
 from shared.wall import (
     LINE_CHECK_POINTS,
     WallSpec,
@@ -131,10 +134,11 @@ def test_long_wall_needs_three_stations_and_two_cannot_cover(long_plan: StationP
     spec = long_plan.spec
     course0 = sorted((b for b in long_plan.bricks if b.placement.course == 0), key=lambda b: b.along_m)
     picks = [course0[0], course0[len(course0) // 2], course0[-1]]
-    half_gap = min(b.along_m - a.along_m for a, b in zip(picks, picks[1:], strict=False)) / 2
+    half_gap = min(b.along_m - a.along_m for a, b in pairwise(picks)) / 2
     assert half_gap > 0.25
     assert spec.stations is not None
     lo, hi = spec.stations.standoff_m
+    assert spec.site is not None
     z = spec.site.surface_height_m + spec.motion.place_gap_m + tool_height_above_bottom(spec) - mount_offset()[2]
     for standoff in np.arange(lo, hi + 1e-9, 0.01):
         y = -(spec.brick.width_m / 2 + standoff)
@@ -181,13 +185,15 @@ def test_support_order_is_kept_across_stations(long_plan: StationPlan) -> None:
 
 def test_drive_distance_and_time(long_plan: StationPlan) -> None:
     at = [s.along_m for s in long_plan.stations]
-    steps = [abs(at[b.station] - at[a.station]) for a, b in zip(long_plan.visits, long_plan.visits[1:], strict=False)]
+    steps = [abs(at[b.station] - at[a.station]) for a, b in pairwise(long_plan.visits)]
     assert long_plan.drive_m == pytest.approx(sum(steps))
     assert long_plan.drive_s == pytest.approx(sum(d / 0.26 + 0.26 / 2.5 for d in steps))
     assert drive_time_s(0.01) == pytest.approx(2 * math.sqrt(0.01 / 2.5))   # too short for full speed
     # stations at the mount's standoff, parallel to the wall, and spaced by at most the reach's span
+    site = long_plan.spec.site
+    assert site is not None
     for s in long_plan.stations:
-        assert s.pose[2] == pytest.approx(math.radians(long_plan.spec.site.heading_deg))
+        assert s.pose[2] == pytest.approx(math.radians(site.heading_deg))
     gaps = np.diff(at)
     lo, hi = long_plan.reach_m[0]
     assert np.all(gaps > 0) and np.all(gaps <= hi - lo + 0.042)
@@ -208,7 +214,7 @@ def test_footprint_keeps_clear_of_wall_and_obstacles(long_plan: StationPlan) -> 
         for o in obstacles:
             assert rect_gap_m(c, o) >= clear - 1e-9
     # the drives sweep the footprint along the line between stations
-    for a, b in zip(long_plan.visits, long_plan.visits[1:], strict=False):
+    for a, b in pairwise(long_plan.visits):
         ca, cb = long_plan.stations[a.station].footprint.corners(), long_plan.stations[b.station].footprint.corners()
         swept = np.array([[min(ca[:, 0].min(), cb[:, 0].min()), ca[:, 1].min()],
                           [max(ca[:, 0].max(), cb[:, 0].max()), ca[:, 1].min()],
@@ -250,7 +256,8 @@ def test_refuses_a_brick_out_of_reach(ik: ArmIK, mount: np.ndarray) -> None:
 
 def test_refuses_a_blocked_station(ik: ArmIK, mount: np.ndarray) -> None:
     text = short_site() + '\n[[site.obstacles]]\nname = "crate"\ncenter_m = [-0.05, 0.0]\nsize_m = [0.1, 0.6, 0.2]\n'
-    with pytest.raises(StationError, match=r"every station that reaches course \d brick \d \(\w+\) is blocked.*obstacle 'crate'"):
+    blocked = r"every station that reaches course \d brick \d \(\w+\) is blocked.*obstacle 'crate'"
+    with pytest.raises(StationError, match=blocked):
         plan_stations(parse_spec(text, "crate"), ik, mount)
 
 
@@ -273,7 +280,8 @@ def test_needs_a_site(ik: ArmIK, mount: np.ndarray) -> None:
 
 def fixed_feeder_spec(full_xy: list[float], half_xy: list[float]) -> WallSpec:
     return long_with(wall__bricks_per_course=16, wall__courses=2, stations__standoff_m=[0.18, 0.18],
-                     feeder__placement="table", **{"feeder.full__position_m": full_xy, "feeder.half__position_m": half_xy})
+                     feeder__placement="table",
+                     **{"feeder.full__position_m": full_xy, "feeder.half__position_m": half_xy})
 
 
 def test_fixed_feeder_costs_a_trip_per_brick(ik: ArmIK, mount: np.ndarray) -> None:
@@ -284,12 +292,12 @@ def test_fixed_feeder_costs_a_trip_per_brick(ik: ArmIK, mount: np.ndarray) -> No
     at = [s.along_m for s in plan.stations]
     trips = sum(2 * abs(at[v.station] - plan.feeder_along_m) * len(v.bricks) for v in plan.visits)
     assert plan.feeder_trips_m == pytest.approx(trips) and trips > 5.0
-    assert plan.feeder_trips_s == pytest.approx(sum(2 * drive_time_s(at[v.station] - plan.feeder_along_m) * len(v.bricks)
-                                                    for v in plan.visits))
+    trips_s = sum(2 * drive_time_s(at[v.station] - plan.feeder_along_m) * len(v.bricks) for v in plan.visits)
+    assert plan.feeder_trips_s == pytest.approx(trips_s)
     assert plan.payload_kg == 0.0
     # from the feeder's station the arm picks from both slots (the IK, with the margin)
     spec = plan.spec
-    assert spec.stations is not None
+    assert spec.stations is not None and spec.site is not None
     mount_xy = np.array([spec.site.origin_m[0] + plan.feeder_along_m, spec.site.origin_m[1] + 0.01 + plan.standoff_m])
     for xy in (spec.feeder.full.position_m, spec.feeder.half.position_m):
         p = np.array([xy[0] - mount_xy[0], xy[1] - mount_xy[1], tool_height_above_bottom(spec) - mount[2]])
@@ -299,3 +307,10 @@ def test_fixed_feeder_costs_a_trip_per_brick(ik: ArmIK, mount: np.ndarray) -> No
 def test_refuses_a_fixed_feeder_out_of_reach(ik: ArmIK, mount: np.ndarray) -> None:
     with pytest.raises(StationError, match=r"no free station on the line along the wall reaches the feeder's slots"):
         plan_stations(fixed_feeder_spec([0.80, 1.40], [0.90, 1.40]), ik, mount)
+
+
+def test_site_posts_are_the_localisers_posts(long_plan: StationPlan) -> None:
+    posts = site_posts(long_plan.spec)
+    assert [p.center_m.tolist() for p in posts] == [[0.60, 1.25], [1.40, 1.30], [1.90, 1.25]]
+    assert all(p.radius_m == FIDUCIAL_POST_RADIUS_M for p in posts)
+    assert site_posts(load_spec()) == ()

@@ -38,7 +38,6 @@ from shared.wall import (
     load_spec,
     parse_spec,
     plan_wall,
-    site_posts,
     slot_pose,
     solve_down,
 )
@@ -109,15 +108,16 @@ def test_each_invalid_field_is_refused_by_name(text_change, needle):
 def test_a_spec_without_site_sections_means_what_it_did():
     spec = load_spec()
     assert spec.site is None and spec.stations is None and spec.feeder.placement == "base"
-    assert site_posts(spec) == ()
 
 
 @pytest.mark.parametrize("extra, needle", [
     ("[site]\nfloor = 0.0\n", "site: unknown key(s) ['floor']"),
     ("[site]\nsurface_height_m = -0.1\n", "site.surface_height_m -0.1 must be within [0, 1] m"),
     ("[site]\norigin_m = [80.0, 0.0]\n", "site.origin_m [80.0, 0.0] must lie within 50 m"),
-    ("[site]\n[[site.obstacles]]\nname = \"a\"\nsize_m = [0.1, 0.1]\n", "site.obstacles[0].size_m [0.1, 0.1] must be three"),
-    ("[site]\n[[site.obstacles]]\nname = \"a\"\n[[site.obstacles]]\nname = \"a\"\n", "name(s) ['a'] used more than once"),
+    ("[site]\n[[site.obstacles]]\nname = \"a\"\nsize_m = [0.1, 0.1]\n",
+     "site.obstacles[0].size_m [0.1, 0.1] must be three"),
+    ("[site]\n[[site.obstacles]]\nname = \"a\"\n[[site.obstacles]]\nname = \"a\"\n",
+     "name(s) ['a'] used more than once"),
     ("[site]\n[[site.posts]]\ncenter_m = [0.1, 0.2]\nradius_m = 0.0\n", "site.posts[0].radius_m 0.0 must be within"),
     ("[site]\n[[site.posts]]\nwhere = [0.1, 0.2]\n", "site.posts[0]: unknown key(s) ['where']"),
     ("[stations]\n", "[stations] needs a [site]"),
@@ -132,14 +132,12 @@ def test_each_invalid_site_field_is_refused_by_name(extra, needle):
     assert needle in str(err.value), (extra, str(err.value))
 
 
-def test_feeder_placement_is_checked_and_posts_reach_the_site_map():
+def test_feeder_placement_is_checked_and_a_site_leaves_the_layout_alone():
     with pytest.raises(WallSpecError, match=r"feeder.placement must be one of \['base', 'table'\], not 'roof'"):
         spec_with(feeder__placement="roof")
     spec = parse_spec(BASE_TEXT + "\n[site]\n[[site.posts]]\ncenter_m = [0.1, 0.4]\n[[site.posts]]\n"
                       "center_m = [0.1, -0.4]\nradius_m = 0.02\n", "test")
-    posts = site_posts(spec)
-    assert [p.center_m.tolist() for p in posts] == [[0.1, 0.4], [0.1, -0.4]]
-    assert [p.radius_m for p in posts] == [0.0125, 0.02]
+    assert [(p.center_m, p.radius_m) for p in spec.site.posts] == [([0.1, 0.4], 0.0125), ([0.1, -0.4], 0.02)]
     # a site changes nothing the fixed-base plan reads: the same layout
     assert [p.center_m.tolist() for p in layout(spec)] == [p.center_m.tolist() for p in layout(load_spec())]
 

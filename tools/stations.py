@@ -59,7 +59,7 @@ def report(plan: StationPlan) -> str:
              + ", ".join(f"course {c} {lo * 1e3:+.0f} to {hi * 1e3:+.0f} mm" for c, (lo, hi) in plan.reach_m.items()),
              "", "station  along m      x m      y m   theta deg  bricks"]
     per = {k: 0 for k in range(len(plan.stations))}
-    for b, k in plan.assignment.items():
+    for k in plan.assignment.values():
         per[k] += 1
     for s in plan.stations:
         x, y, th = s.pose
@@ -83,7 +83,8 @@ def report(plan: StationPlan) -> str:
         d0, t0 = fixed_feeder_cost(plan, first)
         d1, t1 = fixed_feeder_cost(plan, mid)
         lines += [f"feeder on the base: {plan.payload_kg:.2f} kg of bricks at the start "
-                  f"({n_bricks} + spares x {spec.brick.mass_kg * 1e3:.0f} g), footprint {plan.footprint_m[1] * 1e3:.0f} mm "
+                  f"({n_bricks} + spares x {spec.brick.mass_kg * 1e3:.0f} g), "
+                  f"footprint {plan.footprint_m[1] * 1e3:.0f} mm "
                   f"across instead of {WAFFLE_WIDTH_M * 1e3:.0f}",
                   f"a fixed feeder instead, a trip per brick: beside station 0 {d0:.1f} m, {t0:.0f} s; beside the "
                   f"middle station {d1:.1f} m, {t1:.0f} s (laying takes about {laying:.0f} s at {CYCLE_S} s a brick)"]

@@ -25,11 +25,13 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 
 from shared.kinematics import ArmIK
+from shared.site import Post
 from shared.wall import (
     LINE_CHECK_POINTS,
     BrickPlacement,
@@ -126,7 +128,8 @@ class StationPlan:
         return sum(magazine_counts(self.spec).values()) * self.spec.brick.mass_kg
 
 
-def drive_time_s(distance_m: float, speed_m_s: float = WAFFLE_MAX_SPEED_M_S, accel_m_s2: float = WAFFLE_ACCEL_M_S2) -> float:
+def drive_time_s(distance_m: float, speed_m_s: float = WAFFLE_MAX_SPEED_M_S,
+                 accel_m_s2: float = WAFFLE_ACCEL_M_S2) -> float:
     """A straight move from rest to rest at the speed and acceleration limits (trapezoid, or
     triangle when too short to reach full speed)."""
     d = abs(distance_m)
@@ -147,9 +150,17 @@ def mount_offset(urdf: Path = WAFFLE_URDF, frame: str = "arm_mount") -> np.ndarr
     pin.framesForwardKinematics(model, data, pin.neutral(model))
     placement = data.oMf[model.getFrameId(frame)]
     if not np.allclose(placement.rotation, np.eye(3), atol=1e-9):
-        raise StationError(f"{frame} is rotated on the base: the station planner needs the arm facing the base's heading")
+        raise StationError(f"{frame} is rotated on the base: the station planner needs the arm facing the base's "
+                           f"heading")
     out: np.ndarray = np.array(placement.translation, float)
     return out
+
+
+def site_posts(spec: WallSpec) -> tuple[Post, ...]:
+    """The site's fiducial posts as the localiser's map takes them (shared/site.py); none without a site."""
+    if spec.site is None:
+        return ()
+    return tuple(Post(np.array(c.center_m, float), c.radius_m, f"post {k}") for k, c in enumerate(spec.site.posts))
 
 
 # --- the site's geometry ---------------------------------------------------------------------------
@@ -185,9 +196,10 @@ def site_bricks(spec: WallSpec) -> list[SiteBrick]:
     placed = layout(spec)
     along = [float((p.center_m[:2] - np.asarray(w.origin_m, float)) @ uw) for p in placed]
     out = []
-    for p, a in zip(placed, along):
-        sup = tuple(q.index for q, aq in zip(placed, along) if q.course == p.course - 1
-                    and min(a + p.size_m[0] / 2, aq + q.size_m[0] / 2) - max(a - p.size_m[0] / 2, aq - q.size_m[0] / 2) > 0)
+    for p, a in zip(placed, along, strict=True):
+        half = p.size_m[0] / 2
+        sup = tuple(q.index for q, aq in zip(placed, along, strict=True) if q.course == p.course - 1
+                    and min(a + half, aq + q.size_m[0] / 2) - max(a - half, aq - q.size_m[0] / 2) > 0)
         xy = site.xy(a, 0.0)
         z = site.site.surface_height_m + float(p.center_m[2])
         out.append(SiteBrick(p, a, np.array([xy[0], xy[1], z]), sup))
@@ -233,10 +245,13 @@ def _obstacles(spec: WallSpec, clearance_m: float) -> list[Footprint]:
 
 # --- reach --------------------------------------------------------------------------------------------
 
-def _reaches(ik: ArmIK, spec: WallSpec, x_m: float, y_m: float, z_tool_m: float, yaw_rad: float, margin_m: float) -> bool:
+def _reaches(ik: ArmIK, spec: WallSpec, x_m: float, y_m: float, z_tool_m: float, yaw_rad: float,
+             margin_m: float) -> bool:
     """Tool-down place (or pick) pose, its approach and the line between, in the arm's frame, with the
     base off by `margin_m` along and across."""
-    offsets = [(0.0, 0.0)] + ([(margin_m, 0.0), (-margin_m, 0.0), (0.0, margin_m), (0.0, -margin_m)] if margin_m > 0 else [])
+    offsets = [(0.0, 0.0)]
+    if margin_m > 0:
+        offsets += [(margin_m, 0.0), (-margin_m, 0.0), (0.0, margin_m), (0.0, -margin_m)]
     heights = z_tool_m + spec.motion.approach_m * np.linspace(1.0, 0.0, LINE_CHECK_POINTS)
     for ex, ey in offsets:
         for z in (heights[0], heights[-1], *heights[1:-1]):
@@ -310,10 +325,12 @@ def _station(site: _Site, spec: WallSpec, mount_m: np.ndarray, local: Footprint,
     base = m - rot @ mount_m[:2]
     fp = Footprint("the base", base + rot @ local.center, local.half, site.heading)
     # the base stands on the floor, so the mount is its height above the floor
-    return Station(index, along, (float(base[0]), float(base[1]), site.heading), np.array([m[0], m[1], float(mount_m[2])]), fp)
+    return Station(index, along, (float(base[0]), float(base[1]), site.heading),
+                   np.array([m[0], m[1], float(mount_m[2])]), fp)
 
 
-def _sweep(site: _Site, spec: WallSpec, mount_m: np.ndarray, local: Footprint, standoff: float, a: float, b: float) -> Footprint:
+def _sweep(site: _Site, spec: WallSpec, mount_m: np.ndarray, local: Footprint, standoff: float, a: float,
+           b: float) -> Footprint:
     """The floor the footprint covers driving from `a` to `b` along the wall."""
     fa = _station(site, spec, mount_m, local, 0, a, standoff).footprint
     grow = np.array([abs(b - a) / 2, 0.0])
@@ -346,7 +363,8 @@ def _recentre(stations: list[float], intervals: list[tuple[float, float]], line:
     for k in range(len(out)):
         def covers(p: float, iv: tuple[float, float]) -> bool:
             return iv[0] - 1e-9 <= p <= iv[1] + 1e-9
-        own = [iv for iv in intervals if covers(out[k], iv) and not any(covers(out[j], iv) for j in range(len(out)) if j != k)]
+        others = [out[j] for j in range(len(out)) if j != k]
+        own = [iv for iv in intervals if covers(out[k], iv) and not any(covers(p, iv) for p in others)]
         if not own:
             continue
         lo, hi = max(iv[0] for iv in own), min(iv[1] for iv in own)
@@ -377,7 +395,8 @@ def _even(n: int, bricks: list[SiteBrick], intervals: list[tuple[float, float]],
 
 # --- ordering the work ------------------------------------------------------------------------------------
 
-def _lay(laid: frozenset[int], k: int, covered: list[set[int]], bricks: list[SiteBrick]) -> tuple[frozenset[int], tuple[int, ...]]:
+def _lay(laid: frozenset[int], k: int, covered: list[set[int]],
+         bricks: list[SiteBrick]) -> tuple[frozenset[int], tuple[int, ...]]:
     """Everything station k can lay once `laid` is: bricks it reaches whose supports are all laid,
     course by course from the origin end, until nothing more can be."""
     done, new = set(laid), []
@@ -412,7 +431,8 @@ def _best_order(stations: list[float], covered: list[set[int]], bricks: list[Sit
                 continue
             nxt, new = _lay(laid, j, covered, bricks)
             if new and (nxt, j) not in seen:
-                heapq.heappush(heap, (moves + 1, dist + abs(stations[j] - stations[k]), tie, nxt, j, visits + (Visit(j, new),)))
+                step = abs(stations[j] - stations[k])
+                heapq.heappush(heap, (moves + 1, dist + step, tie, nxt, j, visits + (Visit(j, new),)))
                 tie += 1
     return None
 
@@ -452,13 +472,13 @@ def _course_by_course(n: int, covered: list[set[int]], bricks: list[SiteBrick]) 
 
 
 def _drive_m(visits: list[Visit], stations: list[float]) -> float:
-    return sum(abs(stations[b.station] - stations[a.station]) for a, b in zip(visits, visits[1:]))
+    return sum(abs(stations[b.station] - stations[a.station]) for a, b in pairwise(visits))
 
 
 def _passes(visits: list[Visit]) -> int:
     """Runs of moves in one direction along the wall."""
-    steps = [np.sign(b.station - a.station) for a, b in zip(visits, visits[1:])]
-    return 1 + sum(1 for s, t in zip(steps, steps[1:]) if s != t)
+    steps = [np.sign(b.station - a.station) for a, b in pairwise(visits)]
+    return 1 + sum(1 for s, t in pairwise(steps) if s != t)
 
 
 # --- the planner ------------------------------------------------------------------------------------------
@@ -486,7 +506,8 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
         near = standoff + float((local.center[1] - mount_m[1]) - local.half[1])
         if near < cfg.clearance_m - 1e-9:
             reasons.append((0, f"at a standoff of {standoff * 1e3:.0f} mm the base's footprint comes within "
-                               f"{near * 1e3:.0f} mm of the wall's face (stations.clearance_m {cfg.clearance_m * 1e3:.0f} mm)"))
+                               f"{near * 1e3:.0f} mm of the wall's face "
+                               f"(stations.clearance_m {cfg.clearance_m * 1e3:.0f} mm)"))
             continue
         reach = {c: reach_interval(spec, ik, mount_m, c, standoff, cfg.reach_margin_m) for c in courses}
         out = [b for b in bricks if reach[b.placement.course] is None]
@@ -500,7 +521,8 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
             r = reach[b.placement.course]
             assert r is not None
             intervals.append((b.along_m - r[1], b.along_m - r[0]))
-        grid = np.arange(min(i[0] for i in intervals) - GRID_STEP_M, max(i[1] for i in intervals) + 2 * GRID_STEP_M, GRID_STEP_M)
+        grid = np.arange(min(i[0] for i in intervals) - GRID_STEP_M, max(i[1] for i in intervals) + 2 * GRID_STEP_M,
+                         GRID_STEP_M)
         blocked: list[str | None] = []
         for a in grid:
             fp = _station(site, spec, mount_m, local, 0, float(a), standoff).footprint
@@ -515,25 +537,29 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
                 lo, hi = intervals[chosen]
                 mid = int(np.argmin(np.abs(grid - (lo + hi) / 2)))
                 reasons.append((1, f"every station that reaches {b.placement.label} is blocked: at a standoff of "
-                                   f"{standoff * 1e3:.0f} mm the base would stand within {cfg.clearance_m * 1e3:.0f} mm "
+                                   f"{standoff * 1e3:.0f} mm the base would stand within "
+                                   f"{cfg.clearance_m * 1e3:.0f} mm "
                                    f"of {blocked[mid]}"))
                 break
             for positions in (chosen, _recentre(chosen, intervals, line), _even(len(chosen), bricks, intervals, line)):
                 if positions is None:
                     continue
-                plan = _order(spec, ik, site, bricks, positions, intervals, standoff, reach, mount_m, local, obstacles, line)
+                plan = _order(spec, ik, site, bricks, positions, intervals, standoff, reach, mount_m, local,
+                              obstacles, line)
                 if isinstance(plan, str):
                     reasons.append((1, plan))
                     continue
                 # then the most slack: the stations as far inside their bricks' reach as they can be
-                key = (len(plan.stations), plan.moves, round(plan.drive_m + plan.feeder_trips_m, 6), -round(plan.slack_m, 6))
+                key = (len(plan.stations), plan.moves, round(plan.drive_m + plan.feeder_trips_m, 6),
+                       -round(plan.slack_m, 6))
                 if best is None or key < best[0]:
                     best = (key, plan)
     if best is None:
         raise StationError(max(reasons, key=lambda r: r[0])[1] if reasons else "no standoff to try")
     plan = best[1]
     if len(plan.stations) > cfg.max_count:
-        raise StationError(f"the wall needs {len(plan.stations)} stations, more than stations.max_count {cfg.max_count}")
+        raise StationError(f"the wall needs {len(plan.stations)} stations, more than stations.max_count "
+                           f"{cfg.max_count}")
     return plan
 
 
@@ -545,7 +571,7 @@ def _order(spec: WallSpec, ik: ArmIK, site: _Site, bricks: list[SiteBrick], posi
     visits = _best_order(positions, covered, bricks)
     if visits is None:
         return f"no order of visits to the stations at {positions} lays every brick after its supports"
-    for a, b in zip(visits, visits[1:]):
+    for a, b in pairwise(visits):
         sweep = _sweep(site, spec, mount_m, local, standoff, positions[a.station], positions[b.station])
         hit = next((o.what for o in obstacles if sweep.overlaps(o)), None)
         if hit is not None:
@@ -557,7 +583,8 @@ def _order(spec: WallSpec, ik: ArmIK, site: _Site, bricks: list[SiteBrick], posi
                                          "course by course": len(cbc) - 1}
     moves = len(visits) - 1
     if one is not None and moves == len(one) - 1:
-        order = "station by station in one pass: the stations overlap enough that every brick's supports are laid by the time it is reached"
+        order = ("station by station in one pass: the stations overlap enough that every brick's supports are "
+                 "laid by the time it is reached")
     elif moves == len(cbc) - 1:
         order = "course by course: the bricks over a join between stations need both stations' bricks below first"
     else:
@@ -565,11 +592,12 @@ def _order(spec: WallSpec, ik: ArmIK, site: _Site, bricks: list[SiteBrick], posi
                  f"fewer moves than one pass per course")
     drive = _drive_m(visits, positions)
     stations = [_station(site, spec, mount_m, local, k, p, standoff) for k, p in enumerate(positions)]
-    plan = StationPlan(spec, bricks, stations, standoff, {c: r for c, r in reach.items() if r is not None}, visits, order,
-                       strategies, drive, sum(drive_time_s(abs(positions[b.station] - positions[a.station]))
-                                              for a, b in zip(visits, visits[1:])),
+    drive_s = sum(drive_time_s(abs(positions[b.station] - positions[a.station])) for a, b in pairwise(visits))
+    plan = StationPlan(spec, bricks, stations, standoff, {c: r for c, r in reach.items() if r is not None}, visits,
+                       order, strategies, drive, drive_s,
                        (float(2 * local.half[0]), float(2 * local.half[1])))
-    plan.slack_m = min(min(positions[k] - intervals[b][0], intervals[b][1] - positions[k]) for b, k in plan.assignment.items())
+    plan.slack_m = min(min(positions[k] - intervals[b][0], intervals[b][1] - positions[k])
+                       for b, k in plan.assignment.items())
     if spec.feeder.placement == "table":
         _fixed_feeder(plan, line)
     return plan
@@ -605,9 +633,10 @@ def _feeder_positions(spec: WallSpec, ik: ArmIK, site: _Site, mount_m: np.ndarra
             slots.append((along, across, yaw - site.heading))
     z = spec.site.surface_height_m + tool_height_above_bottom(spec) - float(mount_m[2])
     c_mount = spec.brick.width_m / 2 + line.standoff_m
-    pos = [float(p) for p, b in zip(line.positions[::FEEDER_SCAN_STEP], line.blocked_by[::FEEDER_SCAN_STEP], strict=True)
-           if b is None]
-    return [p for p in pos if all(_reaches(ik, spec, a - p, c - c_mount, z, y, cfg.reach_margin_m) for a, c, y in slots)]
+    tried = zip(line.positions[::FEEDER_SCAN_STEP], line.blocked_by[::FEEDER_SCAN_STEP], strict=True)
+    pos = [float(p) for p, b in tried if b is None]
+    return [p for p in pos
+            if all(_reaches(ik, spec, a - p, c - c_mount, z, y, cfg.reach_margin_m) for a, c, y in slots)]
 
 
 def _fixed_feeder(plan: StationPlan, line: _Line) -> None:
