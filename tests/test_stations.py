@@ -269,7 +269,8 @@ def test_refuses_a_drive_past_an_obstacle(ik: ArmIK, mount: np.ndarray) -> None:
 
 
 def test_refuses_a_standoff_too_close_for_the_footprint(ik: ArmIK, mount: np.ndarray) -> None:
-    with pytest.raises(StationError, match=r"footprint comes within -?\d+ mm of the wall's face"):
+    too_close = r"at a standoff of 150 mm the base's footprint overlaps the wall's face by 3 mm"
+    with pytest.raises(StationError, match=too_close):
         plan_stations(long_with(stations__standoff_m=[0.10, 0.15]), ik, mount)
 
 

@@ -505,8 +505,9 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
         # the footprint's side toward the wall, from the wall's face
         near = standoff + float((local.center[1] - mount_m[1]) - local.half[1])
         if near < cfg.clearance_m - 1e-9:
-            reasons.append((0, f"at a standoff of {standoff * 1e3:.0f} mm the base's footprint comes within "
-                               f"{near * 1e3:.0f} mm of the wall's face "
+            gap = (f"comes within {near * 1e3:.0f} mm of the wall's face" if near >= 0
+                   else f"overlaps the wall's face by {-near * 1e3:.0f} mm")
+            reasons.append((0, f"at a standoff of {standoff * 1e3:.0f} mm the base's footprint {gap} "
                                f"(stations.clearance_m {cfg.clearance_m * 1e3:.0f} mm)"))
             continue
         reach = {c: reach_interval(spec, ik, mount_m, c, standoff, cfg.reach_margin_m) for c in courses}
@@ -555,7 +556,8 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
                 if best is None or key < best[0]:
                     best = (key, plan)
     if best is None:
-        raise StationError(max(reasons, key=lambda r: r[0])[1] if reasons else "no standoff to try")
+        # the most telling kind of refusal, and of those the one at the largest standoff tried
+        raise StationError(max(enumerate(reasons), key=lambda r: (r[1][0], r[0]))[1][1] if reasons else "no standoff")
     plan = best[1]
     if len(plan.stations) > cfg.max_count:
         raise StationError(f"the wall needs {len(plan.stations)} stations, more than stations.max_count "
