@@ -159,9 +159,12 @@ def test_every_brick_is_reachable_with_margin_from_its_station(long_plan: Statio
         yaw = long_plan.bricks[b].placement.yaw_rad - long_plan.stations[k].pose[2]
         p = in_arm_frame(long_plan, k, place_tool_site(long_plan, b))
         assert reaches(ik, spec, p, yaw, spec.stations.reach_margin_m), long_plan.bricks[b].placement.label
-    # the margin is not free: some brick of the wall is out of reach from its station 15 mm further out
-    worst = max(abs(in_arm_frame(long_plan, k, place_tool_site(long_plan, b))[0]) for b, k in assign.items())
-    assert worst > 0.19
+    # the stations use the reach: with 20 mm more margin some brick would be out of reach from its station
+    tight = [b for b, k in assign.items()
+             if not reaches(ik, spec, in_arm_frame(long_plan, k, place_tool_site(long_plan, b)),
+                            long_plan.bricks[b].placement.yaw_rad - long_plan.stations[k].pose[2],
+                            spec.stations.reach_margin_m + 0.02)]
+    assert tight
 
 
 def test_support_order_is_kept_across_stations(long_plan: StationPlan) -> None:
