@@ -137,3 +137,7 @@ tables:
 # the base localised from LDS-01 scans against the site map, over 200 seeded stations near a 3-course wall; writes docs/localisation/study.json and study.png, quoted by docs/localisation.md
 localise-study *ARGS:
     {{mason}} localise-study {{ARGS}}
+
+# the base stations a wall on a site needs, their order and the drive between them, e.g. `just stations --wall shared/config/long_wall.toml --png top.png`
+stations *ARGS:
+    {{mason}} stations {{ARGS}}
