@@ -166,7 +166,7 @@ def test_odometry_integrates_an_arc_as_turtlebot3_node() -> None:
     w = g.radius_m * (wr - wl) / g.separation_m
     for k in range(2001):
         t = k * 0.01
-        d.update(t, np.array([wl * t, wr * t]), np.array([wl, wr]))
+        d.update(t, np.array([wl * t, wr * t]))
     o = d.odometry
     t_end = 20.0
     assert o.theta_rad == pytest.approx(w * t_end, abs=2e-3)
@@ -180,18 +180,18 @@ def test_the_watchdog_and_the_estop_in_the_core() -> None:
     t = 0.0
     for _ in range(400):
         t += 0.001
-        d.update(t, np.zeros(2), np.zeros(2))
+        d.update(t, np.zeros(2))
     assert d.setpoint[0] == pytest.approx(0.2) and not d.watchdog_tripped
     for _ in range(200):                  # 0.6 s after the command
         t += 0.001
-        d.update(t, np.zeros(2), np.zeros(2))
+        d.update(t, np.zeros(2))
     assert d.watchdog_tripped and d.setpoint == (0.0, 0.0)
     d.command(t, 0.2, 0.0)
     d.estop()
     d.command(t, 0.2, 0.0)                # ignored while e-stopped
     assert d.target == (0.0, 0.0)
     with pytest.raises(DriveError, match="time went back"):
-        d.update(t - 1.0, np.zeros(2), np.zeros(2))
+        d.update(t - 1.0, np.zeros(2))
 
 
 # --- the base in the mobile scene ---------------------------------------------------------------
@@ -211,7 +211,7 @@ def run(sim: MobileSim, drive: DiffDrive, seconds: float, twist: tuple[float, fl
         t = sim.time_ns * 1e-9
         if twist is not None and k % every == 0:
             drive.command(t, *twist)
-        sim.apply_wheels(drive.update(t, sim.wheel_position_rad, sim.wheel_velocity_rad_s))
+        sim.command_wheels(drive.update(t, sim.wheel_position_rad))
         sim.step()
 
 
@@ -351,7 +351,7 @@ def test_the_arm_moving_on_a_standing_base() -> None:
     both = (fixed, sim)
 
     def step() -> None:
-        sim.apply_wheels(drive.update(sim.time_ns * 1e-9, sim.wheel_position_rad, sim.wheel_velocity_rad_s))
+        sim.command_wheels(drive.update(sim.time_ns * 1e-9, sim.wheel_position_rad))
         fixed.step()
         sim.step()
 
@@ -425,9 +425,32 @@ def test_braking_at_the_limit_with_the_arm_reaching_forward_lifts_the_casters() 
     assert tilt_deg[1.0] < 0.1
 
 
-def test_the_harness_refuses_bad_wheel_torques() -> None:
+def test_the_harness_refuses_bad_wheel_targets() -> None:
     sim = MobileSim(ARM_URDF)
     with pytest.raises(ValueError, match="2 finite values"):
-        sim.apply_wheels(np.array([0.1, math.inf]))
+        sim.command_wheels(np.array([0.1, math.inf]))
     with pytest.raises(ValueError, match="2 finite values"):
-        sim.apply_wheels(np.zeros(3))
+        sim.command_wheels(np.zeros(3))
+    with pytest.raises(ValueError, match="wheel_timeout_s"):
+        MobileSim(ARM_URDF, wheel_timeout_s=0.0)
+
+
+def test_the_sims_watchdog_stops_wheels_whose_targets_stop_coming() -> None:
+    """A drive that stops sending (its process killed mid-drive): the motors' targets drop to zero
+    after the sim's wheel timeout and the base comes to rest under the motors' own loops."""
+    sim, drive = mobile()
+    run(sim, drive, 1.0, (0.2, 0.0))
+    assert sim.base_twist()[0] == pytest.approx(0.2, rel=0.03)
+    killed_ns = sim.time_ns
+    speeds = []
+    for _ in range(round(0.6 / DT_S)):          # nothing commands the wheels any more
+        sim.step()
+        speeds.append(sim.base_twist()[0])
+    timeout_steps = round(sim.wheel_timeout_s / DT_S)
+    assert min(speeds[:timeout_steps]) > 0.19     # the last target held until the timeout
+    stopped = next(k for k, v in enumerate(speeds) if abs(v) < 0.01)
+    print(f"\nsim watchdog: base at rest {stopped} ms after its last wheel target (timeout "
+          f"{sim.wheel_timeout_s * 1e3:.0f} ms)")
+    assert sim.wheel_watchdog_trips == 1 and sim.time_ns > killed_ns
+    assert stopped * DT_S < sim.wheel_timeout_s + 0.3
+    assert abs(speeds[-1]) < 0.005

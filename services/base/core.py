@@ -1,11 +1,12 @@
-"""The base's pure drive core: a twist command in, wheel torques and odometry out.
+"""The base's pure drive core: a twist command in, wheel speed targets and odometry out.
 
 `DiffDrive` does what the Waffle's OpenCR firmware and turtlebot3_node do between /cmd_vel and
 /odom: clamp the commanded twist to the Waffle's limits, ramp it by acceleration limits, turn it
-into wheel speed targets, close each XM430's velocity loop to a wheel torque, and integrate the
-wheel encoders into a pose. A watchdog ramps a base whose commands stop to rest; an e-stop brakes
-at the deceleration limit and then holds the wheels where they stopped. No bus, no clock: time is
-passed in with every call. See docs/mobile.md for the figures and their sources.
+into wheel speed targets, and integrate the wheel encoders into a pose. Each XM430 closes its own
+velocity loop on the target (the motor's firmware; in the sim, services/sim/mobile.py). A watchdog
+ramps a base whose commands stop to rest; an e-stop brakes at the deceleration limit and then holds
+the wheels where they stopped. No bus, no clock: time is passed in with every call. See
+docs/mobile.md for the figures and their sources.
 """
 
 from __future__ import annotations
@@ -14,8 +15,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from shared.mobile_scene import XM430_STALL_TORQUE_NM
 
 # XM430-W210: 4096 counts per revolution (ROBOTIS e-Manual, Present Position, 0.088 deg a count)
 # and Present Velocity in units of 0.229 rev/min.
@@ -63,17 +62,6 @@ class DriveLimits:
     angular_decel_rad_s2: float = 3.2
 
 
-@dataclass(frozen=True)
-class VelocityLoop:
-    """Each wheel's velocity loop, PI on the measured wheel speed, its output within the motor's
-    stall torque (the integral stops growing there). Gains tuned in the mobile scene: a 3 ms time
-    constant on the loaded wheel (about 1.5e-3 kg m^2 of base reflected to each wheel)."""
-    kp_nm_s_per_rad: float = 0.5
-    ki_nm_per_rad: float = 20.0
-    torque_max_nm: float = XM430_STALL_TORQUE_NM
-    hold_gain_per_s: float = 10.0   # e-stop hold: speed target per rad the wheel is off its stop angle
-
-
 @dataclass
 class Odometry:
     """The base's pose in the odometry frame and its twist, as turtlebot3_node publishes them."""
@@ -100,11 +88,11 @@ def wheel_speeds_rad_s(v_m_s: float, omega_rad_s: float, geometry: WheelGeometry
 
 @dataclass
 class DiffDrive:
-    """The drive: `command` a twist, `update` every control step with the wheels' encoder angles
-    and speeds, apply the torques it returns; `odometry` is the integrated pose."""
+    """The drive: `command` a twist, `update` every control step with the wheels' encoder angles,
+    send the wheel speed targets it returns to the motors; `odometry` is the integrated pose."""
     geometry: WheelGeometry = field(default_factory=WheelGeometry)
     limits: DriveLimits = field(default_factory=DriveLimits)
-    loop: VelocityLoop = field(default_factory=VelocityLoop)
+    hold_gain_per_s: float = 10.0    # e-stop hold: speed target per rad a wheel is off its stop angle
     cmd_timeout_s: float = 0.5       # no command for this long: ramp to rest (diff_drive_controller's cmd_vel_timeout)
 
     def __post_init__(self) -> None:
@@ -118,7 +106,6 @@ class DiffDrive:
         self._last_cmd_s: float | None = None
         self._last_s: float | None = None
         self._last_counts: tuple[int, int] | None = None
-        self._integral_nm = np.zeros(2)
         self._hold_rad: np.ndarray | None = None
 
     def command(self, t_s: float, v_m_s: float, omega_rad_s: float) -> tuple[float, float]:
@@ -140,13 +127,14 @@ class DiffDrive:
         self.target = (0.0, 0.0)
 
     def release(self) -> None:
+        """Leave the e-stop: the base stays at rest until the next command."""
         self.estopped = False
         self._hold_rad = None
         self._last_cmd_s = None
 
-    def update(self, t_s: float, wheel_angle_rad: np.ndarray, wheel_velocity_rad_s: np.ndarray) -> np.ndarray:
+    def update(self, t_s: float, wheel_angle_rad: np.ndarray) -> np.ndarray:
         """One control step at `t_s`: odometry from the encoders, the ramped setpoint, and the two
-        wheel torques (N m, left and right) of the velocity loops."""
+        wheel speed targets (rad/s, left and right) for the motors' velocity loops."""
         counts = (counts_of(float(wheel_angle_rad[0])), counts_of(float(wheel_angle_rad[1])))
         dt_s = 0.0 if self._last_s is None else t_s - self._last_s
         if dt_s < 0:
@@ -161,17 +149,13 @@ class DiffDrive:
         self.setpoint = (ramp(v, self.target[0], lim.linear_accel_m_s2, lim.linear_decel_m_s2, dt_s),
                          ramp(w, self.target[1], lim.angular_accel_rad_s2, lim.angular_decel_rad_s2, dt_s))
         goal_rad_s = wheel_speeds_rad_s(*self.setpoint, self.geometry)
-        measured = quantised_velocity(np.asarray(wheel_velocity_rad_s, dtype=float))
         if self.estopped and self.setpoint == (0.0, 0.0):
+            # at rest: a position loop around the motors' velocity loops holds the stop angles
             encoder_rad = np.array([angle_of(c) for c in counts])
             if self._hold_rad is None:
                 self._hold_rad = encoder_rad
-            goal_rad_s = self.loop.hold_gain_per_s * (self._hold_rad - encoder_rad)
-        error = goal_rad_s - measured
-        tau_max = self.loop.torque_max_nm
-        self._integral_nm = np.clip(self._integral_nm + self.loop.ki_nm_per_rad * error * dt_s, -tau_max, tau_max)
-        torque_nm: np.ndarray = np.clip(self.loop.kp_nm_s_per_rad * error + self._integral_nm, -tau_max, tau_max)
-        return torque_nm
+            goal_rad_s = self.hold_gain_per_s * (self._hold_rad - encoder_rad)
+        return goal_rad_s
 
     def _integrate(self, counts: tuple[int, int], dt_s: float) -> None:
         """turtlebot3_node's odometry (turtlebot3_node/src/odometry.cpp, calculate_odometry): the

@@ -1,16 +1,20 @@
-"""The arm on its mobile base, stepped: the harness for tests and for the base's service to come.
+"""The arm on its mobile base, stepped: what the sim runs when a launch file has a `[base]`.
 
 `MobileSim` is the Simulator (services/sim/core.py) on the mobile scene (shared/mobile_scene.py):
 the arm's commands, servo model, torque limits and safe stop are the Simulator's own, bound to the
-arm's joints in the mobile scene; on top of them it drives the two wheels with torques (limited by
-the XM430's torque-speed line, the same `servo_torque` the arm's servos get) and reports the base's
-ground truth pose and the wheels' encoder angles. Pure core: no bus, no clock.
+arm's joints in the mobile scene. On top of them it plays the Waffle's two XM430s in velocity mode:
+`command_wheels` sets their speed targets, each motor's firmware velocity loop (`WheelVelocityLoop`)
+turns the target into a torque every step, limited by the motor's torque-speed line (the same
+`servo_torque` the arm's servos get), and a watchdog stops the wheels when the targets stop coming.
+It reports the base's ground truth and the wheels' encoder angles. Pure core: no bus, no clock.
 """
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
+
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -31,16 +35,42 @@ from shared.mobile_scene import (
     build_mobile_model,
 )
 
+# XM430 Present Velocity: units of 0.229 rev/min (ROBOTIS e-Manual, XM430 control table)
+VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
+WHEEL_COMMAND_TIMEOUT_S = 0.2   # no wheel target for this long: the wheels' targets become zero
+
+
+@dataclass(frozen=True)
+class WheelVelocityLoop:
+    """Each XM430's velocity loop in velocity mode (its firmware's PI on Present Velocity, quantised
+    to 0.229 rev/min), its output within the stall torque (the integral stops growing there). Gains
+    tuned in the mobile scene: a 3 ms time constant on the loaded wheel (about 1.5e-3 kg m^2 of base
+    reflected to each wheel)."""
+    kp_nm_s_per_rad: float = 0.5
+    ki_nm_per_rad: float = 20.0
+    torque_max_nm: float = XM430_STALL_TORQUE_NM
+
+    def torque_nm(self, target_rad_s: np.ndarray, velocity_rad_s: np.ndarray, integral_nm: np.ndarray,
+                  dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The two wheel torques of one step and the loops' new integrals."""
+        measured = np.round(velocity_rad_s / VELOCITY_UNIT_RAD_S) * VELOCITY_UNIT_RAD_S
+        error = target_rad_s - measured
+        tau_max = self.torque_max_nm
+        integral = np.clip(integral_nm + self.ki_nm_per_rad * error * dt_s, -tau_max, tau_max)
+        torque: np.ndarray = np.clip(self.kp_nm_s_per_rad * error + integral, -tau_max, tau_max)
+        return torque, integral
+
 
 class MobileSim(Simulator):
-    """The arm (by its URDF joint names, as the Simulator) on the Waffle; `apply_wheels` sets the
-    wheel torques, held until the next call."""
+    """The arm (by its URDF joint names, as the Simulator) on the Waffle; `command_wheels` sets the
+    wheels' speed targets, held until the next call or until `wheel_timeout_s` passes without one."""
 
     def __init__(self, arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF, *, physics_dt_s: float = 0.001,
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002, servo_damping: float = 0.1,
                  initial_position: dict[str, float] | None = None, armature: dict[str, float] | None = None,
                  wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 mount_frame: str = MOUNT_FRAME):
+                 mount_frame: str = MOUNT_FRAME, wheel_timeout_s: float = WHEEL_COMMAND_TIMEOUT_S,
+                 wheel_loop: WheelVelocityLoop | None = None):
         # the Simulator sets up the arm's servo model and command state; its fixed-base model is then
         # replaced by the mobile scene and every address re-bound to the arm's joints there
         super().__init__(arm_urdf, physics_dt_s=physics_dt_s, table=False, servo_compliance_rad=servo_compliance_rad,
@@ -58,7 +88,14 @@ class MobileSim(Simulator):
         self._wheel_qadr = self.model.jnt_qposadr[wheels].copy()
         self._wheel_vadr = self.model.jnt_dofadr[wheels].copy()
         self._wheel_act = np.array([self.model.actuator(BASE_PREFIX + n).id for n in WHEEL_JOINTS])
-        self._wheel_cmd_nm = np.zeros(2)
+        if not wheel_timeout_s > 0:
+            raise ValueError(f"wheel_timeout_s must be > 0 s, not {wheel_timeout_s}")
+        self.wheel_loop = wheel_loop or WheelVelocityLoop()
+        self.wheel_timeout_s = wheel_timeout_s
+        self.wheel_target_rad_s = np.zeros(2)   # the motors' Goal Velocity; zero until commanded
+        self.wheel_watchdog_trips = 0           # targets dropped to zero for want of a fresh command
+        self._wheel_cmd_ns: int | None = None
+        self._wheel_integral_nm = np.zeros(2)
         self.wheel_effort_nm = np.zeros(2)     # what the motors really gave, after the torque-speed line
         self._footprint = self.model.body(FOOTPRINT_BODY).id
         self._base = self.model.body(BASE_BODY).id
@@ -91,13 +128,20 @@ class MobileSim(Simulator):
 
     # --- the wheels ---------------------------------------------------------------------------------
 
-    def apply_wheels(self, torque_nm: np.ndarray) -> None:
-        """The wheel torques (N m, left and right) the drive asks for; the motors give what their
-        torque-speed line allows, re-evaluated every step."""
-        t = np.asarray(torque_nm, dtype=float)
-        if t.shape != (2,) or not np.isfinite(t).all():
-            raise ValueError(f"wheel torques must be 2 finite values (left, right) in N m, not {torque_nm!r}")
-        self._wheel_cmd_nm = t.copy()
+    def command_wheels(self, velocity_rad_s: np.ndarray) -> None:
+        """The wheels' speed targets (rad/s, left and right), as Goal Velocity in velocity mode;
+        stamped with the sim's time for the watchdog."""
+        v = np.asarray(velocity_rad_s, dtype=float)
+        if v.shape != (2,) or not np.isfinite(v).all():
+            raise ValueError(f"wheel speed targets must be 2 finite values (left, right) in rad/s, not "
+                             f"{velocity_rad_s!r}")
+        self.wheel_target_rad_s = v.copy()
+        self._wheel_cmd_ns = self.time_ns
+
+    def stop_wheels(self) -> None:
+        """Targets to zero now (the motors brake under their own loops)."""
+        self.wheel_target_rad_s = np.zeros(2)
+        self._wheel_cmd_ns = None
 
     @property
     def wheel_position_rad(self) -> np.ndarray:
@@ -111,8 +155,13 @@ class MobileSim(Simulator):
         return velocity_rad_s
 
     def step(self) -> None:
+        if self._wheel_cmd_ns is not None and self.time_ns - self._wheel_cmd_ns > self.wheel_timeout_s * 1e9:
+            self.stop_wheels()
+            self.wheel_watchdog_trips += 1
+        torque_nm, self._wheel_integral_nm = self.wheel_loop.torque_nm(
+            self.wheel_target_rad_s, self.wheel_velocity_rad_s, self._wheel_integral_nm, self.dt_ns * 1e-9)
         inf = np.full(2, np.inf)
-        self.wheel_effort_nm = servo_torque(self._wheel_cmd_nm, self.wheel_velocity_rad_s, self.wheel_position_rad,
+        self.wheel_effort_nm = servo_torque(torque_nm, self.wheel_velocity_rad_s, self.wheel_position_rad,
                                             np.full(2, XM430_STALL_TORQUE_NM), np.full(2, XM430_NO_LOAD_SPEED_RAD_S),
                                             -inf, inf)
         self.data.ctrl[self._wheel_act] = self.wheel_effort_nm
