@@ -45,6 +45,8 @@ state_publisher config=config:
     {{mason}} state_publisher --config {{config}}
 servo_bridge config="shared/config/hardware.toml":
     {{mason}} servo_bridge --config {{config}}
+base config="shared/config/mobile.toml":
+    {{mason}} base --config {{config}}
 
 # send a motion goal to the running planner, e.g. `just goal --sequence demo`
 goal *ARGS:

@@ -622,6 +622,63 @@ class Twist(Message):
     angular: Vector3 = field(default_factory=Vector3)
 
 
+def _cov36() -> np.ndarray:
+    return np.zeros(36)
+
+
+@message("geometry_msgs/Point")
+@dataclass(slots=True)
+class Point(Message):
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+
+
+@message("geometry_msgs/Pose")
+@dataclass(slots=True)
+class Pose(Message):
+    position: Point = field(default_factory=Point)
+    orientation: Quaternion = field(default_factory=Quaternion)
+
+
+@message("geometry_msgs/PoseWithCovariance")
+@dataclass(slots=True)
+class PoseWithCovariance(Message):
+    pose: Pose = field(default_factory=Pose)
+    covariance: np.ndarray = field(default_factory=_cov36)   # 6 x 6 row-major: x, y, z, roll, pitch, yaw
+
+
+@message("geometry_msgs/TwistWithCovariance")
+@dataclass(slots=True)
+class TwistWithCovariance(Message):
+    twist: Twist = field(default_factory=Twist)
+    covariance: np.ndarray = field(default_factory=_cov36)
+
+
+@message("nav_msgs/Odometry")
+@dataclass(slots=True)
+class Odometry(Message):
+    header: Header = field(default_factory=Header)      # frame_id: the pose's frame (odom)
+    child_frame_id: str = ""                            # the twist's frame (base_footprint)
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+    twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+
+@message("sensor_msgs/LaserScan")
+@dataclass(slots=True)
+class LaserScan(Message):
+    header: Header = field(default_factory=Header)
+    angle_min: float = 0.0          # rad
+    angle_max: float = 0.0          # rad
+    angle_increment: float = 0.0    # rad
+    time_increment: float = 0.0     # s between rays
+    scan_time: float = 0.0          # s between scans
+    range_min: float = 0.0          # m
+    range_max: float = 0.0          # m
+    ranges: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))        # m
+    intensities: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.float32))
+
+
 @message("trajectory_msgs/MultiDOFJointTrajectoryPoint")
 @dataclass(slots=True)
 class MultiDOFJointTrajectoryPoint(Message):

@@ -42,8 +42,9 @@ class Node:
     action_clients: tuple[Action, ...] = ()
 
 
-SIM = Node("sim", "services.sim", (t.JOINT_STATES, t.CLOCK, t.DIAGNOSTICS, t.BRICKS, t.ARM_CONTACTS),
-           (t.COMMAND, t.ESTOP), "MuJoCo physics of the arm and its scene", on_loop=True)
+SIM = Node("sim", "services.sim", (t.JOINT_STATES, t.CLOCK, t.DIAGNOSTICS, t.BRICKS, t.ARM_CONTACTS,
+                                   t.WHEEL_STATES, t.SCAN, t.BASE_TRUTH),
+           (t.COMMAND, t.ESTOP, t.WHEEL_COMMAND), "MuJoCo physics of the arm and its scene", on_loop=True)
 SERVO_BRIDGE = Node("servo_bridge", "services.servo_bridge", (t.JOINT_STATES, t.DIAGNOSTICS), (t.COMMAND,),
                     "the Dynamixel servo chain in the sim's place", on_loop=True)
 # planner/trajectory: the controller runs only what an accepted goal brings; a trajectory on the
@@ -55,19 +56,22 @@ CONTROLLER = Node("controller", "services.controller",
 PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL, t.GOAL_STATUS, t.WALL_GOAL, t.WALL_STATUS),
                (t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP), "motion and wall goals into trajectories",
                actions=(MOVE, BUILD_WALL), action_clients=(FOLLOW_JOINT_TRAJECTORY,))
-RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL + t.ROS,
+RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL + t.ROS + t.MOBILE,
                 "every topic into MCAP")
 STATE_PUBLISHER = Node("state_publisher", "services.state_publisher",
                        (t.ROBOT_DESCRIPTION, t.TF, t.TF_STATIC, t.DIAGNOSTICS), (t.JOINT_STATES, t.BRICKS),
                        "the arm's transforms and URDF for ROS 2 viewers, as robot_state_publisher")
+# the real robot's turtlebot3_node: /cmd_vel in, /odom and odom -> base_footprint out
+BASE = Node("base", "services.base", (t.ODOM, t.TF, t.WHEEL_COMMAND, t.DIAGNOSTICS),
+            (t.CMD_VEL, t.ESTOP, t.WHEEL_STATES), "the mobile base's drive: /cmd_vel into wheel speeds, odometry")
 
-NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER, STATE_PUBLISHER)
+NODES: tuple[Node, ...] = (SIM, SERVO_BRIDGE, CONTROLLER, PLANNER, RECORDER, STATE_PUBLISHER, BASE)
 BY_NAME: dict[str, Node] = {n.name: n for n in NODES}
 
 # The operator's tools (goal, estop, wall, view, play, ...): the planner's actions and the e-stop, and
-# nothing on the control path, so a laptop with the tools' certificate cannot move the arm but
-# through the planner's checks.
-TOOLS_PUBLISH: tuple[Topic, ...] = (t.ESTOP,)
+# nothing on the arm's control path, so a laptop with the tools' certificate cannot move the arm but
+# through the planner's checks; /cmd_vel too (a teleop), which the base clamps and watches.
+TOOLS_PUBLISH: tuple[Topic, ...] = (t.ESTOP, t.CMD_VEL)
 TOOLS_CALL: tuple[Action, ...] = (MOVE, BUILD_WALL)
 
 

@@ -90,14 +90,31 @@ WALL: tuple[Topic, ...] = (BRICKS, ARM_CONTACTS, WALL_GOAL, WALL_STATUS)
 # What ROS 2 viewers expect (robot_state_publisher's topics): on the bus while the state publisher runs.
 ROBOT_DESCRIPTION = Topic("robot_description", m.String, "state_publisher", 0.0,
                           "the URDF's text, for rviz2's RobotModel and MoveIt", qos=rmw.LATCHED_QOS)
-TF = Topic("tf", m.TFMessage, "state_publisher", 50.0,
-           "each movable joint's transform (parent link -> child link) and the bricks in the world frame",
-           qos=rmw.Qos(depth=100))
+TF = Topic("tf", m.TFMessage, "any", 50.0,
+           "each movable joint's transform (parent link -> child link) and the bricks in the world frame "
+           "(state_publisher); odom -> base_footprint (base)", qos=rmw.Qos(depth=100))
 TF_STATIC = Topic("tf_static", m.TFMessage, "state_publisher", 0.0,
                   "the fixed joints' transforms and world -> the URDF's root", qos=rmw.LATCHED_QOS)
 ROS: tuple[Topic, ...] = (ROBOT_DESCRIPTION, TF, TF_STATIC)
 
-BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL + ROS}
+# The mobile base (docs/mobile.md, "The base on the bus"): on the bus only when the launch file has a
+# [base]; turtlebot3_node's names where it has them (/cmd_vel, /odom, /scan). The base service and the
+# sim (the OpenCR board and the XM430s) meet on base/wheel_command and base/wheel_states.
+CMD_VEL = Topic("cmd_vel", m.Twist, "any", 0.0,
+                "the base's velocity command (linear.x m/s, angular.z rad/s), from a teleop, a planner or nav2")
+ODOM = Topic("odom", m.Odometry, "base", 50.0,
+             "the base's wheel odometry: odom -> base_footprint pose and twist, with covariance")
+WHEEL_COMMAND = Topic("base/wheel_command", m.JointState, "base", 100.0,
+                      "wheel speed targets (velocity, rad/s) of wheel_left_joint and wheel_right_joint, "
+                      "the XM430s' Goal Velocity", realtime=True)
+WHEEL_STATES = Topic("base/wheel_states", m.JointState, "sim", 100.0,
+                     "the wheels' encoder angles (rad), speeds (rad/s) and efforts (N m)", realtime=True)
+SCAN = Topic("scan", m.LaserScan, "sim", 5.0, "the LDS-01's scan in base_scan: 360 ranges, one a degree")
+BASE_TRUTH = Topic("sim/base_pose", m.Odometry, "sim", 50.0,
+                   "ground-truth pose and twist of base_footprint in the world frame, for metrics only")
+MOBILE: tuple[Topic, ...] = (CMD_VEL, ODOM, WHEEL_COMMAND, WHEEL_STATES, SCAN, BASE_TRUTH)
+
+BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL + ROS + MOBILE}
 
 
 def lookup(key: str) -> Topic | None:

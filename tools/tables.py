@@ -27,7 +27,7 @@ def _who(topic: topics.Topic, kind: str) -> str:
 def topic_table() -> str:
     lines = [_row("topic", "type", "published by", "subscribed by", "rate", "QoS", "what"),
              _row(*["---"] * 7)]
-    for t in topics.ALL + topics.WALL + topics.ROS:
+    for t in topics.ALL + topics.WALL + topics.ROS + topics.MOBILE:
         rate = f"{t.rate_hz:g} Hz" if t.rate_hz else "event"
         lines.append(_row(f"`/{t.key}`", f"`{t.type_name}`", _who(t, "pub"), _who(t, "sub"), rate, t.qos.describe(),
                           t.doc))
@@ -70,7 +70,7 @@ def _label(*lines: str) -> str:
 def process_diagram() -> str:
     """Services as nodes, each topic an edge from its publisher to each subscriber (one edge per pair,
     its topics listed), actions as thick edges from client to server, the tools and recordings aside."""
-    every = topics.ALL + topics.WALL + topics.ROS
+    every = topics.ALL + topics.WALL + topics.ROS + topics.MOBILE
     pubs: dict[str, tuple[topics.Topic, ...]] = {n.name: n.publishes for n in nodes.NODES}
     pubs[TOOLS_NODE] = nodes.TOOLS_PUBLISH
     out = ["```mermaid", "flowchart TB",

@@ -176,3 +176,23 @@ class DiffDrive:
         o.theta_rad += dtheta_rad
         o.v_m_s = ds_m / dt_s
         o.omega_rad_s = dtheta_rad / dt_s
+
+
+# turtlebot3_node's fixed odometry covariance (turtlebot3_node src/odometry.cpp, publish): the
+# diagonals of the 6 x 6 pose and twist matrices (x, y, z, roll, pitch, yaw), not a model of drift
+POSE_COVARIANCE_DIAGONAL = (0.001, 0.001, 1.0e-9, 1.0e-9, 1.0e-9, 0.00172665)
+TWIST_COVARIANCE_DIAGONAL = (1.0e-9, 1.0e-9, 1.0e-9, 1.0e-9, 1.0e-9, 0.0005)
+
+
+def covariance(diagonal: tuple[float, ...]) -> np.ndarray:
+    """A row-major 6 x 6 covariance with `diagonal` on its diagonal, as the 36 values ROS sends."""
+    out: np.ndarray = np.diag(np.asarray(diagonal, dtype=float)).reshape(36)
+    return out
+
+
+def twist_of(linear_m_s: tuple[float, float, float], angular_rad_s: tuple[float, float, float]) -> tuple[float, float]:
+    """(v, omega) of a geometry_msgs/Twist's parts for a ground robot: linear.x and angular.z. Every
+    part must be finite (a NaN in an unused part still marks a broken sender); DriveError otherwise."""
+    if not all(math.isfinite(c) for c in (*linear_m_s, *angular_rad_s)):
+        raise DriveError(f"twist linear {linear_m_s} angular {angular_rad_s} is not finite")
+    return linear_m_s[0], angular_rad_s[2]

@@ -5,20 +5,48 @@ in a wall scene, sim/bricks and sim/arm_contacts (for metrics and views only). I
 when the command for the last state arrives; in real time it is paced by the clock and holds
 position on stale commands (README: Time). On an engaged e-stop or stale commands it holds the
 arm where it was, within the effort limits, and diagnostics say why.
+With a [base] in the launch file the arm stands on the Waffle (services/sim/mobile.py) and the sim
+plays its OpenCR board and XM430s: it reads base/wheel_command (wheel speed targets) and writes
+base/wheel_states, scan (the LDS-01, 5 Hz) and sim/base_pose (ground truth); wheel targets older
+than the wheel timeout stop the wheels (docs/mobile.md, The base on the bus).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
+import numpy as np
+
 from services.sim.core import CommandError, Simulator
+from services.sim.mobile import MobileSim
 from services.sim.perturb import Perturbation
 from shared import nodes, service, topics
 from shared.bus import Bus, Latest
 from shared.config import Config
-from shared.messages import Clock, DiagnosticArray, DiagnosticStatus, EStop, Header, JointCommand, KeyValue, Time
+from shared.messages import (
+    Clock,
+    DiagnosticArray,
+    DiagnosticStatus,
+    EStop,
+    Header,
+    JointCommand,
+    JointState,
+    KeyValue,
+    LaserScan,
+    Odometry,
+    Point,
+    Pose,
+    PoseWithCovariance,
+    Quaternion,
+    Time,
+    Twist,
+    TwistWithCovariance,
+    Vector3,
+)
+from shared.mobile_scene import WHEEL_JOINTS
 from shared.scene import Payload
 from shared.timing import LoopStats
 from shared.wall import WallSpec, load_spec
@@ -27,12 +55,52 @@ log = logging.getLogger("mason.sim")
 READS = nodes.SIM.subscribes
 WRITES = nodes.SIM.publishes
 REPUBLISH_S = 0.1   # lockstep: while waiting, repeat the state so late joiners see it
+WHEEL_STATE_PERIOD_S = 0.01   # base/wheel_states at 100 Hz, the base's control rate
+BASE_TRUTH_PERIOD_S = 0.02    # sim/base_pose at 50 Hz
+SCAN_PERIOD_S = 0.2           # the LDS-01 turns at 300 rpm: a scan every 0.2 s
+
+
+def wheel_targets_of(msg: JointState) -> np.ndarray:
+    """The (left, right) speed targets of a base/wheel_command, checked: both wheels named once,
+    finite velocities; ValueError otherwise."""
+    if len(msg.velocity) != len(msg.name) or len(set(msg.name)) != len(msg.name):
+        raise ValueError(f"wheel command names {msg.name} with {len(msg.velocity)} velocities")
+    missing = [n for n in WHEEL_JOINTS if n not in msg.name]
+    if missing:
+        raise ValueError(f"wheel command lacks {missing}")
+    v = np.array([msg.velocity[msg.name.index(n)] for n in WHEEL_JOINTS], dtype=float)
+    if not np.isfinite(v).all():
+        raise ValueError(f"wheel command velocities {v.tolist()} are not finite")
+    return v
+
+
+def laser_scan(sim: MobileSim, stamp: Time) -> LaserScan:
+    """The LDS-01's scan as sensor_msgs/LaserScan in base_scan."""
+    s = sim.scan()
+    n = len(s.ranges_m)
+    return LaserScan(Header(stamp, "base_scan"), s.angle_min_rad, s.angle_min_rad + s.angle_increment_rad * (n - 1),
+                     s.angle_increment_rad, s.time_increment_s, s.scan_time_s, s.range_min_m, s.range_max_m,
+                     s.ranges_m.astype(np.float32), np.zeros(0, np.float32))
+
+
+def base_truth(sim: MobileSim, stamp: Time) -> Odometry:
+    """Ground truth of base_footprint in the world frame, as nav_msgs/Odometry (no covariance: exact)."""
+    x, y, yaw = sim.base_pose()
+    v, w = sim.base_twist()
+    pose = Pose(Point(x, y, 0.0), Quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+    return Odometry(Header(stamp, "world"), "base_footprint", PoseWithCovariance(pose, np.zeros(36)),
+                    TwistWithCovariance(Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, w)), np.zeros(36)))
 
 
 def make_sim(cfg: Config, wall: WallSpec | None = None, perturbation: Perturbation | None = None) -> Simulator:
     """The sim a launch file describes; `wall` in place of the file's sim.wall, `perturbation` to make
     its arm unlike the controller's model (tools/robustness.py)."""
     s = cfg.sim
+    if cfg.base.enabled:
+        if wall is not None or s.wall or s.payload_kg > 0 or perturbation is not None:
+            raise ValueError("the mobile scene ([base]) takes no wall, payload or perturbation yet; "
+                             "leave sim.wall and sim.payload_kg unset")
+        return MobileSim.from_config(cfg)
     if wall is None and s.wall:
         wall = load_spec(s.wall)
     payload = None
@@ -79,6 +147,19 @@ class SimShell:
         self.bricks_every = max(1, round(cfg.sim.bricks_period_s / cfg.sim.physics_dt_s))
         self.contacts_every = max(1, round(1.0 / cfg.sim.physics_dt_s))
         self._contacts_sent = (-1, -1)
+        # the mobile base: the OpenCR's side of the wheels and the LDS-01
+        self.mobile = self.sim if isinstance(self.sim, MobileSim) else None
+        self.wheel_commands = 0
+        self.wheel_rejected = 0
+        if self.mobile is not None:
+            self.pub_wheels = loop_pub(topics.WHEEL_STATES)
+            self.pub_scan = bus.publisher(topics.SCAN)
+            self.pub_truth = bus.publisher(topics.BASE_TRUTH)
+            dt = cfg.sim.physics_dt_s
+            self.wheels_every = max(1, round(WHEEL_STATE_PERIOD_S / dt))
+            self.truth_every = max(1, round(BASE_TRUTH_PERIOD_S / dt))
+            self.scan_every = max(1, round(SCAN_PERIOD_S / dt))
+            bus.subscribe(topics.WHEEL_COMMAND, self.on_wheel_command)
 
     def on_command(self, cmd: JointCommand) -> None:
         self.sim.check(cmd)
@@ -96,6 +177,18 @@ class SimShell:
             self.sim.step()
             self.publish_state()
             self._last_step_mono = time.monotonic()
+
+    def on_wheel_command(self, msg: JointState) -> None:
+        """Goal Velocity for both XM430s; a malformed command is counted and leaves the last one in force."""
+        if self.mobile is None:
+            return
+        try:
+            targets = wheel_targets_of(msg)
+        except ValueError:
+            self.wheel_rejected += 1
+            raise   # the bus counts it by kind and says so once
+        self.mobile.command_wheels(targets)
+        self.wheel_commands += 1
 
     def on_estop(self, msg: EStop) -> None:
         if msg.engaged and self.estop is None:
@@ -126,6 +219,19 @@ class SimShell:
             if counts[0] != self._contacts_sent[0] or k % self.contacts_every == 0:
                 self.pub_contacts.put(bricks.contact_report(self.sim.time_ns))
                 self._contacts_sent = counts
+        if self.mobile is not None:
+            self.publish_base(self.mobile)
+
+    def publish_base(self, sim: MobileSim) -> None:
+        k = sim.step_count
+        stamp = Time.from_ns(sim.time_ns)
+        if k % self.wheels_every == 0:
+            self.pub_wheels.put(JointState(Header(stamp), list(WHEEL_JOINTS), sim.wheel_position_rad.copy(),
+                                           sim.wheel_velocity_rad_s.copy(), sim.wheel_effort_nm.copy()))
+        if k % self.truth_every == 0:
+            self.pub_truth.put(base_truth(sim, stamp))
+        if k % self.scan_every == 0:
+            self.pub_scan.put(laser_scan(sim, stamp))
 
     def apply(self, cmd: JointCommand) -> bool:
         """Apply a command unless in a safe state; False means the sim holds instead."""
@@ -164,6 +270,9 @@ class SimShell:
             c = self.sim.bricks.contacts
             values |= {"arm_contacts": str(c.events), "arm_contact_steps": str(c.steps),
                        "bricks_dispensed": str(sum(d.dispensed for d in self.sim.bricks.dispensers))}
+        if self.mobile is not None:
+            values |= {"wheel_commands": str(self.wheel_commands), "wheel_commands_rejected": str(self.wheel_rejected),
+                       "wheel_watchdog_trips": str(self.mobile.wheel_watchdog_trips)}
         values["estop"] = "engaged" if self.estop is not None else "off"
         values["controller"] = "alive" if self.controller_alive else "absent"
         level = DiagnosticStatus.WARN if self.rejected or self.bus.dropped else DiagnosticStatus.OK

@@ -12,14 +12,14 @@ It reports the base's ground truth and the wheels' encoder angles. Pure core: no
 from __future__ import annotations
 
 import math
-from pathlib import Path
-
 from dataclasses import dataclass
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from services.sim.core import Simulator, servo_torque
+from services.sim.lidar import Lidar
 from shared.config import Config
 from shared.mobile_scene import (
     ARM_PREFIX,
@@ -34,6 +34,9 @@ from shared.mobile_scene import (
     XM430_STALL_TORQUE_NM,
     build_mobile_model,
 )
+from shared.site import Scan
+
+SCAN_FRAME = "base_scan"   # the LDS-01's frame in the Waffle's URDF
 
 # XM430 Present Velocity: units of 0.229 rev/min (ROBOTIS e-Manual, XM430 control table)
 VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
@@ -70,7 +73,7 @@ class MobileSim(Simulator):
                  initial_position: dict[str, float] | None = None, armature: dict[str, float] | None = None,
                  wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  mount_frame: str = MOUNT_FRAME, wheel_timeout_s: float = WHEEL_COMMAND_TIMEOUT_S,
-                 wheel_loop: WheelVelocityLoop | None = None):
+                 wheel_loop: WheelVelocityLoop | None = None, seed: int = 0):
         # the Simulator sets up the arm's servo model and command state; its fixed-base model is then
         # replaced by the mobile scene and every address re-bound to the arm's joints there
         super().__init__(arm_urdf, physics_dt_s=physics_dt_s, table=False, servo_compliance_rad=servo_compliance_rad,
@@ -96,6 +99,8 @@ class MobileSim(Simulator):
         self.wheel_watchdog_trips = 0           # targets dropped to zero for want of a fresh command
         self._wheel_cmd_ns: int | None = None
         self._wheel_integral_nm = np.zeros(2)
+        self.seed = seed
+        self._lidar: Lidar | None = None
         self.wheel_effort_nm = np.zeros(2)     # what the motors really gave, after the torque-speed line
         self._footprint = self.model.body(FOOTPRINT_BODY).id
         self._base = self.model.body(BASE_BODY).id
@@ -124,7 +129,7 @@ class MobileSim(Simulator):
                    servo_compliance_rad=cfg.sim.servo_compliance_rad, servo_compliance_m=cfg.sim.servo_compliance_m,
                    servo_damping=cfg.sim.servo_damping, initial_position=cfg.robot.initial_position,
                    armature=cfg.robot.armature, wheel_friction=cfg.base.wheel_friction,
-                   mount_frame=cfg.base.mount_frame)
+                   mount_frame=cfg.base.mount_frame, seed=cfg.run.seed)
 
     # --- the wheels ---------------------------------------------------------------------------------
 
@@ -189,6 +194,12 @@ class MobileSim(Simulator):
         """The arm's tool frame in the world (m)."""
         tool_m: np.ndarray = self.data.xpos[self._tool].copy()
         return tool_m
+
+    def scan(self) -> Scan:
+        """The LDS-01's scan now, from its frame, blind to the robot itself (base and arm)."""
+        if self._lidar is None:
+            self._lidar = Lidar(self.model, BASE_PREFIX + SCAN_FRAME, exclude_root=FOOTPRINT_BODY, seed=self.seed)
+        return self._lidar.scan(self.data)
 
     def mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's base frame in the world: position (m) and rotation matrix."""
