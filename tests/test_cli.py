@@ -144,7 +144,7 @@ def test_the_readme_topic_table_has_every_topic_of_the_table() -> None:
     keys = [row.split(" | ")[0].strip("| `") for row in rows]
     assert sorted(keys) == sorted(f"/{t.key}" for t in every_topic())
     estop = next(row for row in rows if row.startswith("| `/estop` |")).split(" | ")
-    assert estop[2] == "tools" and estop[3] == "sim, controller, planner, recorder"
+    assert estop[2] == "tools" and estop[3] == "sim, controller, planner, recorder, base"
 
 
 def test_both_files_carry_the_tables_as_made() -> None:

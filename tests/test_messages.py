@@ -51,7 +51,8 @@ def random_float(rng: np.random.Generator, typ: str) -> float:
     else:
         v = float(rng.normal() * 10.0 ** int(rng.integers(-6, 7)))
     if typ == "float32":
-        v = float(np.float32(v))
+        with np.errstate(over="ignore"):    # 1e300 is inf in float32: meant
+            v = float(np.float32(v))
     return v
 
 
@@ -352,3 +353,30 @@ def test_cached_name_blocks_follow_every_change_of_names(mcap_codecs: dict[str, 
     decoded = messages.JointState.decode(data)
     decoded.name.append("intruder")
     assert messages.JointState.decode(data).name == names
+
+
+def test_odometry_and_laser_scan_golden_bytes() -> None:
+    """nav_msgs/Odometry and sensor_msgs/LaserScan laid out by hand from the CDR rules (4-byte
+    lengths, strings with their NUL, float64 aligned to 8 and float32 to 4 from the body's start)."""
+    cov = np.arange(36, dtype=float)
+    odom = messages.Odometry(messages.Header(messages.Time(7, 9), "odom"), "base_footprint",
+                             messages.PoseWithCovariance(messages.Pose(messages.Point(0.4, -0.1, 0.0),
+                                                                       messages.Quaternion(0.0, 0.0, 0.6, 0.8)), cov),
+                             messages.TwistWithCovariance(messages.Twist(messages.Vector3(0.2, 0.0, 0.0),
+                                                                         messages.Vector3(0.0, 0.0, -1.5)), -cov))
+    body = (struct.pack("<iI", 7, 9) + struct.pack("<I", 5) + b"odom\x00" + b"\x00" * 3
+            + struct.pack("<I", 15) + b"base_footprint\x00" + b"\x00"
+            + struct.pack("<7d", 0.4, -0.1, 0.0, 0.0, 0.0, 0.6, 0.8) + cov.astype("<f8").tobytes()
+            + struct.pack("<6d", 0.2, 0.0, 0.0, 0.0, 0.0, -1.5) + (-cov).astype("<f8").tobytes())
+    assert len(body) == 720
+    assert odom.encode() == messages.CDR_LE_HEADER + body
+    ranges = np.array([1.0, np.inf, 0.5], dtype=np.float32)
+    scan = messages.LaserScan(messages.Header(messages.Time(1, 2), "base_scan"), 0.0, 0.5, 0.25, 1e-3, 0.2,
+                              0.12, 3.5, ranges, np.zeros(0, np.float32))
+    body = (struct.pack("<iI", 1, 2) + struct.pack("<I", 10) + b"base_scan\x00" + b"\x00" * 2
+            + struct.pack("<7f", 0.0, 0.5, 0.25, 1e-3, 0.2, 0.12, 3.5)
+            + struct.pack("<I", 3) + ranges.tobytes() + struct.pack("<I", 0))
+    assert scan.encode() == messages.CDR_LE_HEADER + body
+    back = messages.LaserScan.decode(scan.encode())
+    assert back.ranges.dtype == np.float32 and np.array_equal(back.ranges, ranges)
+    assert messages.Odometry.decode(odom.encode()).pose.covariance.tolist() == cov.tolist()

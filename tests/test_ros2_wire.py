@@ -65,7 +65,7 @@ def test_mason_standard_types_are_the_upstream_ones_field_for_field(name: str) -
 
 
 def test_every_topic_type_has_a_hash_and_standard_ones_equal_a_ros_nodes() -> None:
-    for topic in topics.ALL + topics.WALL + topics.ROS:
+    for topic in topics.ALL + topics.WALL + topics.ROS + topics.MOBILE:
         h = topic.type_hash
         assert h.startswith("RIHS01_") and len(h) == len("RIHS01_") + 64, topic
         if not topic.type_name.startswith("mason_msgs/"):
@@ -168,7 +168,7 @@ def test_bad_namespaces_are_refused(name: str) -> None:
 def test_the_table_of_services_covers_every_topic_and_the_access_control() -> None:
     from shared import security
     published = {t for n in nodes.NODES for t in n.publishes} | set(nodes.TOOLS_PUBLISH)
-    every = set(topics.ALL + topics.WALL + topics.ROS)
+    every = set(topics.ALL + topics.WALL + topics.ROS + topics.MOBILE)
     assert published == every, "a topic nobody publishes, or one outside the table"
     for n in nodes.NODES:
         assert security.PUBLISH[n.name] == n.publishes

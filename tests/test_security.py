@@ -210,7 +210,7 @@ def acl_router(cert_dir) -> Iterator[BusConfig]:
 @pytest.mark.processes
 def test_each_identity_puts_only_on_its_own_topics(acl_router):
     cfg = acl_router
-    every = topics.ALL + topics.WALL + topics.ROS
+    every = topics.ALL + topics.WALL + topics.ROS + topics.MOBILE
     heard: set[tuple[str, str]] = set()
     lock = threading.Lock()
 
@@ -498,7 +498,7 @@ def test_the_acl_table_gives_the_control_path_to_one_identity_each():
     assert not any(security.PUBLISH[i] for i in (security.STRANGER, "router"))
     # every topic someone publishes has a publisher in the table, and the row of a service's own
     # topics (topics.py `publisher`) includes that service
-    for t in topics.ALL + topics.WALL:
+    for t in topics.ALL + topics.WALL + topics.MOBILE:
         assert putters(key(bus, t)), f"nobody may publish {t.key}"
         if t.publisher in security.SERVICES:
             assert t.publisher in putters(key(bus, t)), t.key
