@@ -1,0 +1,258 @@
+"""The mobile base on the bus: router, sim (shared/config/mobile.toml: the arm on the Waffle) and the
+base service as real processes, driven by /cmd_vel as a teleop would (docs/mobile.md, The base on the
+bus). Every figure is taken in the sim's time, from the messages' stamps, so a loaded machine that
+runs the sim slower than real time changes nothing but the wall time.
+
+The tests share one set of processes and run in order; the last one kills the base.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.base.__main__ import odom_transform, odometry_message, wheel_command
+from services.base.core import POSE_COVARIANCE_DIAGONAL, DiffDrive, DriveError, Odometry, twist_of
+from services.sim.__main__ import wheel_targets_of
+from shared import config as config_mod
+from shared import topics
+from shared.bus import Bus
+from shared.config import ROOT
+from shared.messages import EStop, Header, JointState, Time, Twist, Vector3
+from tests.conftest import Service, wait_until
+from tools.lib.variants import write_variant
+
+MOBILE_TOML = ROOT / "shared" / "config" / "mobile.toml"
+START_S = 60.0        # the sim builds the mobile scene; two cores shared with other work
+RAMP_S = 0.2 / 2.5    # 0.2 m/s down at the 2.5 m/s^2 deceleration limit
+
+
+# --- the shell's pure parts ---------------------------------------------------------------------
+
+def test_a_twist_that_is_not_finite_is_refused_and_the_ground_robots_parts_kept() -> None:
+    assert twist_of((0.2, 0.0, 0.0), (0.0, 0.0, -0.5)) == (0.2, -0.5)
+    for bad in ((math.nan, 0.0, 0.0), (0.0, math.inf, 0.0)):
+        with pytest.raises(DriveError, match="not finite"):
+            twist_of(bad, (0.0, 0.0, 0.0))
+    with pytest.raises(DriveError, match="not finite"):
+        twist_of((0.0, 0.0, 0.0), (0.0, 0.0, -math.inf))
+
+
+def test_odometry_as_turtlebot3_node_sends_it() -> None:
+    o = Odometry(x_m=0.3, y_m=-0.1, theta_rad=math.pi / 2, v_m_s=0.2, omega_rad_s=0.5)
+    msg = odometry_message(o, Time(3, 0))
+    assert (msg.header.frame_id, msg.child_frame_id) == ("odom", "base_footprint")
+    q = msg.pose.pose.orientation
+    assert (q.z, q.w) == pytest.approx((math.sqrt(0.5), math.sqrt(0.5)))
+    assert msg.twist.twist.linear.x == 0.2 and msg.twist.twist.angular.z == 0.5
+    cov = msg.pose.covariance.reshape(6, 6)
+    assert np.diag(cov).tolist() == list(POSE_COVARIANCE_DIAGONAL) and np.count_nonzero(cov) == 6
+    (tf,) = odom_transform(o, Time(3, 0)).transforms
+    assert (tf.header.frame_id, tf.child_frame_id) == ("odom", "base_footprint")
+    assert (tf.transform.translation.x, tf.transform.translation.y) == (0.3, -0.1)
+
+
+def test_wheel_commands_are_checked_by_the_sim() -> None:
+    ok = wheel_command(np.array([1.0, -2.0]), Time())
+    assert wheel_targets_of(ok).tolist() == [1.0, -2.0]
+    swapped = JointState(Header(), ["wheel_right_joint", "wheel_left_joint"], np.zeros(0), np.array([3.0, 4.0]))
+    assert wheel_targets_of(swapped).tolist() == [4.0, 3.0]
+    for bad, match in ((JointState(Header(), ["wheel_left_joint"], np.zeros(0), np.array([1.0])), "lacks"),
+                       (wheel_command(np.array([math.nan, 0.0]), Time()), "not finite"),
+                       (JointState(Header(), ["wheel_left_joint", "wheel_right_joint"], np.zeros(0), np.ones(1)),
+                        "velocities")):
+        with pytest.raises(ValueError, match=match):
+            wheel_targets_of(bad)
+    assert DiffDrive().update(0.0, np.zeros(2)).tolist() == [0.0, 0.0]
+
+
+# --- the processes -------------------------------------------------------------------------------
+
+class Watch:
+    """Every message of some topics, as (stamp in s, message), from the start of the session."""
+
+    def __init__(self, bus: Bus, *tops: topics.Topic):
+        self.lock = threading.Lock()
+        self.got: dict[str, list[tuple[float, Any]]] = {t.key: [] for t in tops}
+        for t in tops:
+            bus.subscribe(t, lambda m, k=t.key: self._add(k, m))
+
+    def _add(self, key: str, msg: Any) -> None:
+        stamp = msg.transforms[0].header.stamp if key == topics.TF.key else msg.header.stamp
+        with self.lock:
+            self.got[key].append((stamp.ns * 1e-9, msg))
+
+    def __call__(self, topic: topics.Topic, since_s: float = -1.0) -> list[tuple[float, Any]]:
+        with self.lock:
+            return [(t, m) for t, m in self.got[topic.key] if t >= since_s]
+
+    def now_s(self) -> float:
+        """The sim's time: the newest ground truth's stamp."""
+        truth = self(topics.BASE_TRUTH)
+        return truth[-1][0] if truth else -1.0
+
+
+class Rig:
+    def __init__(self, bus: Bus, watch: Watch, base: Service, sim: Service):
+        self.bus, self.watch, self.base, self.sim = bus, watch, base, sim
+        self.cmd = bus.publisher(topics.CMD_VEL)
+        self.estop = bus.publisher(topics.ESTOP)
+
+    def drive(self, v_m_s: float, sim_seconds: float, period_s: float = 0.05) -> tuple[float, float]:
+        """/cmd_vel at v every `period_s` (wall clock) until `sim_seconds` of sim time passed: (start, end) in
+        sim time."""
+        t0 = self.watch.now_s()
+        while self.watch.now_s() < t0 + sim_seconds:
+            self.cmd.put(Twist(Vector3(v_m_s, 0.0, 0.0), Vector3()))
+            time.sleep(period_s)
+        return t0, self.watch.now_s()
+
+    def wait_sim(self, sim_seconds: float) -> float:
+        t0 = self.watch.now_s()
+        wait_until(lambda: self.watch.now_s() >= t0 + sim_seconds, 60.0, f"{sim_seconds} s of sim time",
+                   lambda: self.base.output[-2000:] + self.sim.output[-2000:])
+        return self.watch.now_s()
+
+    def odom_at(self, t_s: float) -> Any:
+        """The first /odom stamped at or after t_s."""
+        return wait_until(lambda: next((m for t, m in self.watch(topics.ODOM, t_s)), None), 30.0, f"/odom at {t_s}")
+
+    def base_diag(self, since_s: float = -1.0) -> dict[str, str]:
+        statuses = [s for _, a in self.watch(topics.DIAGNOSTICS, since_s) for s in a.status if s.name == "base"]
+        return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    tmp: Path = tmp_path_factory.mktemp("base_bus")
+    cfg_path = write_variant(tmp, {"bus": {"await_services": []}, "recorder": {"required": False},
+                                   "run": {"realtime_priority": 0}}, "mobile.toml", base=MOBILE_TOML)
+    cfg = config_mod.load(cfg_path)
+    procs = [Service("router", cfg_path, tmp)]
+    try:
+        procs[0].wait_output("router listening")
+        procs += [Service("sim", cfg_path, tmp), Service("base", cfg_path, tmp)]
+        for p in procs[1:]:
+            p.wait_output("ready", START_S)
+        with Bus(cfg.bus, "test") as bus:
+            watch = Watch(bus, topics.ODOM, topics.TF, topics.SCAN, topics.BASE_TRUTH, topics.DIAGNOSTICS)
+            r = Rig(bus, watch, procs[2], procs[1])
+            wait_until(lambda: watch(topics.ODOM) and watch.now_s() > 0.5, START_S, "/odom and the sim's time")
+            yield r
+    finally:
+        for p in reversed(procs):
+            p.kill()
+
+
+
+
+@pytest.mark.processes
+def test_cmd_vel_for_2_s_drives_0_4_m_by_odometry_and_ground_truth(rig: Rig) -> None:
+    start = rig.odom_at(rig.watch.now_s())
+    x0 = start.pose.pose.position.x
+    t0, t1 = rig.drive(0.2, 2.0)
+    odom = rig.odom_at(t0 + 2.0)
+    travelled_m = odom.pose.pose.position.x - x0
+    # 0.2 m/s for 2 s, less the 8 mm the 2.5 m/s^2 ramp up costs
+    expected_m = 0.2 * 2.0 - 0.2 * RAMP_S / 2
+    truth = next(m for t, m in rig.watch(topics.BASE_TRUTH, t0 + 2.0))
+    print(f"\n/cmd_vel 0.2 m/s for 2 s of sim time: /odom {travelled_m * 1000:.1f} mm (expected {expected_m * 1000:.0f}),"
+          f" ground truth x {truth.pose.pose.position.x * 1000:.1f} mm, odom x {odom.pose.pose.position.x * 1000:.1f}")
+    assert travelled_m == pytest.approx(expected_m, rel=0.03)
+    assert odom.pose.pose.position.x == pytest.approx(truth.pose.pose.position.x, abs=0.004)
+    assert odom.twist.twist.linear.x == pytest.approx(0.2, abs=0.01)
+    tfs = [m for _, m in rig.watch(topics.TF, t0)]
+    assert tfs and all((m.transforms[0].header.frame_id, m.transforms[0].child_frame_id) == ("odom", "base_footprint")
+                       for m in tfs)
+    last = tfs[-1].transforms[0].transform.translation.x
+    assert last >= odom.pose.pose.position.x - 1e-9
+    rates = np.diff([t for t, _ in rig.watch(topics.ODOM, t0)])
+    assert 1 / np.median(rates) == pytest.approx(50.0, rel=0.1)
+    rig.last_cmd_s = t1   # type: ignore[attr-defined]
+
+
+@pytest.mark.processes
+def test_without_cmd_vel_the_watchdog_ramps_the_base_to_rest(rig: Rig) -> None:
+    last_cmd_s = rig.last_cmd_s   # type: ignore[attr-defined]
+    rig.wait_sim(1.5)
+    odom = rig.watch(topics.ODOM, last_cmd_s)
+    moving = [t for t, m in odom if abs(m.twist.twist.linear.x) > 0.005]
+    rest_s = (moving[-1] if moving else last_cmd_s) - last_cmd_s
+    print(f"\nwatchdog: odom twist at rest {rest_s * 1000:.0f} ms after the last /cmd_vel "
+          f"(timeout 500 ms + {RAMP_S * 1000:.0f} ms ramp)")
+    assert 0.5 - 0.06 < rest_s < 0.5 + RAMP_S + 0.1
+    wait_until(lambda: rig.base_diag().get("watchdog") == "tripped", 10.0, "diagnostics: watchdog tripped")
+    assert rig.base_diag()["watchdog_trips"] == "1"
+    assert rig.base.output.count("no /cmd_vel for") == 1
+
+
+@pytest.mark.processes
+def test_estop_stops_the_base_and_holds_it_until_reset(rig: Rig) -> None:
+    rig.drive(0.2, 0.6)
+    engaged_s = rig.watch.now_s()
+    rig.estop.put(EStop(Header(), True, "test", "base e-stop test"))
+    _, held_until_s = rig.drive(0.2, 1.0)         # commands keep coming, and are ignored
+    odom = rig.watch(topics.ODOM, engaged_s)
+    moving = [t for t, m in odom if abs(m.twist.twist.linear.x) > 0.005]
+    stop_s = (moving[-1] if moving else engaged_s) - engaged_s
+    at_rest = [m.pose.pose.position.x for t, m in odom if t > engaged_s + RAMP_S + 0.15]
+    print(f"\ne-stop from 0.2 m/s: at rest {stop_s * 1000:.0f} ms after it was sent; held within "
+          f"{(max(at_rest) - min(at_rest)) * 1000:.2f} mm while /cmd_vel kept coming")
+    assert stop_s < RAMP_S + 0.12
+    assert max(at_rest) - min(at_rest) < 0.001
+    assert rig.base_diag(engaged_s).get("estop") == "engaged"
+    rig.estop.put(EStop(Header(), False, "test", ""))
+    reset_s = rig.watch.now_s()
+    rig.drive(0.2, 0.5)
+    assert max(m.twist.twist.linear.x for _, m in rig.watch(topics.ODOM, reset_s)) > 0.15, "drives again"
+
+
+@pytest.mark.processes
+def test_a_malformed_cmd_vel_is_refused_and_counted(rig: Rig) -> None:
+    rig.wait_sim(0.8)                             # at rest again (the watchdog)
+    before = rig.odom_at(rig.watch.now_s()).pose.pose.position.x
+    rejected = int(rig.base_diag().get("cmd_vel_rejected", "0"))
+    for bad in (Twist(Vector3(math.nan, 0.0, 0.0), Vector3()), Twist(Vector3(0.1, 0.0, 0.0),
+                                                                       Vector3(0.0, 0.0, math.inf))):
+        rig.cmd.put(bad)
+    t = rig.wait_sim(0.5)
+    wait_until(lambda: int(rig.base_diag().get("cmd_vel_rejected", "0")) == rejected + 2, 10.0,
+               "diagnostics: 2 more refused twists")
+    assert rig.odom_at(t).pose.pose.position.x == pytest.approx(before, abs=1e-3)
+
+
+@pytest.mark.processes
+def test_scan_at_5_hz_with_360_ranges(rig: Rig) -> None:
+    t0 = rig.watch.now_s()
+    rig.wait_sim(1.2)
+    scans = rig.watch(topics.SCAN, t0)
+    assert len(scans) >= 5
+    hz = 1 / float(np.median(np.diff([t for t, _ in scans])))
+    scan = scans[-1][1]
+    print(f"\n/scan: {hz:.2f} Hz, {len(scan.ranges)} ranges, range {scan.range_min}..{scan.range_max} m")
+    assert hz == pytest.approx(5.0, rel=0.05)
+    assert len(scan.ranges) == 360 and scan.header.frame_id == "base_scan"
+    assert scan.angle_increment == pytest.approx(math.radians(1.0))
+    # an empty floor: nothing within range but, at most, a few beams on the robot's own mount
+    assert np.isinf(scan.ranges).mean() > 0.9
+
+
+@pytest.mark.processes
+def test_the_sims_watchdog_stops_the_wheels_when_the_base_is_killed(rig: Rig) -> None:
+    rig.drive(0.2, 0.8)
+    rig.base.proc.kill()                          # SIGKILL: no finally, no last zero target
+    killed_s = rig.watch.now_s()
+    rig.wait_sim(0.8)
+    truth = rig.watch(topics.BASE_TRUTH, killed_s)
+    moving = [t for t, m in truth if abs(m.twist.twist.linear.x) > 0.005]
+    stop_s = (moving[-1] if moving else killed_s) - killed_s
+    print(f"\nbase killed mid-drive: ground truth at rest {stop_s * 1000:.0f} ms later (sim watchdog 200 ms)")
+    assert stop_s < 0.5
+    assert abs(truth[-1][1].twist.twist.linear.x) < 0.005
