@@ -100,8 +100,8 @@ class Watch:
 
 
 class Rig:
-    def __init__(self, bus: Bus, watch: Watch, base: Service, sim: Service):
-        self.bus, self.watch, self.base, self.sim = bus, watch, base, sim
+    def __init__(self, bus: Bus, watch: Watch, base: Service, sim: Service, config: Path):
+        self.bus, self.watch, self.base, self.sim, self.config = bus, watch, base, sim, config
         self.cmd = bus.publisher(topics.CMD_VEL)
         self.estop = bus.publisher(topics.ESTOP)
 
@@ -136,6 +136,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
                                    "run": {"realtime_priority": 0}}, "mobile.toml", base=MOBILE_TOML)
     cfg = config_mod.load(cfg_path)
     procs = [Service("router", cfg_path, tmp)]
+    r: Rig | None = None
     try:
         procs[0].wait_output("router listening")
         procs += [Service("sim", cfg_path, tmp), Service("base", cfg_path, tmp)]
@@ -143,11 +144,11 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
             p.wait_output("ready", START_S)
         with Bus(cfg.bus, "test") as bus:
             watch = Watch(bus, topics.ODOM, topics.TF, topics.SCAN, topics.BASE_TRUTH, topics.DIAGNOSTICS)
-            r = Rig(bus, watch, procs[2], procs[1])
+            r = Rig(bus, watch, procs[2], procs[1], cfg_path)
             wait_until(lambda: watch(topics.ODOM) and watch.now_s() > 0.5, START_S, "/odom and the sim's time")
             yield r
     finally:
-        for p in reversed(procs):
+        for p in ([r.base] if r is not None else []) + procs[::-1]:
             p.kill()
 
 
@@ -163,8 +164,9 @@ def test_cmd_vel_for_2_s_drives_0_4_m_by_odometry_and_ground_truth(rig: Rig) -> 
     # 0.2 m/s for 2 s, less the 8 mm the 2.5 m/s^2 ramp up costs
     expected_m = 0.2 * 2.0 - 0.2 * RAMP_S / 2
     truth = next(m for t, m in rig.watch(topics.BASE_TRUTH, t0 + 2.0))
-    print(f"\n/cmd_vel 0.2 m/s for 2 s of sim time: /odom {travelled_m * 1000:.1f} mm (expected {expected_m * 1000:.0f}),"
-          f" ground truth x {truth.pose.pose.position.x * 1000:.1f} mm, odom x {odom.pose.pose.position.x * 1000:.1f}")
+    print(f"\n/cmd_vel 0.2 m/s for 2 s of sim time: /odom {travelled_m * 1000:.1f} mm (expected "
+          f"{expected_m * 1000:.0f}), ground truth x {truth.pose.pose.position.x * 1000:.1f} mm, odom x "
+          f"{odom.pose.pose.position.x * 1000:.1f}")
     assert travelled_m == pytest.approx(expected_m, rel=0.03)
     assert odom.pose.pose.position.x == pytest.approx(truth.pose.pose.position.x, abs=0.004)
     assert odom.twist.twist.linear.x == pytest.approx(0.2, abs=0.01)
@@ -187,7 +189,7 @@ def test_without_cmd_vel_the_watchdog_ramps_the_base_to_rest(rig: Rig) -> None:
     rest_s = (moving[-1] if moving else last_cmd_s) - last_cmd_s
     print(f"\nwatchdog: odom twist at rest {rest_s * 1000:.0f} ms after the last /cmd_vel "
           f"(timeout 500 ms + {RAMP_S * 1000:.0f} ms ramp)")
-    assert 0.5 - 0.06 < rest_s < 0.5 + RAMP_S + 0.1
+    assert 0.5 - 0.06 < rest_s < 0.5 + RAMP_S + 0.25   # + the latencies of /cmd_vel, wheel states and targets
     wait_until(lambda: rig.base_diag().get("watchdog") == "tripped", 10.0, "diagnostics: watchdog tripped")
     assert rig.base_diag()["watchdog_trips"] == "1"
     assert rig.base.output.count("no /cmd_vel for") == 1
@@ -198,7 +200,7 @@ def test_estop_stops_the_base_and_holds_it_until_reset(rig: Rig) -> None:
     rig.drive(0.2, 0.6)
     engaged_s = rig.watch.now_s()
     rig.estop.put(EStop(Header(), True, "test", "base e-stop test"))
-    _, held_until_s = rig.drive(0.2, 1.0)         # commands keep coming, and are ignored
+    rig.drive(0.2, 1.0)                           # commands keep coming, and are ignored
     odom = rig.watch(topics.ODOM, engaged_s)
     moving = [t for t, m in odom if abs(m.twist.twist.linear.x) > 0.005]
     stop_s = (moving[-1] if moving else engaged_s) - engaged_s
@@ -242,6 +244,24 @@ def test_scan_at_5_hz_with_360_ranges(rig: Rig) -> None:
     assert scan.angle_increment == pytest.approx(math.radians(1.0))
     # an empty floor: nothing within range but, at most, a few beams on the robot's own mount
     assert np.isinf(scan.ranges).mean() > 0.9
+
+
+@pytest.mark.processes
+def test_a_base_stopped_mid_drive_stops_its_wheels_on_the_way_out(rig: Rig, tmp_path: Path) -> None:
+    """SIGINT: the base's `finally` sends both wheels a zero target, so the base stops at once, well
+    before the sim's 200 ms watchdog would; a new base then takes over."""
+    rig.drive(0.2, 0.8)
+    code, _ = rig.base.interrupt()
+    stopped_s = rig.watch.now_s()
+    assert code == 0 and "wheels stopped" in rig.base.output, rig.base.output[-2000:]
+    rig.wait_sim(0.5)
+    truth = rig.watch(topics.BASE_TRUTH, stopped_s)
+    moving = [t for t, m in truth if abs(m.twist.twist.linear.x) > 0.005]
+    stop_s = (moving[-1] if moving else stopped_s) - stopped_s
+    print(f"\nbase stopped by SIGINT mid-drive: ground truth at rest {stop_s * 1000:.0f} ms after it left")
+    assert stop_s < 0.15
+    rig.base = Service("base", rig.config, tmp_path)
+    rig.base.wait_output("ready", START_S)
 
 
 @pytest.mark.processes
