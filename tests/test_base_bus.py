@@ -8,6 +8,7 @@ The tests share one set of processes and run in order; the last one kills the ba
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -82,7 +83,7 @@ class Watch:
         self.lock = threading.Lock()
         self.got: dict[str, list[tuple[float, Any]]] = {t.key: [] for t in tops}
         for t in tops:
-            bus.subscribe(t, lambda m, k=t.key: self._add(k, m))
+            bus.subscribe(t, functools.partial(self._add, t.key))
 
     def _add(self, key: str, msg: Any) -> None:
         stamp = msg.transforms[0].header.stamp if key == topics.TF.key else msg.header.stamp
