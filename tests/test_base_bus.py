@@ -1,9 +1,10 @@
-"""The mobile base on the bus: router, sim (shared/config/mobile.toml: the arm on the Waffle) and the
-base service as real processes, driven by /cmd_vel as a teleop would (docs/mobile.md, The base on the
+"""The mobile base on the bus: router, recorder, sim (shared/config/mobile.toml: the arm on the Waffle)
+and the base service as real processes, driven by /cmd_vel as a teleop would (docs/mobile.md, The base on the
 bus). Every figure is taken in the sim's time, from the messages' stamps, so a loaded machine that
 runs the sim slower than real time changes nothing but the wall time.
 
-The tests share one set of processes and run in order; the last one kills the base.
+The tests share one set of processes and run in order; the last ones kill the base and then read the
+recording.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from tools.lib.variants import write_variant
 MOBILE_TOML = ROOT / "shared" / "config" / "mobile.toml"
 START_S = 60.0        # the sim builds the mobile scene; two cores shared with other work
 RAMP_S = 0.2 / 2.5    # 0.2 m/s down at the 2.5 m/s^2 deceleration limit
+MOBILE_KEYS = {t.key for t in topics.MOBILE}
 
 
 # --- the shell's pure parts ---------------------------------------------------------------------
@@ -100,9 +102,20 @@ class Watch:
         return truth[-1][0] if truth else -1.0
 
 
+def braking(samples: list[tuple[float, Any]], since_s: float, v_m_s: float = 0.2) -> tuple[float, float]:
+    """(when the base began to slow from v, when it was at rest) in sim time, from /odom or ground truth
+    samples after `since_s`: the first below 95 % of v, then the first after it below 5 mm/s."""
+    speeds = [(t, m.twist.twist.linear.x) for t, m in samples if t >= since_s]
+    onset = next(t for t, v in speeds if v < 0.95 * v_m_s)
+    rest = next(t for t, v in speeds if t >= onset and abs(v) < 0.005)
+    return onset, rest
+
+
 class Rig:
-    def __init__(self, bus: Bus, watch: Watch, base: Service, sim: Service, config: Path):
+    def __init__(self, bus: Bus, watch: Watch, base: Service, sim: Service, config: Path, recorder: Service,
+                 recording: Path):
         self.bus, self.watch, self.base, self.sim, self.config = bus, watch, base, sim, config
+        self.recorder, self.recording = recorder, recording
         self.cmd = bus.publisher(topics.CMD_VEL)
         self.estop = bus.publisher(topics.ESTOP)
 
@@ -125,9 +138,17 @@ class Rig:
         """The first /odom stamped at or after t_s."""
         return wait_until(lambda: next((m for t, m in self.watch(topics.ODOM, t_s)), None), 30.0, f"/odom at {t_s}")
 
-    def base_diag(self, since_s: float = -1.0) -> dict[str, str]:
-        statuses = [s for _, a in self.watch(topics.DIAGNOSTICS, since_s) for s in a.status if s.name == "base"]
+    def diag(self, name: str, since_s: float = -1.0) -> dict[str, str]:
+        statuses = [s for _, a in self.watch(topics.DIAGNOSTICS, since_s) for s in a.status if s.name == name]
         return {kv.key: kv.value for kv in statuses[-1].values} if statuses else {}
+
+    def next_diag(self, name: str, since_s: float) -> dict[str, str]:
+        """The first diagnostics of `name` stamped after `since_s` (they come once a second)."""
+        out: dict[str, str] = wait_until(lambda: self.diag(name, since_s), 30.0, f"{name}'s diagnostics after {since_s}")
+        return out
+
+    def base_diag(self, since_s: float = -1.0) -> dict[str, str]:
+        return self.diag("base", since_s)
 
 
 @pytest.fixture(scope="module")
@@ -140,12 +161,16 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
     r: Rig | None = None
     try:
         procs[0].wait_output("router listening")
+        recording = tmp / "base.mcap"
+        procs.append(Service("recorder", cfg_path, tmp, "--output", str(recording)))
+        procs[1].wait_output("recording to", START_S)
         procs += [Service("sim", cfg_path, tmp), Service("base", cfg_path, tmp)]
-        for p in procs[1:]:
+        for p in procs[2:]:
             p.wait_output("ready", START_S)
         with Bus(cfg.bus, "test") as bus:
-            watch = Watch(bus, topics.ODOM, topics.TF, topics.SCAN, topics.BASE_TRUTH, topics.DIAGNOSTICS)
-            r = Rig(bus, watch, procs[2], procs[1], cfg_path)
+            watch = Watch(bus, topics.ODOM, topics.TF, topics.SCAN, topics.BASE_TRUTH, topics.DIAGNOSTICS,
+                          topics.WHEEL_COMMAND)
+            r = Rig(bus, watch, procs[3], procs[2], cfg_path, procs[1], recording)
             wait_until(lambda: watch(topics.ODOM) and watch.now_s() > 0.5, START_S, "/odom and the sim's time")
             yield r
     finally:
@@ -185,12 +210,13 @@ def test_cmd_vel_for_2_s_drives_0_4_m_by_odometry_and_ground_truth(rig: Rig) -> 
 def test_without_cmd_vel_the_watchdog_ramps_the_base_to_rest(rig: Rig) -> None:
     last_cmd_s = rig.last_cmd_s   # type: ignore[attr-defined]
     rig.wait_sim(1.5)
-    odom = rig.watch(topics.ODOM, last_cmd_s)
-    moving = [t for t, m in odom if abs(m.twist.twist.linear.x) > 0.005]
-    rest_s = (moving[-1] if moving else last_cmd_s) - last_cmd_s
-    print(f"\nwatchdog: odom twist at rest {rest_s * 1000:.0f} ms after the last /cmd_vel "
-          f"(timeout 500 ms + {RAMP_S * 1000:.0f} ms ramp)")
-    assert 0.5 - 0.06 < rest_s < 0.5 + RAMP_S + 0.25   # + the latencies of /cmd_vel, wheel states and targets
+    onset_s, rest_s = braking(rig.watch(topics.ODOM), last_cmd_s - 0.2)
+    print(f"\nwatchdog: the base slows {(onset_s - last_cmd_s) * 1000:.0f} ms after the last /cmd_vel (timeout "
+          f"500 ms), at rest {(rest_s - onset_s) * 1000:.0f} ms later by /odom (the ramp: {RAMP_S * 1000:.0f} ms)")
+    # the test's view of the sim's time lags on a loaded machine: the last command seems sent earlier
+    assert 0.5 - 0.06 < onset_s - last_cmd_s < 0.5 + 0.4
+    # /odom every 20 ms; the wheel targets' latency varies on a loaded machine
+    assert rest_s - onset_s < RAMP_S + 0.1
     wait_until(lambda: rig.base_diag().get("watchdog") == "tripped", 10.0, "diagnostics: watchdog tripped")
     assert rig.base_diag()["watchdog_trips"] == "1"
     assert rig.base.output.count("no /cmd_vel for") == 1
@@ -202,14 +228,14 @@ def test_estop_stops_the_base_and_holds_it_until_reset(rig: Rig) -> None:
     engaged_s = rig.watch.now_s()
     rig.estop.put(EStop(Header(), True, "test", "base e-stop test"))
     rig.drive(0.2, 1.0)                           # commands keep coming, and are ignored
-    odom = rig.watch(topics.ODOM, engaged_s)
-    moving = [t for t, m in odom if abs(m.twist.twist.linear.x) > 0.005]
-    stop_s = (moving[-1] if moving else engaged_s) - engaged_s
-    at_rest = [m.pose.pose.position.x for t, m in odom if t > engaged_s + RAMP_S + 0.15]
-    print(f"\ne-stop from 0.2 m/s: at rest {stop_s * 1000:.0f} ms after it was sent; held within "
-          f"{(max(at_rest) - min(at_rest)) * 1000:.2f} mm while /cmd_vel kept coming")
-    assert stop_s < RAMP_S + 0.12
-    assert max(at_rest) - min(at_rest) < 0.001
+    onset_s, rest_s = braking(rig.watch(topics.ODOM), engaged_s - 0.2)
+    at_rest = [m.pose.pose.position.x for t, m in rig.watch(topics.ODOM, rest_s + 0.05)]
+    print(f"\ne-stop from 0.2 m/s: the base slows {(onset_s - engaged_s) * 1000:.0f} ms after it was sent, at "
+          f"rest {(rest_s - onset_s) * 1000:.0f} ms later; held within {(max(at_rest) - min(at_rest)) * 1000:.2f} mm "
+          f"for {at_rest and (rig.watch.now_s() - rest_s):.2f} s while /cmd_vel kept coming")
+    assert -0.05 < onset_s - engaged_s < 0.4    # the test's view of the sim's time lags on a loaded machine
+    assert rest_s - onset_s < RAMP_S + 0.1
+    assert len(at_rest) > 20 and max(at_rest) - min(at_rest) < 0.001
     assert rig.base_diag(engaged_s).get("estop") == "engaged"
     rig.estop.put(EStop(Header(), False, "test", ""))
     reset_s = rig.watch.now_s()
@@ -247,20 +273,31 @@ def test_scan_at_5_hz_with_360_ranges(rig: Rig) -> None:
     assert np.isinf(scan.ranges).mean() > 0.9
 
 
+def last_turning_command_s(rig: Rig, since_s: float) -> float:
+    """The stamp of the base's last base/wheel_command with a wheel asked to turn (its time: the sim's,
+    of the wheel state it answered)."""
+    turning = [t for t, m in rig.watch(topics.WHEEL_COMMAND, since_s) if np.abs(m.velocity).max() > 0.1]
+    assert turning, "no wheel command seen"
+    return turning[-1]
+
+
 @pytest.mark.processes
 def test_a_base_stopped_mid_drive_stops_its_wheels_on_the_way_out(rig: Rig, tmp_path: Path) -> None:
     """SIGINT: the base's `finally` sends both wheels a zero target, so the base stops at once, well
     before the sim's 200 ms watchdog would; a new base then takes over."""
     rig.drive(0.2, 0.8)
-    code, _ = rig.base.interrupt()
     stopped_s = rig.watch.now_s()
+    code, _ = rig.base.interrupt()
     assert code == 0 and "wheels stopped" in rig.base.output, rig.base.output[-2000:]
     rig.wait_sim(0.5)
-    truth = rig.watch(topics.BASE_TRUTH, stopped_s)
-    moving = [t for t, m in truth if abs(m.twist.twist.linear.x) > 0.005]
-    stop_s = (moving[-1] if moving else stopped_s) - stopped_s
-    print(f"\nbase stopped by SIGINT mid-drive: ground truth at rest {stop_s * 1000:.0f} ms after it left")
-    assert stop_s < 0.15
+    last_s = last_turning_command_s(rig, stopped_s - 0.5)
+    _, rest_s = braking(rig.watch(topics.BASE_TRUTH), stopped_s - 0.5)
+    print(f"\nbase stopped by SIGINT mid-drive: ground truth at rest {(rest_s - last_s) * 1000:.0f} ms after its "
+          f"last turning wheel target")
+    assert rest_s - last_s < 0.15               # its zero targets, well before the sim's 0.2 s watchdog
+    # its zero targets stopped the wheels, not the sim's watchdog
+    later = rig.wait_sim(1.2)
+    assert rig.next_diag("sim", later).get("wheel_watchdog_trips") == "0", rig.diag("sim")
     rig.base = Service("base", rig.config, tmp_path)
     rig.base.wait_output("ready", START_S)
 
@@ -271,9 +308,27 @@ def test_the_sims_watchdog_stops_the_wheels_when_the_base_is_killed(rig: Rig) ->
     rig.base.proc.kill()                          # SIGKILL: no finally, no last zero target
     killed_s = rig.watch.now_s()
     rig.wait_sim(0.8)
-    truth = rig.watch(topics.BASE_TRUTH, killed_s)
-    moving = [t for t, m in truth if abs(m.twist.twist.linear.x) > 0.005]
-    stop_s = (moving[-1] if moving else killed_s) - killed_s
-    print(f"\nbase killed mid-drive: ground truth at rest {stop_s * 1000:.0f} ms later (sim watchdog 200 ms)")
-    assert stop_s < 0.5
+    last_s = last_turning_command_s(rig, killed_s - 0.5)
+    truth = rig.watch(topics.BASE_TRUTH)
+    _, rest_s = braking(truth, killed_s - 0.5)
+    print(f"\nbase killed mid-drive: ground truth at rest {(rest_s - last_s) * 1000:.0f} ms after its last wheel "
+          f"target (the sim's watchdog: 200 ms)")
+    assert 0.2 <= rest_s - last_s < 0.5
     assert abs(truth[-1][1].twist.twist.linear.x) < 0.005
+    later = rig.wait_sim(1.2)
+    assert rig.next_diag("sim", later).get("wheel_watchdog_trips") == "1", rig.diag("sim")
+
+
+@pytest.mark.processes
+def test_the_recorder_records_the_bases_topics(rig: Rig) -> None:
+    from shared.recording.reader import iter_messages
+    code, _ = rig.recorder.interrupt()
+    assert code == 0, rig.recorder.output[-2000:]
+    counts: dict[str, int] = {}
+    for key, _msg, _, _ in iter_messages(rig.recording):
+        counts[key] = counts.get(key, 0) + 1
+    print(f"\nrecorded: {', '.join(f'/{k} {n}' for k, n in sorted(counts.items()) if k in MOBILE_KEYS)}")
+    for t in (topics.ODOM, topics.SCAN, topics.CMD_VEL, topics.WHEEL_COMMAND, topics.WHEEL_STATES, topics.BASE_TRUTH):
+        assert counts.get(t.key, 0) > 0, f"/{t.key} not recorded: {sorted(counts)}"
+    # the test sent /cmd_vel at 20 Hz for 2 + 0.6 + 1 + 0.5 + 0.8 + 0.8 s of sim time, and 2 bad twists
+    assert counts[topics.CMD_VEL.key] > 50

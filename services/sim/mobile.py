@@ -96,7 +96,7 @@ class MobileSim(Simulator):
         self.wheel_loop = wheel_loop or WheelVelocityLoop()
         self.wheel_timeout_s = wheel_timeout_s
         self.wheel_target_rad_s = np.zeros(2)   # the motors' Goal Velocity; zero until commanded
-        self.wheel_watchdog_trips = 0           # targets dropped to zero for want of a fresh command
+        self.wheel_watchdog_trips = 0           # turning targets dropped to zero for want of a fresh command
         self._wheel_cmd_ns: int | None = None
         self._wheel_integral_nm = np.zeros(2)
         self.seed = seed
@@ -161,8 +161,9 @@ class MobileSim(Simulator):
 
     def step(self) -> None:
         if self._wheel_cmd_ns is not None and self.time_ns - self._wheel_cmd_ns > self.wheel_timeout_s * 1e9:
+            if self.wheel_target_rad_s.any():   # a trip only when it stops wheels still asked to turn
+                self.wheel_watchdog_trips += 1
             self.stop_wheels()
-            self.wheel_watchdog_trips += 1
         torque_nm, self._wheel_integral_nm = self.wheel_loop.torque_nm(
             self.wheel_target_rad_s, self.wheel_velocity_rad_s, self._wheel_integral_nm, self.dt_ns * 1e-9)
         inf = np.full(2, np.inf)
