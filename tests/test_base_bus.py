@@ -144,7 +144,7 @@ class Rig:
 
     def next_diag(self, name: str, since_s: float) -> dict[str, str]:
         """The first diagnostics of `name` stamped after `since_s` (they come once a second)."""
-        out: dict[str, str] = wait_until(lambda: self.diag(name, since_s), 30.0, f"{name}'s diagnostics after {since_s}")
+        out: dict[str, str] = wait_until(lambda: self.diag(name, since_s), 30.0, f"{name}'s diagnostics")
         return out
 
     def base_diag(self, since_s: float = -1.0) -> dict[str, str]:
