@@ -22,7 +22,9 @@ import pytest
 
 from services.base.__main__ import odom_transform, odometry_message, wheel_command
 from services.base.core import POSE_COVARIANCE_DIAGONAL, DiffDrive, DriveError, Odometry, twist_of
-from services.sim.__main__ import wheel_targets_of
+from services.sim.__main__ import make_sim, wheel_targets_of
+from services.sim.core import Simulator
+from services.sim.mobile import MobileSim
 from shared import config as config_mod
 from shared import topics
 from shared.bus import Bus
@@ -32,6 +34,7 @@ from tests.conftest import Service, wait_until
 from tools.lib.variants import write_variant
 
 MOBILE_TOML = ROOT / "shared" / "config" / "mobile.toml"
+DEMO_TOML = ROOT / "shared" / "config" / "demo.toml"
 START_S = 60.0        # the sim builds the mobile scene; two cores shared with other work
 RAMP_S = 0.2 / 2.5    # 0.2 m/s down at the 2.5 m/s^2 deceleration limit
 MOBILE_KEYS = {t.key for t in topics.MOBILE}
@@ -74,6 +77,17 @@ def test_wheel_commands_are_checked_by_the_sim() -> None:
         with pytest.raises(ValueError, match=match):
             wheel_targets_of(bad)
     assert DiffDrive().update(0.0, np.zeros(2)).tolist() == [0.0, 0.0]
+
+
+def test_the_mobile_launch_file_builds_the_arm_on_the_base_and_nothing_changes_without_it() -> None:
+    cfg = config_mod.load(MOBILE_TOML)
+    assert cfg.base.enabled and "base" in cfg.launch.services and cfg.run.time_mode == "realtime"
+    sim = make_sim(cfg)
+    assert isinstance(sim, MobileSim) and sim.joint_names == make_sim(config_mod.load(DEMO_TOML)).joint_names
+    assert type(make_sim(config_mod.load(DEMO_TOML))) is Simulator
+    cfg.sim.wall = str(ROOT / "shared" / "config" / "wall.toml")
+    with pytest.raises(ValueError, match="takes no wall"):
+        make_sim(cfg)
 
 
 # --- the processes -------------------------------------------------------------------------------
