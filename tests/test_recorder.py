@@ -365,7 +365,7 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
         bus.callbacks[0](FakeSample(rmw.data_key(0, "/chatter", "std_msgs/msg/String", string_hash),
                                     messages.String(text).encode()))
     for _ in range(2):
-        bus.callbacks[0](FakeSample(rmw.data_key(0, "/odom", "nav_msgs/msg/Odometry", "RIHS01_" + "ab" * 32),
+        bus.callbacks[0](FakeSample(rmw.data_key(0, "/imu", "sensor_msgs/msg/Imu", "RIHS01_" + "ab" * 32),
                                     b"\0\1\0\0"))
     bus.callbacks[0](FakeSample(rmw.data_key(0, "/arm/_action/status", "action_msgs/msg/GoalStatusArray",
                                              rosidl.LIBRARY.type_hash("action_msgs/msg/GoalStatusArray")), b"\0\1\0\0"))
@@ -388,7 +388,7 @@ def test_shell_records_until_stopped(tmp_path: Path, caplog: pytest.LogCaptureFi
     assert chatter == [("std_msgs/msg/String", messages.String(t).encode()) for t in ("hello", "from", "ros")]
     assert bus.graph_subscriptions == [("chatter", "std_msgs/msg/String")]
     skipped = {m.name: m.metadata for m in metadata}["mason.skipped"]
-    assert skipped["/odom"].startswith("2 messages: no definition of nav_msgs/msg/Odometry"), skipped
+    assert skipped["/imu"].startswith("2 messages: no definition of sensor_msgs/msg/Imu"), skipped
     assert skipped["/arm/_action/status"].startswith("1 messages: a hidden topic"), skipped
     peers = [peer_events(m.data) for _, c, m in msgs if c.topic == PEERS_TOPIC]
     assert peers == [[("sim", True)], [("sim", False)]]
