@@ -502,12 +502,12 @@ def test_the_recorder_records_another_nodes_topic_and_lists_what_it_skips(ros: z
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
     talker = ros.declare_publisher(f"{DOMAIN}/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}")
-    odd = ros.declare_publisher(f"{DOMAIN}/odom/nav_msgs::msg::dds_::Odometry_/RIHS01_{'ab' * 32}")
+    odd = ros.declare_publisher(f"{DOMAIN}/imu/sensor_msgs::msg::dds_::Imu_/RIHS01_{'ab' * 32}")
     zid = str(ros.info.zid())
     tokens = [ros.liveliness().declare_token(t) for t in (
         f"@ros2_lv/{DOMAIN}/{zid}/0/0/NN/%/%/talker",
         f"@ros2_lv/{DOMAIN}/{zid}/0/1/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/{STRING_HASH}/::,10:,:,:,,",
-        f"@ros2_lv/{DOMAIN}/{zid}/0/2/MP/%/%/talker/%odom/nav_msgs::msg::dds_::Odometry_/RIHS01_{'ab' * 32}/::,10:,:,:,,")]
+        f"@ros2_lv/{DOMAIN}/{zid}/0/2/MP/%/%/talker/%imu/sensor_msgs::msg::dds_::Imu_/RIHS01_{'ab' * 32}/::,10:,:,:,,")]
     # the recorder joins the topic: `ros2 topic info /chatter` lists it among the subscriptions
     wait_until(lambda: any(t[5] == "MS" and t[8] == "recorder" and name(t[9]) == "/chatter" for t in graph(ros)), 10,
                "the recorder's subscription to /chatter")
@@ -522,7 +522,7 @@ def test_the_recorder_records_another_nodes_topic_and_lists_what_it_skips(ros: z
                if t[8] == "recorder"]
     rsub = ros.declare_subscriber(f"{DOMAIN}/diagnostics/{rpub[10]}/{rpub[11]}", on_recorder_diag)
     for k, text in enumerate(("hello", "from", "ros 2")):
-        # /odom first: one session, one lane, so the recorder has it before the /chatter message after it
+        # /imu first: one session, one lane, so the recorder has it before the /chatter message after it
         odd.put(b"\x00\x01\x00\x00", attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(range(16))))
         talker.put(bytes(store.serialize_cdr(T["std_msgs/msg/String"](data=text), "std_msgs/msg/String")),
                    attachment=struct.pack("<qqB16s", k + 1, time.time_ns(), 16, bytes(16)))
@@ -537,7 +537,7 @@ def test_the_recorder_records_another_nodes_topic_and_lists_what_it_skips(ros: z
                for s, c, m in reader.iter_messages(topics=["/chatter"])]
         skipped = {m.name: m.metadata for m in reader.iter_metadata()}["mason.skipped"]
     assert got == [("std_msgs/msg/String", t) for t in ("hello", "from", "ros 2")]
-    assert skipped["/odom"].startswith("3 messages: no definition of nav_msgs/msg/Odometry"), skipped
+    assert skipped["/imu"].startswith("3 messages: no definition of sensor_msgs/msg/Imu"), skipped
     info = subprocess.run([sys.executable, "-m", "tools.mcapinfo", str(system.recording_path)], cwd=ROOT,
                           capture_output=True, text=True, timeout=60)
-    assert "not recorded" in info.stdout and "/odom" in info.stdout and "no definition of nav_msgs/msg/Odometry" in info.stdout
+    assert "not recorded" in info.stdout and "/imu" in info.stdout and "no definition of sensor_msgs/msg/Imu" in info.stdout
