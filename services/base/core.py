@@ -16,10 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# XM430-W210: 4096 counts per revolution (ROBOTIS e-Manual, Present Position, 0.088 deg a count)
-# and Present Velocity in units of 0.229 rev/min.
+# XM430-W210: 4096 counts per revolution (ROBOTIS e-Manual, Present Position, 0.088 deg a count);
+# its velocity loop, on Present Velocity, is the motor's own (services/sim/mobile.py in the sim)
 COUNTS_PER_REV = 4096
-VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
 
 
 class DriveError(ValueError):
@@ -34,12 +33,6 @@ def counts_of(angle_rad: float) -> int:
 def angle_of(counts: int) -> float:
     """The wheel angle (rad) of an encoder count."""
     return counts * 2.0 * math.pi / COUNTS_PER_REV
-
-
-def quantised_velocity(velocity_rad_s: np.ndarray) -> np.ndarray:
-    """What Present Velocity reports: the speed to the nearest 0.229 rev/min."""
-    out: np.ndarray = np.round(velocity_rad_s / VELOCITY_UNIT_RAD_S) * VELOCITY_UNIT_RAD_S
-    return out
 
 
 @dataclass(frozen=True)
