@@ -380,3 +380,13 @@ def test_odometry_and_laser_scan_golden_bytes() -> None:
     back = messages.LaserScan.decode(scan.encode())
     assert back.ranges.dtype == np.float32 and np.array_equal(back.ranges, ranges)
     assert messages.Odometry.decode(odom.encode()).pose.covariance.tolist() == cov.tolist()
+
+
+def test_the_base_types_hashes_equal_the_published_ones() -> None:
+    """tests/upstream_interfaces/KNOWN_HASHES.md names the sources: LaserScan from `ros2 topic info -v`,
+    Odometry from two third-party tables that agree."""
+    from shared import rosidl
+    assert rosidl.LIBRARY.type_hash("sensor_msgs/msg/LaserScan") == (
+        "RIHS01_64c191398013af96509d518dac71d5164f9382553fce5c1f8cca5be7924bd828")
+    assert rosidl.LIBRARY.type_hash("nav_msgs/msg/Odometry") == (
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0")
