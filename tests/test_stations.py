@@ -36,6 +36,7 @@ from shared.wall import (
     solve_down,
     tool_height_above_bottom,
 )
+from tests.specs import edited_spec
 
 LAUNCH = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
 LONG = config_mod.ROOT / "shared" / "config" / "long_wall.toml"
@@ -58,14 +59,7 @@ def long_plan(ik: ArmIK, mount: np.ndarray) -> StationPlan:
 
 def long_with(**changes: object) -> WallSpec:
     """The long wall with changes given as section__key=value (site__surface_height_m: [site] surface_height_m)."""
-    data = tomllib.loads(LONG.read_text())
-    for dotted, value in changes.items():
-        section, key = dotted.split("__")
-        table = data
-        for part in section.split("."):
-            table = table.setdefault(part, {})
-        table[key] = value
-    return parse_spec(tomli_w.dumps(data), "test")
+    return edited_spec(LONG.read_text(), changes, ".")
 
 
 def reaches(ik: ArmIK, spec: WallSpec, p_arm: np.ndarray, yaw_rad: float, margin_m: float) -> bool:

@@ -6,14 +6,12 @@ random obstacle layouts (services/planner/bricklaying.py), the sim's feeder and 
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import replace
 from itertools import pairwise
 
 import mujoco
 import numpy as np
 import pytest
-import tomli_w
 
 from services.planner.bricklaying import (
     PlanningScene,
@@ -41,6 +39,7 @@ from shared.wall import (
     slot_pose,
     solve_down,
 )
+from tests.specs import edited_spec
 from tools.lib.wall_run import build_in_process
 
 LAUNCH = config_mod.load(config_mod.ROOT / "shared" / "config" / "bricklaying.toml")
@@ -60,14 +59,7 @@ def ik(robot: RobotModel) -> ArmIK:
 
 def spec_with(**changes: object):
     """The default spec with changes given as section__key=value (feeder_full__spares: [feeder.full] spares)."""
-    data = tomllib.loads(BASE_TEXT)
-    for dotted, value in changes.items():
-        section, key = dotted.split("__")
-        table = data
-        for part in section.split("_"):
-            table = table.setdefault(part, {})
-        table[key] = value
-    return parse_spec(tomli_w.dumps(data), "test")
+    return edited_spec(BASE_TEXT, changes, "_")
 
 
 # --- the specification --------------------------------------------------------------------------------

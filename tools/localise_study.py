@@ -169,22 +169,19 @@ def plot(raw: Rows, summary: dict[str, object], path: Path,
     th = summary["thresholds"]
     assert isinstance(th, dict)
     lk = np.log2(ks)
-    pos_p95 = np.array([by[str(int(k))]["position_error_mm"]["p95"] for k in ks])
-    pos_med = np.array([by[str(int(k))]["position_error_mm"]["median"] for k in ks])
-    sig_p = np.array([by[str(int(k))]["predicted_sigma_position_mm_median"] for k in ks])
-    fig.panel(0, 1, "position: measured error and predicted sigma against scans taken", "log2(scans)", "mm",
-              [Series("error median", lk, pos_med, COLORS[0], markers=True),
-               Series("error 95th percentile", lk, pos_p95, COLORS[1], markers=True),
-               Series("predicted sigma (worst direction)", lk, sig_p, COLORS[2], markers=True),
-               Series("threshold sigma", lk, np.full(len(lk), th["sigma_position_mm"]), COLORS[3])])
-    h_p95 = np.array([by[str(int(k))]["heading_error_deg"]["p95"] for k in ks])
-    h_med = np.array([by[str(int(k))]["heading_error_deg"]["median"] for k in ks])
-    sig_h = np.array([by[str(int(k))]["predicted_sigma_heading_deg_median"] for k in ks])
-    fig.panel(1, 1, "heading: measured error and predicted sigma against scans taken", "log2(scans)", "deg",
-              [Series("error median", lk, h_med, COLORS[0], markers=True),
-               Series("error 95th percentile", lk, h_p95, COLORS[1], markers=True),
-               Series("predicted sigma", lk, sig_h, COLORS[2], markers=True),
-               Series("threshold sigma", lk, np.full(len(lk), th["sigma_heading_deg"]), COLORS[3])])
+    panels = (("position", "position_error_mm", "predicted_sigma_position_mm_median", "mm", "sigma_position_mm",
+               "predicted sigma (worst direction)"),
+              ("heading", "heading_error_deg", "predicted_sigma_heading_deg_median", "deg", "sigma_heading_deg",
+               "predicted sigma"))
+    for row, (what, error, sigma, unit, threshold, sigma_label) in enumerate(panels):
+        p95 = np.array([by[str(int(k))][error]["p95"] for k in ks])
+        med = np.array([by[str(int(k))][error]["median"] for k in ks])
+        sig = np.array([by[str(int(k))][sigma] for k in ks])
+        fig.panel(row, 1, f"{what}: measured error and predicted sigma against scans taken", "log2(scans)", unit,
+                  [Series("error median", lk, med, COLORS[0], markers=True),
+                   Series("error 95th percentile", lk, p95, COLORS[1], markers=True),
+                   Series(sigma_label, lk, sig, COLORS[2], markers=True),
+                   Series("threshold sigma", lk, np.full(len(lk), th[threshold]), COLORS[3])])
     fig.save(path)
 
 
