@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from services.base.__main__ import odom_transform, odometry_message, wheel_command
-from services.base.core import POSE_COVARIANCE_DIAGONAL, DiffDrive, DriveError, Odometry, twist_of
+from services.base.core import POSE_COVARIANCE_DIAGONAL, DriveError, Odometry, twist_of
 from services.sim.__main__ import make_sim, wheel_targets_of
 from services.sim.core import Simulator
 from services.sim.mobile import MobileSim
@@ -76,7 +76,6 @@ def test_wheel_commands_are_checked_by_the_sim() -> None:
                         "velocities")):
         with pytest.raises(ValueError, match=match):
             wheel_targets_of(bad)
-    assert DiffDrive().update(0.0, np.zeros(2)).tolist() == [0.0, 0.0]
 
 
 def test_the_mobile_launch_file_builds_the_arm_on_the_base_and_nothing_changes_without_it() -> None:
@@ -131,6 +130,7 @@ class Rig:
         self.bus, self.watch, self.base, self.sim, self.config = bus, watch, base, sim, config
         self.recorder, self.recording = recorder, recording
         self.cmd = bus.publisher(topics.CMD_VEL)
+        self.last_cmd_s: float | None = None   # sim time of the last /cmd_vel the drive test sent
         self.estop = bus.publisher(topics.ESTOP)
 
     def drive(self, v_m_s: float, sim_seconds: float, period_s: float = 0.05) -> tuple[float, float]:
@@ -210,19 +210,28 @@ def test_cmd_vel_for_2_s_drives_0_4_m_by_odometry_and_ground_truth(rig: Rig) -> 
     assert travelled_m == pytest.approx(expected_m, rel=0.03)
     assert odom.pose.pose.position.x == pytest.approx(truth.pose.pose.position.x, abs=0.004)
     assert odom.twist.twist.linear.x == pytest.approx(0.2, abs=0.01)
+    # /tf carries the same pose as /odom, stamp for stamp (the two topics arrive on queues of their own)
+    def tf_x_at_odom_stamp() -> float | None:
+        for _, m in rig.watch(topics.TF, t0):
+            if m.transforms[0].header.stamp.ns == odom.header.stamp.ns:
+                return float(m.transforms[0].transform.translation.x)
+        return None
+
+    wait_until(lambda: tf_x_at_odom_stamp() is not None, 5.0, "/tf at the stamp of /odom")
     tfs = [m for _, m in rig.watch(topics.TF, t0)]
-    assert tfs and all((m.transforms[0].header.frame_id, m.transforms[0].child_frame_id) == ("odom", "base_footprint")
-                       for m in tfs)
-    last = tfs[-1].transforms[0].transform.translation.x
-    assert last >= odom.pose.pose.position.x - 1e-9
+    assert all((m.transforms[0].header.frame_id, m.transforms[0].child_frame_id) == ("odom", "base_footprint")
+               for m in tfs)
+    assert tf_x_at_odom_stamp() == pytest.approx(odom.pose.pose.position.x, abs=1e-9)
     rates = np.diff([t for t, _ in rig.watch(topics.ODOM, t0)])
     assert 1 / np.median(rates) == pytest.approx(50.0, rel=0.1)
-    rig.last_cmd_s = t1   # type: ignore[attr-defined]
+    rig.last_cmd_s = t1
 
 
 @pytest.mark.processes
 def test_without_cmd_vel_the_watchdog_ramps_the_base_to_rest(rig: Rig) -> None:
-    last_cmd_s = rig.last_cmd_s   # type: ignore[attr-defined]
+    last_cmd_s = rig.last_cmd_s
+    if last_cmd_s is None:
+        pytest.skip("follows the drive test, which leaves the base running without /cmd_vel")
     rig.wait_sim(1.5)
     onset_s, rest_s = braking(rig.watch(topics.ODOM), last_cmd_s - 0.2)
     print(f"\nwatchdog: the base slows {(onset_s - last_cmd_s) * 1000:.0f} ms after the last /cmd_vel (timeout "

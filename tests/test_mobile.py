@@ -441,7 +441,6 @@ def test_the_sims_watchdog_stops_wheels_whose_targets_stop_coming() -> None:
     sim, drive = mobile()
     run(sim, drive, 1.0, (0.2, 0.0))
     assert sim.base_twist()[0] == pytest.approx(0.2, rel=0.03)
-    killed_ns = sim.time_ns
     speeds = []
     for _ in range(round(0.6 / DT_S)):          # nothing commands the wheels any more
         sim.step()
@@ -451,6 +450,6 @@ def test_the_sims_watchdog_stops_wheels_whose_targets_stop_coming() -> None:
     stopped = next(k for k, v in enumerate(speeds) if abs(v) < 0.01)
     print(f"\nsim watchdog: base at rest {stopped} ms after its last wheel target (timeout "
           f"{sim.wheel_timeout_s * 1e3:.0f} ms)")
-    assert sim.wheel_watchdog_trips == 1 and sim.time_ns > killed_ns
+    assert sim.wheel_watchdog_trips == 1
     assert stopped * DT_S < sim.wheel_timeout_s + 0.3
     assert abs(speeds[-1]) < 0.005

@@ -98,6 +98,8 @@ class BaseShell:
         self.watchdog_trips = 0
         self._tripped = False
         self._last_wheels_mono: float | None = None
+        self._stopped = False   # set on the way out: from then on every wheel target is zero
+        self._early: tuple[float, float] | None = None   # a /cmd_vel that came before the sim's time
         self.pub_command = bus.loop_publisher(topics.WHEEL_COMMAND)
         self.pub_odom = bus.publisher(topics.ODOM)
         self.pub_tf = bus.publisher(topics.TF)
@@ -114,8 +116,11 @@ class BaseShell:
                 self.cmd_rejected += 1
             raise   # a ValueError: the bus counts it by kind and says so once
         with self.lock:
-            self.drive.command(self.now.ns * 1e-9, v, w)
             self.cmd_received += 1
+            if not self.clocked:   # no sim time yet: stamped 0 it would look stale at the first wheel state
+                self._early = (v, w)
+                return
+            self.drive.command(self.now.ns * 1e-9, v, w)
 
     def on_estop(self, msg: EStop) -> None:
         with self.lock:
@@ -133,7 +138,12 @@ class BaseShell:
             if self.clocked and msg.header.stamp.ns < self.now.ns:
                 return   # a repeat from a sim that started over, or out of order: the drive's time only goes on
             self.now, self.clocked = msg.header.stamp, True
+            if self._early is not None:   # followed from the first wheel state on, as if it came then
+                self.drive.command(self.now.ns * 1e-9, *self._early)
+                self._early = None
             targets = self.drive.update(self.now.ns * 1e-9, np.asarray(msg.position, dtype=float))
+            if self._stopped:   # a state that came in while the service stops must not turn the wheels again
+                targets = np.zeros(2)
             self.wheel_states += 1
             self._last_wheels_mono = time.monotonic()
             if self.drive.watchdog_tripped and not self._tripped:
@@ -150,8 +160,11 @@ class BaseShell:
             self.pub_tf.put(odom_transform(odom, stamp))
 
     def stop_wheels(self) -> None:
-        """Torque off, as far as the base can: both wheels' targets to zero."""
-        self.pub_command.put(wheel_command(np.zeros(2), self.now))
+        """Torque off, as far as the base can: both wheels' targets to zero, now and for any state after."""
+        with self.lock:
+            self._stopped = True
+            stamp = self.now
+        self.pub_command.put(wheel_command(np.zeros(2), stamp))
 
     def diagnostics(self) -> None:
         with self.lock:
