@@ -68,6 +68,10 @@ info FILE:
 bench *ARGS:
     {{mason}} bench {{ARGS}}
 
+# where a lockstep step goes: py-spy on the sim, controller and recorder at once (--duration S, --rate HZ, --out DIR); flame graphs, folded stacks and summary.md into bench/tmp/profile/
+profile-loop *ARGS:
+    {{mason}} profile-loop {{ARGS}}
+
 # the thesis's Table 6 experiment: energy-optimal moves for tf = 1 ... 5 s; writes docs/energy/table.md and figures
 energy-sweep *ARGS:
     {{mason}} energy-sweep --config {{config}} {{ARGS}}

@@ -38,6 +38,8 @@ _TOOLS: dict[str, Command] = {
     "certs": Command("tools.certs", "a test CA and one certificate and key per identity, for secure mode"),
     "tables": Command("tools.tables", "write the README's tables and docs/architecture.md from the tables"),
     "bench": Command("bench.__main__", "run the benchmarks; write bench/results.json and docs/benchmarks.md"),
+    "profile-loop": Command("tools.profile_loop",
+                            "py-spy on the sim, controller and recorder at once in lockstep: flame graphs, buckets"),
     "energy-sweep": Command("tools.energy_sweep", "the thesis's Table 6: energy-optimal moves for tf = 1 ... 5 s"),
     "compare-controllers": Command(
         "tools.compare_controllers",
