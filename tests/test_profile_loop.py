@@ -116,7 +116,7 @@ def test_messages_per_step_count_a_process_topics_once() -> None:
 
 
 def test_flame_graph_frames_are_as_wide_as_their_samples() -> None:
-    stacks = Counter({("root", "a"): 75, ("root", "b"): 25})
+    stacks: Counter[tuple[str, ...]] = Counter({("root", "a"): 75, ("root", "b"): 25})
     svg = pl.flame_svg(stacks, "t", width=1000, classify=lambda st: st[-1])
     widths = {m.group(1): float(m.group(2)) for m in
               re.finditer(r"<title>(\w+): \d+ samples[^<]*</title><rect [^>]*width=\"([\d.]+)\"", svg)}
