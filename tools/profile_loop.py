@@ -479,9 +479,10 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
             "messages": counts | {"sent_per_sim_s": counts["sent_per_step"] * 1000.0,
                                   "received_per_sim_s": counts["received_per_step"] * 1000.0}}
         mode = "--native" if native else "--nonblocking"
-        title = (f"{name}: py-spy {mode} --idle, {b.total} samples at {rate_hz} Hz over {wall['py-spy']:.0f} s, "
+        busy = Counter({st: n for st, n in stacks.items() if bucket_of(st) != WAITING})   # idle hides the rest
+        title = (f"{name}: py-spy {mode}, the {b.busy} busy samples of {b.total} at {rate_hz} Hz over {wall['py-spy']:.0f} s, "
                  f"{rate['py-spy']:,.0f} steps/s while sampled (lockstep)")
-        (out / f"{name}.svg").write_text(flame_svg(stacks, title))
+        (out / f"{name}.svg").write_text(flame_svg(busy, title))
         title = (f"{name}: perf on-CPU samples of every thread, {ptotal} at {rate_hz} Hz over {wall['perf']:.0f} s, "
                  f"{rate['perf']:,.0f} steps/s while sampled (lockstep)")
         (out / f"{name}.perf.svg").write_text(flame_svg(perf_folded(psamples), title, classify=lambda st: st[1]))
