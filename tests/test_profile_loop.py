@@ -132,3 +132,12 @@ def test_the_command_has_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert exc.value.code == 0
     out = capsys.readouterr().out
     assert "--duration" in out and "--rate" in out and "--native" in out
+
+
+def test_full_file_names_are_read_as_the_short_ones() -> None:
+    idle = ("thread (11): Thread-1 (pyo3-closure)", "Thread.run (/usr/lib/python3.11/threading.py:982)")
+    assert pl.bucket_of(idle, line_of) == pl.WAITING
+    wait = ("run (/repo/services/sim/__main__.py:298)", "Event.wait (/usr/lib/python3.11/threading.py:629)")
+    assert pl.bucket_of(wait, line_of) == pl.WAITING
+    codec = (*idle, "Message.decode (/repo/shared/messages.py:447)")
+    assert pl.bucket_of(codec, line_of) == "CDR encode / decode"

@@ -57,9 +57,9 @@ WAIT_RE = re.compile(r"^(pthread_cond_(timed)?wait|__pthread_cond_wait|__futex_a
                      r"PyThread_acquire_lock_timed|lock_PyThread_acquire_lock|acquire_timed)\b"
                      r"|4park\w*|park_timeout|recv_sync|recv_deadline|9recv_timeout"
                      r"|^(\w+\.)*(wait|get|sleep|_wait_for_tstate_lock|join|select|poll) "
-                     r"\((threading|queue|selectors)\.py")
+                     r"\((?:[^()]*/)?(threading|queue|selectors)\.py")
 # without native frames a zenoh callback thread idle in its native receive shows only its Python root
-IDLE_LEAF_RE = re.compile(r"^Thread\.run \(threading\.py")
+IDLE_LEAF_RE = re.compile(r"^Thread\.run \((?:[^()]*/)?threading\.py")
 # native frames (py-spy --native), by their library or symbol
 NATIVE: tuple[tuple[str, re.Pattern[str]], ...] = (
     ("MuJoCo mj_step", re.compile(r"^mj\w*|mujoco", re.IGNORECASE)),
