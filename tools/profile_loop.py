@@ -271,8 +271,10 @@ def flame_svg(stacks: Counter[tuple[str, ...]], title: str, width: int = 1600, m
     """An SVG flame graph of folded stacks; a frame is coloured by the bucket of the stacks it holds
     the most samples of, and its tooltip gives its samples and share."""
     tree: dict[str, Any] = {"n": 0, "kids": {}, "b": Counter()}
+    present: Counter[str] = Counter()
     for stack, n in stacks.items():
         b = classify(stack)
+        present[b] += n
         node = tree
         node["n"] += n
         for frame in stack:
@@ -299,7 +301,8 @@ def flame_svg(stacks: Counter[tuple[str, ...]], title: str, width: int = 1600, m
             x += w
 
     walk(tree, 0.0, 0)
-    legend_h = 20 * (len(_COLOURS) // 4 + 1)
+    shown = [b for b, _ in present.most_common()]   # the legend: the buckets drawn, largest first
+    legend_h = 20 * (len(shown) // 4 + 1)
     height = (depth[0] + 2) * _FRAME_H + 30 + legend_h
     svg = "\n".join(rects)
     for level in range(depth[0] + 1, -1, -1):   # root at the bottom
@@ -308,7 +311,7 @@ def flame_svg(stacks: Counter[tuple[str, ...]], title: str, width: int = 1600, m
     legend = "".join(f'<rect x="{10 + 390 * (i % 4)}" y="{height - legend_h + 4 + 20 * (i // 4)}" width="14" '
                      f'height="14" fill="rgb{c}"/><text x="{30 + 390 * (i % 4)}" '
                      f'y="{height - legend_h + 16 + 20 * (i // 4)}" font-size="12">{html.escape(b)}</text>'
-                     for i, (b, c) in enumerate(_COLOURS.items()))
+                     for i, (b, c) in enumerate((b, _colour(b)) for b in shown))
     return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
             f'font-family="monospace"><rect width="100%" height="100%" fill="white"/>'
             f'<text x="10" y="20" font-size="15">{html.escape(title)}</text>\n{svg}\n{legend}</svg>\n')
