@@ -379,7 +379,10 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
     from tools.lib.launcher import Launcher
     from tools.lib.variants import write_variant
 
+    from bench.bus import baseline
+
     pyspy, perf = _tool("py-spy"), _tool("perf")
+    pingpong_per_s = 1.0 / baseline(False)[0]   # the bare bus right before, on the same machine
     tmp = Path(tempfile.mkdtemp(prefix="mason-profile-"))
     cfg_path = write_variant(tmp, {"run": {"time_mode": "lockstep", "name": "profile-lockstep"},
                                    "launch": {"services": list(SERVICES)}})
@@ -441,7 +444,8 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
     rate = {ph: steps[ph] / wall[ph] for ph in windows}
     n_bare = steps["bare"]
     summary: dict[str, Any] = {
-        "duration_s": duration_s, "rate_hz": rate_hz, "pyspy_native": native, "steps": steps, "steps_per_s": rate,
+        "duration_s": duration_s, "rate_hz": rate_hz, "pyspy_native": native, "pingpong_per_s": pingpong_per_s,
+        "ratio_to_pingpong": {ph: r / pingpong_per_s for ph, r in rate.items()}, "steps": steps, "steps_per_s": rate,
         "recording": str(launcher.recording_path),
         "messages_per_step_by_topic": {k: n / n_bare for k, n in sorted(per_topic["bare"].items())}, "processes": {}}
     for name in PROFILED:
@@ -500,7 +504,9 @@ def summary_md(s: dict[str, Any]) -> str:
     """The summary as Markdown tables: step rates, CPU per thread, buckets per process, messages."""
     procs = s["processes"]
     head = "| | " + " | ".join(procs) + " |\n|---|" + "---:|" * len(procs)
-    lines = ["steps/s: " + ", ".join(f"{ph} {r:,.0f} ({s['steps'][ph]} steps)" for ph, r in s["steps_per_s"].items()),
+    lines = ["steps/s: " + ", ".join(f"{ph} {r:,.0f} ({s['steps'][ph]} steps, {s['ratio_to_pingpong'][ph]:.2f}x)"
+                                     for ph, r in s["steps_per_s"].items())
+             + f"; bare bus ping-pong {s['pingpong_per_s']:,.0f} round trips/s right before",
              "", "CPU per step by thread kind, unsampled window (/proc, µs)", "", head]
     kinds = sorted({t for p in procs.values() for t in p["cpu_us_per_step_bare"]},
                    key=lambda t: -sum(p["cpu_us_per_step_bare"].get(t, 0) for p in procs.values()))
