@@ -369,6 +369,7 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
     step rate without a profiler), perf on every thread, py-spy on the Python threads; returns the
     summary. py-spy's native frames need it to stop each process per sample, which slows a lockstep
     loop twentyfold; without them it reads the stacks of running processes (`--nonblocking`)."""
+    from bench.bus import baseline
     from bench.loop import sweep
     from shared import config as config_mod
     from shared import nodes, topics
@@ -378,8 +379,6 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
     from shared.robot import RobotModel
     from tools.lib.launcher import Launcher
     from tools.lib.variants import write_variant
-
-    from bench.bus import baseline
 
     pyspy, perf = _tool("py-spy"), _tool("perf")
     pingpong_per_s = 1.0 / baseline(False)[0]   # the bare bus right before, on the same machine
