@@ -368,7 +368,7 @@ def profile(duration_s: float, rate_hz: int, out: Path, native: bool = False) ->
     """Launch the lockstep system and follow one sweep through three windows: none sampled (the
     step rate without a profiler), perf on every thread, py-spy on the Python threads; returns the
     summary. py-spy's native frames need it to stop each process per sample, which slows a lockstep
-    loop twentyfold; without them it reads the stacks of running processes (`--nonblocking`)."""
+    loop ten- to twentyfold; without them it reads the stacks of running processes (`--nonblocking`)."""
     from bench.bus import baseline
     from bench.loop import sweep
     from shared import config as config_mod
