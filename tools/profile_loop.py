@@ -325,7 +325,8 @@ def _tool(name: str) -> str:
     exe = Path(sys.executable).with_name(name)
     found = str(exe) if exe.exists() else shutil.which(name)
     if found is None:
-        raise SystemExit(f"mason profile-loop: {name} not found")
+        hint = {"perf": " (Debian: apt-get install linux-perf)", "py-spy": " (tools/setup.sh installs it)"}
+        raise SystemExit(f"mason profile-loop: {name} not found{hint.get(name, '')}")
     return found
 
 
