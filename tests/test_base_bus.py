@@ -233,14 +233,20 @@ def test_without_cmd_vel_the_watchdog_ramps_the_base_to_rest(rig: Rig) -> None:
     if last_cmd_s is None:
         pytest.skip("follows the drive test, which leaves the base running without /cmd_vel")
     rig.wait_sim(1.5)
-    onset_s, rest_s = braking(rig.watch(topics.ODOM), last_cmd_s - 0.2)
-    print(f"\nwatchdog: the base slows {(onset_s - last_cmd_s) * 1000:.0f} ms after the last /cmd_vel (timeout "
-          f"500 ms), at rest {(rest_s - onset_s) * 1000:.0f} ms later by /odom (the ramp: {RAMP_S * 1000:.0f} ms)")
-    # the test's view of the sim's time lags on a loaded machine: the last command seems sent earlier
-    assert 0.5 - 0.06 < onset_s - last_cmd_s < 0.5 + 0.4
+    wait_until(lambda: rig.base_diag().get("watchdog") == "tripped", 10.0, "diagnostics: watchdog tripped")
+    # when the base itself last had a /cmd_vel, in the sim's time: the test's own view of that time lags
+    # on a loaded machine, the base's does not
+    received_s = float(rig.base_diag()["last_cmd_vel_s"])
+    assert last_cmd_s - 0.5 < received_s
+    onset_s, rest_s = braking(rig.watch(topics.ODOM), received_s - 0.2)
+    print(f"\nwatchdog: the base slows {(onset_s - received_s) * 1000:.0f} ms after the last /cmd_vel it had "
+          f"(timeout 500 ms), at rest {(rest_s - onset_s) * 1000:.0f} ms later by /odom (the ramp: "
+          f"{RAMP_S * 1000:.0f} ms)")
+    # the trip comes at the first wheel state past the timeout (10 ms apart), /odom comes every 20 ms,
+    # and the wheels take a few ms to lose 5 % of their speed
+    assert 0.5 - 0.001 < onset_s - received_s < 0.5 + 0.06
     # /odom every 20 ms; the wheel targets' latency varies on a loaded machine
     assert rest_s - onset_s < RAMP_S + 0.1
-    wait_until(lambda: rig.base_diag().get("watchdog") == "tripped", 10.0, "diagnostics: watchdog tripped")
     assert rig.base_diag()["watchdog_trips"] == "1"
     assert rig.base.output.count("no /cmd_vel for") == 1
 

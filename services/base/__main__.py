@@ -173,6 +173,7 @@ class BaseShell:
             values = {"cmd_vel_received": str(self.cmd_received), "cmd_vel_rejected": str(self.cmd_rejected),
                       "watchdog": "tripped" if d.watchdog_tripped else "ok",
                       "watchdog_trips": str(self.watchdog_trips), "wheel_states": str(self.wheel_states),
+                      "last_cmd_vel_s": "none" if d.last_command_s is None else f"{d.last_command_s:.3f}",
                       "estop": "engaged" if d.estopped else "off",
                       "odom_x_m": f"{o.x_m:.4f}", "odom_y_m": f"{o.y_m:.4f}", "odom_theta_rad": f"{o.theta_rad:.4f}",
                       "setpoint_m_s": f"{d.setpoint[0]:.4f}", "setpoint_rad_s": f"{d.setpoint[1]:.4f}",

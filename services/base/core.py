@@ -114,6 +114,11 @@ class DiffDrive:
             self.watchdog_tripped = False
         return clamped
 
+    @property
+    def last_command_s(self) -> float | None:
+        """When the command in force came (the drive's time, s); None before the first or after a reset."""
+        return self._last_cmd_s
+
     def estop(self) -> None:
         """Brake at the deceleration limits and hold; commands are ignored until `release`."""
         self.estopped = True

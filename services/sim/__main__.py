@@ -226,8 +226,9 @@ class SimShell:
         k = sim.step_count
         stamp = Time.from_ns(sim.time_ns)
         if k % self.wheels_every == 0:
-            self.pub_wheels.put(JointState(Header(stamp), list(WHEEL_JOINTS), sim.wheel_position_rad.copy(),
-                                           sim.wheel_velocity_rad_s.copy(), sim.wheel_effort_nm.copy()))
+            # the properties index (a fresh copy each); the effort is replaced, not changed, every step
+            self.pub_wheels.put(JointState(Header(stamp), list(WHEEL_JOINTS), sim.wheel_position_rad,
+                                           sim.wheel_velocity_rad_s, sim.wheel_effort_nm))
         if k % self.truth_every == 0:
             self.pub_truth.put(base_truth(sim, stamp))
         if k % self.scan_every == 0:

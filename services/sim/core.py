@@ -104,12 +104,21 @@ class Simulator:
         self._tau_cmd = np.zeros(len(self.joint_names))                   # effort mode: N m or N
         self._goal: tuple[np.ndarray, np.ndarray] | None = None           # position mode: (q, qd)
         self._effort_step = -1       # the step whose starting state self.effort was worked out for
+        self._start_at(initial_position)
+        self.bricks = BrickWorld(self.model, self.data, wall) if wall is not None else None
+        if p is not None and (p.delay_s > 0 or p.quantise):
+            revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
+            self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
+            self._meter.push(self.position, self.velocity, self.effort)
+
+    def _start_at(self, initial_position: dict[str, float] | None) -> None:
+        """The arm at `initial_position` (joint name -> rad or m), its mimic joints where their
+        constraints put them (y - y0 = poly(x - x0) for joint equalities), kinematics brought up to date."""
         unknown = sorted(set(initial_position or {}) - set(self.joint_names))
         if unknown:
             raise ValueError(f"robot.initial_position names unknown joints {unknown}; the model has {self.joint_names}")
         for n, v in (initial_position or {}).items():
             self.data.qpos[self._qadr[self.joint_names.index(n)]] = v
-        # Start mimic joints where their constraint puts them: y - y0 = poly(x - x0) for joint equalities.
         for e in np.flatnonzero(self.model.eq_type == mujoco.mjtEq.mjEQ_JOINT):
             follower, leader = self.model.eq_obj1id[e], self.model.eq_obj2id[e]
             fa = self.model.jnt_qposadr[follower]
@@ -119,11 +128,6 @@ class Simulator:
                 x = self.data.qpos[la] - self.model.qpos0[la]
             self.data.qpos[fa] = self.model.qpos0[fa] + np.polyval(self.model.eq_data[e, 4::-1], x)
         mujoco.mj_forward(self.model, self.data)
-        self.bricks = BrickWorld(self.model, self.data, wall) if wall is not None else None
-        if p is not None and (p.delay_s > 0 or p.quantise):
-            revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
-            self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
-            self._meter.push(self.position, self.velocity, self.effort)
 
     @property
     def time_ns(self) -> int:

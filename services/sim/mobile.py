@@ -105,19 +105,11 @@ class MobileSim(Simulator):
         self._footprint = self.model.body(FOOTPRINT_BODY).id
         self._base = self.model.body(BASE_BODY).id
         self._tool = self.model.body(ARM_PREFIX + "tool_link").id
-        unknown = sorted(set(initial_position or {}) - set(self.joint_names))
-        if unknown:
-            raise ValueError(f"robot.initial_position names unknown joints {unknown}; the model has {self.joint_names}")
-        for n, v in (initial_position or {}).items():
-            self.data.qpos[self._qadr[self.joint_names.index(n)]] = v
-        # the gripper's mimic finger starts where its constraint puts it (a linear mimic, as the URDF's)
-        for e in np.flatnonzero(self.model.eq_type == mujoco.mjtEq.mjEQ_JOINT):
-            follower, leader = self.model.eq_obj1id[e], self.model.eq_obj2id[e]
-            if leader >= 0:
-                x = self.data.qpos[self.model.jnt_qposadr[leader]] - self.model.qpos0[self.model.jnt_qposadr[leader]]
-                self.data.qpos[self.model.jnt_qposadr[follower]] = (
-                    self.model.qpos0[self.model.jnt_qposadr[follower]] + np.polyval(self.model.eq_data[e, 4::-1], x))
-        mujoco.mj_forward(self.model, self.data)
+        # the XM430s' torque-speed line, and no angle limits: the wheels turn freely
+        self._wheel_stall_nm = np.full(2, XM430_STALL_TORQUE_NM)
+        self._wheel_no_load_rad_s = np.full(2, XM430_NO_LOAD_SPEED_RAD_S)
+        self._wheel_free = (np.full(2, -np.inf), np.full(2, np.inf))
+        self._start_at(initial_position)
         self._effort_step = -1
 
     @classmethod
@@ -164,12 +156,11 @@ class MobileSim(Simulator):
             if self.wheel_target_rad_s.any():   # a trip only when it stops wheels still asked to turn
                 self.wheel_watchdog_trips += 1
             self.stop_wheels()
+        v_rad_s = self.wheel_velocity_rad_s
         torque_nm, self._wheel_integral_nm = self.wheel_loop.torque_nm(
-            self.wheel_target_rad_s, self.wheel_velocity_rad_s, self._wheel_integral_nm, self.dt_ns * 1e-9)
-        inf = np.full(2, np.inf)
-        self.wheel_effort_nm = servo_torque(torque_nm, self.wheel_velocity_rad_s, self.wheel_position_rad,
-                                            np.full(2, XM430_STALL_TORQUE_NM), np.full(2, XM430_NO_LOAD_SPEED_RAD_S),
-                                            -inf, inf)
+            self.wheel_target_rad_s, v_rad_s, self._wheel_integral_nm, self.dt_ns * 1e-9)
+        self.wheel_effort_nm = servo_torque(torque_nm, v_rad_s, self.wheel_position_rad, self._wheel_stall_nm,
+                                            self._wheel_no_load_rad_s, *self._wheel_free)
         self.data.ctrl[self._wheel_act] = self.wheel_effort_nm
         super().step()
 
