@@ -12,6 +12,7 @@ Numeric arrays decode to numpy arrays; a malformed payload raises `DecodeError` 
 from __future__ import annotations
 
 import dataclasses
+import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -592,6 +593,11 @@ class Quaternion(Message):
     y: float = 0.0
     z: float = 0.0
     w: float = 1.0
+
+    @classmethod
+    def about_z(cls, yaw_rad: float) -> Quaternion:
+        """A turn of `yaw_rad` about z: the heading of a ground robot."""
+        return cls(0.0, 0.0, math.sin(yaw_rad / 2), math.cos(yaw_rad / 2))
 
 
 @message("geometry_msgs/Transform")

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import sys
 import threading
 import time
@@ -64,18 +63,24 @@ ODOM_EVERY = 2            # /odom and /tf on every second wheel state: 50 Hz fro
 WHEELS_STALE_S = 1.0      # no wheel state for this long (wall clock): diagnostics say the wheels are silent
 
 
+# turtlebot3_node's fixed covariances, made once: every /odom shares them and nothing writes them
+POSE_COVARIANCE = covariance(POSE_COVARIANCE_DIAGONAL)
+TWIST_COVARIANCE = covariance(TWIST_COVARIANCE_DIAGONAL)
+POSE_COVARIANCE.flags.writeable = TWIST_COVARIANCE.flags.writeable = False
+
+
 def odometry_message(o: Odometry, stamp: Time) -> OdometryMsg:
     """turtlebot3_node's /odom: the pose in odom, the twist in base_footprint."""
-    q = Quaternion(0.0, 0.0, math.sin(o.theta_rad / 2), math.cos(o.theta_rad / 2))
     return OdometryMsg(Header(stamp, ODOM_FRAME), BASE_FRAME,
-                       PoseWithCovariance(Pose(Point(o.x_m, o.y_m, 0.0), q), covariance(POSE_COVARIANCE_DIAGONAL)),
+                       PoseWithCovariance(Pose(Point(o.x_m, o.y_m, 0.0), Quaternion.about_z(o.theta_rad)),
+                                          POSE_COVARIANCE),
                        TwistWithCovariance(Twist(Vector3(o.v_m_s, 0.0, 0.0), Vector3(0.0, 0.0, o.omega_rad_s)),
-                                           covariance(TWIST_COVARIANCE_DIAGONAL)))
+                                           TWIST_COVARIANCE))
 
 
 def odom_transform(o: Odometry, stamp: Time) -> TFMessage:
     """odom -> base_footprint, the transform turtlebot3_node broadcasts with its odometry."""
-    q = Quaternion(0.0, 0.0, math.sin(o.theta_rad / 2), math.cos(o.theta_rad / 2))
+    q = Quaternion.about_z(o.theta_rad)
     return TFMessage([TransformStamped(Header(stamp, ODOM_FRAME), BASE_FRAME,
                                        Transform(Vector3(o.x_m, o.y_m, 0.0), q))])
 

@@ -14,7 +14,6 @@ than the wheel timeout stop the wheels (docs/mobile.md, The base on the bus).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 
@@ -87,7 +86,7 @@ def base_truth(sim: MobileSim, stamp: Time) -> Odometry:
     """Ground truth of base_footprint in the world frame, as nav_msgs/Odometry (no covariance: exact)."""
     x, y, yaw = sim.base_pose()
     v, w = sim.base_twist()
-    pose = Pose(Point(x, y, 0.0), Quaternion(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+    pose = Pose(Point(x, y, 0.0), Quaternion.about_z(yaw))
     return Odometry(Header(stamp, "world"), "base_footprint", PoseWithCovariance(pose, np.zeros(36)),
                     TwistWithCovariance(Twist(Vector3(v, 0.0, 0.0), Vector3(0.0, 0.0, w)), np.zeros(36)))
 

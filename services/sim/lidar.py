@@ -22,6 +22,7 @@ import math
 import mujoco
 import numpy as np
 
+from shared.scene import yaw_quat
 from shared.site import LDS01, Lds01, Post, Scan
 from shared.wall import WallSpec, housing_box, layout, magazine_counts
 
@@ -108,7 +109,7 @@ class Lidar:
 
 
 def _box(name: str, center: np.ndarray, half: np.ndarray, yaw: float, rgba: str) -> str:
-    q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    q = yaw_quat(yaw)
     return (f'<geom name="{name}" type="box" pos="{center[0]:.6f} {center[1]:.6f} {center[2]:.6f}" '
             f'size="{half[0]:.6f} {half[1]:.6f} {half[2]:.6f}" quat="{q[0]:.9f} 0 0 {q[3]:.9f}" rgba="{rgba}"/>')
 
