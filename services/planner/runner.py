@@ -146,10 +146,9 @@ def outcomes(plan: WallPlan | None, records: list[BrickRecord], planning_s: dict
         return []
     out = []
     for p, r in zip(plan.bricks, records, strict=True):
-        q = np.array([0.0, 0.0, np.sin(p.yaw_rad / 2), np.cos(p.yaw_rad / 2)])
         out.append(BrickOutcome(p.index, p.course, p.position, p.kind, OUTCOMES[r.outcome], r.attempts, r.regrasped,
                                 Time.from_ns(max(r.start_ns, 0)), Time.from_ns(max(r.end_ns, 0)),
-                                Transform(Vector3(*map(float, p.center_m)), Quaternion(*map(float, q))),
+                                Transform(Vector3(*map(float, p.center_m)), Quaternion.about_z(float(p.yaw_rad))),
                                 r.grip_opening_m, planning_s.get(p.index, 0.0), r.message))
     return out
 
