@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 
-from shared.scene import build_spec
+from shared.scene import add_wall, build_spec, yaw_quat
+
+if TYPE_CHECKING:
+    from shared.wall import WallSpec
 
 ROBOTS = Path(__file__).resolve().parent / "robots"
 WAFFLE_URDF = ROBOTS / "turtlebot3_waffle.urdf"
@@ -51,14 +55,19 @@ WHEEL_FRICTION = 0.8
 TYRE_SOLREF = (0.005, 1.0)
 # A ball caster rolls: what resists is rolling resistance, not sliding friction; 0.01 stands for it.
 CASTER_FRICTION = 0.01
+FOOTING_RIM_M = 0.005       # a footing's edge beyond the wall's first course, each side
+POST_HEIGHT_M = 0.30         # a fiducial post stands above the scan plane (the LDS-01 at 0.132 m)
+PARKED_HIGH_Z_M = 2.0        # a mobile scene's magazines wait in the air, above everything on the site
 
 
 def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF, *, timestep_s: float = 0.001,
                       armature: dict[str, float] | None = None, wheel_friction: float = WHEEL_FRICTION,
                       start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                      mount_frame: str = MOUNT_FRAME) -> mujoco.MjSpec:
+                      mount_frame: str = MOUNT_FRAME, wall: WallSpec | None = None) -> mujoco.MjSpec:
     """The editable mobile scene: floor, the platform as a free body at `start_pose` (x m, y m,
-    yaw rad), the arm on its mount, a torque actuator per wheel and per arm joint."""
+    yaw rad), the arm on its mount, a torque actuator per wheel and per arm joint. With a `wall`
+    that has a [site], the site's obstacles and posts stand on the floor, and the feeder rides on
+    the mount (its dispensers in the arm's frame) with every brick parked until it is presented."""
     if not wheel_friction > 0:
         raise ValueError(f"wheel_friction must be > 0, not {wheel_friction}")
     arm = build_spec(arm_urdf, table=False, timestep_s=timestep_s, armature=armature)
@@ -115,6 +124,9 @@ def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,
             elif b.name in (BASE_PREFIX + c for c in CASTER_LINKS):
                 g.friction = [CASTER_FRICTION, 0.0, 0.0]
                 g.priority = 1
+    if wall is not None:
+        add_site(spec, wall)
+        add_wall(spec, wall, arm_prefix=ARM_PREFIX, feeder=mount, parked_z_m=PARKED_HIGH_Z_M)
     for name in WHEEL_JOINTS:
         spec.joint(BASE_PREFIX + name).armature = WHEEL_ARMATURE_KG_M2
         act = spec.add_actuator(name=BASE_PREFIX + name, target=BASE_PREFIX + name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -122,6 +134,41 @@ def build_mobile_spec(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,
         act.ctrllimited = True
         act.ctrlrange = [-XM430_STALL_TORQUE_NM, XM430_STALL_TORQUE_NM]
     return spec
+
+
+def add_site(spec: mujoco.MjSpec, wall: WallSpec) -> None:
+    """The site's known obstacles (boxes on the floor) and fiducial posts (cylinders), in the world."""
+    if wall.site is None:
+        raise ValueError("a wall built from a mobile base needs a [site] in its spec (shared/wall.py)")
+    world = spec.worldbody
+    site = wall.site
+    if site.surface_height_m > 0:   # the footing the wall is built on, under its whole length
+        from shared.wall import layout
+
+        first = [p for p in layout(wall) if p.course == 0]
+        h = math.radians(site.heading_deg - wall.wall.heading_deg)
+        c, s = math.cos(h), math.sin(h)
+        o = [v - w for v, w in zip(site.origin_m, _rotate(wall.wall.origin_m, c, s), strict=True)]
+        ends = [_rotate(list(p.center_m[:2]), c, s) for p in (first[0], first[-1])]
+        mid = [(ends[0][i] + ends[1][i]) / 2 + o[i] for i in range(2)]
+        half_len = math.dist(ends[0], ends[1]) / 2 + first[0].size_m[0] / 2 + FOOTING_RIM_M
+        half_h = site.surface_height_m / 2
+        world.add_geom(name="site/footing", type=mujoco.mjtGeom.mjGEOM_BOX,
+                       size=[half_len, wall.brick.width_m / 2 + FOOTING_RIM_M, half_h], pos=[*mid, half_h],
+                       quat=yaw_quat(math.radians(site.heading_deg)), rgba=[0.6, 0.6, 0.6, 1])
+    for k, o in enumerate(wall.site.obstacles):
+        half = [v / 2 for v in o.size_m]
+        world.add_geom(name=f"site/obstacle_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
+                       pos=[o.center_m[0], o.center_m[1], half[2]], quat=yaw_quat(math.radians(o.yaw_deg)),
+                       rgba=[0.5, 0.5, 0.55, 1])
+    for k, post in enumerate(wall.site.posts):
+        world.add_geom(name=f"site/post_{k}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                       size=[post.radius_m, POST_HEIGHT_M / 2, 0], pos=[*post.center_m, POST_HEIGHT_M / 2],
+                       rgba=[0.9, 0.85, 0.1, 1])
+
+
+def _rotate(xy: list[float], c: float, s: float) -> list[float]:
+    return [c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]]
 
 
 def build_mobile_model(arm_urdf: str | Path, base_urdf: str | Path = WAFFLE_URDF,

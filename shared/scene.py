@@ -119,6 +119,8 @@ PAD_CONDIM = 4
 # carries bricks at reduced acceleration, motion.carry_accel_scale).
 IMPRATIO = 10.0
 PAD_SOLREF = (0.002, 1.0)
+TRAY_RIM_M = 0.01                        # a mobile feeder's tray beyond the presented brick, each side
+TRAY_HALF_THICKNESS_M = 0.003
 PARKED_Z_M = -0.3                        # the magazines below the table top (the floor is at -0.75)
 # Bricks resting on the table or on each other sink into it by 0.2 mm at MuJoCo's default contact
 # time constant; with the pads' 2 ms (and priority over the table, so their contacts use it) by
@@ -134,13 +136,16 @@ def yaw_quat(yaw_rad: float) -> list[float]:
     return [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
 
 
-def add_wall(spec: mujoco.MjSpec, wall: WallSpec) -> None:
+def add_wall(spec: mujoco.MjSpec, wall: WallSpec, *, arm_prefix: str = "", feeder: mujoco.MjsBody | None = None,
+             parked_z_m: float = PARKED_Z_M) -> None:
     """Bricks, dispenser towers, finger pads and the contact options of a wall scene.
 
     Each dispenser's first brick stands in its slot; the others are parked below the table with
     `gravcomp = 1`, 10 cm apart, so they touch nothing and cost the solver nothing until they are
     dispensed. (Their geoms must collide from the start: MuJoCo leaves geoms compiled without
-    contact bits out of its bounding-volume hierarchy, so they could never be switched on.)"""
+    contact bits out of its bounding-volume hierarchy, so they could never be switched on.)
+    On a mobile base (`feeder`: the body the dispensers ride on, in the arm's frame) every brick
+    starts parked at `parked_z_m`, and the sim's feeder presents the first ones where the base is."""
     from shared.wall import brick_size, housing_box, magazine_counts, slot_pose
 
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -151,12 +156,13 @@ def add_wall(spec: mujoco.MjSpec, wall: WallSpec) -> None:
     for eq in spec.equalities:
         eq.solref = list(PAD_SOLREF)
     for g in spec.geoms:
-        if g.parent is not None and g.parent.name in FINGER_BODIES:
+        if g.parent is not None and g.parent.name in {arm_prefix + f for f in FINGER_BODIES}:
             g.friction = list(PAD_FRICTION)
             g.condim = PAD_CONDIM
             g.solref = list(PAD_SOLREF)
             g.priority = 2   # a pad's friction and stiffness win over the brick's
     world = spec.worldbody
+    holder = feeder if feeder is not None else world
     mu = wall.brick.friction
     parked = 0
     for kind, count in magazine_counts(wall).items():
@@ -165,16 +171,21 @@ def add_wall(spec: mujoco.MjSpec, wall: WallSpec) -> None:
         box = housing_box(wall, kind)
         if box is not None:
             center, half, yaw = box
-            world.add_geom(name=f"{HOUSING_PREFIX}{kind}_housing", type=mujoco.mjtGeom.mjGEOM_BOX,
+            holder.add_geom(name=f"{HOUSING_PREFIX}{kind}_housing", type=mujoco.mjtGeom.mjGEOM_BOX,
                            size=half.tolist(), pos=center.tolist(), quat=yaw_quat(yaw), rgba=[0.35, 0.45, 0.6, 1])
         size = brick_size(wall, kind)
         slot, slot_yaw = slot_pose(wall, kind)
+        if feeder is not None:   # off the mount's plate a presented brick stands on the dispenser's tray
+            holder.add_geom(name=f"{HOUSING_PREFIX}{kind}_tray", type=mujoco.mjtGeom.mjGEOM_BOX,
+                            size=[size[0] / 2 + TRAY_RIM_M, size[1] / 2 + TRAY_RIM_M, TRAY_HALF_THICKNESS_M],
+                            pos=[slot[0], slot[1], slot[2] - size[2] / 2 - TRAY_HALF_THICKNESS_M],
+                            quat=yaw_quat(slot_yaw), rgba=[0.35, 0.45, 0.6, 1])
         for k in range(count):
-            presented = k == 0
+            presented = k == 0 and feeder is None
             if presented:
                 pos, quat = [slot[0], slot[1], slot[2] + 1e-4], yaw_quat(slot_yaw)
             else:
-                pos, quat = [0.1 * (parked % 8), 0.1 * (parked // 8), PARKED_Z_M], yaw_quat(0.0)
+                pos, quat = [0.1 * (parked % 8), 0.1 * (parked // 8), parked_z_m], yaw_quat(0.0)
                 parked += 1
             body = world.add_body(name=brick_name(kind, k), pos=pos, quat=quat,
                                   gravcomp=0.0 if presented else 1.0)

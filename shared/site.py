@@ -179,6 +179,28 @@ def site_map(spec: WallSpec, scan_height_m: float, posts: tuple[Post, ...] = (),
     return SiteMap(tuple(segments), tuple(posts), scan_height_m)
 
 
+def site_features(spec: WallSpec, scan_height_m: float, laid: list[BrickPlacement] | None = None) -> SiteMap:
+    """The map a mobile base's scanner localises against, in the site frame ([site] of `spec`): the
+    known obstacles and the laid bricks (`laid`, placed in the site frame) the plane cuts, and the
+    fiducial posts. (A feeder riding on the base is part of the robot: the scanner does not see it.)"""
+    if spec.site is None:
+        raise SiteError("the wall spec has no [site]: a site map needs its obstacles and posts")
+    if not scan_height_m > 0:
+        raise SiteError(f"scan height {scan_height_m} m must be above the floor (> 0)")
+    laid = list(laid or [])
+    check_scan_height(laid, scan_height_m)
+    segments: list[Segment] = []
+    for o in spec.site.obstacles:
+        if scan_height_m < o.size_m[2]:
+            half = np.array(o.size_m[:2]) / 2
+            segments += _outline(rectangle(np.array(o.center_m), half, math.radians(o.yaw_deg)), o.name)
+    cut = [p for p in laid if abs(scan_height_m - p.center_m[2]) < p.size_m[2] / 2]
+    for p in cut:
+        segments += _outline(rectangle(p.center_m, p.size_m[:2] / 2, p.yaw_rad), p.label)
+    posts = tuple(Post(np.array(c.center_m, float), c.radius_m, f"post {k}") for k, c in enumerate(spec.site.posts))
+    return SiteMap(tuple(segments), posts, scan_height_m)
+
+
 def posts_at(centers_m: list[tuple[float, float]], radius_m: float = FIDUCIAL_POST_RADIUS_M) -> tuple[Post, ...]:
     return tuple(Post(np.array(c, float), radius_m, f"post {k}") for k, c in enumerate(centers_m))
 

@@ -250,9 +250,16 @@ class SiteConfig:
     surface_height_m: float = 0.0        # what the first course rests on: 0 is the floor
     obstacles: list[ObstacleConfig] = field(default_factory=list)
     posts: list[PostConfig] = field(default_factory=list)
+    # where the base is put down at the start, x m, y m, heading deg in the site frame (empty: at the
+    # first station); the planner takes it as its first prior, the sim starts the base there
+    base_start: list[float] = field(default_factory=list)
 
     def check(self) -> None:
         _check_site_xy(self.origin_m, "site.origin_m")
+        if self.base_start:
+            if len(self.base_start) != 3:
+                raise WallSpecError(f"site.base_start {self.base_start} must be [x_m, y_m, heading_deg]")
+            _check_site_xy(self.base_start[:2], "site.base_start")
         if not -360.0 <= self.heading_deg <= 360.0:
             raise WallSpecError(f"site.heading_deg {self.heading_deg} must be within [-360, 360]")
         if not 0.0 <= self.surface_height_m <= 1.0:
@@ -611,6 +618,13 @@ def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
     spec.check()
     bricks = layout(spec)
     check_layout(spec, bricks)
+    return plan_placements(spec, model, ik, bricks)
+
+
+def plan_placements(spec: WallSpec, model: RobotModel, ik: ArmIK, bricks: list[BrickPlacement]) -> WallPlan:
+    """Pick and place poses of `bricks` (in the arm's frame, laid in this order) and the payload
+    check, for a spec already checked: what `plan_wall` does after the layout, and what a mobile
+    base's station uses for the bricks it lays from there."""
     names = ik.chain.joint_names
     missing = [n for n in names + [GRIPPER_JOINT] if n not in model.index]
     if missing:
@@ -636,7 +650,7 @@ def plan_wall(spec: WallSpec, model: RobotModel, ik: ArmIK) -> WallPlan:
     for p in bricks:
         c_pick, yaw_pick = slot_pose(spec, p.kind)
         pick = _grasp(spec, ik, c_pick, yaw_pick, 0.0, q_prev, roll_prev, f"{p.label}: pick at feeder.{p.kind}")
-        place = _grasp(spec, ik, p.center_m, p.yaw_rad, p.course * b.height_m + mo.place_gap_m, pick.q_above,
+        place = _grasp(spec, ik, p.center_m, p.yaw_rad, p.center_m[2] - p.size_m[2] / 2 + mo.place_gap_m, pick.q_above,
                        pick.roll_rad, f"{p.label}: place")
         q_prev, roll_prev = place.q_above, place.roll_rad
         worst_brick = np.zeros(len(names))

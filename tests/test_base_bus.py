@@ -84,8 +84,11 @@ def test_the_mobile_launch_file_builds_the_arm_on_the_base_and_nothing_changes_w
     sim = make_sim(cfg)
     assert isinstance(sim, MobileSim) and sim.joint_names == make_sim(config_mod.load(DEMO_TOML)).joint_names
     assert type(make_sim(config_mod.load(DEMO_TOML))) is Simulator
-    cfg.sim.wall = str(ROOT / "shared" / "config" / "wall.toml")
-    with pytest.raises(ValueError, match="takes no wall"):
+    cfg.sim.wall = str(ROOT / "shared" / "config" / "wall.toml")     # a table's wall: no site to stand on
+    with pytest.raises(ValueError, match="needs the wall's \\[site\\] with base_start"):
+        make_sim(cfg)
+    cfg.sim.payload_kg = 0.05
+    with pytest.raises(ValueError, match="takes no payload"):
         make_sim(cfg)
 
 

@@ -19,6 +19,8 @@ import numpy as np
 # XM430-W210: 4096 counts per revolution (ROBOTIS e-Manual, Present Position, 0.088 deg a count);
 # its velocity loop, on Present Velocity, is the motor's own (services/sim/mobile.py in the sim)
 COUNTS_PER_REV = 4096
+# XM430 Goal Velocity is written in units of 0.229 rev/min (ROBOTIS e-Manual, XM430 control table)
+GOAL_VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0
 
 
 class DriveError(ValueError):
@@ -147,12 +149,18 @@ class DiffDrive:
         self.setpoint = (ramp(v, self.target[0], lim.linear_accel_m_s2, lim.linear_decel_m_s2, dt_s),
                          ramp(w, self.target[1], lim.angular_accel_rad_s2, lim.angular_decel_rad_s2, dt_s))
         goal_rad_s = wheel_speeds_rad_s(*self.setpoint, self.geometry)
-        if self.estopped and self.setpoint == (0.0, 0.0):
-            # at rest: a position loop around the motors' velocity loops holds the stop angles
+        if self.setpoint == (0.0, 0.0) and self.target == (0.0, 0.0):
+            # at rest (stopped, e-stopped or timed out): a position loop around the motors' velocity
+            # loops holds the stop angles, so the arm's reactions do not creep the base away
             encoder_rad = np.array([angle_of(c) for c in counts])
             if self._hold_rad is None:
                 self._hold_rad = encoder_rad
             goal_rad_s = self.hold_gain_per_s * (self._hold_rad - encoder_rad)
+            # as the motors take it: a target under one unit is zero, so their integrators do not wind
+            # up on an error their quantised velocity cannot show (it would spin a wheel when it drives off)
+            goal_rad_s = np.round(goal_rad_s / GOAL_VELOCITY_UNIT_RAD_S) * GOAL_VELOCITY_UNIT_RAD_S
+        else:
+            self._hold_rad = None
         return goal_rad_s
 
     def _integrate(self, counts: tuple[int, int], dt_s: float) -> None:

@@ -122,6 +122,9 @@ def urdf_root_link(urdf_path: str | Path) -> str:
     return roots[0]
 
 
+FLOOR_HALF_M = 3.0    # a site's floor in a mobile base's planning scene
+
+
 class PlanningScene:
     """The arm from the URDF plus the table, the dispensers' towers, the bricks they present, the wall's
     bricks and a brick in hand, all as obstacles that can be shown or hidden. Only contacts of the arm
@@ -129,7 +132,9 @@ class PlanningScene:
     appear at `margin_m` of clearance."""
 
     def __init__(self, urdf_path: str | Path, plan: WallPlan, margin_m: float,
-                 extra_boxes: list[tuple[np.ndarray, np.ndarray, float]] | None = None):
+                 extra_boxes: list[tuple[np.ndarray, np.ndarray, float]] | None = None, table_top_z_m: float = 0.0):
+        # `table_top_z_m`: what the wall stands on, when it is not the arm's own table (a mobile
+        # base's floor, below the arm's base): a surface that far up (negative: down) and wide
         self.plan = plan
         self.margin_m = margin_m
         spec = build_spec(urdf_path, table=True)
@@ -139,6 +144,9 @@ class PlanningScene:
         for g in spec.geoms:
             if g.name == "table":
                 g.contype, g.conaffinity, g.margin = 2, 1, margin_m
+                if table_top_z_m != 0.0:
+                    g.pos = [0.0, 0.0, table_top_z_m + g.pos[2]]
+                    g.size = [FLOOR_HALF_M, FLOOR_HALF_M, g.size[2]]
             if g.name == "floor":
                 g.contype = g.conaffinity = 0
         world = spec.worldbody

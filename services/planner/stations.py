@@ -141,6 +141,12 @@ def drive_time_s(distance_m: float, speed_m_s: float = WAFFLE_MAX_SPEED_M_S,
 def mount_offset(urdf: Path = WAFFLE_URDF, frame: str = "arm_mount") -> np.ndarray:
     """The arm mount's origin in base_footprint, from the platform's URDF (its rotation must be none:
     the arm's x axis is the base's heading)."""
+    return frame_offset(urdf, frame)
+
+
+def frame_offset(urdf: Path = WAFFLE_URDF, frame: str = "arm_mount") -> np.ndarray:
+    """A fixed frame's origin in base_footprint, from the platform's URDF; it must not be rotated
+    (the arm and the scanner face the base's heading)."""
     import pinocchio as pin
 
     model = pin.buildModelFromUrdf(str(urdf))
@@ -150,7 +156,7 @@ def mount_offset(urdf: Path = WAFFLE_URDF, frame: str = "arm_mount") -> np.ndarr
     pin.framesForwardKinematics(model, data, pin.neutral(model))
     placement = data.oMf[model.getFrameId(frame)]
     if not np.allclose(placement.rotation, np.eye(3), atol=1e-9):
-        raise StationError(f"{frame} is rotated on the base: the station planner needs the arm facing the base's "
+        raise StationError(f"{frame} is rotated on the base: the station planner needs it facing the base's "
                            f"heading")
     out: np.ndarray = np.array(placement.translation, float)
     return out
@@ -245,10 +251,37 @@ def _obstacles(spec: WallSpec, clearance_m: float) -> list[Footprint]:
 
 # --- reach --------------------------------------------------------------------------------------------
 
+class ArmClearance:
+    """Whether the arm, at a configuration, keeps `margin_m` from its own base: reaching down from a
+    platform's plate, the upper arm comes against the base link before the IK runs out."""
+
+    def __init__(self, arm_urdf: str | Path, joint_names: list[str], margin_m: float):
+        import mujoco
+
+        from shared.scene import build_spec
+
+        self._mj = mujoco
+        self.model = build_spec(arm_urdf, table=False).compile()
+        self.data = mujoco.MjData(self.model)
+        self.margin_m = margin_m
+        self._qadr = [int(self.model.jnt_qposadr[self.model.joint(n).id]) for n in joint_names]
+        root = 1   # the URDF's root link, the arm's base
+        near = {b for b in range(self.model.nbody) if self.model.body_parentid[b] in (0, root)}
+        geoms = range(self.model.ngeom)
+        self._pairs = [(a, b) for a in geoms if self.model.geom_bodyid[a] not in near
+                       for b in geoms if self.model.geom_bodyid[b] == root]
+
+    def clear(self, q_arm: np.ndarray) -> bool:
+        self.data.qpos[self._qadr] = q_arm
+        self._mj.mj_kinematics(self.model, self.data)
+        return all(self._mj.mj_geomDistance(self.model, self.data, a, b, self.margin_m, None) >= self.margin_m
+                   for a, b in self._pairs)
+
+
 def _reaches(ik: ArmIK, spec: WallSpec, x_m: float, y_m: float, z_tool_m: float, yaw_rad: float,
-             margin_m: float) -> bool:
+             margin_m: float, arm: ArmClearance | None = None) -> bool:
     """Tool-down place (or pick) pose, its approach and the line between, in the arm's frame, with the
-    base off by `margin_m` along and across."""
+    base off by `margin_m` along and across (and, with `arm`, the arm clear of its own base)."""
     offsets = [(0.0, 0.0)]
     if margin_m > 0:
         offsets += [(margin_m, 0.0), (-margin_m, 0.0), (0.0, margin_m), (0.0, -margin_m)]
@@ -256,8 +289,10 @@ def _reaches(ik: ArmIK, spec: WallSpec, x_m: float, y_m: float, z_tool_m: float,
     for ex, ey in offsets:
         for z in (heights[0], heights[-1], *heights[1:-1]):
             try:
-                solve_down(ik, np.array([x_m + ex, y_m + ey, z]), yaw_rad, None, "")
+                q, _ = solve_down(ik, np.array([x_m + ex, y_m + ey, z]), yaw_rad, None, "")
             except WallSpecError:
+                return False
+            if arm is not None and not arm.clear(q):
                 return False
     return True
 
@@ -270,7 +305,7 @@ def place_tool_z(spec: WallSpec, course: int) -> float:
 
 
 def reach_interval(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray, course: int, standoff_m: float,
-                   margin_m: float) -> tuple[float, float] | None:
+                   margin_m: float, arm: ArmClearance | None = None) -> tuple[float, float] | None:
     """The brick-minus-mount offsets along the wall from which the arm lays a brick of `course` with
     the margin, as [lo, hi] (the run of reachable samples nearest zero, its ends bisected); None
     when there is none."""
@@ -278,7 +313,7 @@ def reach_interval(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray, course: int, 
     z = place_tool_z(spec, course) - float(mount_m[2])
 
     def ok(dx: float) -> bool:
-        return _reaches(ik, spec, dx, y, z, 0.0, margin_m)
+        return _reaches(ik, spec, dx, y, z, 0.0, margin_m, arm)
 
     xs = np.arange(-MAX_OFFSET_M, MAX_OFFSET_M + 1e-9, COARSE_STEP_M)
     flags = [ok(float(x)) for x in xs]
@@ -395,12 +430,17 @@ def _even(n: int, bricks: list[SiteBrick], intervals: list[tuple[float, float]],
 
 # --- ordering the work ------------------------------------------------------------------------------------
 
+def _laying_order(bricks: list[SiteBrick]) -> list[int]:
+    """Course by course, each from the wall's origin end."""
+    return sorted(range(len(bricks)), key=lambda i: (bricks[i].placement.course, bricks[i].along_m))
+
+
 def _lay(laid: frozenset[int], k: int, covered: list[set[int]],
-         bricks: list[SiteBrick]) -> tuple[frozenset[int], tuple[int, ...]]:
+         bricks: list[SiteBrick], order: list[int] | None = None) -> tuple[frozenset[int], tuple[int, ...]]:
     """Everything station k can lay once `laid` is: bricks it reaches whose supports are all laid,
-    course by course from the origin end, until nothing more can be."""
+    course by course from the origin end (`order`, `_laying_order`), until nothing more can be."""
     done, new = set(laid), []
-    for b in sorted(range(len(bricks)), key=lambda i: (bricks[i].placement.course, bricks[i].along_m)):
+    for b in order if order is not None else _laying_order(bricks):
         if b not in done and k in covered[b] and all(s in done for s in bricks[b].supports):
             done.add(b)
             new.append(b)
@@ -411,10 +451,11 @@ def _best_order(stations: list[float], covered: list[set[int]], bricks: list[Sit
     """The visits with the fewest moves that lay every brick after its supports (then the shortest
     drive): a uniform-cost search over (bricks laid, station), every visit laying all it can."""
     n, everything = len(stations), frozenset(range(len(bricks)))
+    order = _laying_order(bricks)
     heap: list[tuple[int, float, int, frozenset[int], int, tuple[Visit, ...]]] = []
     tie = 0
     for k in range(n):
-        laid, new = _lay(frozenset(), k, covered, bricks)
+        laid, new = _lay(frozenset(), k, covered, bricks, order)
         if new:
             heapq.heappush(heap, (0, 0.0, tie, laid, k, (Visit(k, new),)))
             tie += 1
@@ -429,7 +470,7 @@ def _best_order(stations: list[float], covered: list[set[int]], bricks: list[Sit
         for j in range(n):
             if j == k:
                 continue
-            nxt, new = _lay(laid, j, covered, bricks)
+            nxt, new = _lay(laid, j, covered, bricks, order)
             if new and (nxt, j) not in seen:
                 step = abs(stations[j] - stations[k])
                 heapq.heappush(heap, (moves + 1, dist + step, tie, nxt, j, visits + (Visit(j, new),)))
@@ -483,9 +524,10 @@ def _passes(visits: list[Visit]) -> int:
 
 # --- the planner ------------------------------------------------------------------------------------------
 
-def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan:
+def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray, arm: ArmClearance | None = None) -> StationPlan:
     """The fewest stations that lay every brick of `spec`'s wall with the reach margin, and the order
-    with the fewest moves that keeps the bond. StationError says why when there is none."""
+    with the fewest moves that keeps the bond. StationError says why when there is none. With `arm`,
+    a brick is in reach only where the arm also keeps clear of its own base."""
     spec.check()
     site = _Site(spec)
     cfg = spec.stations or StationsConfig()
@@ -510,7 +552,7 @@ def plan_stations(spec: WallSpec, ik: ArmIK, mount_m: np.ndarray) -> StationPlan
             reasons.append((0, f"at a standoff of {standoff * 1e3:.0f} mm the base's footprint {gap} "
                                f"(stations.clearance_m {cfg.clearance_m * 1e3:.0f} mm)"))
             continue
-        reach = {c: reach_interval(spec, ik, mount_m, c, standoff, cfg.reach_margin_m) for c in courses}
+        reach = {c: reach_interval(spec, ik, mount_m, c, standoff, cfg.reach_margin_m, arm) for c in courses}
         out = [b for b in bricks if reach[b.placement.course] is None]
         if out:
             reasons.append((2, f"{out[0].placement.label} is out of the arm's reach from every station: no mount "

@@ -14,6 +14,7 @@ than the wheel timeout stop the wheels (docs/mobile.md, The base on the bus).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
@@ -96,10 +97,11 @@ def make_sim(cfg: Config, wall: WallSpec | None = None, perturbation: Perturbati
     its arm unlike the controller's model (tools/robustness.py)."""
     s = cfg.sim
     if cfg.base.enabled:
-        if wall is not None or s.wall or s.payload_kg > 0 or perturbation is not None:
-            raise ValueError("the mobile scene ([base]) takes no wall, payload or perturbation yet; "
-                             "leave sim.wall and sim.payload_kg unset")
-        return MobileSim.from_config(cfg)
+        if s.payload_kg > 0 or perturbation is not None:
+            raise ValueError("the mobile scene ([base]) takes no payload or perturbation yet; leave sim.payload_kg unset")
+        if wall is None and s.wall:
+            wall = load_spec(s.wall)
+        return MobileSim.from_config(cfg, wall, base_start(wall) if wall is not None else (0.0, 0.0, 0.0))
     if wall is None and s.wall:
         wall = load_spec(s.wall)
     payload = None
@@ -111,6 +113,15 @@ def make_sim(cfg: Config, wall: WallSpec | None = None, perturbation: Perturbati
                      servo_damping=s.servo_damping, initial_position=cfg.robot.initial_position,
                      armature=cfg.robot.armature, wall=wall,
                      payload=payload, perturbation=perturbation)
+
+
+def base_start(wall: WallSpec) -> tuple[float, float, float]:
+    """Where a wall's site puts the base down (x m, y m, yaw rad); ValueError without one."""
+    if wall.site is None or not wall.site.base_start:
+        raise ValueError(f"{wall.path or 'the wall spec'}: the mobile scene needs the wall's [site] with base_start "
+                         f"(where the base is put down)")
+    x, y, heading_deg = wall.site.base_start
+    return x, y, math.radians(heading_deg)
 
 
 class SimShell:

@@ -8,6 +8,8 @@ is a collision, except a finger on the brick in its jaw (docs/bricklaying.md).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import mujoco
@@ -49,9 +51,18 @@ class ContactLog:
     active: set[tuple[int, int]] = field(default_factory=set)
 
 
+ArmFrame = Callable[[], tuple[np.ndarray, np.ndarray]]   # the arm's base in the world: position, rotation
+
+
 class BrickWorld:
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, wall: WallSpec):
+    """`arm_prefix` is the arm's name prefix in a scene of several robots; `arm_frame`, where the
+    dispensers ride on a moving base, gives the arm's base frame now (the slots are in it); the
+    first bricks are then presented at once."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, wall: WallSpec, *, arm_prefix: str = "",
+                 arm_frame: ArmFrame | None = None):
         self.model, self.data, self.wall = model, data, wall
+        self.arm_frame = arm_frame
         self.dispensers: list[Dispenser] = []
         for kind, count in magazine_counts(wall).items():
             if count:
@@ -61,7 +72,8 @@ class BrickWorld:
         self.brick_bodies = np.array([i for i in range(model.nbody) if model.body(i).name.startswith(BRICK_PREFIX)])
         self._is_brick_body = np.zeros(model.nbody, bool)
         self._is_brick_body[self.brick_bodies] = True
-        root = model.body("base_link").id if _has_body(model, "base_link") else 1
+        root_name = arm_prefix + "base_link"
+        root = model.body(root_name).id if _has_body(model, root_name) else 1
         # the arm's moving links: every body below the robot's root, bricks aside
         self._is_arm_body = np.zeros(model.nbody, bool)
         for b in range(model.nbody):
@@ -71,19 +83,32 @@ class BrickWorld:
             self._is_arm_body[b] = p == root and b != root and not self._is_brick_body[b]
         self._is_finger_body = np.zeros(model.nbody, bool)
         for n in FINGER_BODIES:
-            if _has_body(model, n):
-                self._is_finger_body[model.body(n).id] = True
+            if _has_body(model, arm_prefix + n):
+                self._is_finger_body[model.body(arm_prefix + n).id] = True
         self._geom_body = model.geom_bodyid.copy()
-        self._tool = model.body("tool_link").id if _has_body(model, "tool_link") else None
-        gj = model.joint("gripper") if _has_joint(model, "gripper") else None
+        tool = arm_prefix + "tool_link"
+        self._tool = model.body(tool).id if _has_body(model, tool) else None
+        grip = arm_prefix + "gripper"
+        gj = model.joint(grip) if _has_joint(model, grip) else None
         self._gripper_qadr = int(model.jnt_qposadr[gj.id]) if gj is not None else None
         self._free_adr = {b: (int(model.jnt_qposadr[model.body_jntadr[b]]), int(model.jnt_dofadr[model.body_jntadr[b]]))
                           for b in self.brick_bodies}
         self._in_play = np.zeros(model.nbody, bool)
-        for d in self.dispensers:
-            self._in_play[d.bodies[0]] = True
         self.contacts = ContactLog()
         self.steps = 0
+        for d in self.dispensers:
+            if arm_frame is None:
+                self._in_play[d.bodies[0]] = True
+            else:
+                d.dispensed = 0
+                self._dispense(d, d.bodies[0])
+
+    def slot_in_world(self, d: Dispenser) -> tuple[np.ndarray, float]:
+        """A dispenser's slot centre and yaw in the world (it moves with a mobile base)."""
+        if self.arm_frame is None:
+            return d.slot, d.yaw
+        p, r = self.arm_frame()
+        return p + r @ d.slot, d.yaw + math.atan2(r[1, 0], r[0, 0])
 
     # --- the feeder ---
     def _brick_near(self, center: np.ndarray, radius: float, exclude: int) -> bool:
@@ -92,8 +117,9 @@ class BrickWorld:
 
     def _dispense(self, d: Dispenser, body: int) -> None:
         qa, va = self._free_adr[body]
-        self.data.qpos[qa:qa + 3] = [d.slot[0], d.slot[1], d.slot[2] + 1e-4]
-        self.data.qpos[qa + 3:qa + 7] = yaw_quat(d.yaw)
+        slot, yaw = self.slot_in_world(d)
+        self.data.qpos[qa:qa + 3] = [slot[0], slot[1], slot[2] + 1e-4]
+        self.data.qpos[qa + 3:qa + 7] = yaw_quat(yaw)
         self.data.qvel[va:va + 6] = 0.0
         self.model.body_gravcomp[body] = 0.0
         self._in_play[body] = True
@@ -102,15 +128,16 @@ class BrickWorld:
     def _feed(self, time_ns: int) -> None:
         for d in self.dispensers:
             cur = d.bodies[d.presented]
+            slot, _ = self.slot_in_world(d)
             if d.taken_ns is None:
-                if np.linalg.norm(self.data.xpos[cur] - d.slot) > TAKEN_M:
+                if np.linalg.norm(self.data.xpos[cur] - slot) > TAKEN_M:
                     d.taken_ns = time_ns
                 continue
             if d.presented + 1 >= len(d.bodies):
                 continue   # the magazine is empty
             if (time_ns - d.taken_ns) * 1e-9 < self.wall.feeder.dispense_s:
                 continue
-            if self._brick_near(d.slot, float(np.linalg.norm(d.size[:2])), exclude=-1):
+            if self._brick_near(slot, float(np.linalg.norm(d.size[:2])), exclude=-1):
                 continue   # something lies in the slot (a dropped brick): jammed until it is cleared
             d.presented += 1
             d.taken_ns = None

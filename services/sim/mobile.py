@@ -18,6 +18,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from services.sim.bricks import BrickWorld
 from services.sim.core import Simulator, servo_torque
 from services.sim.lidar import Lidar
 from shared.config import Config
@@ -35,6 +36,7 @@ from shared.mobile_scene import (
     build_mobile_model,
 )
 from shared.site import Scan
+from shared.wall import WallSpec
 
 SCAN_FRAME = "base_scan"   # the LDS-01's frame in the Waffle's URDF
 
@@ -73,13 +75,14 @@ class MobileSim(Simulator):
                  initial_position: dict[str, float] | None = None, armature: dict[str, float] | None = None,
                  wheel_friction: float = WHEEL_FRICTION, start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  mount_frame: str = MOUNT_FRAME, wheel_timeout_s: float = WHEEL_COMMAND_TIMEOUT_S,
-                 wheel_loop: WheelVelocityLoop | None = None, seed: int = 0):
+                 wheel_loop: WheelVelocityLoop | None = None, seed: int = 0, wall: WallSpec | None = None):
         # the Simulator sets up the arm's servo model and command state; its fixed-base model is then
         # replaced by the mobile scene and every address re-bound to the arm's joints there
         super().__init__(arm_urdf, physics_dt_s=physics_dt_s, table=False, servo_compliance_rad=servo_compliance_rad,
                          servo_compliance_m=servo_compliance_m, servo_damping=servo_damping, armature=armature)
         self.model = build_mobile_model(arm_urdf, base_urdf, timestep_s=physics_dt_s, armature=armature,
-                                        wheel_friction=wheel_friction, start_pose=start_pose, mount_frame=mount_frame)
+                                        wheel_friction=wheel_friction, start_pose=start_pose, mount_frame=mount_frame,
+                                        wall=wall)
         self.data = mujoco.MjData(self.model)
         jids = [self.model.joint(ARM_PREFIX + n).id for n in self.joint_names]
         self._qadr = self.model.jnt_qposadr[jids].copy()
@@ -109,15 +112,22 @@ class MobileSim(Simulator):
         self._wheel_stall_nm = np.full(2, XM430_STALL_TORQUE_NM)
         self._wheel_no_load_rad_s = np.full(2, XM430_NO_LOAD_SPEED_RAD_S)
         self._wheel_free = (np.full(2, -np.inf), np.full(2, np.inf))
+        self._arm_base = self.model.body(ARM_PREFIX + "base_link").id
         self._start_at(initial_position)
         self._effort_step = -1
+        if wall is not None:   # the feeder rides on the mount: its slots are where the arm's base is now
+            mujoco.mj_kinematics(self.model, self.data)
+            self.bricks = BrickWorld(self.model, self.data, wall, arm_prefix=ARM_PREFIX, arm_frame=self.mount_pose)
 
     @classmethod
-    def from_config(cls, cfg: Config) -> MobileSim:
-        """The sim of a launch file whose `[base]` names a platform: the arm of `[robot]` on it."""
+    def from_config(cls, cfg: Config, wall: WallSpec | None = None,
+                    start_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> MobileSim:
+        """The sim of a launch file whose `[base]` names a platform: the arm of `[robot]` on it, at
+        `start_pose` on the floor (x m, y m, yaw rad), on the site of `wall` when there is one."""
         if not cfg.base.enabled:
             raise ValueError(f"{cfg.path or 'the configuration'} has no [base] platform (base.urdf is empty)")
-        return cls(cfg.robot.urdf_path, cfg.base.urdf_path, physics_dt_s=cfg.sim.physics_dt_s,
+        return cls(cfg.robot.urdf_path, cfg.base.urdf_path, physics_dt_s=cfg.sim.physics_dt_s, wall=wall,
+                   start_pose=start_pose,
                    servo_compliance_rad=cfg.sim.servo_compliance_rad, servo_compliance_m=cfg.sim.servo_compliance_m,
                    servo_damping=cfg.sim.servo_damping, initial_position=cfg.robot.initial_position,
                    armature=cfg.robot.armature, wheel_friction=cfg.base.wheel_friction,
@@ -195,7 +205,7 @@ class MobileSim(Simulator):
 
     def mount_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The arm's base frame in the world: position (m) and rotation matrix."""
-        b = self.model.body(ARM_PREFIX + "base_link").id
+        b = self._arm_base
         return self.data.xpos[b].copy(), self.data.xmat[b].reshape(3, 3).copy()
 
 

@@ -135,10 +135,11 @@ def positive_work(t_s: np.ndarray, power_w: np.ndarray, t0_s: float, t1_s: float
 
 def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: dict[str, tuple[np.ndarray, np.ndarray]],
             t_s: np.ndarray, power_w: np.ndarray, contacts: tuple[int, int, list[str]],
-            goal: str = "", state: str = "", message: str = "") -> WallReport:
+            goal: str = "", state: str = "", message: str = "", slots: list[np.ndarray] | None = None) -> WallReport:
     """The report of a wall run from ground truth: `poses` maps each brick body to (centre, quaternion
     x y z w) at the end; `t_s`, `power_w` the joint power sum(tau qd) over time; `contacts` the sim's
-    (events, steps, pairs)."""
+    (events, steps, pairs); `slots` the dispensers' slots in the world at the end (default: the
+    plan's, for a feeder that stays where it is)."""
     by_index = {o.index: o for o in outcomes}
     used: set[str] = set()
     bricks: list[BrickMetrics] = []
@@ -165,7 +166,8 @@ def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: dict[str, tuple
                                    bool(o.regrasped) if o else False, int(o.attempts) if o else 0,
                                    float(o.planning_s) if o else 0.0))
     # drops: bricks in play that are neither in the wall nor standing in a dispenser's slot
-    slots = [slot_pose(plan.spec, kind)[0] for kind, n in plan.magazine.items() if n]
+    if slots is None:
+        slots = [slot_pose(plan.spec, kind)[0] for kind, n in plan.magazine.items() if n]
     drops = 0
     for name, (pos, _) in poses.items():
         if name in used:
@@ -259,10 +261,14 @@ class InProcessPort:
             self.t_s.append(js.header.stamp.ns * 1e-9)
             self.power_w.append(float(np.dot(js.effort, js.velocity)))
             self.sim.apply(out.command)
-            self.sim.step()
+            self.step()
             if out.status is not None and out.status.state in FOLLOW_FINAL:
                 return out.status
         return None
+
+    def step(self) -> None:
+        """One physics step of the world the arm is in."""
+        self.sim.step()
 
     def peers_back(self) -> bool:
         return True

@@ -1,0 +1,365 @@
+"""A wall longer than the arm's reach, built from a mobile base station by station (docs/mobile.md,
+The long wall). Pure core: no bus, no threads; it meets the base through a `BasePort` and the arm
+through the goal runner's `Port`.
+
+For each visit of the station plan (services/planner/stations.py) the runner
+  * drives the base to the station along the stations' line (`drive_twist`: a speed profile on the
+    distance left, heading and cross-track held by feedback on the pose estimate), watching every
+    scan for something in the way that the site map does not hold (`in_the_way`);
+  * localises it from standing scans against the site map (services/planner/localise.py), from the
+    prior that odometry carries since the last fix, taking more scans while the estimate is only
+    uncertain and aborting with the localiser's reason when it is lost;
+  * re-plans the visit's bricks in the arm's frame from that estimate (`station_plan`), the bricks
+    laid from earlier stations standing as obstacles, and lays them with the goal runner.
+The estimate of where the base is comes only from odometry and scans; ground truth stays in the sim.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+
+from services.planner.bricklaying import PlanningScene, check_lines
+from services.planner.localise import GOOD, LOST, UNCERTAIN, Localisation, LocaliseConfig, localise, wrap
+from services.planner.runner import ABORTED, SUCCEEDED, GoalRunner, Port, WallRun
+from services.planner.stations import (
+    WAFFLE_LENGTH_M,
+    WAFFLE_WIDTH_M,
+    StationPlan,
+)
+from shared.kinematics import ArmIK
+from shared.robot import RobotModel
+from shared.site import Scan, SiteMap
+from shared.wall import BrickPlacement, WallPlan, WallSpec, plan_placements
+
+Pose2 = tuple[float, float, float]   # x m, y m, heading rad
+
+
+def compose(a: Pose2, b: Pose2) -> Pose2:
+    """a ⊕ b: pose b given in the frame of pose a."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2])
+
+
+def inverse(a: Pose2) -> Pose2:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return -c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2]
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """How the base drives between stations. Below the Waffle's 0.26 m/s and 2.5 m/s^2: the presented
+    bricks ride loose on the feeder's trays, and a gentle stop leaves the base where odometry says."""
+    speed_m_s: float = 0.15
+    accel_m_s2: float = 0.3
+    heading_gain_per_s: float = 3.0
+    cross_gain_per_m_s: float = 6.0
+    stop_tol_m: float = 0.002          # along the line: done within this of the station
+    settle_s: float = 0.5              # standing still before the scans (the base's rocking dies out)
+    timeout_margin_s: float = 10.0     # beyond the profile's own time
+    look_ahead_m: float = 0.10         # a return this far beyond the front (or back) in the way stops the base
+    corridor_margin_m: float = 0.01    # beside the footprint, within the stations' clearance
+
+
+@dataclass(frozen=True)
+class LocaliseRounds:
+    """Scans taken at a station: `batch` at a time until the estimate is good, at most `max_scans`."""
+    batch: int = 10
+    max_scans: int = 200
+    first_sigma_m: float = 0.02        # where the base was put down by hand
+    first_sigma_rad: float = math.radians(2.0)
+    drift_per_m: float = 0.02          # odometry's position error grows by this per metre driven
+    drift_rad_per_m: float = math.radians(1.0)
+    floor_sigma_m: float = 0.003       # and never below this (a stop, the wheels' backlash)
+    floor_sigma_rad: float = math.radians(0.2)
+
+
+@dataclass(frozen=True)
+class BaseFrames:
+    """Fixed frames on the base, in base_footprint (from its URDF)."""
+    scan_m: np.ndarray      # base_scan origin (x, y, z)
+    mount_m: np.ndarray     # the arm's base (x, y, z)
+    length_m: float = WAFFLE_LENGTH_M
+    width_m: float = WAFFLE_WIDTH_M
+    body_center_x_m: float = -0.064
+    # turtlebot3_waffle.urdf: the body's box tops out at 0.104 m; above it, under the arm, the LDS-01
+    # and the 0.12 m mount plate up to the arm's base
+    body_top_m: float = 0.104
+    plate_half_m: float = 0.06
+
+
+class BasePort(Protocol):
+    """What the station runner needs of the base."""
+
+    def drive(self, v_m_s: float, omega_rad_s: float) -> None:
+        """Command a twist and let one control period pass (10 ms)."""
+
+    def odom(self) -> Pose2:
+        """The base's pose in the odometry frame, now."""
+
+    def time_s(self) -> float:
+        """The base's clock (simulated time in a sim)."""
+
+    def latest_scan(self) -> tuple[int, Scan | None]:
+        """The newest scan and its sequence number (0 before the first)."""
+
+    def scans(self, n: int) -> list[Scan]:
+        """`n` fresh scans of the standing base."""
+
+    def stop(self) -> None:
+        """Zero twist now; the drive ramps to rest."""
+
+
+@dataclass
+class Stop:
+    """What happened at one visit: the drive, the localisation and the bricks."""
+    visit: int
+    station: int
+    drive_m: float = 0.0
+    drive_s: float = 0.0
+    scans: int = 0
+    estimate: Pose2 = (math.nan, math.nan, math.nan)   # base_footprint in the site frame
+    sigma_m: float = math.nan
+    sigma_deg: float = math.nan
+    status: str = ""
+    fix_s: float = math.nan     # when the fix's last scan came
+    start_s: float = 0.0
+    end_s: float = 0.0
+    run: WallRun | None = None
+
+
+@dataclass
+class MobileRun:
+    state: int
+    message: str
+    stops: list[Stop] = field(default_factory=list)
+    outcomes: dict[int, tuple[BrickPlacement, object]] = field(default_factory=dict)   # site brick -> (arm plan, record)
+
+
+def drive_twist(pose: Pose2, target: Pose2, v_now_m_s: float, cfg: DriveConfig) -> tuple[float, float, float]:
+    """(v, omega, distance left along the line) to drive from `pose` to `target` on the line through
+    `target` along its heading: speed from the distance left (stopping at `accel_m_s2`), heading and
+    cross-track error fed back to the turn rate."""
+    c, s = math.cos(target[2]), math.sin(target[2])
+    dx, dy = target[0] - pose[0], target[1] - pose[1]
+    along = c * dx + s * dy            # + : the station is ahead (along its heading)
+    cross = -s * dx + c * dy           # + : the line is to the left
+    v_max = min(cfg.speed_m_s, math.sqrt(2.0 * cfg.accel_m_s2 * max(abs(along) - cfg.stop_tol_m / 2, 0.0)))
+    v = math.copysign(v_max, along)
+    # the turn that brings heading and cross-track to the line, driving forward or backward
+    heading_err = wrap(target[2] - pose[2])
+    omega = cfg.heading_gain_per_s * heading_err + cfg.cross_gain_per_m_s * cross * v
+    del v_now_m_s   # the drive's own ramps limit the change
+    return v, omega, along
+
+
+def in_the_way(scan: Scan, forward: bool, frames: BaseFrames, cfg: DriveConfig) -> float | None:
+    """The distance ahead of the footprint's front (behind its back when not `forward`) of the nearest
+    return in the base's corridor within `look_ahead_m`, or None when the way is clear."""
+    pts, _ = scan.points_m()
+    if not len(pts):
+        return None
+    x = pts[:, 0] + frames.scan_m[0] - frames.body_center_x_m   # from the body's centre
+    y = pts[:, 1] + frames.scan_m[1]
+    half_l, half_w = frames.length_m / 2, frames.width_m / 2 + cfg.corridor_margin_m
+    beyond = x - half_l if forward else -x - half_l
+    hit = (np.abs(y) <= half_w) & (beyond > 0) & (beyond <= cfg.look_ahead_m)
+    return float(beyond[hit].min()) if hit.any() else None
+
+
+def scanner_pose(base: Pose2, frames: BaseFrames) -> Pose2:
+    return compose(base, (float(frames.scan_m[0]), float(frames.scan_m[1]), 0.0))
+
+
+def base_from_scanner(scanner: Pose2, frames: BaseFrames) -> Pose2:
+    return compose(scanner, inverse((float(frames.scan_m[0]), float(frames.scan_m[1]), 0.0)))
+
+
+def station_plan(spec: WallSpec, model: RobotModel, ik: ArmIK, urdf_path: str, base: Pose2, frames: BaseFrames,
+                 lay: list[BrickPlacement], laid: list[BrickPlacement]) -> tuple[WallPlan, PlanningScene]:
+    """The visit's plan in the arm's frame with the base at `base` (site frame): `lay` (site frame,
+    in laying order) re-posed and planned, the bricks `laid` before standing as obstacles, the floor
+    below and the platform's body under the arm as obstacles too."""
+    mount = compose(base, (float(frames.mount_m[0]), float(frames.mount_m[1]), 0.0))
+    to_arm = inverse(mount)
+    z0 = float(frames.mount_m[2])
+
+    def arm_frame(p: BrickPlacement, index: int) -> BrickPlacement:
+        x, y, yaw = compose(to_arm, (float(p.center_m[0]), float(p.center_m[1]), p.yaw_rad))
+        return replace(p, index=index, center_m=np.array([x, y, float(p.center_m[2]) - z0]), yaw_rad=yaw)
+
+    bricks = [arm_frame(p, k) for k, p in enumerate(lay)]
+    plan = plan_placements(spec, model, ik, bricks)
+    boxes = [(b.center_m, b.size_m / 2, b.yaw_rad) for b in (arm_frame(p, 0) for p in laid)]
+    # the platform under the arm: its body, then the scanner and the plate up to the arm's base
+    body_x = frames.body_center_x_m - float(frames.mount_m[0])
+    top = frames.body_top_m - z0
+    boxes.append((np.array([body_x, 0.0, (top - z0) / 2]),
+                  np.array([frames.length_m / 2, frames.width_m / 2, (top + z0) / 2]), 0.0))
+    boxes.append((np.array([0.0, 0.0, top / 2]), np.array([frames.plate_half_m, frames.plate_half_m, -top / 2]), 0.0))
+    scene = PlanningScene(urdf_path, plan, spec.motion.collision_margin_m, extra_boxes=boxes, table_top_z_m=-z0)
+    check_lines(plan, scene)
+    return plan, scene
+
+
+class StationRunner:
+    """Drives, localises and lays the bricks of a station plan (see the module's docstring)."""
+
+    def __init__(self, plan: StationPlan, site: SiteMap, frames: BaseFrames, arm: GoalRunner, model: RobotModel,
+                 ik: ArmIK, urdf_path: str, start: Pose2, drive: DriveConfig | None = None,
+                 rounds: LocaliseRounds | None = None, localiser: LocaliseConfig | None = None):
+        self.plan, self.site, self.frames, self.arm = plan, site, frames, arm
+        self.model, self.ik, self.urdf_path = model, ik, urdf_path
+        self.start = start
+        self.drive_cfg = drive or DriveConfig()
+        self.rounds = rounds or LocaliseRounds()
+        self.localiser = localiser or LocaliseConfig()
+        self.site_from_odom: Pose2 | None = None   # set at the first fix
+        self.driven_m = 0.0                         # since the last fix
+        self.standing_at: Pose2 | None = None       # the last fix, while the base has not driven since
+
+    def estimate(self, base: BasePort) -> Pose2:
+        """Where the base is now: the last fix carried on by odometry (the start pose before any)."""
+        odom = base.odom()
+        if self.site_from_odom is None:
+            return compose(self.start, odom)
+        return compose(self.site_from_odom, odom)
+
+    def prior_cov(self) -> np.ndarray:
+        r = self.rounds
+        if self.site_from_odom is None:
+            return np.diag([r.first_sigma_m ** 2, r.first_sigma_m ** 2, r.first_sigma_rad ** 2])
+        s_m = max(r.floor_sigma_m, r.drift_per_m * self.driven_m)
+        s_rad = max(r.floor_sigma_rad, r.drift_rad_per_m * self.driven_m)
+        return np.diag([s_m ** 2, s_m ** 2, s_rad ** 2])
+
+    def drive_to(self, base: BasePort, target: Pose2, stop: Stop) -> str:
+        """Drive to `target`; '' when there, else why not (the base is stopped)."""
+        cfg = self.drive_cfg
+        t0 = base.time_s()
+        if self.standing_at is not None:
+            # The base stood still since the fix, held by its motors, while the arm worked: what the
+            # encoders counted meanwhile is the wheels rocking under the arm's reactions, not travel
+            # (it drifted the heading by up to a degree over a station's bricks, measured).
+            self.site_from_odom = compose(self.standing_at, inverse(base.odom()))
+            self.standing_at = None
+        first = self.estimate(base)
+        dist = math.hypot(target[0] - first[0], target[1] - first[1])
+        deadline = t0 + dist / cfg.speed_m_s + cfg.speed_m_s / cfg.accel_m_s2 + cfg.timeout_margin_s
+        seen = 0
+        start_odom = base.odom()
+        v = 0.0
+        while True:
+            pose = self.estimate(base)
+            v, omega, along = drive_twist(pose, target, v, cfg)
+            if abs(along) <= cfg.stop_tol_m:
+                break
+            seq, scan = base.latest_scan()
+            if scan is not None and seq != seen:
+                seen = seq
+                gap = in_the_way(scan, along > 0, self.frames, cfg)
+                if gap is not None:
+                    base.stop()
+                    return (f"blocked: something not on the site map {gap * 1e3:.0f} mm "
+                            f"{'ahead of' if along > 0 else 'behind'} the base, {abs(along) * 1e3:.0f} mm short of "
+                            f"station {stop.station}")
+            if base.time_s() > deadline:
+                base.stop()
+                return (f"the base did not reach station {stop.station} in {deadline - t0:.1f} s "
+                        f"({abs(along) * 1e3:.0f} mm short): blocked or slipping")
+            base.drive(v, omega)
+        base.stop()
+        t_settle = base.time_s() + cfg.settle_s
+        while base.time_s() < t_settle:
+            base.drive(0.0, 0.0)
+        end_odom = base.odom()
+        stop.drive_m = math.hypot(end_odom[0] - start_odom[0], end_odom[1] - start_odom[1])
+        stop.drive_s = base.time_s() - t0
+        self.driven_m += stop.drive_m
+        return ""
+
+    def fix(self, base: BasePort, stop: Stop) -> Localisation | str:
+        """Localise the standing base: the fix, or why there is none."""
+        r = self.rounds
+        prior_base = self.estimate(base)
+        odom = base.odom()
+        prior = np.array(scanner_pose(prior_base, self.frames))
+        cov = self.prior_cov()
+        scans: list[Scan] = []
+        loc: Localisation | None = None
+        while len(scans) < r.max_scans:
+            scans += base.scans(min(r.batch, r.max_scans - len(scans)))
+            loc = localise(scans, self.site, prior, cov, self.localiser)
+            if loc.status not in (GOOD, UNCERTAIN) and len(scans) >= 2 * r.batch:
+                break   # more scans of the same view will not find a map that does not fit
+            if loc.good:
+                break
+        assert loc is not None
+        stop.fix_s = base.time_s()
+        stop.scans = len(scans)
+        stop.status = loc.status
+        stop.sigma_m = loc.sigma_position_m
+        stop.sigma_deg = math.degrees(loc.sigma_heading_rad)
+        if not loc.good:
+            what = "localisation lost" if loc.status == LOST else "localisation not good enough"
+            return f"{what} at station {stop.station} after {len(scans)} scans: {loc.reason}"
+        pose = base_from_scanner((float(loc.pose[0]), float(loc.pose[1]), float(loc.pose[2])), self.frames)
+        stop.estimate = pose
+        self.site_from_odom = compose(pose, inverse(odom))
+        self.driven_m = 0.0
+        self.standing_at = pose
+        return loc
+
+    def run(self, base: BasePort, arm_port: Port, profile: str = "time", goal_id: str = "") -> MobileRun:
+        plan = self.plan
+        by_index = {b.placement.index: b.placement for b in plan.bricks}
+        site_placement = {b.placement.index: replace(b.placement, center_m=b.center_m,
+                                                     yaw_rad=b.placement.yaw_rad + self._wall_to_site_yaw())
+                          for b in plan.bricks}
+        del by_index
+        out = MobileRun(SUCCEEDED, "")
+        laid: list[BrickPlacement] = []
+        for k, visit in enumerate(plan.visits):
+            station = plan.stations[visit.station]
+            stop = Stop(k, visit.station, start_s=base.time_s())
+            out.stops.append(stop)
+            why = self.drive_to(base, station.pose, stop)
+            if why:
+                return self._end(out, stop, base, why)
+            loc = self.fix(base, stop)
+            if isinstance(loc, str):
+                return self._end(out, stop, base, loc)
+            lay = [site_placement[i] for i in visit.bricks]
+            try:
+                arm_plan, scene = station_plan(plan.spec, self.model, self.ik, self.urdf_path, stop.estimate,
+                                               self.frames, lay, laid)
+            except ValueError as exc:
+                return self._end(out, stop, base, f"station {visit.station}: {exc}")
+            run = self.arm.run_wall(arm_port, arm_plan, scene, self.ik, profile, goal_id)
+            stop.run = run
+            stop.end_s = base.time_s()
+            records = run.result.records if run.result is not None else (run.builder.records if run.builder else [])
+            for i, p, rec in zip(visit.bricks, arm_plan.bricks, records, strict=False):
+                out.outcomes[i] = (p, rec)
+                if rec.outcome == "placed":
+                    laid.append(site_placement[i])
+            if run.state != SUCCEEDED:
+                return self._end(out, stop, base, f"station {visit.station}: {run.message}")
+        placed = sum(1 for _, r in out.outcomes.values() if getattr(r, "outcome", "") == "placed")
+        out.message = f"{placed} of {len(plan.bricks)} bricks placed from {len(plan.visits)} stops"
+        return out
+
+    def _wall_to_site_yaw(self) -> float:
+        spec = self.plan.spec
+        assert spec.site is not None
+        return math.radians(spec.site.heading_deg - spec.wall.heading_deg)
+
+    @staticmethod
+    def _end(out: MobileRun, stop: Stop, base: BasePort, why: str) -> MobileRun:
+        base.stop()
+        stop.end_s = base.time_s()
+        out.state, out.message = ABORTED, why
+        return out
