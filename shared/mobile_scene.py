@@ -35,6 +35,7 @@ BASE_BODY = BASE_PREFIX + "base_link"
 WHEEL_JOINTS = ("wheel_left_joint", "wheel_right_joint")   # URDF names; left first, as turtlebot3_node
 CASTER_LINKS = ("caster_back_left_link", "caster_back_right_link")
 MOUNT_FRAME = "arm_mount"
+SCAN_FRAME = "base_scan"   # the LDS-01's frame in the Waffle's URDF
 
 # The Waffle's wheel motors, Dynamixel XM430-W210-T at 12 V (ROBOTIS e-Manual, DYNAMIXEL X series
 # table of stall torque and no-load speed: 3.0 N m at 12.0 V, 2.3 A; 77 rev/min at 12.0 V).

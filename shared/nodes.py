@@ -53,8 +53,10 @@ CONTROLLER = Node("controller", "services.controller",
                   (t.COMMAND, t.CONTROLLER_STATE, t.CONTROLLER_STATUS, t.DIAGNOSTICS),
                   (t.JOINT_STATES, t.TRAJECTORY, t.ESTOP), "computed torque (and the other laws) at 1 kHz",
                   on_loop=True, actions=(FOLLOW_JOINT_TRAJECTORY,))
-PLANNER = Node("planner", "services.planner", (t.TRAJECTORY, t.GOAL, t.GOAL_STATUS, t.WALL_GOAL, t.WALL_STATUS),
-               (t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP), "motion and wall goals into trajectories",
+# on a mobile base it also drives the base between stations and localises it at each (docs/mobile.md)
+PLANNER = Node("planner", "services.planner",
+               (t.TRAJECTORY, t.GOAL, t.GOAL_STATUS, t.WALL_GOAL, t.WALL_STATUS, t.CMD_VEL, t.LOCALISATION),
+               (t.JOINT_STATES, t.CONTROLLER_STATUS, t.ESTOP, t.ODOM, t.SCAN), "motion and wall goals into trajectories",
                actions=(MOVE, BUILD_WALL), action_clients=(FOLLOW_JOINT_TRAJECTORY,))
 RECORDER = Node("recorder", "services.recorder", (t.DIAGNOSTICS,), t.ALL + t.WALL + t.ROS + t.MOBILE,
                 "every topic into MCAP")

@@ -6,6 +6,10 @@
     mason wall --wall my_wall.toml --profile minjerk
     mason wall --in-process                     the same cores (sim, controller, planner) in this process,
                                                 no bus: a quick check of a spec, and what bench/wall.py runs
+    mason wall --wall shared/config/long_wall.toml
+                                                a wall with a [site], built from the mobile base station by
+                                                station (docs/mobile.md); the launch file defaults to
+                                                shared/config/mobile_wall.toml
 """
 
 from __future__ import annotations
@@ -22,12 +26,14 @@ from shared.wall import WallSpec, WallSpecError, load_spec
 from tools.lib.wall_run import build_in_process, from_recording, send_wall_goal
 
 DEFAULT_LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
+MOBILE_LAUNCH = ROOT / "shared" / "config" / "mobile_wall.toml"   # the default for a wall with a [site]
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="mason wall", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", default=str(DEFAULT_LAUNCH), help="launch file (default: %(default)s)")
+    p.add_argument("--config", default=None, help=f"launch file (default: {DEFAULT_LAUNCH.relative_to(ROOT)}, or "
+                                                  f"{MOBILE_LAUNCH.relative_to(ROOT)} for a wall with a [site])")
     p.add_argument("--wall", default=None, help="wall spec (default: the launch file's sim.wall)")
     p.add_argument("--profile", default="time", help="planner profile of the free-space moves: time, minjerk or energy")
     p.add_argument("--in-process", action="store_true", help="run the cores in this process, without the bus")
@@ -37,14 +43,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds to wait for the result")
     args = p.parse_args(argv)
     try:
+        if args.config is None:
+            args.config = str(MOBILE_LAUNCH if args.wall and load_spec(args.wall).site is not None else DEFAULT_LAUNCH)
         cfg = config_mod.load(args.config)
         wall_path = args.wall or cfg.sim.wall
         if not wall_path:
             raise config_mod.ConfigError(f"{args.config}: sim.wall is empty and no --wall was given")
         spec = load_spec(wall_path)
+        if spec.site is not None and not cfg.base.enabled:
+            raise config_mod.ConfigError(f"{wall_path} has a [site]: it is built from a mobile base, and "
+                                         f"{args.config} has no [base] (try {MOBILE_LAUNCH.relative_to(ROOT)})")
     except (config_mod.ConfigError, WallSpecError) as exc:
         print(f"mason wall: {exc}", file=sys.stderr)
         return 2
+    if spec.site is not None:
+        return _mobile(args, cfg, spec, wall_path)
     if args.in_process:
         try:
             run = build_in_process(cfg, spec, args.profile)
@@ -107,6 +120,63 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         print(f"rerun:     {rrd}   (open with: rerun {rrd})")
     ok = result.state == WallStatus.SUCCEEDED and report.collisions == 0 and report.drops == 0
     return 0 if ok else 1
+
+
+def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
+    """A wall with a [site], from the mobile base: in this process, or over the bus."""
+    from services.planner.stations import StationError
+
+    if args.in_process:
+        from tools.lib.mobile_wall_run import build_mobile_in_process
+
+        try:
+            run = build_mobile_in_process(cfg, spec, args.profile)
+        except (StationError, WallSpecError) as exc:
+            print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
+            return 2
+        print(run.report.table())
+        print(f"simulated {run.sim_s:.2f} s in {run.wall_s:.2f} s of wall time (in-process)")
+        if args.json:
+            Path(args.json).write_text(json.dumps(run.report.to_json(), indent=2, allow_nan=True))
+        return 0 if run.report.ok else 1
+    from tools.lib.launcher import Launcher, run_goal
+    from tools.lib.mobile_wall_run import mobile_from_recording, station_plan_of
+
+    if Path(wall_path).resolve() != (ROOT / cfg.sim.wall).resolve():
+        print(f"mason wall: the sim's scene holds the site of {cfg.sim.wall}; the goal describes {wall_path}",
+              file=sys.stderr)
+    try:   # refuse a wall no stations build before starting anything (the planner plans them again)
+        plan = station_plan_of(cfg, spec)
+    except (StationError, WallSpecError) as exc:
+        print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
+        return 2
+    launcher = Launcher(args.config, echo=not args.quiet)
+    goal = BuildWallGoal(profile=args.profile, spec_toml=spec.source)
+    run = run_goal(launcher, "wall", lambda bus: send_wall_goal(bus, goal, args.timeout))
+    if run.failed():
+        print(f"mason wall: {run.failed()}")
+        return 1
+    (result, mcap), wall_s = run.outcome(), run.wall_s
+    if result.state == WallStatus.REJECTED:
+        print(f"mason wall: the planner refused the wall: {result.message}")
+        return 1
+    report = mobile_from_recording(mcap, plan, cfg, result)
+    report.wall.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
+    out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
+    out.write_text(json.dumps(report.to_json(), indent=2, allow_nan=True))
+    rrd = None
+    if not args.no_rrd:
+        from tools.lib.rerun_log import convert
+        rrd = Path(mcap).with_suffix(".rrd")
+        convert(mcap, rrd)
+    print()
+    print(report.table())
+    print(f"the run took {wall_s:.1f} s of wall time ({cfg.run.time_mode})")
+    print(f"report:    {out}")
+    print(f"recording: {mcap}")
+    if rrd:
+        print(f"rerun:     {rrd}   (open with: rerun {rrd})")
+    return 0 if result.state == WallStatus.SUCCEEDED and report.ok else 1
 
 
 if __name__ == "__main__":

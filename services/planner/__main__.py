@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from services.planner.base_port import BusBasePort
 from services.planner.core import PROFILES
 from services.planner.goals import FINAL_STATES, RECORDER_GONE, RECORDER_NEWS_S, GoalChannel, Job
 from services.planner.limits import Limits, PlanningError
@@ -89,7 +90,9 @@ class PlannerShell:
         self.move = GoalChannel(self, nodes.MOVE, topics.GOAL, topics.GOAL_STATUS, self.on_goal)
         bus.subscribe(topics.ESTOP, self.on_estop)
         bus.watch_services(self.on_service)
-        self.wall = WallShell(self, cfg, self.model, self.runner)   # wall goals share this worker and its busy flag
+        # wall goals share this worker and its busy flag; a wall with a [site] also drives the base
+        self.wall = WallShell(self, cfg, self.model, self.runner,
+                              (lambda: BusBasePort(bus, stop, self.alive)) if cfg.base.enabled else None)
 
     def now(self) -> Time:
         """The planner's clock: the stamp of the latest joint state (simulated time in a sim)."""

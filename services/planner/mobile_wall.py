@@ -18,21 +18,35 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 
 from services.planner.bricklaying import PlanningScene, check_lines
 from services.planner.localise import GOOD, LOST, UNCERTAIN, Localisation, LocaliseConfig, localise, wrap
-from services.planner.runner import ABORTED, SUCCEEDED, GoalRunner, Port, WallRun
+from services.planner.runner import (
+    ABORTED,
+    ACCEPTED,
+    ACTIVE,
+    CANCELED,
+    SUCCEEDED,
+    GoalRunner,
+    Port,
+    Signals,
+    WallRun,
+    outcomes,
+)
 from services.planner.stations import (
     WAFFLE_LENGTH_M,
     WAFFLE_WIDTH_M,
     StationPlan,
 )
+from shared.config import Config
 from shared.kinematics import ArmIK
+from shared.messages import BrickOutcome, Quaternion, Transform, Vector3
+from shared.mobile_scene import SCAN_FRAME
 from shared.robot import RobotModel
-from shared.site import Scan, SiteMap
+from shared.site import Scan, SiteMap, site_features
 from shared.wall import BrickPlacement, WallPlan, WallSpec, plan_placements
 
 Pose2 = tuple[float, float, float]   # x m, y m, heading rad
@@ -91,8 +105,18 @@ class BaseFrames:
     plate_half_m: float = 0.06
 
 
+class BaseLost(RuntimeError):
+    """The base (or its odometry, or its scanner) stopped answering; the message says which."""
+
+
 class BasePort(Protocol):
-    """What the station runner needs of the base."""
+    """What the station runner needs of the base. A method may raise BaseLost."""
+
+    def lost(self) -> str:
+        """Why the base cannot be driven now ('' when it can): it left the bus."""
+
+    def fixed(self, pose: Pose2, covariance: np.ndarray) -> None:
+        """Where the base was found at a stop (base_footprint, site frame) and the fix's 3 x 3 covariance."""
 
     def drive(self, v_m_s: float, omega_rad_s: float) -> None:
         """Command a twist and let one control period pass (10 ms)."""
@@ -136,7 +160,7 @@ class MobileRun:
     state: int
     message: str
     stops: list[Stop] = field(default_factory=list)
-    outcomes: dict[int, tuple[BrickPlacement, object]] = field(default_factory=dict)   # site brick -> (arm plan, record)
+    outcomes: dict[int, BrickOutcome] = field(default_factory=dict)   # every brick's, by the wall's numbers
 
 
 def drive_twist(pose: Pose2, target: Pose2, v_now_m_s: float, cfg: DriveConfig) -> tuple[float, float, float]:
@@ -176,6 +200,17 @@ def scanner_pose(base: Pose2, frames: BaseFrames) -> Pose2:
 
 def base_from_scanner(scanner: Pose2, frames: BaseFrames) -> Pose2:
     return compose(scanner, inverse((float(frames.scan_m[0]), float(frames.scan_m[1]), 0.0)))
+
+
+def footprint_covariance(scanner_cov: np.ndarray, heading_rad: float, frames: BaseFrames) -> np.ndarray:
+    """The covariance of base_footprint's pose from the scanner's: the scanner's offset on the base
+    turns a heading error into a position error."""
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    sx, sy = float(frames.scan_m[0]), float(frames.scan_m[1])
+    # footprint = scanner - R(heading) s: its derivative by the heading is -R'(heading) s
+    j = np.array([[1.0, 0.0, s * sx + c * sy], [0.0, 1.0, -c * sx + s * sy], [0.0, 0.0, 1.0]])
+    cov: np.ndarray = j @ scanner_cov @ j.T
+    return cov
 
 
 def station_plan(spec: WallSpec, model: RobotModel, ik: ArmIK, urdf_path: str, base: Pose2, frames: BaseFrames,
@@ -220,6 +255,7 @@ class StationRunner:
         self.site_from_odom: Pose2 | None = None   # set at the first fix
         self.driven_m = 0.0                         # since the last fix
         self.standing_at: Pose2 | None = None       # the last fix, while the base has not driven since
+        self.signals: Signals | None = None         # the goal's, while it runs
 
     def estimate(self, base: BasePort) -> Pose2:
         """Where the base is now: the last fix carried on by odometry (the start pose before any)."""
@@ -257,6 +293,10 @@ class StationRunner:
             v, omega, along = drive_twist(pose, target, v, cfg)
             if abs(along) <= cfg.stop_tol_m:
                 break
+            why = base.lost() or self._signal()
+            if why:
+                base.stop()
+                return f"{why} while driving to station {stop.station} ({abs(along) * 1e3:.0f} mm short)"
             seq, scan = base.latest_scan()
             if scan is not None and seq != seen:
                 seen = seq
@@ -280,6 +320,11 @@ class StationRunner:
         stop.drive_s = base.time_s() - t0
         self.driven_m += stop.drive_m
         return ""
+
+    def _signal(self) -> str:
+        """Why the goal must stop (a cancel, an e-stop, a lost peer), '' when it need not."""
+        sig = self.signals
+        return (sig.abort or sig.cancel or sig.peer_lost) if sig is not None else ""
 
     def fix(self, base: BasePort, stop: Stop) -> Localisation | str:
         """Localise the standing base: the fix, or why there is none."""
@@ -308,48 +353,66 @@ class StationRunner:
             return f"{what} at station {stop.station} after {len(scans)} scans: {loc.reason}"
         pose = base_from_scanner((float(loc.pose[0]), float(loc.pose[1]), float(loc.pose[2])), self.frames)
         stop.estimate = pose
+        base.fixed(pose, footprint_covariance(loc.covariance, float(loc.pose[2]), self.frames))
         self.site_from_odom = compose(pose, inverse(odom))
         self.driven_m = 0.0
         self.standing_at = pose
         return loc
 
     def run(self, base: BasePort, arm_port: Port, profile: str = "time", goal_id: str = "") -> MobileRun:
+        """Every visit of the plan in turn; publishes the wall goal's statuses through `arm_port`
+        (each visit's as feedback, with the wall's brick numbers) and its result, every brick's
+        outcome in it."""
         plan = self.plan
-        by_index = {b.placement.index: b.placement for b in plan.bricks}
-        site_placement = {b.placement.index: replace(b.placement, center_m=b.center_m,
-                                                     yaw_rad=b.placement.yaw_rad + self._wall_to_site_yaw())
+        self.signals = arm_port.signals
+        turn = self._wall_to_site_yaw()
+        site_placement = {b.placement.index: replace(b.placement, center_m=b.center_m, yaw_rad=b.placement.yaw_rad + turn)
                           for b in plan.bricks}
-        del by_index
         out = MobileRun(SUCCEEDED, "")
+        out.outcomes = {i: _pending(p) for i, p in site_placement.items()}
         laid: list[BrickPlacement] = []
+        total = len(plan.bricks)
+        arm_port.publish(ACCEPTED, f"{total} bricks from {len(plan.visits)} stops at {len(plan.stations)} stations, "
+                                   f"{plan.drive_m:.2f} m of driving, profile {profile}", brick_count=total)
         for k, visit in enumerate(plan.visits):
             station = plan.stations[visit.station]
             stop = Stop(k, visit.station, start_s=base.time_s())
             out.stops.append(stop)
-            why = self.drive_to(base, station.pose, stop)
-            if why:
-                return self._end(out, stop, base, why)
-            loc = self.fix(base, stop)
+            where = f"stop {k + 1} of {len(plan.visits)}, station {visit.station}"
+            arm_port.publish(ACTIVE, f"{where}: driving", brick=visit.bricks[0], brick_count=total, phase="drive")
+            try:
+                why = self.drive_to(base, station.pose, stop)
+                if why:
+                    return self._end(out, stop, base, arm_port, why)
+                arm_port.publish(ACTIVE, f"{where}: localising", brick=visit.bricks[0], brick_count=total,
+                                 phase="localise")
+                loc = self.fix(base, stop)
+            except BaseLost as exc:
+                return self._end(out, stop, base, arm_port, f"{where}: {exc}")
             if isinstance(loc, str):
-                return self._end(out, stop, base, loc)
+                return self._end(out, stop, base, arm_port, loc)
             lay = [site_placement[i] for i in visit.bricks]
             try:
                 arm_plan, scene = station_plan(plan.spec, self.model, self.ik, self.urdf_path, stop.estimate,
                                                self.frames, lay, laid)
             except ValueError as exc:
-                return self._end(out, stop, base, f"station {visit.station}: {exc}")
-            run = self.arm.run_wall(arm_port, arm_plan, scene, self.ik, profile, goal_id)
+                return self._end(out, stop, base, arm_port, f"{where}: {exc}")
+            run = self.arm.run_wall(cast(Port, _VisitPort(arm_port, visit.bricks, total, where)), arm_plan, scene,
+                                    self.ik, profile, goal_id)
             stop.run = run
             stop.end_s = base.time_s()
             records = run.result.records if run.result is not None else (run.builder.records if run.builder else [])
-            for i, p, rec in zip(visit.bricks, arm_plan.bricks, records, strict=False):
-                out.outcomes[i] = (p, rec)
-                if rec.outcome == "placed":
-                    laid.append(site_placement[i])
+            for o, i in zip(outcomes(arm_plan, records, run.planning_s), visit.bricks, strict=False):
+                p = site_placement[i]
+                out.outcomes[i] = replace(o, index=i, course=p.course, position=p.position,
+                                          target=Transform(Vector3(*map(float, p.center_m)), Quaternion.about_z(p.yaw_rad)))
+                if o.outcome == BrickOutcome.PLACED:
+                    laid.append(p)
             if run.state != SUCCEEDED:
-                return self._end(out, stop, base, f"station {visit.station}: {run.message}")
-        placed = sum(1 for _, r in out.outcomes.values() if getattr(r, "outcome", "") == "placed")
-        out.message = f"{placed} of {len(plan.bricks)} bricks placed from {len(plan.visits)} stops"
+                return self._end(out, stop, base, arm_port, f"{where}: {run.message}", run.state)
+        placed = sum(o.outcome == BrickOutcome.PLACED for o in out.outcomes.values())
+        out.message = f"{placed} of {total} bricks placed from {len(plan.visits)} stops"
+        self._final(arm_port, out)
         return out
 
     def _wall_to_site_yaw(self) -> float:
@@ -357,9 +420,65 @@ class StationRunner:
         assert spec.site is not None
         return math.radians(spec.site.heading_deg - spec.wall.heading_deg)
 
-    @staticmethod
-    def _end(out: MobileRun, stop: Stop, base: BasePort, why: str) -> MobileRun:
-        base.stop()
-        stop.end_s = base.time_s()
-        out.state, out.message = ABORTED, why
+    def _end(self, out: MobileRun, stop: Stop, base: BasePort, arm_port: Port, why: str,
+             state: int = ABORTED) -> MobileRun:
+        """The goal ends here: the base stopped, the arm at rest (the goal runner left it so)."""
+        try:
+            base.stop()
+            stop.end_s = base.time_s()
+        except BaseLost:
+            pass   # a base that is gone is stopped by its own watchdog
+        out.state, out.message = (CANCELED if state == CANCELED else ABORTED), why
+        self._final(arm_port, out)
         return out
+
+    @staticmethod
+    def _final(arm_port: Port, out: MobileRun) -> None:
+        bricks = [out.outcomes[i] for i in sorted(out.outcomes)]
+        arm_port.publish(out.state, out.message, brick_count=len(bricks), bricks=bricks)
+
+
+def _pending(p: BrickPlacement) -> BrickOutcome:
+    return BrickOutcome(p.index, p.course, p.position, p.kind, BrickOutcome.PENDING,
+                        target=Transform(Vector3(*map(float, p.center_m)), Quaternion.about_z(p.yaw_rad)))
+
+
+class _VisitPort:
+    """The goal runner's port for one visit: the arm port itself, but the visit's statuses are the
+    wall goal's feedback, with the wall's brick numbers, and its end is not the goal's."""
+
+    def __init__(self, port: Port, bricks: tuple[int, ...], total: int, where: str):
+        self._port, self._bricks, self._total, self._where = port, bricks, total, where
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._port, name)
+
+    def publish(self, state: int, message: str, **fields: object) -> None:
+        if state != ACTIVE:
+            return   # the visit's acceptance and end: the station runner says what the goal's are
+        local = fields.get("brick", 0)
+        brick = self._bricks[local] if isinstance(local, int) and 0 <= local < len(self._bricks) else 0
+        self._port.publish(ACTIVE, f"{self._where}: {message}", brick=brick, brick_count=self._total,
+                           phase=fields.get("phase", ""))
+
+
+def start_pose(spec: WallSpec, plan: StationPlan) -> Pose2:
+    """Where the base starts: the site's base_start, or the first stop's station."""
+    assert spec.site is not None
+    if spec.site.base_start:
+        x, y, heading_deg = spec.site.base_start
+        return x, y, math.radians(heading_deg)
+    return plan.stations[plan.visits[0].station].pose
+
+
+def station_runner(spec: WallSpec, cfg: Config, model: RobotModel, ik: ArmIK, arm: GoalRunner) -> StationRunner:
+    """The station plan of `spec` for the arm and base of launch file `cfg`, and its runner
+    (StationError when no stations build the wall)."""
+    from services.planner.stations import ArmClearance, frame_offset, plan_stations
+
+    mount = frame_offset(cfg.base.urdf_path, cfg.base.mount_frame)
+    frames = BaseFrames(frame_offset(cfg.base.urdf_path, SCAN_FRAME), mount)
+    plan = plan_stations(spec, ik, mount, ArmClearance(cfg.robot.urdf_path, ik.chain.joint_names,
+                                                         spec.motion.collision_margin_m))
+    site = site_features(spec, float(frames.scan_m[2]))
+    return StationRunner(plan, site, frames, arm, model, ik, str(cfg.robot.urdf_path), start_pose(spec, plan))

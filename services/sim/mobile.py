@@ -28,6 +28,7 @@ from shared.mobile_scene import (
     BASE_PREFIX,
     FOOTPRINT_BODY,
     MOUNT_FRAME,
+    SCAN_FRAME,
     WAFFLE_URDF,
     WHEEL_FRICTION,
     WHEEL_JOINTS,
@@ -37,8 +38,6 @@ from shared.mobile_scene import (
 )
 from shared.site import Scan
 from shared.wall import WallSpec
-
-SCAN_FRAME = "base_scan"   # the LDS-01's frame in the Waffle's URDF
 
 # XM430 Present Velocity: units of 0.229 rev/min (ROBOTIS e-Manual, XM430 control table)
 VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * math.pi / 60.0

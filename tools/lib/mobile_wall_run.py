@@ -14,16 +14,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from itertools import pairwise
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from services.base.core import DiffDrive
+from shared import topics
 from shared.config import Config
 from shared.goal_client import STATE_NAMES
-from shared.messages import BrickOutcome
+from shared.messages import BrickOutcome, WallStatus
 from shared.site import Scan
 from shared.wall import WallPlan, WallSpec
 from tools.lib.wall_run import InProcessPort, WallReport, measure
@@ -38,6 +40,7 @@ BASE_PERIOD_S = 0.01      # the base's control period (turtlebot3_node's 100 Hz)
 SCAN_PERIOD_S = 0.2       # the LDS-01 at 300 rpm
 # where the base is put down against where the plan starts it: by hand, a centimetre and a degree off
 PLACEMENT_ERROR = (0.012, -0.008, math.radians(0.8))
+TOLERANCE_MM, TOLERANCE_DEG = 2.0, 1.0   # every brick within this of its place on the site
 
 
 class MobilePort(InProcessPort):
@@ -52,6 +55,7 @@ class MobilePort(InProcessPort):
         self.scan: Scan | None = None
         self.truth_at: dict[float, tuple[float, float, float]] = {}   # ground truth after each `scans` call, by time
         self.base_path: list[tuple[float, float, float, float]] = []   # t, x, y, yaw (ground truth, 10 Hz)
+        self.fixes: list[tuple[float, Pose2, np.ndarray]] = []         # the station runner's fixes
         self._base_every = round(BASE_PERIOD_S * 1e9 / sim.dt_ns)
         self._scan_every = round(SCAN_PERIOD_S * 1e9 / sim.dt_ns)
 
@@ -105,6 +109,12 @@ class MobilePort(InProcessPort):
     def stop(self) -> None:
         self.drive_core.command(self.time_s(), 0.0, 0.0)
 
+    def lost(self) -> str:
+        return ""   # the base's drive runs in this process: it cannot leave
+
+    def fixed(self, pose: Pose2, covariance: np.ndarray) -> None:
+        self.fixes.append((self.time_s(), pose, covariance))
+
 
 @dataclass
 class StopReport:
@@ -133,6 +143,18 @@ class MobileReport:
     joint_error_mm: float               # ... and largest error of the joint between them
     alignment_pairs: int
     path: list[tuple[float, float, float, float]] = field(default_factory=list, repr=False)
+
+    @property
+    def ok(self) -> bool:
+        """Every brick placed within the tolerance, nothing hit, nothing dropped."""
+        w = self.wall
+        return (w.state == "succeeded" and w.placed == w.total and w.collisions == 0 and w.drops == 0
+                and w.max_error_mm <= TOLERANCE_MM and w.max_yaw_error_deg <= TOLERANCE_DEG)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["wall"] = self.wall.to_json()
+        return out
 
     def table(self) -> str:
         lines = [self.wall.table(), "stops:"]
@@ -213,40 +235,34 @@ def build_mobile_in_process(cfg: Config, spec: WallSpec, profile: str = "time", 
                             placement_error: Pose2 = PLACEMENT_ERROR, max_bricks: int | None = None,
                             sim_setup: object = None) -> MobileInProcessRun:
     """The wall of `spec` (with a [site]) built from the base of `cfg` ([base]), in this process.
-    The base starts at the first stop's station, put down `placement_error` off it (x m, y m, yaw
-    rad in the station's frame); the planner knows only the station. `max_bricks` lays only the
+    The base starts where the site puts it (site.base_start, else the first stop's station), put
+    down `placement_error` off it (x m, y m, yaw rad in its own frame); the planner knows only
+    where it should be. `max_bricks` lays only the
     first bricks of the plan's order (quick runs); `sim_setup(sim)` changes the scene first."""
     from services.controller.__main__ import make_controller
     from services.planner.bricklaying import seed_planner
     from services.planner.limits import Limits
-    from services.planner.mobile_wall import BaseFrames, StationRunner, compose
+    from services.planner.mobile_wall import compose, start_pose, station_runner
     from services.planner.runner import GoalRunner
-    from services.planner.stations import ArmClearance, frame_offset, mount_offset, plan_stations
-    from services.sim.mobile import SCAN_FRAME, MobileSim
+    from services.sim.mobile import MobileSim
     from shared.kinematics import arm_ik
     from shared.robot import RobotModel
-    from shared.site import site_features
 
     t_wall = time.perf_counter()
     seed_planner(cfg.run.seed)
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
     ik = arm_ik(model)
-    mount = mount_offset(cfg.base.urdf_path, cfg.base.mount_frame)
-    splan = plan_stations(spec, ik, mount, ArmClearance(cfg.robot.urdf_path, ik.chain.joint_names,
-                                                        spec.motion.collision_margin_m))
-    if max_bricks is not None:
-        splan = _first_bricks(splan, max_bricks)
-    first = splan.stations[splan.visits[0].station].pose
-    sim = MobileSim.from_config(cfg, spec, compose(first, placement_error))
-    if callable(sim_setup):
-        sim_setup(sim)
-    port = MobilePort(sim, make_controller(cfg))
-    frames = BaseFrames(frame_offset(cfg.base.urdf_path, SCAN_FRAME), mount)
-    smap = site_features(spec, float(frames.scan_m[2]))
     p = cfg.planner
     arm = GoalRunner(model, Limits.for_model(model, p.max_velocity, p.max_acceleration, p.max_jerk), p,
                      cfg.bus.wait_timeout_s)
-    runner = StationRunner(splan, smap, frames, arm, model, ik, str(cfg.robot.urdf_path), first)
+    runner = station_runner(spec, cfg, model, ik, arm)
+    if max_bricks is not None:
+        runner.plan = _first_bricks(runner.plan, max_bricks)
+    splan = runner.plan
+    sim = MobileSim.from_config(cfg, spec, compose(start_pose(spec, splan), placement_error))
+    if callable(sim_setup):
+        sim_setup(sim)
+    port = MobilePort(sim, make_controller(cfg))
     t0_s = port.time_s()
     run = runner.run(port, port, profile, "in-process")
     report = mobile_report(splan, run, port, t0_s)
@@ -266,8 +282,6 @@ def _first_bricks(plan: StationPlan, n: int) -> StationPlan:
 
 
 def mobile_report(plan: StationPlan, run: MobileRun, port: MobilePort, t0_s: float) -> MobileReport:
-    from services.planner.runner import outcomes
-
     sim = port.msim
     assert sim.bricks is not None
     tf = sim.bricks.poses(sim.time_ns)
@@ -275,15 +289,7 @@ def mobile_report(plan: StationPlan, run: MobileRun, port: MobilePort, t0_s: flo
     for t in tf.transforms:
         r, q = t.transform.translation, t.transform.rotation
         poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
-    outs = []
-    for stop in run.stops:
-        if stop.run is None or stop.run.builder is None:
-            continue
-        arm_plan = stop.run.builder.plan
-        records = stop.run.result.records if stop.run.result is not None else stop.run.builder.records
-        visit = plan.visits[stop.visit]
-        for o, i in zip(outcomes(arm_plan, records, stop.run.planning_s), visit.bricks, strict=False):
-            outs.append(replace(o, index=i))
+    outs = [run.outcomes[i] for i in sorted(run.outcomes)]
     laid_plan = site_plan(plan)
     in_plan = {i for v in plan.visits for i in v.bricks}
     laid_plan.bricks = [b for b in laid_plan.bricks if b.index in in_plan]
@@ -306,3 +312,106 @@ def mobile_report(plan: StationPlan, run: MobileRun, port: MobilePort, t0_s: flo
     straight, across, joint, pairs = wall_metrics(plan, wall, poses)
     return MobileReport(wall, stops, 3600.0 * wall.placed / span if span > 0 else 0.0, span,
                         max(straight, default=math.nan), straight, across, joint, pairs, list(port.base_path))
+
+
+def station_plan_of(cfg: Config, spec: WallSpec) -> StationPlan:
+    """The station plan the planner makes for `spec` with the arm and base of `cfg`."""
+    from services.planner.mobile_wall import station_runner
+    from services.planner.runner import GoalRunner
+    from shared.kinematics import arm_ik
+    from shared.robot import RobotModel
+
+    model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
+    return station_runner(spec, cfg, model, arm_ik(model), cast(GoalRunner, None)).plan
+
+
+def mobile_from_recording(path: str | Path, plan: StationPlan, cfg: Config, status: WallStatus | None = None
+                          ) -> MobileReport:
+    """The report of a recorded mobile wall run: ground truth from the file (sim/bricks, sim/base_pose,
+    sim/arm_contacts), the planner's fixes (planner/localisation) and outcomes (`status`, or the
+    last final planner/wall_status)."""
+    from services.planner.base_port import pose_of
+    from services.planner.mobile_wall import compose
+    from services.planner.stations import frame_offset
+    from shared.goal_client import FINAL
+    from shared.recording.reader import iter_messages
+    from shared.wall import slot_pose
+
+    keys = {topics.JOINT_STATES.key, topics.BRICKS.key, topics.ARM_CONTACTS.key, topics.WALL_STATUS.key,
+            topics.BASE_TRUTH.key, topics.LOCALISATION.key, topics.SCAN.key}
+    power: dict[int, float] = {}
+    last_tf: Any = None
+    contacts: tuple[int, int, list[str]] = (0, 0, [])
+    final, accepted_s = status, math.nan
+    truth: list[tuple[float, Pose2]] = []
+    fixes: list[tuple[float, Pose2, float, float]] = []
+    scans_at: list[float] = []
+    localising_s: list[float] = []
+    for key, msg, _, _ in iter_messages(path, keys):
+        if key == topics.JOINT_STATES.key:
+            if len(msg.effort) == len(msg.velocity):
+                power[msg.header.stamp.ns] = float(np.dot(msg.effort, msg.velocity))
+        elif key == topics.BRICKS.key:
+            last_tf = msg
+        elif key == topics.ARM_CONTACTS.key:
+            if msg.events >= contacts[0]:
+                contacts = (int(msg.events), int(msg.steps), list(msg.pairs))
+        elif key == topics.BASE_TRUTH.key:
+            truth.append((msg.header.stamp.ns * 1e-9, pose_of(msg)))
+        elif key == topics.SCAN.key:
+            scans_at.append(msg.header.stamp.ns * 1e-9)
+        elif key == topics.LOCALISATION.key:
+            c = np.asarray(msg.pose.covariance).reshape(6, 6)
+            q = msg.pose.pose.orientation
+            fixes.append((msg.header.stamp.ns * 1e-9, (msg.pose.pose.position.x, msg.pose.pose.position.y,
+                                                         math.atan2(2 * (q.w * q.z + q.x * q.y),
+                                                                    1 - 2 * (q.y * q.y + q.z * q.z))),
+                          math.sqrt(max(np.linalg.eigvalsh(c[:2, :2]))), math.degrees(math.sqrt(c[5, 5]))))
+        elif key == topics.WALL_STATUS.key:
+            if msg.state == WallStatus.ACCEPTED and math.isnan(accepted_s):
+                accepted_s = msg.header.stamp.ns * 1e-9
+            if msg.state == WallStatus.ACTIVE and msg.phase == "localise":
+                localising_s.append(msg.header.stamp.ns * 1e-9)
+            if status is None and msg.state in FINAL:
+                final = msg
+    poses = {}
+    if last_tf is not None:
+        for tr in last_tf.transforms:
+            r, q = tr.transform.translation, tr.transform.rotation
+            poses[tr.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    order = sorted(power)
+    outs = list(final.bricks) if final is not None else []
+    laid_plan = site_plan(plan)
+    slots = []
+    if truth:
+        mount = frame_offset(cfg.base.urdf_path, cfg.base.mount_frame)
+        arm = compose(truth[-1][1], (float(mount[0]), float(mount[1]), 0.0))
+        for kind, n in laid_plan.magazine.items():
+            if n:
+                c, _ = slot_pose(plan.spec, kind)
+                x, y, _ = compose(arm, (float(c[0]), float(c[1]), 0.0))
+                slots.append(np.array([x, y, float(mount[2]) + float(c[2])]))
+    wall = measure(laid_plan, outs, poses, np.array(order, dtype=np.int64) * 1e-9, np.array([power[k] for k in order]),
+                   contacts, final.goal_id if final else "", STATE_NAMES[final.state] if final else "no result",
+                   final.message if final else "", slots=slots)
+    truth_t = np.array([t for t, _ in truth])
+    stops = []
+    prev: Pose2 | None = truth[0][1] if truth else None
+    for k, (t_s, est, sig_m, sig_deg) in enumerate(fixes):
+        j = int(np.argmin(np.abs(truth_t - t_s))) if len(truth_t) else -1
+        tp = truth[j][1] if j >= 0 else (math.nan, math.nan, math.nan)
+        drive = math.hypot(tp[0] - prev[0], tp[1] - prev[1]) if prev is not None else math.nan
+        prev = tp
+        began = max([s for s in localising_s if s <= t_s], default=t_s)
+        n_scans = sum(1 for s in scans_at if began < s <= t_s)
+        err_deg = math.degrees((est[2] - tp[2] + math.pi) % (2 * math.pi) - math.pi)
+        visit = plan.visits[k] if k < len(plan.visits) else None
+        stops.append(StopReport(k, visit.station if visit else -1, drive, math.nan, n_scans, "good",
+                                math.hypot(est[0] - tp[0], est[1] - tp[1]) * 1e3, err_deg, sig_m * 1e3, sig_deg,
+                                len(visit.bricks) if visit else 0))
+    ends = [b.end.ns * 1e-9 for b in outs if b.outcome == BrickOutcome.PLACED]
+    span = (max(ends) - accepted_s) if ends and not math.isnan(accepted_s) else 0.0
+    straight, across, joint, pairs = wall_metrics(plan, wall, poses)
+    path = [(t, *p) for t, p in truth[::5]]
+    return MobileReport(wall, stops, 3600.0 * wall.placed / span if span > 0 else 0.0, span,
+                        max(straight, default=math.nan), straight, across, joint, pairs, path)
