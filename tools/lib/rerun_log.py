@@ -749,7 +749,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
         kinds = {j: joint_order.get(j, "revolute") for j in joints}
         rrd.parent.mkdir(parents=True, exist_ok=True)
         stream.set_log_time_enabled(False)   # one timeline: sim_time (a log_time would be the conversion's)
-        stream.save(rrd, default_blueprint=vm.blueprint(robot, kinds))
+        stream.save(rrd, default_blueprint=vm.blueprint(robot, kinds, base="/" + topics.BASE_TRUTH.key in rec.counts))
         stream.send_recording_name(files.name)
         vm.series_styles(stream, joints)
 
@@ -768,10 +768,16 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
             if rec.parts:   # the metadata above is the first part's
                 text += "\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
+        mobile = "/" + topics.BASE_TRUTH.key in rec.counts
+        if mobile:   # the arm on its base: the base, its paths, the scans and the site
+            from tools.lib.replay_base import SITE_FRAME, log_base, read_mobile
+            base_drawn = log_base(stream, read_mobile(files.paths, until_s), tree.root_link().name if urdf_bytes
+                                  else None, rec.attachments.get("launch.toml"))
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
             from tools.lib.replay_wall import log_wall
-            log_wall(stream, _wall_source(files, Path(tmp)), tree.root_link().name if urdf_bytes else None,
-                     until_s=until_s)
+            # a mobile run's bricks are in the site frame; a fixed arm's world is its root link's
+            log_wall(stream, _wall_source(files, Path(tmp)),
+                     SITE_FRAME if mobile else tree.root_link().name if urdf_bytes else None, until_s=until_s)
         stream.flush()
         stream.disconnect()
 
@@ -779,6 +785,8 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
     result = {"mcap": files.label, "rrd": str(rrd), "messages": dict(rec.counts),
               "undecodable": dict(rec.undecodable), "duration_s": duration_s, "joints": joints,
               "robot": robot, "spawned": False, "parts": [str(p) for p in files.paths]}
+    if mobile:
+        result["base"] = base_drawn
     if spawn:
         if has_display():
             # detached, so the viewer outlives this command

@@ -89,9 +89,10 @@ def series_styles(stream: rr.RecordingStream, joints: list[str]) -> None:
                            static=True)
 
 
-def blueprint(robot: str | None, kinds: dict[str, str], live: bool = False) -> rrb.Blueprint:
+def blueprint(robot: str | None, kinds: dict[str, str], live: bool = False, base: bool = False) -> rrb.Blueprint:
     """The 3-D view large on the left over the logs, one tab per quantity of per-joint plots; live,
-    the time cursor follows the newest data (playing would crawl at the frame rate of a slow renderer)."""
+    the time cursor follows the newest data (playing would crawl at the frame rate of a slow renderer).
+    `base`: a mobile run, with a tab of the base's pose by ground truth and odometry (tools/lib/replay_base.py)."""
     def plots(tab: str) -> rrb.Container:
         origin = PLOTS[tab][0]
         views = [rrb.TimeSeriesView(name=f"{j} ({unit(tab, kind)})", origin=origin.format(j))
@@ -107,13 +108,20 @@ def blueprint(robot: str | None, kinds: dict[str, str], live: bool = False) -> r
                          rrb.TextDocumentView(name="launch.toml", origin="/run/launch.toml"),
                          rrb.TextDocumentView(name="metadata", origin="/run/metadata")),
                 row_shares=[3, 1]),
-            rrb.Tabs(*(plots(tab) for tab in PLOTS)),
+            rrb.Tabs(*(plots(tab) for tab in PLOTS), *([base_plots()] if base else [])),
             column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline=SIM_TIME, state="collapsed", play_state="following" if live else None),
         collapse_panels=False,
     )
+
+
+def base_plots() -> rrb.Container:
+    """The mobile base's x, y and yaw by ground truth and odometry, and the odometry's error."""
+    return rrb.Grid(*(rrb.TimeSeriesView(name=name, origin=origin) for name, origin in (
+        ("x (m)", "/base/x"), ("y (m)", "/base/y"), ("yaw (rad)", "/base/yaw"),
+        ("odometry error (m, rad)", "/base/odom_error"))), name="base", grid_columns=2)
 
 
 # --- events as text logs -------------------------------------------------------------------------
