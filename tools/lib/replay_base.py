@@ -234,9 +234,9 @@ def log_base(stream: rr.RecordingStream, run: MobileRun, arm_root: str | None,
         except ValueError as exc:
             log.warning("the arm not placed on the base: %s", exc)
         else:
-            stream.log("transforms/arm_mount", rr.Transform3D(translation=mount_m, quaternion=mount_q,
-                                                              parent_frame=FOOTPRINT_FRAME, child_frame=arm_root),
-                       static=True)
+            mount = rr.Transform3D(translation=mount_m, quaternion=rr.Quaternion(xyzw=mount_q),
+                                   parent_frame=FOOTPRINT_FRAME, child_frame=arm_root)
+            stream.log("transforms/arm_mount", mount, static=True)
     truth = run.truth
     if len(truth.t_s):
         n = len(truth.t_s)
