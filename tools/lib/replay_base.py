@@ -28,9 +28,17 @@ from rerun.urdf import UrdfTree
 
 from shared import topics
 from shared.config import ROOT
-from shared.messages import DecodeError, LaserScan, Odometry, WallGoal
+from shared.messages import DecodeError, LaserScan, WallGoal, message_type
 from shared.wall import SiteConfig, WallSpecError, parse_spec
-from tools.lib.rerun_log import _quat_mul, _rotate_rows, joint_chain, joint_transforms
+from tools.lib.rerun_log import (
+    Recording,
+    _get,
+    _quat_mul,
+    _rotate_rows,
+    decode_columns,
+    joint_chain,
+    joint_transforms,
+)
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = "sim_time"
@@ -73,36 +81,52 @@ class MobileRun:
     site: SiteConfig | None = None
 
 
-def track_of(messages: list[Odometry]) -> Track:
-    """The poses of Odometry messages as arrays, sorted by their header stamps."""
-    if not messages:
+_POSE_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "pose.pose.position.x", "pose.pose.position.y",
+                "pose.pose.position.z", "pose.pose.orientation.x", "pose.pose.orientation.y",
+                "pose.pose.orientation.z", "pose.pose.orientation.w")
+
+
+def track_of(rec: Recording, key: str, until_s: float | None = None) -> Track:
+    """The poses of one Odometry topic, decoded as columns (rerun_log's columnar decoding), in stamp
+    order, up to `until_s` of sim time."""
+    rows: list[np.ndarray] = []   # (N, 9) of _POSE_FIELDS
+    for msgtype, payloads in rec.raw.get(key, []):
+        decoded = decode_columns(msgtype, payloads.blocks(), list(_POSE_FIELDS))
+        if decoded.undecodable:
+            rec.undecodable["/" + key] += decoded.undecodable
+        rows += [np.column_stack([cols[f][:, 0].astype(float) for f in _POSE_FIELDS]) for _, cols in decoded.groups]
+        rows += [np.array([[float(_get(msg, f)) for f in _POSE_FIELDS]]) for msg in decoded.singles]
+    if not rows:
         return Track()
-    t = np.array([m.header.stamp.ns * 1e-9 for m in messages])
-    xyz = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in messages])
-    q = np.array([[o.x, o.y, o.z, o.w] for o in (m.pose.pose.orientation for m in messages)])
-    order = np.argsort(t, kind="stable")
-    return Track(t[order], xyz[order], q[order])
-
-
-def read_mobile(paths: list[Path], until_s: float | None = None) -> MobileRun:
-    """sim/base_pose, /odom, /scan and the last wall goal's [site] of one recording (every part of it)."""
-    from mcap.reader import make_reader
-
-    wanted = {"/" + t.key: t for t in (topics.BASE_TRUTH, topics.ODOM, topics.SCAN, topics.WALL_GOAL)}
-    got: dict[str, list[Any]] = {k: [] for k in wanted}
-    for path in paths:
-        with path.open("rb") as f:
-            for _schema, channel, msg in make_reader(f).iter_messages(topics=list(wanted), log_time_order=False):
-                try:
-                    got[channel.topic].append(wanted[channel.topic].type.decode(msg.data))
-                except DecodeError:
-                    continue
+    a = np.concatenate(rows)
+    t = a[:, 0] + a[:, 1] * 1e-9
+    keep = np.argsort(t, kind="stable")
     if until_s is not None:
-        for key in ("/" + topics.BASE_TRUTH.key, "/" + topics.ODOM.key, "/" + topics.SCAN.key):
-            got[key] = [m for m in got[key] if m.header.stamp.ns * 1e-9 <= until_s]
-    scans = sorted(((m.header.stamp.ns * 1e-9, m) for m in got["/" + topics.SCAN.key]), key=lambda s: s[0])
-    return MobileRun(track_of(got["/" + topics.BASE_TRUTH.key]), track_of(got["/" + topics.ODOM.key]), scans,
-                     site_of(got["/" + topics.WALL_GOAL.key]))
+        keep = keep[t[keep] <= until_s]
+    return Track(t[keep], a[keep, 2:5], a[keep, 5:9])
+
+
+def _messages(rec: Recording, key: str) -> list[Any]:
+    """Every message of a RAW topic, decoded one by one (the few of them: scans at 5 Hz, wall goals)."""
+    out = []
+    for msgtype, payloads in rec.raw.get(key, []):
+        cls: Any = message_type(msgtype)
+        for data in payloads.messages():
+            try:
+                out.append(cls.decode(data))
+            except DecodeError:
+                rec.undecodable["/" + key] += 1
+    return out
+
+
+def read_mobile(rec: Recording, until_s: float | None = None) -> MobileRun:
+    """sim/base_pose, /odom, /scan (up to `until_s` of sim time) and the last wall goal's [site] of a
+    recording read by rerun_log.read_recording."""
+    scans = sorted(((m.header.stamp.ns * 1e-9, m) for m in _messages(rec, topics.SCAN.key)), key=lambda s: s[0])
+    if until_s is not None:
+        scans = [s for s in scans if s[0] <= until_s]
+    return MobileRun(track_of(rec, topics.BASE_TRUTH.key, until_s), track_of(rec, topics.ODOM.key, until_s), scans,
+                     site_of(_messages(rec, topics.WALL_GOAL.key)))
 
 
 def site_of(goals: list[WallGoal]) -> SiteConfig | None:

@@ -70,6 +70,8 @@ class Recording:
     attachments: dict[str, bytes] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)   # of the first part of a split recording
     parts: list[str] = field(default_factory=list)   # file names of a split recording's parts, in order
+    # bus key -> (message type, messages) of the RAW topics, not decoded here
+    raw: dict[str, list[tuple[str, Payloads]]] = field(default_factory=lambda: defaultdict(list))
     first_ns: int | None = None
     last_ns: int | None = None
 
@@ -362,6 +364,8 @@ def _cut_few(where: str, data: bytes, starts: list[int], out: Payloads) -> None:
 
 
 EVENTS = vm.EVENTS
+# gathered but left as bytes, for tools/lib/replay_base.py to decode (the mobile base's poses and scans)
+RAW = {topics.BASE_TRUTH.key, topics.ODOM.key, topics.SCAN.key, topics.WALL_GOAL.key}
 
 
 def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles) -> Recording:
@@ -384,6 +388,9 @@ def read_recording(recording: str | Path | Sequence[str | Path] | RecordingFiles
             continue
         if key in SERIES:
             take_series(rec, key, msgtype, items, topic)
+            continue
+        if key in RAW:
+            rec.raw[key].append((msgtype, items))
             continue
         for data in items.messages():
             try:
@@ -412,7 +419,7 @@ def _read_part(path: Path, rec: Recording, payloads: dict[tuple[str, str, str], 
         for cid, ch in summary.channels.items():
             schema = summary.schemas.get(ch.schema_id)
             key = bus_key(ch.topic)
-            if (key in SERIES or key in EVENTS) and schema is not None and schema.encoding == "ros2msg" \
+            if (key in SERIES or key in EVENTS or key in RAW) and schema is not None and schema.encoding == "ros2msg" \
                     and ch.message_encoding == "cdr":
                 drawn[cid] = payloads[(ch.topic, key, msgtype_of_schema(schema.name))]
         if summary.chunk_indexes:
@@ -771,8 +778,8 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
         mobile = "/" + topics.BASE_TRUTH.key in rec.counts
         if mobile:   # the arm on its base: the base, its paths, the scans and the site
             from tools.lib.replay_base import SITE_FRAME, log_base, read_mobile
-            base_drawn = log_base(stream, read_mobile(files.paths, until_s), tree.root_link().name if urdf_bytes
-                                  else None, rec.attachments.get("launch.toml"))
+            base_drawn = log_base(stream, read_mobile(rec, until_s), tree.root_link().name if urdf_bytes else None,
+                                  rec.attachments.get("launch.toml"))
         if "/" + topics.BRICKS.key in rec.counts:   # a wall run: its bricks, planned and placed
             from tools.lib.replay_wall import log_wall
             # a mobile run's bricks are in the site frame; a fixed arm's world is its root link's
