@@ -235,8 +235,15 @@ def _times(t_s: np.ndarray) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(SIM_TIME, duration=t_s)]
 
 
+SERIES_STYLE = {"truth": ("ground truth", TRUTH_RGB), "odom": ("odometry", ODOM_RGB),
+                "position": ("position (m)", ODOM_RGB), "yaw": ("yaw (rad)", (120, 60, 200))}
+
+
 def _series(stream: rr.RecordingStream, path: str, t_s: np.ndarray, v: np.ndarray) -> None:
+    """One plot line, named and coloured the same in every plot by what it is (the path's last part)."""
     if len(t_s):
+        name, rgb = SERIES_STYLE[path.rsplit("/", 1)[-1]]
+        stream.log(path, rr.SeriesLines(colors=[rgb], names=[name]), static=True)
         stream.send_columns(path, _times(t_s), rr.Scalars.columns(scalars=np.asarray(v, float)))
 
 
