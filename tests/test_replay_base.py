@@ -244,3 +244,36 @@ def test_align_and_scan_points_pure() -> None:
                                   np.array([-0.1, 0.0, 0.2]))
     # the base faces +y: the scanner 0.1 m behind it, beam 0 along +y, beam 3 (270 deg) along +x
     np.testing.assert_allclose(pts, [[1.0, 0.9 + 1.0, 0.2], [1.0 + 1.5, 0.9, 0.2]], atol=1e-6)
+
+
+def test_without_ground_truth_the_base_and_its_scans_follow_the_odometry(tmp_path: Path) -> None:
+    """The real robot's recording: /odom and /scan, no sim/base_pose; odom is then the site frame."""
+    t = np.arange(51) * POSE_DT_S
+    odom = arc(t, *START, OMEGA_RAD_S)
+    site = site_map()
+    path = tmp_path / "robot.mcap"
+    with path.open("wb") as f:
+        rec = McapRecorder(f)
+        for k in range(len(t)):
+            rec.write(topics.ODOM.key, odometry(t[k], odom[k], "odom").encode(), round(t[k] * 1e9))
+        x, y, yaw = odom[-1]
+        scanner = np.array([x + SCANNER_M[0] * math.cos(yaw), y + SCANNER_M[0] * math.sin(yaw), yaw])
+        ranges, _ = predict_ranges(scanner, np.radians(np.arange(N_BEAMS, dtype=float)), site)
+        ranges[ranges > RANGE_MAX_M] = np.inf
+        scan = m.LaserScan(stamp(round(t[-1] * 1e9)), 0.0, 0.0, math.radians(1.0), 0.0, 0.2, RANGE_MIN_M,
+                           RANGE_MAX_M, ranges.astype(np.float32))
+        rec.write(topics.SCAN.key, scan.encode(), round(t[-1] * 1e9))
+        rec.finish()
+    result = rerun_log.convert(path, tmp_path / "robot.rrd")
+    assert result["base"]["truth"] == 0 and result["base"]["odom"] == len(t)
+    entities = chunks_by_entity(tmp_path / "robot.rrd")
+    xyz = np.array([r[0] for r in column(entities["/transforms/base_footprint"], "Transform3D:translation")])
+    np.testing.assert_allclose(xyz[:, :2], odom[:, :2], atol=1e-6)
+    (cloud,) = column(entities["/base/scan"], "Points3D:positions")
+    hit = np.array(cloud)
+    want = scanner[:2] + ranges[np.isfinite(ranges)][:, None] * np.column_stack(
+        [np.cos(scanner[2] + np.radians(np.flatnonzero(np.isfinite(ranges)))),
+         np.sin(scanner[2] + np.radians(np.flatnonzero(np.isfinite(ranges))))])
+    np.testing.assert_allclose(hit[:, :2], want, atol=1e-5)
+    assert "/base/path/truth" not in entities and "/base/odom_error/position" not in entities
+    assert "/transforms/arm_mount" not in entities   # no arm URDF attached: only the base

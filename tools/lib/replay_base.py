@@ -1,12 +1,13 @@
 """The mobile base in a Rerun replay: the Waffle at its ground-truth pose carrying the arm, its path by
 ground truth and by odometry, the LDS-01's scans in the site, and the site's obstacles and posts.
 
-Called by tools/lib/rerun_log.py `convert` for a recording that has sim/base_pose (docs/mobile.md).
+Called by tools/lib/rerun_log.py `convert` for a recording that has sim/base_pose or /odom (docs/mobile.md).
 Everything in the site frame (`site`: the sim's world, z up, the floor at z = 0) is logged with that
 coordinate frame; the base's pose is the transform site -> base_footprint, and the arm's URDF root
 hangs off base_footprint at the mount frame, so the arm's entity tree moves with the base. Entities:
   /base/body                   the Waffle's footprint as a box (static, in base_footprint)
-  /transforms/base_footprint   site -> base_footprint at every ground-truth pose (sim/base_pose)
+  /transforms/base_footprint   site -> base_footprint at every ground-truth pose (sim/base_pose), or
+                               without ground truth (the real robot) at every /odom pose, odom as the site
   /transforms/arm_mount        base_footprint -> the arm's root link (static, from the base's URDF)
   /base/path/truth, /odom      line strips of the poses; /odom aligned on its first pose to truth's
   /base/{x,y,yaw}/{truth,odom} time series (m, m, rad); /base/odom_error/{position,yaw} (m, rad)
@@ -269,17 +270,20 @@ def log_base(stream: rr.RecordingStream, run: MobileRun, arm_root: str | None,
                                    parent_frame=FOOTPRINT_FRAME, child_frame=arm_root)
             stream.log("transforms/arm_mount", mount, static=True)
     truth = run.truth
-    if len(truth.t_s):
-        n = len(truth.t_s)
-        stream.send_columns("transforms/base_footprint", _times(truth.t_s), rr.Transform3D.columns(
-            translation=truth.xyz_m, quaternion=truth.quat, parent_frame=[SITE_FRAME] * n,
+    odom = align(run.odom, truth)
+    # the base where ground truth has it; a recording without (the real robot's) where its odometry does
+    pose = truth if len(truth.t_s) else odom
+    if len(pose.t_s):
+        n = len(pose.t_s)
+        stream.send_columns("transforms/base_footprint", _times(pose.t_s), rr.Transform3D.columns(
+            translation=pose.xyz_m, quaternion=pose.quat, parent_frame=[SITE_FRAME] * n,
             child_frame=[FOOTPRINT_FRAME] * n))
+    if len(truth.t_s):
         stream.log("base/path/truth", rr.LineStrips3D([truth.xyz_m + [0, 0, 0.002]], radii=0.004,
                                                       colors=[TRUTH_RGB], labels=["ground truth"]),
                    site, static=True)
         for name, v in (("x", truth.xyz_m[:, 0]), ("y", truth.xyz_m[:, 1]), ("yaw", np.unwrap(truth.yaw_rad))):
             _series(stream, f"base/{name}/truth", truth.t_s, v)
-    odom = align(run.odom, truth)
     if len(odom.t_s):
         stream.log("base/path/odom", rr.LineStrips3D([odom.xyz_m + [0, 0, 0.004]], radii=0.003,
                                                      colors=[ODOM_RGB], labels=["odometry"]), site, static=True)
@@ -288,7 +292,7 @@ def log_base(stream: rr.RecordingStream, run: MobileRun, arm_root: str | None,
         t_err, pos_err, yaw_err = odom_error(odom, truth)
         _series(stream, "base/odom_error/position", t_err, pos_err)
         _series(stream, "base/odom_error/yaw", t_err, yaw_err)
-    if run.scans and len(truth.t_s):
+    if run.scans and len(pose.t_s):
         try:
             scanner_m, _ = fixed_pose(urdf, SCAN_FRAME)
         except ValueError as exc:
@@ -296,8 +300,8 @@ def log_base(stream: rr.RecordingStream, run: MobileRun, arm_root: str | None,
         else:
             t_scan, clouds = [], []
             for t, scan in run.scans:
-                i = nearest(truth, t)
-                clouds.append(scan_points(scan, truth.xyz_m[i], truth.quat[i], scanner_m))
+                i = nearest(pose, t)
+                clouds.append(scan_points(scan, pose.xyz_m[i], pose.quat[i], scanner_m))
                 t_scan.append(t)
             points = np.concatenate(clouds) if clouds else np.zeros((0, 3))
             stream.log("base/scan", site, static=True)

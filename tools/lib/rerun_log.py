@@ -732,6 +732,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
     rec = read_recording(files)
     if until_s is not None:
         until(rec, until_s)
+    mobile = bool({"/" + topics.BASE_TRUTH.key, "/" + topics.ODOM.key} & rec.counts.keys())   # the arm on a base
 
     series = {pattern: per_joint(rows) for pattern, rows in rec.rows.items()}
     measured = series.get("position/{}/measured", {})
@@ -756,7 +757,7 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
         kinds = {j: joint_order.get(j, "revolute") for j in joints}
         rrd.parent.mkdir(parents=True, exist_ok=True)
         stream.set_log_time_enabled(False)   # one timeline: sim_time (a log_time would be the conversion's)
-        stream.save(rrd, default_blueprint=vm.blueprint(robot, kinds, base="/" + topics.BASE_TRUTH.key in rec.counts))
+        stream.save(rrd, default_blueprint=vm.blueprint(robot, kinds, base=mobile))
         stream.send_recording_name(files.name)
         vm.series_styles(stream, joints)
 
@@ -775,7 +776,6 @@ def convert(mcap_path: str | Path | Sequence[str | Path] | RecordingFiles, rrd_p
             if rec.parts:   # the metadata above is the first part's
                 text += "\n[parts]\n" + "\n".join(f"{i} = {name}" for i, name in enumerate(rec.parts))
             stream.log("run/metadata", rr.TextDocument(text), static=True)
-        mobile = "/" + topics.BASE_TRUTH.key in rec.counts
         if mobile:   # the arm on its base: the base, its paths, the scans and the site
             from tools.lib.replay_base import SITE_FRAME, log_base, read_mobile
             base_drawn = log_base(stream, read_mobile(rec, until_s), tree.root_link().name if urdf_bytes else None,
