@@ -361,3 +361,17 @@ def test_the_recorder_records_the_bases_topics(rig: Rig) -> None:
         assert counts.get(t.key, 0) > 0, f"/{t.key} not recorded: {sorted(counts)}"
     # the test sent /cmd_vel at 20 Hz for 2 + 0.6 + 1 + 0.5 + 0.8 + 0.8 s of sim time, and 2 bad twists
     assert counts[topics.CMD_VEL.key] > 50
+
+
+@pytest.mark.processes
+def test_the_replay_draws_the_recorded_base(rig: Rig) -> None:
+    """The recording of the tests above (the recorder stopped by the last one) in Rerun: the base at
+    every ground-truth pose, every scan (tools/lib/replay_base.py)."""
+    from tools.lib import rerun_log
+    if rig.recorder.proc.poll() is None:
+        pytest.skip("follows the recorder test, which stops the recorder")
+    result = rerun_log.convert(rig.recording, rig.recording.with_suffix(".rrd"))
+    counts = result["messages"]
+    assert result["base"]["truth"] == counts["/" + topics.BASE_TRUTH.key]
+    assert result["base"]["odom"] == counts["/" + topics.ODOM.key]
+    assert result["base"]["scans"] == counts["/" + topics.SCAN.key] > 0
