@@ -163,20 +163,22 @@ class MobileRun:
     outcomes: dict[int, BrickOutcome] = field(default_factory=dict)   # every brick's, by the wall's numbers
 
 
-def drive_twist(pose: Pose2, target: Pose2, v_now_m_s: float, cfg: DriveConfig) -> tuple[float, float, float]:
+def drive_twist(pose: Pose2, target: Pose2, v_now_m_s: float, cfg: DriveConfig,
+                dt_s: float = 0.01) -> tuple[float, float, float]:
     """(v, omega, distance left along the line) to drive from `pose` to `target` on the line through
-    `target` along its heading: speed from the distance left (stopping at `accel_m_s2`), heading and
-    cross-track error fed back to the turn rate."""
+    `target` along its heading: speed from the distance left (stopping at `accel_m_s2`) and from
+    `v_now_m_s` (speeding up at it, one step of `dt_s`), heading and cross-track error fed back to
+    the turn rate."""
     c, s = math.cos(target[2]), math.sin(target[2])
     dx, dy = target[0] - pose[0], target[1] - pose[1]
     along = c * dx + s * dy            # + : the station is ahead (along its heading)
     cross = -s * dx + c * dy           # + : the line is to the left
-    v_max = min(cfg.speed_m_s, math.sqrt(2.0 * cfg.accel_m_s2 * max(abs(along) - cfg.stop_tol_m / 2, 0.0)))
+    v_max = min(cfg.speed_m_s, math.sqrt(2.0 * cfg.accel_m_s2 * max(abs(along) - cfg.stop_tol_m / 2, 0.0)),
+                abs(v_now_m_s) + cfg.accel_m_s2 * dt_s)
     v = math.copysign(v_max, along)
     # the turn that brings heading and cross-track to the line, driving forward or backward
     heading_err = wrap(target[2] - pose[2])
     omega = cfg.heading_gain_per_s * heading_err + cfg.cross_gain_per_m_s * cross * v
-    del v_now_m_s   # the drive's own ramps limit the change
     return v, omega, along
 
 
@@ -192,6 +194,24 @@ def in_the_way(scan: Scan, forward: bool, frames: BaseFrames, cfg: DriveConfig) 
     beyond = x - half_l if forward else -x - half_l
     hit = (np.abs(y) <= half_w) & (beyond > 0) & (beyond <= cfg.look_ahead_m)
     return float(beyond[hit].min()) if hit.any() else None
+
+
+REST_M = 0.00005        # odometry moving less than this in a control period: at rest
+REST_WAIT_S = 1.5       # the longest a stop from full speed needs, with margin
+
+
+def brake_to_rest(base: BasePort) -> bool:
+    """Zero twists until odometry says the base is at rest (the drive ramps it down); False when
+    it still moves after REST_WAIT_S."""
+    t_end = base.time_s() + REST_WAIT_S
+    last = base.odom()
+    while base.time_s() < t_end:
+        base.drive(0.0, 0.0)
+        now = base.odom()
+        if math.hypot(now[0] - last[0], now[1] - last[1]) < REST_M and abs(wrap(now[2] - last[2])) < REST_M:
+            return True
+        last = now
+    return False
 
 
 def scanner_pose(base: Pose2, frames: BaseFrames) -> Pose2:
@@ -285,12 +305,20 @@ class StationRunner:
         first = self.estimate(base)
         dist = math.hypot(target[0] - first[0], target[1] - first[1])
         deadline = t0 + dist / cfg.speed_m_s + cfg.speed_m_s / cfg.accel_m_s2 + cfg.timeout_margin_s
-        seen = 0
         start_odom = base.odom()
-        v = 0.0
+        first_scan = base.scans(1)[0]   # nothing moves before the scanner has looked ahead
+        seen, _ = base.latest_scan()
+        ahead = (target[0] - first[0]) * math.cos(target[2]) + (target[1] - first[1]) * math.sin(target[2]) > 0
+        gap = in_the_way(first_scan, ahead, self.frames, cfg)
+        if gap is not None and dist > cfg.stop_tol_m:
+            return (f"blocked: something not on the site map {gap * 1e3:.0f} mm {'ahead of' if ahead else 'behind'} "
+                    f"the base, before it drove to station {stop.station}")
+        v, t_prev = 0.0, base.time_s()
         while True:
             pose = self.estimate(base)
-            v, omega, along = drive_twist(pose, target, v, cfg)
+            now = base.time_s()
+            v, omega, along = drive_twist(pose, target, v, cfg, max(now - t_prev, 0.01))
+            t_prev = now
             if abs(along) <= cfg.stop_tol_m:
                 break
             why = base.lost() or self._signal()
@@ -303,6 +331,7 @@ class StationRunner:
                 gap = in_the_way(scan, along > 0, self.frames, cfg)
                 if gap is not None:
                     base.stop()
+                    brake_to_rest(base)
                     return (f"blocked: something not on the site map {gap * 1e3:.0f} mm "
                             f"{'ahead of' if along > 0 else 'behind'} the base, {abs(along) * 1e3:.0f} mm short of "
                             f"station {stop.station}")
@@ -425,9 +454,13 @@ class StationRunner:
         """The goal ends here: the base stopped, the arm at rest (the goal runner left it so)."""
         try:
             base.stop()
+            brake_to_rest(base)
+            t_end = base.time_s() + self.drive_cfg.settle_s   # and the arm's sway from the stop dies out
+            while base.time_s() < t_end:
+                base.drive(0.0, 0.0)
             stop.end_s = base.time_s()
         except BaseLost:
-            pass   # a base that is gone is stopped by its own watchdog
+            pass   # a base that is gone is stopped by the wheels' own watchdog
         out.state, out.message = (CANCELED if state == CANCELED else ABORTED), why
         self._final(arm_port, out)
         return out

@@ -40,6 +40,7 @@ BASE_PERIOD_S = 0.01      # the base's control period (turtlebot3_node's 100 Hz)
 SCAN_PERIOD_S = 0.2       # the LDS-01 at 300 rpm
 # where the base is put down against where the plan starts it: by hand, a centimetre and a degree off
 PLACEMENT_ERROR = (0.012, -0.008, math.radians(0.8))
+WAFFLE_HALF_TRACK_M = 0.1435           # a wheel's speed from the base's turn
 TOLERANCE_MM, TOLERANCE_DEG = 2.0, 1.0   # every brick within this of its place on the site
 
 
@@ -229,16 +230,37 @@ class MobileInProcessRun:
     run: MobileRun
     sim_s: float
     wall_s: float
+    run_plan: StationPlan
+    poses: dict[str, tuple[np.ndarray, np.ndarray]]   # every brick's at the end (ground truth)
+    base_speed_m_s: float       # at the end, ground truth
+    arm_speed_rad_s: float      # the fastest joint at the end
+    base_clearance_m: float     # the robot's least distance to the site's obstacles at the end
+
+
+def robot_clearance_m(sim: MobileSim) -> float:
+    """The least distance (m) from any geom of the robot to the site's obstacles (inf without any)."""
+    import mujoco
+
+    m, d = sim.model, sim.data
+    names = [m.geom(g).name for g in range(m.ngeom)]
+    site = [g for g, n in enumerate(names) if n.startswith("site/obstacle")]
+    robot = [g for g in range(m.ngeom) if m.body(int(m.geom_bodyid[g])).name.startswith(("waffle/", "arm/"))]
+    best = math.inf
+    for a in robot:
+        for b in site:
+            best = min(best, mujoco.mj_geomDistance(m, d, a, b, 1.0, None))
+    return float(best)
 
 
 def build_mobile_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *,
                             placement_error: Pose2 = PLACEMENT_ERROR, max_bricks: int | None = None,
-                            sim_setup: object = None) -> MobileInProcessRun:
+                            sim_spec: WallSpec | None = None) -> MobileInProcessRun:
     """The wall of `spec` (with a [site]) built from the base of `cfg` ([base]), in this process.
     The base starts where the site puts it (site.base_start, else the first stop's station), put
     down `placement_error` off it (x m, y m, yaw rad in its own frame); the planner knows only
     where it should be. `max_bricks` lays only the
-    first bricks of the plan's order (quick runs); `sim_setup(sim)` changes the scene first."""
+    first bricks of the plan's order (quick runs); `sim_spec` is the site as it really is, when it
+    is not as the planner's spec says (an obstacle nobody mapped, a post that is gone)."""
     from services.controller.__main__ import make_controller
     from services.planner.bricklaying import seed_planner
     from services.planner.limits import Limits
@@ -259,14 +281,24 @@ def build_mobile_in_process(cfg: Config, spec: WallSpec, profile: str = "time", 
     if max_bricks is not None:
         runner.plan = _first_bricks(runner.plan, max_bricks)
     splan = runner.plan
-    sim = MobileSim.from_config(cfg, spec, compose(start_pose(spec, splan), placement_error))
-    if callable(sim_setup):
-        sim_setup(sim)
+    sim = MobileSim.from_config(cfg, sim_spec or spec, compose(start_pose(spec, splan), placement_error))
     port = MobilePort(sim, make_controller(cfg))
     t0_s = port.time_s()
     run = runner.run(port, port, profile, "in-process")
     report = mobile_report(splan, run, port, t0_s)
-    return MobileInProcessRun(report, run, sim.time_ns * 1e-9, time.perf_counter() - t_wall)
+    v, w = sim.base_twist()
+    return MobileInProcessRun(report, run, sim.time_ns * 1e-9, time.perf_counter() - t_wall, splan,
+                              _brick_poses(sim), math.hypot(v, w * WAFFLE_HALF_TRACK_M),
+                              float(np.abs(sim.velocity[:-1]).max()), robot_clearance_m(sim))
+
+
+def _brick_poses(sim: MobileSim) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    assert sim.bricks is not None
+    poses = {}
+    for t in sim.bricks.poses(sim.time_ns).transforms:
+        r, q = t.transform.translation, t.transform.rotation
+        poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    return poses
 
 
 def _first_bricks(plan: StationPlan, n: int) -> StationPlan:
@@ -284,11 +316,7 @@ def _first_bricks(plan: StationPlan, n: int) -> StationPlan:
 def mobile_report(plan: StationPlan, run: MobileRun, port: MobilePort, t0_s: float) -> MobileReport:
     sim = port.msim
     assert sim.bricks is not None
-    tf = sim.bricks.poses(sim.time_ns)
-    poses = {}
-    for t in tf.transforms:
-        r, q = t.transform.translation, t.transform.rotation
-        poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    poses = _brick_poses(sim)
     outs = [run.outcomes[i] for i in sorted(run.outcomes)]
     laid_plan = site_plan(plan)
     in_plan = {i for v in plan.visits for i in v.bricks}
