@@ -654,13 +654,6 @@ class PoseWithCovariance(Message):
     covariance: np.ndarray = field(default_factory=_cov36)   # 6 x 6 row-major: x, y, z, roll, pitch, yaw
 
 
-@message("geometry_msgs/PoseWithCovarianceStamped")
-@dataclass(slots=True)
-class PoseWithCovarianceStamped(Message):
-    header: Header = field(default_factory=Header)
-    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
-
-
 @message("geometry_msgs/TwistWithCovariance")
 @dataclass(slots=True)
 class TwistWithCovariance(Message):

@@ -149,9 +149,9 @@ def add_site(spec: mujoco.MjSpec, wall: WallSpec) -> None:
         first = [p for p in layout(wall) if p.course == 0]
         h = math.radians(site.heading_deg - wall.wall.heading_deg)
         c, s = math.cos(h), math.sin(h)
-        o = [v - w for v, w in zip(site.origin_m, _rotate(wall.wall.origin_m, c, s), strict=True)]
+        shift = [v - w for v, w in zip(site.origin_m, _rotate(wall.wall.origin_m, c, s), strict=True)]
         ends = [_rotate(list(p.center_m[:2]), c, s) for p in (first[0], first[-1])]
-        mid = [(ends[0][i] + ends[1][i]) / 2 + o[i] for i in range(2)]
+        mid = [(ends[0][i] + ends[1][i]) / 2 + shift[i] for i in range(2)]
         half_len = math.dist(ends[0], ends[1]) / 2 + first[0].size_m[0] / 2 + FOOTING_RIM_M
         half_h = site.surface_height_m / 2
         world.add_geom(name="site/footing", type=mujoco.mjtGeom.mjGEOM_BOX,

@@ -112,9 +112,9 @@ WHEEL_STATES = Topic("base/wheel_states", m.JointState, "sim", 100.0,
 SCAN = Topic("scan", m.LaserScan, "sim", 5.0, "the LDS-01's scan in base_scan: 360 ranges, one a degree")
 BASE_TRUTH = Topic("sim/base_pose", m.Odometry, "sim", 50.0,
                    "ground-truth pose and twist of base_footprint in the world frame, for metrics only")
-LOCALISATION = Topic("planner/localisation", m.PoseWithCovarianceStamped, "planner", 0.0,
-                     "where the planner found the base at each stop (base_footprint in the site frame), "
-                     "from the scans against the site map, with its covariance (as amcl_pose)")
+LOCALISATION = Topic("planner/localisation", m.Odometry, "planner", 0.0,
+                     "where the planner found the base at each stop: base_footprint in the site frame from "
+                     "the scans against the site map, with its covariance (amcl_pose's content; twist unused)")
 MOBILE: tuple[Topic, ...] = (CMD_VEL, ODOM, WHEEL_COMMAND, WHEEL_STATES, SCAN, BASE_TRUTH, LOCALISATION)
 
 BY_KEY: dict[str, Topic] = {t.key: t for t in ALL + WALL + ROS + MOBILE}

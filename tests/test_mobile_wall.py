@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from services.planner.mobile_wall import (
 )
 from services.planner.stations import ArmClearance, StationError, frame_offset, mount_offset, plan_stations
 from shared import config as config_mod
+from shared import topics
 from shared.config import ROOT
 from shared.kinematics import arm_ik
 from shared.robot import RobotModel
@@ -194,3 +196,57 @@ def test_localisation_lost_aborts_before_any_brick(cfg: config_mod.Config) -> No
     assert wall.state == "aborted" and "localisation" in wall.message and "station 0" in wall.message, wall.message
     assert wall.placed == 0 and run.report.stops[0].status != "good"
     assert run.base_speed_m_s < 0.005 and run.arm_speed_rad_s < 0.05
+
+
+# --- over the bus: the base killed mid-drive ------------------------------------------------------
+
+@pytest.mark.processes
+def test_the_base_killed_mid_drive_aborts_the_wall_with_the_base_stopped(tmp_path: Path) -> None:
+    from shared.bus import Bus
+    from shared.goal_client import GoalClient
+    from shared.messages import BuildWallGoal, WallStatus
+    from shared.nodes import BUILD_WALL
+    from tests.conftest import Service, wait_until
+    from tools.lib.variants import write_variant
+
+    spec = short_spec(site__base_start=[0.40, 0.70, 0.0])     # a 26 cm drive to station 0 first
+    wall = tmp_path / "wall.toml"
+    wall.write_text(spec.source)
+    cfg_path = write_variant(tmp_path, {"bus": {"await_services": []}, "recorder": {"required": False},
+                                        "run": {"realtime_priority": 0}, "sim": {"wall": str(wall)}},
+                             "mobile_wall.toml", base=MOBILE_WALL)
+    cfg = config_mod.load(cfg_path)
+    procs = [Service("router", cfg_path, tmp_path)]
+    try:
+        procs[0].wait_output("router listening")
+        procs += [Service(n, cfg_path, tmp_path) for n in ("sim", "controller", "planner", "base")]
+        for p in procs[1:]:
+            p.wait_output("ready", 90.0)
+        base = procs[4]
+        with Bus(cfg.bus, "test") as bus:
+            truth = bus.latest(topics.BASE_TRUTH)
+            states = bus.latest(topics.JOINT_STATES)
+            killed: list[float] = []
+
+            def on_feedback(st: WallStatus) -> None:
+                if st.phase == "drive" and not killed:
+                    wait_until(lambda: truth.value is not None and truth.value.twist.twist.linear.x > 0.05, 20.0,
+                               "the base under way")
+                    base.kill()
+                    killed.append(truth.value.header.stamp.ns * 1e-9)
+
+            result, _ = GoalClient(bus, BUILD_WALL, on_feedback).run(BuildWallGoal("time", spec.source), 120.0)
+            assert killed, "the goal never drove"
+            assert result is not None and result.state == WallStatus.ABORTED, result
+            assert "base" in result.message and ("left the bus" in result.message or "no odometry" in result.message), \
+                result.message
+            assert all(b.outcome == 0 for b in result.bricks)      # nothing laid, nothing half-done
+            # the wheels' own watchdog stopped the base; the controller holds the arm
+            t_kill = killed[0]
+            wait_until(lambda: truth.value.header.stamp.ns * 1e-9 > t_kill + 1.0, 20.0, "a second after the kill")
+            tw = truth.value.twist.twist
+            assert abs(tw.linear.x) < 0.005 and abs(tw.angular.z) < 0.02, tw
+            assert float(np.abs(states.value.velocity).max()) < 0.05
+    finally:
+        for p in procs[::-1]:
+            p.kill()

@@ -198,10 +198,10 @@ def test_scan_points_land_on_the_sites_obstacles(run: dict[str, Any], entities: 
         d_post = np.abs(np.linalg.norm(p[:, None, :2] - centers[None], axis=2) - radii[None]).min(axis=1)
         assert np.minimum(d_face, d_post).max() < 0.001
         hits += len(p)
-    # the column's face toward the base, y = 1.0 between x = 1.0 and 1.2, seen in the first scan
+    # the column's face toward the base, y = 1.05 between x = 1.0 and 1.2, seen in the first scan
     first = np.array(clouds[0])
-    on_face = first[(first[:, 0] > 1.0) & (first[:, 0] < 1.2) & (first[:, 1] < 1.05)]
-    assert len(on_face) >= 3 and np.abs(on_face[:, 1] - 1.0).max() < 0.001
+    on_face = first[(first[:, 0] > 1.0) & (first[:, 0] < 1.2) & (first[:, 1] < 1.1)]
+    assert len(on_face) >= 3 and np.abs(on_face[:, 1] - 1.05).max() < 0.001
     assert run["result"]["base"]["scan_points"] == hits
 
 

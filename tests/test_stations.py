@@ -202,7 +202,7 @@ def test_footprint_keeps_clear_of_wall_and_obstacles(long_plan: StationPlan) -> 
     clear = spec.stations.clearance_m
     face_y = spec.site.origin_m[1] + spec.brick.width_m / 2      # the wall runs along site x
     assert long_plan.footprint_m[0] == pytest.approx(WAFFLE_LENGTH_M)
-    assert long_plan.footprint_m[1] > WAFFLE_WIDTH_M            # the feeder rides on the far side
+    assert long_plan.footprint_m[1] == pytest.approx(WAFFLE_WIDTH_M)   # the feeder's trays sit within its width
     obstacles = [np.array([[o.center_m[0] + sx * o.size_m[0] / 2, o.center_m[1] + sy * o.size_m[1] / 2]
                            for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))]) for o in spec.site.obstacles]
     for s in long_plan.stations:
@@ -309,6 +309,8 @@ def test_refuses_a_fixed_feeder_out_of_reach(ik: ArmIK, mount: np.ndarray) -> No
 
 def test_site_posts_are_the_localisers_posts(long_plan: StationPlan) -> None:
     posts = site_posts(long_plan.spec)
-    assert [p.center_m.tolist() for p in posts] == [[0.60, 1.25], [1.40, 1.30], [1.90, 1.25]]
-    assert all(p.radius_m == FIDUCIAL_POST_RADIUS_M for p in posts)
+    assert [p.center_m.tolist() for p in posts] == [[0.45, 1.0], [0.80, 1.0], [1.45, 1.0], [1.80, 1.0]]
+    assert all(p.radius_m == 0.04 for p in posts)
+    assert parse_spec(LONG.read_text().replace("radius_m = 0.04", ""), "test").site.posts[0].radius_m == \
+        FIDUCIAL_POST_RADIUS_M   # the default: a 25 mm post
     assert site_posts(load_spec()) == ()

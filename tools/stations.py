@@ -21,27 +21,22 @@ from services.planner.stations import (
     WAFFLE_WIDTH_M,
     StationPlan,
     fixed_feeder_cost,
-    mount_offset,
-    plan_stations,
 )
 from shared import config as config_mod
-from shared.kinematics import arm_ik
-from shared.robot import RobotModel
 from shared.wall import Footprint, WallSpecError, load_spec
 from tools.lib.plot import COLORS, Figure, Series
 
-LAUNCH = config_mod.ROOT / "shared" / "config" / "bricklaying.toml"
+LAUNCH = config_mod.ROOT / "shared" / "config" / "mobile_wall.toml"
 # a pick-and-place cycle of the default wall in the sim (README: 5.5-6.4 s, mean about 5.8 s)
 CYCLE_S = 5.8
 
 
 def plan_for(wall_path: str) -> StationPlan:
-    """The plan of the spec at `wall_path`, with the robot of the bricklaying launch file."""
-    cfg = config_mod.load(LAUNCH)
-    robot = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-    base = cfg.base
-    mount = mount_offset(base.urdf_path, base.mount_frame) if base.enabled else mount_offset()
-    return plan_stations(load_spec(wall_path), arm_ik(robot), mount)
+    """The plan of the spec at `wall_path` as the planner makes it, with the arm and base of the
+    mobile wall's launch file (the arm kept clear of its own base)."""
+    from tools.lib.mobile_wall_run import station_plan_of
+
+    return station_plan_of(config_mod.load(LAUNCH), load_spec(wall_path))
 
 
 def report(plan: StationPlan) -> str:

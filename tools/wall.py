@@ -130,15 +130,15 @@ def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: st
         from tools.lib.mobile_wall_run import build_mobile_in_process
 
         try:
-            run = build_mobile_in_process(cfg, spec, args.profile)
+            built = build_mobile_in_process(cfg, spec, args.profile)
         except (StationError, WallSpecError) as exc:
             print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
             return 2
-        print(run.report.table())
-        print(f"simulated {run.sim_s:.2f} s in {run.wall_s:.2f} s of wall time (in-process)")
+        print(built.report.table())
+        print(f"simulated {built.sim_s:.2f} s in {built.wall_s:.2f} s of wall time (in-process)")
         if args.json:
-            Path(args.json).write_text(json.dumps(run.report.to_json(), indent=2, allow_nan=True))
-        return 0 if run.report.ok else 1
+            Path(args.json).write_text(json.dumps(built.report.to_json(), indent=2, allow_nan=True))
+        return 0 if built.report.ok else 1
     from tools.lib.launcher import Launcher, run_goal
     from tools.lib.mobile_wall_run import mobile_from_recording, station_plan_of
 

@@ -21,7 +21,6 @@ from shared.messages import (
     Point,
     Pose,
     PoseWithCovariance,
-    PoseWithCovarianceStamped,
     Quaternion,
     Time,
     Twist,
@@ -107,5 +106,5 @@ class BusBasePort:
         cov = np.zeros((6, 6))
         cov[np.ix_([0, 1, 5], [0, 1, 5])] = covariance
         stamp = Time.from_ns(round(self.time_s() * 1e9))
-        self.pub_fix.put(PoseWithCovarianceStamped(Header(stamp, "site"), PoseWithCovariance(
+        self.pub_fix.put(Odometry(Header(stamp, "site"), "base_footprint", PoseWithCovariance(
             Pose(Point(pose[0], pose[1], 0.0), Quaternion.about_z(pose[2])), cov.reshape(36))))

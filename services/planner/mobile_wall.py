@@ -409,15 +409,17 @@ class StationRunner:
             out.stops.append(stop)
             where = f"stop {k + 1} of {len(plan.visits)}, station {visit.station}"
             arm_port.publish(ACTIVE, f"{where}: driving", brick=visit.bricks[0], brick_count=total, phase="drive")
+            doing = "driving"
             try:
                 why = self.drive_to(base, station.pose, stop)
                 if why:
                     return self._end(out, stop, base, arm_port, why)
                 arm_port.publish(ACTIVE, f"{where}: localising", brick=visit.bricks[0], brick_count=total,
                                  phase="localise")
+                doing = "localising"
                 loc = self.fix(base, stop)
             except BaseLost as exc:
-                return self._end(out, stop, base, arm_port, f"{where}: {exc}")
+                return self._end(out, stop, base, arm_port, f"{where}: {exc} while {doing}")
             if isinstance(loc, str):
                 return self._end(out, stop, base, arm_port, loc)
             lay = [site_placement[i] for i in visit.bricks]
@@ -504,14 +506,19 @@ def start_pose(spec: WallSpec, plan: StationPlan) -> Pose2:
     return plan.stations[plan.visits[0].station].pose
 
 
-def station_runner(spec: WallSpec, cfg: Config, model: RobotModel, ik: ArmIK, arm: GoalRunner) -> StationRunner:
-    """The station plan of `spec` for the arm and base of launch file `cfg`, and its runner
-    (StationError when no stations build the wall)."""
+def plan_for(spec: WallSpec, cfg: Config, ik: ArmIK) -> tuple[StationPlan, BaseFrames]:
+    """The station plan of `spec` for the arm and base of launch file `cfg`, the arm kept clear of
+    its own base, and the base's frames (StationError when no stations build the wall)."""
     from services.planner.stations import ArmClearance, frame_offset, plan_stations
 
     mount = frame_offset(cfg.base.urdf_path, cfg.base.mount_frame)
     frames = BaseFrames(frame_offset(cfg.base.urdf_path, SCAN_FRAME), mount)
-    plan = plan_stations(spec, ik, mount, ArmClearance(cfg.robot.urdf_path, ik.chain.joint_names,
-                                                         spec.motion.collision_margin_m))
+    clear = ArmClearance(cfg.robot.urdf_path, ik.chain.joint_names, spec.motion.collision_margin_m)
+    return plan_stations(spec, ik, mount, clear), frames
+
+
+def station_runner(spec: WallSpec, cfg: Config, model: RobotModel, ik: ArmIK, arm: GoalRunner) -> StationRunner:
+    """The station plan of `spec` for the arm and base of launch file `cfg`, and its runner."""
+    plan, frames = plan_for(spec, cfg, ik)
     site = site_features(spec, float(frames.scan_m[2]))
     return StationRunner(plan, site, frames, arm, model, ik, str(cfg.robot.urdf_path), start_pose(spec, plan))

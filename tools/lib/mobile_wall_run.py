@@ -17,7 +17,7 @@ import time
 from dataclasses import asdict, dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -344,13 +344,12 @@ def mobile_report(plan: StationPlan, run: MobileRun, port: MobilePort, t0_s: flo
 
 def station_plan_of(cfg: Config, spec: WallSpec) -> StationPlan:
     """The station plan the planner makes for `spec` with the arm and base of `cfg`."""
-    from services.planner.mobile_wall import station_runner
-    from services.planner.runner import GoalRunner
+    from services.planner.mobile_wall import plan_for
     from shared.kinematics import arm_ik
     from shared.robot import RobotModel
 
     model = RobotModel(cfg.robot.urdf_path, cfg.robot.tool_frame, cfg.robot.armature)
-    return station_runner(spec, cfg, model, arm_ik(model), cast(GoalRunner, None)).plan
+    return plan_for(spec, cfg, arm_ik(model))[0]
 
 
 def mobile_from_recording(path: str | Path, plan: StationPlan, cfg: Config, status: WallStatus | None = None
@@ -440,6 +439,6 @@ def mobile_from_recording(path: str | Path, plan: StationPlan, cfg: Config, stat
     ends = [b.end.ns * 1e-9 for b in outs if b.outcome == BrickOutcome.PLACED]
     span = (max(ends) - accepted_s) if ends and not math.isnan(accepted_s) else 0.0
     straight, across, joint, pairs = wall_metrics(plan, wall, poses)
-    path = [(t, *p) for t, p in truth[::5]]
+    trail = [(t, *p) for t, p in truth[::5]]
     return MobileReport(wall, stops, 3600.0 * wall.placed / span if span > 0 else 0.0, span,
-                        max(straight, default=math.nan), straight, across, joint, pairs, path)
+                        max(straight, default=math.nan), straight, across, joint, pairs, trail)
