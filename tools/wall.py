@@ -76,7 +76,6 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     from shared.kinematics import KinematicsError, arm_ik
     from shared.robot import RobotModel
     from shared.wall import plan_wall
-    from tools.lib.launcher import Launcher, run_goal
 
     if args.wall and Path(args.wall).resolve() != (ROOT / cfg.sim.wall).resolve():
         print(f"mason wall: note: the sim's scene holds the feeder of {cfg.sim.wall}; the goal describes {args.wall}",
@@ -87,16 +86,10 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     except (WallSpecError, KinematicsError) as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
-    launcher = Launcher(args.config, echo=not args.quiet)
-    goal = BuildWallGoal(profile=args.profile, spec_toml=spec.source)
-    run = run_goal(launcher, "wall", lambda bus: send_wall_goal(bus, goal, args.timeout))
-    if run.failed():
-        print(f"mason wall: {run.failed()}")
-        return 1
-    (result, mcap), wall_s = run.outcome(), run.wall_s
-    if result.state == WallStatus.REJECTED:
-        print(f"mason wall: the planner refused the wall: {result.message}")
-        return 1
+    sent = _send(args, spec)
+    if isinstance(sent, int):
+        return sent
+    result, mcap, wall_s = sent
     report = from_recording(mcap, plan, result)
     report.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
     out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
@@ -122,6 +115,24 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
     return 0 if ok else 1
 
 
+def _send(args: argparse.Namespace, spec: WallSpec) -> tuple[WallStatus, Path, float] | int:
+    """Launch the services, send the wall goal and wait for its result: (result, recording, wall
+    seconds), or the exit code when it did not run or the planner refused it."""
+    from tools.lib.launcher import Launcher, run_goal
+
+    launcher = Launcher(args.config, echo=not args.quiet)
+    goal = BuildWallGoal(profile=args.profile, spec_toml=spec.source)
+    run = run_goal(launcher, "wall", lambda bus: send_wall_goal(bus, goal, args.timeout))
+    if run.failed():
+        print(f"mason wall: {run.failed()}")
+        return 1
+    (result, mcap), wall_s = run.outcome(), run.wall_s
+    if result.state == WallStatus.REJECTED:
+        print(f"mason wall: the planner refused the wall: {result.message}")
+        return 1
+    return result, Path(mcap), wall_s
+
+
 def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: str) -> int:
     """A wall with a [site], from the mobile base: in this process, or over the bus."""
     from services.planner.stations import StationError
@@ -139,7 +150,6 @@ def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: st
         if args.json:
             Path(args.json).write_text(json.dumps(built.report.to_json(), indent=2, allow_nan=True))
         return 0 if built.report.ok else 1
-    from tools.lib.launcher import Launcher, run_goal
     from tools.lib.mobile_wall_run import mobile_from_recording, station_plan_of
 
     if Path(wall_path).resolve() != (ROOT / cfg.sim.wall).resolve():
@@ -150,16 +160,10 @@ def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: st
     except (StationError, WallSpecError) as exc:
         print(f"mason wall: the wall cannot be built: {exc}", file=sys.stderr)
         return 2
-    launcher = Launcher(args.config, echo=not args.quiet)
-    goal = BuildWallGoal(profile=args.profile, spec_toml=spec.source)
-    run = run_goal(launcher, "wall", lambda bus: send_wall_goal(bus, goal, args.timeout))
-    if run.failed():
-        print(f"mason wall: {run.failed()}")
-        return 1
-    (result, mcap), wall_s = run.outcome(), run.wall_s
-    if result.state == WallStatus.REJECTED:
-        print(f"mason wall: the planner refused the wall: {result.message}")
-        return 1
+    sent = _send(args, spec)
+    if isinstance(sent, int):
+        return sent
+    result, mcap, wall_s = sent
     report = mobile_from_recording(mcap, plan, cfg, result)
     report.wall.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
     out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
