@@ -250,3 +250,16 @@ def test_the_base_killed_mid_drive_aborts_the_wall_with_the_base_stopped(tmp_pat
     finally:
         for p in procs[::-1]:
             p.kill()
+
+
+def test_a_wrong_base_start_and_a_launch_file_without_a_base_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    from shared.wall import WallSpecError
+    from tools.wall import DEFAULT_LAUNCH
+    from tools.wall import main as wall_main
+
+    with pytest.raises(WallSpecError, match=r"site.base_start \[0.62, 0.7\] must be \[x_m, y_m, heading_deg\]"):
+        short_spec(site__base_start=[0.62, 0.70])
+    with pytest.raises(WallSpecError, match="site.base_start .* must lie within"):
+        short_spec(site__base_start=[900.0, 0.70, 0.0])
+    assert wall_main(["--wall", str(LONG_WALL), "--config", str(DEFAULT_LAUNCH), "--in-process"]) == 2
+    assert "has a [site]: it is built from a mobile base" in capsys.readouterr().err
