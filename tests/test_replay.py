@@ -22,7 +22,7 @@ from shared import topics
 from shared.recording.summary import summarize
 from shared.robot import RobotModel
 from tools import diff, mcapinfo, play, recover, replay
-from tools.lib import rerun_log
+from tools.lib import rerun_geometry, rerun_log, rerun_read
 
 ROOT = Path(__file__).resolve().parent.parent
 URDF = ROOT / "shared" / "robots" / "phantomx_reactor.urdf"
@@ -168,8 +168,8 @@ def test_columnar_decode_equals_the_codec() -> None:
     for msg in msgs:
         data = msg.encode()
         blocks.setdefault(len(data), []).append(np.frombuffer(data, np.uint8))
-    decoded = rerun_log.decode_columns("sensor_msgs/JointState", {n: np.vstack(b) for n, b in blocks.items()},
-                                    ["header.stamp.sec", "header.stamp.nanosec", "position", "velocity", "effort"])
+    decoded = rerun_read.decode_columns("sensor_msgs/JointState", {n: np.vstack(b) for n, b in blocks.items()},
+                                     ["header.stamp.sec", "header.stamp.nanosec", "position", "velocity", "effort"])
     assert decoded.undecodable == 0 and len(decoded.groups) >= 4
     got = {}
     for first, cols in decoded.groups:
@@ -194,7 +194,7 @@ def test_joint_transforms_match_rerun() -> None:
             continue
         q = rng.uniform(-2, 2, 50) * (0.01 if joint.joint_type == "prismatic" else 1.0)
         ref = joint._inner.compute_transform_columns(q.tolist(), clamp=False)
-        t, quat = rerun_log.joint_transforms(joint, q)
+        t, quat = rerun_geometry.joint_transforms(joint, q)
         want = np.asarray(ref["quaternions_xyzw"])
         sign = np.sign(np.sum(want * quat, axis=1))[:, None]   # q and -q are one rotation
         np.testing.assert_allclose(t, ref["translations"], atol=1e-6, err_msg=joint.name)
@@ -206,15 +206,15 @@ def test_tool_path_kinematics_match_pinocchio() -> None:
     puts the tool where Pinocchio does, for seeded random joint vectors, mimic joints included."""
     from rerun.urdf import UrdfTree
     model = RobotModel(URDF)
-    chain = rerun_log.joint_chain(UrdfTree.from_file_path(URDF), "tool_link")
+    chain = rerun_geometry.joint_chain(UrdfTree.from_file_path(URDF), "tool_link")
     rng = np.random.default_rng(12)
     q = rng.uniform(-2.0, 2.0, size=(200, model.nv))   # past the limits too: the replay shows what was measured
     q[:, model.index["gripper"]] = rng.uniform(0.0, 0.03, 200)
-    got = rerun_log.link_positions(chain, {name: q[:, model.index[name]] for name in model.joint_names}, len(q))
+    got = rerun_geometry.link_positions(chain, {name: q[:, model.index[name]] for name in model.joint_names}, len(q))
     want = np.array([model.tool_pose(row).translation for row in q])
     np.testing.assert_allclose(got, want, atol=1e-12)
     with pytest.raises(ValueError, match="no link 'nope'"):
-        rerun_log.joint_chain(UrdfTree.from_file_path(URDF), "nope")
+        rerun_geometry.joint_chain(UrdfTree.from_file_path(URDF), "nope")
 
 
 def test_scalars_column_is_what_rerun_builds() -> None:

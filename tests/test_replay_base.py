@@ -27,7 +27,7 @@ from shared.robot import RobotModel
 from shared.site import Post, Segment, SiteMap, rectangle
 from shared.wall import parse_spec
 from tests.test_replay import RERUN, RERUN_ENV, URDF, stamp
-from tools.lib import replay_base, rerun_log
+from tools.lib import replay_base, rerun_geometry, rerun_log
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEC_TOML = (ROOT / "shared" / "config" / "long_wall.toml").read_text()
@@ -231,7 +231,7 @@ def test_align_and_scan_points_pure() -> None:
     truth = replay_base.Track(t, np.column_stack([1 + t, 2 + 0 * t, 0 * t]), replay_base.about_z(np.full(5, 0.5)))
     # the same motion seen from a frame turned by -0.5 rad and shifted: aligned, it is the truth
     turn = replay_base.about_z(np.full(5, -0.5))
-    rel = rerun_log._rotate_rows(turn, truth.xyz_m - truth.xyz_m[0]) + [3.0, -1.0, 0.0]
+    rel = rerun_geometry.rotate_rows(turn, truth.xyz_m - truth.xyz_m[0]) + [3.0, -1.0, 0.0]
     odom = replay_base.Track(t, rel, replay_base.about_z(np.zeros(5)))
     aligned = replay_base.align(odom, truth)
     np.testing.assert_allclose(aligned.xyz_m, truth.xyz_m, atol=1e-12)

@@ -33,6 +33,7 @@ from shared.messages import DecodeError, DiagnosticArray, TFMessage, WallGoal
 from shared.recording.format import peer_event
 from shared.robot import RobotModel
 from tools.lib import rerun_log as replay
+from tools.lib import rerun_read
 from tools.lib import viewmodel as vm
 from tools.lib.replay_wall import WallDrawer
 from tools.lib.webviewer import WebViewer
@@ -75,8 +76,8 @@ class LiveView:
         self.latest_s = 0.0   # the newest sim time sent to the viewer
 
     def batch(self, items: list[tuple[str, bytes]]) -> None:
-        rec = replay.Recording()
-        payloads: dict[str, replay.Payloads] = defaultdict(replay.Payloads)
+        rec = rerun_read.Recording()
+        payloads: dict[str, rerun_read.Payloads] = defaultdict(rerun_read.Payloads)
         for key, data in items:
             payloads[key].add_bytes(data, 0)
         self.messages += len(items)
@@ -109,7 +110,7 @@ class LiveView:
             out[name] = (t[keep], v[keep])
         return out
 
-    def _event(self, rec: replay.Recording, key: str, cls: Any, data: bytes) -> None:
+    def _event(self, rec: rerun_read.Recording, key: str, cls: Any, data: bytes) -> None:
         if key == topics.BRICKS.key:
             tf = TFMessage.decode(data)
             t = max((tr.header.stamp.ns for tr in tf.transforms), default=0) * 1e-9
@@ -134,7 +135,7 @@ class LiveView:
             logs[path].append((t, text, level))
         replay.log_series_and_logs(self.stream, {}, logs)
 
-    def _tool(self, rows: list[replay.Block]) -> None:
+    def _tool(self, rows: list[rerun_read.Block]) -> None:
         if self.model is None or self.tree is None or not rows:
             return
         t_new, xyz_new = [], []

@@ -31,15 +31,8 @@ from shared import topics
 from shared.config import ROOT
 from shared.messages import DecodeError, LaserScan, WallGoal, message_type
 from shared.wall import SiteConfig, WallSpecError, parse_spec
-from tools.lib.rerun_log import (
-    Recording,
-    _get,
-    _quat_mul,
-    _rotate_rows,
-    decode_columns,
-    joint_chain,
-    joint_transforms,
-)
+from tools.lib.rerun_geometry import joint_chain, joint_transforms, quat_mul, rotate_rows
+from tools.lib.rerun_read import Recording, decode_columns, get_field
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = "sim_time"
@@ -96,7 +89,7 @@ def track_of(rec: Recording, key: str, until_s: float | None = None) -> Track:
         if decoded.undecodable:
             rec.undecodable["/" + key] += decoded.undecodable
         rows += [np.column_stack([cols[f][:, 0].astype(float) for f in _POSE_FIELDS]) for _, cols in decoded.groups]
-        rows += [np.array([[float(_get(msg, f)) for f in _POSE_FIELDS]]) for msg in decoded.singles]
+        rows += [np.array([[float(get_field(msg, f)) for f in _POSE_FIELDS]]) for msg in decoded.singles]
     if not rows:
         return Track()
     a = np.concatenate(rows)
@@ -151,8 +144,8 @@ def fixed_pose(urdf: Path, link: str) -> tuple[np.ndarray, np.ndarray]:
     pos, rot = np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0, 1.0]])
     for joint in joint_chain(UrdfTree.from_file_path(urdf), link):
         translation, quaternion = joint_transforms(joint, np.zeros(1))
-        pos = pos + _rotate_rows(rot, translation)
-        rot = _quat_mul(rot, quaternion)
+        pos = pos + rotate_rows(rot, translation)
+        rot = quat_mul(rot, quaternion)
     return pos[0], rot[0]
 
 
@@ -170,8 +163,8 @@ def align(odom: Track, truth: Track) -> Track:
     dyaw = float(truth.yaw_rad[0] - odom.yaw_rad[0])
     turn = np.tile(about_z(np.array(dyaw)), (len(odom.t_s), 1))
     rel = odom.xyz_m - odom.xyz_m[0]
-    xyz = _rotate_rows(turn, rel) + np.r_[truth.xyz_m[0, :2], odom.xyz_m[0, 2]]
-    return Track(odom.t_s, xyz, _quat_mul(turn, odom.quat))
+    xyz = rotate_rows(turn, rel) + np.r_[truth.xyz_m[0, :2], odom.xyz_m[0, 2]]
+    return Track(odom.t_s, xyz, quat_mul(turn, odom.quat))
 
 
 def wrap_rad(a: np.ndarray) -> np.ndarray:
@@ -210,7 +203,7 @@ def scan_points(scan: LaserScan, base_xyz_m: np.ndarray, base_quat: np.ndarray,
     ok = np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)
     local = np.column_stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok]), np.zeros(int(ok.sum()))])
     q = np.tile(base_quat, (len(local) + 1, 1))
-    rotated = _rotate_rows(q, np.vstack([scanner_m, local + scanner_m]))
+    rotated = rotate_rows(q, np.vstack([scanner_m, local + scanner_m]))
     out: np.ndarray = rotated[1:] + base_xyz_m
     return out
 

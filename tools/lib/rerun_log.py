@@ -1,17 +1,16 @@
 """A recording drawn in Rerun: an MCAP file from the recorder converted to a Rerun `.rrd` file.
 
 `convert` is what `mason replay` (tools/replay.py), the demos, the summary page and the screenshots
-call; the live view (tools/view.py) draws with the same pieces (`Recording`, `take_series`,
+call; the live view (tools/view.py) draws with the same pieces (`take_series`,
 `log_series_and_logs`, ...). What goes where (entities, units, colours, log levels) is
 tools/lib/viewmodel.py's; everything time-varying is on the `sim_time` timeline (the header stamps).
 The stamped 1 kHz series are cut out of the decompressed chunks (shared/recording/chunks.py) and
-decoded as columns (see "columnar decoding" below), then sent with Rerun's columnar API, so a
+decoded as columns (tools/lib/rerun_read.py), then sent with Rerun's columnar API, so a
 recording converts at many times real time.
 """
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
 import subprocess
@@ -20,9 +19,8 @@ import tempfile
 import tomllib
 import uuid
 import xml.etree.ElementTree as ET
-from collections import Counter, defaultdict
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
+from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +34,7 @@ from rerun.urdf import UrdfTree
 from tqdm import tqdm
 
 from shared import topics
-from shared.messages import DecodeError, message_type, msg_text, parse_msg
+from shared.messages import DecodeError, message_type
 from shared.recording.chunks import chunk_read_length, decode_chunk, index_offsets, walk_offsets
 from shared.recording.format import bus_key, msgtype_of_schema
 from shared.recording.layout import (
@@ -50,221 +48,16 @@ from shared.recording.layout import (
 from shared.recording.reader import open_mcap
 from shared.recording.split import RecordingFiles, recording_files
 from tools.lib import viewmodel as vm
+from tools.lib.rerun_geometry import joint_chain, joint_transforms, link_positions
+from tools.lib.rerun_read import Block, Payloads, Recording, decode_columns, get_field
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = vm.SIM_TIME
 MAX_PATH_POINTS = 2000          # the tool path polyline: enough to look smooth, cheap to draw
 PATH_PERIOD_S = 0.01            # tool positions at <= 100 Hz of sim time: one forward kinematics each
 TRANSFORM_PERIOD_S = 0.01       # joint transforms at <= 100 Hz: the viewer plays at 60 fps anyway
-Block = tuple[np.ndarray, tuple[str, ...], np.ndarray]   # (stamps s (N,), joint names, values (N, joints))
 
 
-@dataclass
-class Recording:
-    """What the replay needs from an MCAP file, decoded."""
-
-    counts: Counter[str] = field(default_factory=Counter)        # channel topic -> messages
-    undecodable: Counter[str] = field(default_factory=Counter)   # channel topic -> messages skipped
-    rows: dict[str, list[Block]] = field(default_factory=lambda: defaultdict(list))  # path pattern -> blocks
-    logs: dict[str, list[tuple[float, str, str]]] = field(default_factory=lambda: defaultdict(list))
-    attachments: dict[str, bytes] = field(default_factory=dict)
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)   # of the first part of a split recording
-    parts: list[str] = field(default_factory=list)   # file names of a split recording's parts, in order
-    # bus key -> (message type, messages) of the RAW topics, not decoded here
-    raw: dict[str, list[tuple[str, Payloads]]] = field(default_factory=lambda: defaultdict(list))
-    first_ns: int | None = None
-    last_ns: int | None = None
-
-    def stamp(self, publish_ns: int) -> None:
-        self.first_ns = publish_ns if self.first_ns is None else min(self.first_ns, publish_ns)
-        self.last_ns = publish_ns if self.last_ns is None else max(self.last_ns, publish_ns)
-
-
-# --- columnar decoding ---------------------------------------------------------------------------
-# At 1 kHz a recording holds thousands of messages per second whose bytes differ only in their
-# numbers: the same joint names, the same array lengths. Decoding them one by one in Python is what
-# made the replay slow; instead one message per layout is decoded, the byte offset of every numeric
-# field found by flipping its lowest bit and re-encoding, and then all messages of that layout are
-# read at once as columns of one numpy array. Messages whose non-numeric bytes differ from the
-# layout's are decoded one by one, so the result is always what the codec would give.
-
-_LEAF_DTYPES = {"float64": "<f8", "float32": "<f4", "int8": "i1", "uint8": "u1", "byte": "u1", "char": "u1",
-                "int16": "<i2", "uint16": "<u2", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
-                "bool": "u1"}
-
-
-@functools.cache
-def numeric_leaves(msgtype: str, prefix: str = "") -> tuple[tuple[str, str, bool], ...]:
-    """(dotted path, primitive type, is an array) of every numeric field not inside a sequence of messages."""
-    fields, _ = parse_msg(msg_text(msgtype), msgtype.split("/")[0])
-    out: list[tuple[str, str, bool]] = []
-    for f in fields:
-        path = f"{prefix}{f.name}"
-        if f.type in _LEAF_DTYPES:
-            out.append((path, f.type, f.is_sequence))
-        elif "/" in f.type and not f.is_sequence:
-            out.extend(numeric_leaves(f.type, path + "."))
-    return tuple(out)
-
-
-def _get(obj: Any, path: str) -> Any:
-    for part in path.split("."):
-        obj = getattr(obj, part)
-    return obj
-
-
-def _set(obj: Any, path: str, value: Any) -> None:
-    *parents, last = path.split(".")
-    for part in parents:
-        obj = getattr(obj, part)
-    setattr(obj, last, value)
-
-
-def _flip_low_bit(value: Any, typ: str) -> Any:
-    """The value with the lowest bit of its first byte flipped, so its encoding differs in byte 0 only."""
-    dt = np.dtype(_LEAF_DTYPES[typ])
-    arr = np.array(value, dtype=bool if typ == "bool" else dt, ndmin=1).copy()
-    raw = arr.view(np.uint8)
-    raw[0] ^= 1
-    return arr if isinstance(value, np.ndarray) else (bool(arr[0]) if typ == "bool" else arr[0].item())
-
-
-class Layout:
-    """Where the numeric fields of messages shaped like `first` sit in the bytes."""
-
-    def __init__(self, msgtype: str, first: bytes):
-        cls: Any = message_type(msgtype)
-        self.msgtype = msgtype
-        self.first = cls.decode(first)
-        self.size = len(first)
-        base = np.frombuffer(first, np.uint8)
-        self.base = base
-        self.fields: dict[str, tuple[int, str, int]] = {}   # path -> (offset, numpy dtype, count)
-        numeric = np.zeros(len(first), bool)
-        for path, typ, is_array in numeric_leaves(msgtype):
-            value = _get(self.first, path)
-            count = len(value) if is_array else 1
-            dtype = _LEAF_DTYPES[typ]
-            if count == 0:
-                self.fields[path] = (0, dtype, 0)
-                continue
-            probe = cls.decode(first)   # a fresh copy to change: cheaper than deepcopy
-            if is_array:
-                arr = np.array(value, dtype=np.dtype(dtype) if typ != "bool" else bool).copy()
-                arr[:1] = _flip_low_bit(arr[:1], typ)
-                _set(probe, path, arr if isinstance(value, np.ndarray) else arr.tolist())
-            else:
-                _set(probe, path, _flip_low_bit(value, typ))
-            changed = np.flatnonzero(np.frombuffer(probe.encode(), np.uint8) != base)
-            if len(changed) != 1:
-                raise ValueError(f"{msgtype}.{path}: no fixed byte offset")
-            off = int(changed[0])
-            width = np.dtype(dtype).itemsize * count
-            self.fields[path] = (off, dtype, count)
-            numeric[off:off + width] = True
-        # the non-numeric bytes as [start, end) runs
-        edges = np.flatnonzero(np.diff(np.r_[False, ~numeric, False].astype(np.int8)))
-        self.constant_runs = list(zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=False))
-
-    def matches(self, block: np.ndarray) -> np.ndarray:
-        """Rows of `block` (messages x bytes) whose non-numeric bytes are this layout's."""
-        ok = np.ones(len(block), bool)
-        for a, b in self.constant_runs:   # a few contiguous runs: no (messages x bytes) temporaries
-            ok &= (block[:, a:b] == self.base[a:b]).all(axis=1)
-        return ok
-
-    def column(self, block: np.ndarray, path: str) -> np.ndarray:
-        """(messages, count) values of one field, as the codec decodes them."""
-        off, dtype, count = self.fields[path]
-        width = np.dtype(dtype).itemsize * count
-        cols = np.ascontiguousarray(block[:, off:off + width]).view(dtype).reshape(len(block), count)
-        return cols.astype(bool) if path_is_bool(self.msgtype, path) else cols
-
-
-def path_is_bool(msgtype: str, path: str) -> bool:
-    return any(p == path and t == "bool" for p, t, _ in numeric_leaves(msgtype))
-
-
-@dataclass
-class Decoded:
-    """Messages of one channel decoded: per layout, its first message and the columns of every field."""
-
-    groups: list[tuple[Any, dict[str, np.ndarray]]] = field(default_factory=list)
-    singles: list[Any] = field(default_factory=list)   # messages decoded one by one
-    undecodable: int = 0
-
-
-MAX_LAYOUTS = 16   # per payload size; past that, decode one by one
-
-
-def decode_columns(msgtype: str, blocks: dict[int, np.ndarray], paths: list[str]) -> Decoded:
-    """Decode messages given as (messages x bytes) blocks per payload size, layout by layout."""
-    out = Decoded()
-    cls: Any = message_type(msgtype)
-    for _size, block in blocks.items():
-        rest = np.arange(len(block))
-        for _ in range(MAX_LAYOUTS):
-            if not len(rest):
-                break
-            try:
-                layout = Layout(msgtype, block[rest[0]].tobytes())
-            except DecodeError:
-                out.undecodable += 1
-                rest = rest[1:]
-                continue
-            except ValueError:
-                break   # no fixed layout: decode these one by one
-            whole = len(rest) == len(block)   # rest is every row: no need to copy the block
-            ok = layout.matches(block if whole else block[rest])
-            sub = block if whole and ok.all() else block[rest[ok]]   # one copy per group, not one per field
-            out.groups.append((layout.first, {p: layout.column(sub, p) for p in paths}))
-            rest = rest[~ok]
-        for i in rest:
-            try:
-                out.singles.append(cls.decode(block[i].tobytes()))
-            except DecodeError:
-                out.undecodable += 1
-    return out
-
-
-class Payloads:
-    """The messages of one channel as (messages x bytes) arrays, one per payload size, and their
-    publish times: the many messages of a stream gathered straight from the decompressed chunks
-    with numpy, never one bytes object per message; the few of an event topic as bytes."""
-
-    def __init__(self) -> None:
-        self.parts: dict[int, list[np.ndarray]] = defaultdict(list)
-        self.loose: list[bytes] = []   # messages taken one at a time
-        self.count = 0
-        self.first_ns: int | None = None
-        self.last_ns: int | None = None
-
-    def add_block(self, size: int, block: np.ndarray, publish_ns: np.ndarray) -> None:
-        self.parts[size].append(block)
-        self.count += len(block)
-        if len(publish_ns):
-            lo, hi = int(publish_ns.min()), int(publish_ns.max())
-            self.first_ns = lo if self.first_ns is None else min(self.first_ns, lo)
-            self.last_ns = hi if self.last_ns is None else max(self.last_ns, hi)
-
-    def add_bytes(self, data: bytes, publish_ns: int) -> None:
-        self.loose.append(data)
-        self.count += 1
-        self.first_ns = publish_ns if self.first_ns is None else min(self.first_ns, publish_ns)
-        self.last_ns = publish_ns if self.last_ns is None else max(self.last_ns, publish_ns)
-
-    def blocks(self) -> dict[int, np.ndarray]:
-        parts = {size: list(blocks) for size, blocks in self.parts.items()}
-        for data in self.loose:
-            parts.setdefault(len(data), []).append(np.frombuffer(data, np.uint8).reshape(1, -1))
-        return {size: blocks[0] if len(blocks) == 1 else np.concatenate(blocks) for size, blocks in parts.items()}
-
-    def messages(self) -> Iterator[bytes]:
-        yield from self.loose
-        for blocks in self.parts.values():
-            for block in blocks:
-                for row in block:
-                    yield row.tobytes()
 
 
 SERIES = vm.SERIES
@@ -286,14 +79,14 @@ def take_series(rec: Recording, key: str, msgtype: str, payloads: Payloads, topi
         rec.undecodable[topic] += decoded.undecodable
     for first, cols in decoded.groups:
         t_s = (cols[_STAMP[0]][:, 0].astype(np.int64) * 1_000_000_000 + cols[_STAMP[1]][:, 0]) * 1e-9
-        names = tuple(_get(first, names_field))
+        names = tuple(get_field(first, names_field))
         for row in series:
             _add(rec, row, t_s, names, cols[row.field])
     for msg in decoded.singles:
         t_s = np.array([msg.header.stamp.ns * 1e-9])
-        names = tuple(_get(msg, names_field))
+        names = tuple(get_field(msg, names_field))
         for row in series:
-            _add(rec, row, t_s, names, np.asarray(_get(msg, row.field), float).reshape(1, -1))
+            _add(rec, row, t_s, names, np.asarray(get_field(msg, row.field), float).reshape(1, -1))
 
 
 def take_event(rec: Recording, key: str, msg: Any) -> None:
@@ -558,86 +351,6 @@ def log_series_and_logs(stream: rr.RecordingStream, series: dict[str, dict[str, 
                             rr.TextLog.columns(text=[e[1] for e in entries], level=[e[2] for e in entries]))
 
 
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of xyzw quaternions, row by row (broadcasting)."""
-    ax, ay, az, aw = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bx, by, bz, bw = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=-1)
-
-
-def _rpy_quat(rpy: Sequence[float]) -> np.ndarray:
-    """URDF origin rpy (fixed axes x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll)) as an xyzw quaternion."""
-    r, p, y = (float(v) / 2 for v in rpy)
-    qx = np.array([np.sin(r), 0, 0, np.cos(r)])
-    qy = np.array([0, np.sin(p), 0, np.cos(p)])
-    qz = np.array([0, 0, np.sin(y), np.cos(y)])
-    return _quat_mul(qz, _quat_mul(qy, qx))
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Vector v rotated by the unit xyzw quaternion q."""
-    u, w = q[:3], q[3]
-    out: np.ndarray = 2 * np.dot(u, v) * u + (w * w - np.dot(u, u)) * v + 2 * w * np.cross(u, v)
-    return out
-
-
-def joint_transforms(joint: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(translations (N, 3), xyzw quaternions (N, 4)) of a URDF joint's child frame in its parent for
-    joint values q, vectorised: what rerun's compute_transform_columns gives (a test checks it), at a
-    fraction of its cost for thousands of samples."""
-    q = np.asarray(q, float)
-    xyz = np.asarray(joint.origin_xyz, float)
-    q0 = _rpy_quat(joint.origin_rpy)
-    axis = np.asarray(joint.axis, float)
-    axis = axis / (np.linalg.norm(axis) or 1.0)
-    n = len(q)
-    if joint.joint_type in ("revolute", "continuous"):
-        half = q[:, None] / 2
-        spin = np.concatenate([np.sin(half) * axis, np.cos(half)], axis=1)
-        return np.tile(xyz, (n, 1)), _quat_mul(q0, spin)
-    if joint.joint_type == "prismatic":
-        return xyz + q[:, None] * _rotate(q0, axis), np.tile(q0, (n, 1))
-    return np.tile(xyz, (n, 1)), np.tile(q0, (n, 1))
-
-
-def _rotate_rows(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Vectors v (N, 3) rotated by unit xyzw quaternions q (N, 4), row by row."""
-    u, w = q[:, :3], q[:, 3:]
-    out: np.ndarray = 2 * np.sum(u * v, axis=1, keepdims=True) * u \
-        + (w * w - np.sum(u * u, axis=1, keepdims=True)) * v + 2 * w * np.cross(u, v)
-    return out
-
-
-def joint_chain(tree: UrdfTree, link: str) -> list[Any]:
-    """The joints from the URDF's root link to `link`, root first; ValueError for a link it lacks."""
-    by_child = {j.child_link: j for j in tree.joints()}
-    root = tree.root_link().name
-    if link != root and link not in by_child:
-        raise ValueError(f"the URDF has no link {link!r} (robot.tool_frame)")
-    chain = []
-    while link != root:
-        joint = by_child[link]
-        chain.append(joint)
-        link = joint.parent_link
-    return chain[::-1]
-
-
-def link_positions(chain: list[Any], q_by_joint: dict[str, np.ndarray], n: int) -> np.ndarray:
-    """(n, 3) positions in the root link's frame of the last link of `chain` for n joint vectors
-    (joint name -> (n,) values; a joint without values is at 0, a mimic follows its leader):
-    forward kinematics from the URDF's own joints, the transforms the viewer draws, for every
-    sample at once (a test checks it against Pinocchio)."""
-    pos = np.zeros((n, 3))
-    rot = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
-    for joint in chain:
-        q = q_by_joint.get(joint.name)
-        if q is None and joint.mimic is not None and joint.mimic.joint in q_by_joint:
-            q = joint.mimic.multiplier * q_by_joint[joint.mimic.joint] + joint.mimic.offset
-        translation, quaternion = joint_transforms(joint, np.zeros(n) if q is None else q)
-        pos = pos + _rotate_rows(rot, translation)
-        rot = _quat_mul(rot, quaternion)
-    return pos
 
 
 def log_tool(stream: rr.RecordingStream, urdf: Path, tool_frame: str, base_frame: str, rows: list[Block]) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from shared.recording.split import RecordingFiles, recording_files
 from tools.lib import rerun_log as replay
 from tools.lib.plot import COLORS, Figure, Series
+from tools.lib.rerun_read import Recording
 from tools.lib.viewmodel import joint_kinds
 
 MAX_POINTS = 4000        # per line: a page of ~500 px wide needs no more
@@ -51,14 +52,14 @@ def wall_report_of(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) and isinstance(data.get("bricks"), list) else None
 
 
-def tracking_errors(rec: replay.Recording, angular: set[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def tracking_errors(rec: Recording, angular: set[str] | None = None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Per arm joint: (t s, desired - measured mrad) from the controller's state."""
     series = replay.per_joint(rec.rows.get("error/position/{}", []))
     return {j: tv for j, tv in series.items() if angular is None or j in angular}
 
 
 def write_summary(recording: str | Path | Sequence[str | Path] | RecordingFiles, out: str | Path,
-                  report: dict[str, Any] | None = None, rec: replay.Recording | None = None, title: str = "") -> Path:
+                  report: dict[str, Any] | None = None, rec: Recording | None = None, title: str = "") -> Path:
     """Draw the page; `rec` is the recording already read (else it is read here)."""
     files = recording if isinstance(recording, RecordingFiles) else \
         recording_files([recording] if isinstance(recording, (str, Path)) else recording)
@@ -102,7 +103,7 @@ def _num(x: Any) -> float:
     return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else math.nan
 
 
-def _angular_joints(rec: replay.Recording) -> set[str] | None:
+def _angular_joints(rec: Recording) -> set[str] | None:
     """Revolute joints of the recording's own URDF (a gripper's mm are not an arm's mrad)."""
     urdf = rec.attachments.get("robot.urdf")
     if not urdf:
