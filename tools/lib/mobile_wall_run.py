@@ -202,8 +202,8 @@ def wall_metrics(plan: StationPlan, report: WallReport, poses: dict[str, tuple[n
     for idx in courses.values():
         idx.sort(key=lambda i: site[i].along_m)
         for a, b in pairwise(idx):
-            if by_station.get(a) == by_station.get(b):
-                continue
+            if by_station.get(a) == by_station.get(b) or site[b].placement.position != site[a].placement.position + 1:
+                continue   # laid from one stop, or not neighbours (a brick between them is missing)
             pairs += 1
             ea, eb = where[a][:2] - site[a].center_m[:2], where[b][:2] - site[b].center_m[:2]
             across = max(across, abs(float((ea - eb) @ v)) * 1e3)
