@@ -1114,3 +1114,8 @@ def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | Non
     sec, nanosec = struct.unpack_from("<iI", data, offset)
     stamp_ns: int = sec * 1_000_000_000 + nanosec
     return stamp_ns
+
+
+# the lockstep loop's hot messages (JointState, JointCommand, Clock) take a fast path with the same
+# bytes; importing it installs it
+from shared import hot_codecs  # noqa: E402, F401
