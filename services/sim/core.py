@@ -51,6 +51,30 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
     return out
 
 
+ServoConstants = list[tuple[float, float, float, float, float]]
+
+
+def servo_constants(effort_max: np.ndarray, velocity_max: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> ServoConstants:
+    """Per joint (b = tau_s / w_0, tau_s, -tau_s, lower, upper) as floats, for `servo_torque_of`."""
+    return list(zip((effort_max / velocity_max).tolist(), effort_max.tolist(), (-effort_max).tolist(),
+                    lower.tolist(), upper.tolist(), strict=True))
+
+
+def servo_torque_of(tau: list[float], v: list[float], q: list[float], consts: ServoConstants) -> list[float]:
+    """`servo_torque` joint by joint on floats, the same operations in the same order, so the same
+    bits (tests/test_sim_core.py): for six joints a dozen numpy calls cost more than the arithmetic."""
+    out = []
+    for t, w, x, (b, hi, lo, lower, upper) in zip(tau, v, q, consts, strict=True):
+        back_emf = b * w
+        e = min(max(t + back_emf, lo), hi) - back_emf   # max/min with the value first keep a NaN, as numpy does
+        e = min(max(e, lo), hi)
+        if (x >= upper and e > 0) or (x <= lower and e < 0):
+            e = 0.0
+        out.append(e)
+    return out
+
+
 BRAKE_EFFORT_SHARE = 0.5   # of a joint's effort limit spent on braking it in a safe stop (the rest: gravity, reactions)
 
 
@@ -97,6 +121,7 @@ class Simulator:
         band = np.array([servo_compliance_m if j.type == "prismatic" else servo_compliance_rad for j in actuated])
         self.servo_kp = self.effort_max / band    # N m/rad (N/m): full effort at the edge of the band
         self.servo_kd = servo_damping
+        self._servo = servo_constants(self.effort_max, self.velocity_max, self.lower, self.upper)
         self.step_count = 0
         self.effort = np.zeros(len(self.joint_names))   # what was really applied, after saturation
         self._hold: Brake | None = None     # the safe stop under way, from when the hold began
@@ -225,22 +250,23 @@ class Simulator:
         is recomputed from the current state at every step, not only when a command arrives."""
         if self._hold is not None:
             self._goal = self._hold.at(self.time_ns * 1e-9)
+        q, v = self.position, self.velocity   # each read once: both are fresh arrays
         if self._goal is not None:
             # the AX-12A's own position loop, modelled as PD on the joint
             q_goal, v_goal = self._goal
             if self._hold is None:
-                tau = self.servo_kp * (q_goal - self.position) + self.servo_kd * (v_goal - self.velocity)
+                tau = self.servo_kp * (q_goal - q) + self.servo_kd * (v_goal - v)
             else:
                 # a safe stop: critically damped about the braking reference, gravity taken out (the
                 # servo bridge, which knows the model, holds the real arm the same way), so the arm
                 # comes to rest where it brakes to instead of sagging and ringing about it
-                tau = (self.servo_kp * (q_goal - self.position) + self._hold_damping * (v_goal - self.velocity)
+                tau = (self.servo_kp * (q_goal - q) + self._hold_damping * (v_goal - v)
                        + self.data.qfrc_bias[self._vadr])
         else:
             tau = self._tau_cmd
-        self.effort = servo_torque(tau, self.velocity, self.position, self.effort_max, self.velocity_max,
-                                   self.lower, self.upper)
-        self.data.ctrl[self._act] = self.effort
+        effort = servo_torque_of(tau.tolist(), v.tolist(), q.tolist(), self._servo)
+        self.data.ctrl[self._act] = effort
+        self.effort = np.array(effort)
         self._effort_step = self.step_count
 
     def step(self) -> None:
