@@ -8,6 +8,7 @@ services/sim/bricks.py), stepped with the arm.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -82,6 +83,13 @@ class CommandError(ValueError):
     """A command the sim refuses; the previous command (or a hold) stays in force."""
 
 
+def _as_slice(adr: np.ndarray) -> np.ndarray | slice:
+    """`adr` as a slice when it is a run of consecutive addresses, else itself."""
+    if len(adr) and np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr))):
+        return slice(int(adr[0]), int(adr[0]) + len(adr))
+    return adr
+
+
 class Simulator:
     def __init__(self, urdf_path: str | Path, *, physics_dt_s: float = 0.001, table: bool = True,
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002,
@@ -103,6 +111,9 @@ class Simulator:
         self._qadr = np.array([self.model.jnt_qposadr[j] for j in jids])
         self._vadr = np.array([self.model.jnt_dofadr[j] for j in jids])
         self._act = np.array([self.model.actuator(n).id for n in self.joint_names])
+        # the same addresses as slices where they run in order (the usual case): a slice costs a third
+        # of fancy indexing, and these are read or written several times a step
+        self._qsel, self._vsel, self._actsel = (_as_slice(self._qadr), _as_slice(self._vadr), _as_slice(self._act))
         self._play: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (joint index, qpos adr, dof adr)
         self._meter: MeasurementPath | None = None
         if p is not None:
@@ -161,14 +172,14 @@ class Simulator:
     @property
     def position(self) -> np.ndarray:
         """Where each joint's output is (with gear play: the motor's angle plus the play's)."""
-        return self._output(self.data.qpos, self._qadr, 1)
+        return self._output(self.data.qpos, self._qsel, 1)
 
     @property
     def velocity(self) -> np.ndarray:
-        return self._output(self.data.qvel, self._vadr, 2)
+        return self._output(self.data.qvel, self._vsel, 2)
 
-    def _output(self, values: np.ndarray, adr: np.ndarray, play_adr: int) -> np.ndarray:
-        out: np.ndarray = values[adr]   # a fresh array: fancy indexing copies
+    def _output(self, values: np.ndarray, adr: np.ndarray | slice, play_adr: int) -> np.ndarray:
+        out: np.ndarray = values[adr].copy()   # a fresh array (a slice is a view)
         if self._play is not None:
             out[self._play[0]] += values[self._play[play_adr]]
         return out
@@ -187,7 +198,7 @@ class Simulator:
     def state(self) -> JointState:
         """What the encoders report: the true state, or (perturbed) what the measurement path delivers,
         stamped now."""
-        # position and velocity are fresh arrays already (fancy indexing copies)
+        # position and velocity are fresh arrays already (`_output` copies)
         q, v, e = self._meter.read() if self._meter is not None else (self.position, self.velocity, self.effort.copy())
         return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names), q, v, e)
 
@@ -207,7 +218,8 @@ class Simulator:
         for field, arr in arrays.items():
             if len(arr) != n:
                 raise CommandError(f"command {field} has {len(arr)} values for {n} joints")
-            if not np.isfinite(arr).all():
+            values = arr.tolist() if isinstance(arr, np.ndarray) else np.asarray(arr, dtype=float).tolist()
+            if not all(map(math.isfinite, values)):   # a third of np.isfinite(...).all()'s time for six
                 bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
                 raise CommandError(f"command {field} is not finite for {bad}")
 
@@ -265,7 +277,7 @@ class Simulator:
         else:
             tau = self._tau_cmd
         effort = servo_torque_of(tau.tolist(), v.tolist(), q.tolist(), self._servo)
-        self.data.ctrl[self._act] = effort
+        self.data.ctrl[self._actsel] = effort
         self.effort = np.array(effort)
         self._effort_step = self.step_count
 
