@@ -41,6 +41,16 @@ class TrajectoryError(ValueError):
     """A trajectory the controller refuses; it keeps holding its last safe setpoint."""
 
 
+# The quintic Hermite basis h00, h10, h20, h01, h11, h21 on s in [0, 1] (rows), by power of s 0-5
+# (columns): the weights of the start's q, h qd, h^2 qdd and the end's.
+QUINTIC_HERMITE = np.array([[1.0, 0.0, 0.0, -10.0, 15.0, -6.0],
+                            [0.0, 1.0, 0.0, -6.0, 8.0, -3.0],
+                            [0.0, 0.0, 0.5, -1.5, 1.5, -0.5],
+                            [0.0, 0.0, 0.0, 10.0, -15.0, 6.0],
+                            [0.0, 0.0, 0.0, -4.0, 7.0, -3.0],
+                            [0.0, 0.0, 0.0, 0.5, -1.0, 0.5]])
+
+
 class TrajectorySampler:
     """Piecewise quintic Hermite through the points (cubic where accelerations are absent)."""
 
@@ -54,6 +64,8 @@ class TrajectorySampler:
         h = np.diff(t_s)[:, None]
         self._h = h[:, 0].tolist()
         self._coef = np.stack([q[:-1], qd[:-1] * h, qdd[:-1] * h * h, q[1:], qd[1:] * h, qdd[1:] * h * h], axis=1)
+        # the same segments as polynomials in s (segments, powers 0-5, joints): the Hermite basis folded in once
+        self._poly = np.einsum("bk,ibj->ikj", QUINTIC_HERMITE, self._coef)
 
     def point_at(self, t: float) -> int:
         """The point the trajectory heads for at `t`: the end of the segment `t` is in."""
@@ -71,31 +83,16 @@ class TrajectorySampler:
         i = bisect_right(self._t, t) - 1
         h = self._h[i]
         s = (t - self._t[i]) / h
-        # quintic Hermite basis on s in [0, 1]: position, and its first two derivatives
-        s2, s3, s4, s5 = s * s, s ** 3, s ** 4, s ** 5
-        h00 = 1 - 10 * s3 + 15 * s4 - 6 * s5
-        h10 = s - 6 * s3 + 8 * s4 - 3 * s5
-        h20 = 0.5 * (s2 - 3 * s3 + 3 * s4 - s5)
-        h01 = 10 * s3 - 15 * s4 + 6 * s5
-        h11 = -4 * s3 + 7 * s4 - 3 * s5
-        h21 = 0.5 * (s3 - 2 * s4 + s5)
-        d00 = -30 * s2 + 60 * s3 - 30 * s4
-        d10 = 1 - 18 * s2 + 32 * s3 - 15 * s4
-        d20 = 0.5 * (2 * s - 9 * s2 + 12 * s3 - 5 * s4)
-        d01 = -d00
-        d11 = -12 * s2 + 28 * s3 - 15 * s4
-        d21 = 0.5 * (3 * s2 - 8 * s3 + 5 * s4)
-        e00 = -60 * s + 180 * s2 - 120 * s3
-        e10 = -36 * s + 96 * s2 - 60 * s3
-        e20 = 0.5 * (2 - 18 * s + 36 * s2 - 20 * s3)
-        e01 = -e00
-        e11 = -24 * s + 84 * s2 - 60 * s3
-        e21 = 0.5 * (6 * s - 24 * s2 + 20 * s3)
-        hh = h * h
-        basis = np.array([[h00, h10, h20, h01, h11, h21],
-                          [d00 / h, d10 / h, d20 / h, d01 / h, d11 / h, d21 / h],
-                          [e00 / hh, e10 / hh, e20 / hh, e01 / hh, e11 / hh, e21 / hh]])
-        q, qd, qdd = basis @ self._coef[i]
+        # powers of s in [0, 1] and their first two derivatives, scaled to time: one small matrix
+        # product with the segment's polynomial gives position, velocity and acceleration
+        s2 = s * s
+        s3 = s2 * s
+        ih = 1.0 / h
+        ih2 = ih * ih
+        powers = np.array((1.0, s, s2, s3, s3 * s, s3 * s2,
+                           0.0, ih, 2.0 * s * ih, 3.0 * s2 * ih, 4.0 * s3 * ih, 5.0 * s3 * s * ih,
+                           0.0, 0.0, 2.0 * ih2, 6.0 * s * ih2, 12.0 * s2 * ih2, 20.0 * s3 * ih2)).reshape(3, 6)
+        q, qd, qdd = powers @ self._poly[i]
         return Sample(q, qd, qdd)
 
 
