@@ -35,6 +35,7 @@ class Layout:
     pieces: tuple[bytes, bytes, bytes, bytes]   # from the stamp's end to the first array, between the arrays, after
     offsets: tuple[int, int, int]               # where each array's data starts
     lengths: tuple[int, int, int]
+    starts: tuple[int, int, int, int]           # where each of the pieces starts
 
 
 def general_encode(msg: Message) -> bytes:
@@ -95,7 +96,8 @@ class JointCodec:
         d0, d1, d2 = self._offsets(key)
         n_p, n_v, n_e = key[3:]
         pieces = (tpl[12:d0], tpl[d0 + 8 * n_p:d1], tpl[d1 + 8 * n_v:d2], tpl[d2 + 8 * n_e:])
-        lay: Layout | None = Layout(key, len(tpl), pieces, (d0, d1, d2), (n_p, n_v, n_e))
+        lay: Layout | None = Layout(key, len(tpl), pieces, (d0, d1, d2), (n_p, n_v, n_e),
+                                    (12, d0 + 8 * n_p, d1 + 8 * n_v, d2 + 8 * n_e))
         third = struct.pack("<d", 1 / 3)
         if lay is not None and self._join(lay, 0, 0, third * n_p, third * n_v, third * n_e) != tpl:
             lay = None
@@ -130,17 +132,17 @@ class JointCodec:
         if type(data) is bytes:
             size = len(data)
             for lay in self.decode_layouts:
-                if size != lay.size:
-                    continue
-                (a, b, c, d), (d0, d1, d2), (n_p, n_v, n_e) = lay.pieces, lay.offsets, lay.lengths
-                if (data[:4] == CDR_LE_HEADER and data[12:d0] == a and data[d0 + 8 * n_p:d1] == b
-                        and data[d1 + 8 * n_v:d2] == c and data[d2 + 8 * n_e:] == d):
+                (a, b, c, d), (sa, sb, sc, sd) = lay.pieces, lay.starts
+                # startswith at an offset compares in place, where a slice would copy first
+                if (size == lay.size and data.startswith(CDR_LE_HEADER) and data.startswith(a, sa)
+                        and data.startswith(b, sb) and data.startswith(c, sc) and data.startswith(d, sd)):
+                    (d0, d1, d2), (n_p, n_v, n_e) = lay.offsets, lay.lengths
                     sec, nanosec = _STAMP.unpack_from(data, 4)
                     frame, names, mode = lay.key[:3]
                     head = Header(Time(sec, nanosec), frame)
-                    p = np.frombuffer(data, _F8, n_p, d0).copy()
-                    v = np.frombuffer(data, _F8, n_v, d1).copy()
-                    e = np.frombuffer(data, _F8, n_e, d2).copy()
+                    p = np.frombuffer(data, _F8, n_p, d0).copy() if n_p else np.zeros(0)
+                    v = np.frombuffer(data, _F8, n_v, d1).copy() if n_v else np.zeros(0)
+                    e = np.frombuffer(data, _F8, n_e, d2).copy() if n_e else np.zeros(0)
                     if self.has_mode:
                         return self.cls(head, mode, list(names), p, v, e)
                     return self.cls(head, list(names), p, v, e)
