@@ -68,8 +68,17 @@ def servo_torque_of(tau: list[float], v: list[float], q: list[float], consts: Se
     out = []
     for t, w, x, (b, hi, lo, lower, upper) in zip(tau, v, q, consts, strict=True):
         back_emf = b * w
-        e = min(max(t + back_emf, lo), hi) - back_emf   # max/min with the value first keep a NaN, as numpy does
-        e = min(max(e, lo), hi)
+        # clipped by comparisons, which leave a NaN as it is, as np.maximum/np.minimum do
+        e = t + back_emf
+        if e < lo:
+            e = lo
+        elif e > hi:
+            e = hi
+        e -= back_emf
+        if e < lo:
+            e = lo
+        elif e > hi:
+            e = hi
         if (x >= upper and e > 0) or (x <= lower and e < 0):
             e = 0.0
         out.append(e)
