@@ -120,9 +120,6 @@ class Simulator:
         self._qadr = np.array([self.model.jnt_qposadr[j] for j in jids])
         self._vadr = np.array([self.model.jnt_dofadr[j] for j in jids])
         self._act = np.array([self.model.actuator(n).id for n in self.joint_names])
-        # the same addresses as slices where they run in order (the usual case): a slice costs a third
-        # of fancy indexing, and these are read or written several times a step
-        self._qsel, self._vsel, self._actsel = (_as_slice(self._qadr), _as_slice(self._vadr), _as_slice(self._act))
         self._play: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # (joint index, qpos adr, dof adr)
         self._meter: MeasurementPath | None = None
         if p is not None:
@@ -155,6 +152,34 @@ class Simulator:
             revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
             self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
             self._meter.push(self.position, self.velocity, self.effort)
+
+    # The joints' qpos and dof addresses and their actuators; each kept with the same addresses as a
+    # slice where they run in order (the usual case), which costs a third of fancy indexing and is read
+    # or written several times a step. Set through these, so a subclass's own addresses (the mobile
+    # sim's) get their slices too.
+    @property
+    def _qadr(self) -> np.ndarray:
+        return self._qadr_array
+
+    @_qadr.setter
+    def _qadr(self, adr: np.ndarray) -> None:
+        self._qadr_array, self._qsel = adr, _as_slice(adr)
+
+    @property
+    def _vadr(self) -> np.ndarray:
+        return self._vadr_array
+
+    @_vadr.setter
+    def _vadr(self, adr: np.ndarray) -> None:
+        self._vadr_array, self._vsel = adr, _as_slice(adr)
+
+    @property
+    def _act(self) -> np.ndarray:
+        return self._act_array
+
+    @_act.setter
+    def _act(self, adr: np.ndarray) -> None:
+        self._act_array, self._actsel = adr, _as_slice(adr)
 
     def _start_at(self, initial_position: dict[str, float] | None) -> None:
         """The arm at `initial_position` (joint name -> rad or m), its mimic joints where their
