@@ -7,6 +7,9 @@ own output (shared/messages.py) and a message is then the join of those constant
 stamp and the arrays' bytes. A payload decodes the fast way only when all its constant pieces match
 a layout byte for byte, else the general decoder reads it: both give the same message, and a bad
 payload the general decoder's error (tests/test_hot_codecs.py compares them on random messages).
+
+shared/messages.py installs these paths (`install`) once its classes exist; this module imports
+nothing of it, and is given the classes it builds instead.
 """
 
 from __future__ import annotations
@@ -16,8 +19,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from shared.messages import CDR_LE_HEADER, Clock, Header, JointCommand, JointState, Message, Time
 
 _F8 = np.dtype("<f8")
 _STAMP = struct.Struct("<iI")
@@ -38,14 +39,30 @@ class Layout:
     starts: tuple[int, int, int, int]           # where each of the pieces starts
 
 
-def general_encode(msg: Message) -> bytes:
+@dataclass(frozen=True, slots=True)
+class Types:
+    """What the fast paths take from shared/messages.py: the base class, whose encode and decode are
+    the general codec, the classes of a header and its stamp, and the 4-byte encapsulation."""
+
+    message: Any
+    header: Any
+    time: Any
+    encapsulation: bytes
+
+
+_TYPES: list[Types] = []      # the one given to `install`
+CODECS: dict[str, JointCodec] = {}   # by ROS type name, once installed
+
+
+def general_encode(msg: Any) -> bytes:
     """The general codec's encoding, whatever fast path the type has."""
-    return Message.encode(msg)
+    data: bytes = _TYPES[0].message.encode(msg)
+    return data
 
 
-def general_decode(cls: type[Message], data: bytes | bytearray | memoryview) -> Any:
+def general_decode(cls: Any, data: bytes | bytearray | memoryview) -> Any:
     """The general codec's decoding, whatever fast path the type has."""
-    return Message.decode.__func__(cls, data)  # type: ignore[attr-defined]
+    return _TYPES[0].message.decode.__func__(cls, data)
 
 
 def _array_bytes(values: Any) -> tuple[bytes, int]:
@@ -58,8 +75,9 @@ def _array_bytes(values: Any) -> tuple[bytes, int]:
 class JointCodec:
     """encode/decode for a type shaped header, [uint8 mode], string[] name, float64[] x3."""
 
-    def __init__(self, cls: Any, has_mode: bool):
-        self.cls, self.has_mode = cls, has_mode
+    def __init__(self, cls: Any, has_mode: bool, types: Types):
+        self.cls, self.has_mode, self.types = cls, has_mode, types
+        self.header, self.time, self.encapsulation = types.header, types.time, types.encapsulation
         self.layouts: dict[tuple[Any, ...], Layout | None] = {}   # None: a shape the fast path leaves alone
         self.decode_layouts: tuple[Layout, ...] = ()
 
@@ -68,7 +86,7 @@ class JointCodec:
         layout check below cannot mistake padding for data)."""
         frame, names, mode, n_p, n_v, n_e = key
         arrays = (np.full(n_p, 1 / 3), np.full(n_v, 1 / 3), np.full(n_e, 1 / 3))
-        head = Header(Time(0, 0), frame)
+        head = self.header(self.time(0, 0), frame)
         return self.cls(head, mode, list(names), *arrays) if self.has_mode else self.cls(head, list(names), *arrays)
 
     def _offsets(self, key: tuple[Any, ...]) -> tuple[int, int, int]:
@@ -106,10 +124,9 @@ class JointCodec:
         self.layouts[key] = lay
         return lay
 
-    @staticmethod
-    def _join(lay: Layout, sec: int, nanosec: int, p: bytes, v: bytes, e: bytes) -> bytes:
+    def _join(self, lay: Layout, sec: int, nanosec: int, p: bytes, v: bytes, e: bytes) -> bytes:
         a, b, c, d = lay.pieces
-        return b"".join((_HEAD_STAMP.pack(CDR_LE_HEADER, sec, nanosec), a, p, b, v, c, e, d))
+        return b"".join((_HEAD_STAMP.pack(self.encapsulation, sec, nanosec), a, p, b, v, c, e, d))
 
     def encode(self, msg: Any) -> bytes:
         head = msg.header
@@ -134,12 +151,12 @@ class JointCodec:
             for lay in self.decode_layouts:
                 (a, b, c, d), (sa, sb, sc, sd) = lay.pieces, lay.starts
                 # startswith at an offset compares in place, where a slice would copy first
-                if (size == lay.size and data.startswith(CDR_LE_HEADER) and data.startswith(a, sa)
+                if (size == lay.size and data.startswith(self.encapsulation) and data.startswith(a, sa)
                         and data.startswith(b, sb) and data.startswith(c, sc) and data.startswith(d, sd)):
                     (d0, d1, d2), (n_p, n_v, n_e) = lay.offsets, lay.lengths
                     sec, nanosec = _STAMP.unpack_from(data, 4)
                     frame, names, mode = lay.key[:3]
-                    head = Header(Time(sec, nanosec), frame)
+                    head = self.header(self.time(sec, nanosec), frame)
                     p = np.frombuffer(data, _F8, n_p, d0).copy() if n_p else np.zeros(0)
                     v = np.frombuffer(data, _F8, n_v, d1).copy() if n_v else np.zeros(0)
                     e = np.frombuffer(data, _F8, n_e, d2).copy() if n_e else np.zeros(0)
@@ -165,31 +182,26 @@ class JointCodec:
             self.decode_layouts = (lay, *self.decode_layouts)[:MAX_DECODE_LAYOUTS]
 
 
-def _clock_encode(msg: Clock) -> bytes:
-    t = msg.clock
-    if type(t.sec) is not int or type(t.nanosec) is not int:
-        return general_encode(msg)
-    return _HEAD_STAMP.pack(CDR_LE_HEADER, t.sec, t.nanosec)
+def install(types: Types, joint_state: Any, joint_command: Any, clock: Any) -> None:
+    """Give JointState, JointCommand and Clock their fast encode and decode (shared/messages.py calls
+    this once, with its classes)."""
+    _TYPES[:] = [types]
+    state = CODECS[joint_state.__msgtype__] = JointCodec(joint_state, False, types)
+    command = CODECS[joint_command.__msgtype__] = JointCodec(joint_command, True, types)
+    head_stamp = _HEAD_STAMP.pack
 
+    def encode_state(msg: Any) -> bytes:
+        return state.encode(msg)
 
-JOINT_STATE = JointCodec(JointState, has_mode=False)
-JOINT_COMMAND = JointCodec(JointCommand, has_mode=True)
+    def encode_command(msg: Any) -> bytes:
+        return command.encode(msg)
 
+    def encode_clock(msg: Any) -> bytes:
+        t = msg.clock
+        if type(t.sec) is not int or type(t.nanosec) is not int:
+            return general_encode(msg)
+        return head_stamp(types.encapsulation, t.sec, t.nanosec)
 
-def install() -> None:
-    """Give JointState, JointCommand and Clock their fast encode and decode."""
-
-    def encode_state(msg: JointState) -> bytes:
-        return JOINT_STATE.encode(msg)
-
-    def encode_command(msg: JointCommand) -> bytes:
-        return JOINT_COMMAND.encode(msg)
-
-    JointState.encode = encode_state                            # type: ignore[method-assign,assignment]
-    JointState.decode = staticmethod(JOINT_STATE.decode)        # type: ignore[method-assign]
-    JointCommand.encode = encode_command                        # type: ignore[method-assign,assignment]
-    JointCommand.decode = staticmethod(JOINT_COMMAND.decode)    # type: ignore[method-assign]
-    Clock.encode = _clock_encode                                # type: ignore[method-assign,assignment]
-
-
-install()
+    joint_state.encode, joint_state.decode = encode_state, staticmethod(state.decode)
+    joint_command.encode, joint_command.decode = encode_command, staticmethod(command.decode)
+    clock.encode = encode_clock

@@ -21,7 +21,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from shared import rosidl
+from shared import hot_codecs, rosidl
 
 MSG_DIR = Path(__file__).parent / "msgs"
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
@@ -1116,6 +1116,5 @@ def stamp_ns_of(data: bytes | memoryview, first_item: bool = False) -> int | Non
     return stamp_ns
 
 
-# the lockstep loop's hot messages (JointState, JointCommand, Clock) take a fast path with the same
-# bytes; importing it installs it
-from shared import hot_codecs  # noqa: E402, F401
+# the lockstep loop's hot messages take a fast path with the same bytes (shared/hot_codecs.py)
+hot_codecs.install(hot_codecs.Types(Message, Header, Time, CDR_LE_HEADER), JointState, JointCommand, Clock)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from shared import hot_codecs
-from shared.hot_codecs import JOINT_COMMAND, JOINT_STATE, general_decode, general_encode
-from shared.messages import Clock, DecodeError, Header, JointCommand, JointState, Time
+from shared.hot_codecs import general_decode, general_encode
+from shared.messages import CDR_LE_HEADER, Clock, DecodeError, Header, JointCommand, JointState, Message, Time
 
 SEED = 20261221
 NAMES = ("", "j", "joint_1", "shoulder_pitch", "épaule", "肘", "🤖", "x" * 301, "a/b c", "gripper_finger_left")
@@ -69,7 +69,8 @@ def test_a_known_shape_is_decoded_the_fast_way() -> None:
     msg = JointState(Header(Time(3, 4), "f"), names, np.arange(3.0), np.ones(3), np.zeros(3))
     data = msg.encode()
     JointState.decode(data)
-    assert any(lay.key == ("f", tuple(names), None, 3, 3, 3) for lay in JOINT_STATE.decode_layouts)
+    codec = hot_codecs.CODECS["sensor_msgs/JointState"]
+    assert any(lay.key == ("f", tuple(names), None, 3, 3, 3) for lay in codec.decode_layouts)
     other = JointState(Header(Time(9, 8), "f"), names, np.array([7.0, 8.0, 9.0]), np.ones(3), -np.ones(3))
     got = JointState.decode(other.encode())
     _same(got, other)
@@ -144,9 +145,9 @@ def test_clock_fast_encode() -> None:
 
 
 def test_layouts_are_bounded() -> None:
-    codec = hot_codecs.JointCodec(JointState, has_mode=False)
+    codec = hot_codecs.JointCodec(JointState, False, hot_codecs.Types(Message, Header, Time, CDR_LE_HEADER))
     for k in range(3 * hot_codecs.MAX_LAYOUTS):
         codec.decode(JS(Header(), [f"j{k}"], [1.0], [], []).encode())
     assert len(codec.layouts) <= hot_codecs.MAX_LAYOUTS
     assert len(codec.decode_layouts) <= hot_codecs.MAX_DECODE_LAYOUTS
-    assert JOINT_COMMAND.cls is JointCommand
+    assert hot_codecs.CODECS["mason_msgs/JointCommand"].cls is JointCommand
