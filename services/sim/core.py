@@ -8,6 +8,7 @@ services/sim/bricks.py), stepped with the arm.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -51,11 +52,51 @@ def servo_torque(tau: np.ndarray, v: np.ndarray, q: np.ndarray, effort_max: np.n
     return out
 
 
+ServoConstants = list[tuple[float, float, float, float, float]]
+
+
+def servo_constants(effort_max: np.ndarray, velocity_max: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> ServoConstants:
+    """Per joint (b = tau_s / w_0, tau_s, -tau_s, lower, upper) as floats, for `servo_torque_of`."""
+    return list(zip((effort_max / velocity_max).tolist(), effort_max.tolist(), (-effort_max).tolist(),
+                    lower.tolist(), upper.tolist(), strict=True))
+
+
+def servo_torque_of(tau: list[float], v: list[float], q: list[float], consts: ServoConstants) -> list[float]:
+    """`servo_torque` joint by joint on floats, the same operations in the same order, so the same
+    bits (tests/test_sim_core.py): for six joints a dozen numpy calls cost more than the arithmetic."""
+    out = []
+    for t, w, x, (b, hi, lo, lower, upper) in zip(tau, v, q, consts, strict=True):
+        back_emf = b * w
+        # clipped by comparisons, which leave a NaN as it is, as np.maximum/np.minimum do
+        e = t + back_emf
+        if e < lo:
+            e = lo
+        elif e > hi:
+            e = hi
+        e -= back_emf
+        if e < lo:
+            e = lo
+        elif e > hi:
+            e = hi
+        if (x >= upper and e > 0) or (x <= lower and e < 0):
+            e = 0.0
+        out.append(e)
+    return out
+
+
 BRAKE_EFFORT_SHARE = 0.5   # of a joint's effort limit spent on braking it in a safe stop (the rest: gravity, reactions)
 
 
 class CommandError(ValueError):
     """A command the sim refuses; the previous command (or a hold) stays in force."""
+
+
+def _as_slice(adr: np.ndarray) -> np.ndarray | slice:
+    """`adr` as a slice when it is a run of consecutive addresses, else itself."""
+    if len(adr) and np.array_equal(adr, np.arange(adr[0], adr[0] + len(adr))):
+        return slice(int(adr[0]), int(adr[0]) + len(adr))
+    return adr
 
 
 class Simulator:
@@ -97,6 +138,7 @@ class Simulator:
         band = np.array([servo_compliance_m if j.type == "prismatic" else servo_compliance_rad for j in actuated])
         self.servo_kp = self.effort_max / band    # N m/rad (N/m): full effort at the edge of the band
         self.servo_kd = servo_damping
+        self._servo = servo_constants(self.effort_max, self.velocity_max, self.lower, self.upper)
         self.step_count = 0
         self.effort = np.zeros(len(self.joint_names))   # what was really applied, after saturation
         self._hold: Brake | None = None     # the safe stop under way, from when the hold began
@@ -110,6 +152,34 @@ class Simulator:
             revolute = np.array([j.type in ("revolute", "continuous") for j in actuated])
             self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
             self._meter.push(self.position, self.velocity, self.effort)
+
+    # The joints' qpos and dof addresses and their actuators; each kept with the same addresses as a
+    # slice where they run in order (the usual case), which costs a third of fancy indexing and is read
+    # or written several times a step. Set through these, so a subclass's own addresses (the mobile
+    # sim's) get their slices too.
+    @property
+    def _qadr(self) -> np.ndarray:
+        return self._qadr_array
+
+    @_qadr.setter
+    def _qadr(self, adr: np.ndarray) -> None:
+        self._qadr_array, self._qsel = adr, _as_slice(adr)
+
+    @property
+    def _vadr(self) -> np.ndarray:
+        return self._vadr_array
+
+    @_vadr.setter
+    def _vadr(self, adr: np.ndarray) -> None:
+        self._vadr_array, self._vsel = adr, _as_slice(adr)
+
+    @property
+    def _act(self) -> np.ndarray:
+        return self._act_array
+
+    @_act.setter
+    def _act(self, adr: np.ndarray) -> None:
+        self._act_array, self._actsel = adr, _as_slice(adr)
 
     def _start_at(self, initial_position: dict[str, float] | None) -> None:
         """The arm at `initial_position` (joint name -> rad or m), its mimic joints where their
@@ -136,14 +206,14 @@ class Simulator:
     @property
     def position(self) -> np.ndarray:
         """Where each joint's output is (with gear play: the motor's angle plus the play's)."""
-        return self._output(self.data.qpos, self._qadr, 1)
+        return self._output(self.data.qpos, self._qsel, 1)
 
     @property
     def velocity(self) -> np.ndarray:
-        return self._output(self.data.qvel, self._vadr, 2)
+        return self._output(self.data.qvel, self._vsel, 2)
 
-    def _output(self, values: np.ndarray, adr: np.ndarray, play_adr: int) -> np.ndarray:
-        out: np.ndarray = values[adr]   # a fresh array: fancy indexing copies
+    def _output(self, values: np.ndarray, adr: np.ndarray | slice, play_adr: int) -> np.ndarray:
+        out: np.ndarray = values[adr].copy()   # a fresh array (a slice is a view)
         if self._play is not None:
             out[self._play[0]] += values[self._play[play_adr]]
         return out
@@ -162,7 +232,7 @@ class Simulator:
     def state(self) -> JointState:
         """What the encoders report: the true state, or (perturbed) what the measurement path delivers,
         stamped now."""
-        # position and velocity are fresh arrays already (fancy indexing copies)
+        # position and velocity are fresh arrays already (`_output` copies)
         q, v, e = self._meter.read() if self._meter is not None else (self.position, self.velocity, self.effort.copy())
         return JointState(Header(Time.from_ns(self.time_ns)), list(self.joint_names), q, v, e)
 
@@ -182,7 +252,8 @@ class Simulator:
         for field, arr in arrays.items():
             if len(arr) != n:
                 raise CommandError(f"command {field} has {len(arr)} values for {n} joints")
-            if not np.isfinite(arr).all():
+            values = arr.tolist() if isinstance(arr, np.ndarray) else np.asarray(arr, dtype=float).tolist()
+            if not all(map(math.isfinite, values)):   # a third of np.isfinite(...).all()'s time for six
                 bad = [self.joint_names[i] for i in np.flatnonzero(~np.isfinite(arr))]
                 raise CommandError(f"command {field} is not finite for {bad}")
 
@@ -225,22 +296,23 @@ class Simulator:
         is recomputed from the current state at every step, not only when a command arrives."""
         if self._hold is not None:
             self._goal = self._hold.at(self.time_ns * 1e-9)
+        q, v = self.position, self.velocity   # each read once: both are fresh arrays
         if self._goal is not None:
             # the AX-12A's own position loop, modelled as PD on the joint
             q_goal, v_goal = self._goal
             if self._hold is None:
-                tau = self.servo_kp * (q_goal - self.position) + self.servo_kd * (v_goal - self.velocity)
+                tau = self.servo_kp * (q_goal - q) + self.servo_kd * (v_goal - v)
             else:
                 # a safe stop: critically damped about the braking reference, gravity taken out (the
                 # servo bridge, which knows the model, holds the real arm the same way), so the arm
                 # comes to rest where it brakes to instead of sagging and ringing about it
-                tau = (self.servo_kp * (q_goal - self.position) + self._hold_damping * (v_goal - self.velocity)
+                tau = (self.servo_kp * (q_goal - q) + self._hold_damping * (v_goal - v)
                        + self.data.qfrc_bias[self._vadr])
         else:
             tau = self._tau_cmd
-        self.effort = servo_torque(tau, self.velocity, self.position, self.effort_max, self.velocity_max,
-                                   self.lower, self.upper)
-        self.data.ctrl[self._act] = self.effort
+        effort = servo_torque_of(tau.tolist(), v.tolist(), q.tolist(), self._servo)
+        self.data.ctrl[self._actsel] = effort
+        self.effort = np.array(effort)
         self._effort_step = self.step_count
 
     def step(self) -> None:
