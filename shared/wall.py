@@ -39,7 +39,7 @@ Grasping across the 20 mm width leaves the gripper 10 mm per finger, a third of 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -402,6 +402,23 @@ def layout(spec: WallSpec) -> list[BrickPlacement]:
             size = np.array([L if kind == "full" else Lh, b.width_m, h])
             xy = origin + s * u
             out.append(BrickPlacement(len(out), c, pos, kind, size, np.array([xy[0], xy[1], c * h + h / 2]), heading))
+    return out
+
+
+def site_layout(spec: WallSpec) -> list[BrickPlacement]:
+    """`layout` carried onto the site of a spec with a [site]: centres in the site frame (z above the
+    floor, on the work surface), yaws from site x."""
+    if spec.site is None:
+        raise WallSpecError("the wall spec has no [site]: its bricks have no place on a site")
+    turn = math.radians(spec.site.heading_deg - spec.wall.heading_deg)
+    c, s = math.cos(turn), math.sin(turn)
+    origin_wall, origin_site = np.asarray(spec.wall.origin_m, float), np.asarray(spec.site.origin_m, float)
+    out = []
+    for p in layout(spec):
+        d = p.center_m[:2] - origin_wall
+        xy = origin_site + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+        center = np.array([xy[0], xy[1], p.center_m[2] + spec.site.surface_height_m])
+        out.append(replace(p, center_m=center, yaw_rad=p.yaw_rad + turn))
     return out
 
 

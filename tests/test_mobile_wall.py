@@ -263,3 +263,14 @@ def test_a_wrong_base_start_and_a_launch_file_without_a_base_are_refused(capsys:
         short_spec(site__base_start=[900.0, 0.70, 0.0])
     assert wall_main(["--wall", str(LONG_WALL), "--config", str(DEFAULT_LAUNCH), "--in-process"]) == 2
     assert "has a [site]: it is built from a mobile base" in capsys.readouterr().err
+
+
+def test_the_site_layout_is_where_the_station_planner_puts_every_brick() -> None:
+    from services.planner.stations import site_bricks
+    from shared.wall import site_layout
+
+    spec = edited_spec(LONG_WALL.read_text(), {"site__heading_deg": 30.0, "wall__origin_m": [0.1, -0.2],
+                                               "wall__heading_deg": 10.0}, ".")
+    for p, b in zip(site_layout(spec), site_bricks(spec), strict=True):
+        assert np.allclose(p.center_m, b.center_m, atol=1e-12) and p.index == b.placement.index
+        assert p.yaw_rad == pytest.approx(math.radians(30.0))

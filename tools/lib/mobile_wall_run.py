@@ -215,13 +215,10 @@ def wall_metrics(plan: StationPlan, report: WallReport, poses: dict[str, tuple[n
 
 def site_plan(plan: StationPlan) -> WallPlan:
     """The wall's bricks on the site (for `measure`: centres and yaws in the site frame)."""
-    from shared.wall import magazine_counts
+    from shared.wall import magazine_counts, site_layout
 
     spec = plan.spec
-    assert spec.site is not None
-    turn = math.radians(spec.site.heading_deg - spec.wall.heading_deg)
-    bricks = [replace(b.placement, center_m=b.center_m, yaw_rad=b.placement.yaw_rad + turn) for b in plan.bricks]
-    return WallPlan(spec, bricks, [], [], 0.0, 0.0, 0.0, 0.0, magazine_counts(spec))
+    return WallPlan(spec, site_layout(spec), [], [], 0.0, 0.0, 0.0, 0.0, magazine_counts(spec))
 
 
 @dataclass

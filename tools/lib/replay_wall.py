@@ -19,7 +19,7 @@ import rerun as rr
 
 from shared import topics
 from shared.messages import DecodeError, TFMessage, WallGoal
-from shared.wall import WallSpecError, brick_size, layout, parse_spec
+from shared.wall import WallSpecError, brick_size, layout, parse_spec, site_layout
 
 log = logging.getLogger("mason.replay")
 SIM_TIME = "sim_time"
@@ -100,7 +100,7 @@ class WallDrawer:
     def goal(self, goal: WallGoal) -> None:
         try:
             spec = parse_spec(goal.spec_toml, f"wall goal {goal.goal_id}")
-            self.targets = layout(spec)
+            self.targets = site_layout(spec) if spec.site is not None else layout(spec)   # in the frame drawn
             self.sizes = {kind: brick_size(spec, kind) for kind in ("full", "half")}
         except WallSpecError as exc:
             log.warning("the wall goal has an unusable spec (%s): no planned wall", exc)
