@@ -259,7 +259,7 @@ def test_a_wrong_base_start_and_a_launch_file_without_a_base_are_refused(capsys:
 
     with pytest.raises(WallSpecError, match=r"site.base_start \[0.62, 0.7\] must be \[x_m, y_m, heading_deg\]"):
         short_spec(site__base_start=[0.62, 0.70])
-    with pytest.raises(WallSpecError, match="site.base_start .* must lie within"):
+    with pytest.raises(WallSpecError, match=r"site.base_start .* must lie within"):
         short_spec(site__base_start=[900.0, 0.70, 0.0])
     assert wall_main(["--wall", str(LONG_WALL), "--config", str(DEFAULT_LAUNCH), "--in-process"]) == 2
     assert "has a [site]: it is built from a mobile base" in capsys.readouterr().err
