@@ -67,15 +67,18 @@ def test_poses_compose_and_invert() -> None:
 def test_the_drive_slows_to_the_station_and_steers_back_to_the_line() -> None:
     cfg = DriveConfig()
     target = (1.0, 0.7, 0.0)
-    v, w, along = drive_twist((0.5, 0.7, 0.0), target, 0.0, cfg)
-    assert v == cfg.speed_m_s and w == 0.0 and along == pytest.approx(0.5)
-    v, _, along = drive_twist((0.99, 0.7, 0.0), target, 0.0, cfg)      # 10 mm to go: sqrt(2 a d)
+    full = cfg.speed_m_s
+    v, w, along = drive_twist((0.5, 0.7, 0.0), target, 0.0, cfg, 0.01)     # from rest: one step of the ramp
+    assert v == pytest.approx(cfg.accel_m_s2 * 0.01) and w == 0.0 and along == pytest.approx(0.5)
+    v, _, _ = drive_twist((0.5, 0.7, 0.0), target, full, cfg)               # under way: the speed limit
+    assert v == full
+    v, _, along = drive_twist((0.99, 0.7, 0.0), target, full, cfg)         # 10 mm to go: sqrt(2 a d)
     assert v == pytest.approx(math.sqrt(2 * cfg.accel_m_s2 * (0.01 - cfg.stop_tol_m / 2)))
-    v, _, _ = drive_twist((1.2, 0.7, 0.0), target, 0.0, cfg)            # past it: backwards
-    assert v == -cfg.speed_m_s
-    _, w, _ = drive_twist((0.5, 0.69, 0.0), target, 0.0, cfg)          # right of the line, forward: turn left
+    v, _, _ = drive_twist((1.2, 0.7, 0.0), target, -full, cfg)              # past it: backwards
+    assert v == -full
+    _, w, _ = drive_twist((0.5, 0.69, 0.0), target, full, cfg)             # right of the line, forward: turn left
     assert w > 0
-    _, w, _ = drive_twist((0.5, 0.7, 0.05), target, 0.0, cfg)          # heading left of the line: turn right
+    _, w, _ = drive_twist((0.5, 0.7, 0.05), target, full, cfg)             # heading left of the line: turn right
     assert w == pytest.approx(-cfg.heading_gain_per_s * 0.05)
 
 
