@@ -99,6 +99,25 @@ def _as_slice(adr: np.ndarray) -> np.ndarray | slice:
     return adr
 
 
+class _Addresses:
+    """An index array kept with the same addresses as a slice (in `sel`) where they run in order (the
+    usual case): a slice costs a third of fancy indexing and is read or written several times a step."""
+
+    def __init__(self, sel: str):
+        self.sel = sel
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = "_" + name + "_array"
+
+    def __get__(self, obj: object, owner: type | None = None) -> np.ndarray:
+        adr: np.ndarray = getattr(obj, self.name)
+        return adr
+
+    def __set__(self, obj: object, adr: np.ndarray) -> None:
+        setattr(obj, self.name, adr)
+        setattr(obj, self.sel, _as_slice(adr))
+
+
 class Simulator:
     def __init__(self, urdf_path: str | Path, *, physics_dt_s: float = 0.001, table: bool = True,
                  servo_compliance_rad: float = 0.164, servo_compliance_m: float = 0.002,
@@ -153,33 +172,14 @@ class Simulator:
             self._meter = MeasurementPath(round(p.delay_s / physics_dt_s), p.quantise, revolute)
             self._meter.push(self.position, self.velocity, self.effort)
 
-    # The joints' qpos and dof addresses and their actuators; each kept with the same addresses as a
-    # slice where they run in order (the usual case), which costs a third of fancy indexing and is read
-    # or written several times a step. Set through these, so a subclass's own addresses (the mobile
-    # sim's) get their slices too.
-    @property
-    def _qadr(self) -> np.ndarray:
-        return self._qadr_array
-
-    @_qadr.setter
-    def _qadr(self, adr: np.ndarray) -> None:
-        self._qadr_array, self._qsel = adr, _as_slice(adr)
-
-    @property
-    def _vadr(self) -> np.ndarray:
-        return self._vadr_array
-
-    @_vadr.setter
-    def _vadr(self, adr: np.ndarray) -> None:
-        self._vadr_array, self._vsel = adr, _as_slice(adr)
-
-    @property
-    def _act(self) -> np.ndarray:
-        return self._act_array
-
-    @_act.setter
-    def _act(self, adr: np.ndarray) -> None:
-        self._act_array, self._actsel = adr, _as_slice(adr)
+    # The joints' qpos and dof addresses and their actuators (`_Addresses`): set through these, so a
+    # subclass's own addresses (the mobile sim's) get their slices too.
+    _qadr = _Addresses("_qsel")
+    _vadr = _Addresses("_vsel")
+    _act = _Addresses("_actsel")
+    _qsel: np.ndarray | slice
+    _vsel: np.ndarray | slice
+    _actsel: np.ndarray | slice
 
     def _start_at(self, initial_position: dict[str, float] | None) -> None:
         """The arm at `initial_position` (joint name -> rad or m), its mimic joints where their
