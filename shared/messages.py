@@ -599,6 +599,12 @@ class Quaternion(Message):
         """A turn of `yaw_rad` about z: the heading of a ground robot."""
         return cls(0.0, 0.0, math.sin(yaw_rad / 2), math.cos(yaw_rad / 2))
 
+    @property
+    def yaw_rad(self) -> float:
+        """The heading this rotation gives x (about z), the inverse of `about_z`."""
+        x, y, z, w = self.x, self.y, self.z, self.w
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
 
 @message("geometry_msgs/Transform")
 @dataclass(slots=True)

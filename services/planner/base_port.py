@@ -5,7 +5,6 @@ and settling hold in lockstep and real time alike."""
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 
@@ -39,9 +38,8 @@ def scan_of(msg: LaserScan) -> Scan:
 
 
 def pose_of(msg: Odometry) -> Pose2:
-    q = msg.pose.pose.orientation
-    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-    return msg.pose.pose.position.x, msg.pose.pose.position.y, yaw
+    p = msg.pose.pose
+    return p.position.x, p.position.y, p.orientation.yaw_rad
 
 
 class BusBasePort:
@@ -54,14 +52,16 @@ class BusBasePort:
         self.scan_in = bus.latest(topics.SCAN)
         self.pub_fix = bus.publisher(topics.LOCALISATION)
 
-    def _odom(self, seen: int | None = None) -> Odometry:
-        seen = self.odometry.count if seen is None else seen
-        if self.odometry.value is not None and self.odometry.count > seen:
-            return self.odometry.value
+    def _next_odom(self, seen: int) -> Odometry:
+        """The first odometry after count `seen`; BaseLost when none comes or the base has left."""
         msg, _ = self.odometry.wait_newer(seen, ODOM_WAIT_S)
         if msg is None or "base" not in self.alive:
             raise BaseLost(self.lost() or f"no odometry on /odom for {ODOM_WAIT_S:.0f} s: is the base running?")
         return msg
+
+    def _last_odom(self) -> Odometry:
+        msg = self.odometry.value
+        return msg if msg is not None else self._next_odom(0)
 
     def lost(self) -> str:
         return "" if "base" in self.alive else "the base left the bus"
@@ -70,18 +70,16 @@ class BusBasePort:
         self.pub.put(Twist(Vector3(v_m_s, 0.0, 0.0), Vector3(0.0, 0.0, omega_rad_s)))
         seen = self.odometry.count
         t_end = time.monotonic() + CONTROL_PERIOD_S
-        self._odom(seen)   # the next odometry: the twist had one of the base's periods to act
+        self._next_odom(seen)   # the twist had one of the base's periods to act
         left = t_end - time.monotonic()
         if left > 0:
             time.sleep(left)
 
     def odom(self) -> Pose2:
-        msg = self.odometry.value if self.odometry.value is not None else self._odom(0)
-        return pose_of(msg)
+        return pose_of(self._last_odom())
 
     def time_s(self) -> float:
-        msg = self.odometry.value if self.odometry.value is not None else self._odom(0)
-        return float(msg.header.stamp.ns * 1e-9)
+        return float(self._last_odom().header.stamp.ns * 1e-9)
 
     def latest_scan(self) -> tuple[int, Scan | None]:
         msg = self.scan_in.value

@@ -37,6 +37,7 @@ from services.planner.runner import (
     outcomes,
 )
 from services.planner.stations import (
+    BODY_CENTER_X_M,
     WAFFLE_LENGTH_M,
     WAFFLE_WIDTH_M,
     StationPlan,
@@ -47,7 +48,7 @@ from shared.messages import BrickOutcome, Quaternion, Transform, Vector3
 from shared.mobile_scene import SCAN_FRAME
 from shared.robot import RobotModel
 from shared.site import Scan, SiteMap, site_features
-from shared.wall import BrickPlacement, WallPlan, WallSpec, plan_placements
+from shared.wall import BrickPlacement, WallPlan, WallSpec, plan_placements, site_layout
 
 Pose2 = tuple[float, float, float]   # x m, y m, heading rad
 
@@ -98,7 +99,7 @@ class BaseFrames:
     mount_m: np.ndarray     # the arm's base (x, y, z)
     length_m: float = WAFFLE_LENGTH_M
     width_m: float = WAFFLE_WIDTH_M
-    body_center_x_m: float = -0.064
+    body_center_x_m: float = BODY_CENTER_X_M
     # turtlebot3_waffle.urdf: the body's box tops out at 0.104 m; above it, under the arm, the LDS-01
     # and the 0.12 m mount plate up to the arm's base
     body_top_m: float = 0.104
@@ -394,9 +395,7 @@ class StationRunner:
         outcome in it."""
         plan = self.plan
         self.signals = arm_port.signals
-        turn = self._wall_to_site_yaw()
-        site_placement = {b.placement.index: replace(b.placement, center_m=b.center_m, yaw_rad=b.placement.yaw_rad + turn)
-                          for b in plan.bricks}
+        site_placement = {p.index: p for p in site_layout(plan.spec)}
         out = MobileRun(SUCCEEDED, "")
         out.outcomes = {i: _pending(p) for i, p in site_placement.items()}
         laid: list[BrickPlacement] = []
@@ -445,11 +444,6 @@ class StationRunner:
         out.message = f"{placed} of {total} bricks placed from {len(plan.visits)} stops"
         self._final(arm_port, out)
         return out
-
-    def _wall_to_site_yaw(self) -> float:
-        spec = self.plan.spec
-        assert spec.site is not None
-        return math.radians(spec.site.heading_deg - spec.wall.heading_deg)
 
     def _end(self, out: MobileRun, stop: Stop, base: BasePort, arm_port: Port, why: str,
              state: int = ABORTED) -> MobileRun:

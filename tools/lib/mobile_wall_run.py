@@ -21,14 +21,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.base.core import DiffDrive
+from services.base.core import DiffDrive, WheelGeometry
 from shared import topics
 from shared.config import Config
 from shared.goal_client import STATE_NAMES
 from shared.messages import BrickOutcome, WallStatus
 from shared.site import Scan
 from shared.wall import WallPlan, WallSpec
-from tools.lib.wall_run import InProcessPort, WallReport, measure
+from tools.lib.wall_run import InProcessPort, Poses, WallReport, measure, poses_of
 
 if TYPE_CHECKING:
     from services.controller.core import JointController
@@ -40,7 +40,6 @@ BASE_PERIOD_S = 0.01      # the base's control period (turtlebot3_node's 100 Hz)
 SCAN_PERIOD_S = 0.2       # the LDS-01 at 300 rpm
 # where the base is put down against where the plan starts it: by hand, a centimetre and a degree off
 PLACEMENT_ERROR = (0.012, -0.008, math.radians(0.8))
-WAFFLE_HALF_TRACK_M = 0.1435           # a wheel's speed from the base's turn
 TOLERANCE_MM, TOLERANCE_DEG = 2.0, 1.0   # every brick within this of its place on the site
 
 
@@ -183,7 +182,7 @@ def straightness_mm(points: np.ndarray) -> float:
     return float(np.abs(c @ normal).max() * 1e3)
 
 
-def wall_metrics(plan: StationPlan, report: WallReport, poses: dict[str, tuple[np.ndarray, np.ndarray]]
+def wall_metrics(plan: StationPlan, report: WallReport, poses: Poses
                  ) -> tuple[list[float], float, float, int]:
     """(straightness by course mm, alignment across stops mm, joint error mm, pairs)."""
     spec = plan.spec
@@ -228,7 +227,7 @@ class MobileInProcessRun:
     sim_s: float
     wall_s: float
     run_plan: StationPlan
-    poses: dict[str, tuple[np.ndarray, np.ndarray]]   # every brick's at the end (ground truth)
+    poses: Poses   # every brick's at the end (ground truth)
     base_speed_m_s: float       # at the end, ground truth
     arm_speed_rad_s: float      # the fastest joint at the end
     base_clearance_m: float     # the robot's least distance to the site's obstacles at the end
@@ -285,17 +284,13 @@ def build_mobile_in_process(cfg: Config, spec: WallSpec, profile: str = "time", 
     report = mobile_report(splan, run, port, t0_s)
     v, w = sim.base_twist()
     return MobileInProcessRun(report, run, sim.time_ns * 1e-9, time.perf_counter() - t_wall, splan,
-                              _brick_poses(sim), math.hypot(v, w * WAFFLE_HALF_TRACK_M),
+                              _brick_poses(sim), math.hypot(v, w * WheelGeometry().separation_m / 2),
                               float(np.abs(sim.velocity[:-1]).max()), robot_clearance_m(sim))
 
 
-def _brick_poses(sim: MobileSim) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _brick_poses(sim: MobileSim) -> Poses:
     assert sim.bricks is not None
-    poses = {}
-    for t in sim.bricks.poses(sim.time_ns).transforms:
-        r, q = t.transform.translation, t.transform.rotation
-        poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
-    return poses
+    return poses_of(sim.bricks.poses(sim.time_ns))
 
 
 def _first_bricks(plan: StationPlan, n: int) -> StationPlan:
@@ -386,11 +381,8 @@ def mobile_from_recording(path: str | Path, plan: StationPlan, cfg: Config, stat
             scans_at.append(msg.header.stamp.ns * 1e-9)
         elif key == topics.LOCALISATION.key:
             c = np.asarray(msg.pose.covariance).reshape(6, 6)
-            q = msg.pose.pose.orientation
-            fixes.append((msg.header.stamp.ns * 1e-9, (msg.pose.pose.position.x, msg.pose.pose.position.y,
-                                                         math.atan2(2 * (q.w * q.z + q.x * q.y),
-                                                                    1 - 2 * (q.y * q.y + q.z * q.z))),
-                          math.sqrt(max(np.linalg.eigvalsh(c[:2, :2]))), math.degrees(math.sqrt(c[5, 5]))))
+            fixes.append((msg.header.stamp.ns * 1e-9, pose_of(msg), math.sqrt(max(np.linalg.eigvalsh(c[:2, :2]))),
+                          math.degrees(math.sqrt(c[5, 5]))))
         elif key == topics.WALL_STATUS.key:
             if msg.state == WallStatus.ACCEPTED and math.isnan(accepted_s):
                 accepted_s = msg.header.stamp.ns * 1e-9
@@ -398,11 +390,7 @@ def mobile_from_recording(path: str | Path, plan: StationPlan, cfg: Config, stat
                 localising_s.append(msg.header.stamp.ns * 1e-9)
             if status is None and msg.state in FINAL:
                 final = msg
-    poses = {}
-    if last_tf is not None:
-        for tr in last_tf.transforms:
-            r, q = tr.transform.translation, tr.transform.rotation
-            poses[tr.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    poses = poses_of(last_tf)
     order = sorted(power)
     outs = list(final.bricks) if final is not None else []
     laid_plan = site_plan(plan)

@@ -32,6 +32,7 @@ from shared.messages import (
     BuildWallGoal,
     JointState,
     JointTrajectory,
+    TFMessage,
     TrajectoryStatus,
     WallStatus,
 )
@@ -113,6 +114,18 @@ class WallReport:
         return "\n".join(lines)
 
 
+Poses = dict[str, tuple[np.ndarray, np.ndarray]]   # brick body -> (centre, quaternion x y z w)
+
+
+def poses_of(tf: TFMessage | None) -> Poses:
+    """Each brick's pose from the sim's ground truth (sim/bricks); none without one."""
+    poses: Poses = {}
+    for t in tf.transforms if tf is not None else []:
+        r, q = t.transform.translation, t.transform.rotation
+        poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    return poses
+
+
 def yaw_of(quat_xyzw: np.ndarray) -> float:
     x, y, z, w = (float(v) for v in quat_xyzw)
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -133,7 +146,7 @@ def positive_work(t_s: np.ndarray, power_w: np.ndarray, t0_s: float, t1_s: float
     return float(np.sum(np.maximum(power_w[:-1][mid], 0.0) * dt[mid]))
 
 
-def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: dict[str, tuple[np.ndarray, np.ndarray]],
+def measure(plan: WallPlan, outcomes: list[BrickOutcome], poses: Poses,
             t_s: np.ndarray, power_w: np.ndarray, contacts: tuple[int, int, list[str]],
             goal: str = "", state: str = "", message: str = "", slots: list[np.ndarray] | None = None) -> WallReport:
     """The report of a wall run from ground truth: `poses` maps each brick body to (centre, quaternion
@@ -313,11 +326,7 @@ def build_in_process(cfg: Config, spec: WallSpec, profile: str = "time", *, max_
     builder = run.builder
     assert builder is not None, run.message   # the in-process port measures at once
     assert sim.bricks is not None
-    tf = sim.bricks.poses(sim.time_ns)
-    poses = {}
-    for t in tf.transforms:
-        r, q = t.transform.translation, t.transform.rotation
-        poses[t.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    poses = poses_of(sim.bricks.poses(sim.time_ns))
     c = sim.bricks.contacts
     records = run.result.records if run.result is not None else builder.records
     report = measure(plan, outcomes(plan, records, run.planning_s), poses, np.array(port.t_s), np.array(port.power_w),
@@ -360,11 +369,7 @@ def from_recording(path: str | Path, plan: WallPlan, status: WallStatus | None =
     order = sorted(stamps)
     t_s = np.array(order, dtype=np.int64) * 1e-9
     power = np.array([stamps[k] for k in order])
-    poses = {}
-    if last_tf is not None:
-        for tr in last_tf[1].transforms:   # type: ignore[attr-defined]
-            r, q = tr.transform.translation, tr.transform.rotation
-            poses[tr.child_frame_id] = (np.array([r.x, r.y, r.z]), np.array([q.x, q.y, q.z, q.w]))
+    poses = poses_of(last_tf[1] if last_tf is not None else None)   # type: ignore[arg-type]
     outs = final.bricks if final is not None else []
     return measure(plan, outs, poses, t_s, power, contacts, final.goal_id if final else "",
                    STATE_NAMES[final.state] if final else "no result", final.message if final else "")
