@@ -259,6 +259,36 @@ def test_rejected_trajectory_does_not_interrupt_the_running_one(robot: RobotMode
     assert not ctrl.idle
 
 
+def test_prepare_changes_nothing_and_submits_as_the_trajectory_would(robot: RobotModel, limits: Limits) -> None:
+    """The controller shell checks a goal outside its loop's lock: prepare must leave the controller
+    as it was, and its result must run exactly as submitting the trajectory itself does."""
+    traj = good_trajectory(robot, limits)
+    q0 = traj.points[0].positions.copy()
+    outs = []
+    for via_prepare in (False, True):
+        ctrl = JointController(robot, "ctc", "kp2", state_every=1)
+        ctrl.update(joint_state(robot, q0, 0))
+        if via_prepare:
+            ready = ctrl.prepare(traj, tag="g")
+            assert ctrl.idle and not ctrl.take_events() and ready.run is not None
+            assert ctrl.submit(ready) is None
+        else:
+            assert ctrl.submit(traj, tag="g") is None
+        outs.append([ctrl.update(joint_state(robot, q0, k * 1_000_000)).command.effort for k in range(1, 50)])
+    np.testing.assert_array_equal(outs[0], outs[1])
+    # a refusal found by prepare is the one submit reports, and the late point is named
+    long = copy.deepcopy(traj)
+    long.points = [copy.deepcopy(long.points[-1]) for _ in range(3000)]
+    for k, p in enumerate(long.points):
+        p.time_from_start = Duration.from_s(0.01 * (k + 1))
+    long.points[2345].velocities[1] = np.nan
+    ctrl = JointController(robot, "ctc", "kp2", state_every=1)
+    ready = ctrl.prepare(long)
+    assert ready.run is None and ready.reason == "point 2345 velocities is not finite for joint(s) ['shoulder_pitch']"
+    status = ctrl.submit(ready)
+    assert status is not None and status.state == TrajectoryStatus.REJECTED and status.message == ready.reason
+
+
 def test_pause_when_idle(robot: RobotModel, limits: Limits) -> None:
     ctrl = JointController(robot, "ctc", "kp2", pause_when_idle=True)
     q0 = pose(robot, "home", robot.vector(CFG.robot.initial_position))

@@ -136,14 +136,14 @@ class ControllerShell:
 
     def on_goal(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> str | None:
         """Accept (None) or refuse a FollowJointTrajectory goal, with the reason."""
+        try:   # outside the lock: a long trajectory takes milliseconds to check, the loop runs meanwhile
+            goal_tolerances(goal, self.ctl.model)
+            check_trajectory(goal.trajectory, self.ctl.model)
+            reason = ""
+        except TrajectoryError as exc:
+            reason = str(exc)
         with self.lock:
-            reason = self.ctl.locked and f"refused: {self.ctl.locked}"
-            if not reason:
-                try:
-                    goal_tolerances(goal, self.ctl.model)
-                    check_trajectory(goal.trajectory, self.ctl.model)
-                except TrajectoryError as exc:
-                    reason = str(exc)
+            reason = reason or (self.ctl.locked and f"refused: {self.ctl.locked}")
             if not reason:
                 self.goal_stamps.append(goal.trajectory.header.stamp.ns)
                 return None
@@ -153,10 +153,11 @@ class ControllerShell:
             return reason
 
     def on_accepted(self, goal_id: UUID, goal: FollowJointTrajectoryGoal) -> None:
+        tag = goal_id.hex
+        # checked in on_goal; a refusal now (the state lacks a joint) ends the goal in _pass_on
+        ready = self.ctl.prepare(goal.trajectory, goal_tolerances(goal, self.ctl.model), tag, start=self.latest)
         with self.lock:
-            tag = goal_id.hex
-            # checked in on_goal; a refusal now (the state lacks a joint) ends the goal in _pass_on
-            self.ctl.submit(goal.trajectory, goal_tolerances(goal, self.ctl.model), tag, start=self.latest)
+            self.ctl.submit(ready)
             log.info("goal %s accepted: %d points", tag[:8], len(goal.trajectory.points))
             self._pass_on()
             if self.latest is not None and self.latest.header.stamp.ns != self.answered_ns:

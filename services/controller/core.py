@@ -114,26 +114,34 @@ def check_trajectory(traj: JointTrajectory, model: RobotModel) -> TrajectorySamp
     t = np.array([p.time_from_start.s for p in traj.points])
     if np.any(np.diff(t) <= 0):
         raise TrajectoryError("trajectory point times must increase strictly")
-    rows: dict[str, list[np.ndarray]] = {"positions": [], "velocities": [], "accelerations": []}
-    for k, p in enumerate(traj.points):
-        for field, out in rows.items():
-            arr = getattr(p, field)
-            if field != "positions" and len(arr) == 0:
-                arr = np.zeros(n) if field == "accelerations" else None
-                if arr is None:
-                    raise TrajectoryError(f"point {k} has no velocities")
-            if len(arr) != n:
-                raise TrajectoryError(f"point {k} {field} has {len(arr)} values for {n} joints")
-            bad = [names[i] for i in np.flatnonzero(~np.isfinite(arr))]
-            if bad:
-                raise TrajectoryError(f"point {k} {field} is not finite for joint(s) {bad}")
-            out.append(np.asarray(arr, float)[order])
-    q = np.array(rows["positions"])
-    for k, qk in enumerate(q):
-        v = model.limit_violations(qk, tol=1e-6)
-        if v:
-            raise TrajectoryError(f"point {k}: {'; '.join(v)}")
-    return TrajectorySampler(t, q, np.array(rows["velocities"]), np.array(rows["accelerations"]))
+    # Checked as whole (points, joints) arrays: a long trajectory (a minute at 100 Hz) is checked in
+    # a few ms while the loop runs; only a point found wrong is looked at again for its message.
+    fields = {}
+    for field in ("positions", "velocities", "accelerations"):
+        arrs = [getattr(p, field) for p in traj.points]
+        lengths = [len(a) for a in arrs]
+        if field != "positions" and 0 in lengths:
+            if field == "velocities":
+                raise TrajectoryError(f"point {lengths.index(0)} has no velocities")
+            arrs = [np.zeros(n) if m == 0 else a for a, m in zip(arrs, lengths, strict=True)]
+            lengths = [len(a) for a in arrs]
+        wrong = next((k for k, m in enumerate(lengths) if m != n), None)
+        if wrong is not None:
+            raise TrajectoryError(f"point {wrong} {field} has {lengths[wrong]} values for {n} joints")
+        values = np.array(arrs, float)
+        finite = np.isfinite(values)
+        if not finite.all():
+            k = int(np.flatnonzero(~finite.all(axis=1))[0])
+            bad = [names[i] for i in np.flatnonzero(~finite[k])]
+            raise TrajectoryError(f"point {k} {field} is not finite for joint(s) {bad}")
+        fields[field] = values[:, order]
+    q = fields["positions"]
+    tol = 1e-6
+    outside = ((q < model.lower - tol) | (q > model.upper + tol)).any(axis=1)
+    if outside.any():
+        k = int(np.flatnonzero(outside)[0])
+        raise TrajectoryError(f"point {k}: {'; '.join(model.limit_violations(q[k], tol=tol))}")
+    return TrajectorySampler(t, q, fields["velocities"], fields["accelerations"])
 
 
 def from_start(traj: JointTrajectory, js: JointState) -> JointTrajectory:
@@ -195,6 +203,16 @@ class _Running:
     goal_time_s: float
     checks_path: bool = False      # any finite path tolerance: checked every step while it runs
     added_points: int = 0          # points put before the goal's own (a first point from the measured state)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A trajectory checked and ready to run (`run`), or why it is refused (`reason`, `code`)."""
+    traj: JointTrajectory
+    tag: str
+    run: _Running | None
+    reason: str = ""
+    code: int = 0
 
 
 @dataclass
@@ -300,31 +318,25 @@ class JointController:
             return None
         return self._end(TrajectoryStatus.CANCELED, "canceled", FollowJointTrajectoryResult.SUCCESSFUL)
 
-    def submit(self, traj: JointTrajectory, tolerances: Tolerances | None = None, tag: str = "",
-               start: JointState | None = None) -> TrajectoryStatus | None:
-        """Queue a trajectory to start at the next state, in place of any that runs (which ends
-        ABORTED, preempted); returns a REJECTED status if it is refused. With `start` (where the arm
-        is), a trajectory whose first point lies ahead in time is begun from there, at rest, as
-        joint_trajectory_controller does (`ros2 action send_goal` with one point), not by a jump."""
-        def refuse(reason: str, code: int) -> TrajectoryStatus:
-            return self._event(tag, TrajectoryStatus(Header(traj.header.stamp), traj.header.stamp,
-                                                     TrajectoryStatus.REJECTED, 0.0, reason, "", code))
-
+    def prepare(self, traj: JointTrajectory, tolerances: Tolerances | None = None, tag: str = "",
+                start: JointState | None = None) -> Prepared:
+        """Check `traj` and build what running it takes, changing nothing: a shell can do this, the
+        costly part of a long trajectory, outside the lock its control loop takes. With `start`
+        (where the arm is), a trajectory whose first point lies ahead in time is begun from there,
+        at rest, as joint_trajectory_controller does (`ros2 action send_goal` with one point), not
+        by a jump."""
         added = 0
         if start is not None and traj.points and traj.points[0].time_from_start.s > 0:
             try:
                 traj, added = from_start(traj, start), 1
             except TrajectoryError as exc:
-                return refuse(str(exc), FollowJointTrajectoryResult.INVALID_JOINTS)
-
-        if self.locked:
-            return refuse(f"refused: {self.locked}", FollowJointTrajectoryResult.INVALID_GOAL)
+                return Prepared(traj, tag, None, str(exc), FollowJointTrajectoryResult.INVALID_JOINTS)
         try:
             sampler = check_trajectory(traj, self.model)
         except TrajectoryError as exc:
             joints = "joint" in str(exc) and ("lacks" in str(exc) or "leaves out" in str(exc) or "twice" in str(exc))
-            return refuse(str(exc), FollowJointTrajectoryResult.INVALID_JOINTS if joints
-                          else FollowJointTrajectoryResult.INVALID_GOAL)
+            return Prepared(traj, tag, None, str(exc), FollowJointTrajectoryResult.INVALID_JOINTS if joints
+                            else FollowJointTrajectoryResult.INVALID_GOAL)
         tol = tolerances or Tolerances()
         n = self.model.nv
 
@@ -338,12 +350,25 @@ class JointController:
                        filled(tol.goal_position, self.settle_tol), filled(tol.goal_velocity, self.settle_vel),
                        self.settle_timeout_s if tol.goal_time_s is None else tol.goal_time_s,
                        bool(np.isfinite(path_pos).any() or np.isfinite(path_vel).any()), added)
+        return Prepared(traj, tag, run)
+
+    def submit(self, traj: JointTrajectory | Prepared, tolerances: Tolerances | None = None, tag: str = "",
+               start: JointState | None = None) -> TrajectoryStatus | None:
+        """Queue a trajectory (or one `prepare` made) to start at the next state, in place of any
+        that runs (which ends ABORTED, preempted); returns a REJECTED status if it is refused."""
+        p = traj if isinstance(traj, Prepared) else self.prepare(traj, tolerances, tag, start)
+        if self.locked:
+            p = Prepared(p.traj, p.tag, None, f"refused: {self.locked}", FollowJointTrajectoryResult.INVALID_GOAL)
+        if p.run is None:
+            stamp = p.traj.header.stamp
+            return self._event(p.tag, TrajectoryStatus(Header(stamp), stamp, TrajectoryStatus.REJECTED, 0.0,
+                                                        p.reason, "", p.code))
         if self._pending is not None:
             old = self._pending[1]
             self._event(old.tag, TrajectoryStatus(Header(), old.stamp, TrajectoryStatus.ABORTED, 0.0,
                                                   "replaced by a newer goal before it started", "",
                                                   FollowJointTrajectoryResult.INVALID_GOAL))
-        self._pending = (traj, run)
+        self._pending = (p.traj, p.run)
         return None
 
     def law_torque(self, q: np.ndarray, v: np.ndarray, ref: Sample) -> np.ndarray:
