@@ -150,6 +150,7 @@ def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: 
                     rates.append(n / dt)
                     bytes_per_cycle.append((bridge.dxl.bytes_in + bridge.dxl.bytes_out - b0) / n)
             errors = sum(bridge.dxl.errors.values())
+            timing = json.loads(chain.ask("timing"))
             wire_bytes = bridge.wire_bytes_per_cycle()
             lat_ms: list[float] = []
             if latency:
@@ -172,7 +173,8 @@ def measure(duration_s: float, repeats: int, wire_timing: bool = True, latency: 
             if realtime:     # the benchmarks after this one run as they were
                 os.sched_setscheduler(0, *policy)
     return {"rates": rates, "bytes_per_cycle": float(np.median(bytes_per_cycle)), "wire_bytes": wire_bytes,
-            "errors": errors, "latency_ms": lat_ms, "faults": [f.message for f in core.faults], "realtime": realtime}
+            "errors": errors, "latency_ms": lat_ms, "faults": [f.message for f in core.faults], "realtime": realtime,
+            "chain_timing": timing}
 
 
 REALTIME_PRIORITY = 50    # run.realtime_priority's default: how the bridge service runs in realtime mode
@@ -187,6 +189,9 @@ def run(quick: bool) -> list[dict]:
     note = (f"8 AX-12A on a virtual chain with wire timing, return delay 0; {m['wire_bytes']} B/cycle on the wire "
             f"(measured {m['bytes_per_cycle']:.0f}); {m['errors']} bus errors; normal scheduling; load average "
             f"{load:.1f} on {os.cpu_count()} cores (the chain and the bridge are two processes that must both get a core)")
+    turn_us = m["chain_timing"]["turnaround_p50_us"]
+    note += (f"; the line idle from a reply leaving the chain to the bridge's next request read, p50 {turn_us:.0f} µs "
+             f"(the software round trip: the pty both ways, the wake-ups, the bridge's own work)")
     if m["faults"]:
         note += f"; faults: {m['faults']}"
     rows = [row("servo_bus.loop_rate", rate, "Hz", spread, f"wire limit {limit_hz:.0f} Hz", rate / limit_hz, note)]

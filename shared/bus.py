@@ -91,6 +91,63 @@ class Latest(Generic[T]):
             return self.value, self.count
 
 
+class Sampled(Generic[T]):
+    """The newest message of a topic, taken when read: Zenoh keeps only the newest sample (a ring
+    of one) and no Python runs per message. For a reader that wants where things are now, not every
+    step, of a fast topic (the planner of /joint_states at 1 kHz): each message delivered to a
+    callback costs a thread's wake-up and a decode, CPU the loop's processes share.
+
+    Reads as a Latest does, except that `count` counts the messages taken, each newer than the last
+    one read, not every one that came. A payload that does not decode is dropped and counted."""
+
+    POLL_S = 0.002   # how often wait_newer looks again (zenoh's ring has no timed receive)
+
+    def __init__(self, take: Callable[[], zenoh.Sample | None], decode: Callable[[bytes], T],
+                 on_error: Callable[[Exception], None]):
+        self._try_recv, self._decode, self._on_error = take, decode, on_error
+        self._value: T | None = None
+        self._count = 0
+        self._lock = threading.Lock()
+
+    def _take(self) -> None:
+        with self._lock:
+            try:
+                sample = self._try_recv()
+            except zenoh.ZError:   # the session closed under a late reader: the last value stands
+                return
+            if sample is None:
+                return
+            try:
+                self._value = self._decode(sample.payload.to_bytes())
+            except ValueError as exc:
+                self._on_error(exc)
+                return
+            self._count += 1
+
+    @property
+    def value(self) -> T | None:
+        self._take()
+        return self._value
+
+    @property
+    def count(self) -> int:
+        self._take()
+        return self._count
+
+    def wait_newer(self, seen: int, timeout_s: float) -> tuple[T | None, int]:
+        """Block until a value newer than count `seen` is there: (value, count), or (None, seen)
+        when none came in time."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._take()
+            if self._count > seen:
+                return self._value, self._count
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None, seen
+            time.sleep(min(self.POLL_S, left))
+
+
 def fault_kind(exc: Exception) -> str:
     """A short, stable name for what was wrong with a message (offsets and values left out)."""
     text = str(exc)
@@ -529,7 +586,14 @@ class Bus:
         self.subscribe(topic, slot.put)
         return slot
 
-    def wait_for(self, slot: Latest[Any], what: str, timeout_s: float | None = None,
+    def newest(self, topic: Topic) -> Sampled[Any]:
+        """The newest message of `topic` when read, nothing run per message (see Sampled)."""
+        sub = self.session.declare_subscriber(self.key(topic), zenoh.handlers.RingChannel(1))
+        self._subs.append(sub)
+        self._declare_endpoint(rmw.SUBSCRIPTION, topic)
+        return Sampled(sub.try_recv, topic.type.decode, lambda exc: self.drop(topic, exc))
+
+    def wait_for(self, slot: Latest[Any] | Sampled[Any], what: str, timeout_s: float | None = None,
                  stop: threading.Event | None = None) -> Any:
         """The first value in `slot`, waiting at most bus.wait_timeout_s with a clear message."""
         timeout_s = self.cfg.wait_timeout_s if timeout_s is None else timeout_s

@@ -91,3 +91,26 @@ def test_a_failed_put_is_counted_and_the_rest_still_go(bus: Bus) -> None:
     bus._sender.close(timeout_s=5.0)
     wait_until(lambda: len(got) >= 5, 10, "the 5 messages not refused", lambda: f"; got {got}")
     assert got == [0, 1, 3, 4, 5] and bus.unsent() == {topics.CLOCK.key: 1}
+
+
+def test_newest_reads_the_last_message_and_waits_for_a_newer_one(bus: Bus) -> None:
+    """The planner's and the state publisher's view of /joint_states: no callback per message, the
+    newest when read, a timed wait for news, and garbage dropped and counted."""
+    newest = bus.newest(topics.CLOCK)
+    pub = bus.publisher(topics.CLOCK)
+    assert newest.value is None and newest.count == 0
+    assert newest.wait_newer(0, 0.05) == (None, 0)          # nothing came: no value is news
+    for i in range(50):
+        pub.put(Clock(Time(i, 0)))
+    wait_until(lambda: newest.value is not None and newest.value.clock.sec == 49, 10, "the 50th clock")
+    seen = newest.count
+    assert seen >= 1 and newest.count == seen                # taken once; reading again is no news
+    assert newest.wait_newer(seen, 0.05) == (None, seen)
+    threading.Timer(0.1, lambda: pub.put(Clock(Time(50, 0)))).start()
+    value, count = newest.wait_newer(seen, 5.0)
+    assert value is not None and value.clock.sec == 50 and count == seen + 1
+    bus.session.put(bus.key(topics.CLOCK), b"\x00\x01")      # not CDR: dropped, the last value stands
+    # counted when read: the ring held the garbage, the reader took it and dropped it
+    wait_until(lambda: newest.count >= 0 and sum(bus.dropped.values()) == 1, 10, "the malformed clock counted",
+               lambda: f"; {bus.dropped}")
+    assert newest.value is not None and newest.value.clock.sec == 50 and newest.count == seen + 1

@@ -836,7 +836,9 @@ class PtyServoChain:
     by-id link is; the bridge opens it with pyserial. Touch the chain only inside `with self.lock`.
     A reply is written when it is due: the thread sleeps in select() to `spin_s` before that (with
     its timer slack cut to 1 us) and busy-waits the rest, so a reply leaves within microseconds of
-    its wire time; `late_s` keeps how late each one really left.
+    its wire time; `late_s` keeps how late each one really left, `turnaround_s` how long the line
+    was idle from a reply leaving to the master's next bytes being read (the software round trip:
+    the pty both ways, the master's own work and the wake-ups).
     """
 
     def __init__(self, chain: VirtualChain, link: str | Path, *, spin_s: float = SPIN_US * 1e-6):
@@ -853,6 +855,9 @@ class PtyServoChain:
         self._thread: threading.Thread | None = None
         self.device = ""
         self.late_s: deque[float] = deque(maxlen=10_000)   # how long after its due time each reply left
+        self._replied_s = -math.inf        # when the last reply left
+        # the line idle from a reply leaving to the next bytes arriving: the master's turnaround
+        self.turnaround_s: deque[float] = deque(maxlen=10_000)
 
     @property
     def path(self) -> str:
@@ -953,6 +958,7 @@ class PtyServoChain:
                     except OSError:         # BlockingIOError included: nothing there after all
                         data = b""
                     if data:
+                        self.turnaround_s.append(t_rx - self._replied_s)
                         for r in self.chain.feed(data, t_rx):
                             heapq.heappush(self._pending, r)
                 self.chain.tick(time.monotonic())
@@ -973,6 +979,7 @@ class PtyServoChain:
             except OSError:
                 return
             self.late_s.append(now - due)
+            self._replied_s = time.monotonic()
 
 
 # --- command line -----------------------------------------------------------------------------------
@@ -1010,8 +1017,10 @@ def _command(pty: PtyServoChain, line: str) -> str:
             return json.dumps(c.currents())
         elif cmd == "timing":
             late = sorted(pty.late_s)
+            turn = sorted(pty.turnaround_s)
             return json.dumps({"replies": len(late), "late_p50_us": late[len(late) // 2] * 1e6 if late else 0.0,
-                               "late_p99_us": late[int(len(late) * 0.99)] * 1e6 if late else 0.0})
+                               "late_p99_us": late[int(len(late) * 0.99)] * 1e6 if late else 0.0,
+                               "turnaround_p50_us": turn[len(turn) // 2] * 1e6 if turn else 0.0})
         elif cmd not in ("garbage", "unplug", "replug"):
             raise ValueError(f"unknown command {cmd!r}")
     if cmd == "garbage":

@@ -76,7 +76,7 @@ class PlannerShell:
         self.limits = Limits.for_model(self.model, p.max_velocity, p.max_acceleration, p.max_jerk)
         self.runner = GoalRunner(self.model, self.limits, p, cfg.bus.wait_timeout_s)
         self.follower = follower or TrajectoryFollower(bus)   # the controller's FollowJointTrajectory action
-        self.states = bus.latest(topics.JOINT_STATES)
+        self.states = bus.newest(topics.JOINT_STATES)   # 1 kHz: read when needed, not per message
         self.jobs: queue.Queue[Job] = queue.Queue()
         self.pending: dict[str, Job] = {}   # checked and reserved, until the action server says accepted
         self.lock = threading.Lock()
