@@ -188,7 +188,7 @@ def run(quick: bool) -> list[dict]:
                     f"ratio = real-time factor; {1e6 / med:.0f} µs per step"))
     stages = stage_costs(0.5 if quick else 3.0)
     rows.append(row("in-process step, sum of stage medians", sum(stages.values()), "µs", None,
-                    "20x real time (50 µs per step)", sum(stages.values()) / 50.0,
+                    "25x real time (40 µs per step)", sum(stages.values()) / 40.0,
                     "; ".join(f"{k} {v:.1f}" for k, v in stages.items())))
     # the bus baseline right before each lockstep run, so both see the same machine
     pairs = [(1.0 / baseline(quick)[0], on_bus("lockstep", 1.0 if quick else 8.0)[0]) for _ in range(1 if quick else 3)]
