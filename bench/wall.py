@@ -5,28 +5,38 @@ bus would run them in lockstep: the figures are in simulated time and the same a
 (the run is deterministic, so one run is the measurement; `spread` is None). Rows: bricks/hour,
 mean and max placement error, max yaw error, collisions, drops, energy; then (full mode) the same
 for a 3 courses x 6 bricks wall built by the same code, and the default wall with the planner's
-velocity limit raised to the servos' 6.18 rad/s no-load speed. Quick mode lays one brick.
+velocity limit raised to the servos' 6.18 rad/s no-load speed, and the default wall as `just demo`
+builds it over the bus (every service a process, lockstep, recorded), timed on the wall clock.
+Quick mode lays one brick.
 
 Targets: >= 400 bricks/h (SAM100's figure), every brick within 2 mm and 1 deg, zero
-collisions, zero drops.
+collisions, zero drops; the demo over the bus at >= 2x real time.
 """
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+import tempfile
 import tomllib
+from pathlib import Path
 
 import tomli_w
 
-from bench._stats import row
+from bench._stats import median_iqr, row
 from shared import config as config_mod
 from shared.config import ROOT
 from shared.wall import WallSpec, load_spec, parse_spec
+from tools.lib.variants import write_variant
 from tools.lib.wall_run import build_in_process
 
 LAUNCH = ROOT / "shared" / "config" / "bricklaying.toml"
 TARGET_BRICKS_H = 400.0
 TARGET_ERROR_MM = 2.0
 TARGET_YAW_DEG = 1.0
+TARGET_BUS_FACTOR = 2.0   # the demo over the bus, simulated time / wall time
+DEMO_RUNS = 3
 
 
 def wall_3x6() -> WallSpec:
@@ -57,6 +67,29 @@ def rows_for(name: str, run, note: str) -> list[dict]:
     ]
 
 
+def demo_over_the_bus() -> dict:
+    """`mason wall` as `just demo` runs it, on a private bus: the report of the run (its JSON)."""
+    with tempfile.TemporaryDirectory(prefix="mason-bench-demo-") as tmp:
+        cfg_path = write_variant(Path(tmp), {"run": {"name": "bench-demo"}}, base=LAUNCH)
+        out = Path(tmp) / "report.json"
+        subprocess.run([sys.executable, "-c", "import sys; from tools.cli import main; sys.exit(main())", "wall",
+                        "--config", str(cfg_path), "--no-rrd", "--quiet", "--json", str(out)],
+                       cwd=ROOT, check=True, timeout=900, stdout=subprocess.DEVNULL)
+        report: dict = json.loads(out.read_text())
+        return report
+
+
+def bus_rows(reports: list[dict]) -> list[dict]:
+    factors = [r["time_s"] / r["extra"]["wall_clock_s"] for r in reports]
+    med, spread = median_iqr(factors)
+    placed = ", ".join(f"{r['placed']}/{r['total']}" for r in reports)
+    walls = ", ".join(f"{r['extra']['wall_clock_s']:.1f}" for r in reports)
+    return [row("wall_demo_bus_real_time_factor", med, "x real time", spread, f"target {TARGET_BUS_FACTOR:g}x",
+                med / TARGET_BUS_FACTOR, f"`just demo`: router, recorder, sim, controller, planner and state "
+                f"publisher as processes, lockstep; {len(reports)} runs, {reports[0]['time_s']:.1f} s simulated "
+                f"in {walls} s of wall time; placed {placed}; each run {', '.join(f'{f:.2f}x' for f in factors)}")]
+
+
 def run(quick: bool) -> list[dict]:
     cfg = config_mod.load(LAUNCH)
     spec = load_spec(cfg.sim.wall)
@@ -68,7 +101,7 @@ def run(quick: bool) -> list[dict]:
     fast = config_mod.load(LAUNCH)
     fast.planner.max_velocity = 6.178465545   # the URDF's limit: the AX-12A no-load speed
     out += rows_for("wall_servo_speed", build_in_process(fast, spec), "default wall, planner at the servos' 6.18 rad/s")
-    return out
+    return out + bus_rows([demo_over_the_bus() for _ in range(DEMO_RUNS)])
 
 
 if __name__ == "__main__":

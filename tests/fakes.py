@@ -78,6 +78,10 @@ class FakeBus:
         self.subscribe(topic, slot.put)
         return slot
 
+    def newest(self, topic: topics.Topic) -> Latest[Any]:
+        """Bus.newest reads as a Latest does; here every delivered message counts."""
+        return self.latest(topic)
+
     def deliver(self, topic: topics.Topic, msg: Any) -> None:
         for cb in self.subs[topic.key]:
             cb(msg)
