@@ -143,7 +143,7 @@ class ControllerShell:
         except TrajectoryError as exc:
             reason = str(exc)
         with self.lock:
-            reason = reason or (self.ctl.locked and f"refused: {self.ctl.locked}")
+            reason = (self.ctl.locked and f"refused: {self.ctl.locked}") or reason
             if not reason:
                 self.goal_stamps.append(goal.trajectory.header.stamp.ns)
                 return None
