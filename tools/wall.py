@@ -91,28 +91,42 @@ def _over_the_bus(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_pa
         return sent
     result, mcap, wall_s = sent
     report = from_recording(mcap, plan, result)
-    report.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
-    out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
-    out.write_text(json.dumps(report.to_json(), indent=2, allow_nan=True))
+    report.extra = _run_facts(cfg, mcap, wall_s)
     from tools.lib.summary import write_summary
     png = write_summary(mcap, Path(mcap).with_suffix(".png"), report.to_json(), title=f"{Path(mcap).stem}: "
                         f"{report.placed}/{report.total} bricks, {report.bricks_per_hour:.0f} bricks/h")
+    _finish(args, mcap, report.to_json(), report.table(),
+            f"simulated {report.time_s:.2f} s of bricklaying; the run took {wall_s:.1f} s of wall time "
+            f"({cfg.run.time_mode})", png)
+    ok = result.state == WallStatus.SUCCEEDED and report.collisions == 0 and report.drops == 0
+    return 0 if ok else 1
+
+
+def _run_facts(cfg: Config, mcap: Path, wall_s: float) -> dict:
+    """How a run over the bus went, for its report's `extra`."""
+    return {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
+
+
+def _finish(args: argparse.Namespace, mcap: Path, report_json: dict, table: str, timing: str,
+            png: Path | None = None) -> None:
+    """Write the report next to the recording (or to --json), convert the recording for Rerun
+    unless --no-rrd, and print the report and where everything is."""
+    out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
+    out.write_text(json.dumps(report_json, indent=2, allow_nan=True))
     rrd = None
     if not args.no_rrd:
         from tools.lib.rerun_log import convert
         rrd = Path(mcap).with_suffix(".rrd")
         convert(mcap, rrd)
     print()
-    print(report.table())
-    print(f"simulated {report.time_s:.2f} s of bricklaying; the run took {wall_s:.1f} s of wall time "
-          f"({cfg.run.time_mode})")
+    print(table)
+    print(timing)
     print(f"report:    {out}")
-    print(f"summary:   {png}")
+    if png is not None:
+        print(f"summary:   {png}")
     print(f"recording: {mcap}")
     if rrd:
         print(f"rerun:     {rrd}   (open with: rerun {rrd})")
-    ok = result.state == WallStatus.SUCCEEDED and report.collisions == 0 and report.drops == 0
-    return 0 if ok else 1
 
 
 def _send(args: argparse.Namespace, spec: WallSpec) -> tuple[WallStatus, Path, float] | int:
@@ -165,21 +179,8 @@ def _mobile(args: argparse.Namespace, cfg: Config, spec: WallSpec, wall_path: st
         return sent
     result, mcap, wall_s = sent
     report = mobile_from_recording(mcap, plan, cfg, result)
-    report.wall.extra = {"wall_clock_s": round(wall_s, 3), "time_mode": cfg.run.time_mode, "recording": str(mcap)}
-    out = Path(args.json) if args.json else Path(mcap).with_suffix(".json")
-    out.write_text(json.dumps(report.to_json(), indent=2, allow_nan=True))
-    rrd = None
-    if not args.no_rrd:
-        from tools.lib.rerun_log import convert
-        rrd = Path(mcap).with_suffix(".rrd")
-        convert(mcap, rrd)
-    print()
-    print(report.table())
-    print(f"the run took {wall_s:.1f} s of wall time ({cfg.run.time_mode})")
-    print(f"report:    {out}")
-    print(f"recording: {mcap}")
-    if rrd:
-        print(f"rerun:     {rrd}   (open with: rerun {rrd})")
+    report.wall.extra = _run_facts(cfg, mcap, wall_s)
+    _finish(args, mcap, report.to_json(), report.table(), f"the run took {wall_s:.1f} s of wall time ({cfg.run.time_mode})")
     return 0 if result.state == WallStatus.SUCCEEDED and report.ok else 1
 
 
